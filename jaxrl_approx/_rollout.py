@@ -1,0 +1,142 @@
+r"""Trajectories, the affine feedback policy, and the one simulation loop.
+
+Notation (``DESIGN.md`` §1): discrete time ``t = 0..H-1``, state ``x`` of size
+``n``, control ``u`` of size ``m``, dynamics ``x[t+1] = f(x[t], u[t], t)``.
+
+- :class:`Trajectory` holds ``xs`` of shape ``(H+1, n)`` and ``us`` of shape
+  ``(H, m)``.
+- :class:`Policy` is the time-varying affine feedback that DDP produces,
+  ``u[t] = u_bar[t] + K[t] @ (x[t] - x_bar[t])``, with fields ``us`` (``u_bar``,
+  ``(H, m)``), ``xs`` (``x_bar``, ``(H+1, n)``) and ``K`` (``(H, m, n)``).
+- :func:`rollout` runs open-loop controls and :func:`rollout_policy` runs a
+  policy (clipped to the actuator box). Both are the same ``lax.scan``
+  (:func:`simulate`); nothing else in the package simulates a trajectory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import Array
+from jax.typing import ArrayLike
+
+Dynamics = Callable[[Array, Array, Array], Array]
+
+
+class Trajectory(eqx.Module):
+    """A state and control sequence: ``xs (H+1, n)``, ``us (H, m)``."""
+
+    xs: Array
+    us: Array
+
+    @property
+    def horizon(self) -> int:
+        return self.us.shape[-2]
+
+
+class Policy(eqx.Module):
+    """Time-varying affine feedback ``u[t] = us[t] + K[t] @ (x - xs[t])``.
+
+    Fields: ``us (H, m)`` nominal controls, ``xs (H+1, n)`` nominal states (the
+    last one is unused by the policy but kept so a policy is also a
+    trajectory), ``K (H, m, n)`` feedback gains.
+    """
+
+    us: Array
+    xs: Array
+    K: Array
+
+    def __call__(self, x: Array, t: Array) -> Array:
+        return self.us[t] + self.K[t] @ (x - self.xs[t])
+
+    @classmethod
+    def open_loop(cls, us: ArrayLike, xs: ArrayLike) -> "Policy":
+        """A policy with zero gains: it replays ``us`` whatever the state."""
+        us = jnp.asarray(us)
+        xs = jnp.asarray(xs)
+        return cls(us=us, xs=xs, K=jnp.zeros(us.shape + xs.shape[-1:], us.dtype))
+
+    @property
+    def horizon(self) -> int:
+        return self.us.shape[-2]
+
+    @property
+    def trajectory(self) -> Trajectory:
+        return Trajectory(xs=self.xs, us=self.us)
+
+
+def _check_x0_us(x0: Array, us: Array, name_us: str = "us") -> None:
+    if x0.ndim != 1:
+        raise ValueError(f"x0 must have shape (n,), got {x0.shape}; pass one state vector.")
+    if us.ndim != 2:
+        raise ValueError(
+            f"{name_us} must have shape (H, m), got {us.shape}; stack one control row per step."
+        )
+    if us.shape[0] <= 0:
+        raise ValueError(f"{name_us} must hold at least one step (horizon H >= 1), got H = 0.")
+
+
+def simulate(
+    dynamics: Dynamics,
+    x0: Array,
+    controller: Callable[[Array, Array], Array],
+    horizon: int,
+    lower: Any = None,
+    upper: Any = None,
+) -> Trajectory:
+    """The one simulation loop: ``u = clip(controller(x, t))``, ``x <- f(x, u, t)``.
+
+    ``lower`` / ``upper`` are ``None`` (unbounded), ``(m,)`` or ``(H, m)``.
+    The clipped controls are what is recorded in the returned trajectory.
+    """
+
+    def step(x, t):
+        u = controller(x, t)
+        if lower is not None:
+            lo = lower[t] if jnp.ndim(lower) == 2 else lower
+            u = jnp.maximum(u, lo)
+        if upper is not None:
+            hi = upper[t] if jnp.ndim(upper) == 2 else upper
+            u = jnp.minimum(u, hi)
+        x_next = dynamics(x, u, t)
+        return x_next, (x_next, u)
+
+    ts = jnp.arange(horizon)
+    _, (xs, us) = jax.lax.scan(step, x0, ts)
+    return Trajectory(xs=jnp.concatenate([x0[None], xs], axis=0), us=us)
+
+
+def rollout(dynamics: Dynamics, x0: ArrayLike, us: ArrayLike) -> Trajectory:
+    """Roll open-loop controls ``us (H, m)`` through ``dynamics`` from ``x0 (n,)``."""
+    x0 = jnp.asarray(x0)
+    us = jnp.asarray(us)
+    _check_x0_us(x0, us)
+    return simulate(dynamics, x0, lambda x, t: us[t], us.shape[0])
+
+
+def rollout_policy(
+    dynamics: Dynamics,
+    x0: ArrayLike,
+    policy: Policy,
+    lower: ArrayLike | None = None,
+    upper: ArrayLike | None = None,
+) -> Trajectory:
+    """Roll a feedback :class:`Policy` through ``dynamics`` from ``x0``.
+
+    Controls are clipped to ``[lower, upper]`` (``(m,)`` or ``(H, m)``; ``None``
+    for unbounded) before they are applied and recorded.
+    """
+    x0 = jnp.asarray(x0)
+    _check_x0_us(x0, policy.us, "policy.us")
+    if policy.xs.shape[-1] != x0.shape[0]:
+        raise ValueError(
+            f"policy.xs has state size {policy.xs.shape[-1]} but x0 has {x0.shape[0]}; "
+            "the policy was built for another system."
+        )
+    lower = None if lower is None else jnp.asarray(lower)
+    upper = None if upper is None else jnp.asarray(upper)
+    return simulate(dynamics, x0, policy, policy.us.shape[0], lower, upper)

@@ -1,0 +1,168 @@
+r"""The deck: piecewise-linear terrain, pads, hull, signed distance and clearance.
+
+The terrain is the polyline through ``vertices (N, 2)`` (metres, ``x`` strictly
+increasing), extended flat beyond its ends. A point's signed distance is its
+Euclidean distance to the polyline, positive above the terrain and negative
+below it. The craft's hull is a few body-frame points (the corners of a box
+and two landing feet); the hull's signed distance is the smallest over its
+points, and the hull collides when that is negative.
+
+:meth:`Deck.clearance_penalty` is a smooth function of the state, usable
+inside a differentiable cost: ``softplus(s (margin - d)) / s`` squared, where
+``d`` is the hull's clearance, so it is ~0 well clear of the deck and grows
+quadratically inside the safety margin.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+
+class Pad(eqx.Module):
+    """A flat pad on the terrain: centre ``x_m`` and half width ``half_width_m``."""
+
+    x_m: float = eqx.field(static=True)
+    half_width_m: float = eqx.field(static=True)
+
+    def __check_init__(self):
+        if not np.isfinite(self.x_m):
+            raise ValueError(f"Pad x_m must be finite, got {self.x_m}.")
+        if not self.half_width_m > 0:
+            raise ValueError(f"Pad half_width_m must be > 0, got {self.half_width_m}.")
+
+
+def default_hull() -> np.ndarray:
+    """Body-frame hull points (m): box corners (2 m x 1 m) and two feet."""
+    return np.array(
+        [[-1.0, -0.5], [1.0, -0.5], [1.0, 0.5], [-1.0, 0.5], [-0.7, -0.7], [0.7, -0.7]]
+    )
+
+
+class Deck(eqx.Module):
+    """Terrain, start and landing pads, and the craft's hull points.
+
+    Attributes:
+        vertices: terrain polyline ``(N, 2)`` in metres, ``x`` strictly increasing.
+        start_pad: where the flight begins.
+        landing_pad: where it must end.
+        hull: body-frame hull points ``(P, 2)`` in metres; the centre of mass is
+            the origin and ``+y`` is the thrust axis.
+    """
+
+    vertices: Array
+    start_pad: Pad
+    landing_pad: Pad
+    hull: Array
+
+    def __init__(self, vertices, start_pad: Pad, landing_pad: Pad, hull=None):
+        v = np.asarray(vertices, dtype=float)
+        if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 2:
+            raise ValueError(f"vertices must have shape (N >= 2, 2), got {v.shape}.")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("vertices must be finite.")
+        if not np.all(np.diff(v[:, 0]) > 0):
+            bad = int(np.argmin(np.diff(v[:, 0]) > 0)) + 1
+            raise ValueError(
+                f"vertices must have strictly increasing x; vertex {bad} (x = {v[bad, 0]}) "
+                f"does not come after vertex {bad - 1} (x = {v[bad - 1, 0]})."
+            )
+        for name, pad in (("start_pad", start_pad), ("landing_pad", landing_pad)):
+            if not isinstance(pad, Pad):
+                raise TypeError(f"{name} must be a Pad, got {type(pad).__name__}.")
+            lo, hi = pad.x_m - pad.half_width_m, pad.x_m + pad.half_width_m
+            if lo < v[0, 0] or hi > v[-1, 0]:
+                raise ValueError(
+                    f"{name} spans x in [{lo}, {hi}] m, off the terrain [{v[0, 0]}, {v[-1, 0]}] m; "
+                    "move the pad or extend the terrain."
+                )
+            xs = np.concatenate([[lo, hi], v[(v[:, 0] > lo) & (v[:, 0] < hi), 0]])
+            hs = np.interp(xs, v[:, 0], v[:, 1])
+            if np.ptp(hs) > 1e-9:
+                raise ValueError(
+                    f"{name} at x = {pad.x_m} m is not on flat terrain (heights {hs.min()}..{hs.max()} m); "
+                    "place it on a level segment."
+                )
+        h = default_hull() if hull is None else np.asarray(hull, dtype=float)
+        if h.ndim != 2 or h.shape[1] != 2 or h.shape[0] < 1:
+            raise ValueError(f"hull must have shape (P >= 1, 2), got {h.shape}.")
+        self.vertices = jnp.asarray(v)
+        self.start_pad = start_pad
+        self.landing_pad = landing_pad
+        self.hull = jnp.asarray(h)
+
+    # -- geometry --------------------------------------------------------
+    def height(self, x_m: Array) -> Array:
+        """Terrain height under ``x_m`` (flat beyond the ends)."""
+        return jnp.interp(x_m, self.vertices[:, 0], self.vertices[:, 1])
+
+    def pad_height(self, pad: Pad) -> Array:
+        return self.height(jnp.asarray(pad.x_m, self.vertices.dtype))
+
+    def point_signed_distance(self, p: Array) -> Array:
+        """Signed distance (m) of a point ``(2,)``: ``> 0`` above the terrain."""
+        v = self.vertices
+        big = jnp.asarray(1e6, v.dtype)
+        # Flat extensions beyond the ends so the polyline covers every x.
+        a = jnp.concatenate([v[:1] - jnp.stack([big, 0.0 * big])[None], v], axis=0)
+        b = jnp.concatenate([v, v[-1:] + jnp.stack([big, 0.0 * big])[None]], axis=0)
+        ab = b - a
+        s = jnp.clip(jnp.sum((p[None] - a) * ab, axis=1) / jnp.sum(ab * ab, axis=1), 0.0, 1.0)
+        closest = a + s[:, None] * ab
+        d2 = jnp.min(jnp.sum((p[None] - closest) ** 2, axis=1))
+        # sqrt with a safe gradient at 0.
+        d = jnp.sqrt(jnp.maximum(d2, 1e-24))
+        above = p[1] >= self.height(p[0])
+        return jnp.where(above, d, -d)
+
+    def hull_points(self, state: Array) -> Array:
+        """World-frame hull points ``(P, 2)`` for a state ``(x, y, theta, ...)``."""
+        c, s = jnp.cos(state[2]), jnp.sin(state[2])
+        rot = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
+        return state[None, :2] + self.hull @ rot.T
+
+    def clearance(self, state: Array) -> Array:
+        """Hull signed distance (m): the smallest over the hull points."""
+        return jnp.min(jax.vmap(self.point_signed_distance)(self.hull_points(state)))
+
+    def collides(self, state: Array) -> Array:
+        """True when any hull point is below the terrain surface."""
+        return self.clearance(state) < 0.0
+
+    def clearance_penalty(self, state: Array, margin_m=2.0, sharpness_per_m=4.0) -> Array:
+        """Smooth penalty (m^2): ``(softplus(k (margin - d)) / k)^2`` with ``d`` the clearance."""
+        d = self.clearance(state)
+        z = jax.nn.softplus(sharpness_per_m * (margin_m - d)) / sharpness_per_m
+        return z * z
+
+    @property
+    def landing_xy(self) -> Array:
+        """Centre of mass position when resting on the landing pad."""
+        return self.resting_xy(self.landing_pad)
+
+    @property
+    def start_xy(self) -> Array:
+        return self.resting_xy(self.start_pad)
+
+    def resting_xy(self, pad: Pad) -> Array:
+        """Centre-of-mass position of the upright craft resting on ``pad``."""
+        lowest = -jnp.min(self.hull[:, 1])
+        return jnp.stack([jnp.asarray(pad.x_m, self.vertices.dtype), self.pad_height(pad) + lowest])
+
+
+def default_deck() -> Deck:
+    """The default deck: a start pad, a ramp, a tall block to climb over, a valley,
+    and a landing pad on a raised plateau (about 300 m end to end)."""
+    vertices = [
+        (-20.0, 0.0), (12.0, 0.0),      # start pad around x = 5
+        (35.0, 8.0), (80.0, 8.0),       # ramp and shelf
+        (95.0, 40.0), (120.0, 40.0),    # the block that forces a climb
+        (135.0, 8.0), (170.0, 8.0),
+        (185.0, 0.0), (215.0, 0.0),     # valley
+        (230.0, 18.0), (265.0, 18.0),   # landing plateau, pad around x = 250
+        (280.0, 18.0), (300.0, 30.0),
+    ]
+    return Deck(vertices, start_pad=Pad(5.0, 5.0), landing_pad=Pad(250.0, 6.0))

@@ -1,0 +1,232 @@
+r"""Scenarios: craft, true craft, deck, reference, costs, start state and horizon.
+
+A :class:`Scenario` is built from a plain configuration (nested dicts of
+numbers, the same shape as a TOML or JSON scenario file)::
+
+    name = "default"
+    horizon = 600            # optional: default round(duration / dt_s)
+    [craft]                  # CraftParams: the approximate model
+    [true_craft]             # TrueCraftParams: the real craft (mismatch = ...)
+    [deck]                   # vertices = [[x, y], ...], start_pad / landing_pad = {x_m, half_width_m}, hull
+    [waypoints]              # t_s = [...], xy_m = [[x, y], ...]
+    [costs.tracking] [costs.effort] [costs.smoothness] [costs.clearance] [costs.landing]
+    start = [x, y, theta, vx, vy, omega]   # optional: default at rest on the start pad
+
+Sections and keys that are left out take the defaults of :func:`default_config`;
+an unknown key is an error that names it. :meth:`Scenario.variant` builds a
+variant from Python with the same keys, for example
+``Scenario.default().variant(true_craft={"mismatch": 0.5})``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, SmoothnessCost, TrackingCost
+from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
+from ._deck import Deck, Pad, default_deck, default_hull
+from ._reference import Reference, Waypoints, default_waypoints, resample
+
+
+class ScenarioError(ValueError):
+    """A scenario configuration or file that cannot be used (the message says why)."""
+
+
+def default_config() -> dict[str, Any]:
+    """The built-in default scenario as a plain, editable configuration."""
+    deck = default_deck()
+    wp = default_waypoints()
+    return {
+        "name": "default",
+        "craft": {"mass_kg": 1.0, "inertia_kg_m2": 0.1, "gravity_m_s2": 9.0, "thrust_max_N": 25.0,
+                  "torque_max_N_m": 1.0, "dt_s": 0.1},
+        "true_craft": {"gravity_m_s2": 9.81, "mass_kg": 1.1, "inertia_kg_m2": 0.12, "drag_N_s_m": 0.08,
+                       "rot_drag_N_m_s": 0.02, "misalignment_m": 0.004, "saturation": 0.9, "mismatch": 1.0,
+                       "substeps": 4},
+        "deck": {
+            "vertices": np.asarray(deck.vertices).tolist(),
+            "start_pad": {"x_m": deck.start_pad.x_m, "half_width_m": deck.start_pad.half_width_m},
+            "landing_pad": {"x_m": deck.landing_pad.x_m, "half_width_m": deck.landing_pad.half_width_m},
+            "hull": default_hull().tolist(),
+        },
+        "waypoints": {"t_s": wp.t_s.tolist(), "xy_m": wp.xy_m.tolist()},
+        "costs": {
+            "tracking": {"w_pos": 1.0, "w_vel": 0.1, "w_theta": 1.0},
+            "effort": {"weights": [0.01, 1.0]},
+            "smoothness": {"w_jerk": 0.01, "w_omega": 1.0},
+            "clearance": {"weight": 50.0, "margin_m": 2.0, "sharpness_per_m": 4.0, "pad_fade_m": 4.0},
+            "landing": {"w_pos": 200.0, "w_vel": 100.0, "w_theta": 100.0, "w_omega": 10.0},
+        },
+        "horizon": None,
+        "start": None,
+    }
+
+
+def _merge(base: dict, override: dict, where: str) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if key not in base:
+            known = ", ".join(sorted(base))
+            raise ScenarioError(f"unknown scenario key '{where}{key}'; known keys here: {known}.")
+        if isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise ScenarioError(f"scenario key '{where}{key}' must be a table/object, got {type(value).__name__}.")
+            out[key] = _merge(base[key], value, f"{where}{key}.")
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scenario:
+    """Everything one flight task needs, built from a configuration.
+
+    Attributes:
+        name: the scenario's name.
+        config: the full configuration it was built from (plain dicts).
+        approx: the approximate model ``f_hat`` (:class:`ApproxCraft`).
+        true: the true simulator ``f`` (:class:`TrueCraft`).
+        deck: terrain, pads and hull.
+        waypoints: the hand-placed reference waypoints.
+        reference: the reference on the control grid.
+        running_cost: ``l(x, u, t)``; terminal_cost: ``l_f(x)``.
+        x0: start state ``(6,)``; horizon: number of control steps ``H``.
+    """
+
+    name: str
+    config: dict
+    approx: ApproxCraft
+    true: TrueCraft
+    deck: Deck
+    waypoints: Waypoints
+    reference: Reference
+    running_cost: RunningCost
+    terminal_cost: LandingCost
+    x0: Array
+    horizon: int
+
+    # -- construction -------------------------------------------------------
+    @classmethod
+    def default(cls) -> "Scenario":
+        """The built-in default scenario (``default_config()``)."""
+        return cls.from_config({})
+
+    @classmethod
+    def from_config(cls, config: dict) -> "Scenario":
+        """Build from a (partial) configuration merged over the defaults."""
+        if not isinstance(config, dict):
+            raise ScenarioError(f"a scenario configuration must be a dict, got {type(config).__name__}.")
+        cfg = _merge(default_config(), config, "")
+        try:
+            return cls._build(cfg)
+        except ScenarioError:
+            raise
+        except (ValueError, TypeError) as e:
+            raise ScenarioError(f"scenario '{cfg.get('name')}': {e}") from e
+
+    @classmethod
+    def from_file(cls, path) -> "Scenario":
+        """Read a TOML (``.toml``) or JSON (``.json``) scenario file."""
+        path = Path(path)
+        if not path.is_file():
+            raise ScenarioError(f"scenario file '{path}' does not exist or is not a file.")
+        text = path.read_text(encoding="utf-8")
+        try:
+            if path.suffix.lower() == ".toml":
+                data = tomllib.loads(text)
+            elif path.suffix.lower() == ".json":
+                data = json.loads(text)
+            else:
+                raise ScenarioError(f"scenario file '{path}' must end in .toml or .json.")
+        except tomllib.TOMLDecodeError as e:
+            raise ScenarioError(f"scenario file '{path}' is not valid TOML: {e}") from e
+        except json.JSONDecodeError as e:
+            raise ScenarioError(f"scenario file '{path}' is not valid JSON: line {e.lineno}: {e.msg}") from e
+        return cls.from_config(data)
+
+    def variant(self, **overrides) -> "Scenario":
+        """A new scenario with some configuration keys replaced.
+
+        Example: ``sc.variant(true_craft={"mismatch": 0.3}, name="mild")``.
+        """
+        return type(self).from_config(_merge(self.config, overrides, ""))
+
+    def to_config(self) -> dict:
+        return copy.deepcopy(self.config)
+
+    @classmethod
+    def _build(cls, cfg: dict) -> "Scenario":
+        nominal = CraftParams(**cfg["craft"])
+        true_params = TrueCraftParams(**cfg["true_craft"])
+        d = cfg["deck"]
+        deck = Deck(d["vertices"], Pad(**d["start_pad"]), Pad(**d["landing_pad"]), d["hull"])
+        wp = Waypoints(cfg["waypoints"]["t_s"], cfg["waypoints"]["xy_m"])
+        dt = float(cfg["craft"]["dt_s"])
+        horizon = cfg["horizon"]
+        if horizon is not None and (not isinstance(horizon, int) or isinstance(horizon, bool) or horizon <= 0):
+            raise ScenarioError(f"horizon must be a positive integer number of steps, got {horizon!r}.")
+        reference = resample(wp, dt, horizon)
+        horizon = reference.horizon
+        if cfg["start"] is None:
+            x0 = jnp.concatenate([deck.start_xy, jnp.zeros(4)])
+        else:
+            x0 = jnp.asarray(cfg["start"], dtype=float)
+            if x0.shape != (6,):
+                raise ScenarioError(f"start must be a state [x, y, theta, vx, vy, omega] of 6 numbers, got shape {x0.shape}.")
+        if not bool(jnp.all(jnp.isfinite(x0))):
+            raise ScenarioError(f"start state must be finite, got {np.asarray(x0).tolist()}.")
+        if float(deck.clearance(x0)) < -1e-6:
+            raise ScenarioError(
+                f"the start state {np.asarray(x0[:2]).tolist()} puts the hull inside the deck "
+                f"(clearance {float(deck.clearance(x0)):.3f} m); raise it above the terrain."
+            )
+        ref0 = jnp.concatenate([reference.xy[0], jnp.zeros(4)])
+        if float(deck.clearance(ref0)) < -1e-6:
+            raise ScenarioError(
+                f"the reference starts inside the deck at {np.asarray(reference.xy[0]).tolist()} m "
+                f"(hull clearance {float(deck.clearance(ref0)):.3f} m); move the first waypoint above the terrain."
+            )
+        c = cfg["costs"]
+        running = RunningCost(
+            TrackingCost(reference, **c["tracking"]),
+            EffortCost(nominal.hover_control, **c["effort"]),
+            SmoothnessCost(nominal.mass_kg, **c["smoothness"]),
+            ClearanceCost(deck, **c["clearance"]),
+        )
+        terminal = LandingCost(deck.landing_xy, **c["landing"])
+        return cls(
+            name=str(cfg["name"]), config=cfg, approx=ApproxCraft(nominal), true=TrueCraft(nominal, true_params),
+            deck=deck, waypoints=wp, reference=reference, running_cost=running, terminal_cost=terminal,
+            x0=x0, horizon=int(horizon),
+        )
+
+    # -- conveniences -------------------------------------------------------
+    @property
+    def dt_s(self) -> float:
+        return float(self.approx.params.dt_s)
+
+    @property
+    def lower(self) -> Array:
+        return self.approx.params.lower
+
+    @property
+    def upper(self) -> Array:
+        return self.approx.params.upper
+
+    def hover_controls(self) -> Array:
+        """``(H, m)`` controls that hover in the approximate model: a cold start."""
+        return jnp.tile(self.approx.params.hover_control, (self.horizon, 1))
+
+    def summary(self) -> dict:
+        return {"name": self.name, "horizon": self.horizon, "dt_s": self.dt_s,
+                "duration_s": self.horizon * self.dt_s, "reference_length_m": float(self.reference.length_m),
+                "mismatch": float(self.true.true.mismatch)}

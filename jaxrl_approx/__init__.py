@@ -1,9 +1,31 @@
-"""jaxrl_approx: learn to control a real system in a handful of trials from a crude model."""
+"""jaxrl_approx: learn to control a real system in a handful of trials from a crude model.
 
+The public surface is re-exported here; implementation lives in underscore modules.
+"""
+
+from ._costs import ClearanceCost as ClearanceCost
+from ._costs import EffortCost as EffortCost
+from ._costs import LandingCost as LandingCost
+from ._costs import RunningCost as RunningCost
+from ._costs import SmoothnessCost as SmoothnessCost
+from ._costs import TrackingCost as TrackingCost
+from ._costs import trajectory_cost as trajectory_cost
+from ._craft import ApproxCraft as ApproxCraft
+from ._craft import CraftParams as CraftParams
+from ._craft import TrueCraft as TrueCraft
+from ._craft import TrueCraftParams as TrueCraftParams
+from ._deck import Deck as Deck
+from ._deck import Pad as Pad
+from ._reference import Reference as Reference
+from ._reference import Waypoints as Waypoints
+from ._reference import resample as resample
 from ._rollout import Policy as Policy
 from ._rollout import Trajectory as Trajectory
 from ._rollout import rollout as rollout
 from ._rollout import rollout_policy as rollout_policy
 from ._rollout import simulate as simulate
+from ._scenario import Scenario as Scenario
+from ._scenario import ScenarioError as ScenarioError
+from ._scenario import default_config as default_config
 
 __version__ = "0.1.0"

@@ -1,0 +1,16 @@
+"""DDP / iLQR trajectory optimisation with control limits (``DESIGN.md`` §1).
+
+Entry points: :func:`solve` (the full solve) and :func:`improvement` (one
+backward pass around a given trajectory, for the learning loop).
+"""
+
+from ._backward import Direction as Direction
+from ._backward import improvement as improvement
+from ._boxqp import BoxQPResult as BoxQPResult
+from ._boxqp import BoxQPStatus as BoxQPStatus
+from ._boxqp import boxqp as boxqp
+from ._solution import RESULTS as RESULTS
+from ._solution import History as History
+from ._solution import Solution as Solution
+from ._solve import solve as solve
+from ._solve import total_cost as total_cost

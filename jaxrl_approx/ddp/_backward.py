@@ -1,0 +1,220 @@
+r"""The DDP / iLQR backward pass and the improvement direction it yields.
+
+Around a nominal ``(x_bar, u_bar)`` (any trajectory: it need not be a rollout
+of ``f``) and with ``V_x, V_xx`` of the next step, for ``t = H-1 .. 0``
+(``DESIGN.md`` §1, Tassa, Erez & Todorov 2012):
+
+- ``Q_x = l_x + f_xᵀ V_x``, ``Q_u = l_u + f_uᵀ V_x``
+- ``Q_xx = l_xx + f_xᵀ V_xx f_x + (V_x·f)_xx``
+- ``Q_uu = l_uu + f_uᵀ V_xx f_u + (V_x·f)_uu``
+- ``Q_ux = l_ux + f_uᵀ V_xx f_x + (V_x·f)_ux``; iLQR drops the ``(V_x·f)`` terms.
+- regularised: ``Q̃_uu = Q_uu + μ f_uᵀ f_u``, ``Q̃_ux = Q_ux + μ f_uᵀ f_x``
+  (``μ`` added to ``V_xx``);
+- ``k = -Q̃_uu⁻¹ Q_u``, ``K = -Q̃_uu⁻¹ Q̃_ux``; with a control box the
+  projected-Newton box QP (:mod:`._boxqp`) gives ``k`` on ``[lower - u_bar,
+  upper - u_bar]`` and the rows of ``K`` of clamped controls are zero;
+- improved value, with the unregularised ``Q``:
+  ``V_x = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k``,
+  ``V_xx = Q_xx + Kᵀ Q_uu K + Kᵀ Q_ux + Q_uxᵀ K`` (symmetrised).
+
+The pass fails when ``Q̃_uu`` (on the free controls) is not positive
+definite. The expected cost reduction of the step ``α`` is
+``ΔJ(α) = -(α Σ kᵀQ_u + ½ α² Σ kᵀQ_uu k)``.
+
+:func:`improvement` is the public entry point (one backward pass, no line
+search); :func:`jaxrl_approx.ddp.solve` and the learning loop both use it, so
+there is exactly one backward pass in the package.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import Array
+from jax.typing import ArrayLike
+
+from .._rollout import Policy, Trajectory
+from ._boxqp import BoxQPStatus, boxqp
+from ._checks import as_bounds, check_method, check_trajectory
+from ._derivatives import Derivatives, dynamics_curvature, linearise
+from ._linalg import cho_solve, cholesky
+
+
+class Direction(eqx.Module):
+    """An improvement direction: the output of one backward pass.
+
+    Fields:
+        k: ``(H, m)`` feed-forward step ``k[t]``.
+        K: ``(H, m, n)`` feedback gains ``K[t]``.
+        kQu: scalar ``Σ_t k[t]ᵀ Q_u[t]``.
+        kQuuk: scalar ``Σ_t k[t]ᵀ Q_uu[t] k[t]`` (unregularised ``Q_uu``).
+        Qu_norm: ``(H,)`` Euclidean norm of ``Q_u[t]``.
+        free: ``(H, m)`` boolean, false for controls clamped by the box.
+        grad_norm: scalar gradient measure ``mean_t max_i |k[t,i]| / (|u_bar[t,i]| + 1)``.
+        mu: the regularisation ``μ`` used.
+        success: boolean scalar, false when ``Q̃_uu`` was not positive
+            definite at some step (raise ``mu`` and try again) or a
+            derivative was not finite.
+
+    The new controls for a step ``α`` are
+    ``u[t] = u_bar[t] + α k[t] + K[t] (x[t] - x_bar[t])``
+    (``Policy(us=u_bar + α k, xs=x_bar, K=K)``).
+    """
+
+    k: Array
+    K: Array
+    kQu: Array
+    kQuuk: Array
+    Qu_norm: Array
+    free: Array
+    grad_norm: Array
+    mu: Array
+    success: Array
+
+    def expected_reduction(self, alpha: ArrayLike) -> Array:
+        """Predicted decrease of the cost for step ``α``: ``-(α Σ kᵀQ_u + ½ α² Σ kᵀQ_uu k)``."""
+        alpha = jnp.asarray(alpha, self.kQu.dtype)
+        return -(alpha * self.kQu + 0.5 * alpha**2 * self.kQuuk)
+
+    def policy(self, trajectory: Trajectory, alpha: ArrayLike = 1.0) -> Policy:
+        """The policy ``Policy(us=u_bar + α k, xs=x_bar, K=K)`` around ``trajectory``."""
+        alpha = jnp.asarray(alpha, self.k.dtype)
+        return Policy(us=trajectory.us + alpha * self.k, xs=trajectory.xs, K=self.K)
+
+
+def backward_pass(
+    dynamics: Callable,
+    derivs: Derivatives,
+    xs: Array,
+    us: Array,
+    mu: Array,
+    du_lower: Array | None,
+    du_upper: Array | None,
+    k_warm: Array,
+    method: str,
+) -> Direction:
+    """One regularised backward pass (traced code; no argument checks).
+
+    Args:
+        dynamics: ``f(x, u, t)``, used only by full DDP for ``(V_x·f)``'s Hessian.
+        derivs: :class:`Derivatives` along ``(xs, us)``.
+        xs, us: the nominal trajectory, ``(H+1, n)`` and ``(H, m)``.
+        mu: regularisation ``μ ≥ 0``.
+        du_lower, du_upper: ``(H, m)`` box on ``δu`` or both ``None``.
+        k_warm: ``(H, m)`` warm start of the box QP.
+        method: ``"ddp"`` or ``"ilqr"`` (static).
+    """
+    horizon, m = us.shape
+    bounded = du_lower is not None
+    ts = jnp.arange(horizon)
+    if not bounded:
+        du_lower = du_upper = jnp.zeros((horizon, 0), us.dtype)
+
+    def step(carry, inp):
+        vx, vxx = carry
+        fx, fu, lx, lu, lxx, luu, lux, x, u, t, lo, hi, kw = inp
+        vxx_fx = vxx @ fx
+        vxx_fu = vxx @ fu
+        qx = lx + fx.T @ vx
+        qu = lu + fu.T @ vx
+        qxx = lxx + fx.T @ vxx_fx
+        quu = luu + fu.T @ vxx_fu
+        qux = lux + fu.T @ vxx_fx
+        if method == "ddp":
+            hxx, huu, hux = dynamics_curvature(dynamics, vx, x, u, t)
+            qxx, quu, qux = qxx + hxx, quu + huu, qux + hux
+        quu = 0.5 * (quu + quu.T)
+        quu_reg = quu + mu * (fu.T @ fu)
+        qux_reg = qux + mu * (fu.T @ fx)
+        if bounded:
+            qp = boxqp(quu_reg, qu, lo, hi, kw)
+            ok = qp.status != BoxQPStatus.indefinite
+            k, free = qp.x, qp.free
+            K = -cho_solve(qp.chol, jnp.where(free[:, None], qux_reg, 0))
+            K = jnp.where(free[:, None], K, 0)
+        else:
+            factor, ok = cholesky(quu_reg)
+            sol = -cho_solve(factor, jnp.concatenate([qu[:, None], qux_reg], axis=1))
+            k, K = sol[:, 0], sol[:, 1:]
+            free = jnp.ones((m,), bool)
+        quu_k = quu @ k
+        vx = qx + K.T @ quu_k + K.T @ qu + qux.T @ k
+        vxx = qxx + K.T @ (quu @ K) + K.T @ qux + qux.T @ K
+        vxx = 0.5 * (vxx + vxx.T)
+        ok = ok & jnp.all(jnp.isfinite(k)) & jnp.all(jnp.isfinite(vxx))
+        out = (k, K, k @ qu, k @ quu_k, jnp.sqrt(qu @ qu), free, ok)
+        return (vx, vxx), out
+
+    d = derivs
+    inputs = (d.fx, d.fu, d.lx, d.lu, d.lxx, d.luu, d.lux, xs[:-1], us, ts,
+              du_lower, du_upper, k_warm)  # fmt: skip
+    _, (k, K, kqu, kquuk, qu_norm, free, ok) = jax.lax.scan(
+        step, (d.vx, d.vxx), inputs, reverse=True
+    )
+    grad_norm = jnp.mean(jnp.max(jnp.abs(k) / (jnp.abs(us) + 1), axis=1))
+    return Direction(
+        k=k,
+        K=K,
+        kQu=jnp.sum(kqu),
+        kQuuk=jnp.sum(kquuk),
+        Qu_norm=qu_norm,
+        free=free,
+        grad_norm=grad_norm,
+        mu=mu,
+        success=jnp.all(ok) & derivs.all_finite(),
+    )
+
+
+@eqx.filter_jit
+def _improvement(dynamics, running_cost, terminal_cost, xs, us, lower, upper, mu, k_warm, method):
+    derivs = linearise(dynamics, running_cost, terminal_cost, xs, us)
+    du_lower = None if lower is None else lower - us
+    du_upper = None if upper is None else upper - us
+    return backward_pass(dynamics, derivs, xs, us, mu, du_lower, du_upper, k_warm, method)
+
+
+def improvement(
+    dynamics: Callable,
+    running_cost: Callable,
+    terminal_cost: Callable,
+    trajectory: Trajectory | Policy | tuple[ArrayLike, ArrayLike],
+    *,
+    method: str = "ddp",
+    lower: ArrayLike | None = None,
+    upper: ArrayLike | None = None,
+    mu: ArrayLike = 0.0,
+    k_init: ArrayLike | None = None,
+) -> Direction:
+    """One backward pass around a given trajectory: the improvement direction.
+
+    This is the backward pass of :func:`jaxrl_approx.ddp.solve`, without the
+    forward pass or line search. The trajectory need not be a rollout of
+    ``dynamics``: the learning loop passes the real trajectory and a
+    bias-corrected model that reproduces it.
+
+    Args:
+        dynamics: ``f(x, u, t) -> x_next`` (function or equinox Module).
+        running_cost: ``l(x, u, t) -> scalar``.
+        terminal_cost: ``l_f(x) -> scalar``.
+        trajectory: a :class:`~jaxrl_approx.Trajectory`, a
+            :class:`~jaxrl_approx.Policy` (its ``xs``, ``us``) or a tuple
+            ``(xs (H+1, n), us (H, m))``.
+        method: ``"ddp"`` (second-order dynamics terms) or ``"ilqr"``.
+        lower, upper: control box, ``(m,)`` or ``(H, m)``; ``None`` or
+            ``±inf`` for unbounded. The step ``k`` keeps ``u_bar + k`` inside.
+        mu: regularisation ``μ ≥ 0`` added to ``V_xx`` in ``Q_uu`` and ``Q_ux``.
+        k_init: ``(H, m)`` warm start for the box QP (e.g. the previous ``k``).
+
+    Returns:
+        A :class:`Direction`; check ``success`` (false: raise ``mu``).
+    """
+    check_method(method)
+    xs, us = check_trajectory(trajectory)
+    horizon, m = us.shape
+    lower, upper = as_bounds(lower, upper, horizon, m, us.dtype)
+    mu = jnp.asarray(mu, us.dtype)
+    k_warm = jnp.zeros_like(us) if k_init is None else jnp.broadcast_to(jnp.asarray(k_init, us.dtype), us.shape)
+    return _improvement(dynamics, running_cost, terminal_cost, xs, us, lower, upper, mu, k_warm, method)

@@ -1,0 +1,103 @@
+"""Argument checks shared by :func:`solve` and :func:`improvement`.
+
+Shapes are checked always; values (finiteness, ``lower ≤ upper``) only when
+they are concrete, i.e. not inside ``jit`` / ``vmap``: there a non-finite start
+shows up as the ``nonfinite`` status instead.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .._rollout import Policy, Trajectory
+
+METHODS = ("ddp", "ilqr")
+
+
+def is_concrete(a) -> bool:
+    return not isinstance(a, jax.core.Tracer)
+
+
+def check_method(method) -> None:
+    if method not in METHODS:
+        raise ValueError(f"method must be 'ddp' or 'ilqr', got {method!r}.")
+
+
+def float_dtype(*arrays) -> np.dtype:
+    dtype = jnp.result_type(*arrays)
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.result_type(float)
+    return dtype
+
+
+def check_x0(x0) -> Array:
+    x0 = jnp.asarray(x0)
+    if x0.ndim != 1 or x0.shape[0] == 0:
+        raise ValueError(
+            f"x0 must have shape (n,) with n >= 1, got {x0.shape}; pass one state vector."
+        )
+    if is_concrete(x0) and not bool(jnp.all(jnp.isfinite(x0))):
+        raise ValueError(f"x0 must be finite, got {np.asarray(x0)}; fix the initial state.")
+    return x0
+
+
+def check_controls(us, name: str = "us0") -> Array:
+    us = jnp.asarray(us)
+    if us.ndim != 2 or us.shape[0] == 0 or us.shape[1] == 0:
+        raise ValueError(
+            f"{name} must have shape (H, m) with H >= 1 and m >= 1, got {us.shape}; "
+            "stack one control row per step (use us[:, None] for a single control)."
+        )
+    return us
+
+
+def check_trajectory(trajectory) -> tuple[Array, Array]:
+    if isinstance(trajectory, (Trajectory, Policy)):
+        xs, us = trajectory.xs, trajectory.us
+    else:
+        try:
+            xs, us = trajectory
+        except (TypeError, ValueError):
+            raise ValueError(
+                "trajectory must be a Trajectory, a Policy or a tuple (xs, us)."
+            ) from None
+    us = check_controls(us, "trajectory us")
+    xs = jnp.asarray(xs)
+    if xs.ndim != 2 or xs.shape[0] != us.shape[0] + 1:
+        raise ValueError(
+            f"trajectory xs must have shape (H+1, n) = ({us.shape[0] + 1}, n), got {xs.shape}."
+        )
+    dtype = float_dtype(xs, us)
+    return xs.astype(dtype), us.astype(dtype)
+
+
+def _bound(b, fill: float, name: str, horizon: int, m: int, dtype) -> Array:
+    if b is None:
+        return jnp.full((horizon, m), fill, dtype)
+    b = jnp.asarray(b, dtype)
+    if b.shape not in ((m,), (horizon, m)):
+        raise ValueError(
+            f"{name} must have shape (m,) = ({m},) or (H, m) = ({horizon}, {m}), got {b.shape}; "
+            "use ±inf for an unbounded control."
+        )
+    if is_concrete(b) and bool(jnp.any(jnp.isnan(b))):
+        raise ValueError(f"{name} contains NaN; use ±inf for an unbounded control.")
+    return jnp.broadcast_to(b, (horizon, m))
+
+
+def as_bounds(lower, upper, horizon: int, m: int, dtype) -> tuple[Array | None, Array | None]:
+    """Both ``None``, or both ``(H, m)`` arrays (missing side filled with ``∓inf``)."""
+    if lower is None and upper is None:
+        return None, None
+    lo = _bound(lower, -np.inf, "lower", horizon, m, dtype)
+    hi = _bound(upper, np.inf, "upper", horizon, m, dtype)
+    if is_concrete(lo) and is_concrete(hi) and bool(jnp.any(lo > hi)):
+        t, i = np.argwhere(np.asarray(lo > hi))[0]
+        raise ValueError(
+            f"lower > upper at step {t}, control {i} ({float(lo[t, i])} > {float(hi[t, i])}); "
+            "swap or fix the bounds."
+        )
+    return lo, hi

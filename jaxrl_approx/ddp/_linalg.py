@@ -1,0 +1,74 @@
+r"""Small dense Cholesky factorisation and solves for the control dimension.
+
+DDP factorises the ``m × m`` matrix ``Q_uu`` once per time step inside the
+backward ``lax.scan``. For the small ``m`` of control problems (``m ≤ 6``)
+the factorisation ``A = L Lᵀ`` and the solves ``L y = b``, ``Lᵀ x = y`` are
+unrolled into scalar operations, which XLA fuses into the scan body instead
+of calling LAPACK once per step. Larger ``m`` uses ``jnp.linalg``.
+
+A failed factorisation (a pivot ``≤ 0`` or not finite, i.e. ``A`` is not
+positive definite) is reported by the ``ok`` flag; the factor is then
+garbage but finite.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+_UNROLL_MAX = 6
+
+
+def cholesky(a: Array) -> tuple[Array, Array]:
+    """Lower Cholesky factor of a symmetric ``(m, m)`` matrix.
+
+    Args:
+        a: symmetric matrix, shape ``(m, m)``.
+
+    Returns:
+        ``(L, ok)``: ``L`` lower triangular with ``L @ L.T == a`` when ``ok``;
+        ``ok`` is a boolean scalar, false when ``a`` is not positive definite.
+    """
+    m = a.shape[-1]
+    if m > _UNROLL_MAX:
+        factor = jnp.linalg.cholesky(a)
+        ok = jnp.all(jnp.isfinite(factor))
+        return jnp.where(ok, factor, jnp.eye(m, dtype=a.dtype)), ok
+    zero = jnp.zeros((), a.dtype)
+    el = [[zero] * m for _ in range(m)]
+    ok = jnp.array(True)
+    for j in range(m):
+        pivot = a[j, j]
+        for p in range(j):
+            pivot = pivot - el[j][p] * el[j][p]
+        good = pivot > 0  # false for NaN too
+        ok = ok & good
+        d = jnp.sqrt(jnp.where(good, pivot, jnp.ones_like(pivot)))
+        el[j][j] = d
+        for i in range(j + 1, m):
+            s = a[i, j]
+            for p in range(j):
+                s = s - el[i][p] * el[j][p]
+            el[i][j] = s / d
+    return jnp.stack([jnp.stack(row) for row in el]), ok
+
+
+def cho_solve(factor: Array, b: Array) -> Array:
+    """Solve ``(L Lᵀ) x = b`` for ``b`` of shape ``(m,)`` or ``(m, r)``."""
+    m = factor.shape[-1]
+    if m > _UNROLL_MAX:
+        return jax.scipy.linalg.cho_solve((factor, True), b)
+    y = []
+    for i in range(m):
+        s = b[i]
+        for p in range(i):
+            s = s - factor[i, p] * y[p]
+        y.append(s / factor[i, i])
+    x = [None] * m
+    for i in reversed(range(m)):
+        s = y[i]
+        for p in range(i + 1, m):
+            s = s - factor[p, i] * x[p]
+        x[i] = s / factor[i, i]
+    return jnp.stack(x)

@@ -40,7 +40,7 @@ from .._rollout import Policy, Trajectory
 from ._boxqp import BoxQPStatus, boxqp
 from ._checks import as_bounds, check_method, check_trajectory
 from ._derivatives import Derivatives, dynamics_curvature, linearise
-from ._linalg import cho_solve, cholesky
+from ._linalg import cho_solve, cholesky, mm, mv, vv
 
 
 class Direction(eqx.Module):
@@ -116,19 +116,19 @@ def backward_pass(
     def step(carry, inp):
         vx, vxx = carry
         fx, fu, lx, lu, lxx, luu, lux, x, u, t, lo, hi, kw = inp
-        vxx_fx = vxx @ fx
-        vxx_fu = vxx @ fu
-        qx = lx + fx.T @ vx
-        qu = lu + fu.T @ vx
-        qxx = lxx + fx.T @ vxx_fx
-        quu = luu + fu.T @ vxx_fu
-        qux = lux + fu.T @ vxx_fx
+        vxx_fx = mm(vxx, fx)
+        vxx_fu = mm(vxx, fu)
+        qx = lx + mv(fx.T, vx)
+        qu = lu + mv(fu.T, vx)
+        qxx = lxx + mm(fx.T, vxx_fx)
+        quu = luu + mm(fu.T, vxx_fu)
+        qux = lux + mm(fu.T, vxx_fx)
         if method == "ddp":
             hxx, huu, hux = dynamics_curvature(dynamics, vx, x, u, t)
             qxx, quu, qux = qxx + hxx, quu + huu, qux + hux
         quu = 0.5 * (quu + quu.T)
-        quu_reg = quu + mu * (fu.T @ fu)
-        qux_reg = qux + mu * (fu.T @ fx)
+        quu_reg = quu + mu * mm(fu.T, fu)
+        qux_reg = qux + mu * mm(fu.T, fx)
         if bounded:
             qp = boxqp(quu_reg, qu, lo, hi, kw)
             ok = qp.status != BoxQPStatus.indefinite
@@ -140,12 +140,12 @@ def backward_pass(
             sol = -cho_solve(factor, jnp.concatenate([qu[:, None], qux_reg], axis=1))
             k, K = sol[:, 0], sol[:, 1:]
             free = jnp.ones((m,), bool)
-        quu_k = quu @ k
-        vx = qx + K.T @ quu_k + K.T @ qu + qux.T @ k
-        vxx = qxx + K.T @ (quu @ K) + K.T @ qux + qux.T @ K
+        quu_k = mv(quu, k)
+        vx = qx + mv(K.T, quu_k) + mv(K.T, qu) + mv(qux.T, k)
+        vxx = qxx + mm(K.T, mm(quu, K)) + mm(K.T, qux) + mm(qux.T, K)
         vxx = 0.5 * (vxx + vxx.T)
         ok = ok & jnp.all(jnp.isfinite(k)) & jnp.all(jnp.isfinite(vxx))
-        out = (k, K, k @ qu, k @ quu_k, jnp.sqrt(qu @ qu), free, ok)
+        out = (k, K, vv(k, qu), vv(k, quu_k), jnp.sqrt(vv(qu, qu)), free, ok)
         return (vx, vxx), out
 
     d = derivs

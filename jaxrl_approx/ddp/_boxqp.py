@@ -8,7 +8,8 @@ with ``H = Q_uu`` (regularised), ``g = Q_u`` and the box for ``δu``,
 ``[lower - u_bar, upper - u_bar]``. Each iteration:
 
 1. gradient ``∇ = g + H x``; a coordinate is *clamped* when it sits on a
-   bound and ``∇`` pushes it outwards, otherwise it is *free* (``f``);
+   bound (to round-off) and ``∇`` pushes it outwards, otherwise it is
+   *free* (``f``);
 2. Newton step on the free set with the clamped coordinates held,
    ``x_f ← -H_ff⁻¹ (g + H x_c)_f`` (a Cholesky factor of ``H_ff``);
 3. projected Armijo line search along that step (step sizes ``0.6^j``,
@@ -28,7 +29,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ._linalg import cho_solve, cholesky
+from ._linalg import cho_solve, cholesky, mv, vv
 
 
 class BoxQPStatus(eqx.Enumeration):
@@ -65,12 +66,22 @@ def free_hessian(hess: Array, free: Array) -> Array:
     return jnp.where(both, hess, jnp.eye(hess.shape[-1], dtype=hess.dtype))
 
 
-def _clamped(x, grad, lower, upper):
-    return ((x == lower) & (grad > 0)) | ((x == upper) & (grad < 0))
+def _clamp(x, grad, lower, upper):
+    """Clamped set and ``x`` snapped onto the bounds it is clamped to.
+
+    A coordinate within a round-off tolerance of a bound counts as on it
+    (Bertsekas' ε-active set): otherwise a box much narrower than the Newton
+    step would stall the projected line search.
+    """
+    eps = 1e3 * jnp.finfo(x.dtype).eps
+    at_lower = (x - lower <= eps * (1 + jnp.abs(lower))) & jnp.isfinite(lower) & (grad > 0)
+    at_upper = (upper - x <= eps * (1 + jnp.abs(upper))) & jnp.isfinite(upper) & (grad < 0)
+    x = jnp.where(at_lower, lower, jnp.where(at_upper, upper, x))
+    return at_lower | at_upper, x
 
 
 def _value(x, hess, g):
-    return g @ x + 0.5 * x @ (hess @ x)
+    return vv(g, x) + 0.5 * vv(x, mv(hess, x))
 
 
 def boxqp(
@@ -124,15 +135,18 @@ def boxqp(
 
     def body(carry):
         it, x, value, _, _ = carry
-        grad = g + hess @ x
-        free = ~_clamped(x, grad, lower, upper)
+        grad = g + mv(hess, x)
+        clamped, x = _clamp(x, grad, lower, upper)
+        value = _value(x, hess, g)
+        grad = g + mv(hess, x)
+        free = ~clamped
         factor, ok = cholesky(free_hessian(hess, free))
         free_grad_norm = jnp.sqrt(jnp.sum(jnp.where(free, grad, 0) ** 2))
         # Newton point of the free coordinates with the clamped ones held.
-        grad_held = g + hess @ jnp.where(free, 0, x)
+        grad_held = g + mv(hess, jnp.where(free, 0, x))
         search = jnp.where(free, -cho_solve(factor, jnp.where(free, grad_held, 0)) - x, 0)
-        slope = search @ grad
-        trial = jnp.clip(x[None, :] + steps[:, None] * search[None, :], lower, upper)
+        slope = vv(search, grad)
+        trial = jnp.clip(x[None, :] + steps[:, None] * search[None, :], lower[None, :], upper[None, :])
         trial_value = jax.vmap(_value, in_axes=(0, None, None))(trial, hess, g)
         sufficient = (trial_value - value) <= armijo * steps * slope
         found = jnp.any(sufficient)
@@ -152,8 +166,8 @@ def boxqp(
 
     init = (jnp.array(0), x, _value(x, hess, g), jnp.array(False), jnp.array(False))
     it, x, _, done, _ = jax.lax.while_loop(cond, body, init)
-    grad = g + hess @ x
-    free = ~_clamped(x, grad, lower, upper)
+    clamped, x = _clamp(x, g + mv(hess, x), lower, upper)
+    free = ~clamped
     factor, ok = cholesky(free_hessian(hess, free))
     status = BoxQPStatus.where(done, BoxQPStatus.converged, BoxQPStatus.max_iterations)
     status = BoxQPStatus.where(ok, status, BoxQPStatus.indefinite)

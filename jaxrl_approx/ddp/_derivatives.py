@@ -92,7 +92,7 @@ def dynamics_curvature(
     """
 
     def contracted(x_, u_):
-        return vx @ dynamics(x_, u_, t)
+        return jnp.sum(vx * dynamics(x_, u_, t))
 
     (hxx, _), (hux, huu) = jax.hessian(contracted, argnums=(0, 1))(x, u)
     return _sym(hxx), _sym(huu), hux

@@ -72,3 +72,23 @@ def cho_solve(factor: Array, b: Array) -> Array:
             s = s - factor[p, i] * x[p]
         x[i] = s / factor[i, i]
     return jnp.stack(x)
+
+
+def mm(a: Array, b: Array) -> Array:
+    """``a @ b`` for small 2-D matrices as a fused multiply-and-sum.
+
+    On CPU, XLA runs each ``dot`` in a scan body as its own kernel; the
+    broadcast product fuses with its neighbours, which is several times faster
+    at the ``n, m ≤ 12`` sizes of a DDP step.
+    """
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+
+
+def mv(a: Array, v: Array) -> Array:
+    """``a @ v`` for a small matrix and a vector (see :func:`mm`)."""
+    return jnp.sum(a * v[None, :], axis=1)
+
+
+def vv(a: Array, b: Array) -> Array:
+    """``a @ b`` for two vectors."""
+    return jnp.sum(a * b)

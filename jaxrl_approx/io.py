@@ -1,0 +1,261 @@
+r"""Control files and state logs: plain-text "DAT" tables, and replaying them.
+
+The thesis fed its controls to the game as a DAT file read in place of the
+joystick. Here that file is a whitespace-separated table, one line per control
+step::
+
+    # jaxrl_approx controls: time_s thrust_N torque_N_m (dt_s = 0.1)
+    0 9 0
+    0.10000000000000001 9.5 -0.01
+    ...
+
+- Control files (:func:`write_controls` / :func:`read_controls`): columns
+  ``time_s thrust_N torque_N_m``; row ``k`` is the control held over
+  ``[k dt, (k+1) dt)``.
+- State logs (:func:`write_states` / :func:`read_states`): columns
+  ``time_s x_m y_m theta_rad vx_m_s vy_m_s omega_rad_s``; row ``k`` is the
+  state at ``k dt``.
+
+Rules for both: ``#`` starts a comment (to the end of the line), blank lines
+are ignored, every other line has exactly the table's columns, all finite
+numbers. Times start at 0 and advance by one uniform step ``dt`` (relative
+tolerance 1e-9); ``dt`` is the writer's header value (``dt_s = ...``) when
+present, otherwise ``t_1 - t_0``. A line that breaks a rule raises
+:class:`DataFileError` naming the file, the line number and the fault.
+Writers use ``%.17g`` (exact float64 round trip) and replace the file
+atomically (a temporary file in the same directory, then ``os.replace``).
+
+:func:`replay_controls` flies a control file (or array) open loop on the true
+simulator from the scenario's start state through :func:`~jaxrl_approx.rollout`;
+the trajectory is exactly as long as the file (no padding, no truncation).
+A state log has no controls: evaluate it as ``Trajectory(xs=xs, us=None)``
+(:func:`state_trajectory`), for which the work criteria are ``nan``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._craft import CONTROL_NAMES, STATE_NAMES
+from ._rollout import Trajectory, rollout
+
+CONTROL_COLUMNS = ("time_s",) + CONTROL_NAMES
+STATE_COLUMNS = ("time_s",) + STATE_NAMES
+_DT_HEADER = re.compile(r"dt_s\s*=\s*([^\s)]+)")
+_TIME_RTOL = 1e-9
+
+
+class DataFileError(ValueError):
+    """A control file or state log that cannot be read (the message says where and why)."""
+
+
+def _check_dt(dt_s, name: str = "dt_s") -> float:
+    try:
+        dt = float(dt_s)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number of seconds, got {dt_s!r}.") from None
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"{name} must be a finite positive number of seconds, got {dt_s!r}.")
+    return dt
+
+
+def _write_table(path, columns: tuple[str, ...], kind: str, data, dt_s, data_name: str) -> Path:
+    dt = _check_dt(dt_s)
+    arr = np.asarray(data, dtype=np.float64)
+    n_cols = len(columns) - 1
+    if arr.ndim != 2 or arr.shape[1] != n_cols or arr.shape[0] < 1:
+        raise ValueError(
+            f"{data_name} must have shape (rows >= 1, {n_cols}) for columns {' '.join(columns[1:])}, "
+            f"got {arr.shape}."
+        )
+    if not np.all(np.isfinite(arr)):
+        row = int(np.argmin(np.all(np.isfinite(arr), axis=1)))
+        raise ValueError(f"{data_name} is not finite at row {row}; a {kind} file holds finite numbers only.")
+    path = Path(path)
+    t = np.arange(arr.shape[0]) * dt
+    lines = [f"# jaxrl_approx {kind}: {' '.join(columns)} (dt_s = {dt!r})\n"]
+    lines += [" ".join("%.17g" % v for v in (tk, *row)) + "\n" for tk, row in zip(t, arr)]
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.writelines(lines)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, float]:
+    path = Path(path)
+    where = f"{kind} file '{path}'"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise DataFileError(f"{where} does not exist.") from None
+    except IsADirectoryError:
+        raise DataFileError(f"{where} is a directory, not a file.") from None
+    except UnicodeDecodeError as e:
+        raise DataFileError(f"{where} is not a UTF-8 text file ({e.reason} at byte {e.start}).") from None
+    except OSError as e:
+        raise DataFileError(f"{where} cannot be read: {e.strerror or e}.") from None
+
+    header_dt = None
+    rows, line_nos = [], []
+    for no, raw in enumerate(text.splitlines(), start=1):
+        body, _, comment = raw.partition("#")
+        if header_dt is None and not rows and comment:
+            m = _DT_HEADER.search(comment)
+            if m:
+                try:
+                    header_dt = _check_dt(m.group(1))
+                except ValueError:
+                    raise DataFileError(f"{where}, line {no}: header dt_s = {m.group(1)!r} is not a positive number.") from None
+        fields = body.split()
+        if not fields:
+            continue
+        if len(fields) != len(columns):
+            raise DataFileError(
+                f"{where}, line {no}: expected {len(columns)} columns ({' '.join(columns)}), got {len(fields)}."
+            )
+        values = []
+        for name, field in zip(columns, fields):
+            try:
+                v = float(field)
+            except ValueError:
+                raise DataFileError(f"{where}, line {no}: {name} = {field!r} is not a number.") from None
+            if not math.isfinite(v):
+                raise DataFileError(f"{where}, line {no}: {name} = {field!r} is not finite.")
+            values.append(v)
+        rows.append(values)
+        line_nos.append(no)
+    if not rows:
+        raise DataFileError(f"{where} holds no data lines (only comments or blank lines).")
+
+    table = np.asarray(rows, dtype=np.float64)
+    t = table[:, 0]
+    if t[0] != 0.0:
+        raise DataFileError(f"{where}, line {line_nos[0]}: the first time must be 0 s, got {t[0]!r}.")
+    if header_dt is not None:
+        dt = header_dt
+    elif t.shape[0] >= 2:
+        dt = float(t[1] - t[0])
+    else:
+        raise DataFileError(f"{where} has one line and no 'dt_s = ...' header: the time step is unknown.")
+    for k in range(1, t.shape[0]):
+        if t[k] <= t[k - 1]:
+            raise DataFileError(
+                f"{where}, line {line_nos[k]}: time {t[k]!r} s does not come after {t[k - 1]!r} s "
+                f"(line {line_nos[k - 1]}); rows must be in time order."
+            )
+        expected = k * dt
+        if abs(t[k] - expected) > _TIME_RTOL * max(1.0, expected):
+            raise DataFileError(
+                f"{where}, line {line_nos[k]}: time {t[k]!r} s breaks the uniform step dt = {dt!r} s "
+                f"(expected {expected!r} s)."
+            )
+    return table[:, 1:], dt
+
+
+def write_controls(path, us, dt_s) -> Path:
+    """Write controls ``us (H, 2)`` as a control file (``time_s thrust_N torque_N_m``).
+
+    Args:
+        path: destination; replaced atomically.
+        us: controls, one row per step.
+        dt_s: control step (s).
+
+    Returns:
+        The path written.
+    """
+    return _write_table(path, CONTROL_COLUMNS, "controls", us, dt_s, "us")
+
+
+def read_controls(path) -> tuple[np.ndarray, float]:
+    """Read a control file.
+
+    Args:
+        path: the file.
+
+    Returns:
+        ``(us, dt_s)``: controls ``(H, 2)`` (float64) and the control step.
+
+    Raises:
+        DataFileError: the file is missing or unreadable, or a line breaks the
+            format (the message gives the line number).
+    """
+    return _read_table(path, CONTROL_COLUMNS, "controls")
+
+
+def write_states(path, xs, dt_s) -> Path:
+    """Write states ``xs (K+1, 6)`` as a state log (``time_s x_m y_m theta_rad vx_m_s vy_m_s omega_rad_s``).
+
+    Args:
+        path: destination; replaced atomically.
+        xs: states, one row per sample.
+        dt_s: sample step (s).
+
+    Returns:
+        The path written.
+    """
+    return _write_table(path, STATE_COLUMNS, "states", xs, dt_s, "xs")
+
+
+def read_states(path) -> tuple[np.ndarray, float]:
+    """Read a state log.
+
+    Returns:
+        ``(xs, dt_s)``: states ``(K+1, 6)`` (float64) and the sample step.
+
+    Raises:
+        DataFileError: as :func:`read_controls`.
+    """
+    return _read_table(path, STATE_COLUMNS, "states")
+
+
+def state_trajectory(xs) -> Trajectory:
+    """A state-only :class:`~jaxrl_approx.Trajectory` (``us = None``) for evaluation and plots."""
+    xs = np.asarray(xs, dtype=np.float64)
+    if xs.ndim != 2 or xs.shape[1] != len(STATE_NAMES):
+        raise ValueError(f"xs must have shape (K+1, {len(STATE_NAMES)}), got {xs.shape}.")
+    return Trajectory(xs=jnp.asarray(xs), us=None)
+
+
+def replay_controls(controls, scenario, dynamics=None) -> Trajectory:
+    """Replay a control file or array open loop from ``scenario.x0``.
+
+    Args:
+        controls: a control file path, or controls ``(H, 2)``. The flight has
+            exactly the file's ``H`` steps, whatever ``scenario.horizon`` is.
+        scenario: the start state, the control step and the true simulator.
+        dynamics: the system to fly; default ``scenario.true``.
+
+    Returns:
+        The :class:`~jaxrl_approx.Trajectory` (one real trial on the true craft).
+
+    Raises:
+        DataFileError: the file cannot be read.
+        ValueError: the file's ``dt_s`` differs from ``scenario.dt_s``, or the
+            array has the wrong shape.
+    """
+    if isinstance(controls, (str, os.PathLike)):
+        us, dt = read_controls(controls)
+        if abs(dt - scenario.dt_s) > _TIME_RTOL * scenario.dt_s:
+            raise ValueError(
+                f"control file '{controls}' has dt_s = {dt!r} s but the scenario steps at {scenario.dt_s!r} s; "
+                "resample the controls or use a scenario with that step."
+            )
+    else:
+        us = np.asarray(controls, dtype=np.float64)
+        if us.ndim != 2 or us.shape[1] != len(CONTROL_NAMES):
+            raise ValueError(f"controls must have shape (H, {len(CONTROL_NAMES)}), got {us.shape}.")
+    dynamics = scenario.true if dynamics is None else dynamics
+    return rollout(dynamics, jnp.asarray(scenario.x0), jnp.asarray(us))

@@ -80,6 +80,15 @@ def _check_x0_us(x0: Array, us: Array, name_us: str = "us") -> None:
         raise ValueError(f"{name_us} must hold at least one step (horizon H >= 1), got H = 0.")
 
 
+def clip_control(u: Array, t: Array, lower: Any = None, upper: Any = None) -> Array:
+    """Clip a control to the box at time ``t``; bounds are ``None``, ``(m,)`` or ``(H, m)``."""
+    if lower is not None:
+        u = jnp.maximum(u, lower[t] if jnp.ndim(lower) == 2 else lower)
+    if upper is not None:
+        u = jnp.minimum(u, upper[t] if jnp.ndim(upper) == 2 else upper)
+    return u
+
+
 def simulate(
     dynamics: Dynamics,
     x0: Array,
@@ -95,13 +104,7 @@ def simulate(
     """
 
     def step(x, t):
-        u = controller(x, t)
-        if lower is not None:
-            lo = lower[t] if jnp.ndim(lower) == 2 else lower
-            u = jnp.maximum(u, lo)
-        if upper is not None:
-            hi = upper[t] if jnp.ndim(upper) == 2 else upper
-            u = jnp.minimum(u, hi)
+        u = clip_control(controller(x, t), t, lower, upper)
         x_next = dynamics(x, u, t)
         return x_next, (x_next, u)
 

@@ -1,0 +1,202 @@
+"""The learning loop: bias-corrected DDP with a line search on the real system."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxrl_approx import ddp
+from jaxrl_approx._learn import learn
+from jaxrl_approx._systems import BlackBoxSystem, JaxSystem
+from jaxrl_approx._trials import BudgetExhausted, RunDirectoryError
+
+H = 30
+A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
+B = jnp.array([[0.005], [0.1]])
+OFFSET = jnp.array([0.05, -0.3])  # what the model does not know: a constant push
+
+
+def model(x, u, t):
+    return A @ x + B @ u
+
+
+def real(x, u, t):
+    return A @ x + B @ u + OFFSET
+
+
+def running(x, u, t):
+    return (x - jnp.array([1.0, 0.0])) @ (x - jnp.array([1.0, 0.0])) + 0.1 * u @ u
+
+
+def terminal(x):
+    return 10.0 * (x - jnp.array([1.0, 0.0])) @ (x - jnp.array([1.0, 0.0]))
+
+
+X0 = jnp.zeros(2)
+US0 = jnp.zeros((H, 1))
+
+
+def pendulum(gravity, damping):
+    def f(x, u, t):
+        theta, omega = x[0], x[1]
+        omega_next = omega + 0.1 * (-gravity * jnp.sin(theta) - damping * omega + u[0])
+        return jnp.stack([theta + 0.1 * omega_next, omega_next])
+
+    return f
+
+
+PEND_MODEL, PEND_REAL = pendulum(9.0, 0.0), pendulum(9.81, 0.3)
+
+
+def pend_running(x, u, t):
+    return 0.1 * (x[0] - jnp.pi) ** 2 + 0.01 * x[1] ** 2 + 0.01 * u @ u
+
+
+def pend_terminal(x):
+    return 50.0 * ((x[0] - jnp.pi) ** 2 + 0.1 * x[1] ** 2)
+
+
+def true_optimum():
+    return ddp.solve(real, running, terminal, X0, US0, method="ddp", max_iter=20)
+
+
+def test_linear_quadratic_with_constant_mismatch_reaches_the_true_optimum():
+    system = JaxSystem(real, X0, H)
+    res = learn(model, system, running, terminal, X0, US0, budget=10, progress=False)
+    opt = true_optimum()
+    # pi0 (planned without the push) is clearly worse ...
+    assert res.trials[0].cost > 1.05 * float(opt.cost)
+    # ... and the corrected model is exact for a linear system: one step reaches the optimum.
+    np.testing.assert_allclose(res.cost, float(opt.cost), rtol=1e-9)
+    np.testing.assert_allclose(res.trajectory.us, opt.us, atol=1e-7)
+    assert res.history[1]["alpha"] == 1.0 and res.history[1]["improved"]
+    assert res.stop_reason == "converged"
+
+
+def test_incumbent_never_rises_and_the_budget_is_exact():
+    system = JaxSystem(PEND_REAL, X0, H, lower=jnp.array([-4.0]), upper=jnp.array([4.0]))
+    for budget in (1, 2, 5, 8):
+        res = learn(PEND_MODEL, system, pend_running, pend_terminal, X0, US0, budget=budget, progress=False,
+                    min_improvement=0.0, patience=1000, max_failures=1000,
+                    lower=jnp.array([-4.0]), upper=jnp.array([4.0]))
+        assert res.trials_used == budget
+        assert res.stop_reason == "budget"
+        costs = [h["real_cost"] for h in res.history]
+        assert all(b <= a for a, b in zip(costs, costs[1:]))
+        assert [h["trials"] for h in res.history] == sorted(h["trials"] for h in res.history)
+        assert res.history[-1]["trials"] <= budget
+        # the reported best is the cheapest trial
+        assert res.cost == min(t.cost for t in res.trials)
+
+
+def test_every_trial_is_recorded_with_its_step_and_acceptance():
+    system = JaxSystem(real, X0, H)
+    res = learn(model, system, running, terminal, X0, US0, budget=10, progress=False)
+    assert res.trials[0].label == "pi0" and np.isnan(res.trials[0].alpha) and res.trials[0].accepted
+    for t in res.trials[1:]:
+        assert t.alpha in (1.0, 0.5, 0.25)
+        assert t.xs.shape == (H + 1, 2) and t.us.shape == (H, 1)
+    accepted = [t for t in res.trials if t.accepted]
+    assert accepted[-1].cost == res.cost
+    costs = [t.cost for t in accepted]
+    assert costs == sorted(costs, reverse=True)
+
+
+def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
+    full = learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
+                 min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False)
+
+    class Interrupt(Exception):
+        pass
+
+    calls = {"n": 0}
+
+    class Flaky(JaxSystem):
+        def run(self, policies):
+            calls["n"] += len(policies)
+            if calls["n"] > 3:
+                raise Interrupt
+            return super().run(policies)
+
+    run_dir = tmp_path / "run"
+    with pytest.raises(Interrupt):
+        learn(model, Flaky(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
+              min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False, run_dir=run_dir)
+    recorded = sorted((run_dir / "trials").glob("*.json"))
+    assert len(recorded) == 3  # pi0 and one line search of two steps
+
+    ran = {"n": 0}
+
+    class Counting(JaxSystem):
+        def run(self, policies):
+            ran["n"] += len(policies)
+            return super().run(policies)
+
+    resumed = learn(model, Counting(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
+                    min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False,
+                    run_dir=run_dir, resume=True)
+    assert ran["n"] == 3  # only the trials that were missing
+    assert resumed.trials_used == full.trials_used == 6
+    np.testing.assert_allclose([t.cost for t in resumed.trials], [t.cost for t in full.trials], rtol=1e-12)
+    np.testing.assert_allclose(resumed.policy.us, full.policy.us, atol=1e-12)
+    assert [t.accepted for t in resumed.trials] == [t.accepted for t in full.trials]
+    assert len(sorted((run_dir / "trials").glob("*.npz"))) == 6
+
+
+def test_run_directory_misuse_is_a_clear_error(tmp_path):
+    run_dir = tmp_path / "r"
+    learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=2, progress=False, run_dir=run_dir)
+    with pytest.raises(RunDirectoryError, match="resume=True"):
+        learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=2, progress=False, run_dir=run_dir)
+    # a different problem in the same folder
+    with pytest.raises(RunDirectoryError, match="another policy"):
+        learn(model, JaxSystem(real, X0, H), running, lambda x: 2 * terminal(x), X0, US0 + 0.5, budget=3,
+              progress=False, run_dir=run_dir, resume=True)
+
+
+def test_black_box_and_jax_system_reach_the_same_policy():
+    jitted = jax.jit(real)
+    state = {}
+
+    def reset():
+        state["x"] = np.zeros(2)
+        return state["x"]
+
+    def step(u):
+        state["x"] = np.asarray(jitted(jnp.asarray(state["x"]), jnp.asarray(u), 0))
+        return state["x"]
+
+    box = BlackBoxSystem(reset, step, H)
+    assert not box.parallel
+    res_box = learn(model, box, running, terminal, X0, US0, budget=6, progress=False)
+    res_jax = learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
+                    line_search="sequential")
+    np.testing.assert_allclose(res_box.cost, res_jax.cost, rtol=1e-9)
+    np.testing.assert_array_equal([t.alpha for t in res_box.trials], [t.alpha for t in res_jax.trials])
+    # sequential search spends one trial per accepted step here
+    assert res_box.trials_used < 6
+
+
+def test_bad_arguments_are_named():
+    system = JaxSystem(real, X0, H)
+    with pytest.raises(ValueError, match="budget"):
+        learn(model, system, running, terminal, X0, US0, budget=0)
+    with pytest.raises(ValueError, match="line_search"):
+        learn(model, system, running, terminal, X0, US0, line_search="fast")
+    with pytest.raises(ValueError, match="alphas"):
+        learn(model, system, running, terminal, X0, US0, alphas=(1.0, -0.5))
+    with pytest.raises(ValueError, match="horizon"):
+        learn(model, system, running, terminal, X0, jnp.zeros((H + 1, 1)), budget=2, progress=False)
+
+
+def test_recorder_refuses_to_exceed_the_budget():
+    from jaxrl_approx._rollout import Policy
+    from jaxrl_approx._trials import TrialRecorder
+
+    system = JaxSystem(real, X0, H)
+    rec = TrialRecorder(system, lambda xs, us: 0.0, budget=2)
+    pol = Policy.open_loop(US0, jnp.zeros((H + 1, 2)))
+    rec.run([pol])
+    with pytest.raises(BudgetExhausted, match="only 1 of the budget of 2"):
+        rec.run([pol, pol])
+    assert rec.used == 1

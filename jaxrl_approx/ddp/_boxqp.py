@@ -12,9 +12,14 @@ with ``H = Q_uu`` (regularised), ``g = Q_u`` and the box for ``δu``,
    *free* (``f``);
 2. Newton step on the free set with the clamped coordinates held,
    ``x_f ← -H_ff⁻¹ (g + H x_c)_f`` (a Cholesky factor of ``H_ff``);
-3. projected Armijo line search along that step (step sizes ``0.6^j``,
-   all evaluated at once); stop when nothing is free, the free gradient or
-   the relative improvement is tiny, or no descent direction is left.
+3. projected Armijo line search (step sizes ``0.6^j``, all evaluated at
+   once) along the Newton step and, as a fallback, along the diagonally
+   scaled gradient ``-∇_i / H_ii`` (it moves coordinates that are near, but
+   not on, a bound onto it when the box is much narrower than the Newton
+   step); sufficient decrease is measured on the projected step, and the
+   lowest acceptable trial is taken. Stop when the projected gradient
+   ``x - clip(x - ∇)`` or the relative improvement is tiny, or no trial
+   decreases the value.
 
 Free sets are boolean masks, never dynamic shapes: ``H_ff`` is ``H`` with the
 clamped rows and columns replaced by the identity, so its Cholesky factor
@@ -66,18 +71,16 @@ def free_hessian(hess: Array, free: Array) -> Array:
     return jnp.where(both, hess, jnp.eye(hess.shape[-1], dtype=hess.dtype))
 
 
-def _clamp(x, grad, lower, upper):
-    """Clamped set and ``x`` snapped onto the bounds it is clamped to.
+def _projected_gradient(x, grad, lower, upper):
+    return x - jnp.clip(x - grad, lower, upper)
 
-    A coordinate within a round-off tolerance of a bound counts as on it
-    (Bertsekas' ε-active set): otherwise a box much narrower than the Newton
-    step would stall the projected line search.
-    """
-    eps = 1e3 * jnp.finfo(x.dtype).eps
-    at_lower = (x - lower <= eps * (1 + jnp.abs(lower))) & jnp.isfinite(lower) & (grad > 0)
-    at_upper = (upper - x <= eps * (1 + jnp.abs(upper))) & jnp.isfinite(upper) & (grad < 0)
-    x = jnp.where(at_lower, lower, jnp.where(at_upper, upper, x))
-    return at_lower | at_upper, x
+
+def _clamped(x, grad, lower, upper):
+    """On a bound (to round-off) with the gradient pushing outwards."""
+    tol = 1e3 * jnp.finfo(x.dtype).eps
+    at_lower = (x - lower <= tol * (1 + jnp.abs(lower))) & jnp.isfinite(lower) & (grad > 0)
+    at_upper = (upper - x <= tol * (1 + jnp.abs(upper))) & jnp.isfinite(upper) & (grad < 0)
+    return at_lower | at_upper
 
 
 def _value(x, hess, g):
@@ -107,7 +110,8 @@ def boxqp(
         upper: ``(m,)`` upper bounds (``+inf`` for none), ``lower ≤ upper``.
         x0: ``(m,)`` warm start (clipped into the box); zeros when ``None``.
         max_iter: static iteration cap.
-        grad_tol: stop when the free gradient's norm is below this.
+        grad_tol: stop when the projected gradient ``x - clip(x - ∇)`` is
+            shorter than this.
         rel_improve_tol: stop when an iteration improves the value by less
             than this fraction of it.
         armijo: sufficient-decrease constant of the projected line search.
@@ -134,40 +138,41 @@ def boxqp(
     steps = jnp.asarray(step_decrease, dtype) ** jnp.arange(num_steps, dtype=dtype)
 
     def body(carry):
-        it, x, value, _, _ = carry
+        it, x, value, _ = carry
         grad = g + mv(hess, x)
-        clamped, x = _clamp(x, grad, lower, upper)
-        value = _value(x, hess, g)
-        grad = g + mv(hess, x)
-        free = ~clamped
+        free = ~_clamped(x, grad, lower, upper)
         factor, ok = cholesky(free_hessian(hess, free))
-        free_grad_norm = jnp.sqrt(jnp.sum(jnp.where(free, grad, 0) ** 2))
+        pg = _projected_gradient(x, grad, lower, upper)
         # Newton point of the free coordinates with the clamped ones held.
         grad_held = g + mv(hess, jnp.where(free, 0, x))
-        search = jnp.where(free, -cho_solve(factor, jnp.where(free, grad_held, 0)) - x, 0)
-        slope = vv(search, grad)
-        trial = jnp.clip(x[None, :] + steps[:, None] * search[None, :], lower[None, :], upper[None, :])
-        trial_value = jax.vmap(_value, in_axes=(0, None, None))(trial, hess, g)
-        sufficient = (trial_value - value) <= armijo * steps * slope
-        found = jnp.any(sufficient)
-        first = jnp.argmax(sufficient)
-        new_x, new_value = trial[first], trial_value[first]
-        stop_before = (
-            ~ok | jnp.all(~free) | (free_grad_norm < grad_tol) | (slope >= 0) | ~found
+        newton = jnp.where(free, -cho_solve(factor, jnp.where(free, grad_held, 0)) - x, 0)
+        diag = jnp.diagonal(hess)
+        gradient_step = -grad / jnp.where(diag > 0, diag, 1)
+        searches = jnp.concatenate(
+            [steps[:, None] * newton[None, :], steps[:, None] * gradient_step[None, :]]
         )
+        trial = jnp.clip(x[None, :] + searches, lower[None, :], upper[None, :])
+        trial_value = jax.vmap(_value, in_axes=(0, None, None))(trial, hess, g)
+        # Armijo along the projected arc: compare with the first-order change
+        # of the step actually taken, not of the unprojected one.
+        first_order = jax.vmap(vv, in_axes=(0, None))(trial - x[None, :], grad)
+        sufficient = (trial_value < value) & (trial_value - value <= armijo * first_order)
+        found = jnp.any(sufficient)
+        best = jnp.argmin(jnp.where(sufficient, trial_value, jnp.inf))
+        new_x, new_value = trial[best], trial_value[best]
+        stop_before = ~ok | (jnp.sqrt(vv(pg, pg)) < grad_tol) | ~found
         small = (value - new_value) <= rel_improve_tol * jnp.abs(value)
         x = jnp.where(stop_before, x, new_x)
         value = jnp.where(stop_before, value, new_value)
-        return it + 1, x, value, stop_before | small, ~ok
+        return it + 1, x, value, stop_before | small
 
     def cond(carry):
-        it, _, _, done, _ = carry
+        it, _, _, done = carry
         return (~done) & (it < max_iter)
 
-    init = (jnp.array(0), x, _value(x, hess, g), jnp.array(False), jnp.array(False))
-    it, x, _, done, _ = jax.lax.while_loop(cond, body, init)
-    clamped, x = _clamp(x, g + mv(hess, x), lower, upper)
-    free = ~clamped
+    init = (jnp.array(0), x, _value(x, hess, g), jnp.array(False))
+    it, x, _, done = jax.lax.while_loop(cond, body, init)
+    free = ~_clamped(x, g + mv(hess, x), lower, upper)
     factor, ok = cholesky(free_hessian(hess, free))
     status = BoxQPStatus.where(done, BoxQPStatus.converged, BoxQPStatus.max_iterations)
     status = BoxQPStatus.where(ok, status, BoxQPStatus.indefinite)

@@ -1,0 +1,142 @@
+"""Every figure renders, with the expected axes, unit labels and legend entries."""
+
+import io
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jaxrl_approx import Scenario, Trajectory
+from jaxrl_approx import plotting as P
+from jaxrl_approx.metrics import METRIC_KEYS
+
+
+@pytest.fixture(scope="module")
+def sc():
+    return Scenario.default()
+
+
+@pytest.fixture(scope="module")
+def paths():
+    """Two short hand-made flights: a climb with controls, and a state-only log."""
+    K, dt = 60, 0.1
+    t = np.arange(K + 1) * dt
+    climb = np.column_stack([5 + 2 * t, 0.7 + 3 * t, 0.05 * np.sin(t), np.full(K + 1, 2.0), np.full(K + 1, 3.0),
+                             0.05 * np.cos(t)])
+    drift = climb.copy()
+    drift[:, 0] += 0.5 * t**2
+    drift[:, 3] += t
+    return {
+        "learned": Trajectory(xs=climb, us=np.tile([10.0, 0.01], (K, 1))),
+        "someone_else": Trajectory(xs=drift, us=None),
+    }
+
+
+def render(fig):
+    fig.canvas.draw()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    assert buf.getvalue()[:4] == b"\x89PNG"
+
+
+def legend_texts(ax):
+    leg = ax.get_legend()
+    assert leg is not None
+    return [t.get_text() for t in leg.get_texts()]
+
+
+def test_pilot_colors_are_fixed_for_known_names_and_distinct_for_others():
+    c = P.pilot_colors(["x", "learned", "y", "oracle"])
+    assert c["learned"] == P.PILOT_COLORS["learned"] and c["oracle"] == P.PILOT_COLORS["oracle"]
+    assert c["x"] != c["y"] and {c["x"], c["y"]}.isdisjoint(P.PILOT_COLORS.values())
+    assert P.pilot_colors(["x"])["x"] == c["x"]
+
+
+def test_plot_deck(sc, paths):
+    fig = P.plot_deck(sc, paths)
+    render(fig)
+    (ax,) = fig.axes
+    assert ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)"
+    names = legend_texts(ax)
+    for want in ("deck", "start pad", "landing pad", "reference", "learned", "someone_else"):
+        assert want in names
+    colors = {line.get_label(): line.get_color() for line in ax.get_lines()}
+    assert colors["learned"] == P.PILOT_COLORS["learned"]
+
+
+def test_plot_velocities(sc, paths):
+    fig = P.plot_velocities(sc, paths)
+    render(fig)
+    assert len(fig.axes) == 3
+    assert [ax.get_ylabel() for ax in fig.axes] == ["vx (m/s)", "vy (m/s)", "|v| (m/s)"]
+    assert fig.axes[-1].get_xlabel() == "time (s)"
+    assert set(legend_texts(fig.axes[0])) == {"reference", "learned", "someone_else"}
+
+
+@pytest.mark.parametrize("fn, ylabel", [(P.plot_deviation, "(m)"), (P.plot_jerk, "(m/s³)")])
+def test_single_axis_time_plots(sc, paths, fn, ylabel):
+    fig = fn(sc, paths)
+    render(fig)
+    (ax,) = fig.axes
+    assert ylabel in ax.get_ylabel() and ax.get_xlabel() == "time (s)"
+    assert legend_texts(ax) == ["learned", "someone_else"]
+
+
+def test_plot_work(sc, paths):
+    fig = P.plot_work(sc, paths)
+    render(fig)
+    assert len(fig.axes) == 2
+    assert "(J)" in fig.axes[0].get_ylabel() and "torque" in fig.axes[1].get_ylabel()
+    texts = legend_texts(fig.axes[0])
+    assert texts[0].startswith("learned (") and "J spent" in texts[0]
+
+
+def test_plot_attitude(sc, paths):
+    fig = P.plot_attitude(sc, paths)
+    render(fig)
+    assert [ax.get_ylabel() for ax in fig.axes] == ["θ (rad)", "ω (rad/s)"]
+    assert legend_texts(fig.axes[0]) == ["learned", "someone_else"]
+
+
+def test_plot_learning_curves():
+    curves = {"learned": ([1, 3, 5, 7], [900.0, 200.0, 90.0, 85.0]), "model_free": (np.arange(1, 30), np.geomspace(2e3, 3e2, 29))}
+    fig = P.plot_learning_curves(curves, oracle_cost=80.0)
+    render(fig)
+    (ax,) = fig.axes
+    assert ax.get_yscale() == "log" and ax.get_xlabel() == "real trials"
+    assert legend_texts(ax) == ["learned", "model_free", "oracle"]
+    with pytest.raises(ValueError, match="curves\\['bad'\\]"):
+        P.plot_learning_curves({"bad": ([1, 2], [1.0])})
+    with pytest.raises(ValueError, match="log axis"):
+        P.plot_learning_curves({"bad": ([1, 2], [1.0, 0.0])})
+
+
+def test_plot_metrics_table():
+    row = {k: 1.5 for k in METRIC_KEYS} | {"stop_error": False, "collision": True, "work_thrust_J": float("nan")}
+    fig = P.plot_metrics_table({"autopilot": row, "oracle": dict(row, collision=False)})
+    render(fig)
+    table = fig.axes[0].tables[0]
+    cells = table.get_celld()
+    assert cells[0, 0].get_text().get_text() == "autopilot" and cells[0, 1].get_text().get_text() == "oracle"
+    texts = {cells[r, c].get_text().get_text() for (r, c) in cells}
+    assert {"collision", "mean jerk (m/s³)", "yes", "no", "—", "1.5"} <= texts
+
+
+def test_save_figure(tmp_path, sc, paths):
+    out = P.save_figure(P.plot_attitude(sc, paths), tmp_path / "a.png", dpi=50)
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        P.save_figure(P.plot_attitude(sc, paths), tmp_path / "missing" / "a.png")
+
+
+def test_bad_paths_are_named(sc):
+    with pytest.raises(ValueError, match="non-empty dict"):
+        P.plot_deck(sc, {})
+    with pytest.raises(TypeError, match=r"paths\['x'\]"):
+        P.plot_deck(sc, {"x": np.zeros((3, 6))})
+
+
+def test_the_package_does_not_import_matplotlib():
+    code = "import sys, jaxrl_approx; assert 'matplotlib' not in sys.modules, 'matplotlib imported'"
+    subprocess.run([sys.executable, "-c", code], check=True)

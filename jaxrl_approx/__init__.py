@@ -27,5 +27,11 @@ from ._rollout import simulate as simulate
 from ._scenario import Scenario as Scenario
 from ._scenario import ScenarioError as ScenarioError
 from ._scenario import default_config as default_config
+from ._autopilot import Autopilot as Autopilot
+from ._autopilot import fly_autopilot as fly_autopilot
+from .metrics import evaluate as evaluate
+from .metrics import evaluate_series as evaluate_series
+from . import io as io
+from . import metrics as metrics
 
 __version__ = "0.1.0"

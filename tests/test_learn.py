@@ -45,15 +45,15 @@ def pendulum(gravity, damping):
     return f
 
 
-PEND_MODEL, PEND_REAL = pendulum(9.0, 0.0), pendulum(9.81, 0.3)
+PEND_MODEL, PEND_REAL = pendulum(7.0, 0.0), pendulum(9.81, 0.5)
 
 
 def pend_running(x, u, t):
-    return 0.1 * (x[0] - jnp.pi) ** 2 + 0.01 * x[1] ** 2 + 0.01 * u @ u
+    return 0.1 * (x[0] - 1.0) ** 2 + 0.01 * x[1] ** 2 + 0.01 * u @ u
 
 
 def pend_terminal(x):
-    return 50.0 * ((x[0] - jnp.pi) ** 2 + 0.1 * x[1] ** 2)
+    return 50.0 * ((x[0] - 1.0) ** 2 + 0.1 * x[1] ** 2)
 
 
 def true_optimum():

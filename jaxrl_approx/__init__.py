@@ -33,5 +33,6 @@ from .metrics import evaluate as evaluate
 from .metrics import evaluate_series as evaluate_series
 from . import io as io
 from . import metrics as metrics
+from . import ddp as ddp
 
 __version__ = "0.1.0"

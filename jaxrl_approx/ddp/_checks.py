@@ -39,7 +39,7 @@ def check_x0(x0) -> Array:
         raise ValueError(
             f"x0 must have shape (n,) with n >= 1, got {x0.shape}; pass one state vector."
         )
-    if is_concrete(x0) and not bool(jnp.all(jnp.isfinite(x0))):
+    if is_concrete(x0) and not np.all(np.isfinite(np.asarray(x0))):
         raise ValueError(f"x0 must be finite, got {np.asarray(x0)}; fix the initial state.")
     return x0
 
@@ -77,13 +77,13 @@ def check_trajectory(trajectory) -> tuple[Array, Array]:
 def _bound(b, fill: float, name: str, horizon: int, m: int, dtype) -> Array:
     if b is None:
         return jnp.full((horizon, m), fill, dtype)
-    b = jnp.asarray(b, dtype)
+    b = jnp.asarray(b).astype(dtype)
     if b.shape not in ((m,), (horizon, m)):
         raise ValueError(
             f"{name} must have shape (m,) = ({m},) or (H, m) = ({horizon}, {m}), got {b.shape}; "
             "use ±inf for an unbounded control."
         )
-    if is_concrete(b) and bool(jnp.any(jnp.isnan(b))):
+    if is_concrete(b) and np.any(np.isnan(np.asarray(b))):
         raise ValueError(f"{name} contains NaN; use ±inf for an unbounded control.")
     return jnp.broadcast_to(b, (horizon, m))
 
@@ -94,10 +94,12 @@ def as_bounds(lower, upper, horizon: int, m: int, dtype) -> tuple[Array | None, 
         return None, None
     lo = _bound(lower, -np.inf, "lower", horizon, m, dtype)
     hi = _bound(upper, np.inf, "upper", horizon, m, dtype)
-    if is_concrete(lo) and is_concrete(hi) and bool(jnp.any(lo > hi)):
-        t, i = np.argwhere(np.asarray(lo > hi))[0]
-        raise ValueError(
-            f"lower > upper at step {t}, control {i} ({float(lo[t, i])} > {float(hi[t, i])}); "
-            "swap or fix the bounds."
-        )
+    if is_concrete(lo) and is_concrete(hi):
+        lo_np, hi_np = np.asarray(lo), np.asarray(hi)
+        if np.any(lo_np > hi_np):
+            t, i = np.argwhere(lo_np > hi_np)[0]
+            raise ValueError(
+                f"lower > upper at step {t}, control {i} ({lo_np[t, i]} > {hi_np[t, i]}); "
+                "swap or fix the bounds."
+            )
     return lo, hi

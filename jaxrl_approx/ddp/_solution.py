@@ -111,6 +111,11 @@ class Solution(eqx.Module):
     history: History
 
     @property
+    def success(self) -> Array:
+        """``result == RESULTS.successful`` (a boolean array per lane under ``vmap``)."""
+        return self.result == RESULTS.successful
+
+    @property
     def policy(self) -> Policy:
         """The feedback policy ``u = us[t] + K[t] (x - xs[t])``."""
         return Policy(us=self.us, xs=self.xs, K=self.K)

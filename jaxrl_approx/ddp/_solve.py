@@ -6,9 +6,9 @@ One iteration around the current ``(x_bar, u_bar)`` (``DESIGN.md`` §1):
    backward pass with regularisation ``μ`` (:mod:`._backward`); a failed pass
    (``Q̃_uu`` not positive definite) raises ``μ`` and repeats;
 2. stop if converged: the last accepted step changed ``J`` by less than
-   ``rtol·|J|``, or (with ``μ`` small) the gradient measure
-   ``mean_t max_i |k| / (|u| + 1)`` is below ``gtol`` or the expected
-   reduction ``ΔJ(1)`` is below ``rtol·|J|``;
+   ``rtol·|J|``, or the gradient measure ``mean_t max_i |k| / (|u| + 1)``
+   is below ``gtol`` or the expected reduction ``ΔJ(1)`` is below
+   ``rtol·|J|`` — one of them with ``μ ≤ 10 μ_min``, or both at any ``μ``;
 3. forward pass for every step size ``α`` at once (``jax.vmap``): the policy
    ``u = u_bar + α k + K (x - x_bar)``, clipped to the box, rolled through
    the model by :func:`jaxrl_approx.rollout_policy`;
@@ -121,8 +121,12 @@ def _solve(
         d = backward_pass(dynamics, derivs, c.xs, c.us, c.mu, du_lower, du_upper, c.k, method)
         ok = d.success
         exp1 = d.expected_reduction(1.0)
-        tiny_step = (d.grad_norm < p.gtol) | ((exp1 >= 0) & (exp1 <= p.rtol * jnp.abs(c.cost)))
-        converged = ok & (c.small_change | ((c.mu <= 10 * p.mu_min) & tiny_step))
+        small_grad = d.grad_norm < p.gtol
+        small_gain = (exp1 >= 0) & (exp1 <= p.rtol * jnp.abs(c.cost))
+        # A small step means convergence only when μ is not what made it small,
+        # or when it also promises nothing (e.g. every control clamped: k = 0).
+        small_mu = c.mu <= 10 * p.mu_min
+        converged = ok & (c.small_change | ((small_grad | small_gain) & small_mu) | (small_grad & small_gain))
         cap = c.it >= max_iter
         go = ok & ~converged & ~cap
 

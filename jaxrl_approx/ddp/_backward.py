@@ -129,17 +129,21 @@ def backward_pass(
         quu = 0.5 * (quu + quu.T)
         quu_reg = quu + mu * mm(fu.T, fu)
         qux_reg = qux + mu * mm(fu.T, fx)
+        factor, ok = cholesky(quu_reg)
+        sol = -cho_solve(factor, jnp.concatenate([qu[:, None], qux_reg], axis=1))
+        k, K = sol[:, 0], sol[:, 1:]
+        free = jnp.ones((m,), bool)
         if bounded:
-            qp = boxqp(quu_reg, qu, lo, hi, kw)
-            ok = qp.status != BoxQPStatus.indefinite
-            k, free = qp.x, qp.free
-            K = -cho_solve(qp.chol, jnp.where(free[:, None], qux_reg, 0))
-            K = jnp.where(free[:, None], K, 0)
-        else:
-            factor, ok = cholesky(quu_reg)
-            sol = -cho_solve(factor, jnp.concatenate([qu[:, None], qux_reg], axis=1))
-            k, K = sol[:, 0], sol[:, 1:]
-            free = jnp.ones((m,), bool)
+            # The unconstrained minimiser solves the box QP when it is inside
+            # the box; only otherwise run the projected-Newton iterations.
+            def constrained(_):
+                qp = boxqp(quu_reg, qu, lo, hi, kw)
+                K_free = -cho_solve(qp.chol, jnp.where(qp.free[:, None], qux_reg, 0))
+                K_qp = jnp.where(qp.free[:, None], K_free, 0)
+                return qp.x, K_qp, qp.free, qp.status != BoxQPStatus.indefinite
+
+            inside = ok & jnp.all((k >= lo) & (k <= hi))
+            k, K, free, ok = jax.lax.cond(inside, lambda _: (k, K, free, ok), constrained, None)
         quu_k = mv(quu, k)
         vx = qx + mv(K.T, quu_k) + mv(K.T, qu) + mv(qux.T, k)
         vxx = qxx + mm(K.T, mm(quu, K)) + mm(K.T, qux) + mm(qux.T, K)

@@ -124,7 +124,7 @@ def boxqp(
     Examples:
         >>> import jax.numpy as jnp
         >>> from jaxrl_approx.ddp import boxqp
-        >>> r = boxqp(jnp.eye(2), jnp.array([-2.0, 1.0]), -jnp.ones(2), jnp.ones(2))
+        >>> r = boxqp(jnp.eye(2), jnp.array([-2.0, 2.0]), -jnp.ones(2), jnp.ones(2))
         >>> r.x.tolist(), r.free.tolist()
         ([1.0, -1.0], [False, False])
     """

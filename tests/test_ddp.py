@@ -391,6 +391,19 @@ def test_regularisation_rescues_indefinite_quu():
     assert bool(final.success) and float(final.grad_norm) < 1e-7
 
 
+def unactuated(x, u, t):
+    return x + 0.0 * u  # f_u = 0: μ f_uᵀ f_u cannot repair an indefinite l_uu
+
+
+def test_regularisation_exhausted_status_and_error():
+    x0, us0 = jnp.array([1.0]), jnp.zeros((5, 1))
+    sol = ddp.solve(unactuated, nonconvex_cost, small_terminal, x0, us0, throw=False)
+    assert sol.result == ddp.RESULTS.regularisation_exhausted
+    assert int(sol.iterations) == 0 and float(sol.mu) > 0
+    with pytest.raises(eqx.EquinoxRuntimeError, match="regularisation mu exceeded mu_max"):
+        ddp.solve(unactuated, nonconvex_cost, small_terminal, x0, us0)
+
+
 def exploding(x, u, t):
     return 10.0 * x**3 + u
 

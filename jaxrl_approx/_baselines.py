@@ -25,7 +25,7 @@ import numpy as np
 import optax
 
 from . import ddp
-from ._learn import real_cost_function
+from ._learn import plan_in_model, real_cost_function
 from ._rollout import Policy, Trajectory
 from ._systems import AbstractRealSystem
 from ._trials import Trial, TrialRecorder
@@ -71,11 +71,11 @@ def _single_trial(name, solution, real_system, running_cost, terminal_cost, run_
 
 
 def approximate_model(approx_dynamics, real_system: AbstractRealSystem, running_cost, terminal_cost, x0, us0, *,
-                      method="ddp", lower=None, upper=None, max_iter=200, run_dir=None, resume=False,
+                      method="ilqr", lower=None, upper=None, max_iter=200, run_dir=None, resume=False,
                       progress=False) -> BaselineResult:
-    """``pi_0``: DDP in the crude model, flown once on the real system."""
-    sol = ddp.solve(approx_dynamics, running_cost, terminal_cost, x0, us0, method=method, lower=lower, upper=upper,
-                    max_iter=max_iter, throw=False)
+    """``pi_0``: DDP in the crude model (the learning loop's own step 2), flown once on the real system."""
+    sol = plan_in_model(approx_dynamics, running_cost, terminal_cost, x0, us0, method=method, lower=lower,
+                        upper=upper, max_iter=max_iter)
     return _single_trial("approx_model", sol, real_system, running_cost, terminal_cost, run_dir, resume, progress)
 
 

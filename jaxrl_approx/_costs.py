@@ -12,9 +12,12 @@ of ``(x, u, t)``; weights are array fields, so changing them never recompiles.
   ``T omega / m`` (m/s^3); smoothness is ``w_jerk (T omega / m)^2 + w_omega omega^2``.
   (The thrust-rate part ``dT/dt`` needs the previous control, which a stage
   cost ``l(x, u, t)`` does not see.)
-- Clearance: ``w (softplus(k (margin - d)) / k)^2`` for hull clearance ``d``;
-  the margin fades to zero over the pads (within ``pad_fade_m`` of their
-  edges) so that taking off and landing are not penalised.
+- Clearance: ``w sum_f (softplus(k (margin - g_f)) / k)^2`` over the vertical
+  gaps ``g_f`` under the craft's footprint (:meth:`Deck.footprint_clearance`);
+  the margin ramps linearly to zero over the pads (within ``pad_fade_m`` of
+  their edges) so that taking off and landing are not penalised. Both choices
+  keep the term convex in the state almost everywhere, so the DDP backward
+  pass is not fighting negative curvature that the task does not have.
 - Landing: ``w_pos |p - p_pad|^2 + w_vel |v|^2 + w_theta theta^2 + w_omega omega^2``
   at the final state.
 """
@@ -49,7 +52,7 @@ class TrackingCost(eqx.Module):
     w_vel: Array
     w_theta: Array
 
-    def __init__(self, reference: Reference, w_pos=1.0, w_vel=0.1, w_theta=1.0):
+    def __init__(self, reference: Reference, w_pos=0.02, w_vel=0.02, w_theta=1.0):
         self.reference = reference
         self.w_pos, self.w_vel, self.w_theta = _f(w_pos), _f(w_vel), _f(w_theta)
 
@@ -70,7 +73,7 @@ class EffortCost(eqx.Module):
     u_hover: Array
     weights: Array
 
-    def __init__(self, u_hover, weights=(0.01, 1.0)):
+    def __init__(self, u_hover, weights=(0.1, 1.0)):
         self.u_hover, self.weights = _f(u_hover), _f(weights)
 
     def __call__(self, x: Array, u: Array, t: Array) -> Array:
@@ -122,11 +125,16 @@ class ClearanceCost(eqx.Module):
         self.sharpness_per_m, self.pad_fade_m = _f(sharpness_per_m), _f(pad_fade_m)
 
     def margin(self, x_m: Array) -> Array:
-        """Margin at horizontal position ``x_m``: ``margin_m`` away from pads, 0 over them."""
+        """Margin at horizontal position ``x_m``: ``margin_m`` away from pads, 0 over them.
+
+        It ramps linearly over ``pad_fade_m`` from a pad's edge. Being piecewise
+        linear in ``x`` keeps the penalty convex in the state almost everywhere
+        (a smooth fade would add negative curvature near the pads).
+        """
         scale = jnp.ones_like(x_m)
         for pad in (self.deck.start_pad, self.deck.landing_pad):
-            outside = jnp.abs(x_m - pad.x_m) - pad.half_width_m
-            scale = scale * jax.nn.sigmoid(4.0 * (outside / self.pad_fade_m - 0.5) * 2.0)
+            outside = jnp.maximum(jnp.abs(x_m - pad.x_m) - pad.half_width_m, 0.0)
+            scale = jnp.minimum(scale, jnp.minimum(outside / self.pad_fade_m, 1.0))
         return self.margin_m * scale
 
     def __call__(self, x: Array, u: Array, t: Array) -> Array:

@@ -8,9 +8,16 @@ and two landing feet); the hull's signed distance is the smallest over its
 points, and the hull collides when that is negative.
 
 :meth:`Deck.clearance_penalty` is a smooth function of the state, usable
-inside a differentiable cost: ``softplus(s (margin - d)) / s`` squared, where
-``d`` is the hull's clearance, so it is ~0 well clear of the deck and grows
-quadratically inside the safety margin.
+inside a differentiable cost: ``softplus(s (margin - g)) / s`` squared, summed
+over the vertical gaps ``g`` under the craft's footprint
+(:meth:`Deck.footprint_clearance`), so it is ~0 well clear of the deck and
+grows quadratically inside the safety margin. It uses vertical gaps rather
+than the Euclidean distance so that it stays convex in the state.
+
+:class:`DeckContact` gives a dynamics a ground: a craft that comes down on a
+pad gently enough comes to rest on it (and can take off again); any other
+contact leaves the state inside the deck, where a real system's crash test
+(:meth:`Deck.collides`) ends the trial.
 """
 
 from __future__ import annotations
@@ -132,11 +139,26 @@ class Deck(eqx.Module):
         """True when any hull point is below the terrain surface."""
         return self.clearance(state) < 0.0
 
+    def footprint_clearance(self, state: Array) -> Array:
+        """Vertical gaps (m) under the craft's footprint, ``(F,)``.
+
+        For footprint offsets ``dx`` spanning the hull's width, the gap is
+        ``y - reach - h(x + dx)``, with ``reach`` the hull's lowest point below the
+        centre. It ignores the attitude, so it is (piecewise) linear in the
+        position: a penalty that is convex in the gap stays convex in the state,
+        which keeps DDP's cost Hessians positive semi-definite (the Euclidean
+        distance to a corner is not).
+        """
+        half = jnp.max(jnp.abs(self.hull[:, 0]))
+        offsets = jnp.linspace(-1.0, 1.0, 5) * half
+        reach = -jnp.min(self.hull[:, 1])
+        return state[1] - reach - self.height(state[0] + offsets)
+
     def clearance_penalty(self, state: Array, margin_m=2.0, sharpness_per_m=4.0) -> Array:
-        """Smooth penalty (m^2): ``(softplus(k (margin - d)) / k)^2`` with ``d`` the clearance."""
-        d = self.clearance(state)
-        z = jax.nn.softplus(sharpness_per_m * (margin_m - d)) / sharpness_per_m
-        return z * z
+        """Smooth penalty (m^2): ``sum_f (softplus(k (margin - g_f)) / k)^2`` over the footprint gaps ``g_f``."""
+        g = self.footprint_clearance(state)
+        z = jax.nn.softplus(sharpness_per_m * (margin_m - g)) / sharpness_per_m
+        return jnp.sum(z * z)
 
     @property
     def landing_xy(self) -> Array:
@@ -166,3 +188,38 @@ def default_deck() -> Deck:
         (280.0, 18.0), (300.0, 30.0),
     ]
     return Deck(vertices, start_pad=Pad(5.0, 5.0), landing_pad=Pad(250.0, 6.0))
+
+
+LANDING_SPEED_M_S = 1.5
+"""Largest descent speed of a gentle touchdown (the real craft's undercarriage; the metrics use it too)."""
+
+
+class DeckContact(eqx.Module):
+    """A dynamics with a ground: gentle touchdowns on a pad come to rest there.
+
+    After each step of ``dynamics``, if the hull is below the terrain while the
+    centre is over a pad, descending no faster than ``landing_speed_m_s`` and
+    tilted less than ``max_tilt_rad``, the craft rests on the pad: upright, at
+    the pad's resting height, at rest (its ``x`` is kept). Any other contact is
+    left as it is (a crash). A craft resting on a pad lifts off when its thrust
+    beats its weight.
+    """
+
+    dynamics: object
+    deck: Deck
+    landing_speed_m_s: float = LANDING_SPEED_M_S
+    max_tilt_rad: float = 0.3
+
+    def __call__(self, x: Array, u: Array, t) -> Array:
+        x_next = self.dynamics(x, u, t)
+        deck = self.deck
+        touching = deck.clearance(x_next) < 0.0
+        gentle = (x_next[4] >= -self.landing_speed_m_s) & (jnp.abs(x_next[2]) <= self.max_tilt_rad)
+        rest_y = -jnp.min(deck.hull[:, 1])
+        out = x_next
+        for pad in (deck.start_pad, deck.landing_pad):
+            over = jnp.abs(x_next[0] - pad.x_m) <= pad.half_width_m
+            rest = jnp.stack([x_next[0], deck.pad_height(pad) + rest_y, 0.0 * x_next[2],
+                              0.0 * x_next[3], 0.0 * x_next[4], 0.0 * x_next[5]])
+            out = jnp.where(touching & gentle & over, rest, out)
+        return out

@@ -4,7 +4,9 @@ r"""Learning with an inaccurate model (Abbeel, Quigley & Ng 2006; thesis §4.2).
 2. Solve DDP in ``f_hat^(0)``: the policy ``pi_0`` (:func:`jaxrl_approx.ddp.solve`).
 3. Run ``pi_i`` on the real system; record ``(s[t], a[t])`` (one real trial).
 4. Bias ``b[t] = s[t+1] - f_hat(s[t], a[t], t)``; corrected model
-   ``f_hat^(i+1) = f_hat + b`` (:class:`~jaxrl_approx.TimeVaryingBias`).
+   ``f_hat^(i+1) = f_hat + b`` (:class:`~jaxrl_approx.TimeVaryingBias`). A
+   trial that ended early is continued in the model from its last state
+   (:func:`nominal_trajectory`): the bias is zero where nothing was observed.
 5. One DDP backward pass in ``f_hat^(i+1)`` around the real trajectory: the
    improvement direction ``(k, K)`` (:func:`jaxrl_approx.ddp.improvement`).
 6. Line search over ``alpha`` on the real system: the policy
@@ -20,8 +22,10 @@ Safeguards (thesis, documented and switchable):
 
 - ``accept_only_improvements``: a policy replaces the incumbent only if its
   real cost is lower (otherwise the best step is taken regardless);
-- ``screen_in_model``: step sizes that the corrected model predicts to be
-  worse than the incumbent are not spent as real trials;
+- ``screen_in_model``: a step size is spent as a real trial only if the
+  corrected model predicts it to improve on the current policy by at least
+  ``min_ratio`` of DDP's expected reduction; when none does, the
+  regularisation rises in the model (free) until one does;
 - when no step size improves, the step set shrinks by ``shrink`` and the
   regularisation ``mu`` rises; after ``max_failures`` such iterations in a row
   the loop gives up.
@@ -76,6 +80,80 @@ def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas
         return trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
 
     return jax.vmap(one)(alphas)
+
+
+class ReplayThenModel(eqx.Module):
+    """Replays a recorded trajectory up to ``done_at``, then continues in ``model``.
+
+    A trial that ended early (a crash) says nothing about the rest of the
+    horizon. The learning loop linearises around the recorded states up to the
+    crash and around the model's continuation after it, rather than around a
+    craft frozen in the deck, whose feedback would steer the next flight back
+    into the crash.
+    """
+
+    model: object
+    xs: Array
+    done_at: Array
+
+    def __call__(self, x, u, t):
+        return jnp.where(t + 1 <= self.done_at, self.xs[t + 1], self.model(x, u, t))
+
+
+@eqx.filter_jit
+def _nominal(model, x0, trial_xs, done_at, policy, lower, upper):
+    return rollout_policy(ReplayThenModel(model, trial_xs, done_at), x0, policy, lower, upper)
+
+
+def nominal_trajectory(model, trial: Trial, x0, lower=None, upper=None) -> Trajectory:
+    """The trajectory the loop linearises around: the trial, filled in by ``model`` after a crash."""
+    xs, us = jnp.asarray(trial.xs), jnp.asarray(trial.us)
+    if trial.done_at is None:
+        return Trajectory(xs=xs, us=us)
+    return _nominal(model, xs[0], xs, jnp.asarray(trial.done_at), trial.policy, lower, upper)
+
+
+def plan_in_model(approx_dynamics, running_cost, terminal_cost, x0, us0, *, method="ilqr", lower=None, upper=None,
+                  **solve_options) -> ddp.Solution:
+    """Steps 1-2: DDP in the crude model, the plan behind ``pi_0`` (``max_iter`` 200 by default).
+
+    Raises:
+        RuntimeError: if the solve produced non-finite controls (no trial is spent on them).
+    """
+    opts = {"max_iter": 200, "throw": False, **solve_options}
+    sol = ddp.solve(approx_dynamics, running_cost, terminal_cost, x0, us0, method=method, lower=lower, upper=upper,
+                    **opts)
+    if not bool(jnp.all(jnp.isfinite(sol.us))):
+        raise RuntimeError(f"the model solve returned non-finite controls ({sol.result}); "
+                           "check the model and costs before spending real trials.")
+    return sol
+
+
+def _screened_direction(corrected, running_cost, terminal_cost, x0, traj, method, lower, upper, lo, hi, mu, steps,
+                        mu_factor, mu_max, min_ratio, screen):
+    """Backward pass in the corrected model, raising ``mu`` until it succeeds and (with
+    ``screen``) until some step sizes pass the corrected model's ratio test
+    ``(J(0) - J(alpha)) / Delta J(alpha) > min_ratio``. Free: no real trials.
+
+    Returns ``(direction, mu, J(0), J(steps), candidates)`` or ``None`` when
+    ``mu`` passes ``mu_max``.
+    """
+    alphas = jnp.asarray((0.0,) + tuple(steps), traj.us.dtype)
+    while mu <= mu_max:
+        direction = ddp.improvement(corrected, running_cost, terminal_cost, traj, method=method,
+                                    lower=lower, upper=upper, mu=mu)
+        if bool(direction.success):
+            costs = np.asarray(_predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas, lo, hi))
+            model_now, predicted = float(costs[0]), costs[1:]
+            expected = np.asarray(direction.expected_reduction(alphas[1:]))
+            if not screen:
+                return direction, mu, model_now, predicted, list(steps)
+            ratio = (model_now - predicted) / np.where(expected > 0, expected, np.inf)
+            candidates = [a for a, r, p in zip(steps, ratio, predicted) if p < model_now and r > min_ratio]
+            if candidates or not float(direction.expected_reduction(1.0)) > 0:
+                return direction, mu, model_now, predicted, candidates
+        mu = max(mu * mu_factor, 1e-6)
+    return None
 
 
 @dataclasses.dataclass
@@ -145,7 +223,7 @@ def learn(
     us0,
     *,
     budget: int = 30,
-    method: str = "ddp",
+    method: str = "ilqr",
     lower=None,
     upper=None,
     alphas: Sequence[float] = (1.0, 0.5, 0.25),
@@ -159,6 +237,7 @@ def learn(
     mu0: float = 0.0,
     mu_factor: float = 4.0,
     mu_max: float = 1e8,
+    min_ratio: float = 0.1,
     solve_options: dict | None = None,
     run_dir=None,
     resume: bool = False,
@@ -175,7 +254,12 @@ def learn(
         us0: initial controls ``(H, m)`` for the model solve (or a warm start
             accepted by :func:`jaxrl_approx.ddp.solve`).
         budget: real trials allowed, ``pi_0``'s included; never exceeded.
-        method: ``"ddp"`` or ``"ilqr"``, for the model solve and the backward passes.
+        method: ``"ilqr"`` (default) or ``"ddp"``, for the model solve and the
+            backward passes. Around a real trajectory (often a crashed one early
+            on) full DDP's curvature terms of the crude model make ``Q_uu``
+            indefinite until ``mu`` is large; the Gauss-Newton direction needs no
+            such damping. Measured on the default scenario (budget 30): iLQR
+            1.0012x the oracle in 17 trials (sequential), DDP 1.013x.
         lower, upper: control box ``(m,)`` or ``(H, m)``.
         alphas: line-search step sizes (each tried is one real trial).
         line_search: ``"parallel"`` (all step sizes at once, keep the best),
@@ -185,6 +269,10 @@ def learn(
         accept_only_improvements, screen_in_model, shrink, max_failures: the
             safeguards described in the module docstring.
         mu0, mu_factor, mu_max: regularisation of the corrected-model backward pass.
+        min_ratio: with ``screen_in_model``, a step size is tried on the real
+            system only if the corrected model's actual reduction is at least
+            this fraction of the quadratic prediction; otherwise ``mu`` rises
+            (in the model, for free) until some step passes.
         solve_options: extra keyword arguments for the model solve of step 2.
         run_dir: folder where every trial is written as it happens.
         resume: continue the run in ``run_dir`` without repeating its trials.
@@ -211,12 +299,8 @@ def learn(
                              run_dir=run_dir, resume=resume, name="learn", progress=progress)
     try:
         # Steps 1-3: plan in the crude model, fly it once.
-        opts = {"max_iter": 200, "throw": False, **(solve_options or {})}
-        model_sol = ddp.solve(approx_dynamics, running_cost, terminal_cost, x0, us0, method=method,
-                              lower=lower, upper=upper, **opts)
-        if not bool(jnp.all(jnp.isfinite(model_sol.us))):
-            raise RuntimeError(f"the model solve returned non-finite controls ({model_sol.result}); "
-                               "check the model and costs before spending real trials.")
+        model_sol = plan_in_model(approx_dynamics, running_cost, terminal_cost, x0, us0, method=method,
+                                  lower=lower, upper=upper, **(solve_options or {}))
         (incumbent,) = recorder.run([model_sol.policy], iteration=0, label="pi0")
         recorder.mark_accepted(incumbent)
         history = [dict(iteration=0, real_cost=incumbent.cost, predicted_cost=float(model_sol.cost),
@@ -229,29 +313,21 @@ def learn(
                 stop_reason = "budget"
                 break
             iteration += 1
-            traj = Trajectory(xs=jnp.asarray(incumbent.xs), us=jnp.asarray(incumbent.us))
+            traj = nominal_trajectory(approx_dynamics, incumbent, x0, lo, hi)
             bias = TimeVaryingBias.from_trajectory(approx_dynamics, traj)
             corrected = CorrectedDynamics(approx_dynamics, bias)
-            # Step 5: the improvement direction; raise mu until the backward pass succeeds.
-            while True:
-                direction = ddp.improvement(corrected, running_cost, terminal_cost, traj, method=method,
-                                            lower=lower, upper=upper, mu=mu)
-                if bool(direction.success):
-                    break
-                mu = max(mu * mu_factor, 1e-6)
-                if mu > mu_max:
-                    break
-            if not bool(direction.success):
+            # Step 5: the improvement direction, screened in the corrected model (no real trials).
+            found = _screened_direction(corrected, running_cost, terminal_cost, x0, traj, method, lower, upper,
+                                        lo, hi, mu, steps, mu_factor, mu_max, min_ratio, screen_in_model)
+            if found is None:
                 stop_reason = "regularisation_exhausted"
                 break
+            direction, mu, model_now, predicted, candidates = found
             if float(direction.expected_reduction(1.0)) <= min_improvement * abs(incumbent.cost):
                 # The corrected model predicts less than epsilon to gain: a stationary point.
                 stop_reason = "converged"
                 break
-            # Step 6: line search on the real system (screened in the corrected model).
-            predicted = np.asarray(_predict(corrected, running_cost, terminal_cost, x0, direction, traj,
-                                            jnp.asarray(steps, traj.us.dtype), lo, hi))
-            candidates = [a for a, p in zip(steps, predicted) if not screen_in_model or p < incumbent.cost]
+            # Step 6: line search on the real system.
             candidates = candidates[: recorder.remaining]
             trials: list[Trial] = []
             if candidates:

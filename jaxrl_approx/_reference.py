@@ -105,11 +105,12 @@ def resample(waypoints: Waypoints, dt_s: float, horizon: int | None = None) -> R
 
 def default_waypoints() -> Waypoints:
     """The default flight: lift off at x = 5 m, climb the ramp and over the block
-    (top 40 m), drop into the valley, run low over the landing plateau and set
-    down on the pad at x = 250 m. About 60 s and 300 m."""
-    t = [0.0, 4.0, 12.0, 22.0, 30.0, 38.0, 47.0, 55.0, 60.0]
+    (top 40 m), drop into the valley, run low over the landing plateau, come to
+    a near-hover 4 m above the pad and set down on it at x = 250 m. About 60 s
+    and 290 m."""
+    t = [0.0, 4.0, 12.0, 22.0, 30.0, 38.0, 46.0, 51.0, 55.0, 60.0]
     xy = [
         (5.0, 0.7), (5.0, 7.0), (30.0, 20.0), (90.0, 56.0), (125.0, 56.0),
-        (152.0, 28.0), (200.0, 14.0), (238.0, 22.5), (250.0, 18.7),
+        (152.0, 28.0), (200.0, 16.0), (234.0, 23.5), (249.0, 22.0), (250.0, 18.7),
     ]
     return Waypoints(t, xy)

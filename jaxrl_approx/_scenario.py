@@ -33,8 +33,9 @@ from jax import Array
 
 from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, SmoothnessCost, TrackingCost
 from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
-from ._deck import Deck, Pad, default_deck, default_hull
+from ._deck import Deck, DeckContact, Pad, default_deck, default_hull
 from ._reference import Reference, Waypoints, default_waypoints, resample
+from ._systems import JaxSystem
 
 
 class ScenarioError(ValueError):
@@ -60,8 +61,8 @@ def default_config() -> dict[str, Any]:
         },
         "waypoints": {"t_s": wp.t_s.tolist(), "xy_m": wp.xy_m.tolist()},
         "costs": {
-            "tracking": {"w_pos": 1.0, "w_vel": 0.1, "w_theta": 1.0},
-            "effort": {"weights": [0.01, 1.0]},
+            "tracking": {"w_pos": 0.02, "w_vel": 0.02, "w_theta": 1.0},
+            "effort": {"weights": [0.1, 1.0]},
             "smoothness": {"w_jerk": 0.01, "w_omega": 1.0},
             "clearance": {"weight": 50.0, "margin_m": 2.0, "sharpness_per_m": 4.0, "pad_fade_m": 4.0},
             "landing": {"w_pos": 200.0, "w_vel": 100.0, "w_theta": 100.0, "w_omega": 10.0},
@@ -225,6 +226,23 @@ class Scenario:
     def hover_controls(self) -> Array:
         """``(H, m)`` controls that hover in the approximate model: a cold start."""
         return jnp.tile(self.approx.params.hover_control, (self.horizon, 1))
+
+    def initial_controls(self) -> Array:
+        """``(H, m)`` warm start for DDP: the hand-tuned autopilot flown in the approximate model.
+
+        A cold start from hover leaves single shooting far from the reference,
+        where box-DDP can stop in a poor local minimum; the autopilot's flight
+        is already near it.
+        """
+        from ._autopilot import fly_autopilot
+
+        return fly_autopilot(self, self.approx).us
+
+    def real_system(self) -> JaxSystem:
+        """The true simulator as a real system: with a ground (gentle touchdowns on a
+        pad come to rest) and a crash test (any other contact ends the trial)."""
+        return JaxSystem(DeckContact(self.true, self.deck), self.x0, self.horizon, self.lower, self.upper,
+                         crashed=self.deck.collides)
 
     def summary(self) -> dict:
         return {"name": self.name, "horizon": self.horizon, "dt_s": self.dt_s,

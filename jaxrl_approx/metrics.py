@@ -65,6 +65,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._deck import LANDING_SPEED_M_S
+
 from ._reference import resample
 
 METRIC_KEYS = (
@@ -98,7 +100,7 @@ class Thresholds:
     stop_speed_m_s: float = 0.05
     pad_height_m: float = 1.0
     contact_tol_m: float = 0.1
-    landing_speed_m_s: float = 1.0
+    landing_speed_m_s: float = LANDING_SPEED_M_S
     collision_substeps: int = 8
 
     def __post_init__(self):

@@ -93,3 +93,31 @@ def test_bad_decks_are_rejected_with_a_reason(vertices, start, landing, match):
 def test_bad_pad():
     with pytest.raises(ValueError, match="half_width_m"):
         Pad(1.0, 0.0)
+
+
+def test_deck_contact_rests_gentle_pad_touchdowns_and_leaves_crashes():
+    from jaxrl_approx._deck import DeckContact
+
+    d = flat_deck([[-1.0, -0.5], [1.0, -0.5], [1.0, 0.5], [-1.0, 0.5]])
+
+    def fall(x, u, t):  # plain kinematics: move by the velocity for one step
+        return x.at[:2].add(x[3:5])
+
+    ground = DeckContact(fall, d)
+    gentle = jnp.array([40.5, 1.0, 0.1, 0.2, -0.8, 0.0])  # over the landing pad, 0.8 m/s down
+    np.testing.assert_allclose(ground(gentle, jnp.zeros(2), 0), [40.7, 0.5, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
+    hard = gentle.at[4].set(-3.0)
+    out = ground(hard, jnp.zeros(2), 0)
+    assert bool(d.collides(out))  # left inside the deck: a crash
+    off_pad = gentle.at[0].set(0.0)
+    assert bool(d.collides(ground(off_pad, jnp.zeros(2), 0)))
+    flying = jnp.array([0.0, 5.0, 0.0, 1.0, -1.0, 0.0])
+    np.testing.assert_allclose(ground(flying, jnp.zeros(2), 0), fall(flying, None, 0))
+
+
+def test_footprint_penalty_is_convex_in_position():
+    d = default_deck()
+    hess = jax.hessian(d.clearance_penalty)
+    for x, y in [(60.0, 9.0), (96.0, 41.0), (243.0, 18.8), (25.0, 5.0)]:
+        ev = np.linalg.eigvalsh(np.asarray(hess(jnp.array([x, y, 0.3, 1.0, 0.0, 0.0]))))
+        assert ev.min() > -1e-9, (x, y, ev)

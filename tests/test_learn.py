@@ -200,3 +200,25 @@ def test_recorder_refuses_to_exceed_the_budget():
     with pytest.raises(BudgetExhausted, match="only 1 of the budget of 2"):
         rec.run([pol, pol])
     assert rec.used == 1
+
+
+def test_a_crashed_trial_is_continued_in_the_model():
+    from jaxrl_approx._learn import nominal_trajectory
+    from jaxrl_approx._rollout import Policy, rollout_policy
+
+    def real_with_wall(x, u, t):
+        return jnp.where(x[0] > 0.5, x, real(x, u, t))  # stuck once past the wall
+
+    system = JaxSystem(real_with_wall, X0, H, crashed=lambda x: x[0] > 0.5)
+    pol = Policy.open_loop(jnp.full((H, 1), 6.0), jnp.zeros((H + 1, 2)))
+    (out,) = system.run([pol])
+    assert out.done_at is not None and out.done_at < H
+    from jaxrl_approx._trials import Trial
+
+    trial = Trial(0, 0, float("nan"), 0.0, out.xs, out.us, out.done_at, pol)
+    nominal = nominal_trajectory(model, trial, X0)
+    d = out.done_at
+    np.testing.assert_allclose(nominal.xs[: d + 1], out.xs[: d + 1], atol=1e-12)
+    # after the crash: the model's own continuation from the crash state
+    cont = rollout_policy(model, jnp.asarray(out.xs[d]), Policy.open_loop(pol.us[d:], pol.xs[d:]))
+    np.testing.assert_allclose(nominal.xs[d:], cont.xs, atol=1e-12)

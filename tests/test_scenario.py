@@ -32,8 +32,9 @@ def test_costs_are_zero_on_a_perfect_hover_and_positive_off_it(scenario):
     assert float(terms["SmoothnessCost"]) == 0.0
     off = x.at[1].add(1.0).at[5].set(0.5)
     terms_off = scenario.running_cost.breakdown(off, u.at[1].set(0.3), 0)
-    assert float(terms_off["TrackingCost"]) == pytest.approx(1.0)
-    assert float(terms_off["EffortCost"]) == pytest.approx(0.09)
+    w = scenario.config["costs"]
+    assert float(terms_off["TrackingCost"]) == pytest.approx(w["tracking"]["w_pos"] * 1.0)
+    assert float(terms_off["EffortCost"]) == pytest.approx(w["effort"]["weights"][1] * 0.09)
     assert float(terms_off["SmoothnessCost"]) == pytest.approx(0.01 * (u[0] * 0.5) ** 2 + 0.25)
     assert float(scenario.terminal_cost(jnp.concatenate([scenario.deck.landing_xy, jnp.zeros(4)]))) == 0.0
 

@@ -35,4 +35,26 @@ from . import io as io
 from . import metrics as metrics
 from . import ddp as ddp
 
+from ._baselines import BaselineResult as BaselineResult
+from ._baselines import approximate_model as approximate_model
+from ._baselines import model_free as model_free
+from ._baselines import oracle as oracle
+from ._bias import CorrectedDynamics as CorrectedDynamics
+from ._bias import TimeVaryingBias as TimeVaryingBias
+from ._bias import corrected_model as corrected_model
+from ._deck import DeckContact as DeckContact
+from ._learn import LearningResult as LearningResult
+from ._learn import learn as learn
+from ._pipeline import Comparison as Comparison
+from ._pipeline import compare_pilots as compare_pilots
+from ._systems import AbstractRealSystem as AbstractRealSystem
+from ._systems import BlackBoxSystem as BlackBoxSystem
+from ._systems import GymnasiumSystem as GymnasiumSystem
+from ._systems import JaxSystem as JaxSystem
+from ._systems import Outcome as Outcome
+from ._trials import BudgetExhausted as BudgetExhausted
+from ._trials import RunDirectoryError as RunDirectoryError
+from ._trials import Trial as Trial
+from ._trials import TrialRecorder as TrialRecorder
+
 __version__ = "0.1.0"

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._rollout import Policy, clip_control, rollout_policy
+from ._rollout import Policy, clip_control, rollout_policy, simulate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,16 +96,29 @@ class StopOnCrash(eqx.Module):
         return jnp.where(self.crashed(x), x, self.dynamics(x, u, t))
 
 
+def _with_crash(dynamics, crashed):
+    return dynamics if crashed is None else StopOnCrash(dynamics, crashed)
+
+
+def _done(crashed, xs):
+    return jnp.zeros(xs.shape[:-1], bool) if crashed is None else jnp.vectorize(crashed, signature="(n)->()")(xs)
+
+
 @eqx.filter_jit
 def _run_batch(dynamics, x0, policies, lower, upper, crashed):
-    roll = lambda p: rollout_policy(dynamics if crashed is None else StopOnCrash(dynamics, crashed),  # noqa: E731
-                                    x0, p, lower, upper)
-    traj = jax.vmap(roll)(policies)
-    if crashed is None:
-        done = jnp.zeros(traj.xs.shape[:2], bool)
-    else:
-        done = jax.vmap(jax.vmap(crashed))(traj.xs)
-    return traj.xs, traj.us, done
+    traj = jax.vmap(lambda p: rollout_policy(_with_crash(dynamics, crashed), x0, p, lower, upper))(policies)
+    return traj.xs, traj.us, _done(crashed, traj.xs)
+
+
+@eqx.filter_jit
+def _fly(dynamics, x0, controller, horizon, lower, upper, crashed):
+    traj = simulate(_with_crash(dynamics, crashed), x0, controller, horizon, lower, upper)
+    return traj.xs, traj.us, _done(crashed, traj.xs)
+
+
+def _outcome(xs, us, done) -> Outcome:
+    hits = np.flatnonzero(done)
+    return Outcome(xs=xs, us=us, done_at=int(hits[0]) if hits.size else None)
 
 
 class JaxSystem(AbstractRealSystem):
@@ -143,11 +156,16 @@ class JaxSystem(AbstractRealSystem):
         lo = None if self.lower is None else jnp.asarray(self.lower)
         hi = None if self.upper is None else jnp.asarray(self.upper)
         xs, us, done = (np.asarray(a) for a in _run_batch(self.dynamics, self.x0, batch, lo, hi, self.crashed))
-        out = []
-        for i in range(len(policies)):
-            hits = np.flatnonzero(done[i])
-            out.append(Outcome(xs=xs[i], us=us[i], done_at=int(hits[0]) if hits.size else None))
-        return out
+        return [_outcome(xs[i], us[i], done[i]) for i in range(len(policies))]
+
+    def fly(self, controller) -> Outcome:
+        """Fly any feedback controller ``u = controller(x, t)`` (an equinox Module, e.g. the
+        autopilot) once, with the same box, crash test and freezing as :meth:`run`."""
+        lo = None if self.lower is None else jnp.asarray(self.lower)
+        hi = None if self.upper is None else jnp.asarray(self.upper)
+        xs, us, done = (np.asarray(a) for a in _fly(self.dynamics, self.x0, controller, self.horizon, lo, hi,
+                                                     self.crashed))
+        return _outcome(xs, us, done)
 
 
 @eqx.filter_jit

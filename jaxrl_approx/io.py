@@ -165,6 +165,39 @@ def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, 
     return table[:, 1:], dt
 
 
+def sniff(path) -> str:
+    """``"controls"`` or ``"states"``: the kind of a data file, from its first data line's column count.
+
+    Raises:
+        DataFileError: unreadable file, no data line, or a column count that is neither kind's.
+    """
+    path = Path(path)
+    where = f"data file '{path}'"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise DataFileError(f"{where} does not exist.") from None
+    except IsADirectoryError:
+        raise DataFileError(f"{where} is a directory, not a file.") from None
+    except UnicodeDecodeError as e:
+        raise DataFileError(f"{where} is not a UTF-8 text file ({e.reason} at byte {e.start}).") from None
+    except OSError as e:
+        raise DataFileError(f"{where} cannot be read: {e.strerror or e}.") from None
+    for no, raw in enumerate(text.splitlines(), start=1):
+        fields = raw.partition("#")[0].split()
+        if not fields:
+            continue
+        if len(fields) == len(CONTROL_COLUMNS):
+            return "controls"
+        if len(fields) == len(STATE_COLUMNS):
+            return "states"
+        raise DataFileError(
+            f"{where}, line {no}: expected {len(CONTROL_COLUMNS)} columns ({' '.join(CONTROL_COLUMNS)}) for a "
+            f"control file or {len(STATE_COLUMNS)} ({' '.join(STATE_COLUMNS)}) for a state log, got {len(fields)}."
+        )
+    raise DataFileError(f"{where} holds no data lines (only comments or blank lines).")
+
+
 def write_controls(path, us, dt_s) -> Path:
     """Write controls ``us (H, 2)`` as a control file (``time_s thrust_N torque_N_m``).
 

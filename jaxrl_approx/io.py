@@ -94,11 +94,9 @@ def _write_table(path, columns: tuple[str, ...], kind: str, data, dt_s, data_nam
     return path
 
 
-def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, float]:
-    path = Path(path)
-    where = f"{kind} file '{path}'"
+def _read_text(path: Path, where: str) -> str:
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise DataFileError(f"{where} does not exist.") from None
     except IsADirectoryError:
@@ -107,6 +105,12 @@ def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, 
         raise DataFileError(f"{where} is not a UTF-8 text file ({e.reason} at byte {e.start}).") from None
     except OSError as e:
         raise DataFileError(f"{where} cannot be read: {e.strerror or e}.") from None
+
+
+def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, float]:
+    path = Path(path)
+    where = f"{kind} file '{path}'"
+    text = _read_text(path, where)
 
     header_dt = None
     rows, line_nos = [], []
@@ -173,16 +177,7 @@ def sniff(path) -> str:
     """
     path = Path(path)
     where = f"data file '{path}'"
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DataFileError(f"{where} does not exist.") from None
-    except IsADirectoryError:
-        raise DataFileError(f"{where} is a directory, not a file.") from None
-    except UnicodeDecodeError as e:
-        raise DataFileError(f"{where} is not a UTF-8 text file ({e.reason} at byte {e.start}).") from None
-    except OSError as e:
-        raise DataFileError(f"{where} cannot be read: {e.strerror or e}.") from None
+    text = _read_text(path, where)
     for no, raw in enumerate(text.splitlines(), start=1):
         fields = raw.partition("#")[0].split()
         if not fields:

@@ -20,9 +20,11 @@ a pad (``Deck.resting_xy``); "over a pad" means ``|x - pad.x_m| <= half_width_m`
   [0.1 m].
 - *Touchdown* ``k_td``: the first sample at or after lift-off over the landing
   pad in contact with it, if the vertical speed there is
-  ``|vy| <= landing_speed_m_s`` [1.0 m/s]. A faster first contact is a crash,
-  not a touchdown. The true simulator has no ground reaction, so whatever is
-  recorded after touchdown is ignored: the *flight* is samples ``0..k_end``
+  ``|vy| <= landing_speed_m_s`` [1.5 m/s, ``LANDING_SPEED_M_S``, the same
+  threshold as the real system's :class:`~jaxrl_approx.DeckContact`]. A faster
+  first contact is a crash, not a touchdown. The pure true simulator has no
+  ground reaction (the real system adds one), so whatever is recorded after
+  touchdown is ignored: the *flight* is samples ``0..k_end``
   with ``k_end = k_td``, or ``K`` if the craft never touches down.
 
 Criteria (the keys of :func:`evaluate`'s dict, all over the flight):

@@ -144,3 +144,17 @@ def test_writes_are_atomic_and_check_their_input(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["c.dat"]  # and no temporary files
     with pytest.raises(FileNotFoundError):
         write_controls(tmp_path / "no" / "such" / "dir.dat", np.zeros((3, 2)), 0.1)
+
+
+def test_sniff_tells_controls_from_states(tmp_path):
+    from jaxrl_approx import io as jio
+
+    c = jio.write_controls(tmp_path / "c.dat", np.zeros((3, 2)), 0.1)
+    s = jio.write_states(tmp_path / "s.dat", np.zeros((4, 6)), 0.1)
+    assert jio.sniff(c) == "controls" and jio.sniff(s) == "states"
+    bad = tmp_path / "b.dat"
+    bad.write_text("# header\n\n0 1 2 3\n")
+    with pytest.raises(jio.DataFileError, match="line 3: expected 3 columns"):
+        jio.sniff(bad)
+    with pytest.raises(jio.DataFileError, match="does not exist"):
+        jio.sniff(tmp_path / "missing.dat")

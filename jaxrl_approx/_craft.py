@@ -32,6 +32,7 @@ never recompiles.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -52,8 +53,10 @@ def _check_positive(value, name: str) -> None:
     # Only concrete values can be checked; traced values (inside jit) pass through.
     try:
         v = float(value)
-    except Exception:  # traced
+    except jax.errors.ConcretizationTypeError:  # a traced value: checked where it is concrete
         return
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}.") from None
     if not v > 0 or not jnp.isfinite(v):
         raise ValueError(f"{name} must be a finite positive number, got {v}.")
 
@@ -61,8 +64,10 @@ def _check_positive(value, name: str) -> None:
 def _check_nonnegative(value, name: str) -> None:
     try:
         v = float(value)
-    except Exception:
+    except jax.errors.ConcretizationTypeError:
         return
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}.") from None
     if not v >= 0 or not jnp.isfinite(v):
         raise ValueError(f"{name} must be finite and >= 0, got {v}.")
 

@@ -28,14 +28,14 @@ Dynamics = Callable[[Array, Array, Array], Array]
 
 
 class Trajectory(eqx.Module):
-    """A state and control sequence: ``xs (H+1, n)``, ``us (H, m)``."""
+    """A state and control sequence: ``xs (H+1, n)``, ``us (H, m)`` (``None`` for a state-only log)."""
 
     xs: Array
-    us: Array
+    us: Array | None
 
     @property
     def horizon(self) -> int:
-        return self.us.shape[-2]
+        return self.xs.shape[-2] - 1
 
 
 class Policy(eqx.Module):

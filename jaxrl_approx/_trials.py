@@ -279,7 +279,7 @@ class TrialRecorder:
         self.trials.append(trial)
         if self._bar is not None:
             self._bar.update(1)
-            self._bar.set_postfix(cost=f"{trial.cost:.4g}")
+            self._bar.set_postfix(best=f"{min(t.cost for t in self.trials):.4g}", last=f"{trial.cost:.4g}")
         return trial
 
     def close(self) -> None:

@@ -1,4 +1,4 @@
-"""Test configuration: float64, strict dtype promotion, rank-promotion errors."""
+"""Test configuration: float64 and rank-promotion errors (implicit broadcasting across ranks raises)."""
 
 import jax
 

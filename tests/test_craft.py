@@ -131,7 +131,7 @@ def test_float32_smoke():
 @pytest.mark.parametrize(
     "kwargs, match",
     [({"dt_s": 0.0}, "dt_s"), ({"dt_s": -0.1}, "dt_s"), ({"mass_kg": -1.0}, "mass_kg"),
-     ({"inertia_kg_m2": float("nan")}, "inertia_kg_m2")],
+     ({"inertia_kg_m2": float("nan")}, "inertia_kg_m2"), ({"mass_kg": "heavy"}, "mass_kg must be a number")],
 )
 def test_bad_craft_parameters_are_named(kwargs, match):
     with pytest.raises(ValueError, match=match):

@@ -118,3 +118,14 @@ def test_gymnasium_adapter_learns_the_classic_pendulum():
     # the learned flight, replayed on the environment, has the cost the loop recorded
     (again,) = system.run([res.policy])
     np.testing.assert_allclose(again.xs, res.trajectory.xs, atol=1e-6)
+
+
+def test_fly_a_controller_matches_running_the_same_policy():
+    crashed = lambda x: x[0] < 0.0  # noqa: E731
+    sys_ = JaxSystem(falling, jnp.array([2.0, 0.0]), 20, lower=[0.0], upper=[12.0], crashed=crashed)
+    pol = Policy(us=jnp.full((20, 1), 9.0), xs=jnp.zeros((21, 2)).at[:, 0].set(2.0), K=jnp.tile(jnp.array([[[-3.0, -2.0]]]), (20, 1, 1)))
+    flown = sys_.fly(pol)  # a Policy is also a controller u = pi(x, t)
+    (ran,) = sys_.run([pol])
+    np.testing.assert_allclose(flown.xs, ran.xs, atol=1e-12)
+    np.testing.assert_allclose(flown.us, ran.us, atol=1e-12)
+    assert flown.done_at == ran.done_at

@@ -1,0 +1,535 @@
+"""Learning efficiency: real cost against real trials, and where the method breaks.
+
+Run from the repository root::
+
+    python benchmarks/learning_efficiency.py            # full run (~15-20 min on 2 CPU cores)
+    python benchmarks/learning_efficiency.py --quick    # smoke run, tiny budgets (~2-3 min)
+
+Writes ``learning_efficiency.json``, ``learning_efficiency.md`` and
+``learning_efficiency.png`` to ``--out`` (default ``benchmarks/results``).
+
+Part 1, the default scenario. Every method is charged one real trial per
+rollout on the real system (the true craft with deck contact and crash test),
+all through the library's ``TrialRecorder``:
+
+- ``approx_model``: ``pi_0``, DDP in the crude model, flown once.
+- ``learned``: bias-corrected iLQR (``learn``), budget 30, line search
+  ``"sequential"`` (largest step first, stop at the first that improves) and
+  ``"parallel"`` (every step size of an iteration flown; the default ``"auto"``
+  on a JAX system).
+- ``oracle``: full DDP on the true simulator, warm-started from the learned
+  policy (and, as a check, from the hand-tuned autopilot flown on the true
+  craft); the better of the two is the lower bound used for every ratio.
+- ``model_free``: SPSA (``model_free``) from ``pi_0`` with budget 3000, after
+  a small tuning sweep of knots, perturbation and learning rate (the tuning
+  trials are not charged to it: generous to model-free).
+
+Part 2, a one-factor-at-a-time sweep of the model mismatch around the default
+scenario (every other true-craft parameter at its default):
+
+- gravity: the model keeps its 9.0 m/s^2; the true gravity is set so that the
+  model underestimates it by ``e`` = 0..40 % (``g_true = 9.0 / (1 - e)``).
+  Varying the true gravity rather than the model's keeps the model, the cost
+  (its effort term is centred on the model's hover thrust) and so ``pi_0``
+  identical along the axis: the same plan meets a progressively different
+  craft.
+- true mass 1.0..1.6 kg (model 1.0), true inertia 0.10..0.50 kg m^2 (model
+  0.10), true drag 0..0.3 N s/m (model none).
+
+Each point: ``pi_0``, ``learn`` with both line searches (budget 30), and the
+oracle (the better of the warm starts from the better learned policy and from
+the autopilot on the true craft), with ``metrics.evaluate`` of each flight.
+
+Costs are in float64 (``jax_enable_x64``), as in the tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from jaxrl_approx import Scenario, evaluate, fly_autopilot  # noqa: E402
+from jaxrl_approx._baselines import approximate_model, model_free, oracle  # noqa: E402
+from jaxrl_approx._learn import learn  # noqa: E402
+from jaxrl_approx.plotting import pilot_colors, save_figure  # noqa: E402
+
+ORACLE_FACTORS = (2.0, 1.1, 1.02, 1.005)
+G_MODEL = 9.0
+
+FULL = dict(
+    budget=30,
+    mf_budget=3000,
+    mf_seeds=(0, 1, 2),
+    tune_budget=600,
+    tune_grid=[dict(n_knots=k, perturbation=(0.3 * s, 0.03 * s), learning_rate=lr)
+               for k in (5, 10, 20) for s in (1.0, 2.0, 4.0, 8.0) for lr in (0.05, 0.1, 0.2)],
+    oracle_iter=300,
+    sweep={
+        "gravity": [0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4],
+        "mass": [1.0, 1.1, 1.2, 1.3, 1.4, 1.6],
+        "inertia": [0.10, 0.15, 0.20, 0.30, 0.50],
+        "drag": [0.0, 0.1, 0.2, 0.3],
+    },
+)
+QUICK = dict(
+    budget=5,
+    mf_budget=41,
+    mf_seeds=(0,),
+    tune_budget=21,
+    tune_grid=[dict(n_knots=10, perturbation=(0.6, 0.06), learning_rate=0.1),
+               dict(n_knots=20, perturbation=(0.3, 0.03), learning_rate=0.05)],
+    oracle_iter=20,
+    sweep={"gravity": [0.0, 0.2], "mass": [1.2]},
+)
+
+AXES = {
+    # axis: (true_craft key, model value, label of the swept value, how the value maps to the true craft)
+    "gravity": ("gravity_m_s2", G_MODEL, "model g error"),
+    "mass": ("mass_kg", 1.0, "true mass kg"),
+    "inertia": ("inertia_kg_m2", 0.1, "true inertia kg m2"),
+    "drag": ("drag_N_s_m", 0.0, "true drag N s/m"),
+}
+
+
+# --------------------------------------------------------------------------- helpers
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def _dirty_library() -> list[str]:
+    """Library files with uncommitted changes when the benchmark ran (the checkout is shared)."""
+    try:
+        return subprocess.run(["git", "status", "--porcelain", "--", "jaxrl_approx"], capture_output=True, text=True,
+                              check=True, cwd=Path(__file__).resolve().parent).stdout.split("\n")[:-1]
+    except (OSError, subprocess.CalledProcessError):
+        return []
+
+
+def _f(v):
+    """JSON-safe float (inf/NaN -> None)."""
+    if v is None:
+        return None
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def best_so_far(costs) -> np.ndarray:
+    return np.minimum.accumulate(np.asarray(costs, dtype=float))
+
+
+def trials_to_reach(costs, target: float) -> int | None:
+    """Real trials (1-based count) until the best cost so far is <= target; None if never."""
+    hit = np.nonzero(best_so_far(costs) <= target)[0]
+    return int(hit[0]) + 1 if hit.size else None
+
+
+def step_points(costs) -> dict:
+    """A best-so-far curve as its change points (exact for a step curve) plus its last trial."""
+    b = best_so_far(costs)
+    idx = [0] + [i for i in range(1, len(b)) if b[i] < b[i - 1]]
+    if idx[-1] != len(b) - 1:
+        idx.append(len(b) - 1)
+    return {"trials": [i + 1 for i in idx], "cost": [_f(b[i]) for i in idx]}
+
+
+def near_duplicates(trials) -> int:
+    """Trials whose policy (almost) repeats an earlier trial of the same run: real trials spent twice."""
+    n = 0
+    for i, t in enumerate(trials):
+        ui = np.asarray(t.policy.us)
+        for s in trials[:i]:
+            if np.max(np.abs(ui - np.asarray(s.policy.us))) < 1e-3 and abs(t.cost - s.cost) <= 1e-6 * abs(s.cost):
+                n += 1
+                break
+    return n
+
+
+def flight(trajectory, scenario) -> dict:
+    m = evaluate(trajectory, scenario)
+    return {"collision": bool(m["collision"]), "landing_error_m": _f(m["landing_error_m"]),
+            "deviation_max_m": _f(m["deviation_max_m"]), "stop_error": bool(m["stop_error"]),
+            "ok": bool(not m["collision"] and m["landing_error_m"] <= 5.0)}
+
+
+def run_learn(sc, line_search, budget):
+    t = time.perf_counter()
+    r = learn(sc.approx, sc.real_system(), sc.running_cost, sc.terminal_cost, sc.x0, sc.initial_controls(),
+              budget=budget, lower=sc.lower, upper=sc.upper, line_search=line_search, progress=False)
+    return r, time.perf_counter() - t
+
+
+def run_oracle(sc, warm_starts: dict, max_iter):
+    """Oracle from each warm start; returns (best name, {name: result}, seconds)."""
+    t = time.perf_counter()
+    out = {}
+    for name, init in warm_starts.items():
+        out[name] = oracle(sc.true, sc.real_system(), sc.running_cost, sc.terminal_cost, sc.x0, init,
+                           lower=sc.lower, upper=sc.upper, max_iter=max_iter)
+    best = min(out, key=lambda k: out[k].cost)
+    return best, out, time.perf_counter() - t
+
+
+def oracle_record(best, results, sc) -> dict:
+    o = results[best]
+    return {"cost": _f(o.cost), "warm_start": best, "trials_used": 1,
+            "status": str(o.solution.result).split("<")[-1].rstrip(">") or "ok",
+            "iterations": int(o.solution.iterations),
+            "by_warm_start": {k: _f(v.cost) for k, v in results.items()},
+            "flight": flight(o.trajectory, sc)}
+
+
+def learned_record(r, oracle_cost, seconds, sc) -> dict:
+    costs = [t.cost for t in r.trials]
+    return {
+        "cost": _f(r.cost), "trials_used": r.trials_used, "stop_reason": r.stop_reason, "pi0_cost": _f(r.pi0_cost),
+        "ratio_to_oracle": _f(r.cost / oracle_cost),
+        "trials_to_oracle_factor": {str(f): trials_to_reach(costs, f * oracle_cost) for f in ORACLE_FACTORS},
+        "near_duplicate_trials": near_duplicates(r.trials),
+        "crashed_trials": sum(t.done_at is not None for t in r.trials),
+        "curve": {"trials": list(range(1, len(costs) + 1)), "cost": [_f(c) for c in best_so_far(costs)]},
+        "trials": [{"cost": _f(t.cost), "alpha": _f(t.alpha), "accepted": t.accepted, "done_at": t.done_at,
+                    "label": t.label, "iteration": t.iteration} for t in r.trials],
+        "flight": flight(r.trajectory, sc), "seconds": round(seconds, 2),
+    }
+
+
+# --------------------------------------------------------------------------- part 1
+def default_comparison(cfg, log) -> dict:
+    sc = Scenario.default()
+    system = sc.real_system()
+    out: dict = {"scenario": sc.summary()}
+
+    t = time.perf_counter()
+    pi0 = approximate_model(sc.approx, system, sc.running_cost, sc.terminal_cost, sc.x0, sc.initial_controls(),
+                            lower=sc.lower, upper=sc.upper)
+    pi0_s = time.perf_counter() - t
+    log(f"approx_model: J = {pi0.cost:.6g} ({pi0_s:.1f} s)")
+
+    learned = {}
+    for ls in ("sequential", "parallel"):
+        r, s = run_learn(sc, ls, cfg["budget"])
+        learned[ls] = (r, s)
+        log(f"learned ({ls}): J = {r.cost:.6g} in {r.trials_used} trials, {r.stop_reason} ({s:.1f} s)")
+
+    autopilot = fly_autopilot(sc)  # the hand-tuned pilot on the true craft: a robust warm start
+    best, results, o_s = run_oracle(sc, {"learned": learned["sequential"][0].policy, "autopilot": autopilot.us},
+                                    cfg["oracle_iter"])
+    J_or = results[best].cost
+    log(f"oracle: J = {J_or:.6g} (warm start {best}; "
+        + ", ".join(f"{k} {v.cost:.6g}" for k, v in results.items()) + f") ({o_s:.1f} s)")
+    out["oracle"] = {**oracle_record(best, results, sc), "seconds": round(o_s, 2)}
+    out["approx_model"] = {"cost": _f(pi0.cost), "trials_used": pi0.trials_used,
+                           "done_at": pi0.trials[0].done_at, "ratio_to_oracle": _f(pi0.cost / J_or),
+                           "flight": flight(pi0.trajectory, sc), "seconds": round(pi0_s, 2)}
+    for ls, (r, s) in learned.items():
+        out[f"learned_{ls}"] = learned_record(r, J_or, s, sc)
+    J_learned = learned["sequential"][0].cost
+
+    # Model-free: tune on short runs (seed 0), then the budget with the pick, over several seeds.
+    tuning = []
+    t = time.perf_counter()
+    for kw in cfg["tune_grid"]:
+        res = model_free(system, sc.running_cost, sc.terminal_cost, pi0.policy, budget=cfg["tune_budget"], seed=0,
+                         **kw)
+        tuning.append({**{k: (list(v) if isinstance(v, tuple) else v) for k, v in kw.items()},
+                       "best_cost": _f(res.cost)})
+        log(f"  SPSA tuning {kw}: best J after {cfg['tune_budget']} trials = {res.cost:.6g}")
+    tune_s = time.perf_counter() - t
+    pick = min(range(len(tuning)), key=lambda i: tuning[i]["best_cost"])
+    chosen = cfg["tune_grid"][pick]
+    log(f"  SPSA pick: {chosen} ({tune_s:.1f} s of tuning)")
+    runs = []
+    t = time.perf_counter()
+    for seed in cfg["mf_seeds"]:
+        res = model_free(system, sc.running_cost, sc.terminal_cost, pi0.policy, budget=cfg["mf_budget"], seed=seed,
+                         **chosen)
+        costs = [tr.cost for tr in res.trials]
+        targets = {"learned_sequential": J_learned, **{f"{f}x_oracle": f * J_or for f in ORACLE_FACTORS}}
+        runs.append({"seed": seed, "cost": _f(res.cost), "trials_used": res.trials_used,
+                     "ratio_to_oracle": _f(res.cost / J_or),
+                     "trials_to": {k: trials_to_reach(costs, v) for k, v in targets.items()},
+                     "cost_at": {str(n): _f(best_so_far(costs)[min(n, len(costs)) - 1])
+                                 for n in (17, 30, 100, 300, 1000, 3000)},
+                     "curve_steps": step_points(costs), "flight": flight(res.trajectory, sc)})
+        log(f"model_free (seed {seed}): J = {res.cost:.6g} after {res.trials_used} trials; "
+            f"reaches the learned cost: {runs[-1]['trials_to']['learned_sequential']}")
+    mf_s = time.perf_counter() - t
+    out["model_free"] = {"method": "SPSA + optax.adam from pi_0 (feed-forward offsets on knots)",
+                         "budget": cfg["mf_budget"], "chosen": {k: (list(v) if isinstance(v, tuple) else v)
+                                                               for k, v in chosen.items()},
+                         "tuning": {"budget": cfg["tune_budget"], "seed": 0, "grid": tuning,
+                                    "seconds": round(tune_s, 2)},
+                         "runs": runs, "seconds": round(mf_s, 2)}
+    return out
+
+
+# --------------------------------------------------------------------------- part 2
+def sweep(cfg, log) -> list[dict]:
+    base = Scenario.default()
+    rows = []
+    for axis, values in cfg["sweep"].items():
+        key, model_value, _ = AXES[axis]
+        for v in values:
+            true_value = G_MODEL / (1.0 - v) if axis == "gravity" else v
+            sc = base.variant(true_craft={key: true_value})
+            t = time.perf_counter()
+            r, _ = run_learn(sc, "sequential", cfg["budget"])
+            rp, _ = run_learn(sc, "parallel", cfg["budget"])
+            pi0 = r.trials[0]
+            autopilot = fly_autopilot(sc)
+            best_learned = r if r.cost <= rp.cost else rp
+            best, results, _ = run_oracle(sc, {"learned": best_learned.policy, "autopilot": autopilot.us},
+                                          cfg["oracle_iter"])
+            J_or = results[best].cost
+            err = v if axis == "gravity" else (true_value - model_value) / true_value if model_value else None
+            row = {
+                "axis": axis, "value": v, "true_craft": {key: true_value},
+                "model_error_pct": None if err is None else round(100 * err, 1),
+                "pi0": {"cost": _f(pi0.cost), "done_at": pi0.done_at, **flight(pi0.trajectory, sc)},
+                **{name: {"cost": _f(x.cost), "trials_used": x.trials_used, "stop_reason": x.stop_reason,
+                          "ratio_to_oracle": _f(x.cost / J_or),
+                          "trials_to_1.1x_oracle": trials_to_reach([t.cost for t in x.trials], 1.1 * J_or),
+                          "near_duplicate_trials": near_duplicates(x.trials), **flight(x.trajectory, sc)}
+                   for name, x in (("learned", r), ("learned_parallel", rp))},
+                "oracle": oracle_record(best, results, sc),
+                "seconds": round(time.perf_counter() - t, 2),
+            }
+            rows.append(row)
+            log(f"{axis:8s} {v:<5g} (true {key} = {true_value:.4g}): pi0 {pi0.cost:.4g} | learned seq {r.cost:.4g} in "
+                f"{r.trials_used} ({r.stop_reason}), par {rp.cost:.4g} in {rp.trials_used} ({rp.stop_reason}) | "
+                f"oracle {J_or:.4g} [{best}] | ratios {r.cost / J_or:.4g}, {rp.cost / J_or:.4g} ({row['seconds']:.1f} s)")
+    return rows
+
+
+# --------------------------------------------------------------------------- reporting
+def _n(v, fmt="{:.4g}"):
+    return "—" if v is None else fmt.format(v)
+
+
+def _yn(b):
+    return "yes" if b else "no"
+
+
+def md_table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def text_table(header, rows) -> str:
+    cols = [header] + [[str(c) for c in r] for r in rows]
+    w = [max(len(r[i]) for r in cols) for i in range(len(header))]
+    fmt = lambda r: "  ".join(c.rjust(w[i]) if i else c.ljust(w[i]) for i, c in enumerate(r))  # noqa: E731
+    return "\n".join([fmt(header), "  ".join("-" * x for x in w)] + [fmt(r) for r in cols[1:]])
+
+
+def default_rows(d) -> tuple[list, list]:
+    J_or = d["oracle"]["cost"]
+    header = ["method", "real trials", "real cost J", "J / J_oracle", "trials to 2x", "to 1.1x", "to 1.02x",
+              "to 1.005x", "collision", "landing err m"]
+    rows = [["approx_model (pi0)", 1, _n(d["approx_model"]["cost"]), _n(d["approx_model"]["ratio_to_oracle"]),
+             *(("1" if d["approx_model"]["cost"] <= f * J_or else "—") for f in ORACLE_FACTORS),
+             _yn(d["approx_model"]["flight"]["collision"]), _n(d["approx_model"]["flight"]["landing_error_m"], "{:.2f}")]]
+    for ls in ("sequential", "parallel"):
+        r = d[f"learned_{ls}"]
+        rows.append([f"learned ({ls})", r["trials_used"], _n(r["cost"], "{:.5g}"), _n(r["ratio_to_oracle"], "{:.4f}"),
+                     *(_n(r["trials_to_oracle_factor"][str(f)], "{}") for f in ORACLE_FACTORS),
+                     _yn(r["flight"]["collision"]), _n(r["flight"]["landing_error_m"], "{:.2f}")])
+    for run in d["model_free"]["runs"]:
+        rows.append([f"model_free SPSA (seed {run['seed']})", run["trials_used"], _n(run["cost"], "{:.5g}"),
+                     _n(run["ratio_to_oracle"], "{:.3f}"),
+                     *(_n(run["trials_to"][f"{f}x_oracle"], "{}") for f in ORACLE_FACTORS),
+                     _yn(run["flight"]["collision"]), _n(run["flight"]["landing_error_m"], "{:.2f}")])
+    rows.append([f"oracle (DDP on true sim, warm start: {d['oracle']['warm_start']})", 1,
+                 _n(d["oracle"]["cost"], "{:.5g}"), "1", "—", "—", "—", "—",
+                 _yn(d["oracle"]["flight"]["collision"]), _n(d["oracle"]["flight"]["landing_error_m"], "{:.2f}")])
+    return header, rows
+
+
+def sweep_rows(rows) -> tuple[list, list]:
+    header = ["axis", "value", "model error %", "pi0 J", "pi0 crash / land err m",
+              "seq J", "seq trials (stop)", "seq J/oracle", "seq crash / land err m",
+              "par J", "par trials (stop)", "par J/oracle", "par crash / land err m", "oracle J", "pi0 / oracle"]
+    out = []
+    for r in rows:
+        p, o = r["pi0"], r["oracle"]
+        tc = next(iter(r["true_craft"].values()))
+        value = f"g_true {tc:.3g}" if r["axis"] == "gravity" else f"{tc:g}"
+        cells = [r["axis"], value, _n(r["model_error_pct"], "{:g}"), _n(p["cost"]),
+                 f"{_yn(p['collision'])} / {_n(p['landing_error_m'], '{:.2f}')}"]
+        for key in ("learned", "learned_parallel"):
+            L = r[key]
+            cells += [_n(L["cost"], "{:.5g}"), f"{L['trials_used']} ({L['stop_reason']})",
+                      _n(L["ratio_to_oracle"], "{:.4f}"),
+                      f"{_yn(L['collision'])} / {_n(L['landing_error_m'], '{:.2f}')}"]
+        flag = "" if o["status"] == "ok" and not o["flight"]["collision"] else " †"
+        cells += [_n(o["cost"], "{:.5g}") + flag, _n(p["cost"] / o["cost"] if p["cost"] and o["cost"] else None, "{:.3g}")]
+        out.append(cells)
+    return header, out
+
+
+def tuning_rows(mf) -> tuple[list, list]:
+    header = ["n_knots", "perturbation (thrust N, torque N m)", "learning rate", f"best J after {mf['tuning']['budget']}"]
+    rows = [[g["n_knots"], tuple(g["perturbation"]), g["learning_rate"], _n(g["best_cost"], "{:.5g}")]
+            for g in mf["tuning"]["grid"]]
+    return header, rows
+
+
+def figure(d, path: Path) -> None:
+    J_or = d["oracle"]["cost"]
+    names = ["approx_model", "learned", "learned (parallel)", "oracle", "model_free"]
+    colors = pilot_colors(names)
+    fig = Figure(figsize=(11.0, 4.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax1, ax2 = fig.subplots(1, 2)
+
+    curves = [("learned", "learned (sequential)", d["learned_sequential"]["curve"], dict(marker="o", ms=3.5, lw=1.8)),
+              ("learned (parallel)", "learned (parallel)", d["learned_parallel"]["curve"],
+               dict(marker="s", ms=3, lw=1.2))]
+    for i, run in enumerate(d["model_free"]["runs"]):
+        c = run["curve_steps"]
+        curves.append(("model_free", f"model-free SPSA (seed {run['seed']})" if i == 0 else None,
+                       {"trials": c["trials"], "cost": c["cost"]}, dict(lw=1.6 if i == 0 else 0.8,
+                                                                         alpha=1.0 if i == 0 else 0.5)))
+    for key, label, c, style in curves:
+        tr, co = np.asarray(c["trials"], float), np.asarray(c["cost"], float)
+        ax1.plot(tr, co, drawstyle="steps-post", color=colors[key], label=label, **style)
+        ax2.plot(tr, np.maximum(co / J_or - 1.0, 1e-5), drawstyle="steps-post", color=colors[key], **style)
+    pi0 = d["approx_model"]["cost"]
+    ax1.plot([1], [pi0], "D", color=colors["approx_model"], ms=7, label="approx-model policy π0", zorder=5)
+    ax2.plot([1], [pi0 / J_or - 1], "D", color=colors["approx_model"], ms=7, zorder=5)
+    ax1.axhline(J_or, ls="--", color=colors["oracle"], lw=1.2, label=f"oracle (DDP on true sim) {J_or:.1f}")
+    ax1.set_yscale("log")
+    ax1.set_ylabel("best real cost so far J")
+    ax1.set_title("Default scenario: real cost vs real trials")
+    for f, ls in zip((0.1, 0.02, 0.005), (":", "-.", "--")):
+        ax2.axhline(f, color="gray", ls=ls, lw=0.9)
+        ax2.text(2.2e3, f * 1.12, f"{1 + f:g}× oracle", color="gray", fontsize=8, ha="right")
+    ax2.set_yscale("log")
+    ax2.set_ylabel("J / J_oracle − 1")
+    ax2.set_title("Distance to the oracle")
+    for ax in (ax1, ax2):
+        ax.set_xscale("log")
+        ax.set_xlabel("real trials (log)")
+        ax.set_xlim(0.8, max(3.5e3, d["model_free"]["budget"] * 1.15))
+        ax.grid(alpha=0.3, which="both")
+    ax1.legend(fontsize=8, loc="upper right")
+    save_figure(fig, path, dpi=100)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="smoke run with tiny budgets")
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="output folder")
+    args = parser.parse_args(argv)
+    cfg = QUICK if args.quick else FULL
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    dirty = _dirty_library()  # at start-up, just after the library was imported: what this run used
+
+    def log(msg):
+        print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
+
+    d = default_comparison(cfg, log)
+    t1 = time.perf_counter()
+    rows = sweep(cfg, log)
+    t2 = time.perf_counter()
+    result = {
+        "benchmark": "learning_efficiency",
+        "quick": args.quick,
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "commit": _git_commit(),
+        "uncommitted_library_changes": dirty,
+        "jax": jax.__version__, "python": platform.python_version(), "platform": platform.platform(),
+        "device": str(jax.devices()[0]), "cpu_count": os.cpu_count(), "float64": True,
+        "settings": {"budget": cfg["budget"], "alphas": [1.0, 0.5, 0.25], "method": "ilqr",
+                     "sweep_line_search": ["sequential", "parallel"], "oracle": "ddp, max_iter %d" % cfg["oracle_iter"],
+                     "oracle_factors": list(ORACLE_FACTORS),
+                     "sweep": "one factor at a time around the default; gravity: g_true = 9.0 / (1 - error), "
+                              "model g = 9.0; mass, inertia, drag: the true craft's value",
+                     "ok": "no collision and landing error <= 5 m"},
+        "runtime_s": {"default": round(t1 - t0, 1), "sweep": round(t2 - t1, 1), "total": round(t2 - t0, 1)},
+        "default": d,
+        "sweep": rows,
+    }
+    (out / "learning_efficiency.json").write_text(json.dumps(result, indent=1) + "\n")
+    figure(d, out / "learning_efficiency.png")
+
+    h1, r1 = default_rows(d)
+    h2, r2 = sweep_rows(rows)
+    h3, r3 = tuning_rows(d["model_free"])
+    print("\nDefault scenario (budget %d for learning, %d for model-free)" % (cfg["budget"], cfg["mf_budget"]))
+    print(text_table(h1, r1))
+    print("\nModel-free tuning (seed 0)")
+    print(text_table(h3, r3))
+    print("\nMismatch sweep (learned: iLQR, budget %d; seq / par = sequential / parallel line search)" % cfg["budget"])
+    print(text_table(h2, r2))
+    print(f"\nruntime {t2 - t0:.0f} s (default {t1 - t0:.0f} s, sweep {t2 - t1:.0f} s)")
+
+    mf = d["model_free"]
+    md = [
+        "# Learning efficiency" + (" (quick smoke run)" if args.quick else ""),
+        "",
+        f"Generated by `benchmarks/learning_efficiency.py` on {result['date']} (commit `{(result['commit'] or '?')[:10]}`, "
+        f"jax {result['jax']}, {result['device']}, {result['cpu_count']} cores, float64); runtime "
+        f"{t2 - t0:.0f} s. Every number is a real cost on the true craft (deck contact, crash test); "
+        "trials are counted by the library's `TrialRecorder`.",
+        "",
+        f"## Default scenario (learning budget {cfg['budget']}, model-free budget {cfg['mf_budget']})",
+        "",
+        "\"to 1.1x\" etc.: real trials until the best cost so far is within that factor of the oracle "
+        "(— : never within the budget).",
+        "",
+        md_table(h1, r1),
+        "",
+        f"Model-free reaches the learned (sequential) cost {d['learned_sequential']['cost']:.5g} after: "
+        + ", ".join(f"seed {r['seed']}: {r['trials_to']['learned_sequential'] or 'not within %d' % mf['budget']}"
+                    for r in mf["runs"]) + " trials.",
+        "",
+        f"Oracle by warm start: " + ", ".join(f"{k} {v:.6g}" for k, v in d["oracle"]["by_warm_start"].items()) + ".",
+        "",
+        f"### Model-free tuning (SPSA, seed 0, {mf['tuning']['budget']} trials each; picked {mf['chosen']})",
+        "",
+        md_table(h3, r3),
+        "",
+        f"## Mismatch sweep (one factor at a time; learned = iLQR, budget {cfg['budget']}; seq / par = "
+        "sequential / parallel line search)",
+        "",
+        "Gravity: the model keeps 9.0 m/s²; the true gravity is 9.0 / (1 − error). Mass, inertia, drag: the true "
+        "craft's value (model 1.0 kg, 0.1 kg m², no drag); every other true-craft parameter at its default. "
+        "\"crash / land err\": `metrics.evaluate` collision and distance from the landing point at the end of the "
+        "flight (ok: no collision and ≤ 5 m). Oracle: the better of DDP on the true simulator warm-started from "
+        "the better learned policy and from the autopilot flown on the true craft; † = the oracle solve did not end "
+        "cleanly or its flight collides (not a trustworthy lower bound there).",
+        "",
+        md_table(h2, r2),
+        "",
+    ]
+    (out / "learning_efficiency.md").write_text("\n".join(md))
+    print(f"wrote {out / 'learning_efficiency.json'}, .md, .png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -120,7 +120,7 @@ def _dirty_library() -> list[str]:
     """Library files with uncommitted changes when the benchmark ran (the checkout is shared)."""
     try:
         return subprocess.run(["git", "status", "--porcelain", "--", "jaxrl_approx"], capture_output=True, text=True,
-                              check=True, cwd=Path(__file__).resolve().parent).stdout.split("\n")[:-1]
+                              check=True, cwd=Path(__file__).resolve().parent.parent).stdout.split("\n")[:-1]
     except (OSError, subprocess.CalledProcessError):
         return []
 
@@ -408,7 +408,7 @@ def figure(d, path: Path) -> None:
                dict(marker="s", ms=3, lw=1.2))]
     for i, run in enumerate(d["model_free"]["runs"]):
         c = run["curve_steps"]
-        curves.append(("model_free", f"model-free SPSA (seed {run['seed']})" if i == 0 else None,
+        curves.append(("model_free", f"model-free SPSA (seed {run['seed']}; thin: other seeds)" if i == 0 else None,
                        {"trials": c["trials"], "cost": c["cost"]}, dict(lw=1.6 if i == 0 else 0.8,
                                                                          alpha=1.0 if i == 0 else 0.5)))
     for key, label, c, style in curves:

@@ -71,7 +71,7 @@ def _single_trial(name, solution, real_system, running_cost, terminal_cost, run_
 
 
 def approximate_model(approx_dynamics, real_system: AbstractRealSystem, running_cost, terminal_cost, x0, us0, *,
-                      method="ilqr", lower=None, upper=None, max_iter=200, run_dir=None, resume=False,
+                      method="ddp", lower=None, upper=None, max_iter=200, run_dir=None, resume=False,
                       progress=False) -> BaselineResult:
     """``pi_0``: DDP in the crude model (the learning loop's own step 2), flown once on the real system."""
     sol = plan_in_model(approx_dynamics, running_cost, terminal_cost, x0, us0, method=method, lower=lower,
@@ -80,12 +80,24 @@ def approximate_model(approx_dynamics, real_system: AbstractRealSystem, running_
 
 
 def oracle(true_dynamics, real_system: AbstractRealSystem, running_cost, terminal_cost, x0, init, *,
-           method="ddp", lower=None, upper=None, max_iter=300, run_dir=None, resume=False,
+           extra_inits=(), method="ddp", lower=None, upper=None, max_iter=300, run_dir=None, resume=False,
            progress=False) -> BaselineResult:
-    """DDP on the true simulator, warm-started from ``init`` (a policy, solution or controls)."""
-    sol = ddp.solve(true_dynamics, running_cost, terminal_cost, x0, init, method=method, lower=lower, upper=upper,
-                    max_iter=max_iter, throw=False)
-    return _single_trial("oracle", sol, real_system, running_cost, terminal_cost, run_dir, resume, progress)
+    """DDP on the true simulator, warm-started from ``init`` (a policy, solution or controls).
+
+    A warm start from a flight that crashed can leave DDP in a poor local
+    minimum; ``extra_inits`` are further warm starts (for example the
+    autopilot's controls), and the solve with the lowest true-simulator cost
+    is the one flown (one real trial). Its status is ``result.solution.result``.
+    """
+    best = None
+    for start in (init, *extra_inits):
+        sol = ddp.solve(true_dynamics, running_cost, terminal_cost, x0, start, method=method, lower=lower,
+                        upper=upper, max_iter=max_iter, throw=False)
+        if np.isfinite(float(sol.cost)) and (best is None or float(sol.cost) < float(best.cost)):
+            best = sol
+    if best is None:
+        raise RuntimeError("every oracle solve on the true simulator returned a non-finite cost.")
+    return _single_trial("oracle", best, real_system, running_cost, terminal_cost, run_dir, resume, progress)
 
 
 def knot_basis(horizon: int, n_knots: int) -> np.ndarray:

@@ -26,9 +26,10 @@ Safeguards (thesis, documented and switchable):
   corrected model predicts it to improve on the current policy by at least
   ``min_ratio`` of DDP's expected reduction; when none does, the
   regularisation rises in the model (free) until one does;
-- when no step size improves, the step set shrinks by ``shrink`` and the
-  regularisation ``mu`` rises; after ``max_failures`` such iterations in a row
-  the loop gives up.
+- when no step size improves on the real system, the step set moves below
+  every step already flown (its largest becomes ``shrink`` times the smallest
+  tried) and the regularisation ``mu`` rises; after ``max_failures`` such
+  iterations in a row the loop gives up.
 
 Every real trial goes through one :class:`~jaxrl_approx.TrialRecorder`, which
 enforces the budget and, with ``run_dir``, writes each trial as it happens.
@@ -57,7 +58,8 @@ STOP_REASONS = {
     "or the corrected model predicts less than that to gain",
     "budget": "the trial budget is spent",
     "line_search_failed": "no step size improved the real cost after max_failures shrinking line searches",
-    "regularisation_exhausted": "the backward pass in the corrected model failed for every regularisation",
+    "regularisation_exhausted": "up to mu_max, the corrected model found no step that passes its test "
+    "(the backward pass failed, or no step size improved in the model)",
 }
 
 
@@ -113,7 +115,7 @@ def nominal_trajectory(model, trial: Trial, x0, lower=None, upper=None) -> Traje
     return _nominal(model, xs[0], xs, jnp.asarray(trial.done_at), trial.policy, lower, upper)
 
 
-def plan_in_model(approx_dynamics, running_cost, terminal_cost, x0, us0, *, method="ilqr", lower=None, upper=None,
+def plan_in_model(approx_dynamics, running_cost, terminal_cost, x0, us0, *, method="ddp", lower=None, upper=None,
                   **solve_options) -> ddp.Solution:
     """Steps 1-2: DDP in the crude model, the plan behind ``pi_0`` (``max_iter`` 200 by default).
 
@@ -130,28 +132,36 @@ def plan_in_model(approx_dynamics, running_cost, terminal_cost, x0, us0, *, meth
 
 
 def _screened_direction(corrected, running_cost, terminal_cost, x0, traj, method, lower, upper, lo, hi, mu, steps,
-                        mu_factor, mu_max, min_ratio, screen):
-    """Backward pass in the corrected model, raising ``mu`` until it succeeds and (with
-    ``screen``) until some step sizes pass the corrected model's ratio test
-    ``(J(0) - J(alpha)) / Delta J(alpha) > min_ratio``. Free: no real trials.
+                        mu_factor, mu_max, min_ratio, screen, converged_below=0.0, model_halvings=8):
+    """Backward pass in the corrected model, screened there for free (no real trials).
 
-    Returns ``(direction, mu, J(0), J(steps), candidates)`` or ``None`` when
-    ``mu`` passes ``mu_max``.
+    ``mu`` rises until the backward pass succeeds. With ``screen``, the step
+    sizes ``steps`` and ``model_halvings`` successive halvings below the
+    smallest are tried in the corrected model at once; the candidates are the
+    largest ``len(steps)`` of those that improve on step 0 and pass the ratio
+    test ``(J(0) - J(alpha)) / Delta J(alpha) > min_ratio``. If none does,
+    ``mu`` rises and the search repeats, unless the expected reduction of a
+    full step is already below ``converged_below`` (a stationary point).
+
+    Returns ``(direction, mu, J(0), {alpha: J(alpha)}, candidates)``, or
+    ``None`` when ``mu`` passes ``mu_max`` first.
     """
-    alphas = jnp.asarray((0.0,) + tuple(steps), traj.us.dtype)
+    grid = tuple(steps) + tuple(min(steps) * 0.5**k for k in range(1, model_halvings + 1)) if screen else tuple(steps)
+    alphas = jnp.asarray((0.0,) + grid, traj.us.dtype)
     while mu <= mu_max:
         direction = ddp.improvement(corrected, running_cost, terminal_cost, traj, method=method,
                                     lower=lower, upper=upper, mu=mu)
         if bool(direction.success):
             costs = np.asarray(_predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas, lo, hi))
             model_now, predicted = float(costs[0]), costs[1:]
-            expected = np.asarray(direction.expected_reduction(alphas[1:]))
+            predicted_of = dict(zip(grid, predicted.tolist()))
             if not screen:
-                return direction, mu, model_now, predicted, list(steps)
+                return direction, mu, model_now, predicted_of, list(steps)
+            expected = np.asarray(direction.expected_reduction(alphas[1:]))
             ratio = (model_now - predicted) / np.where(expected > 0, expected, np.inf)
-            candidates = [a for a, r, p in zip(steps, ratio, predicted) if p < model_now and r > min_ratio]
-            if candidates or not float(direction.expected_reduction(1.0)) > 0:
-                return direction, mu, model_now, predicted, candidates
+            passing = [a for a, r, p in zip(grid, ratio, predicted) if p < model_now and r > min_ratio]
+            if passing or not float(direction.expected_reduction(1.0)) > converged_below:
+                return direction, mu, model_now, predicted_of, passing[: len(steps)]
         mu = max(mu * mu_factor, 1e-6)
     return None
 
@@ -223,7 +233,7 @@ def learn(
     us0,
     *,
     budget: int = 30,
-    method: str = "ilqr",
+    method: str = "ddp",
     lower=None,
     upper=None,
     alphas: Sequence[float] = (1.0, 0.5, 0.25),
@@ -232,7 +242,7 @@ def learn(
     patience: int = 2,
     accept_only_improvements: bool = True,
     screen_in_model: bool = True,
-    shrink: float = 0.25,
+    shrink: float = 0.5,
     max_failures: int = 3,
     mu0: float = 0.0,
     mu_factor: float = 4.0,
@@ -254,12 +264,10 @@ def learn(
         us0: initial controls ``(H, m)`` for the model solve (or a warm start
             accepted by :func:`jaxrl_approx.ddp.solve`).
         budget: real trials allowed, ``pi_0``'s included; never exceeded.
-        method: ``"ilqr"`` (default) or ``"ddp"``, for the model solve and the
-            backward passes. Around a real trajectory (often a crashed one early
-            on) full DDP's curvature terms of the crude model make ``Q_uu``
-            indefinite until ``mu`` is large; the Gauss-Newton direction needs no
-            such damping. Measured on the default scenario (budget 30): iLQR
-            1.0012x the oracle in 17 trials (sequential), DDP 1.013x.
+        method: ``"ddp"`` (default) or ``"ilqr"``, for the model solve and the
+            backward passes. Measured over 11 mismatch points around the default
+            scenario (budget 30, sequential line search), full DDP reached 1.02x
+            the oracle at 6 points and iLQR at 3; neither dominates point by point.
         lower, upper: control box ``(m,)`` or ``(H, m)``.
         alphas: line-search step sizes (each tried is one real trial).
         line_search: ``"parallel"`` (all step sizes at once, keep the best),
@@ -318,11 +326,12 @@ def learn(
             corrected = CorrectedDynamics(approx_dynamics, bias)
             # Step 5: the improvement direction, screened in the corrected model (no real trials).
             found = _screened_direction(corrected, running_cost, terminal_cost, x0, traj, method, lower, upper,
-                                        lo, hi, mu, steps, mu_factor, mu_max, min_ratio, screen_in_model)
+                                        lo, hi, mu, steps, mu_factor, mu_max, min_ratio, screen_in_model,
+                                        converged_below=min_improvement * abs(incumbent.cost))
             if found is None:
                 stop_reason = "regularisation_exhausted"
                 break
-            direction, mu, model_now, predicted, candidates = found
+            direction, mu, model_now, predicted_of, candidates = found
             if float(direction.expected_reduction(1.0)) <= min_improvement * abs(incumbent.cost):
                 # The corrected model predicts less than epsilon to gain: a stationary point.
                 stop_reason = "converged"
@@ -337,7 +346,6 @@ def learn(
                                       stop_when=stop)
             best = min(trials, key=lambda tr: tr.cost) if trials else None
             improved = best is not None and best.cost < incumbent.cost
-            predicted_of = dict(zip(steps, predicted.tolist()))
             if best is not None and (improved or not accept_only_improvements):
                 gain = incumbent.cost - best.cost
                 incumbent = best
@@ -348,12 +356,13 @@ def learn(
                 taken = best.alpha
             else:
                 failures += 1
-                steps = tuple(a * shrink for a in steps)
+                # Below every step already flown: the next largest is shrink x the smallest.
+                steps = tuple(a * shrink * min(steps) / max(steps) for a in steps)
                 mu = max(mu * mu_factor, 1e-6)
                 taken = float("nan")
             history.append(dict(
                 iteration=iteration, real_cost=incumbent.cost,
-                predicted_cost=predicted_of.get(taken, float(predicted[0])),
+                predicted_cost=predicted_of.get(taken, predicted_of[max(predicted_of)]),
                 expected_reduction=float(direction.expected_reduction(1.0)),
                 alpha=taken, trials=recorder.used, bias_norm=float(bias.norm()), mu=mu, improved=bool(improved)))
             if stalled >= patience:

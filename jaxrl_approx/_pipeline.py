@@ -6,7 +6,8 @@ r"""The main job: every pilot on one scenario, judged on the thesis's criteria.
 - ``learned``: the learning loop (:func:`~jaxrl_approx.learn`) within ``budget`` trials;
 - ``approx_model``: ``pi_0``, the loop's first trial (plain model-based control);
 - ``oracle``: DDP on the true simulator, warm-started from the learned policy
-  (a lower bound, not a learning method), one trial;
+  and from the autopilot's flight, the better kept (a lower bound, not a
+  learning method), one trial;
 - ``model_free``: SPSA policy search from ``pi_0`` with the same budget;
 - ``autopilot``: the hand-tuned cascaded PD tracker, one flight;
 - ``demonstration``: a user's control file replayed open loop (optional).
@@ -33,7 +34,7 @@ from . import io as _io
 from ._autopilot import Autopilot
 from ._baselines import model_free, oracle
 from ._learn import LearningResult, learn, real_cost_function
-from ._rollout import Policy, Trajectory
+from ._rollout import Policy, Trajectory, simulate
 from ._scenario import Scenario
 from ._trials import TrialRecorder, atomic_write_bytes, atomic_write_json
 from .metrics import evaluate
@@ -101,7 +102,7 @@ class Comparison:
         from . import plotting
 
         paths = {n: p.trajectory for n, p in self.pilots.items()}
-        curves = {n: p.curve for n, p in self.pilots.items() if p.curve is not None and n in ("learned", "model_free")}
+        curves = {n: p.curve for n, p in self.pilots.items() if p.curve is not None}
         oracle_cost = self.pilots["oracle"].real_cost if "oracle" in self.pilots else None
         return {
             "deck": plotting.plot_deck(self.scenario, paths),
@@ -210,11 +211,14 @@ def compare_pilots(scenario: Scenario, *, budget: int = 30, seed: int = 0, out_d
                     lower=scenario.lower, upper=scenario.upper, run_dir=sub("learned"), resume=resume,
                     progress=progress, **(learn_options or {}))
     pi0 = learned.trials[0]
-    orc = oracle(scenario.true, system, *costs, scenario.x0, learned.policy, lower=scenario.lower,
-                 upper=scenario.upper, run_dir=sub("oracle"), resume=resume)
+    autopilot = Autopilot.from_scenario(scenario)
+    orc = oracle(scenario.true, system, *costs, scenario.x0, learned.policy,
+                 extra_inits=(simulate(scenario.true, scenario.x0, autopilot, scenario.horizon, scenario.lower,
+                                       scenario.upper).us,),
+                 lower=scenario.lower, upper=scenario.upper, run_dir=sub("oracle"), resume=resume)
     mf = model_free(system, *costs, pi0.policy, budget=model_free_budget or budget, seed=seed,
                     run_dir=sub("model_free"), resume=resume, progress=progress)
-    auto = system.fly(Autopilot.from_scenario(scenario))
+    auto = system.fly(autopilot)
 
     def pilot(name, xs, us, cost, trials, curve=None):
         traj = Trajectory(xs=jnp.asarray(xs), us=None if us is None else jnp.asarray(us))

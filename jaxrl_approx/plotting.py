@@ -226,14 +226,18 @@ def plot_attitude(scenario, paths: Mapping) -> Figure:
     return fig
 
 
-def plot_learning_curves(curves: Mapping, oracle_cost: float | None = None) -> Figure:
+def plot_learning_curves(curves: Mapping, oracle_cost: float | None = None, xscale: str = "linear") -> Figure:
     """Real cost against real trials for every learning method (log cost axis).
 
     Args:
         curves: ``{method name: (trials, real_cost)}``, two 1-D arrays of the
             same length (cumulative real trials, and the real cost after them).
         oracle_cost: the oracle's cost, drawn as a horizontal dashed line.
+        xscale: ``"linear"`` or ``"log"`` (for curves of thousands of trials).
+            Curves longer than 60 points are drawn without per-trial markers.
     """
+    if xscale not in ("linear", "log"):
+        raise ValueError(f"xscale must be 'linear' or 'log', got {xscale!r}.")
     if not isinstance(curves, Mapping) or not curves:
         raise ValueError("curves must be a non-empty dict {method name: (trials, real_cost)}.")
     colors = pilot_colors(["oracle", *curves])
@@ -250,11 +254,13 @@ def plot_learning_curves(curves: Mapping, oracle_cost: float | None = None) -> F
             )
         if np.any(cost[np.isfinite(cost)] <= 0):
             raise ValueError(f"curves['{name}'] has a cost <= 0, which a log axis cannot show.")
-        ax.plot(trials, cost, "-o", color=colors[name], ms=3.5, lw=1.4, drawstyle="steps-post", label=name)
+        ax.plot(trials, cost, "-o" if trials.size <= 60 else "-", color=colors[name], ms=3.5, lw=1.4,
+                drawstyle="steps-post", label=name)
     if oracle_cost is not None:
         ax.axhline(float(oracle_cost), ls="--", color=colors["oracle"], lw=1.2, label="oracle")
     ax.set_yscale("log")
-    ax.set_xlabel("real trials")
+    ax.set_xscale(xscale)
+    ax.set_xlabel("real trials" + (" (log)" if xscale == "log" else ""))
     ax.set_ylabel("real cost J")
     ax.set_title("Learning curves")
     ax.grid(alpha=0.3, which="both")

@@ -66,3 +66,14 @@ def test_knot_basis_interpolates():
     np.testing.assert_allclose(W[-1], [0, 0, 1])
     with pytest.raises(ValueError, match="n_knots"):
         knot_basis(10, 1)
+
+
+def test_oracle_keeps_the_best_of_several_warm_starts(system):
+    sol = ddp.solve(PEND_MODEL, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), lower=LO, upper=HI)
+    one = oracle(PEND_REAL, system, pend_running, pend_terminal, X0, jnp.full((H, 1), 4.0), lower=LO, upper=HI,
+                 max_iter=3)
+    two = oracle(PEND_REAL, system, pend_running, pend_terminal, X0, jnp.full((H, 1), 4.0), lower=LO, upper=HI,
+                 max_iter=3, extra_inits=(sol.policy,))
+    assert two.trials_used == 1
+    assert two.cost <= one.cost
+    np.testing.assert_allclose(two.cost, float(two.solution.cost), rtol=1e-9)

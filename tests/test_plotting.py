@@ -140,3 +140,15 @@ def test_bad_paths_are_named(sc):
 def test_the_package_does_not_import_matplotlib():
     code = "import sys, jaxrl_approx; assert 'matplotlib' not in sys.modules, 'matplotlib imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_learning_curves_log_axis_and_long_curves():
+    from jaxrl_approx import plotting
+
+    n = np.arange(1, 3001)
+    fig = plotting.plot_learning_curves({"model_free": (n, 1000.0 / np.sqrt(n))}, oracle_cost=10.0, xscale="log")
+    ax = fig.axes[0]
+    assert ax.get_xscale() == "log" and ax.get_yscale() == "log"
+    assert ax.lines[0].get_marker() in ("None", None, "")
+    with pytest.raises(ValueError, match="xscale"):
+        plotting.plot_learning_curves({"a": (n, n * 1.0)}, xscale="symlog")

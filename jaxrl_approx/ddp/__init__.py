@@ -1,11 +1,13 @@
 """DDP / iLQR trajectory optimisation with control limits (``DESIGN.md`` §1).
 
-Entry points: :func:`solve` (the full solve) and :func:`improvement` (one
-backward pass around a given trajectory, for the learning loop).
+Entry points: :func:`solve` (the full solve), :func:`solve_batch` (many
+starts, lanes refilled as they finish) and :func:`improvement` (one backward
+pass around a given trajectory, for the learning loop).
 """
 
 from ._backward import Direction as Direction
 from ._backward import improvement as improvement
+from ._batch import solve_batch as solve_batch
 from ._boxqp import BoxQPResult as BoxQPResult
 from ._boxqp import BoxQPStatus as BoxQPStatus
 from ._boxqp import boxqp as boxqp

@@ -39,7 +39,7 @@ from jax.typing import ArrayLike
 from .._rollout import Policy, Trajectory
 from ._boxqp import BoxQPStatus, boxqp
 from ._checks import as_bounds, check_method, check_trajectory
-from ._derivatives import Derivatives, dynamics_curvature, linearise
+from ._derivatives import Derivatives, dynamics_curvature_z, linearise
 from ._linalg import cho_solve, cholesky, mm, mv, vv
 
 
@@ -98,6 +98,14 @@ def backward_pass(
 ) -> Direction:
     """One regularised backward pass (traced code; no argument checks).
 
+    The recursion runs on homogeneous quadratics: with ``z = (x, u)`` and the
+    value ``½ [1 δx]ᵀ V̂ [1 δx]``, ``V̂ = [[·, V_xᵀ], [V_x, V_xx]]``, one step is
+    ``Q̂ = L̂ + F̂ᵀ V̂ F̂`` (``F̂ = [[1, 0], [0, f_z]]``, ``L̂ = [[0, l_zᵀ], [l_z, l_zz]]``)
+    and, with ``T = [[I], [k K]]`` (``δu = k + K δx``), ``V̂ ← Tᵀ Q̂ T``: the
+    formulas of the module docstring in four small matrix products, which
+    keeps the scan body (and its compile time) small. ``V̂[0, 0]`` accumulates
+    ``Σ (2 kᵀQ_u + kᵀQ_uu k)`` and is not used.
+
     Args:
         dynamics: ``f(x, u, t)``, used only by full DDP for ``(V_x·f)``'s Hessian.
         derivs: :class:`Derivatives` along ``(xs, us)``.
@@ -108,63 +116,72 @@ def backward_pass(
         method: ``"ddp"`` or ``"ilqr"`` (static).
     """
     horizon, m = us.shape
+    n = xs.shape[-1]
+    dtype = us.dtype
     bounded = du_lower is not None
+    d = derivs
     ts = jnp.arange(horizon)
+    # Homogeneous F̂ (H, 1+n, 1+p) and L̂ (H, 1+p, 1+p); μ f_uᵀ [0 f_x f_u] (H, m, 1+p).
+    f_hat = jnp.pad(d.fz, ((0, 0), (1, 0), (1, 0)))
+    f_hat = f_hat.at[:, 0, 0].set(1)
+    l_hat = jnp.concatenate(
+        [jnp.pad(d.lz, ((0, 0), (1, 0)))[:, None, :], jnp.concatenate([d.lz[:, :, None], d.lzz], axis=2)],
+        axis=1,
+    )
+    fu = d.fz[:, :, n:]
+    reg = jnp.pad(jnp.einsum("tim,tip->tmp", fu, d.fz), ((0, 0), (0, 0), (1, 0)))
+    zs = jnp.concatenate([xs[:-1], us], axis=1)
     if not bounded:
-        du_lower = du_upper = jnp.zeros((horizon, 0), us.dtype)
+        du_lower = du_upper = jnp.zeros((horizon, 0), dtype)
+    eye = jnp.eye(1 + n, dtype=dtype)
 
-    def step(carry, inp):
-        vx, vxx = carry
-        fx, fu, lx, lu, lxx, luu, lux, x, u, t, lo, hi, kw = inp
-        vxx_fx = mm(vxx, fx)
-        vxx_fu = mm(vxx, fu)
-        qx = lx + mv(fx.T, vx)
-        qu = lu + mv(fu.T, vx)
-        qxx = lxx + mm(fx.T, vxx_fx)
-        quu = luu + mm(fu.T, vxx_fu)
-        qux = lux + mm(fu.T, vxx_fx)
+    def step(v_hat, inp):
+        f_t, l_t, reg_t, z, t, lo, hi, kw = inp
+        q_hat = l_t + mm(f_t.T, mm(v_hat, f_t))
         if method == "ddp":
-            hxx, huu, hux = dynamics_curvature(dynamics, vx, x, u, t)
-            qxx, quu, qux = qxx + hxx, quu + huu, qux + hux
-        quu = 0.5 * (quu + quu.T)
-        quu_reg = quu + mu * mm(fu.T, fu)
-        qux_reg = qux + mu * mm(fu.T, fx)
+            hzz = dynamics_curvature_z(dynamics, v_hat[1:, 0], z, t)
+            q_hat = q_hat + jnp.pad(hzz, ((1, 0), (1, 0)))
+        q_hat = 0.5 * (q_hat + q_hat.T)
+        rows = q_hat[1 + n :]  # [Q_u | Q_ux | Q_uu], (m, 1+p)
+        rows_reg = rows + mu * reg_t
+        quu_reg, rhs = rows_reg[:, 1 + n :], rows_reg[:, : 1 + n]  # rhs = [Q_u | Q̃_ux]
+        qu, quu = rows[:, 0], rows[:, 1 + n :]
         factor, ok = cholesky(quu_reg)
-        sol = -cho_solve(factor, jnp.concatenate([qu[:, None], qux_reg], axis=1))
-        k, K = sol[:, 0], sol[:, 1:]
+        gains = -cho_solve(factor, rhs)  # [k | K], (m, 1+n)
         free = jnp.ones((m,), bool)
         if bounded:
             # The unconstrained minimiser solves the box QP when it is inside
             # the box; only otherwise run the projected-Newton iterations.
             def constrained(_):
                 qp = boxqp(quu_reg, qu, lo, hi, kw)
-                K_free = -cho_solve(qp.chol, jnp.where(qp.free[:, None], qux_reg, 0))
-                K_qp = jnp.where(qp.free[:, None], K_free, 0)
-                return qp.x, K_qp, qp.free, qp.status != BoxQPStatus.indefinite
+                masked = jnp.where(qp.free[:, None], rhs[:, 1:], 0)
+                K_qp = jnp.where(qp.free[:, None], -cho_solve(qp.chol, masked), 0)
+                gains_qp = jnp.concatenate([qp.x[:, None], K_qp], axis=1)
+                return gains_qp, qp.free, qp.status != BoxQPStatus.indefinite
 
+            k = gains[:, 0]
             inside = ok & jnp.all((k >= lo) & (k <= hi))
-            k, K, free, ok = jax.lax.cond(inside, lambda _: (k, K, free, ok), constrained, None)
-        quu_k = mv(quu, k)
-        vx = qx + mv(K.T, quu_k) + mv(K.T, qu) + mv(qux.T, k)
-        vxx = qxx + mm(K.T, mm(quu, K)) + mm(K.T, qux) + mm(qux.T, K)
-        vxx = 0.5 * (vxx + vxx.T)
-        ok = ok & jnp.all(jnp.isfinite(k)) & jnp.all(jnp.isfinite(vxx))
-        out = (k, K, vv(k, qu), vv(k, quu_k), jnp.sqrt(vv(qu, qu)), free, ok)
-        return (vx, vxx), out
+            gains, free, ok = jax.lax.cond(inside, lambda _: (gains, free, ok), constrained, None)
+        k = gains[:, 0]
+        t_mat = jnp.concatenate([eye, gains], axis=0)  # (1+p, 1+n)
+        v_hat = mm(t_mat.T, mm(q_hat, t_mat))
+        v_hat = 0.5 * (v_hat + v_hat.T)
+        ok = ok & jnp.all(jnp.isfinite(gains)) & jnp.all(jnp.isfinite(v_hat))
+        stats = jnp.stack([vv(k, qu), vv(k, mv(quu, k)), jnp.sqrt(vv(qu, qu))])
+        return v_hat, (gains, stats, free, ok)
 
-    d = derivs
-    inputs = (d.fx, d.fu, d.lx, d.lu, d.lxx, d.luu, d.lux, xs[:-1], us, ts,
-              du_lower, du_upper, k_warm)  # fmt: skip
-    _, (k, K, kqu, kquuk, qu_norm, free, ok) = jax.lax.scan(
-        step, (d.vx, d.vxx), inputs, reverse=True
-    )
+    v_hat0 = jnp.pad(d.vxx, ((1, 0), (1, 0)))
+    v_hat0 = v_hat0.at[1:, 0].set(d.vx).at[0, 1:].set(d.vx)
+    inputs = (f_hat, l_hat, reg, zs, ts, du_lower, du_upper, k_warm)
+    _, (gains, stats, free, ok) = jax.lax.scan(step, v_hat0, inputs, reverse=True)
+    k, K = gains[:, :, 0], gains[:, :, 1:]
     grad_norm = jnp.mean(jnp.max(jnp.abs(k) / (jnp.abs(us) + 1), axis=1))
     return Direction(
         k=k,
         K=K,
-        kQu=jnp.sum(kqu),
-        kQuuk=jnp.sum(kquuk),
-        Qu_norm=qu_norm,
+        kQu=jnp.sum(stats[:, 0]),
+        kQuuk=jnp.sum(stats[:, 1]),
+        Qu_norm=stats[:, 2],
         free=free,
         grad_norm=grad_norm,
         mu=mu,

@@ -1,20 +1,25 @@
 r"""Derivatives of the model and the cost along a trajectory.
 
 Notation (``DESIGN.md`` §1): ``x[t+1] = f(x[t], u[t], t)``, cost
-``J = Σ_t l(x[t], u[t], t) + l_f(x[H])``. Along ``(x_bar, u_bar)``:
+``J = Σ_t l(x[t], u[t], t) + l_f(x[H])``. Along ``(x_bar, u_bar)``, with
+``z = (x, u)`` of size ``p = n + m``:
 
-- ``f_x (H, n, n)``, ``f_u (H, n, m)`` by ``jax.jacfwd``;
-- ``l_x (H, n)``, ``l_u (H, m)``, ``l_xx (H, n, n)``, ``l_uu (H, m, m)``,
-  ``l_ux (H, m, n)`` by ``jax.grad`` and ``jax.hessian``;
+- ``f_z = [f_x f_u]`` ``(H, n, p)`` by ``jax.jacfwd``;
+- ``l_z = [l_x; l_u]`` ``(H, p)`` and ``l_zz = [[l_xx, l_uxᵀ], [l_ux, l_uu]]``
+  ``(H, p, p)`` from one forward-over-reverse pass (``jax.jacfwd`` of
+  ``jax.grad``, the gradient riding along as the primal output);
 - ``V_x = ∂l_f/∂x``, ``V_xx = ∂²l_f/∂x²`` at ``x[H]``, the start of the
   backward recursion.
 
 All ``H`` steps are differentiated in one ``jax.vmap`` over time. The
-second-order dynamics terms of full DDP, ``(V_x · f)_xx``, ``(V_x · f)_uu``
-and ``(V_x · f)_ux``, depend on the next step's value gradient ``V_x`` and are
-computed by :func:`dynamics_curvature` inside the backward scan, as the
-Hessian of the scalar ``V_x · f(x, u, t)``: the ``n × n × n`` tensor ``f_xx``
-is never built.
+second-order dynamics terms of full DDP, ``(V_x · f)_zz``, depend on the next
+step's value gradient ``V_x`` and are computed by :func:`dynamics_curvature`
+inside the backward scan, as the Hessian of the scalar ``V_x · f(x, u, t)``:
+the ``n × n × p`` tensor ``f_zz`` is never built.
+
+Working in ``z`` keeps the traced graph small (one Jacobian, one Hessian
+instead of separate ``x`` and ``u`` blocks), which is most of DDP's compile
+time; the blocks ``f_x, f_u, l_x, …`` are views of the joint arrays.
 """
 
 from __future__ import annotations
@@ -28,25 +33,75 @@ from jax import Array
 
 
 class Derivatives(eqx.Module):
-    """First derivatives of ``f``, first and second of ``l`` and ``l_f``.
+    """First derivatives of ``f``, first and second of ``l`` and ``l_f``, in ``z = (x, u)``.
 
-    Shapes are in the field comments; ``H`` steps, ``n`` states, ``m`` controls.
+    Fields (``H`` steps, ``n`` states, ``m`` controls, ``p = n + m``):
+        fz: ``(H, n, p)`` ``[f_x f_u]``.
+        lz: ``(H, p)`` ``[l_x; l_u]``.
+        lzz: ``(H, p, p)`` symmetric ``[[l_xx, l_xu], [l_ux, l_uu]]``.
+        vx: ``(n,)`` terminal value gradient.
+        vxx: ``(n, n)`` terminal value Hessian.
+
+    The blocks ``fx, fu, lx, lu, lxx, luu, lux`` are properties.
     """
 
-    fx: Array  # (H, n, n)
-    fu: Array  # (H, n, m)
-    lx: Array  # (H, n)
-    lu: Array  # (H, m)
-    lxx: Array  # (H, n, n)
-    luu: Array  # (H, m, m)
-    lux: Array  # (H, m, n)
-    vx: Array  # (n,)   terminal value gradient
-    vxx: Array  # (n, n) terminal value Hessian
+    fz: Array
+    lz: Array
+    lzz: Array
+    vx: Array
+    vxx: Array
+
+    @property
+    def n(self) -> int:
+        return self.fz.shape[-2]
+
+    @property
+    def fx(self) -> Array:  # (H, n, n)
+        return self.fz[..., : self.n]
+
+    @property
+    def fu(self) -> Array:  # (H, n, m)
+        return self.fz[..., self.n :]
+
+    @property
+    def lx(self) -> Array:  # (H, n)
+        return self.lz[..., : self.n]
+
+    @property
+    def lu(self) -> Array:  # (H, m)
+        return self.lz[..., self.n :]
+
+    @property
+    def lxx(self) -> Array:  # (H, n, n)
+        return self.lzz[..., : self.n, : self.n]
+
+    @property
+    def luu(self) -> Array:  # (H, m, m)
+        return self.lzz[..., self.n :, self.n :]
+
+    @property
+    def lux(self) -> Array:  # (H, m, n)
+        return self.lzz[..., self.n :, : self.n]
 
     def all_finite(self) -> Array:
         """True when every derivative is finite."""
         leaves = jax.tree_util.tree_leaves(self)
         return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+
+
+def _split(fun: Callable, n: int, t) -> Callable:
+    return lambda z: fun(z[:n], z[n:], t)
+
+
+def grad_and_hessian(fun: Callable, z: Array) -> tuple[Array, Array]:
+    """``(∇fun(z), ∇²fun(z))`` of a scalar function from one forward-over-reverse pass."""
+
+    def grad_twice(z_):
+        g = jax.grad(fun)(z_)
+        return g, g
+
+    hess, grad = jax.jacfwd(grad_twice, has_aux=True)(z)
+    return grad, _sym(hess)
 
 
 def linearise(
@@ -57,24 +112,18 @@ def linearise(
     us: Array,
 ) -> Derivatives:
     """Derivatives of model and cost along ``xs (H+1, n)``, ``us (H, m)``."""
+    n = xs.shape[-1]
     ts = jnp.arange(us.shape[0])
-    x, xf = xs[:-1], xs[-1]
-    fx, fu = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)))(x, us, ts)
-    lx, lu = jax.vmap(jax.grad(running_cost, argnums=(0, 1)))(x, us, ts)
-    (lxx, _), (lux, luu) = jax.vmap(jax.hessian(running_cost, argnums=(0, 1)))(x, us, ts)
-    vx = jax.grad(terminal_cost)(xf)
-    vxx = jax.hessian(terminal_cost)(xf)
-    return Derivatives(
-        fx=fx,
-        fu=fu,
-        lx=lx,
-        lu=lu,
-        lxx=_sym(lxx),
-        luu=_sym(luu),
-        lux=lux,
-        vx=vx,
-        vxx=_sym(vxx),
-    )
+    zs = jnp.concatenate([xs[:-1], us], axis=-1)
+
+    def stage(z, t):
+        fz = jax.jacfwd(_split(dynamics, n, t))(z)
+        lz, lzz = grad_and_hessian(_split(running_cost, n, t), z)
+        return fz, lz, lzz
+
+    fz, lz, lzz = jax.vmap(stage)(zs, ts)
+    vx, vxx = grad_and_hessian(terminal_cost, xs[-1])
+    return Derivatives(fz=fz, lz=lz, lzz=lzz, vx=vx, vxx=vxx)
 
 
 def dynamics_curvature(
@@ -88,14 +137,22 @@ def dynamics_curvature(
         x, u, t: the point of expansion.
 
     Returns:
-        ``(n, n)``, ``(m, m)`` and ``(m, n)`` arrays.
+        ``(n, n)``, ``(m, m)`` and ``(m, n)`` arrays (blocks of
+        :func:`dynamics_curvature_z`).
     """
+    n = x.shape[-1]
+    hzz = dynamics_curvature_z(dynamics, vx, jnp.concatenate([x, u]), t)
+    return hzz[:n, :n], hzz[n:, n:], hzz[n:, :n]
 
-    def contracted(x_, u_):
-        return jnp.sum(vx * dynamics(x_, u_, t))
 
-    (hxx, _), (hux, huu) = jax.hessian(contracted, argnums=(0, 1))(x, u)
-    return _sym(hxx), _sym(huu), hux
+def dynamics_curvature_z(dynamics: Callable, vx: Array, z: Array, t: Array) -> Array:
+    """``(p, p)`` Hessian of ``V_x · f`` in ``z = (x, u)`` (symmetric)."""
+    n = vx.shape[-1]
+
+    def contracted(z_):
+        return jnp.sum(vx * dynamics(z_[:n], z_[n:], t))
+
+    return _sym(jax.hessian(contracted)(z))
 
 
 def _sym(a: Array) -> Array:

@@ -9,12 +9,14 @@ One iteration around the current ``(x_bar, u_bar)`` (``DESIGN.md`` §1):
    ``rtol·|J|``, or the gradient measure ``mean_t max_i |k| / (|u| + 1)``
    is below ``gtol`` or the expected reduction ``ΔJ(1)`` is below
    ``rtol·|J|`` — one of them with ``μ ≤ 10 μ_min``, or both at any ``μ``;
-3. forward pass for every step size ``α`` at once (``jax.vmap``): the policy
+3. forward pass, in rounds of ``alpha_batch`` step sizes ``α`` evaluated
+   at once (``jax.vmap``), largest first: the policy
    ``u = u_bar + α k + K (x - x_bar)``, clipped to the box, rolled through
    the model by :func:`jaxrl_approx.rollout_policy`;
-4. accept the lowest-cost ``α`` among those whose ratio of actual to
-   expected reduction ``(J - J(α)) / ΔJ(α)``, with
-   ``ΔJ(α) = -(α Σ kᵀQ_u + ½ α² Σ kᵀQ_uu k)``, exceeds ``min_ratio``.
+4. accept, in the first round that has one, the lowest-cost ``α`` whose
+   ratio of actual to expected reduction ``(J - J(α)) / ΔJ(α)``, with
+   ``ΔJ(α) = -(α Σ kᵀQ_u + ½ α² Σ kᵀQ_uu k)``, exceeds ``min_ratio``
+   (``alpha_batch = len(alphas)``: the best of all of them).
 
 Regularisation schedule (Tassa, Erez & Todorov 2012), factor ``Δ₀``:
 increase ``Δ ← max(Δ·Δ₀, Δ₀)``, ``μ ← max(μ·Δ, μ_min)``; decrease
@@ -24,7 +26,10 @@ ends the solve.
 The whole solve is one ``lax.while_loop`` under ``eqx.filter_jit``: callables
 are pytree arguments, so the array fields of an equinox Module (parameters,
 biases) are traced and changing them does not recompile; ``jax.vmap(solve)``
-solves a batch (use ``throw=False``).
+solves a batch (use ``throw=False``), and :func:`~jaxrl_approx.ddp.solve_batch`
+refills the lanes of a batch as they finish. The loop is split into
+``init / step / final`` (:func:`init_state`, :func:`step`, :func:`final`)
+around a :class:`Problem`, so that both share one iteration.
 """
 
 from __future__ import annotations
@@ -43,9 +48,11 @@ from .._rollout import Policy, Trajectory, rollout_policy
 from ._backward import backward_pass
 from ._checks import as_bounds, check_controls, check_method, check_x0, float_dtype
 from ._derivatives import linearise
-from ._solution import RESULTS, History, Solution
+from ._jit import filter_jit
+from ._solution import _FIELDS, RESULTS, History, Solution
 
 DEFAULT_ALPHAS = tuple(2.0**-i for i in range(10))
+DEFAULT_ALPHA_BATCH = 3
 
 
 def total_cost(running_cost: Callable, terminal_cost: Callable, trajectory: Trajectory) -> Array:
@@ -64,20 +71,60 @@ class _Params(NamedTuple):
     min_ratio: Array
 
 
-class _Carry(NamedTuple):
-    xs: Array
-    us: Array
-    cost: Array
-    k: Array
-    K: Array
+class Problem(eqx.Module):
+    """A checked DDP problem: everything but the start state and the initial guess.
+
+    Built by :func:`prepare`; static fields set the shapes and the loop.
+    """
+
+    dynamics: Callable
+    running_cost: Callable
+    terminal_cost: Callable
+    lower: Array | None
+    upper: Array | None
+    params: _Params
+    method: str = eqx.field(static=True)
+    max_iter: int = eqx.field(static=True)
+    alphas: tuple = eqx.field(static=True)
+    alpha_batch: int = eqx.field(static=True)
+
+
+class State(NamedTuple):
+    """The solve loop's state for one problem (one lane of a batch)."""
+
+    x0: Array  # (n,) start state
+    xs: Array  # (H+1, n) current trajectory (the initial guess's until the first rollout)
+    us: Array  # (H, m)
+    cost: Array  # J of (xs, us)
+    k: Array  # (H, m) last successful backward pass (box-QP warm start)
+    K: Array  # (H, m, n)
+    kQu: Array  # the pending direction's Σ kᵀQ_u and Σ kᵀQ_uu k
+    kQuuk: Array
     grad_norm: Array
     mu: Array
     delta: Array
-    it: Array
+    it: Array  # iterations taken (line searches along a backward-pass direction)
     small_change: Array
+    pending: Array  # a direction waits for its line search
+    first: Array  # the pending "direction" is the initial guess's own rollout
     done: Array
     result: RESULTS
-    history: tuple
+    cost0: Array
+    history: Array  # (max_iter, 6), columns in History's field order
+
+
+class _Search(NamedTuple):
+    found: Array
+    j: Array
+    xs: Array
+    us: Array
+    cost: Array
+    alpha: Array
+    expected: Array
+    actual: Array
+    shown_cost: Array  # best finite trial (reported when none is acceptable)
+    shown_expected: Array
+    shown_actual: Array
 
 
 def _increase(mu, delta, p: _Params):
@@ -91,134 +138,182 @@ def _decrease(mu, delta, p: _Params):
     return jnp.where(mu >= p.mu_min, mu, 0), delta
 
 
-@eqx.filter_jit
-def _solve(
-    dynamics, running_cost, terminal_cost, x0, init, k0, lower, upper, mu0, p: _Params,
-    method, max_iter, alphas,
-):  # fmt: skip
+def _alpha_table(alphas: tuple[float, ...], batch: int, dtype) -> tuple[Array, Array]:
+    """Step sizes as ``(rounds, batch)``, padded (and masked) to full rounds."""
+    rounds = -(-len(alphas) // batch)
+    padded = alphas + (alphas[-1],) * (rounds * batch - len(alphas))
+    valid = np.arange(rounds * batch) < len(alphas)
+    return jnp.asarray(padded, dtype).reshape(rounds, batch), jnp.asarray(valid).reshape(rounds, batch)
+
+
+def init_state(problem: Problem, x0: Array, init: Policy, k0: Array, mu0: Array) -> State:
+    """The loop state before the first iteration (no rollout yet: the first
+    :func:`step` rolls out ``init``)."""
     dtype = x0.dtype
-    alphas = jnp.asarray(alphas, dtype)
-    n_alpha = alphas.shape[0]
-
-    def cost_of(traj):
-        return total_cost(running_cost, terminal_cost, traj)
-
-    def roll(policy):
-        return rollout_policy(dynamics, x0, policy, lower, upper)
-
-    traj0 = roll(init)
-    cost0 = cost_of(traj0)
-    finite0 = jnp.isfinite(cost0) & jnp.all(jnp.isfinite(traj0.xs))
-    horizon, m = traj0.us.shape
-    n = x0.shape[0]
-    nan = jnp.full((max_iter,), jnp.nan, dtype)
-
-    def body(c: _Carry) -> _Carry:
-        derivs = linearise(dynamics, running_cost, terminal_cost, c.xs, c.us)
-        finite = derivs.all_finite()
-        du_lower = None if lower is None else lower - c.us
-        du_upper = None if upper is None else upper - c.us
-        d = backward_pass(dynamics, derivs, c.xs, c.us, c.mu, du_lower, du_upper, c.k, method)
-        ok = d.success
-        exp1 = d.expected_reduction(1.0)
-        small_grad = d.grad_norm < p.gtol
-        small_gain = (exp1 >= 0) & (exp1 <= p.rtol * jnp.abs(c.cost))
-        # A small step means convergence only when μ is not what made it small,
-        # or when it also promises nothing (e.g. every control clamped: k = 0).
-        small_mu = c.mu <= 10 * p.mu_min
-        converged = ok & (c.small_change | ((small_grad | small_gain) & small_mu) | (small_grad & small_gain))
-        cap = c.it >= max_iter
-        go = ok & ~converged & ~cap
-
-        def forward(_):
-            def one(alpha):
-                traj = roll(Policy(us=c.us + alpha * d.k, xs=c.xs, K=d.K))
-                return traj.xs, traj.us, cost_of(traj)
-
-            return jax.vmap(one)(alphas)
-
-        def skip(_):
-            return (
-                jnp.zeros((n_alpha, horizon + 1, n), dtype),
-                jnp.zeros((n_alpha, horizon, m), dtype),
-                jnp.full((n_alpha,), jnp.inf, dtype),
-            )
-
-        xs_a, us_a, cost_a = jax.lax.cond(go, forward, skip, None)
-        expected = d.expected_reduction(alphas)
-        actual = c.cost - cost_a
-        ratio = jnp.where(expected > 0, actual / jnp.where(expected > 0, expected, 1), jnp.sign(actual))
-        finite_a = jnp.isfinite(cost_a) & jnp.all(jnp.isfinite(xs_a), axis=(1, 2))
-        acceptable = finite_a & (ratio > p.min_ratio)
-        best = jnp.argmin(jnp.where(acceptable, cost_a, jnp.inf))
-        best_any = jnp.argmin(jnp.where(finite_a, cost_a, jnp.inf))
-        accepted = go & jnp.any(acceptable)
-        shown = jnp.where(accepted, best, best_any)
-        rejected = go & ~accepted
-
-        failed_pass = finite & ~ok
-        raise_mu = rejected | failed_pass
-        mu_up, delta_up = _increase(c.mu, c.delta, p)
-        mu_down, delta_down = _decrease(c.mu, c.delta, p)
-        mu = jnp.where(accepted, mu_down, jnp.where(raise_mu, mu_up, c.mu))
-        delta = jnp.where(accepted, delta_down, jnp.where(raise_mu, delta_up, c.delta))
-        exhausted = raise_mu & ~(mu_up <= p.mu_max)
-
-        result = RESULTS.where(converged, RESULTS.successful, c.result)
-        result = RESULTS.where(ok & cap & ~converged, RESULTS.max_iterations, result)
-        result = RESULTS.where(failed_pass & exhausted, RESULTS.regularisation_exhausted, result)
-        result = RESULTS.where(rejected & exhausted, RESULTS.line_search_failed, result)
-        result = RESULTS.where(~finite, RESULTS.nonfinite, result)
-        done = ~finite | converged | (ok & cap) | exhausted
-
-        new_cost = jnp.where(accepted, cost_a[best], c.cost)
-        small_change = jnp.where(
-            accepted, actual[best] <= p.rtol * jnp.abs(c.cost), c.small_change
-        )
-        record = (
-            new_cost,
-            d.grad_norm,
-            jnp.where(accepted, alphas[best], 0),
-            c.mu,
-            expected[shown],
-            actual[shown],
-        )
-        history = tuple(
-            jnp.where(go, h.at[c.it].set(v.astype(dtype)), h) for h, v in zip(c.history, record)
-        )
-        return _Carry(
-            xs=jnp.where(accepted, xs_a[best], c.xs),
-            us=jnp.where(accepted, us_a[best], c.us),
-            cost=new_cost,
-            k=jnp.where(ok, d.k, c.k),
-            K=jnp.where(ok, d.K, c.K),
-            grad_norm=jnp.where(ok, d.grad_norm, c.grad_norm),
-            mu=mu,
-            delta=delta,
-            it=c.it + go.astype(c.it.dtype),
-            small_change=small_change,
-            done=done,
-            result=result,
-            history=history,
-        )
-
-    carry = _Carry(
-        xs=traj0.xs,
-        us=traj0.us,
-        cost=cost0,
+    zero = jnp.zeros((), dtype)
+    return State(
+        x0=x0,
+        xs=init.xs,
+        us=init.us,
+        cost=jnp.array(jnp.inf, dtype),
         k=k0,
-        K=jnp.zeros((horizon, m, n), dtype),
+        K=init.K,
+        kQu=zero,
+        kQuuk=zero,
         grad_norm=jnp.array(jnp.nan, dtype),
         mu=mu0,
         delta=jnp.ones((), dtype),
         it=jnp.array(0),
         small_change=jnp.array(False),
-        done=~finite0,
-        result=RESULTS.where(finite0, RESULTS.successful, RESULTS.nonfinite),
-        history=(nan,) * 6,
+        pending=jnp.array(True),
+        first=jnp.array(True),
+        done=jnp.array(False),
+        result=RESULTS.successful,
+        cost0=jnp.array(jnp.nan, dtype),
+        history=jnp.full((problem.max_iter, len(_FIELDS)), jnp.nan, dtype),
     )
-    c = jax.lax.while_loop(lambda c: ~c.done, body, carry)
-    history = History(*c.history, initial_cost=cost0, length=c.it)
+
+
+def _line_search(problem: Problem, c: State) -> _Search:
+    """Rounds of ``alpha_batch`` step sizes (vmapped) until one is acceptable."""
+    p = problem.params
+    dtype = c.cost.dtype
+    table, valid = _alpha_table(problem.alphas, problem.alpha_batch, dtype)
+    direction = jnp.where(c.first, 0, c.k)
+
+    def trial(alpha):
+        policy = Policy(us=c.us + alpha * direction, xs=c.xs, K=c.K)
+        traj = rollout_policy(problem.dynamics, c.x0, policy, problem.lower, problem.upper)
+        return traj.xs, traj.us, total_cost(problem.running_cost, problem.terminal_cost, traj)
+
+    def cond(s: _Search):
+        return c.pending & ~s.found & (s.j < table.shape[0])
+
+    def body(s: _Search) -> _Search:
+        alpha_row, valid_row = table[s.j], valid[s.j]
+        if problem.alpha_batch == 1:
+            xs_a, us_a, cost_a = jax.tree_util.tree_map(lambda a: a[None], trial(alpha_row[0]))
+        else:
+            xs_a, us_a, cost_a = jax.vmap(trial)(alpha_row)
+        expected = -(alpha_row * c.kQu + 0.5 * alpha_row**2 * c.kQuuk)
+        actual = c.cost - cost_a
+        safe = jnp.where(expected > 0, expected, 1)
+        ratio = jnp.where(expected > 0, actual / safe, jnp.sign(actual))
+        finite = valid_row & jnp.isfinite(cost_a) & jnp.all(jnp.isfinite(xs_a), axis=(1, 2))
+        acceptable = finite & (c.first | (ratio > p.min_ratio))
+        best = jnp.argmin(jnp.where(acceptable, cost_a, jnp.inf))
+        best_any = jnp.argmin(jnp.where(finite, cost_a, jnp.inf))
+        found = jnp.any(acceptable)
+        take = found | c.first  # the first rollout is kept even when it is not finite
+        shown = jnp.where(found, best, best_any)
+        better = found | (finite[best_any] & (cost_a[best_any] < s.shown_cost))
+        return _Search(
+            found=found,
+            j=s.j + 1,
+            xs=jnp.where(take, xs_a[best], s.xs),
+            us=jnp.where(take, us_a[best], s.us),
+            cost=jnp.where(take, cost_a[best], s.cost),
+            alpha=jnp.where(found, alpha_row[best], 0),
+            expected=expected[best],
+            actual=actual[best],
+            shown_cost=jnp.where(better, cost_a[shown], s.shown_cost),
+            shown_expected=jnp.where(better, expected[shown], s.shown_expected),
+            shown_actual=jnp.where(better, actual[shown], s.shown_actual),
+        )
+
+    nan = jnp.array(jnp.nan, dtype)
+    start = _Search(jnp.array(False), jnp.array(0), c.xs, c.us, c.cost, jnp.zeros((), dtype), nan, nan,
+                    jnp.array(jnp.inf, dtype), nan, nan)  # fmt: skip
+    return jax.lax.while_loop(cond, body, start)
+
+
+def step(problem: Problem, c: State) -> State:
+    """One iteration: the line search of the pending direction, then the
+    backward pass at the accepted trajectory.
+
+    The loop is rotated (line search first) so that the rollout-and-cost graph
+    appears once in the program: the very first "line search" is the initial
+    guess's own rollout. Compile time grows with the size of the program.
+    """
+    p = problem.params
+    dtype = c.cost.dtype
+    # 1. Line search along the pending direction (none after a failed pass).
+    s = _line_search(problem, c)
+    searched = c.pending & ~c.first
+    accepted = searched & s.found
+    rejected = searched & ~s.found
+    start_bad = c.first & ~s.found
+    mu_up, delta_up = _increase(c.mu, c.delta, p)
+    mu_down, delta_down = _decrease(c.mu, c.delta, p)
+    mu = jnp.where(accepted, mu_down, jnp.where(rejected, mu_up, c.mu))
+    delta = jnp.where(accepted, delta_down, jnp.where(rejected, delta_up, c.delta))
+    search_failed = rejected & ~(mu_up <= p.mu_max)
+    moved = accepted | c.first
+    cost = jnp.where(moved, s.cost, c.cost)
+    xs = jnp.where(moved, s.xs, c.xs)
+    us = jnp.where(moved, s.us, c.us)
+    small_change = jnp.where(accepted, s.actual <= p.rtol * jnp.abs(c.cost), c.small_change)
+    record = jnp.stack([
+        cost, c.grad_norm, s.alpha, c.mu,
+        jnp.where(s.found, s.expected, s.shown_expected), jnp.where(s.found, s.actual, s.shown_actual),
+    ]).astype(dtype)  # fmt: skip
+    row = jnp.where(searched, record, c.history[jnp.minimum(c.it, problem.max_iter - 1)])
+    history = c.history.at[c.it].set(row, mode="drop")
+    it = c.it + searched.astype(c.it.dtype)
+    live = ~(search_failed | start_bad)
+
+    # 2. Backward pass at the (new) trajectory.
+    lower, upper = problem.lower, problem.upper
+    derivs = linearise(problem.dynamics, problem.running_cost, problem.terminal_cost, xs, us)
+    finite = derivs.all_finite()
+    du_lower = None if lower is None else lower - us
+    du_upper = None if upper is None else upper - us
+    d = backward_pass(problem.dynamics, derivs, xs, us, mu, du_lower, du_upper, c.k, problem.method)
+    ok = live & d.success
+    exp1 = d.expected_reduction(1.0)
+    small_grad = d.grad_norm < p.gtol
+    small_gain = (exp1 >= 0) & (exp1 <= p.rtol * jnp.abs(cost))
+    # A small step means convergence only when μ is not what made it small,
+    # or when it also promises nothing (e.g. every control clamped: k = 0).
+    small_mu = mu <= 10 * p.mu_min
+    converged = ok & (small_change | ((small_grad | small_gain) & small_mu) | (small_grad & small_gain))
+    cap = it >= problem.max_iter
+    failed_pass = live & finite & ~d.success
+    mu_up2, delta_up2 = _increase(mu, delta, p)
+    exhausted = failed_pass & ~(mu_up2 <= p.mu_max)
+    nonfinite = start_bad | (live & ~finite)
+
+    result = RESULTS.where(converged, RESULTS.successful, c.result)
+    result = RESULTS.where(ok & cap & ~converged, RESULTS.max_iterations, result)
+    result = RESULTS.where(exhausted, RESULTS.regularisation_exhausted, result)
+    result = RESULTS.where(search_failed, RESULTS.line_search_failed, result)
+    result = RESULTS.where(nonfinite, RESULTS.nonfinite, result)
+    return State(
+        x0=c.x0,
+        xs=xs,
+        us=us,
+        cost=cost,
+        k=jnp.where(ok, d.k, c.k),
+        K=jnp.where(ok, d.K, c.K),
+        kQu=jnp.where(ok, d.kQu, c.kQu),
+        kQuuk=jnp.where(ok, d.kQuuk, c.kQuuk),
+        grad_norm=jnp.where(ok, d.grad_norm, c.grad_norm),
+        mu=jnp.where(failed_pass, mu_up2, mu),
+        delta=jnp.where(failed_pass, delta_up2, delta),
+        it=it,
+        small_change=small_change,
+        pending=ok & ~converged & ~cap,
+        first=jnp.zeros_like(c.first),
+        done=nonfinite | search_failed | exhausted | converged | (ok & cap),
+        result=result,
+        cost0=jnp.where(c.first, s.cost, c.cost0),
+        history=history,
+    )
+
+
+def final(c: State) -> Solution:
+    """The :class:`Solution` held by a (finished) loop state."""
+    history = History(*(c.history[..., i] for i in range(len(_FIELDS))), initial_cost=c.cost0, length=c.it)
     return Solution(
         xs=c.xs,
         us=c.us,
@@ -233,79 +328,15 @@ def _solve(
     )
 
 
-def solve(
-    dynamics: Callable,
-    running_cost: Callable,
-    terminal_cost: Callable,
-    x0: ArrayLike,
-    us0: ArrayLike | Solution | Policy | Trajectory,
-    *,
-    method: str = "ddp",
-    lower: ArrayLike | None = None,
-    upper: ArrayLike | None = None,
-    max_iter: int = 100,
-    rtol: float = 1e-10,
-    gtol: float = 1e-7,
-    mu0: float = 0.0,
-    mu_min: float = 1e-6,
-    mu_max: float = 1e10,
-    mu_factor: float = 2.0,
-    min_ratio: float = 0.0,
-    alphas: tuple[float, ...] = DEFAULT_ALPHAS,
-    throw: bool = True,
-) -> Solution:
-    """Minimise ``J = Σ_t l(x[t], u[t], t) + l_f(x[H])`` by DDP or iLQR.
+@filter_jit
+def _solve(problem: Problem, x0, init, k0, mu0) -> Solution:
+    c = init_state(problem, x0, init, k0, mu0)
+    c = jax.lax.while_loop(lambda c: ~c.done, lambda c: step(problem, c), c)
+    return final(c)
 
-    Args:
-        dynamics: ``f(x, u, t) -> x_next``; ``t`` is the integer step index.
-            A plain function or an equinox Module (its array fields are traced:
-            changing their values does not recompile).
-        running_cost: ``l(x, u, t) -> scalar``.
-        terminal_cost: ``l_f(x) -> scalar``.
-        x0: ``(n,)`` initial state.
-        us0: the initial guess: controls ``(H, m)`` (clipped to the box), or a
-            warm start: a previous :class:`Solution` or a
-            :class:`~jaxrl_approx.Policy`, whose closed-loop rollout from ``x0``
-            gives the initial trajectory (a ``Solution`` also warm-starts the
-            box QP with its ``k``), or a :class:`~jaxrl_approx.Trajectory`
-            (its controls).
-        method: ``"ddp"`` (full second-order DDP) or ``"ilqr"`` (Gauss–Newton).
-        lower, upper: control box, ``(m,)`` or ``(H, m)``; ``None`` / ``±inf``
-            for unbounded.
-        max_iter: iteration cap (static: the history has this length).
-        rtol: relative cost-change tolerance.
-        gtol: tolerance on the gradient measure ``mean_t max_i |k|/(|u|+1)``.
-        mu0: initial regularisation ``μ``.
-        mu_min, mu_max, mu_factor: the regularisation schedule (``μ_min``,
-            ``μ_max``, ``Δ₀``).
-        min_ratio: accept a step when actual / expected reduction exceeds this.
-        alphas: static tuple of trial step sizes, evaluated together.
-        throw: raise on any status other than ``RESULTS.successful`` (works
-            under ``jit``); with ``False`` read ``Solution.result`` instead
-            (per lane under ``vmap``).
 
-    Returns:
-        A :class:`Solution`.
-
-    Raises:
-        ValueError: for malformed arguments (the message names the fix).
-        EquinoxRuntimeError: with ``throw=True``, when the solve fails.
-
-    Examples:
-        >>> import jax.numpy as jnp
-        >>> from jaxrl_approx import ddp
-        >>> f = lambda x, u, t: x + 0.1 * u
-        >>> l = lambda x, u, t: 0.5 * (x @ x + u @ u)
-        >>> sol = ddp.solve(f, l, lambda x: 0.5 * x @ x, jnp.ones(1), jnp.zeros((10, 1)))
-        >>> int(sol.iterations), bool(sol.result == ddp.RESULTS.successful)
-        (1, True)
-    """
-    check_method(method)
-    if not isinstance(max_iter, (int, np.integer)) or isinstance(max_iter, bool) or max_iter < 1:
-        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}.")
-    alphas = tuple(float(a) for a in alphas)
-    if not alphas or not all(a > 0 for a in alphas):
-        raise ValueError(f"alphas must be a non-empty tuple of positive step sizes, got {alphas}.")
+def as_initial_guess(x0, us0) -> tuple[Array, Policy, Array | None]:
+    """Checked ``x0`` and the initial policy (and box-QP warm start) for ``us0``."""
     x0 = check_x0(x0)
     k0 = None
     if isinstance(us0, Solution):
@@ -335,9 +366,24 @@ def solve(
             )
         dtype = float_dtype(x0, init.us)
         init = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), init)
-    x0 = x0.astype(dtype)
-    horizon, m = init.us.shape
-    k0 = jnp.zeros((horizon, m), dtype) if k0 is None else jnp.asarray(k0, dtype)
+    return x0.astype(dtype), init, (None if k0 is None else jnp.asarray(k0, dtype))
+
+
+def prepare(
+    dynamics, running_cost, terminal_cost, horizon: int, m: int, dtype, *, method, lower, upper, max_iter,
+    rtol, gtol, mu_min, mu_max, mu_factor, min_ratio, alphas, alpha_batch,
+) -> Problem:  # fmt: skip
+    """Check the options of :func:`solve` and build the :class:`Problem`."""
+    check_method(method)
+    if not isinstance(max_iter, (int, np.integer)) or isinstance(max_iter, bool) or max_iter < 1:
+        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}.")
+    alphas = tuple(float(a) for a in alphas)
+    if not alphas or not all(a > 0 for a in alphas):
+        raise ValueError(f"alphas must be a non-empty tuple of positive step sizes, got {alphas}.")
+    if alpha_batch is None:
+        alpha_batch = len(alphas)
+    if not isinstance(alpha_batch, (int, np.integer)) or isinstance(alpha_batch, bool) or alpha_batch < 1:
+        raise ValueError(f"alpha_batch must be an integer >= 1 or None, got {alpha_batch!r}.")
     lower, upper = as_bounds(lower, upper, horizon, m, dtype)
     eps = float(jnp.finfo(dtype).eps)
     params = _Params(
@@ -348,11 +394,98 @@ def solve(
         mu_factor=jnp.asarray(mu_factor, dtype),
         min_ratio=jnp.asarray(min_ratio, dtype),
     )
-    mu0 = jnp.asarray(mu0, dtype)
-    sol = _solve(
-        dynamics, running_cost, terminal_cost, x0, init, k0, lower, upper, mu0, params,
-        method, max_iter, alphas,
+    return Problem(
+        dynamics=dynamics, running_cost=running_cost, terminal_cost=terminal_cost, lower=lower, upper=upper,
+        params=params, method=method, max_iter=int(max_iter), alphas=alphas,
+        alpha_batch=min(int(alpha_batch), len(alphas)),
     )  # fmt: skip
+
+
+def solve(
+    dynamics: Callable,
+    running_cost: Callable,
+    terminal_cost: Callable,
+    x0: ArrayLike,
+    us0: ArrayLike | Solution | Policy | Trajectory,
+    *,
+    method: str = "ddp",
+    lower: ArrayLike | None = None,
+    upper: ArrayLike | None = None,
+    max_iter: int = 100,
+    rtol: float = 1e-10,
+    gtol: float = 1e-7,
+    mu0: float = 0.0,
+    mu_min: float = 1e-6,
+    mu_max: float = 1e10,
+    mu_factor: float = 2.0,
+    min_ratio: float = 0.0,
+    alphas: tuple[float, ...] = DEFAULT_ALPHAS,
+    alpha_batch: int | None = DEFAULT_ALPHA_BATCH,
+    throw: bool = True,
+) -> Solution:
+    """Minimise ``J = Σ_t l(x[t], u[t], t) + l_f(x[H])`` by DDP or iLQR.
+
+    Args:
+        dynamics: ``f(x, u, t) -> x_next``; ``t`` is the integer step index.
+            A plain function or an equinox Module (its array fields are traced:
+            changing their values does not recompile).
+        running_cost: ``l(x, u, t) -> scalar``.
+        terminal_cost: ``l_f(x) -> scalar``.
+        x0: ``(n,)`` initial state.
+        us0: the initial guess: controls ``(H, m)`` (clipped to the box), or a
+            warm start: a previous :class:`Solution` or a
+            :class:`~jaxrl_approx.Policy`, whose closed-loop rollout from ``x0``
+            gives the initial trajectory (a ``Solution`` also warm-starts the
+            box QP with its ``k``), or a :class:`~jaxrl_approx.Trajectory`
+            (its controls).
+        method: ``"ddp"`` (full second-order DDP) or ``"ilqr"`` (Gauss–Newton).
+        lower, upper: control box, ``(m,)`` or ``(H, m)``; ``None`` / ``±inf``
+            for unbounded.
+        max_iter: iteration cap (static: the history has this length).
+        rtol: relative cost-change tolerance.
+        gtol: tolerance on the gradient measure ``mean_t max_i |k|/(|u|+1)``.
+        mu0: initial regularisation ``μ``.
+        mu_min, mu_max, mu_factor: the regularisation schedule (``μ_min``,
+            ``μ_max``, ``Δ₀``).
+        min_ratio: accept a step when actual / expected reduction exceeds this.
+        alphas: static tuple of trial step sizes, largest first.
+        alpha_batch: how many of ``alphas`` one round of the line search
+            evaluates at once (``jax.vmap``), static. Rounds go down the tuple
+            until one holds an acceptable step, and the lowest-cost acceptable
+            step of that round is taken. ``None``: all at once (one round, the
+            best of all). The default, 3, tries ``α = 1, ½, ¼`` first: on CPU
+            a rollout costs about half a backward pass, and near a solution
+            ``α = 1`` is accepted, so the later rounds rarely run.
+        throw: raise on any status other than ``RESULTS.successful`` (works
+            under ``jit``); with ``False`` read ``Solution.result`` instead
+            (per lane under ``vmap``).
+
+    Returns:
+        A :class:`Solution`.
+
+    Raises:
+        ValueError: for malformed arguments (the message names the fix).
+        EquinoxRuntimeError: with ``throw=True``, when the solve fails.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from jaxrl_approx import ddp
+        >>> f = lambda x, u, t: x + 0.1 * u
+        >>> l = lambda x, u, t: 0.5 * (x @ x + u @ u)
+        >>> sol = ddp.solve(f, l, lambda x: 0.5 * x @ x, jnp.ones(1), jnp.zeros((10, 1)))
+        >>> int(sol.iterations), bool(sol.result == ddp.RESULTS.successful)
+        (1, True)
+    """
+    x0, init, k0 = as_initial_guess(x0, us0)
+    horizon, m = init.us.shape
+    dtype = x0.dtype
+    problem = prepare(
+        dynamics, running_cost, terminal_cost, horizon, m, dtype, method=method, lower=lower, upper=upper,
+        max_iter=max_iter, rtol=rtol, gtol=gtol, mu_min=mu_min, mu_max=mu_max, mu_factor=mu_factor,
+        min_ratio=min_ratio, alphas=alphas, alpha_batch=alpha_batch,
+    )  # fmt: skip
+    k0 = jnp.zeros((horizon, m), dtype) if k0 is None else k0
+    sol = _solve(problem, x0, init, k0, jnp.asarray(mu0, dtype))
     if throw:
         sol = sol.result.error_if(sol, sol.result != RESULTS.successful)
     return sol

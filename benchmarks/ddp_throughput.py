@@ -1,0 +1,496 @@
+"""DDP / iLQR throughput on the craft tracking problem, with CasADi + Ipopt as the reference.
+
+What it measures (``benchmarks/README.md``, section "DDP throughput"):
+
+- single solves: the default scenario's running and terminal costs on the
+  approximate model and on the true simulator, the same ~60 s flight
+  discretised at H = 200, 600, 2000 steps (``craft.dt_s = 60 / H``), both
+  methods, float64 and float32, with and without the control box; compile
+  time (first call minus the fastest steady call), steady solve time (min and
+  median of repeats, ``block_until_ready``), iterations, time per iteration,
+  final cost and status. Warm start: the autopilot flown in the system being
+  optimised (``Scenario.initial_controls()`` for the model, ``fly_autopilot``
+  on the true craft for the true simulator) of each variant.
+- float32 runs in a subprocess with ``jax_enable_x64`` off and every float
+  array of the scenario cast with ``tree_map(astype)``, so no float64 value can
+  exist in the solve; the script checks the dtypes of the solution.
+- a batch of 64 perturbed starts: ``jax.vmap(solve, throw=False)``, a Python
+  loop of single solves, and ``ddp.solve_batch`` (lanes refilled as they
+  finish): solves per second and the converged fraction.
+- CasADi + Ipopt (direct multiple shooting on the same Euler-discretised
+  approximate model and the same costs, written out in CasADi and checked
+  against the JAX cost) against DDP: cost and time, with and without the box,
+  from the same warm start and from hover (cold).
+
+    python benchmarks/ddp_throughput.py            # full run (~10 min on 2 shared cores)
+    python benchmarks/ddp_throughput.py --quick    # smoke run (H = 200, approx model)
+    python benchmarks/ddp_throughput.py --out DIR  # default benchmarks/results
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+FLIGHT_S = 60.0
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _configure(dtype: str) -> None:
+    import jax
+
+    jax.config.update("jax_enable_x64", dtype == "float64")
+
+
+# ------------------------------------------------------------------ problems
+
+
+def scenario(horizon: int):
+    from jaxrl_approx import Scenario
+
+    return Scenario.default().variant(horizon=horizon, craft={"dt_s": FLIGHT_S / horizon})
+
+
+def cast(tree, dtype):
+    """Every floating array of ``tree`` as ``dtype`` (jax.tree_util.tree_map with astype)."""
+    import jax
+    import jax.numpy as jnp
+
+    def one(a):
+        if isinstance(a, (jax.Array, np.ndarray)) and jnp.issubdtype(a.dtype, jnp.floating):
+            return jnp.asarray(a).astype(dtype)
+        return a
+
+    return jax.tree_util.tree_map(one, tree)
+
+
+def problem(sc, which: str, dtype):
+    """``(dynamics, running, terminal, x0, us0, lower, upper)`` cast to ``dtype``."""
+    import jax.numpy as jnp
+
+    from jaxrl_approx import fly_autopilot
+
+    dyn = sc.approx if which == "approx" else sc.true
+    # The autopilot flown in the system being optimised: in the model that is
+    # ``initial_controls()``; replayed open loop on the true craft those
+    # controls tumble it, so the true problem starts from the true flight.
+    us0 = sc.initial_controls() if which == "approx" else fly_autopilot(sc, sc.true).us
+    parts = (dyn, sc.running_cost, sc.terminal_cost, sc.x0, us0, sc.lower, sc.upper)
+    return cast(parts, jnp.dtype(dtype))
+
+
+def _block(tree):
+    import jax
+
+    return jax.block_until_ready(tree)
+
+
+def timed(fn, repeats: int) -> tuple[float, list[float], object]:
+    """First-call time, steady times, last result."""
+    t0 = time.perf_counter()
+    out = _block(fn())
+    first = time.perf_counter() - t0
+    steady = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = _block(fn())
+        steady.append(time.perf_counter() - t0)
+    return first, steady, out
+
+
+def solve_case(which, horizon, method, dtype, limits, repeats, max_iter) -> dict:
+    import jax.numpy as jnp
+
+    from jaxrl_approx import ddp
+
+    sc = scenario(horizon)
+    f, l, lf, x0, us0, lo, hi = problem(sc, which, dtype)
+    box = dict(lower=lo, upper=hi) if limits else {}
+
+    def run():
+        return ddp.solve(f, l, lf, x0, us0, method=method, max_iter=max_iter, throw=False, **box)
+
+    first, steady, sol = timed(run, repeats)
+    it = int(sol.iterations)
+    best = min(steady)
+    assert sol.us.dtype == jnp.dtype(dtype) and sol.cost.dtype == jnp.dtype(dtype), "solve did not run in " + dtype
+    return dict(
+        problem=which, horizon=horizon, dt_s=FLIGHT_S / horizon, method=method, dtype=dtype, limits=limits,
+        compile_s=first - best, solve_s=best, solve_median_s=float(np.median(steady)), iterations=it,
+        ms_per_iter=1e3 * best / max(it, 1), cost=float(sol.cost), status=_status(sol.result),
+        converged=bool(sol.success), dtype_checked=str(sol.us.dtype),
+    )  # fmt: skip
+
+
+def _status(result) -> str:
+    from jaxrl_approx import ddp
+
+    for name in ("successful", "max_iterations", "line_search_failed", "nonfinite", "regularisation_exhausted"):
+        if bool(result == getattr(ddp.RESULTS, name)):
+            return name
+    return "unknown"
+
+
+def solve_cases(dtype, horizons, problems, repeats, max_iter, log) -> list[dict]:
+    out = []
+    for which in problems:
+        for horizon in horizons:
+            for limits in (False, True):
+                for method in ("ilqr", "ddp"):
+                    r = solve_case(which, horizon, method, dtype, limits, repeats, max_iter)
+                    log(f"  {which:6s} H={horizon:4d} {method:4s} {dtype} limits={limits!s:5s} "
+                        f"compile {r['compile_s']:.2f} s  {r['ms_per_iter']:.2f} ms/it  it {r['iterations']:3d}  "
+                        f"J {r['cost']:.6f}  {r['status']}")  # fmt: skip
+                    out.append(r)
+    return out
+
+
+# --------------------------------------------------------------------- batch
+
+
+def batch(horizon, n_starts, method, repeats, log) -> dict:
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from jaxrl_approx import Autopilot, ddp
+    from jaxrl_approx._rollout import simulate
+
+    sc = scenario(horizon)
+    f, l, lf, x0, _, lo, hi = problem(sc, "approx", "float64")
+    rng = np.random.default_rng(0)
+    half = np.array([5.0, 5.0, 0.3, 2.0, 2.0, 0.5])
+    x0s = jnp.asarray(np.asarray(x0) + rng.uniform(-1, 1, size=(n_starts, 6)) * half)
+    # Warm start per start: the autopilot flown in the model from that start
+    # (the nominal autopilot's open-loop controls tumble a perturbed craft).
+    pilot = Autopilot.from_scenario(sc)
+    us0 = jax.vmap(lambda x: simulate(f, x, pilot, sc.horizon, lo, hi).us)(x0s)
+    opts = dict(method=method, lower=lo, upper=hi, max_iter=200)
+
+    @eqx.filter_jit
+    def vmapped(f, l, lf, x0s, us0):
+        return jax.vmap(lambda x, u: ddp.solve(f, l, lf, x, u, throw=False, **opts))(x0s, us0)
+
+    def loop():
+        return [ddp.solve(f, l, lf, x, u, throw=False, **opts) for x, u in zip(x0s, us0)]
+
+    rec = dict(horizon=horizon, method=method, limits=True, starts=n_starts, perturbation_half_width=half.tolist(),
+               initial_guess="autopilot flown in the approximate model from each start")
+    first, steady, sols = timed(lambda: vmapped(f, l, lf, x0s, us0), repeats)
+    its = np.asarray(sols.iterations)
+    rec["vmap"] = dict(compile_s=first - min(steady), seconds=min(steady), solves_per_s=n_starts / min(steady),
+                       converged=float(np.mean(np.asarray(sols.success))), iterations_mean=float(its.mean()),
+                       iterations_max=int(its.max()), lane_iterations_run=int(its.max()) * n_starts)  # fmt: skip
+    costs_vmap = np.asarray(sols.cost)
+    log(f"  vmap     {rec['vmap']['solves_per_s']:.1f} solves/s  converged {rec['vmap']['converged']:.2f}  "
+        f"iterations mean {its.mean():.1f} max {its.max()}")  # fmt: skip
+    first, steady, sols_loop = timed(loop, 1)
+    conv = np.mean([bool(s.success) for s in sols_loop])
+    rec["python_loop"] = dict(seconds=min(steady), solves_per_s=n_starts / min(steady), converged=float(conv))
+    log(f"  loop     {rec['python_loop']['solves_per_s']:.1f} solves/s  converged {conv:.2f}")
+    rec["refill"] = []
+    for lanes, chunk in ((16, 5), (32, 5), (16, 10)):
+
+        def refill():
+            return ddp.solve_batch(f, l, lf, x0s, us0, lanes=lanes, chunk=chunk, **opts)
+
+        first, steady, sols_r = timed(refill, repeats)
+        same = bool(np.allclose(np.asarray(sols_r.cost), costs_vmap, rtol=1e-9, equal_nan=True))
+        r = dict(lanes=lanes, chunk=chunk, compile_s=first - min(steady), seconds=min(steady),
+                 solves_per_s=n_starts / min(steady), converged=float(np.mean(np.asarray(sols_r.success))),
+                 same_costs_as_vmap=same)  # fmt: skip
+        rec["refill"].append(r)
+        log(f"  refill lanes={lanes} chunk={chunk}  {r['solves_per_s']:.1f} solves/s  converged {r['converged']:.2f}"
+            f"  same costs as vmap: {same}")  # fmt: skip
+    best = max(rec["refill"], key=lambda r: r["solves_per_s"])
+    rec["vmap_over_loop"] = rec["vmap"]["solves_per_s"] / rec["python_loop"]["solves_per_s"]
+    rec["refill_over_vmap"] = best["solves_per_s"] / rec["vmap"]["solves_per_s"]
+    rec["refill_over_loop"] = best["solves_per_s"] / rec["python_loop"]["solves_per_s"]
+    return rec
+
+
+# --------------------------------------------------------------------- Ipopt
+
+
+def casadi_problem(sc):
+    """The craft problem in CasADi: Euler approximate model, the scenario's costs term by term."""
+    import casadi as ca
+
+    p = sc.approx.params
+    dt, mass, inertia, g = (float(v) for v in (p.dt_s, p.mass_kg, p.inertia_kg_m2, p.gravity_m_s2))
+    tracking, effort, smooth, clear = sc.running_cost.terms
+    deck = clear.deck
+    vx_, vy_ = np.asarray(deck.vertices[:, 0]), np.asarray(deck.vertices[:, 1])
+    hull = np.asarray(deck.hull)
+    half, reach = float(np.max(np.abs(hull[:, 0]))), float(-np.min(hull[:, 1]))
+    offsets = np.linspace(-1.0, 1.0, 5) * half
+
+    def height(xm):  # jnp.interp: piecewise linear, flat beyond the ends
+        h = float(vy_[0])
+        for i in range(len(vx_) - 1):
+            slope = (vy_[i + 1] - vy_[i]) / (vx_[i + 1] - vx_[i])
+            h = h + float(slope) * ca.fmin(ca.fmax(xm - float(vx_[i]), 0.0), float(vx_[i + 1] - vx_[i]))
+        return h
+
+    def softplus(z):
+        return ca.fmax(z, 0.0) + ca.log1p(ca.exp(-ca.fabs(z)))
+
+    def margin(xm):
+        scale = 1.0
+        for pad in (deck.start_pad, deck.landing_pad):
+            outside = ca.fmax(ca.fabs(xm - pad.x_m) - pad.half_width_m, 0.0)
+            scale = ca.fmin(scale, ca.fmin(outside / float(clear.pad_fade_m), 1.0))
+        return float(clear.margin_m) * scale
+
+    x, u, r = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("r", 4)
+    rates = ca.vertcat(x[3], x[4], x[5], -u[0] * ca.sin(x[2]) / mass, u[0] * ca.cos(x[2]) / mass - g, u[1] / inertia)
+    x_next = x + dt * rates
+    dp, dv = x[0:2] - r[0:2], x[3:5] - r[2:4]
+    cost = float(tracking.w_pos) * ca.dot(dp, dp) + float(tracking.w_vel) * ca.dot(dv, dv)
+    cost += float(tracking.w_theta) * x[2] ** 2
+    du = u - np.asarray(effort.u_hover)
+    cost += ca.dot(np.asarray(effort.weights) * du, du)
+    jerk = u[0] * x[5] / float(smooth.mass_kg)
+    cost += float(smooth.w_jerk) * jerk**2 + float(smooth.w_omega) * x[5] ** 2
+    k, mg = float(clear.sharpness_per_m), margin(x[0])
+    pen = 0
+    for off in offsets:
+        gap = x[1] - reach - height(x[0] + float(off))
+        z = softplus(k * (mg - gap)) / k
+        pen += z * z
+    cost += float(clear.weight) * pen
+    stage = ca.Function("stage", [x, u, r], [x_next, cost])
+    lc = sc.terminal_cost
+    dpf = x[0:2] - np.asarray(lc.target_xy)
+    term = ca.Function("terminal", [x], [float(lc.w_pos) * ca.dot(dpf, dpf) + float(lc.w_vel) * ca.dot(x[3:5], x[3:5])
+                                         + float(lc.w_theta) * x[2] ** 2 + float(lc.w_omega) * x[5] ** 2])  # fmt: skip
+    ref = np.concatenate([np.asarray(sc.reference.xy[:-1]), np.asarray(sc.reference.vxy[:-1])], axis=1).T
+    return stage, term, ref
+
+
+def ipopt_solve(sc, us0, limits: bool, max_iter=3000) -> dict:
+    import casadi as ca
+    import jax.numpy as jnp
+
+    from jaxrl_approx import ddp, rollout
+
+    t0 = time.perf_counter()
+    horizon = sc.horizon
+    stage, term, ref = casadi_problem(sc)
+    X = ca.MX.sym("X", 6, horizon + 1)
+    U = ca.MX.sym("U", 2, horizon)
+    x_next, costs = stage.map(horizon)(X[:, :horizon], U, ref)
+    objective = ca.sum2(costs) + term(X[:, horizon])
+    gaps = ca.vertcat(X[:, 0] - np.asarray(sc.x0), ca.vec(X[:, 1:] - x_next))
+    nlp = {"x": ca.veccat(X, U), "f": objective, "g": gaps}
+    opts = {"print_time": False, "ipopt": {"print_level": 0, "max_iter": max_iter, "sb": "yes", "max_cpu_time": 300.0}}
+    solver = ca.nlpsol("ipopt", "ipopt", nlp, opts)
+    n_x = 6 * (horizon + 1)
+    lbx, ubx = np.full(n_x + 2 * horizon, -np.inf), np.full(n_x + 2 * horizon, np.inf)
+    if limits:
+        lbx[n_x:] = np.tile(np.asarray(sc.lower), horizon)
+        ubx[n_x:] = np.tile(np.asarray(sc.upper), horizon)
+        us0 = jnp.clip(us0, sc.lower, sc.upper)
+    guess = rollout(sc.approx, sc.x0, us0)
+    x_init = np.concatenate([np.asarray(guess.xs).ravel(), np.asarray(guess.us).ravel()])
+    setup = time.perf_counter() - t0
+    # The CasADi cost is the JAX cost: check at the initial guess.
+    jax_cost0 = float(ddp.total_cost(sc.running_cost, sc.terminal_cost, guess))
+    ca_cost0 = float(ca.Function("J", [nlp["x"]], [objective])(x_init))
+    t0 = time.perf_counter()
+    out = solver(x0=x_init, lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+    seconds = time.perf_counter() - t0
+    stats = solver.stats()
+    z = np.asarray(out["x"]).ravel()
+    us = z[n_x:].reshape(horizon, 2)
+    shot = rollout(sc.approx, sc.x0, jnp.asarray(us))
+    return dict(
+        horizon=horizon, limits=limits, setup_s=setup, seconds=seconds, iterations=int(stats["iter_count"]),
+        status=str(stats["return_status"]), success=bool(stats["success"]), cost=float(out["f"]),
+        cost_single_shooting=float(ddp.total_cost(sc.running_cost, sc.terminal_cost, shot)),
+        max_defect=float(np.max(np.abs(np.asarray(out["g"])))), cost_check_jax=jax_cost0, cost_check_casadi=ca_cost0,
+    )  # fmt: skip
+
+
+def reference_comparison(horizons, repeats, log, skip_h=()) -> list[dict]:
+    import jax.numpy as jnp
+
+    from jaxrl_approx import ddp
+
+    out = []
+    for horizon in horizons:
+        sc = scenario(horizon)
+        starts = {"warm": sc.initial_controls(), "cold": sc.hover_controls()}
+        for start, us0 in starts.items():
+            for limits in (False, True):
+                box = dict(lower=sc.lower, upper=sc.upper) if limits else {}
+                row = dict(horizon=horizon, start=start, limits=limits)
+                for method in ("ddp", "ilqr"):
+
+                    def run():
+                        return ddp.solve(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, us0, method=method,
+                                         max_iter=500, throw=False, **box)  # fmt: skip
+
+                    first, steady, sol = timed(run, 1)
+                    row[method] = dict(cost=float(sol.cost), seconds=min(steady), compile_s=first - min(steady),
+                                       iterations=int(sol.iterations), status=_status(sol.result))  # fmt: skip
+                if horizon in skip_h:
+                    row["ipopt"] = dict(skipped=f"H={horizon}: skipped (see README)")
+                else:
+                    row["ipopt"] = ipopt_solve(sc, jnp.asarray(us0), limits)
+                    ref = row["ipopt"]["cost_single_shooting"]
+                    for method in ("ddp", "ilqr"):
+                        row[method]["gap_to_ipopt"] = row[method]["cost"] / ref - 1
+                ip = row["ipopt"]
+                log(f"  H={horizon:4d} {start} limits={limits!s:5s}  DDP J {row['ddp']['cost']:.6f} "
+                    f"({row['ddp']['seconds']:.2f} s, {row['ddp']['status']})  iLQR J {row['ilqr']['cost']:.6f} "
+                    f"({row['ilqr']['seconds']:.2f} s, {row['ilqr']['status']})  Ipopt "
+                    + (f"J {ip['cost_single_shooting']:.6f} ({ip['seconds']:.2f} s, {ip['status']})"
+                       if "cost" in ip else ip["skipped"]))  # fmt: skip
+                out.append(row)
+    return out
+
+
+# -------------------------------------------------------------------- report
+
+
+def md_table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def report(data) -> str:
+    parts = [f"# DDP throughput ({data['meta']['machine']})", ""]
+    rows = [[c["problem"], c["horizon"], c["method"], c["dtype"], "yes" if c["limits"] else "no",
+             f"{c['compile_s']:.2f}", f"{c['ms_per_iter']:.2f}", c["iterations"], f"{1e3 * c['solve_s']:.0f}",
+             f"{c['cost']:.6f}", c["status"]] for c in data["cases"]]  # fmt: skip
+    parts += ["## Single solves (warm start: the autopilot flown in the same system)", "",
+              md_table(["model", "H", "method", "dtype", "limits", "compile s", "ms/iter", "iters", "solve ms",
+                        "cost", "status"], rows), ""]  # fmt: skip
+    if data.get("batch"):
+        b = data["batch"]
+        rows = [["vmap(solve)", f"{b['vmap']['solves_per_s']:.1f}", f"{b['vmap']['converged']:.2f}", ""],
+                ["Python loop", f"{b['python_loop']['solves_per_s']:.1f}", f"{b['python_loop']['converged']:.2f}", ""]]
+        rows += [[f"solve_batch lanes={r['lanes']} chunk={r['chunk']}", f"{r['solves_per_s']:.1f}",
+                  f"{r['converged']:.2f}", "yes" if r["same_costs_as_vmap"] else "no"] for r in b["refill"]]
+        parts += [f"## Batch: {b['starts']} perturbed starts, H={b['horizon']}, {b['method']}, limits", "",
+                  md_table(["how", "solves/s", "converged", "same costs as vmap"], rows), "",
+                  f"vmap / loop: {b['vmap_over_loop']:.2f}x; best refill / vmap: {b['refill_over_vmap']:.2f}x; "
+                  f"best refill / loop: {b['refill_over_loop']:.2f}x "
+                  f"(vmap lane iterations: mean {b['vmap']['iterations_mean']:.1f}, max {b['vmap']['iterations_max']})",
+                  ""]  # fmt: skip
+    if data.get("reference"):
+        rows = []
+        for r in data["reference"]:
+            ip = r["ipopt"]
+            ipc = f"{ip['cost_single_shooting']:.6f}" if "cost" in ip else "skipped"
+            ips = f"{ip['seconds']:.2f}" if "cost" in ip else ""
+            gap = lambda m: f"{100 * r[m]['gap_to_ipopt']:+.4f}%" if "gap_to_ipopt" in r[m] else ""  # noqa: E731
+            rows.append([r["horizon"], r["start"], "yes" if r["limits"] else "no",
+                         f"{r['ddp']['cost']:.6f}", gap("ddp"), f"{r['ddp']['seconds']:.2f}", r["ddp"]["iterations"],
+                         f"{r['ilqr']['cost']:.6f}", gap("ilqr"), f"{r['ilqr']['seconds']:.2f}",
+                         ipc, ips, ip.get("iterations", ""), ip.get("status", "")])  # fmt: skip
+        parts += ["## DDP vs CasADi + Ipopt (approximate model, float64)", "",
+                  md_table(["H", "start", "limits", "DDP cost", "vs Ipopt", "DDP s", "DDP it", "iLQR cost", "vs Ipopt",
+                            "iLQR s", "Ipopt cost", "Ipopt s", "Ipopt it", "Ipopt status"], rows), ""]  # fmt: skip
+    for note in data["meta"].get("notes", []):
+        parts.append(f"- {note}")
+    return "\n".join(parts) + "\n"
+
+
+def _git_commit():
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=ROOT).stdout.strip()  # fmt: skip
+    except Exception:  # noqa: BLE001
+        return None
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="small smoke run (H=200, approx model)")
+    parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"), help="output folder")
+    parser.add_argument("--repeats", type=int, default=None, help="steady-state repeats per case")
+    parser.add_argument("--worker", choices=["float32"], help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    quick = args.quick
+    repeats = args.repeats or (2 if quick else 3)
+    horizons = (200,) if quick else (200, 600, 2000)
+    problems = ("approx",) if quick else ("approx", "true")
+    max_iter = 300
+
+    def log(msg):
+        print(msg, flush=True)
+
+    if args.worker:  # float32 cases, x64 off: printed as JSON for the parent
+        _configure("float32")
+        cases = solve_cases("float32", horizons, problems, repeats, max_iter, lambda m: print(m, file=sys.stderr))
+        print(json.dumps(cases))
+        return 0
+
+    _configure("float64")
+    import jax
+
+    t_start = time.perf_counter()
+    log("float64 single solves")
+    cases = solve_cases("float64", horizons, problems, repeats, max_iter, log)
+    log("float32 single solves (subprocess, jax_enable_x64 off)")
+    cmd = [sys.executable, __file__, "--worker", "float32", "--repeats", str(repeats)] + (["--quick"] if quick else [])
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env={**os.environ, "JAX_ENABLE_X64": "0"})
+    sys.stderr.write(proc.stderr)
+    if proc.returncode != 0:
+        raise RuntimeError("float32 worker failed")
+    cases += json.loads(proc.stdout.strip().splitlines()[-1])
+    log("batch of perturbed starts")
+    bat = batch(200 if quick else 600, 16 if quick else 64, "ddp", repeats, log)
+    log("CasADi + Ipopt reference")
+    try:
+        import casadi
+
+        reference = reference_comparison((200,) if quick else (200, 600, 2000), 1, log)
+        casadi_version = casadi.__version__
+    except ImportError:
+        reference, casadi_version = [], None
+        log("  casadi is not installed (pip install -e '.[bench]'): skipped")
+    notes = [
+        "compile s = first call minus the fastest steady call (tracing, lowering, XLA compile); ms/iter = fastest "
+        "steady solve / iterations (the initial rollout included); costs and statuses are float64 unless dtype says "
+        "float32.",
+        "float32 runs in a subprocess with jax_enable_x64 off; each solution's us and cost dtypes are checked.",
+        "Ipopt: direct multiple shooting (X, U variables, Euler defects as equalities), exact Hessian, MUMPS, "
+        "tol 1e-8, warm-started from the same controls and their rollout; its cost is that of its controls rolled "
+        "out in the JAX model (single shooting), 'vs Ipopt' = J_DDP / J_Ipopt - 1.",
+    ]
+    data = dict(
+        meta=dict(machine=f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)", platform=platform.platform(),
+                  python=platform.python_version(), jax=jax.__version__, casadi=casadi_version,
+                  commit=_git_commit(), load_average=list(os.getloadavg()), quick=quick, repeats=repeats,
+                  flight_s=FLIGHT_S, wall_s=None, notes=notes),  # fmt: skip
+        cases=cases,
+        batch=bat,
+        reference=reference,
+    )
+    data["meta"]["wall_s"] = time.perf_counter() - t_start
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = "ddp_throughput_quick" if quick else "ddp_throughput"
+    (out / f"{name}.json").write_text(json.dumps(data, indent=1))
+    text = report(data)
+    (out / f"{name}.md").write_text(text)
+    log("")
+    log(text)
+    log(f"wrote {out / (name + '.json')} and {out / (name + '.md')} in {data['meta']['wall_s']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

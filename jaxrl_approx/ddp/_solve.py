@@ -44,6 +44,7 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
+from .._costs import trajectory_cost
 from .._rollout import Policy, Trajectory, rollout_policy
 from ._backward import backward_pass
 from ._checks import as_bounds, check_controls, check_method, check_x0, float_dtype
@@ -56,10 +57,8 @@ DEFAULT_ALPHA_BATCH = 3
 
 
 def total_cost(running_cost: Callable, terminal_cost: Callable, trajectory: Trajectory) -> Array:
-    """``J = Σ_t l(x[t], u[t], t) + l_f(x[H])``."""
-    ts = jnp.arange(trajectory.us.shape[0])
-    running = jax.vmap(running_cost)(trajectory.xs[:-1], trajectory.us, ts)
-    return jnp.sum(running) + terminal_cost(trajectory.xs[-1])
+    """``J = Σ_t l(x[t], u[t], t) + l_f(x[H])`` of a trajectory (:func:`jaxrl_approx.trajectory_cost`)."""
+    return trajectory_cost(running_cost, terminal_cost, trajectory.xs, trajectory.us)
 
 
 class _Params(NamedTuple):

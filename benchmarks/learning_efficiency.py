@@ -13,7 +13,7 @@ rollout on the real system (the true craft with deck contact and crash test),
 all through the library's ``TrialRecorder``:
 
 - ``approx_model``: ``pi_0``, DDP in the crude model, flown once.
-- ``learned``: bias-corrected iLQR (``learn``), budget 30, line search
+- ``learned``: bias-corrected DDP (``learn`` with its defaults), budget 30, line search
   ``"sequential"`` (largest step first, stop at the first that improves) and
   ``"parallel"`` (every step size of an iteration flown; the default ``"auto"``
   on a JAX system).
@@ -463,7 +463,7 @@ def main(argv=None) -> int:
         "uncommitted_library_changes": dirty,
         "jax": jax.__version__, "python": platform.python_version(), "platform": platform.platform(),
         "device": str(jax.devices()[0]), "cpu_count": os.cpu_count(), "float64": True,
-        "settings": {"budget": cfg["budget"], "alphas": [1.0, 0.5, 0.25], "method": "ilqr",
+        "settings": {"budget": cfg["budget"], "alphas": [1.0, 0.5, 0.25], "method": "ddp",
                      "sweep_line_search": ["sequential", "parallel"], "oracle": "ddp, max_iter %d" % cfg["oracle_iter"],
                      "oracle_factors": list(ORACLE_FACTORS),
                      "sweep": "one factor at a time around the default; gravity: g_true = 9.0 / (1 - error), "
@@ -483,7 +483,7 @@ def main(argv=None) -> int:
     print(text_table(h1, r1))
     print("\nModel-free tuning (seed 0)")
     print(text_table(h3, r3))
-    print("\nMismatch sweep (learned: iLQR, budget %d; seq / par = sequential / parallel line search)" % cfg["budget"])
+    print("\nMismatch sweep (learned: DDP, budget %d; seq / par = sequential / parallel line search)" % cfg["budget"])
     print(text_table(h2, r2))
     print(f"\nruntime {t2 - t0:.0f} s (default {t1 - t0:.0f} s, sweep {t2 - t1:.0f} s)")
 
@@ -513,7 +513,7 @@ def main(argv=None) -> int:
         "",
         md_table(h3, r3),
         "",
-        f"## Mismatch sweep (one factor at a time; learned = iLQR, budget {cfg['budget']}; seq / par = "
+        f"## Mismatch sweep (one factor at a time; learned = DDP, budget {cfg['budget']}; seq / par = "
         "sequential / parallel line search)",
         "",
         "Gravity: the model keeps 9.0 m/s²; the true gravity is 9.0 / (1 − error). Mass, inertia, drag: the true "

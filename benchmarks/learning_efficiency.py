@@ -59,7 +59,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
@@ -507,7 +506,7 @@ def main(argv=None) -> int:
         + ", ".join(f"seed {r['seed']}: {r['trials_to']['learned_sequential'] or 'not within %d' % mf['budget']}"
                     for r in mf["runs"]) + " trials.",
         "",
-        f"Oracle by warm start: " + ", ".join(f"{k} {v:.6g}" for k, v in d["oracle"]["by_warm_start"].items()) + ".",
+        "Oracle by warm start: " + ", ".join(f"{k} {v:.6g}" for k, v in d["oracle"]["by_warm_start"].items()) + ".",
         "",
         f"### Model-free tuning (SPSA, seed 0, {mf['tuning']['budget']} trials each; picked {mf['chosen']})",
         "",

@@ -22,7 +22,6 @@ interrupted run resumes from there.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -31,16 +30,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import io as _io
-from ._autopilot import Autopilot
+from ._autopilot import Autopilot, fly_autopilot
 from ._baselines import model_free, oracle
 from ._learn import LearningResult, learn, real_cost_function
-from ._rollout import Policy, Trajectory, simulate
+from ._rollout import Policy, Trajectory
 from ._scenario import Scenario
 from ._trials import TrialRecorder, atomic_write_bytes, atomic_write_json
 from .metrics import evaluate
-
-METHOD_ORDER = ("approx_model", "learned", "oracle", "model_free", "autopilot", "demonstration")
-
 
 @dataclasses.dataclass
 class PilotResult:
@@ -213,8 +209,7 @@ def compare_pilots(scenario: Scenario, *, budget: int = 30, seed: int = 0, out_d
     pi0 = learned.trials[0]
     autopilot = Autopilot.from_scenario(scenario)
     orc = oracle(scenario.true, system, *costs, scenario.x0, learned.policy,
-                 extra_inits=(simulate(scenario.true, scenario.x0, autopilot, scenario.horizon, scenario.lower,
-                                       scenario.upper).us,),
+                 extra_inits=(fly_autopilot(scenario, autopilot=autopilot).us,),
                  lower=scenario.lower, upper=scenario.upper, run_dir=sub("oracle"), resume=resume)
     mf = model_free(system, *costs, pi0.policy, budget=model_free_budget or budget, seed=seed,
                     run_dir=sub("model_free"), resume=resume, progress=progress)
@@ -261,7 +256,3 @@ def evaluate_file(path, scenario: Scenario) -> dict[str, Any]:
         xs, dt = _io.read_states(path)
         traj = _io.state_trajectory(xs)
     return {"file": str(path), "kind": kind, "steps": int(traj.xs.shape[0] - 1), "metrics": evaluate(traj, scenario)}
-
-
-def dumps(obj) -> str:
-    return json.dumps(obj, indent=2, sort_keys=False)

@@ -266,11 +266,12 @@ class TrialRecorder:
         index = len(self.trials)
         if isinstance(oc, tuple):  # replayed from disk
             _, info, arrays = oc
-            trial = Trial(index=index, iteration=int(info["iteration"]), alpha=alpha,
-                          cost=float(info["cost"]) if info["cost"] is not None else float("nan"),
+            # JSON has no inf: a recorded cost of None is the inf the recorder gives a non-finite cost.
+            # Acceptance is not read back: the caller decides again, deterministically.
+            trial = Trial(index=index, iteration=iteration, alpha=alpha,
+                          cost=float(info["cost"]) if info["cost"] is not None else float("inf"),
                           xs=arrays["xs"], us=arrays["us"], done_at=info["done_at"], policy=policy,
-                          label=info.get("label", label), accepted=bool(info.get("accepted", False)))
-            trial.accepted = False  # the caller decides again, deterministically
+                          label=info.get("label", label))
         else:
             cost = float(self.cost(oc.xs, oc.us))
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost if np.isfinite(cost) else float("inf"),

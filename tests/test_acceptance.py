@@ -1,6 +1,5 @@
 """The learning issue's acceptance on the default scenario (float64, about a minute on 2 cores)."""
 
-import numpy as np
 import pytest
 
 import jaxrl_approx as ja

@@ -222,3 +222,17 @@ def test_a_crashed_trial_is_continued_in_the_model():
     # after the crash: the model's own continuation from the crash state
     cont = rollout_policy(model, jnp.asarray(out.xs[d]), Policy.open_loop(pol.us[d:], pol.xs[d:]))
     np.testing.assert_allclose(nominal.xs[d:], cont.xs, atol=1e-12)
+
+
+def test_a_resumed_non_finite_trial_keeps_its_infinite_cost(tmp_path):
+    from jaxrl_approx._rollout import Policy
+    from jaxrl_approx._trials import TrialRecorder
+
+    system = JaxSystem(real, X0, H)
+    pol = Policy.open_loop(US0, jnp.zeros((H + 1, 2)))
+    first = TrialRecorder(system, lambda xs, us: float("nan"), budget=2, run_dir=tmp_path)
+    (t0,) = first.run([pol])
+    assert t0.cost == float("inf")
+    again = TrialRecorder(system, lambda xs, us: 0.0, budget=2, run_dir=tmp_path, resume=True)
+    (r0,) = again.run([pol])
+    assert again.resumed == 1 and r0.cost == float("inf")  # JSON stores it as null; not read back as NaN

@@ -1,6 +1,5 @@
 """Real systems: JAX simulator (batched, crash-aware), black box, Gymnasium adapter."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -236,3 +236,18 @@ def test_a_resumed_non_finite_trial_keeps_its_infinite_cost(tmp_path):
     again = TrialRecorder(system, lambda xs, us: 0.0, budget=2, run_dir=tmp_path, resume=True)
     (r0,) = again.run([pol])
     assert again.resumed == 1 and r0.cost == float("inf")  # JSON stores it as null; not read back as NaN
+
+
+def test_a_second_learning_run_compiles_nothing(caplog):
+    import logging
+
+    lo, hi = jnp.array([-4.0]), jnp.array([4.0])
+    system = JaxSystem(PEND_REAL, X0, H, lower=lo, upper=hi)
+    us_a, us_b = US0, US0 + 0.01  # different values, same shapes
+    learn(PEND_MODEL, system, pend_running, pend_terminal, X0, us_a, budget=8, lower=lo, upper=hi, progress=False)
+    with caplog.at_level(logging.WARNING, logger="jax"), jax.log_compiles():
+        res = learn(PEND_MODEL, system, pend_running, pend_terminal, X0, us_b, budget=8, lower=lo, upper=hi,
+                    progress=False)
+    compiled = [r.getMessage() for r in caplog.records if r.getMessage().startswith("Compiling")]
+    assert res.trials_used >= 2
+    assert compiled == [], compiled

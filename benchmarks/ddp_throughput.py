@@ -162,7 +162,7 @@ def batch(horizon, n_starts, method, repeats, log) -> dict:
     import jax.numpy as jnp
 
     from jaxrl_approx import Autopilot, ddp
-    from jaxrl_approx._rollout import simulate
+    from jaxrl_approx import simulate
 
     sc = scenario(horizon)
     f, l, lf, x0, _, lo, hi = problem(sc, "approx", "float64")

@@ -64,8 +64,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from jaxrl_approx import Scenario, evaluate, fly_autopilot  # noqa: E402
-from jaxrl_approx._baselines import approximate_model, model_free, oracle  # noqa: E402
-from jaxrl_approx._learn import learn  # noqa: E402
+from jaxrl_approx.pilots import approximate_model, model_free, oracle  # noqa: E402
+from jaxrl_approx import learn  # noqa: E402
 from jaxrl_approx.plotting import pilot_colors, save_figure  # noqa: E402
 
 ORACLE_FACTORS = (2.0, 1.1, 1.02, 1.005)

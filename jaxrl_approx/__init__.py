@@ -1,60 +1,79 @@
 """jaxrl_approx: learn to control a real system in a handful of trials from a crude model.
 
-The public surface is re-exported here; implementation lives in underscore modules.
+The package is a set of rooms, data flowing one way (a test enforces it):
+
+- :mod:`jaxrl_approx.core`: trajectories, policies, the one simulation loop, the objective, the problem;
+- :mod:`jaxrl_approx.ddp`: DDP / iLQR with control limits;
+- :mod:`jaxrl_approx.systems`: real systems, the trial recorder, run directories, progress meters;
+- :mod:`jaxrl_approx.learning`: the bias-corrected DDP learning solver;
+- :mod:`jaxrl_approx.craft`: the 2D craft test bed, its scenario and the thesis's criteria;
+- :mod:`jaxrl_approx.pilots`: every pilot and the comparison;
+- :mod:`jaxrl_approx.report`: figures and reports; ``jaxrl_approx.cli``: the command.
+
+This module re-exports the public surface.
 """
 
-from ._costs import ClearanceCost as ClearanceCost
-from ._costs import EffortCost as EffortCost
-from ._costs import LandingCost as LandingCost
-from ._costs import RunningCost as RunningCost
-from ._costs import SmoothnessCost as SmoothnessCost
-from ._costs import TrackingCost as TrackingCost
-from ._costs import trajectory_cost as trajectory_cost
-from ._craft import ApproxCraft as ApproxCraft
-from ._craft import CraftParams as CraftParams
-from ._craft import TrueCraft as TrueCraft
-from ._craft import TrueCraftParams as TrueCraftParams
-from ._deck import Deck as Deck
-from ._deck import Pad as Pad
-from ._reference import Reference as Reference
-from ._reference import Waypoints as Waypoints
-from ._reference import resample as resample
-from ._rollout import Policy as Policy
-from ._rollout import Trajectory as Trajectory
-from ._rollout import rollout as rollout
-from ._rollout import rollout_policy as rollout_policy
-from ._rollout import simulate as simulate
-from ._scenario import Scenario as Scenario
-from ._scenario import ScenarioError as ScenarioError
-from ._scenario import default_config as default_config
-from ._autopilot import Autopilot as Autopilot
-from ._autopilot import fly_autopilot as fly_autopilot
-from .metrics import evaluate as evaluate
-from .metrics import evaluate_series as evaluate_series
-from . import io as io
-from . import metrics as metrics
 from . import ddp as ddp
-
-from ._baselines import BaselineResult as BaselineResult
-from ._baselines import approximate_model as approximate_model
-from ._baselines import model_free as model_free
-from ._baselines import oracle as oracle
-from ._bias import CorrectedDynamics as CorrectedDynamics
-from ._bias import TimeVaryingBias as TimeVaryingBias
-from ._bias import corrected_model as corrected_model
-from ._deck import DeckContact as DeckContact
-from ._learn import LearningResult as LearningResult
-from ._learn import learn as learn
-from ._pipeline import Comparison as Comparison
-from ._pipeline import compare_pilots as compare_pilots
-from ._systems import AbstractRealSystem as AbstractRealSystem
-from ._systems import BlackBoxSystem as BlackBoxSystem
-from ._systems import GymnasiumSystem as GymnasiumSystem
-from ._systems import JaxSystem as JaxSystem
-from ._systems import Outcome as Outcome
-from ._trials import BudgetExhausted as BudgetExhausted
-from ._trials import RunDirectoryError as RunDirectoryError
-from ._trials import Trial as Trial
-from ._trials import TrialRecorder as TrialRecorder
+from .core import ControlProblem as ControlProblem
+from .core import Policy as Policy
+from .core import Trajectory as Trajectory
+from .core import rollout as rollout
+from .core import rollout_policy as rollout_policy
+from .core import simulate as simulate
+from .core import trajectory_cost as trajectory_cost
+from .craft import ApproxCraft as ApproxCraft
+from .craft import Autopilot as Autopilot
+from .craft import ClearanceCost as ClearanceCost
+from .craft import CraftParams as CraftParams
+from .craft import Deck as Deck
+from .craft import DeckContact as DeckContact
+from .craft import EffortCost as EffortCost
+from .craft import LandingCost as LandingCost
+from .craft import Pad as Pad
+from .craft import Reference as Reference
+from .craft import RunningCost as RunningCost
+from .craft import Scenario as Scenario
+from .craft import ScenarioError as ScenarioError
+from .craft import SmoothnessCost as SmoothnessCost
+from .craft import TrackingCost as TrackingCost
+from .craft import TrueCraft as TrueCraft
+from .craft import TrueCraftParams as TrueCraftParams
+from .craft import Waypoints as Waypoints
+from .craft import default_config as default_config
+from .craft import evaluate as evaluate
+from .craft import evaluate_series as evaluate_series
+from .craft import fly_autopilot as fly_autopilot
+from .craft import io as io
+from .craft import metrics as metrics
+from .craft import resample as resample
+from .learning import CorrectedDynamics as CorrectedDynamics
+from .learning import LearningResult as LearningResult
+from .learning import TimeVaryingBias as TimeVaryingBias
+from .learning import corrected_model as corrected_model
+from .learning import learn as learn
+from .pilots import BaselineResult as BaselineResult
+from .pilots import Comparison as Comparison
+from .pilots import approximate_model as approximate_model
+from .pilots import compare_pilots as compare_pilots
+from .pilots import model_free as model_free
+from .pilots import oracle as oracle
+from .systems import AbstractRealSystem as AbstractRealSystem
+from .systems import BlackBoxSystem as BlackBoxSystem
+from .systems import BudgetExhausted as BudgetExhausted
+from .systems import GymnasiumSystem as GymnasiumSystem
+from .systems import JaxSystem as JaxSystem
+from .systems import Outcome as Outcome
+from .systems import RunDirectoryError as RunDirectoryError
+from .systems import Trial as Trial
+from .systems import TrialRecorder as TrialRecorder
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    # The figures import matplotlib, so they load on first use: ``from jaxrl_approx import plotting``.
+    if name == "plotting":
+        from .report import plotting
+
+        return plotting
+    raise AttributeError(f"module 'jaxrl_approx' has no attribute {name!r}")

@@ -62,7 +62,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _scenario(path):
-    from ._scenario import Scenario
+    from .craft._scenario import Scenario
 
     return Scenario.default() if path is None else Scenario.from_file(path)
 
@@ -71,7 +71,7 @@ def _run(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from ._pipeline import compare_pilots
+    from .pilots._compare import compare_pilots
 
     scenario = _scenario(args.scenario)
     out = Path(args.out)
@@ -94,7 +94,7 @@ def _evaluate(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from ._pipeline import evaluate_file
+    from .pilots._compare import evaluate_file
 
     print(json.dumps(evaluate_file(args.file, _scenario(args.scenario)), indent=2, default=float))
     return 0
@@ -102,9 +102,9 @@ def _evaluate(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from ._scenario import ScenarioError
-    from ._trials import RunDirectoryError
-    from .io import DataFileError
+    from .craft._scenario import ScenarioError
+    from .systems._trials import RunDirectoryError
+    from .craft.io import DataFileError
 
     try:
         return _run(args) if args.command == "run" else _evaluate(args)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import Reference, Scenario, simulate
-from jaxrl_approx._autopilot import Autopilot, fly_autopilot
-from jaxrl_approx.metrics import evaluate_flight
+from jaxrl_approx import Autopilot, fly_autopilot
+from jaxrl_approx.craft.metrics import evaluate_flight
 
 
 @pytest.fixture(scope="module")

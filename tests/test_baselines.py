@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import ddp
-from jaxrl_approx._baselines import approximate_model, knot_basis, model_free, oracle
-from jaxrl_approx._learn import learn
-from jaxrl_approx._systems import JaxSystem
+from jaxrl_approx.pilots import approximate_model, knot_basis, model_free, oracle
+from jaxrl_approx import learn
+from jaxrl_approx.systems import JaxSystem
 
 from test_learn import PEND_MODEL, PEND_REAL, X0, pend_running, pend_terminal
 

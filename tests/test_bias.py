@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import Policy, Scenario, rollout, rollout_policy
-from jaxrl_approx._bias import CorrectedDynamics, TimeVaryingBias, corrected_model
+from jaxrl_approx.learning import CorrectedDynamics, TimeVaryingBias, corrected_model
 
 
 @pytest.fixture(scope="module")

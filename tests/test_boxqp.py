@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 
 from jaxrl_approx.ddp import BoxQPStatus, boxqp
-from jaxrl_approx.ddp._linalg import cho_solve, cholesky, mm, mv
+from jaxrl_approx.ddp.linalg import cho_solve, cholesky, mm, mv
 
 boxqp_jit = jax.jit(boxqp)
 

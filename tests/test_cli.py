@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import cli
-from jaxrl_approx._systems import JaxSystem
+from jaxrl_approx.systems import JaxSystem
 
 HOP = str(Path(__file__).parent / "data" / "hop.toml")
 METHODS = {"approx_model", "learned", "oracle", "model_free", "autopilot"}

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrl_approx._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
+from jaxrl_approx.craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
 
 X = jnp.array([3.0, 10.0, 0.3, 2.0, -1.0, 0.4])
 U = jnp.array([11.0, 0.2])

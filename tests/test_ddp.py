@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 
 from jaxrl_approx import Policy, Trajectory, ddp, rollout, rollout_policy
-from jaxrl_approx.ddp._derivatives import dynamics_curvature, linearise
+from jaxrl_approx.ddp import dynamics_curvature, linearise
 
 # ---------------------------------------------------------------- problems
 

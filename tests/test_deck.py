@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrl_approx._deck import Deck, Pad, default_deck
+from jaxrl_approx.craft import Deck, Pad, default_deck
 
 
 def flat_deck(hull=None):
@@ -96,7 +96,7 @@ def test_bad_pad():
 
 
 def test_deck_contact_rests_gentle_pad_touchdowns_and_leaves_crashes():
-    from jaxrl_approx._deck import DeckContact
+    from jaxrl_approx.craft import DeckContact
 
     d = flat_deck([[-1.0, -0.5], [1.0, -0.5], [1.0, 0.5], [-1.0, 0.5]])
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import Scenario, rollout
-from jaxrl_approx.io import (
+from jaxrl_approx.craft.io import (
     DataFileError,
     read_controls,
     read_states,
@@ -15,7 +15,7 @@ from jaxrl_approx.io import (
     write_controls,
     write_states,
 )
-from jaxrl_approx.metrics import evaluate
+from jaxrl_approx.craft.metrics import evaluate
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import ddp
-from jaxrl_approx._learn import learn
-from jaxrl_approx._systems import BlackBoxSystem, JaxSystem
-from jaxrl_approx._trials import BudgetExhausted, RunDirectoryError
+from jaxrl_approx import learn
+from jaxrl_approx.systems import BlackBoxSystem, JaxSystem
+from jaxrl_approx.systems import BudgetExhausted, RunDirectoryError
 
 H = 30
 A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
@@ -190,8 +190,8 @@ def test_bad_arguments_are_named():
 
 
 def test_recorder_refuses_to_exceed_the_budget():
-    from jaxrl_approx._rollout import Policy
-    from jaxrl_approx._trials import TrialRecorder
+    from jaxrl_approx import Policy
+    from jaxrl_approx.systems import TrialRecorder
 
     system = JaxSystem(real, X0, H)
     rec = TrialRecorder(system, lambda xs, us: 0.0, budget=2)
@@ -203,8 +203,8 @@ def test_recorder_refuses_to_exceed_the_budget():
 
 
 def test_a_crashed_trial_is_continued_in_the_model():
-    from jaxrl_approx._learn import nominal_trajectory
-    from jaxrl_approx._rollout import Policy, rollout_policy
+    from jaxrl_approx.learning import nominal_trajectory
+    from jaxrl_approx import Policy, rollout_policy
 
     def real_with_wall(x, u, t):
         return jnp.where(x[0] > 0.5, x, real(x, u, t))  # stuck once past the wall
@@ -213,7 +213,7 @@ def test_a_crashed_trial_is_continued_in_the_model():
     pol = Policy.open_loop(jnp.full((H, 1), 6.0), jnp.zeros((H + 1, 2)))
     (out,) = system.run([pol])
     assert out.done_at is not None and out.done_at < H
-    from jaxrl_approx._trials import Trial
+    from jaxrl_approx.systems import Trial
 
     trial = Trial(0, 0, float("nan"), 0.0, out.xs, out.us, out.done_at, pol)
     nominal = nominal_trajectory(model, trial, X0)
@@ -225,8 +225,8 @@ def test_a_crashed_trial_is_continued_in_the_model():
 
 
 def test_a_resumed_non_finite_trial_keeps_its_infinite_cost(tmp_path):
-    from jaxrl_approx._rollout import Policy
-    from jaxrl_approx._trials import TrialRecorder
+    from jaxrl_approx import Policy
+    from jaxrl_approx.systems import TrialRecorder
 
     system = JaxSystem(real, X0, H)
     pol = Policy.open_loop(US0, jnp.zeros((H + 1, 2)))

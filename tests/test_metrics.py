@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import Scenario, Trajectory, resample
-from jaxrl_approx.metrics import METRIC_KEYS, Thresholds, evaluate, evaluate_flight, evaluate_series
+from jaxrl_approx.craft.metrics import METRIC_KEYS, Thresholds, evaluate, evaluate_flight, evaluate_series
 
 DT = 0.1
 

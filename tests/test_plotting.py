@@ -9,7 +9,7 @@ import pytest
 
 from jaxrl_approx import Scenario, Trajectory
 from jaxrl_approx import plotting as P
-from jaxrl_approx.metrics import METRIC_KEYS
+from jaxrl_approx.craft.metrics import METRIC_KEYS
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from jaxrl_approx._reference import Waypoints, default_waypoints, resample
+from jaxrl_approx.craft import Waypoints, default_waypoints, resample
 
 
 def test_curve_passes_through_waypoints_at_their_times():

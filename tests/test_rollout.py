@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import Policy, rollout, rollout_policy
-from jaxrl_approx._craft import ApproxCraft, TrueCraft
+from jaxrl_approx.craft import ApproxCraft, TrueCraft
 
 
 def linear(x, u, t):

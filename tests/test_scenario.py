@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrl_approx._costs import trajectory_cost
-from jaxrl_approx._rollout import rollout
-from jaxrl_approx._scenario import Scenario, ScenarioError, default_config
+from jaxrl_approx import trajectory_cost
+from jaxrl_approx import rollout
+from jaxrl_approx.craft import Scenario, ScenarioError, default_config
 
 
 @pytest.fixture(scope="module")

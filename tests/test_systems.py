@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import Policy, rollout_policy
-from jaxrl_approx._learn import learn
-from jaxrl_approx._systems import BlackBoxSystem, GymnasiumSystem, JaxSystem
+from jaxrl_approx import learn
+from jaxrl_approx.systems import BlackBoxSystem, GymnasiumSystem, JaxSystem
 
 
 def falling(x, u, t):

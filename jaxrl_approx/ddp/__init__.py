@@ -1,4 +1,4 @@
-"""DDP / iLQR trajectory optimisation with control limits (``DESIGN.md`` §1).
+"""DDP / iLQR trajectory optimisation with control limits.
 
 Entry points: :func:`solve` (the full solve), :func:`solve_batch` (many
 starts, lanes refilled as they finish) and :func:`improvement` (one backward
@@ -8,6 +8,10 @@ pass around a given trajectory, for the learning loop).
 from ._backward import Direction as Direction
 from ._backward import improvement as improvement
 from ._batch import solve_batch as solve_batch
+from ._derivatives import Derivatives as Derivatives
+from ._derivatives import dynamics_curvature as dynamics_curvature
+from ._derivatives import linearise as linearise
+from . import linalg as linalg
 from ._boxqp import BoxQPResult as BoxQPResult
 from ._boxqp import BoxQPStatus as BoxQPStatus
 from ._boxqp import boxqp as boxqp

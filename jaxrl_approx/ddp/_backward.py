@@ -2,7 +2,7 @@ r"""The DDP / iLQR backward pass and the improvement direction it yields.
 
 Around a nominal ``(x_bar, u_bar)`` (any trajectory: it need not be a rollout
 of ``f``) and with ``V_x, V_xx`` of the next step, for ``t = H-1 .. 0``
-(``DESIGN.md`` §1, Tassa, Erez & Todorov 2012):
+(Tassa, Erez & Todorov 2012):
 
 - ``Q_x = l_x + f_xᵀ V_x``, ``Q_u = l_u + f_uᵀ V_x``
 - ``Q_xx = l_xx + f_xᵀ V_xx f_x + (V_x·f)_xx``
@@ -36,11 +36,11 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
-from .._rollout import Policy, Trajectory
+from ..core._rollout import Policy, Trajectory
 from ._boxqp import BoxQPStatus, boxqp
-from ._checks import as_bounds, check_method, check_trajectory
+from ..core._checks import as_bounds, check_method, check_trajectory
 from ._derivatives import Derivatives, dynamics_curvature_z, linearise
-from ._linalg import cho_solve, cholesky, mm, mv, vv
+from .linalg import cho_solve, cholesky, mm, mv, vv
 
 
 class Direction(eqx.Module):

@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from .._rollout import Policy
-from ._checks import check_controls, float_dtype
+from ..core._rollout import Policy
+from ..core._checks import check_controls, float_dtype
 from ._jit import filter_jit
 from ._solution import Solution
 from ._solve import DEFAULT_ALPHA_BATCH, DEFAULT_ALPHAS, Problem, State, final, init_state, prepare, step

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ._linalg import cho_solve, cholesky, mv, vv
+from .linalg import cho_solve, cholesky, mv, vv
 
 
 class BoxQPStatus(eqx.Enumeration):

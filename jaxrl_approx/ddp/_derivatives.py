@@ -1,6 +1,6 @@
 r"""Derivatives of the model and the cost along a trajectory.
 
-Notation (``DESIGN.md`` §1): ``x[t+1] = f(x[t], u[t], t)``, cost
+Notation (as in :mod:`jaxrl_approx.core`): ``x[t+1] = f(x[t], u[t], t)``, cost
 ``J = Σ_t l(x[t], u[t], t) + l_f(x[H])``. Along ``(x_bar, u_bar)``, with
 ``z = (x, u)`` of size ``p = n + m``:
 

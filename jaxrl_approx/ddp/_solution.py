@@ -6,7 +6,7 @@ import equinox as eqx
 import numpy as np
 from jax import Array
 
-from .._rollout import Policy, Trajectory
+from ..core._rollout import Policy, Trajectory
 
 
 class RESULTS(eqx.Enumeration):

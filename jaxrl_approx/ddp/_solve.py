@@ -1,6 +1,7 @@
 r"""DDP / iLQR: the solve loop (backward pass, line search, regularisation).
 
-One iteration around the current ``(x_bar, u_bar)`` (``DESIGN.md`` §1):
+One iteration around the current ``(x_bar, u_bar)`` (the backward pass is stated in
+:mod:`jaxrl_approx.ddp._backward`):
 
 1. derivatives along the trajectory (one ``vmap`` over time) and the
    backward pass with regularisation ``μ`` (:mod:`._backward`); a failed pass
@@ -44,10 +45,10 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from .._costs import trajectory_cost
-from .._rollout import Policy, Trajectory, rollout_policy
+from ..core._objective import trajectory_cost
+from ..core._rollout import Policy, Trajectory, rollout_policy
 from ._backward import backward_pass
-from ._checks import as_bounds, check_controls, check_method, check_x0, float_dtype
+from ..core._checks import as_bounds, check_controls, check_method, check_x0, float_dtype
 from ._derivatives import linearise
 from ._jit import filter_jit
 from ._solution import _FIELDS, RESULTS, History, Solution

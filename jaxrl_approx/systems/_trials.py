@@ -26,14 +26,14 @@ import dataclasses
 import json
 import os
 import sys
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ._rollout import Policy, Trajectory
+from ..core._files import atomic_write_bytes, atomic_write_json, json_float
+from ..core._rollout import Policy, Trajectory
 from ._systems import AbstractRealSystem, Outcome
 
 
@@ -77,35 +77,9 @@ class Trial:
         return Trajectory(xs=self.xs, us=self.us)
 
     def summary(self) -> dict:
-        return {"index": self.index, "iteration": self.iteration, "alpha": _json_float(self.alpha),
-                "cost": _json_float(self.cost), "done_at": self.done_at, "label": self.label,
+        return {"index": self.index, "iteration": self.iteration, "alpha": json_float(self.alpha),
+                "cost": json_float(self.cost), "done_at": self.done_at, "label": self.label,
                 "accepted": self.accepted}
-
-
-def _json_float(v: float):
-    v = float(v)
-    return v if np.isfinite(v) else None
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
 
 
 def _npz_bytes(**arrays) -> bytes:

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ._rollout import Trajectory
+from ..core._rollout import Trajectory
 
 
 class TimeVaryingBias(eqx.Module):

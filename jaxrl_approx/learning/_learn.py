@@ -46,12 +46,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from . import ddp
+from .. import ddp
 from ._bias import CorrectedDynamics, TimeVaryingBias
-from ._costs import trajectory_cost
-from ._rollout import Policy, Trajectory, rollout_policy
-from ._systems import AbstractRealSystem
-from ._trials import Trial, TrialRecorder
+from ..core._objective import trajectory_cost
+from ..core._rollout import Policy, Trajectory, rollout_policy
+from ..systems._systems import AbstractRealSystem
+from ..systems._trials import Trial, TrialRecorder
 
 STOP_REASONS = {
     "converged": "the real cost improved by less than min_improvement for `patience` accepted steps, "

@@ -40,7 +40,7 @@ from jax import Array
 
 from ._craft import CraftParams
 from ._reference import Reference
-from ._rollout import Dynamics, Trajectory, simulate
+from ..core._rollout import Dynamics, Trajectory, simulate
 
 
 def _f(v) -> Array:

@@ -24,11 +24,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import ddp
-from ._learn import plan_in_model, real_cost_function
-from ._rollout import Policy, Trajectory
-from ._systems import AbstractRealSystem
-from ._trials import Trial, TrialRecorder
+from .. import ddp
+from ..learning._learn import plan_in_model, real_cost_function
+from ..core._rollout import Policy, Trajectory
+from ..systems._systems import AbstractRealSystem
+from ..systems._trials import Trial, TrialRecorder
 
 
 @dataclasses.dataclass

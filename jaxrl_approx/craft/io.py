@@ -37,14 +37,14 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
 from ._craft import CONTROL_NAMES, STATE_NAMES
-from ._rollout import Trajectory, rollout
+from ..core._files import atomic_write_text
+from ..core._rollout import Trajectory, rollout
 
 CONTROL_COLUMNS = ("time_s",) + CONTROL_NAMES
 STATE_COLUMNS = ("time_s",) + STATE_NAMES
@@ -82,15 +82,7 @@ def _write_table(path, columns: tuple[str, ...], kind: str, data, dt_s, data_nam
     t = np.arange(arr.shape[0]) * dt
     lines = [f"# jaxrl_approx {kind}: {' '.join(columns)} (dt_s = {dt!r})\n"]
     lines += [" ".join("%.17g" % v for v in (tk, *row)) + "\n" for tk, row in zip(t, arr)]
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.writelines(lines)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, "".join(lines), make_parents=False)
     return path
 
 

@@ -29,14 +29,15 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from . import io as _io
-from ._autopilot import Autopilot, fly_autopilot
+from ..craft import io as _io
+from ..craft._autopilot import Autopilot, fly_autopilot
 from ._baselines import model_free, oracle
-from ._learn import LearningResult, learn, real_cost_function
-from ._rollout import Policy, Trajectory
-from ._scenario import Scenario
-from ._trials import TrialRecorder, atomic_write_bytes, atomic_write_json
-from .metrics import evaluate
+from ..learning._learn import LearningResult, learn, real_cost_function
+from ..core._rollout import Policy, Trajectory
+from ..craft._scenario import Scenario
+from ..core._files import atomic_write_bytes, atomic_write_json
+from ..systems._trials import TrialRecorder
+from ..craft.metrics import evaluate
 
 @dataclasses.dataclass
 class PilotResult:
@@ -95,7 +96,7 @@ class Comparison:
 
     def figures(self) -> dict[str, Any]:
         """The report's figures: ``{file stem: matplotlib Figure}``."""
-        from . import plotting
+        from ..report import plotting
 
         paths = {n: p.trajectory for n, p in self.pilots.items()}
         curves = {n: p.curve for n, p in self.pilots.items() if p.curve is not None}
@@ -113,7 +114,7 @@ class Comparison:
 
     def write(self, out_dir) -> dict[str, Path]:
         """Write ``report.json``, ``report.md``, ``figures/*.png`` and ``learned_controls.dat``."""
-        from . import plotting
+        from ..report import plotting
 
         out = Path(out_dir)
         (out / "figures").mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 r"""Trajectories, the affine feedback policy, and the one simulation loop.
 
-Notation (``DESIGN.md`` §1): discrete time ``t = 0..H-1``, state ``x`` of size
+Notation, used throughout the package: discrete time ``t = 0..H-1``, state ``x`` of size
 ``n``, control ``u`` of size ``m``, dynamics ``x[t+1] = f(x[t], u[t], t)``.
 
 - :class:`Trajectory` holds ``xs`` of shape ``(H+1, n)`` and ``us`` of shape

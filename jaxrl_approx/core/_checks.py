@@ -1,4 +1,4 @@
-"""Argument checks shared by :func:`solve` and :func:`improvement`.
+"""Argument checks shared by the public entry points (the message names the argument and the fix).
 
 Shapes are checked always; values (finiteness, ``lower ≤ upper``) only when
 they are concrete, i.e. not inside ``jit`` / ``vmap``: there a non-finite start
@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .._rollout import Policy, Trajectory
+from ._rollout import Policy, Trajectory
 
 METHODS = ("ddp", "ilqr")
 
@@ -103,3 +103,35 @@ def as_bounds(lower, upper, horizon: int, m: int, dtype) -> tuple[Array | None, 
                 "swap or fix the bounds."
             )
     return lo, hi
+
+
+def check_int(value, name: str, minimum: int = 1, maximum: int | None = None, what: str = "") -> int:
+    """``int(value)`` when it is an integer (not a bool) in ``[minimum, maximum]``; else a ``ValueError``
+    that names ``name``. ``what`` says what the number counts (``"real trials"``)."""
+    ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    if ok and value >= minimum and (maximum is None or value <= maximum):
+        return int(value)
+    rng = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
+    unit = f" number of {what}" if what else ""
+    raise ValueError(f"{name} must be an integer{unit} {rng}, got {value!r}.")
+
+
+def check_real(value, name: str, *, low: float | None = None, high: float | None = None,
+               low_open: bool = False, high_open: bool = False, allow_inf: bool = False) -> float:
+    """``float(value)`` when it is a real number (finite unless ``allow_inf``) in the interval; else a
+    ``ValueError`` that names ``name`` and the interval."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}.") from None
+    bad = np.isnan(v) or (not allow_inf and not np.isfinite(v))
+    if low is not None:
+        bad = bad or (v <= low if low_open else v < low)
+    if high is not None:
+        bad = bad or (v >= high if high_open else v > high)
+    if bad:
+        lo = "(-inf" if low is None else ("(" if low_open else "[") + f"{low:g}"
+        hi = "inf)" if high is None else f"{high:g}" + (")" if high_open else "]")
+        kind = "a number" if allow_inf else "a finite number"
+        raise ValueError(f"{name} must be {kind} in {lo}, {hi}, got {value!r}.")
+    return v

@@ -25,7 +25,7 @@ of ``(x, u, t)``; weights are array fields, so changing them never recompiles.
 from __future__ import annotations
 
 import equinox as eqx
-import jax
+
 import jax.numpy as jnp
 from jax import Array
 
@@ -184,9 +184,3 @@ class LandingCost(eqx.Module):
             + self.w_theta * x[2] ** 2
             + self.w_omega * x[5] ** 2
         )
-
-
-def trajectory_cost(running_cost, terminal_cost, xs: Array, us: Array) -> Array:
-    """``J = sum_t l(xs[t], us[t], t) + l_f(xs[H])`` for ``xs (H+1, n)``, ``us (H, m)``."""
-    ts = jnp.arange(us.shape[0])
-    return jnp.sum(jax.vmap(running_cost)(xs[:-1], us, ts)) + terminal_cost(xs[-1])

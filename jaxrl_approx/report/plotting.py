@@ -22,7 +22,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .metrics import METRIC_KEYS, evaluate_series
+from ..craft.metrics import METRIC_KEYS, evaluate_series
 
 PILOT_COLORS = {
     "reference": "black",

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._rollout import Policy, clip_control, rollout_policy, simulate
+from ..core._rollout import Policy, clip_control, rollout_policy, simulate
 
 
 @dataclasses.dataclass(frozen=True)

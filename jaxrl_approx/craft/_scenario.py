@@ -31,11 +31,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from ._autopilot import fly_autopilot
 from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, SmoothnessCost, TrackingCost
 from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
 from ._deck import Deck, DeckContact, Pad, default_deck, default_hull
 from ._reference import Reference, Waypoints, default_waypoints, resample
-from ._systems import JaxSystem
+from ..systems._systems import JaxSystem
 
 
 class ScenarioError(ValueError):
@@ -234,8 +235,6 @@ class Scenario:
         where box-DDP can stop in a poor local minimum; the autopilot's flight
         is already near it.
         """
-        from ._autopilot import fly_autopilot
-
         return fly_autopilot(self, self.approx).us
 
     def real_system(self) -> JaxSystem:

@@ -1,0 +1,19 @@
+"""The core: trajectories, the affine feedback policy, the one simulation loop, the objective,
+the control problem and the argument checks. Every other room builds on this one; it imports none.
+"""
+
+from ._checks import check_int as check_int
+from ._checks import check_real as check_real
+from ._files import atomic_write_bytes as atomic_write_bytes
+from ._files import atomic_write_json as atomic_write_json
+from ._files import atomic_write_text as atomic_write_text
+from ._files import json_value as json_value
+from ._objective import trajectory_cost as trajectory_cost
+from ._problem import ControlProblem as ControlProblem
+from ._rollout import Dynamics as Dynamics
+from ._rollout import Policy as Policy
+from ._rollout import Trajectory as Trajectory
+from ._rollout import clip_control as clip_control
+from ._rollout import rollout as rollout
+from ._rollout import rollout_policy as rollout_policy
+from ._rollout import simulate as simulate

@@ -1,0 +1,90 @@
+r"""The problem every pilot solves: a model, an objective, a start and a control box.
+
+A :class:`ControlProblem` is what the learning loop, the baselines and the
+pilots share: the (approximate) dynamics ``f(x, u, t)``, the running cost
+``l(x, u, t)`` and terminal cost ``l_f(x)``, the start state ``x0 (n,)``, the
+initial guess ``us0`` for the model solve (controls ``(H, m)``, or a warm start
+accepted by :func:`jaxrl_approx.ddp.solve`), and the control box
+``lower``/``upper`` (``(m,)`` or ``(H, m)``, ``None`` for unbounded). For the
+craft it is built by :meth:`jaxrl_approx.Scenario.problem`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ._checks import check_controls, check_x0
+from ._objective import trajectory_cost
+from ._rollout import Policy, Trajectory
+
+
+def _horizon_of(us0) -> int:
+    if isinstance(us0, (Policy, Trajectory)):
+        return int(us0.us.shape[-2])
+    us = getattr(us0, "us", us0)  # a ddp.Solution has .us
+    return int(check_controls(us).shape[0])
+
+
+class ControlProblem(eqx.Module):
+    """A finite-horizon optimal control problem (see the module docstring).
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from jaxrl_approx import ControlProblem
+        >>> p = ControlProblem(lambda x, u, t: x + 0.1 * u, lambda x, u, t: u @ u, lambda x: x @ x,
+        ...                    jnp.ones(1), jnp.zeros((10, 1)), lower=-jnp.ones(1), upper=jnp.ones(1))
+        >>> p.horizon, p.state_size, p.control_size
+        (10, 1, 1)
+    """
+
+    dynamics: Callable
+    running_cost: Callable
+    terminal_cost: Callable
+    x0: Array
+    us0: Any
+    lower: Array | None
+    upper: Array | None
+
+    def __init__(self, dynamics, running_cost, terminal_cost, x0, us0, lower=None, upper=None):
+        for name, fn in (("dynamics", dynamics), ("running_cost", running_cost), ("terminal_cost", terminal_cost)):
+            if not callable(fn):
+                raise TypeError(f"{name} must be callable, got {type(fn).__name__}.")
+        self.dynamics, self.running_cost, self.terminal_cost = dynamics, running_cost, terminal_cost
+        self.x0 = check_x0(x0)
+        _horizon_of(us0)
+        self.us0 = us0 if hasattr(us0, "us") else jnp.asarray(us0)
+        self.lower = None if lower is None else jnp.asarray(lower)
+        self.upper = None if upper is None else jnp.asarray(upper)
+
+    @property
+    def horizon(self) -> int:
+        """Number of control steps ``H``."""
+        return _horizon_of(self.us0)
+
+    @property
+    def state_size(self) -> int:
+        return int(self.x0.shape[0])
+
+    @property
+    def control_size(self) -> int:
+        return int(np.shape(getattr(self.us0, "us", self.us0))[-1])
+
+    def cost(self, xs, us) -> Array:
+        """``J`` of a trajectory under this problem's objective."""
+        return trajectory_cost(self.running_cost, self.terminal_cost, jnp.asarray(xs), jnp.asarray(us))
+
+    def with_dynamics(self, dynamics) -> "ControlProblem":
+        """The same problem in other dynamics (for example the true simulator, for the oracle)."""
+        return ControlProblem(dynamics, self.running_cost, self.terminal_cost, self.x0, self.us0, self.lower,
+                              self.upper)
+
+    def with_initial_guess(self, us0) -> "ControlProblem":
+        """The same problem with another initial guess (controls or a warm start)."""
+        return ControlProblem(self.dynamics, self.running_cost, self.terminal_cost, self.x0, us0, self.lower,
+                              self.upper)

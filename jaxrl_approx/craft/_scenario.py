@@ -36,7 +36,8 @@ from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, Smoothn
 from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
 from ._deck import Deck, DeckContact, Pad, default_deck, default_hull
 from ._reference import Reference, Waypoints, default_waypoints, resample
-from ..systems._systems import JaxSystem
+from ..core import ControlProblem
+from ..systems import JaxSystem
 
 
 class ScenarioError(ValueError):
@@ -236,6 +237,13 @@ class Scenario:
         is already near it.
         """
         return fly_autopilot(self, self.approx).us
+
+    def problem(self, dynamics=None) -> ControlProblem:
+        """The control problem every pilot shares: the approximate model (or ``dynamics``, for example
+        :attr:`true` for the oracle), the costs, the start state, :meth:`initial_controls` as the initial
+        guess, and the actuator box."""
+        return ControlProblem(self.approx if dynamics is None else dynamics, self.running_cost, self.terminal_cost,
+                              self.x0, self.initial_controls(), self.lower, self.upper)
 
     def real_system(self) -> JaxSystem:
         """The true simulator as a real system: with a ground (gentle touchdowns on a

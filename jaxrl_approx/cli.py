@@ -103,7 +103,7 @@ def _evaluate(args) -> int:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from .craft._scenario import ScenarioError
-    from .systems._trials import RunDirectoryError
+    from .systems import RunDirectoryError
     from .craft.io import DataFileError
 
     try:

@@ -50,8 +50,8 @@ from .. import ddp
 from ._bias import CorrectedDynamics, TimeVaryingBias
 from ..core._objective import trajectory_cost
 from ..core._rollout import Policy, Trajectory, rollout_policy
-from ..systems._systems import AbstractRealSystem
-from ..systems._trials import Trial, TrialRecorder
+from ..systems import AbstractRealSystem
+from ..systems import Trial, TrialRecorder
 
 STOP_REASONS = {
     "converged": "the real cost improved by less than min_improvement for `patience` accepted steps, "

@@ -27,8 +27,8 @@ import optax
 from .. import ddp
 from ..learning._learn import plan_in_model, real_cost_function
 from ..core._rollout import Policy, Trajectory
-from ..systems._systems import AbstractRealSystem
-from ..systems._trials import Trial, TrialRecorder
+from ..systems import AbstractRealSystem
+from ..systems import Trial, TrialRecorder
 
 
 @dataclasses.dataclass

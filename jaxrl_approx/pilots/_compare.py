@@ -36,7 +36,7 @@ from ..learning._learn import LearningResult, learn, real_cost_function
 from ..core._rollout import Policy, Trajectory
 from ..craft._scenario import Scenario
 from ..core._files import atomic_write_bytes, atomic_write_json
-from ..systems._trials import TrialRecorder
+from ..systems import TrialRecorder
 from ..craft.metrics import evaluate
 
 @dataclasses.dataclass

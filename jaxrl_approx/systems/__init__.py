@@ -1,6 +1,18 @@
 """Real systems and trial accounting: the protocol (JAX, black box, Gymnasium), the one trial
 recorder that runs, counts and stores every real trial, run directories and progress meters."""
 
+from ._progress import AbstractProgressMeter as AbstractProgressMeter
+from ._progress import NoProgressMeter as NoProgressMeter
+from ._progress import TextProgressMeter as TextProgressMeter
+from ._progress import TqdmProgressMeter as TqdmProgressMeter
+from ._progress import progress_meter as progress_meter
+from ._recorder import BudgetExhausted as BudgetExhausted
+from ._recorder import Trial as Trial
+from ._recorder import TrialRecorder as TrialRecorder
+from ._recorder import controller_digest as controller_digest
+from ._recorder import trial_curve as trial_curve
+from ._rundir import RunDirectory as RunDirectory
+from ._rundir import RunDirectoryError as RunDirectoryError
 from ._systems import AbstractRealSystem as AbstractRealSystem
 from ._systems import BlackBoxSystem as BlackBoxSystem
 from ._systems import GymnasiumSystem as GymnasiumSystem
@@ -8,7 +20,3 @@ from ._systems import JaxSystem as JaxSystem
 from ._systems import Outcome as Outcome
 from ._systems import StopOnCrash as StopOnCrash
 from ._systems import stack_policies as stack_policies
-from ._trials import BudgetExhausted as BudgetExhausted
-from ._trials import RunDirectoryError as RunDirectoryError
-from ._trials import Trial as Trial
-from ._trials import TrialRecorder as TrialRecorder

@@ -74,11 +74,11 @@ class AbstractRealSystem(abc.ABC):
     parallel: bool = False
 
     @abc.abstractmethod
-    def run(self, policies: Sequence[Policy]) -> list[Outcome]:
-        """Run each policy once from the system's start state."""
+    def run(self, policies: Sequence) -> list[Outcome]:
+        """Run each policy (or feedback controller ``u = c(x, t)``) once from the system's start state."""
 
-    def check_policy(self, policy: Policy) -> None:
-        if policy.horizon != self.horizon:
+    def check_policy(self, policy) -> None:
+        if isinstance(policy, Policy) and policy.horizon != self.horizon:
             raise ValueError(
                 f"policy horizon {policy.horizon} does not match the system's horizon {self.horizon}; "
                 "build the policy on the same horizon."
@@ -148,9 +148,13 @@ class JaxSystem(AbstractRealSystem):
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
         self.crashed = crashed
 
-    def run(self, policies: Sequence[Policy]) -> list[Outcome]:
+    def run(self, policies: Sequence) -> list[Outcome]:
+        """Fly each item once: :class:`~jaxrl_approx.Policy` objects as one vmapped batch, any other
+        feedback controller ``u = c(x, t)`` through :meth:`fly`."""
         for p in policies:
             self.check_policy(p)
+        if not all(isinstance(p, Policy) for p in policies):
+            return [self.run([p])[0] if isinstance(p, Policy) else self.fly(p) for p in policies]
         batch = stack_policies(policies)
         lo = None if self.lower is None else jnp.asarray(self.lower)
         hi = None if self.upper is None else jnp.asarray(self.upper)
@@ -195,16 +199,15 @@ class BlackBoxSystem(AbstractRealSystem):
         self.horizon = int(horizon)
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
 
-    def run(self, policies: Sequence[Policy]) -> list[Outcome]:
+    def run(self, policies: Sequence) -> list[Outcome]:
         return [self._run_one(p) for p in policies]
 
     def _run_one(self, policy: Policy) -> Outcome:
         self.check_policy(policy)
         x = np.asarray(self._reset(), dtype=float)
-        if x.ndim != 1 or x.shape[0] != policy.xs.shape[-1]:
-            raise ValueError(
-                f"reset() returned a state of shape {x.shape}; the policy expects ({policy.xs.shape[-1]},)."
-            )
+        n = policy.xs.shape[-1] if isinstance(policy, Policy) else x.shape[-1]
+        if x.ndim != 1 or x.shape[0] != n:
+            raise ValueError(f"reset() returned a state of shape {x.shape}; the policy expects ({n},).")
         lo = None if self.lower is None else jnp.asarray(self.lower)
         hi = None if self.upper is None else jnp.asarray(self.upper)
         xs, us, done_at = [x], [], None

@@ -1,0 +1,249 @@
+r"""Trial accounting: the one place where real trials are run, counted and stored.
+
+A *real trial* is one rollout on the real system. :class:`TrialRecorder` is
+the only path to a real system in this package: the learning loop and every
+pilot ask it to fly policies (or, on a JAX system, any feedback controller),
+it refuses to exceed the budget, computes each trial's real cost, and (with a
+run directory, :class:`~jaxrl_approx.systems.RunDirectory`) writes each trial
+to disk as soon as it happens.
+
+With ``resume=True`` the recorded trials are replayed instead of flown again:
+a deterministic caller asks for the same policies in the same order, gets the
+recorded outcomes back, and continues from where the run stopped; a policy
+that does not match the record is an error. A caller that saved its own state
+(the learning solver) skips the replay of finished iterations with
+:meth:`TrialRecorder.restore`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from ..core import Policy, Trajectory, check_int
+from ..core._files import json_float
+from ._progress import progress_meter
+from ._rundir import RunDirectory, RunDirectoryError
+from ._systems import AbstractRealSystem, Outcome
+
+
+class BudgetExhausted(RuntimeError):
+    """Raised when a caller asks for a trial beyond the budget."""
+
+
+@dataclasses.dataclass
+class Trial:
+    """One real trial.
+
+    Attributes:
+        index: position in the run (0 is the first trial).
+        iteration: the learning iteration that asked for it.
+        alpha: the line-search step size (NaN where there is none).
+        cost: real cost of the recorded trajectory.
+        xs, us: recorded states ``(H+1, n)`` and executed controls ``(H, m)``.
+        done_at: step at which the trial ended early, or ``None``.
+        policy: what was flown: a :class:`~jaxrl_approx.Policy`, or a
+            feedback controller ``u = c(x, t)``.
+        label: what the trial was for (``"pi0"``, ``"line_search"``, ...).
+        accepted: whether the caller kept its policy as the new incumbent.
+    """
+
+    index: int
+    iteration: int
+    alpha: float
+    cost: float
+    xs: np.ndarray
+    us: np.ndarray
+    done_at: int | None
+    policy: Any
+    label: str = ""
+    accepted: bool = False
+
+    @property
+    def trajectory(self) -> Trajectory:
+        return Trajectory(xs=self.xs, us=self.us)
+
+    def summary(self) -> dict:
+        out = {"index": self.index, "iteration": self.iteration, "alpha": json_float(self.alpha),
+               "cost": json_float(self.cost), "done_at": self.done_at, "label": self.label,
+               "accepted": self.accepted}
+        if not isinstance(self.policy, Policy):
+            out["controller"] = controller_digest(self.policy)
+        return out
+
+
+def controller_digest(controller) -> str:
+    """A fingerprint of a feedback controller: its type and the values of its array leaves."""
+    h = hashlib.sha256(type(controller).__qualname__.encode())
+    for leaf in jax.tree_util.tree_leaves(eqx.filter(controller, eqx.is_array)):
+        a = np.asarray(leaf)
+        h.update(str((a.shape, a.dtype)).encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:32]
+
+
+def trial_curve(trials: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
+    """Best real cost so far against real trials used: ``(trials (T,), cost (T,))``."""
+    costs = np.minimum.accumulate(np.array([t.cost for t in trials], dtype=float))
+    return np.arange(1, len(costs) + 1), costs
+
+
+def _arrays(trial: Trial) -> dict:
+    out = {"xs": trial.xs, "us": trial.us}
+    if isinstance(trial.policy, Policy):
+        p = trial.policy
+        out.update(policy_us=np.asarray(p.us), policy_xs=np.asarray(p.xs), policy_K=np.asarray(p.K))
+    return out
+
+
+def _same_controller(info: dict, arrays: dict, controller) -> bool:
+    if isinstance(controller, Policy):
+        return "policy_us" in arrays and np.allclose(arrays["policy_us"], np.asarray(controller.us), rtol=1e-9,
+                                                     atol=1e-9)
+    return info.get("controller") == controller_digest(controller)
+
+
+class TrialRecorder:
+    """Runs policies on a real system within a budget, and records every trial.
+
+    Args:
+        system: the real system.
+        cost: ``cost(xs, us) -> float``, the real cost of a recorded trajectory.
+        budget: the most trials this recorder will run (> 0).
+        run_dir: folder to write trials to as they happen (``None``: memory only).
+        resume: reuse the trials already in ``run_dir`` instead of running them again.
+        name: what the run is, stored in ``run.json`` and checked on resume.
+        progress: a progress meter (:class:`~jaxrl_approx.systems.AbstractProgressMeter`),
+            or ``True`` / ``False`` / ``None`` (default: a bar when interactive).
+    """
+
+    def __init__(self, system: AbstractRealSystem, cost: Callable[[np.ndarray, np.ndarray], float], budget: int,
+                 run_dir: str | os.PathLike | None = None, resume: bool = False, name: str = "run",
+                 progress=None):
+        self.budget = check_int(budget, "budget", what="real trials")
+        if resume and run_dir is None:
+            raise ValueError("resume=True needs run_dir: the folder of the run to continue.")
+        self.system, self.cost, self.name = system, cost, name
+        self.trials: list[Trial] = []
+        self.directory = None if run_dir is None else RunDirectory(run_dir, name, system.horizon, self.budget, resume)
+        self._recorded = [] if self.directory is None else self.directory.recorded
+        self._meter = progress_meter(progress)
+        self._handle = self._meter.start(self.budget, name)
+
+    @property
+    def run_dir(self):
+        return None if self.directory is None else self.directory.path
+
+    def mark_accepted(self, trial: Trial) -> None:
+        """Record that the caller kept ``trial``'s policy (rewrites its JSON)."""
+        trial.accepted = True
+        if self.directory is not None:
+            self.directory.write_summary(trial.index, trial.summary())
+
+    # -- counting ------------------------------------------------------------
+    @property
+    def used(self) -> int:
+        return len(self.trials)
+
+    @property
+    def remaining(self) -> int:
+        return self.budget - len(self.trials)
+
+    @property
+    def resumed(self) -> int:
+        """How many trials were read back from the run directory."""
+        return len(self._recorded)
+
+    def restore(self, count: int, policies: Sequence[Any], iterations: Sequence[int],
+                alphas: Sequence[float]) -> list[Trial]:
+        """Take the first ``count`` recorded trials as done, without flying or replaying anything.
+
+        For a caller that saved its own state: ``policies[i]`` is what trial
+        ``i`` flew (checked against the record), with its iteration and step.
+        """
+        if count > len(self._recorded) or len(self.trials) != 0:
+            raise RunDirectoryError(f"{self.run_dir} holds {len(self._recorded)} trials; its saved state says "
+                                    f"{count}. The folder was changed by hand; pick another.")
+        for i in range(count):
+            info, arrays = self._checked(i, policies[i])
+            trial = self._make_trial(("recorded", info, arrays), policies[i], iterations[i], alphas[i], "")
+            trial.accepted = bool(info.get("accepted", False))
+        return list(self.trials)
+
+    def _checked(self, index: int, controller) -> tuple[dict, dict]:
+        info, arrays = self._recorded[index]
+        if not _same_controller(info, arrays, controller):
+            raise RunDirectoryError(
+                f"recorded trial {index} in {self.run_dir} was run with another policy; the run directory "
+                "belongs to a different run (other settings or scenario). Pick another folder."
+            )
+        return info, arrays
+
+    def run(self, policies: Sequence[Any], *, iteration: int = 0, alphas: Sequence[float] | None = None,
+            label: str = "", stop_when: Callable[[Trial], bool] | None = None) -> list[Trial]:
+        """Fly ``policies`` as real trials and return the recorded :class:`Trial` s.
+
+        Items are :class:`~jaxrl_approx.Policy` objects or, on a system that
+        flies them (:class:`~jaxrl_approx.JaxSystem`), feedback controllers.
+        Without ``stop_when`` the whole batch goes to the system at once (a
+        ``parallel`` system runs it in one go); with it, one at a time,
+        stopping after the first trial for which ``stop_when(trial)`` is true.
+        Raises :class:`BudgetExhausted` if the budget cannot cover the whole
+        batch (ask for at most :attr:`remaining`).
+        """
+        policies = list(policies)
+        alphas = [float("nan")] * len(policies) if alphas is None else [float(a) for a in alphas]
+        if len(alphas) != len(policies):
+            raise ValueError(f"got {len(alphas)} alphas for {len(policies)} policies.")
+        if len(policies) > self.remaining:
+            raise BudgetExhausted(
+                f"{len(policies)} trials requested but only {self.remaining} of the budget of {self.budget} remain."
+            )
+        chunks = [list(range(len(policies)))] if stop_when is None else [[i] for i in range(len(policies))]
+        out: list[Trial] = []
+        for chunk in chunks if policies else []:
+            outcomes = self._outcomes([policies[i] for i in chunk])
+            out += [self._make_trial(oc, policies[i], iteration, alphas[i], label) for i, oc in zip(chunk, outcomes)]
+            if stop_when is not None and stop_when(out[-1]):
+                break
+        return out
+
+    def _outcomes(self, policies: list) -> list:
+        start = len(self.trials)
+        n_rec = max(0, min(len(policies), len(self._recorded) - start))
+        replayed = [("recorded", *self._checked(start + j, policies[j])) for j in range(n_rec)]
+        return replayed + (self.system.run(policies[n_rec:]) if n_rec < len(policies) else [])
+
+    def _make_trial(self, oc, policy, iteration: int, alpha: float, label: str) -> Trial:
+        index = len(self.trials)
+        if isinstance(oc, tuple):  # replayed from disk
+            _, info, arrays = oc
+            # JSON has no inf: a recorded cost of None is the inf the recorder gives a non-finite cost.
+            # Acceptance is not read back: the caller decides again, deterministically.
+            cost = float(info["cost"]) if info["cost"] is not None else float("inf")
+            trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost, xs=arrays["xs"], us=arrays["us"],
+                          done_at=info["done_at"], policy=policy, label=info.get("label", label))
+        else:
+            cost = float(self.cost(oc.xs, oc.us))
+            trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost if np.isfinite(cost) else float("inf"),
+                          xs=oc.xs, us=oc.us, done_at=oc.done_at, policy=policy, label=label)
+            if self.directory is not None:
+                self.directory.write_trial(index, _arrays(trial), trial.summary())
+        self.trials.append(trial)
+        self._meter.update(self._handle, min(t.cost for t in self.trials), trial.cost)
+        return trial
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._meter.close(self._handle)
+            self._handle = None
+
+
+

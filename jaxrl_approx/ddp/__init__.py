@@ -3,6 +3,11 @@
 Entry points: :func:`solve` (the full solve), :func:`solve_batch` (many
 starts, lanes refilled as they finish) and :func:`improvement` (one backward
 pass around a given trajectory, for the learning loop).
+
+The options are objects: the solvers :class:`DDP` (full second order) and
+:class:`ILQR` (Gauss–Newton), both :class:`AbstractDDPSolver`, with a
+:class:`Regularisation` schedule; :func:`options` builds one from the flat
+keywords (``method="ilqr", max_iter=200, ...``) that ``solve`` also accepts.
 """
 
 from ._backward import Direction as Direction
@@ -15,6 +20,11 @@ from . import linalg as linalg
 from ._boxqp import BoxQPResult as BoxQPResult
 from ._boxqp import BoxQPStatus as BoxQPStatus
 from ._boxqp import boxqp as boxqp
+from ._options import DDP as DDP
+from ._options import ILQR as ILQR
+from ._options import AbstractDDPSolver as AbstractDDPSolver
+from ._options import options as options
+from ._regularisation import Regularisation as Regularisation
 from ._solution import RESULTS as RESULTS
 from ._solution import History as History
 from ._solution import Solution as Solution

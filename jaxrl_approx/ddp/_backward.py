@@ -36,10 +36,11 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
+from ..core._checks import as_bounds, check_method, check_trajectory
 from ..core._rollout import Policy, Trajectory
 from ._boxqp import BoxQPStatus, boxqp
-from ..core._checks import as_bounds, check_method, check_trajectory
 from ._derivatives import Derivatives, dynamics_curvature_z, linearise
+from ._options import AbstractDDPSolver
 from .linalg import cho_solve, cholesky, mm, mv, vv
 
 
@@ -94,7 +95,7 @@ def backward_pass(
     du_lower: Array | None,
     du_upper: Array | None,
     k_warm: Array,
-    method: str,
+    second_order: bool,
 ) -> Direction:
     """One regularised backward pass (traced code; no argument checks).
 
@@ -113,7 +114,7 @@ def backward_pass(
         mu: regularisation ``μ ≥ 0``.
         du_lower, du_upper: ``(H, m)`` box on ``δu`` or both ``None``.
         k_warm: ``(H, m)`` warm start of the box QP.
-        method: ``"ddp"`` or ``"ilqr"`` (static).
+        second_order: keep ``(V_x·f)_zz`` (DDP) or drop it (iLQR); static.
     """
     horizon, m = us.shape
     n = xs.shape[-1]
@@ -138,7 +139,7 @@ def backward_pass(
     def step(v_hat, inp):
         f_t, l_t, reg_t, z, t, lo, hi, kw = inp
         q_hat = l_t + mm(f_t.T, mm(v_hat, f_t))
-        if method == "ddp":
+        if second_order:
             hzz = dynamics_curvature_z(dynamics, v_hat[1:, 0], z, t)
             q_hat = q_hat + jnp.pad(hzz, ((1, 0), (1, 0)))
         q_hat = 0.5 * (q_hat + q_hat.T)
@@ -190,11 +191,11 @@ def backward_pass(
 
 
 @eqx.filter_jit
-def _improvement(dynamics, running_cost, terminal_cost, xs, us, lower, upper, mu, k_warm, method):
+def _improvement(dynamics, running_cost, terminal_cost, xs, us, lower, upper, mu, k_warm, second_order):
     derivs = linearise(dynamics, running_cost, terminal_cost, xs, us)
     du_lower = None if lower is None else lower - us
     du_upper = None if upper is None else upper - us
-    return backward_pass(dynamics, derivs, xs, us, mu, du_lower, du_upper, k_warm, method)
+    return backward_pass(dynamics, derivs, xs, us, mu, du_lower, du_upper, k_warm, second_order)
 
 
 def improvement(
@@ -203,7 +204,8 @@ def improvement(
     terminal_cost: Callable,
     trajectory: Trajectory | Policy | tuple[ArrayLike, ArrayLike],
     *,
-    method: str = "ddp",
+    method: str | None = None,
+    solver: AbstractDDPSolver | None = None,
     lower: ArrayLike | None = None,
     upper: ArrayLike | None = None,
     mu: ArrayLike = 0.0,
@@ -223,7 +225,10 @@ def improvement(
         trajectory: a :class:`~jaxrl_approx.Trajectory`, a
             :class:`~jaxrl_approx.Policy` (its ``xs``, ``us``) or a tuple
             ``(xs (H+1, n), us (H, m))``.
-        method: ``"ddp"`` (second-order dynamics terms) or ``"ilqr"``.
+        method: ``"ddp"`` (second-order dynamics terms, the default) or ``"ilqr"``.
+        solver: instead of ``method``, a :class:`~jaxrl_approx.ddp.DDP` or
+            :class:`~jaxrl_approx.ddp.ILQR`; only its method is used (``mu``
+            is given here, and there is no line search).
         lower, upper: control box, ``(m,)`` or ``(H, m)``; ``None`` or
             ``±inf`` for unbounded. The step ``k`` keeps ``u_bar + k`` inside.
         mu: regularisation ``μ ≥ 0`` added to ``V_xx`` in ``Q_uu`` and ``Q_ux``.
@@ -231,11 +236,37 @@ def improvement(
 
     Returns:
         A :class:`Direction`; check ``success`` (false: raise ``mu``).
+
+    Raises:
+        ValueError: for malformed arguments, or both ``method`` and ``solver``.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from jaxrl_approx import Trajectory, ddp
+        >>> f = lambda x, u, t: x + 0.1 * u
+        >>> l = lambda x, u, t: 0.5 * (x @ x + u @ u)
+        >>> traj = Trajectory(xs=jnp.ones((4, 1)), us=jnp.zeros((3, 1)))
+        >>> d = ddp.improvement(f, l, lambda x: 0.5 * x @ x, traj, solver=ddp.ILQR())
+        >>> bool(d.success), d.k.shape, bool(d.expected_reduction(1.0) > 0)
+        (True, (3, 1), True)
     """
-    check_method(method)
+    second_order = _second_order(method, solver)
     xs, us = check_trajectory(trajectory)
     horizon, m = us.shape
     lower, upper = as_bounds(lower, upper, horizon, m, us.dtype)
     mu = jnp.asarray(mu, us.dtype)
     k_warm = jnp.zeros_like(us) if k_init is None else jnp.broadcast_to(jnp.asarray(k_init, us.dtype), us.shape)
-    return _improvement(dynamics, running_cost, terminal_cost, xs, us, lower, upper, mu, k_warm, method)
+    return _improvement(dynamics, running_cost, terminal_cost, xs, us, lower, upper, mu, k_warm, second_order)
+
+
+def _second_order(method: str | None, solver: AbstractDDPSolver | None) -> bool:
+    """Whether the backward pass is DDP's, from ``method`` or from ``solver`` (not both)."""
+    if solver is None:
+        method = "ddp" if method is None else method
+        check_method(method)
+        return method == "ddp"
+    if method is not None:
+        raise ValueError(f"give method or solver, not both: got method={method!r} and solver={solver!r}.")
+    if not isinstance(solver, AbstractDDPSolver):
+        raise TypeError(f"solver must be ddp.DDP(...) or ddp.ILQR(...), got {solver!r}.")
+    return solver.second_order

@@ -19,10 +19,14 @@ One iteration around the current ``(x_bar, u_bar)`` (the backward pass is stated
    ``ΔJ(α) = -(α Σ kᵀQ_u + ½ α² Σ kᵀQ_uu k)``, exceeds ``min_ratio``
    (``alpha_batch = len(alphas)``: the best of all of them).
 
-Regularisation schedule (Tassa, Erez & Todorov 2012), factor ``Δ₀``:
-increase ``Δ ← max(Δ·Δ₀, Δ₀)``, ``μ ← max(μ·Δ, μ_min)``; decrease
-``Δ ← min(Δ/Δ₀, 1/Δ₀)``, ``μ ← μ·Δ`` (``0`` below ``μ_min``). ``μ > μ_max``
-ends the solve.
+``μ`` follows the solver's :class:`~jaxrl_approx.ddp.Regularisation` (Tassa,
+Erez & Todorov 2012): it increases after a failed pass or a rejected step and
+decreases after an accepted one; ``μ > μ_max`` ends the solve.
+
+The options are a solver object, :class:`~jaxrl_approx.ddp.DDP` or
+:class:`~jaxrl_approx.ddp.ILQR` (:mod:`._options`); inside the loop its
+numbers (tolerances, ``min_ratio``, the schedule) are arrays of the problem's
+dtype, so changing them does not recompile.
 
 The whole solve is one ``lax.while_loop`` under ``eqx.filter_jit``: callables
 are pytree arguments, so the array fields of an equinox Module (parameters,
@@ -45,16 +49,14 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
+from ..core._checks import as_bounds, check_controls, check_x0, float_dtype
 from ..core._objective import trajectory_cost
 from ..core._rollout import Policy, Trajectory, rollout_policy
 from ._backward import backward_pass
-from ..core._checks import as_bounds, check_controls, check_method, check_x0, float_dtype
 from ._derivatives import linearise
 from ._jit import filter_jit
+from ._options import AbstractDDPSolver, as_solver
 from ._solution import _FIELDS, RESULTS, History, Solution
-
-DEFAULT_ALPHAS = tuple(2.0**-i for i in range(10))
-DEFAULT_ALPHA_BATCH = 3
 
 
 def total_cost(running_cost: Callable, terminal_cost: Callable, trajectory: Trajectory) -> Array:
@@ -62,19 +64,13 @@ def total_cost(running_cost: Callable, terminal_cost: Callable, trajectory: Traj
     return trajectory_cost(running_cost, terminal_cost, trajectory.xs, trajectory.us)
 
 
-class _Params(NamedTuple):
-    rtol: Array
-    gtol: Array
-    mu_min: Array
-    mu_max: Array
-    mu_factor: Array
-    min_ratio: Array
-
-
 class Problem(eqx.Module):
     """A checked DDP problem: everything but the start state and the initial guess.
 
-    Built by :func:`prepare`; static fields set the shapes and the loop.
+    Built by :func:`prepare`. ``solver`` is the caller's :class:`DDP` /
+    :class:`ILQR` with its numbers as 0-d arrays of the problem's dtype
+    (``rtol`` and ``gtol`` floored at ``16 eps``): traced, while its static
+    fields set the shapes and the loop.
     """
 
     dynamics: Callable
@@ -82,11 +78,7 @@ class Problem(eqx.Module):
     terminal_cost: Callable
     lower: Array | None
     upper: Array | None
-    params: _Params
-    method: str = eqx.field(static=True)
-    max_iter: int = eqx.field(static=True)
-    alphas: tuple = eqx.field(static=True)
-    alpha_batch: int = eqx.field(static=True)
+    solver: AbstractDDPSolver
 
 
 class State(NamedTuple):
@@ -127,15 +119,10 @@ class _Search(NamedTuple):
     shown_actual: Array
 
 
-def _increase(mu, delta, p: _Params):
-    delta = jnp.maximum(delta * p.mu_factor, p.mu_factor)
-    return jnp.maximum(mu * delta, p.mu_min), delta
-
-
-def _decrease(mu, delta, p: _Params):
-    delta = jnp.minimum(delta / p.mu_factor, 1 / p.mu_factor)
-    mu = mu * delta
-    return jnp.where(mu >= p.mu_min, mu, 0), delta
+def _round_size(solver: AbstractDDPSolver) -> int:
+    """Step sizes per round of the line search (``alpha_batch``; ``None``: all of them)."""
+    n = len(solver.alphas)
+    return n if solver.alpha_batch is None else min(int(solver.alpha_batch), n)
 
 
 def _alpha_table(alphas: tuple[float, ...], batch: int, dtype) -> tuple[Array, Array]:
@@ -146,9 +133,9 @@ def _alpha_table(alphas: tuple[float, ...], batch: int, dtype) -> tuple[Array, A
     return jnp.asarray(padded, dtype).reshape(rounds, batch), jnp.asarray(valid).reshape(rounds, batch)
 
 
-def init_state(problem: Problem, x0: Array, init: Policy, k0: Array, mu0: Array) -> State:
+def init_state(problem: Problem, x0: Array, init: Policy, k0: Array) -> State:
     """The loop state before the first iteration (no rollout yet: the first
-    :func:`step` rolls out ``init``)."""
+    :func:`step` rolls out ``init``); ``μ`` starts at the schedule's ``mu0``."""
     dtype = x0.dtype
     zero = jnp.zeros((), dtype)
     return State(
@@ -161,7 +148,7 @@ def init_state(problem: Problem, x0: Array, init: Policy, k0: Array, mu0: Array)
         kQu=zero,
         kQuuk=zero,
         grad_norm=jnp.array(jnp.nan, dtype),
-        mu=mu0,
+        mu=problem.solver.regularisation.mu0,
         delta=jnp.ones((), dtype),
         it=jnp.array(0),
         small_change=jnp.array(False),
@@ -170,15 +157,16 @@ def init_state(problem: Problem, x0: Array, init: Policy, k0: Array, mu0: Array)
         done=jnp.array(False),
         result=RESULTS.successful,
         cost0=jnp.array(jnp.nan, dtype),
-        history=jnp.full((problem.max_iter, len(_FIELDS)), jnp.nan, dtype),
+        history=jnp.full((problem.solver.max_iter, len(_FIELDS)), jnp.nan, dtype),
     )
 
 
 def _line_search(problem: Problem, c: State) -> _Search:
     """Rounds of ``alpha_batch`` step sizes (vmapped) until one is acceptable."""
-    p = problem.params
+    p = problem.solver
     dtype = c.cost.dtype
-    table, valid = _alpha_table(problem.alphas, problem.alpha_batch, dtype)
+    batch = _round_size(p)
+    table, valid = _alpha_table(p.alphas, batch, dtype)
     direction = jnp.where(c.first, 0, c.k)
 
     def trial(alpha):
@@ -191,7 +179,7 @@ def _line_search(problem: Problem, c: State) -> _Search:
 
     def body(s: _Search) -> _Search:
         alpha_row, valid_row = table[s.j], valid[s.j]
-        if problem.alpha_batch == 1:
+        if batch == 1:
             xs_a, us_a, cost_a = jax.tree_util.tree_map(lambda a: a[None], trial(alpha_row[0]))
         else:
             xs_a, us_a, cost_a = jax.vmap(trial)(alpha_row)
@@ -235,7 +223,8 @@ def step(problem: Problem, c: State) -> State:
     appears once in the program: the very first "line search" is the initial
     guess's own rollout. Compile time grows with the size of the program.
     """
-    p = problem.params
+    p = problem.solver
+    reg = p.regularisation
     dtype = c.cost.dtype
     # 1. Line search along the pending direction (none after a failed pass).
     s = _line_search(problem, c)
@@ -243,11 +232,11 @@ def step(problem: Problem, c: State) -> State:
     accepted = searched & s.found
     rejected = searched & ~s.found
     start_bad = c.first & ~s.found
-    mu_up, delta_up = _increase(c.mu, c.delta, p)
-    mu_down, delta_down = _decrease(c.mu, c.delta, p)
+    mu_up, delta_up = reg.increase(c.mu, c.delta)
+    mu_down, delta_down = reg.decrease(c.mu, c.delta)
     mu = jnp.where(accepted, mu_down, jnp.where(rejected, mu_up, c.mu))
     delta = jnp.where(accepted, delta_down, jnp.where(rejected, delta_up, c.delta))
-    search_failed = rejected & ~(mu_up <= p.mu_max)
+    search_failed = rejected & reg.exhausted(mu_up)
     moved = accepted | c.first
     cost = jnp.where(moved, s.cost, c.cost)
     xs = jnp.where(moved, s.xs, c.xs)
@@ -257,7 +246,7 @@ def step(problem: Problem, c: State) -> State:
         cost, c.grad_norm, s.alpha, c.mu,
         jnp.where(s.found, s.expected, s.shown_expected), jnp.where(s.found, s.actual, s.shown_actual),
     ]).astype(dtype)  # fmt: skip
-    row = jnp.where(searched, record, c.history[jnp.minimum(c.it, problem.max_iter - 1)])
+    row = jnp.where(searched, record, c.history[jnp.minimum(c.it, p.max_iter - 1)])
     history = c.history.at[c.it].set(row, mode="drop")
     it = c.it + searched.astype(c.it.dtype)
     live = ~(search_failed | start_bad)
@@ -268,19 +257,19 @@ def step(problem: Problem, c: State) -> State:
     finite = derivs.all_finite()
     du_lower = None if lower is None else lower - us
     du_upper = None if upper is None else upper - us
-    d = backward_pass(problem.dynamics, derivs, xs, us, mu, du_lower, du_upper, c.k, problem.method)
+    d = backward_pass(problem.dynamics, derivs, xs, us, mu, du_lower, du_upper, c.k, p.second_order)
     ok = live & d.success
     exp1 = d.expected_reduction(1.0)
     small_grad = d.grad_norm < p.gtol
     small_gain = (exp1 >= 0) & (exp1 <= p.rtol * jnp.abs(cost))
     # A small step means convergence only when μ is not what made it small,
     # or when it also promises nothing (e.g. every control clamped: k = 0).
-    small_mu = mu <= 10 * p.mu_min
+    small_mu = mu <= 10 * reg.mu_min
     converged = ok & (small_change | ((small_grad | small_gain) & small_mu) | (small_grad & small_gain))
-    cap = it >= problem.max_iter
+    cap = it >= p.max_iter
     failed_pass = live & finite & ~d.success
-    mu_up2, delta_up2 = _increase(mu, delta, p)
-    exhausted = failed_pass & ~(mu_up2 <= p.mu_max)
+    mu_up2, delta_up2 = reg.increase(mu, delta)
+    exhausted = failed_pass & reg.exhausted(mu_up2)
     nonfinite = start_bad | (live & ~finite)
 
     result = RESULTS.where(converged, RESULTS.successful, c.result)
@@ -329,8 +318,8 @@ def final(c: State) -> Solution:
 
 
 @filter_jit
-def _solve(problem: Problem, x0, init, k0, mu0) -> Solution:
-    c = init_state(problem, x0, init, k0, mu0)
+def _solve(problem: Problem, x0, init, k0) -> Solution:
+    c = init_state(problem, x0, init, k0)
     c = jax.lax.while_loop(lambda c: ~c.done, lambda c: step(problem, c), c)
     return final(c)
 
@@ -369,36 +358,21 @@ def as_initial_guess(x0, us0) -> tuple[Array, Policy, Array | None]:
     return x0.astype(dtype), init, (None if k0 is None else jnp.asarray(k0, dtype))
 
 
-def prepare(
-    dynamics, running_cost, terminal_cost, horizon: int, m: int, dtype, *, method, lower, upper, max_iter,
-    rtol, gtol, mu_min, mu_max, mu_factor, min_ratio, alphas, alpha_batch,
-) -> Problem:  # fmt: skip
-    """Check the options of :func:`solve` and build the :class:`Problem`."""
-    check_method(method)
-    if not isinstance(max_iter, (int, np.integer)) or isinstance(max_iter, bool) or max_iter < 1:
-        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}.")
-    alphas = tuple(float(a) for a in alphas)
-    if not alphas or not all(a > 0 for a in alphas):
-        raise ValueError(f"alphas must be a non-empty tuple of positive step sizes, got {alphas}.")
-    if alpha_batch is None:
-        alpha_batch = len(alphas)
-    if not isinstance(alpha_batch, (int, np.integer)) or isinstance(alpha_batch, bool) or alpha_batch < 1:
-        raise ValueError(f"alpha_batch must be an integer >= 1 or None, got {alpha_batch!r}.")
-    lower, upper = as_bounds(lower, upper, horizon, m, dtype)
+def traced_solver(solver: AbstractDDPSolver, dtype) -> AbstractDDPSolver:
+    """``solver`` with its numbers as 0-d arrays of ``dtype`` (traced under ``jit``: changing them
+    does not recompile), ``rtol`` and ``gtol`` floored at ``16 eps``."""
     eps = float(jnp.finfo(dtype).eps)
-    params = _Params(
-        rtol=jnp.asarray(max(rtol, 16 * eps), dtype),
-        gtol=jnp.asarray(max(gtol, 16 * eps), dtype),
-        mu_min=jnp.asarray(mu_min, dtype),
-        mu_max=jnp.asarray(mu_max, dtype),
-        mu_factor=jnp.asarray(mu_factor, dtype),
-        min_ratio=jnp.asarray(min_ratio, dtype),
-    )
-    return Problem(
-        dynamics=dynamics, running_cost=running_cost, terminal_cost=terminal_cost, lower=lower, upper=upper,
-        params=params, method=method, max_iter=int(max_iter), alphas=alphas,
-        alpha_batch=min(int(alpha_batch), len(alphas)),
-    )  # fmt: skip
+    floors = (max(solver.rtol, 16 * eps), max(solver.gtol, 16 * eps))
+    solver = eqx.tree_at(lambda s: (s.rtol, s.gtol), solver, floors)
+    return jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), solver)
+
+
+def prepare(dynamics, running_cost, terminal_cost, solver: AbstractDDPSolver, horizon: int, m: int, dtype,
+            lower, upper) -> Problem:  # fmt: skip
+    """The :class:`Problem` of a checked solver object, with the control box checked and broadcast."""
+    lower, upper = as_bounds(lower, upper, horizon, m, dtype)
+    return Problem(dynamics=dynamics, running_cost=running_cost, terminal_cost=terminal_cost, lower=lower,
+                   upper=upper, solver=traced_solver(solver, dtype))  # fmt: skip
 
 
 def solve(
@@ -407,21 +381,12 @@ def solve(
     terminal_cost: Callable,
     x0: ArrayLike,
     us0: ArrayLike | Solution | Policy | Trajectory,
+    solver: AbstractDDPSolver | None = None,
     *,
-    method: str = "ddp",
     lower: ArrayLike | None = None,
     upper: ArrayLike | None = None,
-    max_iter: int = 100,
-    rtol: float = 1e-10,
-    gtol: float = 1e-7,
-    mu0: float = 0.0,
-    mu_min: float = 1e-6,
-    mu_max: float = 1e10,
-    mu_factor: float = 2.0,
-    min_ratio: float = 0.0,
-    alphas: tuple[float, ...] = DEFAULT_ALPHAS,
-    alpha_batch: int | None = DEFAULT_ALPHA_BATCH,
     throw: bool = True,
+    **options,
 ) -> Solution:
     """Minimise ``J = Σ_t l(x[t], u[t], t) + l_f(x[H])`` by DDP or iLQR.
 
@@ -438,33 +403,33 @@ def solve(
             gives the initial trajectory (a ``Solution`` also warm-starts the
             box QP with its ``k``), or a :class:`~jaxrl_approx.Trajectory`
             (its controls).
-        method: ``"ddp"`` (full second-order DDP) or ``"ilqr"`` (Gauss–Newton).
+        solver: the method and its options, :class:`~jaxrl_approx.ddp.DDP`
+            (full second order) or :class:`~jaxrl_approx.ddp.ILQR`
+            (Gauss–Newton); default ``DDP()``. Its numbers are traced:
+            changing ``rtol``, ``gtol``, ``min_ratio`` or the regularisation
+            does not recompile; ``max_iter``, ``alphas`` and ``alpha_batch``
+            are static.
         lower, upper: control box, ``(m,)`` or ``(H, m)``; ``None`` / ``±inf``
             for unbounded.
-        max_iter: iteration cap (static: the history has this length).
-        rtol: relative cost-change tolerance.
-        gtol: tolerance on the gradient measure ``mean_t max_i |k|/(|u|+1)``.
-        mu0: initial regularisation ``μ``.
-        mu_min, mu_max, mu_factor: the regularisation schedule (``μ_min``,
-            ``μ_max``, ``Δ₀``).
-        min_ratio: accept a step when actual / expected reduction exceeds this.
-        alphas: static tuple of trial step sizes, largest first.
-        alpha_batch: how many of ``alphas`` one round of the line search
-            evaluates at once (``jax.vmap``), static. Rounds go down the tuple
-            until one holds an acceptable step, and the lowest-cost acceptable
-            step of that round is taken. ``None``: all at once (one round, the
-            best of all). The default, 3, tries ``α = 1, ½, ¼`` first: on CPU
-            a rollout costs about half a backward pass, and near a solution
-            ``α = 1`` is accepted, so the later rounds rarely run.
         throw: raise on any status other than ``RESULTS.successful`` (works
             under ``jit``); with ``False`` read ``Solution.result`` instead
             (per lane under ``vmap``).
+        **options: instead of ``solver``, the flat keywords of
+            :func:`~jaxrl_approx.ddp.options`: ``method`` (``"ddp"`` or
+            ``"ilqr"``), ``max_iter`` (100), ``rtol`` (1e-10), ``gtol``
+            (1e-7), ``mu0`` (0), ``mu_min`` (1e-6), ``mu_max`` (1e10),
+            ``mu_factor`` (2), ``min_ratio`` (0), ``alphas`` (1, ½, …,
+            2⁻⁹) and ``alpha_batch`` (3: ``α = 1, ½, ¼`` first; on CPU a
+            rollout costs about half a backward pass, and near a solution
+            ``α = 1`` is accepted, so later rounds rarely run).
 
     Returns:
         A :class:`Solution`.
 
     Raises:
-        ValueError: for malformed arguments (the message names the fix).
+        ValueError: for malformed arguments (the message names the fix), or
+            both ``solver`` and ``**options``.
+        TypeError: for an unknown keyword.
         EquinoxRuntimeError: with ``throw=True``, when the solve fails.
 
     Examples:
@@ -475,17 +440,16 @@ def solve(
         >>> sol = ddp.solve(f, l, lambda x: 0.5 * x @ x, jnp.ones(1), jnp.zeros((10, 1)))
         >>> int(sol.iterations), bool(sol.result == ddp.RESULTS.successful)
         (1, True)
+        >>> same = ddp.solve(f, l, lambda x: 0.5 * x @ x, jnp.ones(1), jnp.zeros((10, 1)), ddp.ILQR(max_iter=20))
+        >>> round(float(same.cost), 4) == round(float(sol.cost), 4)
+        True
     """
     x0, init, k0 = as_initial_guess(x0, us0)
+    solver = as_solver(solver, options)
     horizon, m = init.us.shape
-    dtype = x0.dtype
-    problem = prepare(
-        dynamics, running_cost, terminal_cost, horizon, m, dtype, method=method, lower=lower, upper=upper,
-        max_iter=max_iter, rtol=rtol, gtol=gtol, mu_min=mu_min, mu_max=mu_max, mu_factor=mu_factor,
-        min_ratio=min_ratio, alphas=alphas, alpha_batch=alpha_batch,
-    )  # fmt: skip
-    k0 = jnp.zeros((horizon, m), dtype) if k0 is None else k0
-    sol = _solve(problem, x0, init, k0, jnp.asarray(mu0, dtype))
+    problem = prepare(dynamics, running_cost, terminal_cost, solver, horizon, m, x0.dtype, lower, upper)
+    k0 = jnp.zeros((horizon, m), x0.dtype) if k0 is None else k0
+    sol = _solve(problem, x0, init, k0)
     if throw:
         sol = sol.result.error_if(sol, sol.result != RESULTS.successful)
     return sol

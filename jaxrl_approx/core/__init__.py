@@ -7,6 +7,7 @@ from ._checks import check_real as check_real
 from ._files import atomic_write_bytes as atomic_write_bytes
 from ._files import atomic_write_json as atomic_write_json
 from ._files import atomic_write_text as atomic_write_text
+from ._files import fingerprint as fingerprint
 from ._files import json_value as json_value
 from ._objective import trajectory_cost as trajectory_cost
 from ._problem import ControlProblem as ControlProblem

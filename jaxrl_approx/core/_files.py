@@ -64,3 +64,23 @@ def json_float(v) -> float | None:
 def atomic_write_json(path, obj: Any) -> Path:
     """Write ``obj`` as indented, key-sorted JSON, atomically."""
     return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def fingerprint(*trees) -> str:
+    """A short, process-independent digest of pytrees: the values of their array leaves, the names of
+    their callables and the reprs of their other leaves (for telling one run's setup from another's)."""
+    import hashlib
+
+    import jax
+
+    h = hashlib.sha256()
+    for leaf in jax.tree_util.tree_leaves(trees):
+        if hasattr(leaf, "shape") and hasattr(leaf, "dtype"):
+            a = np.asarray(leaf)
+            h.update(f"{a.shape}{a.dtype}".encode())
+            h.update(np.ascontiguousarray(a).tobytes())
+        elif callable(leaf):
+            h.update(f"{getattr(leaf, '__module__', '')}.{getattr(leaf, '__qualname__', type(leaf).__name__)}".encode())
+        else:
+            h.update(repr(leaf).encode())
+    return h.hexdigest()[:32]

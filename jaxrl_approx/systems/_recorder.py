@@ -18,17 +18,17 @@ that does not match the record is an error. A caller that saved its own state
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ..core import Policy, Trajectory, check_int
-from ..core._files import json_float
+from ..core._files import fingerprint, json_float
 from ._progress import progress_meter
 from ._rundir import RunDirectory, RunDirectoryError
 from ._systems import AbstractRealSystem, Outcome
@@ -81,12 +81,7 @@ class Trial:
 
 def controller_digest(controller) -> str:
     """A fingerprint of a feedback controller: its type and the values of its array leaves."""
-    h = hashlib.sha256(type(controller).__qualname__.encode())
-    for leaf in jax.tree_util.tree_leaves(eqx.filter(controller, eqx.is_array)):
-        a = np.asarray(leaf)
-        h.update(str((a.shape, a.dtype)).encode())
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()[:32]
+    return fingerprint(type(controller).__qualname__, eqx.filter(controller, eqx.is_array))
 
 
 def trial_curve(trials: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
@@ -161,19 +156,22 @@ class TrialRecorder:
         """How many trials were read back from the run directory."""
         return len(self._recorded)
 
-    def restore(self, count: int, policies: Sequence[Any], iterations: Sequence[int],
-                alphas: Sequence[float]) -> list[Trial]:
-        """Take the first ``count`` recorded trials as done, without flying or replaying anything.
+    def restore(self, count: int) -> list[Trial]:
+        """Take the first ``count`` recorded trials as done, without flying or replaying them.
 
-        For a caller that saved its own state: ``policies[i]`` is what trial
-        ``i`` flew (checked against the record), with its iteration and step.
+        For a caller that saved its own state after its last finished
+        iteration: each trial comes back from disk with its iteration, step,
+        label and acceptance, and its policy rebuilt from the stored arrays.
         """
-        if count > len(self._recorded) or len(self.trials) != 0:
-            raise RunDirectoryError(f"{self.run_dir} holds {len(self._recorded)} trials; its saved state says "
-                                    f"{count}. The folder was changed by hand; pick another.")
+        if count > len(self._recorded) or self.trials:
+            raise RunDirectoryError(f"{self.run_dir} holds {len(self._recorded)} trials but its saved state counts "
+                                    f"{count}; the folder was changed by hand. Pick another folder.")
         for i in range(count):
-            info, arrays = self._checked(i, policies[i])
-            trial = self._make_trial(("recorded", info, arrays), policies[i], iterations[i], alphas[i], "")
+            info, arrays = self._recorded[i]
+            policy = Policy(us=jnp.asarray(arrays["policy_us"]), xs=jnp.asarray(arrays["policy_xs"]),
+                            K=jnp.asarray(arrays["policy_K"])) if "policy_us" in arrays else None
+            alpha = float("nan") if info.get("alpha") is None else float(info["alpha"])
+            trial = self._make_trial(("recorded", info, arrays), policy, int(info.get("iteration", 0)), alpha, "")
             trial.accepted = bool(info.get("accepted", False))
         return list(self.trials)
 

@@ -1,0 +1,151 @@
+r"""The parts of the learning solver that vary: the real line search, the screen in the corrected
+model, the safeguard after a failed search, and the stop rule (thesis §4.2, steps 6-7).
+
+Each is a small equinox Module whose fields are its options, validated when it is built.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+
+import equinox as eqx
+import numpy as np
+
+from ..core import check_int, check_real
+from ..systems import Trial, TrialRecorder
+
+
+def check_alphas(alphas, name: str = "alphas") -> tuple[float, ...]:
+    """Distinct positive step sizes, largest first."""
+    try:
+        values = tuple(float(a) for a in alphas)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a sequence of positive step sizes, got {alphas!r}.") from None
+    if not values or not all(np.isfinite(a) and a > 0 for a in values):
+        raise ValueError(f"{name} must be a non-empty sequence of positive step sizes, got {values}.")
+    return tuple(sorted(set(values), reverse=True))
+
+
+class AbstractRealSearch(eqx.Module):
+    """How the step sizes of one iteration are flown on the real system (step 6)."""
+
+    @abc.abstractmethod
+    def sequential(self, system) -> bool:
+        """Whether to fly one step at a time, stopping at the first that improves."""
+
+    def fly(self, recorder: TrialRecorder, policies: Sequence, alphas: Sequence[float], incumbent_cost: float,
+            iteration: int) -> list[Trial]:
+        """Fly the candidate policies (one real trial each) and return the trials flown."""
+        stop = (lambda tr: tr.cost < incumbent_cost) if self.sequential(recorder.system) else None
+        return recorder.run(policies, iteration=iteration, alphas=alphas, label="line_search", stop_when=stop)
+
+
+class ParallelSearch(AbstractRealSearch):
+    """Every candidate step size at once (one batch on a JAX system); the best is kept."""
+
+    def sequential(self, system) -> bool:
+        return False
+
+
+class SequentialSearch(AbstractRealSearch):
+    """Largest step first; stop at the first that improves on the incumbent."""
+
+    def sequential(self, system) -> bool:
+        return True
+
+
+class AutoSearch(AbstractRealSearch):
+    """Parallel on a system that flies a batch at once (``system.parallel``), sequential otherwise."""
+
+    def sequential(self, system) -> bool:
+        return not system.parallel
+
+
+SEARCHES = {"auto": AutoSearch, "parallel": ParallelSearch, "sequential": SequentialSearch}
+
+
+def search_from_name(name) -> AbstractRealSearch:
+    if isinstance(name, AbstractRealSearch):
+        return name
+    if name not in SEARCHES:
+        raise ValueError(f"line_search must be 'auto', 'parallel' or 'sequential', got {name!r}.")
+    return SEARCHES[name]()
+
+
+class ModelScreen(eqx.Module):
+    """Step sizes screened in the corrected model for free before any is flown.
+
+    The candidate steps and ``halvings`` successive halvings below the smallest
+    are rolled out in the corrected model at once; a step is flown only if it
+    improves there and passes the ratio test
+    ``(J(0) - J(alpha)) / Delta J(alpha) > min_ratio``. ``enabled=False`` flies
+    the candidate steps unscreened.
+    """
+
+    min_ratio: float = 0.1
+    halvings: int = eqx.field(default=8, static=True)
+    enabled: bool = eqx.field(default=True, static=True)
+
+    def __check_init__(self):
+        check_real(self.min_ratio, "min_ratio")
+        check_int(self.halvings, "model_halvings", minimum=0)
+
+    def grid(self, steps: tuple[float, ...]) -> tuple[float, ...]:
+        if not self.enabled:
+            return tuple(steps)
+        return tuple(steps) + tuple(min(steps) * 0.5**k for k in range(1, self.halvings + 1))
+
+    def passing(self, grid, model_now: float, predicted: np.ndarray, expected: np.ndarray, count: int) -> list:
+        """The largest ``count`` steps of ``grid`` that improve in the model and pass the ratio test."""
+        ratio = (model_now - predicted) / np.where(expected > 0, expected, np.inf)
+        ok = [a for a, r, p in zip(grid, ratio, predicted) if p < model_now and r > self.min_ratio]
+        return ok[:count]
+
+
+class Safeguard(eqx.Module):
+    """What happens after a line search (thesis safeguards, switchable).
+
+    Attributes:
+        accept_only_improvements: a policy replaces the incumbent only if its
+            real cost is lower (otherwise the best step is taken regardless).
+        shrink: after a search that improved nothing, the next steps move below
+            every step already flown: the largest becomes ``shrink`` times the
+            smallest tried.
+        max_failures: failed searches in a row after which the run gives up.
+    """
+
+    accept_only_improvements: bool = eqx.field(default=True, static=True)
+    shrink: float = 0.5
+    max_failures: int = eqx.field(default=3, static=True)
+
+    def __check_init__(self):
+        check_real(self.shrink, "shrink", low=0.0, high=1.0, low_open=True, high_open=True)
+        check_int(self.max_failures, "max_failures", minimum=0)
+
+    def accepts(self, best: Trial | None, incumbent: Trial) -> bool:
+        return best is not None and (best.cost < incumbent.cost or not self.accept_only_improvements)
+
+    def shrunk(self, steps: tuple[float, ...]) -> tuple[float, ...]:
+        return tuple(a * self.shrink * min(steps) / max(steps) for a in steps)
+
+    def gave_up(self, failures: int) -> bool:
+        return failures > self.max_failures
+
+
+class RelativeImprovement(eqx.Module):
+    """Stop after ``patience`` accepted steps in a row that gain less than ``min_improvement`` (relative),
+    or when the corrected model expects less than that from a full step (step 7)."""
+
+    min_improvement: float = 1e-4
+    patience: int = eqx.field(default=2, static=True)
+
+    def __check_init__(self):
+        check_real(self.min_improvement, "min_improvement", low=0.0)
+        check_int(self.patience, "patience")
+
+    def threshold(self, cost: float) -> float:
+        return self.min_improvement * abs(cost)
+
+    def stalled(self, count: int) -> bool:
+        return count >= self.patience

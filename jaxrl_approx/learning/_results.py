@@ -1,0 +1,111 @@
+"""What a learning run ends with: one status enumeration and one result type."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import numpy as np
+
+from .. import ddp
+from ..core import Policy, Trajectory
+from ..systems import Trial, trial_curve
+
+
+class RESULTS(eqx.Enumeration):
+    """Why a learning run stopped (``LearningResult.result``); the message says what to do next."""
+
+    converged = ("the real cost improved by less than min_improvement for `patience` accepted steps, or the "
+                 "corrected model predicts less than that to gain")
+    budget = "the trial budget is spent; raise budget to keep improving"
+    line_search_failed = ("no step size improved the real cost after max_failures shrinking line searches; the "
+                          "model's derivatives may be too wrong here (raise max_failures or check the model)")
+    regularisation_exhausted = ("up to mu_max, the corrected model found no step that passes its test (the backward "
+                                "pass failed, or no step size improved in the model); check the model and costs")
+    plan_failed = ("the model solve behind pi_0 returned non-finite controls; no real trial was spent. Check the "
+                   "approximate model, the costs and the initial controls")
+
+
+#: The statuses that end a run normally; the others are failures (``throw=True`` raises on them).
+NORMAL = ("converged", "budget")
+
+
+def status_name(result) -> str:
+    """The name of a :class:`RESULTS` item (``"budget"``, ``"converged"``...)."""
+    for name in RESULTS._name_to_item:  # noqa: SLF001 - equinox keeps names in definition order
+        if bool(result == getattr(RESULTS, name)):
+            return name
+    raise ValueError(f"not a learning status: {result!r}")
+
+
+def status(name: str):
+    """The :class:`RESULTS` item called ``name``."""
+    if name not in RESULTS._name_to_item:  # noqa: SLF001
+        raise ValueError(f"unknown learning status {name!r}; one of {', '.join(RESULTS._name_to_item)}.")
+    return getattr(RESULTS, name)
+
+
+class LearningError(RuntimeError):
+    """A learning run that failed (``throw=True``), or whose model plan failed before any trial."""
+
+
+#: The keys of a history row, in order.
+HISTORY_KEYS = ("iteration", "real_cost", "predicted_cost", "expected_reduction", "alpha", "trials", "bias_norm", "mu",
+                "improved")
+
+STOP_REASONS = {name: RESULTS[getattr(RESULTS, name)] for name in RESULTS._name_to_item}  # noqa: SLF001
+
+
+@dataclasses.dataclass
+class LearningResult:
+    """What a learning run produced.
+
+    Attributes:
+        policy: the best policy found (real cost :attr:`cost`); a
+            :class:`~jaxrl_approx.Policy` with fields ``us``, ``xs``, ``K``.
+        cost: its real cost.
+        trajectory: its recorded real trajectory.
+        trials: every real trial, in order (``pi_0`` is trial 0).
+        history: one dict per iteration: ``iteration``, ``real_cost``
+            (incumbent after the iteration), ``predicted_cost`` (corrected-model
+            cost of the accepted step, or of the largest step when none),
+            ``expected_reduction`` (DDP's ``Delta J(1)``), ``alpha`` (accepted
+            step, NaN if none), ``trials`` (used so far), ``bias_norm`` (RMS bias
+            of the corrected model), ``mu``, ``improved``.
+        result: a :class:`RESULTS` item, why the run stopped.
+        model_solution: the DDP solution in the approximate model (``pi_0``).
+        budget: the trial budget.
+    """
+
+    policy: Policy
+    cost: float
+    trajectory: Trajectory
+    trials: list[Trial]
+    history: list[dict]
+    result: RESULTS
+    model_solution: ddp.Solution
+    budget: int
+
+    @property
+    def stop_reason(self) -> str:
+        """The name of :attr:`result` (a key of :data:`STOP_REASONS`)."""
+        return status_name(self.result)
+
+    @property
+    def trials_used(self) -> int:
+        return len(self.trials)
+
+    @property
+    def iterations(self) -> int:
+        return len(self.history) - 1
+
+    @property
+    def pi0_cost(self) -> float:
+        return self.trials[0].cost
+
+    def curve(self) -> tuple[np.ndarray, np.ndarray]:
+        """Best real cost so far against real trials used: ``(trials (T,), cost (T,))``."""
+        return trial_curve(self.trials)
+
+    def history_arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.array([h[k] for h in self.history], dtype=float) for k in self.history[0]}

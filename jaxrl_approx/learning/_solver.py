@@ -1,0 +1,279 @@
+r"""Learning with an inaccurate model as an iterative solver (Abbeel, Quigley & Ng 2006; thesis §4.2).
+
+1. ``f_hat^(0) = f_hat``.
+2. Solve DDP in ``f_hat^(0)``: the policy ``pi_0`` (:func:`jaxrl_approx.ddp.solve`).
+3. Run ``pi_i`` on the real system; record ``(s[t], a[t])`` (one real trial).
+4. Bias ``b[t] = s[t+1] - f_hat(s[t], a[t], t)``; corrected model
+   ``f_hat^(i+1) = f_hat + b`` (:class:`~jaxrl_approx.TimeVaryingBias`). A
+   trial that ended early is continued in the model from its last state
+   (:func:`~jaxrl_approx.learning.nominal_trajectory`): the bias is zero where
+   nothing was observed.
+5. One DDP backward pass in ``f_hat^(i+1)`` around the real trajectory: the
+   improvement direction ``(k, K)`` (:func:`jaxrl_approx.ddp.improvement`),
+   screened in the corrected model for free (:class:`ModelScreen`); ``mu``
+   rises (in the model) until the pass succeeds and some step passes.
+6. Line search over ``alpha`` on the real system (:class:`AbstractRealSearch`):
+   the policy ``u = a[t] + alpha k[t] + K[t] (x - s[t])``, one real trial per
+   ``alpha``.
+7. Stop (:class:`RelativeImprovement`), or after a failed search move the steps
+   below every step already flown and raise ``mu`` (:class:`Safeguard`).
+
+:class:`BiasCorrectedDDP` holds the options as objects and runs the loop as
+``init`` (steps 1-3), ``step`` (one iteration of 4-7), ``terminate`` and
+``postprocess``, over a small :class:`LearnState`; :func:`~jaxrl_approx.learn`
+is the driver, and a notebook can call ``init`` and ``step`` by hand. Every
+real trial goes through the :class:`~jaxrl_approx.TrialRecorder`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import ddp
+from ..core import ControlProblem, rollout_policy, trajectory_cost
+from ..systems import Trial, TrialRecorder
+from ._bias import CorrectedDynamics, TimeVaryingBias
+from ._nominal import nominal_trajectory
+from ._parts import (AbstractRealSearch, AutoSearch, ModelScreen, RelativeImprovement, Safeguard, check_alphas,
+                     search_from_name)
+from ._results import RESULTS, LearningError, LearningResult, status
+
+
+class LearnState(NamedTuple):
+    """The learning loop's state between iterations (a pytree; saved to the run directory).
+
+    Attributes:
+        iteration: iterations finished (0 after ``init``).
+        incumbent: index of the incumbent trial (the best accepted policy).
+        mu: regularisation of the corrected-model backward pass.
+        steps: step sizes for the next line search, largest first.
+        failures: failed line searches in a row.
+        stalled: accepted steps in a row that gained less than the stop rule's threshold.
+        result: the status name once the run has stopped, else ``None``.
+        history: one row (a dict) per iteration, as in :class:`LearningResult`.
+        trials: trials recorded when this state was made.
+        plan: the DDP solution in the approximate model behind ``pi_0``.
+    """
+
+    iteration: int
+    incumbent: int
+    mu: float
+    steps: tuple
+    failures: int
+    stalled: int
+    result: str | None
+    history: tuple
+    trials: int
+    plan: ddp.Solution
+
+
+class _Found(NamedTuple):
+    direction: ddp.Direction
+    mu: float
+    model_now: float
+    predicted_of: dict
+    candidates: list
+
+
+@eqx.filter_jit
+def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas, lower, upper):
+    """Corrected-model cost of each step size's policy (no real trials)."""
+
+    def one(alpha):
+        rolled = rollout_policy(corrected, x0, direction.policy(traj, alpha), lower, upper)
+        return trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
+
+    return jax.vmap(one)(alphas)
+
+
+def plan_in_model(problem: ControlProblem, *args, method: str = "ddp", lower=None, upper=None,
+                  **solve_options) -> ddp.Solution:
+    """Steps 1-2: DDP in the problem's model, the plan behind ``pi_0`` (``max_iter`` 200 by default).
+
+    ``plan_in_model(problem, method=..., **solve_options)``, or with the problem
+    spelled out: ``plan_in_model(dynamics, running_cost, terminal_cost, x0, us0, lower=..., upper=...)``.
+
+    Raises:
+        LearningError: if the solve produced non-finite controls (no trial is spent on them).
+    """
+    if not isinstance(problem, ControlProblem):
+        problem = ControlProblem(problem, *args, lower=lower, upper=upper)
+    opts = {"max_iter": 200, "throw": False, **solve_options}
+    sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0, problem.us0,
+                    method=method, lower=problem.lower, upper=problem.upper, **opts)
+    if not bool(jnp.all(jnp.isfinite(sol.us))):
+        raise LearningError(f"{RESULTS[RESULTS.plan_failed]} (the DDP status: {sol.result}).")
+    return sol
+
+
+def _regularisation():
+    return ddp.Regularisation(mu0=0.0, mu_min=1e-6, mu_max=1e8, factor=4.0, accelerate=False)
+
+
+class BiasCorrectedDDP(eqx.Module):
+    """The learning solver: bias-corrected DDP with a line search on the real system.
+
+    Attributes:
+        method: ``"ddp"`` (full second order, the default) or ``"ilqr"``, for the
+            model plan and the backward passes. Over 11 mismatch points around the
+            default scenario (budget 30, sequential line search) full DDP reached
+            1.02x the oracle at 6 points and iLQR at 3.
+        alphas: the step sizes of a line search, largest first (each flown is one real trial).
+        search: how they are flown (:class:`AutoSearch`, :class:`ParallelSearch`, :class:`SequentialSearch`).
+        screen: the free screen in the corrected model (:class:`ModelScreen`).
+        safeguard: acceptance and what follows a failed search (:class:`Safeguard`).
+        stop: the stop rule (:class:`RelativeImprovement`).
+        regularisation: the ``mu`` schedule of the corrected-model backward pass
+            (a :class:`~jaxrl_approx.ddp.Regularisation`; default start 0, floor 1e-6,
+            cap 1e8, factor 4, not accelerated).
+        plan_options: keyword arguments of the model solve of step 2 (``max_iter`` 200 by default).
+
+    Examples:
+        >>> from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch
+        >>> solver = BiasCorrectedDDP(search=SequentialSearch(), alphas=(1.0, 0.5))
+        >>> solver.alphas, type(solver.search).__name__
+        ((1.0, 0.5), 'SequentialSearch')
+    """
+
+    method: str = eqx.field(default="ddp", static=True)
+    alphas: tuple = eqx.field(default=(1.0, 0.5, 0.25), static=True, converter=check_alphas)
+    search: AbstractRealSearch = eqx.field(default_factory=AutoSearch)
+    screen: ModelScreen = eqx.field(default_factory=ModelScreen)
+    safeguard: Safeguard = eqx.field(default_factory=Safeguard)
+    stop: RelativeImprovement = eqx.field(default_factory=RelativeImprovement)
+    regularisation: ddp.Regularisation = eqx.field(default_factory=_regularisation)
+    plan_options: tuple = eqx.field(default=(), static=True, converter=lambda d: tuple(sorted(dict(d).items())))
+
+    def __check_init__(self):
+        if self.method not in ("ddp", "ilqr"):
+            raise ValueError(f"method must be 'ddp' or 'ilqr', got {self.method!r}.")
+
+    # -- the solver interface ------------------------------------------------
+    def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
+        """Steps 1-3: plan in the model and fly ``pi_0`` (one real trial)."""
+        plan = plan_in_model(problem, method=self.method, **dict(self.plan_options))
+        (pi0,) = recorder.run([plan.policy], iteration=0, label="pi0")
+        recorder.mark_accepted(pi0)
+        row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),
+                   alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
+                   mu=float(self.regularisation.mu0), improved=True)
+        return LearnState(iteration=0, incumbent=pi0.index, mu=float(self.regularisation.mu0), steps=self.alphas,
+                          failures=0, stalled=0, result=None, history=(row,), trials=recorder.used, plan=plan)
+
+    def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
+        """One iteration: bias, direction (screened in the model), real line search, safeguards."""
+        if recorder.remaining <= 0:
+            return state._replace(result="budget")
+        incumbent = recorder.trials[state.incumbent]
+        traj = nominal_trajectory(problem.dynamics, incumbent, problem.x0, problem.lower, problem.upper)
+        bias = TimeVaryingBias.from_trajectory(problem.dynamics, traj)
+        corrected = CorrectedDynamics(problem.dynamics, bias)
+        threshold = self.stop.threshold(incumbent.cost)
+        found = self._direction(problem, corrected, traj, state.mu, state.steps, threshold)
+        if found is None:
+            return state._replace(result="regularisation_exhausted")
+        if float(found.direction.expected_reduction(1.0)) <= threshold:
+            return state._replace(result="converged")  # the corrected model predicts less than epsilon to gain
+        iteration = state.iteration + 1
+        candidates = found.candidates[: recorder.remaining]
+        trials: list[Trial] = []
+        if candidates:
+            policies = [found.direction.policy(traj, a) for a in candidates]
+            trials = self.search.fly(recorder, policies, candidates, incumbent.cost, iteration)
+        new = self._update(recorder, state._replace(mu=found.mu), incumbent, trials)
+        taken = recorder.trials[new.incumbent].alpha if new.failures == 0 else float("nan")
+        pred = found.predicted_of
+        row = dict(iteration=iteration, real_cost=recorder.trials[new.incumbent].cost,
+                   predicted_cost=pred.get(taken, pred[max(pred)]),
+                   expected_reduction=float(found.direction.expected_reduction(1.0)), alpha=taken,
+                   trials=recorder.used, bias_norm=float(bias.norm()), mu=new.mu,
+                   improved=bool(trials and min(t.cost for t in trials) < incumbent.cost))
+        result = "converged" if self.stop.stalled(new.stalled) else None
+        result = "line_search_failed" if result is None and self.safeguard.gave_up(new.failures) else result
+        return new._replace(iteration=iteration, history=state.history + (row,), trials=recorder.used, result=result)
+
+    def terminate(self, state: LearnState) -> bool:
+        """Whether the run has stopped (:attr:`LearnState.result` is set)."""
+        return state.result is not None
+
+    def postprocess(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearningResult:
+        """The :class:`LearningResult` of a stopped (or interrupted) run."""
+        best = recorder.trials[state.incumbent]
+        return LearningResult(policy=best.policy, cost=best.cost, trajectory=best.trajectory, trials=recorder.trials,
+                              history=list(state.history), result=status(state.result or "budget"),
+                              model_solution=state.plan, budget=recorder.budget)
+
+    # -- the parts -----------------------------------------------------------
+    def _update(self, recorder: TrialRecorder, state: LearnState, incumbent: Trial, trials: list) -> LearnState:
+        """Acceptance and the safeguards after a line search."""
+        best = min(trials, key=lambda tr: tr.cost) if trials else None
+        reg = self.regularisation
+        if self.safeguard.accepts(best, incumbent):
+            recorder.mark_accepted(best)
+            gain = incumbent.cost - best.cost
+            stalled = state.stalled + 1 if gain < self.stop.threshold(best.cost) else 0
+            return state._replace(incumbent=best.index, mu=reg.decrease(state.mu, 1.0)[0], steps=self.alphas,
+                                  failures=0, stalled=stalled)
+        return state._replace(steps=self.safeguard.shrunk(state.steps), mu=reg.increase(state.mu, 1.0)[0],
+                              failures=state.failures + 1)
+
+    def _direction(self, problem, corrected, traj, mu, steps, converged_below) -> _Found | None:
+        """Step 5: the backward pass in the corrected model, screened there (no real trials).
+
+        ``mu`` rises until the backward pass succeeds and some step passes the
+        screen, unless the expected reduction of a full step is already below
+        ``converged_below`` (a stationary point). ``None`` when ``mu`` passes
+        ``mu_max`` first.
+        """
+        grid = self.screen.grid(steps)
+        alphas = jnp.asarray((0.0,) + grid, traj.us.dtype)
+        reg = self.regularisation
+        while mu <= reg.mu_max:
+            direction = ddp.improvement(corrected, problem.running_cost, problem.terminal_cost, traj,
+                                        method=self.method, lower=problem.lower, upper=problem.upper, mu=mu)
+            if bool(direction.success):
+                costs = np.asarray(_predict(corrected, problem.running_cost, problem.terminal_cost, problem.x0,
+                                            direction, traj, alphas, problem.lower, problem.upper))
+                model_now, predicted = float(costs[0]), costs[1:]
+                predicted_of = dict(zip(grid, predicted.tolist()))
+                if not self.screen.enabled:
+                    return _Found(direction, mu, model_now, predicted_of, list(steps))
+                expected = np.asarray(direction.expected_reduction(alphas[1:]))
+                passing = self.screen.passing(grid, model_now, predicted, expected, len(steps))
+                if passing or not float(direction.expected_reduction(1.0)) > converged_below:
+                    return _Found(direction, mu, model_now, predicted_of, passing)
+            mu = reg.increase(mu, 1.0)[0]
+        return None
+
+    # -- convenience -------------------------------------------------------
+    @classmethod
+    def from_options(cls, **options) -> "BiasCorrectedDDP":
+        """The solver for the flat keyword options of :func:`~jaxrl_approx.learn` (one place maps them)."""
+        unknown = sorted(set(options) - set(FLAT_OPTIONS))
+        if unknown:
+            raise TypeError(f"unknown learning option(s) {', '.join(unknown)}; known: {', '.join(FLAT_OPTIONS)}.")
+        o = {**FLAT_OPTIONS, **options}
+        return cls(
+            method=o["method"], alphas=o["alphas"], search=search_from_name(o["line_search"]),
+            screen=ModelScreen(min_ratio=o["min_ratio"], enabled=bool(o["screen_in_model"])),
+            safeguard=Safeguard(accept_only_improvements=bool(o["accept_only_improvements"]), shrink=o["shrink"],
+                                max_failures=o["max_failures"]),
+            stop=RelativeImprovement(min_improvement=o["min_improvement"], patience=o["patience"]),
+            regularisation=dataclasses.replace(_regularisation(), mu0=o["mu0"], factor=o["mu_factor"],
+                                               mu_max=o["mu_max"]),
+            plan_options=o["solve_options"] or {},
+        )
+
+
+#: The flat keyword options of :func:`~jaxrl_approx.learn` and their defaults.
+FLAT_OPTIONS = dict(method="ddp", alphas=(1.0, 0.5, 0.25), line_search="auto", min_improvement=1e-4, patience=2,
+                    accept_only_improvements=True, screen_in_model=True, shrink=0.5, max_failures=3, mu0=0.0,
+                    mu_factor=4.0, mu_max=1e8, min_ratio=0.1, solve_options=None)
+
+

@@ -1,0 +1,186 @@
+"""The learning loop as a solver: init/step/terminate/postprocess, saved state, statuses, options."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxrl_approx as ja
+from jaxrl_approx import ddp
+from jaxrl_approx.learning import (RESULTS, BiasCorrectedDDP, LearningError, ParallelSearch, RelativeImprovement,
+                                   Safeguard, SequentialSearch)
+from jaxrl_approx.systems import JaxSystem, RunDirectoryError, TextProgressMeter, TrialRecorder
+
+H = 30
+A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
+B = jnp.array([[0.005], [0.1]])
+GOAL = jnp.array([1.0, 0.0])
+
+
+def model(x, u, t):
+    return A @ x + B @ u
+
+
+def real(x, u, t):
+    return A @ x + B @ u + jnp.array([0.05, -0.3])
+
+
+def running(x, u, t):
+    return (x - GOAL) @ (x - GOAL) + 0.1 * u @ u
+
+
+def terminal(x):
+    return 10.0 * (x - GOAL) @ (x - GOAL)
+
+
+PROBLEM = ja.ControlProblem(model, running, terminal, jnp.zeros(2), jnp.zeros((H, 1)))
+OPTS = dict(min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False)
+
+
+def test_stepping_by_hand_equals_learn():
+    solver = BiasCorrectedDDP.from_options(**OPTS)
+    system = JaxSystem(real, jnp.zeros(2), H)
+    recorder = TrialRecorder(system, ja.learning.real_cost_function(running, terminal), 7, progress=False)
+    state = solver.init(PROBLEM, recorder)
+    assert state.iteration == 0 and recorder.used == 1 and state.result is None
+    costs = [recorder.trials[state.incumbent].cost]
+    while not solver.terminate(state):
+        state = solver.step(PROBLEM, recorder, state)
+        costs.append(recorder.trials[state.incumbent].cost)
+    by_hand = solver.postprocess(PROBLEM, recorder, state)
+    auto = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=7, progress=False, **OPTS)
+    assert by_hand.stop_reason == auto.stop_reason == "budget"
+    assert bool(by_hand.result == RESULTS.budget)
+    np.testing.assert_allclose([t.cost for t in by_hand.trials], [t.cost for t in auto.trials], rtol=1e-12)
+    assert costs == sorted(costs, reverse=True)  # the incumbent never rises between steps
+    assert [h["iteration"] for h in by_hand.history] == list(range(len(by_hand.history)))
+
+
+def test_the_two_call_forms_and_solver_objects_agree():
+    old = ja.learn(model, JaxSystem(real, jnp.zeros(2), H), running, terminal, jnp.zeros(2), jnp.zeros((H, 1)),
+                   budget=5, progress=False, line_search="sequential")
+    solver = BiasCorrectedDDP(search=SequentialSearch())
+    new = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=5, progress=False, solver=solver)
+    assert old.stop_reason == new.stop_reason
+    np.testing.assert_allclose(old.cost, new.cost, rtol=1e-12)
+    assert [t.alpha for t in old.trials[1:]] == [t.alpha for t in new.trials[1:]]
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_a_resumed_run_makes_no_solve_of_a_finished_iteration(tmp_path, monkeypatch):
+    calls = {"solve": 0, "improvement": 0}
+    solve, improvement = ddp.solve, ddp.improvement
+
+    def counting_solve(*a, **k):
+        calls["solve"] += 1
+        return solve(*a, **k)
+
+    def counting_improvement(*a, **k):
+        calls["improvement"] += 1
+        return improvement(*a, **k)
+
+    monkeypatch.setattr(ddp, "solve", counting_solve)
+    monkeypatch.setattr(ddp, "improvement", counting_improvement)
+    full = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, **OPTS)
+    # pi0 (1 trial), then iterations of 2, 2 and 1 trials: one backward pass each (mu stays 0 on LQ)
+    assert calls == {"solve": 1, "improvement": 3} and full.iterations == 3
+
+    flown = {"n": 0}
+
+    class Flaky(JaxSystem):
+        def run(self, policies):
+            flown["n"] += len(policies)
+            if flown["n"] > 3:  # interrupted inside iteration 2
+                raise _Interrupt
+            return super().run(policies)
+
+    with pytest.raises(_Interrupt):
+        ja.learn(PROBLEM, Flaky(real, jnp.zeros(2), H), budget=6, progress=False, run_dir=tmp_path, **OPTS)
+    calls.update(solve=0, improvement=0)
+    resumed = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, run_dir=tmp_path,
+                       resume=True, **OPTS)
+    assert calls == {"solve": 0, "improvement": 2}  # iterations 2 and 3 only; the plan is not solved again
+    np.testing.assert_allclose([t.cost for t in resumed.trials], [t.cost for t in full.trials], rtol=1e-12)
+    assert [t.accepted for t in resumed.trials] == [t.accepted for t in full.trials]
+    np.testing.assert_equal(resumed.history, full.history)  # NaN where there is no step
+    assert list(resumed.history[1]) == list(full.history[1])  # same keys, same order
+    np.testing.assert_allclose(resumed.model_solution.us, full.model_solution.us, rtol=0, atol=0)
+    assert bool(resumed.model_solution.result == full.model_solution.result)
+
+
+def test_resume_of_a_finished_run_flies_nothing_and_solves_nothing(tmp_path, monkeypatch):
+    first = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=4, progress=False, run_dir=tmp_path, **OPTS)
+    monkeypatch.setattr(ddp, "solve", lambda *a, **k: pytest.fail("solved again"))
+    monkeypatch.setattr(ddp, "improvement", lambda *a, **k: pytest.fail("backward pass again"))
+
+    class NoFlights(JaxSystem):
+        def run(self, policies):
+            raise AssertionError("flew again")
+
+    again = ja.learn(PROBLEM, NoFlights(real, jnp.zeros(2), H), budget=4, progress=False, run_dir=tmp_path,
+                     resume=True, **OPTS)
+    assert again.cost == first.cost and again.stop_reason == first.stop_reason
+    assert again.trials_used == first.trials_used
+
+
+def test_a_saved_state_of_other_settings_is_refused(tmp_path):
+    ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=False, run_dir=tmp_path, **OPTS)
+    with pytest.raises(RunDirectoryError, match="other solver settings"):
+        ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=False, run_dir=tmp_path,
+                 resume=True, **{**OPTS, "alphas": (1.0, 0.5)})
+
+
+def _reversed(x, u, t):  # the real actuator pushes the other way: no model step ever helps
+    return A @ x - B @ u
+
+
+def test_a_failed_line_search_is_a_status_and_throw_raises():
+    kw = dict(budget=20, progress=False, solver=BiasCorrectedDDP(safeguard=Safeguard(max_failures=1)))
+    res = ja.learn(PROBLEM.with_initial_guess(jnp.full((H, 1), 0.5)), JaxSystem(_reversed, jnp.zeros(2), H), **kw)
+    assert res.stop_reason == "line_search_failed" and bool(res.result == RESULTS.line_search_failed)
+    assert res.cost == res.pi0_cost  # nothing accepted
+    with pytest.raises(LearningError, match="line_search_failed"):
+        ja.learn(PROBLEM.with_initial_guess(jnp.full((H, 1), 0.5)), JaxSystem(_reversed, jnp.zeros(2), H),
+                 throw=True, **kw)
+
+
+def test_a_non_finite_plan_spends_no_trial():
+    bad = ja.ControlProblem(lambda x, u, t: x * jnp.inf, running, terminal, jnp.zeros(2), jnp.zeros((H, 1)))
+
+    class NoFlights(JaxSystem):
+        def run(self, policies):
+            raise AssertionError("flew a non-finite plan")
+
+    with pytest.raises(LearningError, match="no real trial was spent"):
+        ja.learn(bad, NoFlights(real, jnp.zeros(2), H), budget=3, progress=False)
+
+
+def test_options_are_checked_and_named():
+    with pytest.raises(TypeError, match="unknown learning option.*line_serch"):
+        ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, line_serch="parallel")
+    with pytest.raises(TypeError, match="not both"):
+        ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, solver=BiasCorrectedDDP(), patience=3)
+    with pytest.raises(TypeError, match="do not pass running_cost"):
+        ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), running, budget=3)
+    with pytest.raises(ValueError, match="patience"):
+        RelativeImprovement(patience=0)
+    with pytest.raises(ValueError, match="shrink"):
+        Safeguard(shrink=1.0)
+    with pytest.raises(ValueError, match="mu_factor"):
+        BiasCorrectedDDP.from_options(mu_factor=1.0)
+    with pytest.raises(ValueError, match="line_search"):
+        BiasCorrectedDDP.from_options(line_search="both")
+    with pytest.raises(ValueError, match="alphas"):
+        BiasCorrectedDDP(alphas=(1.0, -0.5))
+    assert BiasCorrectedDDP(alphas=(0.25, 1.0, 0.5, 1.0)).alphas == (1.0, 0.5, 0.25)
+    assert isinstance(BiasCorrectedDDP.from_options(line_search="parallel").search, ParallelSearch)
+
+
+def test_progress_is_an_object(capsys):
+    ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=TextProgressMeter(), **OPTS)
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("learn: trial")]
+    assert [ln.split()[2] for ln in lines] == ["1/3", "2/3", "3/3"]
+    with pytest.raises(TypeError, match="progress"):
+        ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress="yes")

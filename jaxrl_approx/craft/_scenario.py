@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import inspect
 import json
 import tomllib
 from pathlib import Path
@@ -44,17 +45,25 @@ class ScenarioError(ValueError):
     """A scenario configuration or file that cannot be used (the message says why)."""
 
 
+def _defaults(cls, *skip: str) -> dict[str, Any]:
+    """The keyword defaults of ``cls.__init__`` (tuples as lists): the one place a craft or cost default is written."""
+    params = inspect.signature(cls.__init__).parameters.values()
+    out = {p.name: p.default for p in params if p.default is not inspect.Parameter.empty and p.name not in skip}
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+
 def default_config() -> dict[str, Any]:
-    """The built-in default scenario as a plain, editable configuration."""
+    """The built-in default scenario as a plain, editable configuration.
+
+    The craft's, the true craft's and the costs' values are the defaults of their
+    classes (:class:`CraftParams`, :class:`TrueCraftParams`, the cost terms).
+    """
     deck = default_deck()
     wp = default_waypoints()
     return {
         "name": "default",
-        "craft": {"mass_kg": 1.0, "inertia_kg_m2": 0.1, "gravity_m_s2": 9.0, "thrust_max_N": 25.0,
-                  "torque_max_N_m": 1.0, "dt_s": 0.1},
-        "true_craft": {"gravity_m_s2": 9.81, "mass_kg": 1.1, "inertia_kg_m2": 0.12, "drag_N_s_m": 0.08,
-                       "rot_drag_N_m_s": 0.02, "misalignment_m": 0.004, "saturation": 0.9, "mismatch": 1.0,
-                       "substeps": 4},
+        "craft": _defaults(CraftParams),
+        "true_craft": _defaults(TrueCraftParams),
         "deck": {
             "vertices": np.asarray(deck.vertices).tolist(),
             "start_pad": {"x_m": deck.start_pad.x_m, "half_width_m": deck.start_pad.half_width_m},
@@ -63,11 +72,11 @@ def default_config() -> dict[str, Any]:
         },
         "waypoints": {"t_s": wp.t_s.tolist(), "xy_m": wp.xy_m.tolist()},
         "costs": {
-            "tracking": {"w_pos": 0.02, "w_vel": 0.02, "w_theta": 1.0},
-            "effort": {"weights": [0.1, 1.0]},
-            "smoothness": {"w_jerk": 0.01, "w_omega": 1.0},
-            "clearance": {"weight": 50.0, "margin_m": 2.0, "sharpness_per_m": 4.0, "pad_fade_m": 4.0},
-            "landing": {"w_pos": 200.0, "w_vel": 100.0, "w_theta": 100.0, "w_omega": 10.0},
+            "tracking": _defaults(TrackingCost, "reference"),
+            "effort": _defaults(EffortCost, "u_hover"),
+            "smoothness": _defaults(SmoothnessCost, "mass_kg"),
+            "clearance": _defaults(ClearanceCost, "deck"),
+            "landing": _defaults(LandingCost, "target_xy"),
         },
         "horizon": None,
         "start": None,

@@ -36,6 +36,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from ..core import check_int
+
 N_STATE = 6
 N_CONTROL = 2
 STATE_NAMES = ("x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "omega_rad_s")
@@ -181,8 +183,7 @@ class TrueCraftParams(eqx.Module):
         for name, v in (("drag_N_s_m", drag_N_s_m), ("rot_drag_N_m_s", rot_drag_N_m_s), ("mismatch", mismatch)):
             _check_nonnegative(v, name)
         _check_positive(saturation, "saturation")
-        if not isinstance(substeps, int) or substeps < 1:
-            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}.")
+        check_int(substeps, "substeps")
         self.gravity_m_s2 = _as_float(gravity_m_s2, "gravity_m_s2")
         self.mass_kg = _as_float(mass_kg, "mass_kg")
         self.inertia_kg_m2 = _as_float(inertia_kg_m2, "inertia_kg_m2")

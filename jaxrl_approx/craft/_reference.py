@@ -17,6 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from ..core import check_int
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Waypoints:
@@ -87,8 +89,7 @@ def resample(waypoints: Waypoints, dt_s: float, horizon: int | None = None) -> R
         raise ValueError(f"dt_s must be a finite positive number of seconds, got {dt_s}.")
     if horizon is None:
         horizon = int(round(waypoints.duration_s / dt_s))
-    if not isinstance(horizon, (int, np.integer)) or horizon <= 0:
-        raise ValueError(f"horizon must be a positive integer number of steps, got {horizon!r}.")
+    horizon = check_int(horizon, "horizon", what="steps")
     t, p = waypoints.t_s, waypoints.xy_m
     m = _tangents(t, p)
     tq = np.minimum(np.arange(horizon + 1) * dt_s, t[-1])

@@ -37,7 +37,7 @@ from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, Smoothn
 from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
 from ._deck import Deck, DeckContact, Pad, default_deck, default_hull
 from ._reference import Reference, Waypoints, default_waypoints, resample
-from ..core import ControlProblem
+from ..core import ControlProblem, check_int
 from ..systems import JaxSystem
 
 
@@ -184,8 +184,11 @@ class Scenario:
         wp = Waypoints(cfg["waypoints"]["t_s"], cfg["waypoints"]["xy_m"])
         dt = float(cfg["craft"]["dt_s"])
         horizon = cfg["horizon"]
-        if horizon is not None and (not isinstance(horizon, int) or isinstance(horizon, bool) or horizon <= 0):
-            raise ScenarioError(f"horizon must be a positive integer number of steps, got {horizon!r}.")
+        if horizon is not None:
+            try:
+                horizon = check_int(horizon, "horizon", what="steps")
+            except ValueError as e:
+                raise ScenarioError(str(e)) from None
         reference = resample(wp, dt, horizon)
         horizon = reference.horizon
         if cfg["start"] is None:

@@ -67,6 +67,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..core import check_int
 from ._deck import LANDING_SPEED_M_S
 
 from ._reference import resample
@@ -112,8 +113,7 @@ class Thresholds:
                 raise ValueError(f"{name} must be a finite positive number, got {v!r}.")
         if not (np.isfinite(self.contact_tol_m) and self.contact_tol_m >= 0):
             raise ValueError(f"contact_tol_m must be finite and >= 0, got {self.contact_tol_m!r}.")
-        if not (isinstance(self.collision_substeps, (int, np.integer)) and self.collision_substeps >= 1):
-            raise ValueError(f"collision_substeps must be an integer >= 1, got {self.collision_substeps!r}.")
+        check_int(self.collision_substeps, "collision_substeps")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

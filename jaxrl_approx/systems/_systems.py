@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..core import check_int
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate
 
 
@@ -140,11 +141,9 @@ class JaxSystem(AbstractRealSystem):
             raise ValueError(f"x0 must have shape (n,), got {x0.shape}.")
         if not np.all(np.isfinite(x0)):
             raise ValueError("x0 must be finite.")
-        if not isinstance(horizon, (int, np.integer)) or horizon <= 0:
-            raise ValueError(f"horizon must be a positive integer, got {horizon!r}.")
         self.dynamics = dynamics
         self.x0 = jnp.asarray(x0)
-        self.horizon = int(horizon)
+        self.horizon = check_int(horizon, "horizon", what="control steps")
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
         self.crashed = crashed
 
@@ -193,10 +192,8 @@ class BlackBoxSystem(AbstractRealSystem):
                  lower=None, upper=None):
         if not callable(reset) or not callable(step):
             raise TypeError("reset and step must be callables: reset() -> x0 and step(u) -> x_next.")
-        if not isinstance(horizon, (int, np.integer)) or horizon <= 0:
-            raise ValueError(f"horizon must be a positive integer, got {horizon!r}.")
         self._reset, self._step = reset, step
-        self.horizon = int(horizon)
+        self.horizon = check_int(horizon, "horizon", what="control steps")
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
 
     def run(self, policies: Sequence) -> list[Outcome]:

@@ -361,10 +361,10 @@ def as_initial_guess(x0, us0) -> tuple[Array, Policy, Array | None]:
 def traced_solver(solver: AbstractDDPSolver, dtype) -> AbstractDDPSolver:
     """``solver`` with its numbers as 0-d arrays of ``dtype`` (traced under ``jit``: changing them
     does not recompile), ``rtol`` and ``gtol`` floored at ``16 eps``."""
-    eps = float(jnp.finfo(dtype).eps)
-    floors = (max(solver.rtol, 16 * eps), max(solver.gtol, 16 * eps))
-    solver = eqx.tree_at(lambda s: (s.rtol, s.gtol), solver, floors)
-    return jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), solver)
+    floor = 16 * float(jnp.finfo(dtype).eps)
+    solver = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), solver)
+    floored = (jnp.maximum(solver.rtol, floor), jnp.maximum(solver.gtol, floor))  # works on tracers too
+    return eqx.tree_at(lambda s: (s.rtol, s.gtol), solver, floored)
 
 
 def prepare(dynamics, running_cost, terminal_cost, solver: AbstractDDPSolver, horizon: int, m: int, dtype,

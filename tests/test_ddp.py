@@ -511,3 +511,161 @@ def test_trajectory_argument_checks():
         ddp.improvement(integrator, di_cost_1d, small_terminal, (jnp.zeros((3, 1)), jnp.zeros((3, 1))))
     traj = Trajectory(xs=jnp.zeros((4, 1)), us=jnp.zeros((3, 1)))
     assert ddp.improvement(integrator, di_cost_1d, small_terminal, traj).k.shape == (3, 1)
+
+
+# ------------------------------------------------ solver objects and options
+
+
+PEND_BOX = dict(lower=jnp.array([-2.0]), upper=jnp.array([2.0]))
+
+
+@pytest.mark.parametrize(
+    "solver, keywords",
+    [
+        (ddp.ILQR(max_iter=200), dict(method="ilqr", max_iter=200)),
+        (
+            ddp.DDP(max_iter=200, rtol=1e-14, gtol=1e-12, min_ratio=0.01, alpha_batch=None,
+                    regularisation=ddp.Regularisation(mu0=0.5, factor=3.0)),  # fmt: skip
+            dict(method="ddp", max_iter=200, rtol=1e-14, gtol=1e-12, min_ratio=0.01, alpha_batch=None, mu0=0.5,
+                 mu_factor=3.0),  # fmt: skip
+        ),
+    ],
+    ids=["ilqr", "ddp"],
+)
+def test_solver_object_equals_keywords(solver, keywords):
+    assert ddp.options(**keywords) == solver
+    x0, us0 = jnp.array([0.1, 0.0]), jnp.zeros((PEND_H, 1))
+    by_object = ddp.solve(Pendulum(), pendulum_cost, pendulum_terminal, x0, us0, solver, throw=False, **PEND_BOX)
+    by_keywords = ddp.solve(Pendulum(), pendulum_cost, pendulum_terminal, x0, us0, throw=False, **PEND_BOX,
+                            **keywords)  # fmt: skip
+    assert by_object.result == ddp.RESULTS.successful
+    assert int(by_object.iterations) == int(by_keywords.iterations) > 1
+    assert float(by_object.cost) == float(by_keywords.cost)
+    np.testing.assert_array_equal(by_object.us, by_keywords.us)
+    np.testing.assert_array_equal(by_object.history.as_dict()["mu"], by_keywords.history.as_dict()["mu"])
+
+
+def test_default_solver_is_ddp_and_improvement_takes_a_solver():
+    assert ddp.options() == ddp.DDP() and ddp.options(method="ilqr") == ddp.ILQR()
+    assert ddp.DDP().second_order and not ddp.ILQR().second_order
+    assert (ddp.DDP().method, ddp.ILQR().method) == ("ddp", "ilqr")
+    assert isinstance(ddp.DDP(), ddp.AbstractDDPSolver) and isinstance(ddp.ILQR(), ddp.AbstractDDPSolver)
+    traj = rollout(Pendulum(), jnp.array([0.3, 0.0]), 0.1 * jnp.ones((PEND_H, 1)))
+    args = (Pendulum(), pendulum_cost, pendulum_terminal, traj)
+    for name, solver in (("ddp", ddp.DDP()), ("ilqr", ddp.ILQR(max_iter=3))):
+        by_method = ddp.improvement(*args, method=name, mu=0.1, **PEND_BOX)
+        by_solver = ddp.improvement(*args, solver=solver, mu=0.1, **PEND_BOX)
+        assert eqx.tree_equal(by_method, by_solver)
+    full, gauss_newton = ddp.improvement(*args), ddp.improvement(*args, method="ilqr")
+    assert eqx.tree_equal(full, ddp.improvement(*args, method="ddp"))
+    assert not np.allclose(full.K, gauss_newton.K)  # the default is DDP's second-order pass
+    with pytest.raises(ValueError, match="not both"):
+        ddp.improvement(*args, method="ilqr", solver=ddp.ILQR())
+    with pytest.raises(TypeError, match="solver must be"):
+        ddp.improvement(*args, solver="ilqr")
+
+
+def test_unknown_keyword_and_solver_with_keywords_raise():
+    with pytest.raises(TypeError, match=r"'tol' is not a DDP option.*max_iter.*alpha_batch"):
+        ddp.options(tol=1e-3)
+    x0, us0 = jnp.zeros(2), jnp.zeros((5, 1))
+    args = (Pendulum(), pendulum_cost, pendulum_terminal, x0, us0)
+    with pytest.raises(TypeError, match="'mu_init' is not a DDP option"):
+        ddp.solve(*args, mu_init=1.0)
+    with pytest.raises(ValueError, match="not both.*max_iter"):
+        ddp.solve(*args, ddp.ILQR(), max_iter=3)
+    with pytest.raises(ValueError, match="not both"):
+        ddp.solve(*args, solver=ddp.DDP(), method="ddp")
+    with pytest.raises(TypeError, match="solver must be ddp.DDP"):
+        ddp.solve(*args, "ilqr")
+
+
+@pytest.mark.parametrize(
+    "keywords, name",
+    [
+        (dict(mu_factor=1.0), "mu_factor"),
+        (dict(mu_factor=0.5), "mu_factor"),
+        (dict(mu0=-1.0), "mu0"),
+        (dict(mu_min=0.0), "mu_min"),
+        (dict(mu_max=float("nan")), "mu_max"),
+        (dict(rtol=float("nan")), "rtol"),
+        (dict(rtol=float("inf")), "rtol"),
+        (dict(gtol=float("nan")), "gtol"),
+        (dict(min_ratio=float("nan")), "min_ratio"),
+        (dict(alphas=(1.0, 0.0)), "alphas"),
+        (dict(alphas=(1.0, float("nan"))), "alphas"),
+        (dict(alphas=()), "alphas"),
+        (dict(alphas="large"), "alphas"),
+        (dict(max_iter=0), "max_iter"),
+        (dict(max_iter=2.5), "max_iter"),
+        (dict(alpha_batch=True), "alpha_batch"),
+        (dict(alpha_batch=0), "alpha_batch"),
+        (dict(method="newton"), "method"),
+    ],
+)
+def test_invalid_option_values_name_the_argument(keywords, name):
+    with pytest.raises(ValueError, match=f"^{name}"):
+        ddp.options(**keywords)
+    with pytest.raises(ValueError, match=f"^{name}"):
+        ddp.solve(Pendulum(), pendulum_cost, pendulum_terminal, jnp.zeros(2), jnp.zeros((5, 1)), **keywords)
+
+
+def test_invalid_solver_fields_name_the_argument():
+    with pytest.raises(ValueError, match="^max_iter"):
+        ddp.ILQR(max_iter=-1)
+    with pytest.raises(ValueError, match="^alphas"):
+        ddp.DDP(alphas=(0.5, -0.5))
+    with pytest.raises(ValueError, match="^mu_factor"):
+        ddp.Regularisation(factor=1.0)
+    with pytest.raises(ValueError, match="^regularisation must be a ddp.Regularisation"):
+        ddp.DDP(regularisation=1.0)
+    assert ddp.ILQR(alphas=[1, 0.5]).alphas == (1.0, 0.5)  # a list becomes a (hashable) tuple of floats
+
+
+@pytest.mark.parametrize("wrap", [float, jnp.asarray], ids=["float", "array"])
+def test_regularisation_schedule(wrap):
+    fast = ddp.Regularisation(mu_min=1e-6, mu_max=1e8, factor=4.0)
+    slow = ddp.Regularisation(mu_min=1e-6, mu_max=1e8, factor=4.0, accelerate=False)
+
+    def check(result, expected):
+        assert all(isinstance(v, float) if wrap is float else isinstance(v, jax.Array) for v in result)
+        np.testing.assert_allclose([float(v) for v in result], expected, rtol=1e-15)
+
+    mu, delta = wrap(0.0), wrap(1.0)
+    check(fast.increase(mu, delta), (1e-6, 4.0))  # from 0 to the floor
+    check(fast.increase(wrap(1e-6), wrap(4.0)), (1.6e-5, 16.0))  # the factor compounds
+    check(fast.decrease(wrap(1.6e-5), wrap(16.0)), (4e-6, 0.25))  # the memory resets to 1/factor
+    check(fast.decrease(wrap(4e-6), wrap(0.25)), (0.0, 0.0625))  # below the floor: zero
+    check(slow.increase(wrap(1e-6), wrap(16.0)), (4e-6, 4.0))  # no acceleration: one factor a time
+    check(slow.decrease(wrap(4e-6), wrap(0.0625)), (1e-6, 0.25))
+    check(slow.decrease(wrap(1e-6), wrap(0.25)), (0.0, 0.25))
+    assert bool(fast.exhausted(wrap(1e9))) and not bool(fast.exhausted(wrap(1e8)))
+    if wrap is jnp.asarray:  # the same rule under jit (how the solve loop uses it)
+        up = jax.jit(fast.increase)(jnp.asarray(1e-6), jnp.asarray(4.0))
+        np.testing.assert_allclose([float(v) for v in up], (1.6e-5, 16.0), rtol=1e-15)
+
+
+def test_changing_solver_numbers_does_not_recompile():
+    x0, us0 = jnp.zeros(2), jnp.zeros((PEND_H, 1))
+    run = lambda solver, x: ddp.solve(Pendulum(), pendulum_cost, pendulum_terminal, x, us0, solver,  # noqa: E731
+                                      throw=False, **PEND_BOX)  # fmt: skip
+    first = run(ddp.DDP(max_iter=80, rtol=1e-12), x0)
+    shifted = x0 + 0.05
+    compiles = []
+
+    def listener(event, duration, **_):
+        if "backend_compile" in event:
+            compiles.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        other = ddp.DDP(max_iter=80, rtol=1e-8, gtol=1e-5, min_ratio=0.1,
+                        regularisation=ddp.Regularisation(mu0=1.0, mu_min=1e-5, mu_max=1e9, factor=3.0))  # fmt: skip
+        second = run(other, shifted)
+        third = run(ddp.DDP(max_iter=80, rtol=1e-12), x0)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert compiles == []
+    assert second.result == ddp.RESULTS.successful and float(second.cost) != float(first.cost)
+    assert float(second.history.as_dict()["mu"][0]) == 1.0  # mu0 of the new schedule
+    assert float(third.cost) == float(first.cost)

@@ -74,3 +74,31 @@ def test_bad_input(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         ddp.solve_batch(Pendulum(), pendulum_cost, pendulum_terminal, args.pop("x0s"), args.pop("us0"), **args)
+
+
+@pytest.mark.parametrize("method, solver", [("ddp", ddp.DDP), ("ilqr", ddp.ILQR)])
+def test_solver_object_equals_keywords(method, solver):
+    box = dict(lower=KW["lower"], upper=KW["upper"])
+    by_object = ddp.solve_batch(Pendulum(), pendulum_cost, pendulum_terminal, X0S[:4], US0,
+                                solver(max_iter=150, rtol=1e-12, gtol=1e-10), lanes=3, chunk=4, **box)  # fmt: skip
+    by_keywords = ddp.solve_batch(Pendulum(), pendulum_cost, pendulum_terminal, X0S[:4], US0, lanes=3, chunk=4,
+                                  **{**KW, "method": method})  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(by_object.iterations), np.asarray(by_keywords.iterations))
+    np.testing.assert_array_equal(np.asarray(by_object.cost), np.asarray(by_keywords.cost))
+    np.testing.assert_array_equal(np.asarray(by_object.us), np.asarray(by_keywords.us))
+    assert np.asarray(by_object.success).tolist() == [True, True, True, False]
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        (dict(lanes=True), ValueError, "lanes must be an integer"),
+        (dict(chunk=2.5), ValueError, "chunk must be an integer"),
+        (dict(max_iter=0), ValueError, "max_iter must be"),
+        (dict(throw=False), TypeError, "'throw' is not a DDP option"),
+        (dict(solver=ddp.ILQR(), method="ilqr"), ValueError, "not both"),
+    ],
+)
+def test_bad_options(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        ddp.solve_batch(Pendulum(), pendulum_cost, pendulum_terminal, X0S[:3], US0, **kwargs)

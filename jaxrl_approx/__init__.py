@@ -51,10 +51,18 @@ from .learning import LearningResult as LearningResult
 from .learning import TimeVaryingBias as TimeVaryingBias
 from .learning import corrected_model as corrected_model
 from .learning import learn as learn
-from .pilots import BaselineResult as BaselineResult
+from .pilots import ApproxModelPilot as ApproxModelPilot
+from .pilots import AutopilotPilot as AutopilotPilot
 from .pilots import Comparison as Comparison
+from .pilots import DemonstrationPilot as DemonstrationPilot
+from .pilots import LearnedPilot as LearnedPilot
+from .pilots import ModelFreePilot as ModelFreePilot
+from .pilots import OraclePilot as OraclePilot
+from .pilots import Pilot as Pilot
+from .pilots import PilotResult as PilotResult
 from .pilots import approximate_model as approximate_model
 from .pilots import compare_pilots as compare_pilots
+from .pilots import default_pilots as default_pilots
 from .pilots import model_free as model_free
 from .pilots import oracle as oracle
 from .systems import AbstractRealSystem as AbstractRealSystem
@@ -71,9 +79,11 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name):
-    # The figures import matplotlib, so they load on first use: ``from jaxrl_approx import plotting``.
-    if name == "plotting":
-        from .report import plotting
+    # The figures import matplotlib, so the report room loads on first use:
+    # ``from jaxrl_approx import plotting`` or ``jaxrl_approx.report.write(comparison, "run")``.
+    if name in ("plotting", "report"):
+        import importlib
 
-        return plotting
+        report = importlib.import_module(".report", __name__)
+        return report if name == "report" else report.plotting
     raise AttributeError(f"module 'jaxrl_approx' has no attribute {name!r}")

@@ -62,7 +62,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _scenario(path):
-    from .craft._scenario import Scenario
+    from .craft import Scenario
 
     return Scenario.default() if path is None else Scenario.from_file(path)
 
@@ -71,7 +71,8 @@ def _run(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from .pilots._compare import compare_pilots
+    from . import report
+    from .pilots import compare_pilots
 
     scenario = _scenario(args.scenario)
     out = Path(args.out)
@@ -80,10 +81,10 @@ def _run(args) -> int:
               f"budget {args.budget} real trials; writing to {out}/", flush=True)
     comparison = compare_pilots(scenario, budget=args.budget, seed=args.seed, out_dir=out, resume=args.resume,
                                 progress=not args.quiet, demonstration=args.demonstration)
-    written = comparison.write(out)
+    written = report.write(comparison, out)
     if not args.quiet:
         print()
-        print(comparison.table())
+        print(report.table(comparison))
         lr = comparison.learning
         print(f"\nlearning: {lr.trials_used} real trials, {lr.iterations} iterations, stopped: {lr.stop_reason}")
         print(f"report: {written['report.md']}  ({len(list((out / 'figures').glob('*.png')))} figures in {out}/figures)")
@@ -94,7 +95,7 @@ def _evaluate(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from .pilots._compare import evaluate_file
+    from .pilots import evaluate_file
 
     print(json.dumps(evaluate_file(args.file, _scenario(args.scenario)), indent=2, default=float))
     return 0
@@ -102,9 +103,9 @@ def _evaluate(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from .craft._scenario import ScenarioError
-    from .systems import RunDirectoryError
+    from .craft import ScenarioError
     from .craft.io import DataFileError
+    from .systems import RunDirectoryError
 
     try:
         return _run(args) if args.command == "run" else _evaluate(args)

@@ -2,7 +2,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrl_approx import ddp
+from jaxrl_approx import ControlProblem, PilotResult, ddp
 from jaxrl_approx.pilots import approximate_model, knot_basis, model_free, oracle
 from jaxrl_approx import learn
 from jaxrl_approx.systems import JaxSystem
@@ -11,6 +11,8 @@ from test_learn import PEND_MODEL, PEND_REAL, X0, pend_running, pend_terminal
 
 H = 30
 LO, HI = jnp.array([-4.0]), jnp.array([4.0])
+MODEL = ControlProblem(PEND_MODEL, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), LO, HI)
+TRUE = MODEL.with_dynamics(PEND_REAL)
 
 
 @pytest.fixture(scope="module")
@@ -19,17 +21,15 @@ def system():
 
 
 def test_approximate_model_is_pi0_of_the_learning_loop(system):
-    base = approximate_model(PEND_MODEL, system, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), lower=LO, upper=HI)
-    res = learn(PEND_MODEL, system, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), budget=3, lower=LO, upper=HI,
-                progress=False)
+    base = approximate_model(MODEL, system)
+    res = learn(MODEL, system, budget=3, progress=False)
     assert base.trials_used == 1
     np.testing.assert_allclose(base.cost, res.pi0_cost, rtol=1e-12)
 
 
 def test_oracle_is_a_lower_bound_for_learning(system):
-    res = learn(PEND_MODEL, system, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), budget=15, lower=LO, upper=HI,
-                progress=False)
-    orc = oracle(PEND_REAL, system, pend_running, pend_terminal, X0, res.policy, lower=LO, upper=HI)
+    res = learn(MODEL, system, budget=15, progress=False)
+    orc = oracle(TRUE, system, warm_starts=[res.policy])
     assert orc.trials_used == 1
     assert orc.cost <= res.cost * (1 + 1e-9)
     # learning gets close to it (measured: 1.038x after 15 trials with a 29% gravity error)
@@ -40,10 +40,8 @@ def test_oracle_is_a_lower_bound_for_learning(system):
 
 
 def test_model_free_with_the_same_budget_ends_worse(system):
-    res = learn(PEND_MODEL, system, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), budget=15, lower=LO, upper=HI,
-                progress=False)
-    mf = model_free(system, pend_running, pend_terminal, res.trials[0].policy, budget=15, n_knots=6,
-                    perturbation=0.3, learning_rate=0.1)
+    res = learn(MODEL, system, budget=15, progress=False)
+    mf = model_free(MODEL, system, res.trials[0].policy, budget=15, n_knots=6, perturbation=0.3, learning_rate=0.1)
     assert mf.trials_used == 15
     curve_t, curve_c = mf.curve()
     assert np.all(np.diff(curve_c) <= 0) and curve_t[-1] == 15
@@ -53,8 +51,7 @@ def test_model_free_with_the_same_budget_ends_worse(system):
 
 def test_model_free_improves_given_many_trials(system):
     sol = ddp.solve(PEND_MODEL, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), lower=LO, upper=HI)
-    mf = model_free(system, pend_running, pend_terminal, sol.policy, budget=201, n_knots=6, perturbation=0.3,
-                    learning_rate=0.1, seed=1)
+    mf = model_free(MODEL, system, sol.policy, budget=201, n_knots=6, perturbation=0.3, learning_rate=0.1, seed=1)
     assert mf.cost < 0.9 * mf.trials[0].cost
 
 
@@ -70,10 +67,43 @@ def test_knot_basis_interpolates():
 
 def test_oracle_keeps_the_best_of_several_warm_starts(system):
     sol = ddp.solve(PEND_MODEL, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), lower=LO, upper=HI)
-    one = oracle(PEND_REAL, system, pend_running, pend_terminal, X0, jnp.full((H, 1), 4.0), lower=LO, upper=HI,
-                 max_iter=3)
-    two = oracle(PEND_REAL, system, pend_running, pend_terminal, X0, jnp.full((H, 1), 4.0), lower=LO, upper=HI,
-                 max_iter=3, extra_inits=(sol.policy,))
+    one = oracle(TRUE, system, warm_starts=[jnp.full((H, 1), 4.0)], max_iter=3)
+    two = oracle(TRUE, system, warm_starts=[jnp.full((H, 1), 4.0), sol.policy], max_iter=3)
     assert two.trials_used == 1
     assert two.cost <= one.cost
     np.testing.assert_allclose(two.cost, float(two.solution.cost), rtol=1e-9)
+
+
+def test_every_baseline_returns_a_pilot_result_and_the_older_forms_agree(system):
+    """The problem form and the older positional form give the same result type and numbers."""
+    pi0 = approximate_model(MODEL, system)
+    old_pi0 = approximate_model(PEND_MODEL, system, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), lower=LO,
+                                upper=HI)
+    orc = oracle(TRUE, system, warm_starts=[pi0.policy], max_iter=5)
+    old_orc = oracle(PEND_REAL, system, pend_running, pend_terminal, X0, pi0.policy, lower=LO, upper=HI, max_iter=5)
+    mf = model_free(MODEL, system, budget=5, n_knots=6, perturbation=0.3)  # starts from pi0 by default
+    old_mf = model_free(system, pend_running, pend_terminal, pi0.policy, budget=5, n_knots=6, perturbation=0.3)
+    for new, old, name in ((pi0, old_pi0, "approx_model"), (orc, old_orc, "oracle"), (mf, old_mf, "model_free")):
+        assert type(new) is type(old) is PilotResult and new.name == old.name == name
+        assert new.trials_used == old.trials_used and new.learning is None
+        np.testing.assert_allclose(new.cost, old.cost, rtol=1e-12)
+        np.testing.assert_allclose(new.trajectory.xs, new.trials[np.argmin([t.cost for t in new.trials])].xs)
+    assert pi0.solution is not None and orc.solution is not None and mf.solution is None
+    assert mf.searches and not pi0.searches and not orc.searches
+    np.testing.assert_allclose(mf.trials[0].cost, pi0.cost, rtol=1e-12)
+
+
+def test_an_oracle_warm_start_may_be_a_feedback_controller(system):
+    """A controller u = c(x, t) is flown in the problem's dynamics; its controls are the warm start."""
+    import equinox as eqx
+
+    class Push(eqx.Module):
+        def __call__(self, x, t):
+            return jnp.array([2.0]) - 3.0 * x[1:]
+
+    from jaxrl_approx import simulate
+
+    us = simulate(PEND_REAL, X0, Push(), H, LO, HI).us
+    a = oracle(TRUE, system, warm_starts=[Push()], max_iter=4)
+    b = oracle(TRUE, system, warm_starts=[us], max_iter=4)
+    np.testing.assert_allclose(a.cost, b.cost, rtol=1e-12)

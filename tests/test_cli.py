@@ -111,7 +111,9 @@ def test_interrupted_run_resumes_without_repeating_trials(tmp_path, monkeypatch,
         np.testing.assert_allclose(resumed["methods"][name]["real_cost"], full["methods"][name]["real_cost"],
                                    rtol=1e-10)
     learned_total = full["learning"]["trials_used"]
-    assert ran["n"] == (learned_total - recorded) + full["methods"]["oracle"]["trials"] + full["methods"]["model_free"]["trials"]
+    # every pilot that flies goes through a trial recorder (the autopilot too); approx_model is learned's trial 0
+    assert ran["n"] == (learned_total - recorded) + full["methods"]["oracle"]["trials"] + full["methods"]["model_free"]["trials"] \
+        + full["methods"]["autopilot"]["trials"]
 
 
 @pytest.mark.parametrize(
@@ -151,3 +153,184 @@ def test_bad_options_exit_2(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["fly"])
     assert e.value.code == 2
+
+
+# -- pilots, the comparison and the report room -------------------------------------------------------------------
+
+def test_every_pilot_returns_a_pilot_result_and_a_finished_run_flies_nothing_again(finished_run, tmp_path, monkeypatch):
+    import shutil
+
+    from jaxrl_approx import PilotResult, Scenario, compare_pilots, report
+
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    ran = {"n": 0}
+    original = JaxSystem.run
+
+    def counting(self, policies):
+        ran["n"] += len(policies)
+        return original(self, policies)
+
+    monkeypatch.setattr(JaxSystem, "run", counting)
+    comparison = compare_pilots(Scenario.from_file(HOP), budget=4, out_dir=out, resume=True, progress=False,
+                                demonstration=out / "learned_controls.dat")
+    assert ran["n"] == 1  # only the new pilot, the demonstration, flies
+    assert list(comparison.pilots) == ["approx_model", "learned", "oracle", "model_free", "autopilot", "demonstration"]
+    for name, result in comparison.pilots.items():
+        assert type(result) is PilotResult and result.name == name and result.trials_used >= 1
+        assert result.cost == min(t.cost for t in result.trials)
+    assert comparison.pilots["learned"].learning is comparison.learning
+    assert comparison.pilots["approx_model"].trials == comparison.learning.trials[:1]
+    new = report.as_json(comparison)
+    old = json.loads((finished_run / "report.json").read_text())
+    for name in METHODS:
+        np.testing.assert_allclose(new["methods"][name]["real_cost"], old["methods"][name]["real_cost"], rtol=1e-12)
+        assert new["methods"][name]["metrics"] == pytest.approx(old["methods"][name]["metrics"], rel=1e-12)
+    np.testing.assert_allclose(new["methods"]["demonstration"]["real_cost"], old["methods"]["learned"]["real_cost"],
+                               rtol=1e-9)
+    assert (out / "trials" / "demonstration" / "trials" / "000000.npz").exists()
+
+
+def test_the_autopilot_flight_is_recorded_and_resumes_without_flying_again(finished_run, monkeypatch):
+    from jaxrl_approx import Autopilot, AutopilotPilot, Scenario
+    from jaxrl_approx.pilots import fly_pilots
+
+    trials = finished_run / "trials" / "autopilot" / "trials"
+    assert sorted(p.name for p in trials.iterdir()) == ["000000.json", "000000.npz"]
+    assert json.loads((trials / "000000.json").read_text())["label"] == "autopilot"
+    full = json.loads((finished_run / "report.json").read_text())
+    assert full["methods"]["autopilot"]["trials"] == 1
+
+    def refuse(self, *args):
+        raise AssertionError("the recorded autopilot flight was flown again")
+
+    monkeypatch.setattr(JaxSystem, "run", refuse)
+    monkeypatch.setattr(JaxSystem, "fly", refuse)
+    (result,) = fly_pilots(Scenario.from_file(HOP), [AutopilotPilot()], out_dir=finished_run, resume=True).values()
+    assert isinstance(result.policy, Autopilot) and result.trials_used == 1
+    np.testing.assert_allclose(result.cost, full["methods"]["autopilot"]["real_cost"], rtol=1e-12)
+
+
+def test_a_pilot_added_to_the_list_is_flown_after_those_it_uses_and_reported(tmp_path):
+    from jaxrl_approx import ApproxModelPilot, LearnedPilot, Pilot, PilotResult, Policy, Scenario, compare_pilots
+    from jaxrl_approx import report
+    from jaxrl_approx.pilots import fly_once
+
+    class ReplayLearned(Pilot):
+        """The learned flight's controls, replayed open loop: one real trial."""
+
+        name, uses = "replay", ("learned",)
+
+        def fly(self, scenario, system, context, run_dir=None, resume=False, progress=None):
+            us = np.asarray(context["learned"].trajectory.us)
+            policy = Policy.open_loop(us, np.zeros((us.shape[0] + 1, 6)))
+            return fly_once(self.name, policy, scenario.problem(), system, run_dir=run_dir, resume=resume)
+
+    pilots = [ReplayLearned(), LearnedPilot(budget=2), ApproxModelPilot()]
+    comparison = compare_pilots(Scenario.from_file(HOP), pilots=pilots, out_dir=tmp_path, progress=False)
+    assert list(comparison.pilots) == ["replay", "learned", "approx_model"]
+    assert all(isinstance(r, PilotResult) for r in comparison.pilots.values())
+    written = report.write(comparison, tmp_path)
+    doc = json.loads(written["report.json"].read_text())
+    assert list(doc["methods"]) == ["approx_model", "learned", "replay"]  # key-sorted
+    assert doc["methods"]["replay"]["trials"] == 1 and doc["learning"]["trials_used"] == 2
+    np.testing.assert_allclose(doc["methods"]["replay"]["real_cost"], doc["methods"]["learned"]["real_cost"], rtol=1e-9)
+    assert (tmp_path / "trials" / "replay" / "trials" / "000000.npz").exists()
+    assert "| replay |" in written["report.md"].read_text()
+    with pytest.raises(ValueError, match="distinct"):
+        compare_pilots(Scenario.from_file(HOP), pilots=[ApproxModelPilot(), ApproxModelPilot()])
+
+
+NAN, INF = float("nan"), float("inf")
+SPEC = {  # name: (real cost, trials, metrics); the metrics mix NumPy and Python scalars, NaN and inf
+    "approx_model": (1.4217e5, 1, {"stop_error": np.bool_(True), "collision": True, "deviation_mean_m": np.float64(10.123456),
+                                   "deviation_max_m": 22.53, "mean_jerk_m_s3": np.float32(2.328), "work_thrust_J": INF,
+                                   "work_torque_J": 123456.789, "duration_s": np.int64(12), "length_m": 60.0,
+                                   "theta_std_rad": NAN, "omega_std_rad_s": 1e-7, "landing_error_m": 21.75}),
+    "learned": (262.123456789, 4, {"stop_error": False, "collision": np.bool_(False), "deviation_mean_m": 0.3,
+                                   "deviation_max_m": 1.113, "mean_jerk_m_s3": 0.3006, "work_thrust_J": 99999.5,
+                                   "work_torque_J": 0.0, "duration_s": 12.0, "length_m": 59.9,
+                                   "theta_std_rad": 0.01, "omega_std_rad_s": 0.02, "landing_error_m": 0.1205}),
+    "autopilot": (INF, 1, {"stop_error": False, "collision": False, "deviation_mean_m": 1.0, "deviation_max_m": 2.0,
+                           "mean_jerk_m_s3": 3.0, "work_thrust_J": 4.0, "work_torque_J": 5.0, "duration_s": 6.0,
+                           "length_m": 7.0, "theta_std_rad": 8.0, "omega_std_rad_s": 9.0, "landing_error_m": 10.0}),
+}
+HISTORY = [{"iteration": np.int64(0), "trials": 1, "real_cost": np.float64(1.4217e5), "alpha": NAN, "mu": 0.0},
+           {"iteration": 1, "trials": np.int64(3), "real_cost": 300.5, "alpha": 0.5, "mu": 1.0},
+           {"iteration": 2, "trials": 4, "real_cost": 262.123456789, "alpha": np.float64(1.0), "mu": 0.0}]
+
+
+def synthetic_comparison():
+    """A comparison made by hand (no flight): the report's input, with every kind of value."""
+    from types import SimpleNamespace
+
+    from jaxrl_approx import Comparison, PilotResult, Scenario, Trajectory, Trial
+
+    traj = Trajectory(xs=np.zeros((121, 6)), us=np.zeros((120, 2)))
+
+    def trials(k, cost):
+        return [Trial(index=i, iteration=0, alpha=NAN, cost=cost, xs=traj.xs, us=traj.us, done_at=None, policy=None)
+                for i in range(k)]
+
+    learning = SimpleNamespace(trials_used=4, iterations=2, stop_reason="budget", history=HISTORY, trajectory=traj)
+    pilots = {n: PilotResult(n, None, c, traj, trials(k, c), learning=learning if n == "learned" else None,
+                             searches=n == "learned") for n, (c, k, _) in SPEC.items()}
+    return Comparison(Scenario.from_file(HOP), pilots, {n: m for n, (_, _, m) in SPEC.items()})
+
+
+# What Comparison.as_json / table / markdown gave for synthetic_comparison() before the report room existed.
+REPORT_JSON = {
+    "scenario": {"name": "hop", "horizon": 120, "dt_s": 0.1},
+    "methods": {
+        "approx_model": {"real_cost": 142170.0, "trials": 1, "metrics": {
+            "stop_error": True, "collision": True, "deviation_mean_m": 10.123456, "deviation_max_m": 22.53,
+            "mean_jerk_m_s3": 2.328000068664551, "work_thrust_J": None, "work_torque_J": 123456.789, "duration_s": 12,
+            "length_m": 60.0, "theta_std_rad": None, "omega_std_rad_s": 1e-07, "landing_error_m": 21.75}},
+        "learned": {"real_cost": 262.123456789, "trials": 4, "metrics": {
+            "stop_error": False, "collision": False, "deviation_mean_m": 0.3, "deviation_max_m": 1.113,
+            "mean_jerk_m_s3": 0.3006, "work_thrust_J": 99999.5, "work_torque_J": 0.0, "duration_s": 12.0,
+            "length_m": 59.9, "theta_std_rad": 0.01, "omega_std_rad_s": 0.02, "landing_error_m": 0.1205}},
+        "autopilot": {"real_cost": None, "trials": 1, "metrics": {
+            "stop_error": False, "collision": False, "deviation_mean_m": 1.0, "deviation_max_m": 2.0,
+            "mean_jerk_m_s3": 3.0, "work_thrust_J": 4.0, "work_torque_J": 5.0, "duration_s": 6.0, "length_m": 7.0,
+            "theta_std_rad": 8.0, "omega_std_rad_s": 9.0, "landing_error_m": 10.0}},
+    },
+    "learning": {"trials_used": 4, "iterations": 2, "stop_reason": "budget", "history": [
+        {"iteration": 0, "trials": 1, "real_cost": 142170.0, "alpha": None},
+        {"iteration": 1, "trials": 3, "real_cost": 300.5, "alpha": 0.5},
+        {"iteration": 2, "trials": 4, "real_cost": 262.123456789, "alpha": 1.0}]},
+}
+TABLE = [
+    "pilot                 real_cost           trials        collision  landing_error_m  deviation_max_m   mean_jerk_m_s3       duration_s",
+    "-------------------------------------------------------------------------------------------------------------------------------------",
+    "approx_model          1.422e+05                1              yes            21.75            22.53            2.328               12",
+    "learned                   262.1                4               no           0.1205            1.113           0.3006               12",
+    "autopilot                     —                1               no               10                2                3                6",
+]
+MARKDOWN = [
+    "# jaxrl_approx report: scenario `hop`", "", "Horizon 120 steps of 0.1 s; reference 50.1 m; model mismatch scale 1.",
+    "", "## Pilots", "", "| pilot | real cost | real trials |", "|---|---:|---:|", "| approx_model | 1.422e+05 | 1 |",
+    "| learned | 262.1 | 4 |", "| autopilot | — | 1 |", "", "## Criteria (thesis, chapter 5)", "",
+    "| criterion | approx_model | learned | autopilot |", "|---|---:|---:|---:|", "| stop_error | yes | no | no |",
+    "| collision | yes | no | no |", "| deviation_mean_m | 10.12 | 0.3 | 1 |", "| deviation_max_m | 22.53 | 1.113 | 2 |",
+    "| mean_jerk_m_s3 | 2.328 | 0.3006 | 3 |", "| work_thrust_J | — | 1e+05 | 4 |", "| work_torque_J | 1.235e+05 | 0 | 5 |",
+    "| duration_s | 12 | 12 | 6 |", "| length_m | 60 | 59.9 | 7 |", "| theta_std_rad | — | 0.01 | 8 |",
+    "| omega_std_rad_s | 1e-07 | 0.02 | 9 |", "| landing_error_m | 21.75 | 0.1205 | 10 |", "", "## Learning", "",
+    "4 real trials, 2 iterations, stopped: budget.", "", "| iteration | trials | real cost | alpha |", "|---:|---:|---:|---:|",
+    "| 0 | 1 | 1.422e+05 | — |", "| 1 | 3 | 300.5 | 0.5 |", "| 2 | 4 | 262.1 | 1 |",
+]
+FIGURES_MD = ["", "## Figures", "", "![deck](figures/deck.png)", "![learning_curves](figures/learning_curves.png)",
+              "![jerk](figures/jerk.png)", "",
+              "The learned policy's controls: `learned_controls.dat` (time_s thrust_N torque_N_m)."]
+
+
+def test_the_report_functions_give_what_the_comparison_methods_gave():
+    from jaxrl_approx import report
+
+    comparison = synthetic_comparison()
+    doc = report.as_json(comparison)
+    assert json.dumps(doc, sort_keys=True) == json.dumps(REPORT_JSON, sort_keys=True)  # types too: 12 is not 12.0
+    assert report.table(comparison) == "\n".join(TABLE)
+    assert report.markdown(comparison) == "\n".join(MARKDOWN) + "\n"
+    written = {"jerk": 1, "deck": 1, "learning_curves": 1}  # figures in the report's order, not this one
+    assert report.markdown(comparison, written) == "\n".join(MARKDOWN + FIGURES_MD) + "\n"

@@ -152,3 +152,19 @@ def test_learning_curves_log_axis_and_long_curves():
     assert ax.lines[0].get_marker() in ("None", None, "")
     with pytest.raises(ValueError, match="xscale"):
         plotting.plot_learning_curves({"a": (n, n * 1.0)}, xscale="symlog")
+
+
+def test_report_figures_draw_every_pilot_and_the_curves_of_those_that_search():
+    from jaxrl_approx import report
+
+    from test_cli import synthetic_comparison
+
+    comparison = synthetic_comparison()
+    figs = report.figures(comparison)
+    assert set(figs) == set(report.FIGURE_STEMS)
+    for fig in figs.values():
+        render(fig)
+    assert legend_texts(figs["learning_curves"].axes[0]) == ["learned"]  # only the pilot that searches
+    assert set(legend_texts(figs["deck"].axes[0])) >= {"approx_model", "learned", "autopilot"}
+    cells = figs["metrics_table"].axes[0].tables[0].get_celld()
+    assert [cells[0, c].get_text().get_text() for c in range(3)] == ["approx_model", "learned", "autopilot"]

@@ -1,13 +1,26 @@
 """Pilots and the comparison: every way of flying a scenario (the approximate model's plan, the
-learned policy, the oracle, model-free search, the autopilot, a demonstration), each returning one
-result type, and :func:`compare_pilots`, which flies them all on the real system."""
+learned policy, the oracle, model-free search, the autopilot, a demonstration) as pilot objects that
+return one result type, :class:`PilotResult`, and :func:`compare_pilots`, which flies a list of them
+on the real system into a :class:`Comparison` (data; :mod:`jaxrl_approx.report` writes it)."""
 
-from ._baselines import BaselineResult as BaselineResult
 from ._baselines import approximate_model as approximate_model
+from ._baselines import fly_once as fly_once
 from ._baselines import knot_basis as knot_basis
 from ._baselines import model_free as model_free
 from ._baselines import oracle as oracle
+from ._baselines import trial_cost as trial_cost
+from ._baselines import warm_start as warm_start
 from ._compare import Comparison as Comparison
-from ._compare import PilotResult as PilotResult
 from ._compare import compare_pilots as compare_pilots
 from ._compare import evaluate_file as evaluate_file
+from ._compare import flight_metrics as flight_metrics
+from ._compare import fly_pilots as fly_pilots
+from ._pilots import ApproxModelPilot as ApproxModelPilot
+from ._pilots import AutopilotPilot as AutopilotPilot
+from ._pilots import DemonstrationPilot as DemonstrationPilot
+from ._pilots import LearnedPilot as LearnedPilot
+from ._pilots import ModelFreePilot as ModelFreePilot
+from ._pilots import OraclePilot as OraclePilot
+from ._pilots import Pilot as Pilot
+from ._pilots import default_pilots as default_pilots
+from ._result import PilotResult as PilotResult

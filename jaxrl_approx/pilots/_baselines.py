@@ -1,11 +1,17 @@
 r"""Reference points, with the same trial accounting as the learning loop.
 
-- :func:`approximate_model`: ``pi_0``, DDP solved in the crude model and run
-  once on the real system (what plain model-based control gets). One trial.
-- :func:`oracle`: DDP solved directly on the true simulator, warm-started from
-  the best real flight available (single shooting from hover can spin out),
-  then run once on the real system. Not a learning method (it uses the true
-  dynamics); a lower bound for what local optimisation can reach. One trial.
+Each takes the :class:`~jaxrl_approx.ControlProblem` (for the craft,
+:meth:`~jaxrl_approx.Scenario.problem`) and a real system, and returns a
+:class:`~jaxrl_approx.PilotResult`:
+
+- :func:`approximate_model`: ``pi_0``, DDP solved in the problem's (crude)
+  dynamics and run once on the real system (what plain model-based control
+  gets). One trial.
+- :func:`oracle`: DDP solved in the problem's dynamics when they are the true
+  simulator, warm-started from the best real flights available (single
+  shooting from hover can spin out), then run once on the real system. Not a
+  learning method (it uses the true dynamics); a lower bound for what local
+  optimisation can reach. One trial.
 - :func:`model_free`: simultaneous-perturbation (SPSA) gradient descent on the
   real system, with an optax optimiser. The policy is the initial policy plus
   feed-forward offsets ``delta_u = W theta``, piecewise linear in time over
@@ -13,110 +19,151 @@ r"""Reference points, with the same trial accounting as the learning loop.
   ``theta +- c Delta`` (``Delta`` random signs), two real trials, and steps along
   ``g = (J+ - J-) / (2 c) Delta``. It starts from the same policy as the
   learning loop, which is generous to it.
+
+The older positional forms (dynamics, costs, start and initial guess spelled
+out, as :func:`~jaxrl_approx.learn` takes them) still work.
 """
 
 from __future__ import annotations
 
-import dataclasses
+from collections.abc import Callable, Sequence
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
 from .. import ddp
-from ..learning._learn import plan_in_model, real_cost_function
-from ..core._rollout import Policy, Trajectory
-from ..systems import AbstractRealSystem
-from ..systems import Trial, TrialRecorder
+from ..core import ControlProblem, Policy, simulate
+from ..learning import plan_in_model
+from ..systems import AbstractRealSystem, TrialRecorder
+from ._result import PilotResult, from_trial
 
 
-@dataclasses.dataclass
-class BaselineResult:
-    """A reference pilot: its policy, real cost and every trial it used.
+@eqx.filter_jit
+def _problem_cost(problem: ControlProblem, xs, us):
+    return problem.cost(xs, us)
 
-    Attributes:
-        name: ``"approx_model"``, ``"oracle"``, ``"model_free"``...
-        policy: the best policy found.
-        cost: its real cost.
-        trajectory: its recorded real trajectory.
-        trials: every real trial it used.
-        solution: the DDP solution behind it, where there is one.
+
+def trial_cost(problem: ControlProblem) -> Callable[[np.ndarray, np.ndarray], float]:
+    """``cost(xs, us) -> float``: ``problem.cost`` of a recorded trial (jitted once per problem structure)."""
+    return lambda xs, us: float(_problem_cost(problem, jnp.asarray(xs), jnp.asarray(us)))
+
+
+def fly_once(name: str, flown, problem: ControlProblem, real_system: AbstractRealSystem, *, run_dir=None,
+             resume: bool = False, label: str | None = None, **fields) -> PilotResult:
+    """Fly ``flown`` (a policy or a controller) as the one real trial of a pilot called ``name``."""
+    rec = TrialRecorder(real_system, trial_cost(problem), 1, run_dir=run_dir, resume=resume, name=name,
+                        progress=False)
+    try:
+        (trial,) = rec.run([flown], label=label or name)
+        rec.mark_accepted(trial)
+    finally:
+        rec.close()
+    return from_trial(name, trial, rec.trials, **fields)
+
+
+def _legacy_problem(dynamics, args, lower, upper) -> ControlProblem:
+    if len(args) != 4:
+        raise TypeError("pass a ControlProblem, or dynamics, real_system, running_cost, terminal_cost, x0 and the "
+                        f"initial guess (got {2 + len(args)} positional arguments).")
+    running_cost, terminal_cost, x0, us0 = args
+    return ControlProblem(dynamics, running_cost, terminal_cost, x0, us0, lower, upper)
+
+
+def approximate_model(problem, real_system: AbstractRealSystem, *legacy, method="ddp", max_iter=200, run_dir=None,
+                      resume=False, lower=None, upper=None) -> PilotResult:
+    """``pi_0``: DDP in the problem's (crude) dynamics (the learning loop's own step 2), flown once.
+
+    Args:
+        problem: the :class:`~jaxrl_approx.ControlProblem` in the approximate model.
+        real_system: where the trial runs.
+        method, max_iter: of the model solve.
+        run_dir, resume: where the trial is recorded, and whether to reuse it.
+        *legacy, lower, upper: the older form ``approximate_model(approx_dynamics,
+            real_system, running_cost, terminal_cost, x0, us0, lower=, upper=)``.
+
+    Examples:
+        >>> # pi0 = approximate_model(scenario.problem(), scenario.real_system())
     """
-
-    name: str
-    policy: Policy
-    cost: float
-    trajectory: Trajectory
-    trials: list[Trial]
-    solution: ddp.Solution | None = None
-
-    @property
-    def trials_used(self) -> int:
-        return len(self.trials)
-
-    def curve(self) -> tuple[np.ndarray, np.ndarray]:
-        """Best real cost so far against real trials used."""
-        costs = np.minimum.accumulate(np.array([t.cost for t in self.trials]))
-        return np.arange(1, len(costs) + 1), costs
+    if not isinstance(problem, ControlProblem):
+        problem = _legacy_problem(problem, legacy, lower, upper)
+    sol = plan_in_model(problem, method=method, max_iter=max_iter)
+    return fly_once("approx_model", sol.policy, problem, real_system, run_dir=run_dir, resume=resume, solution=sol)
 
 
-def _single_trial(name, solution, real_system, running_cost, terminal_cost, run_dir, resume, progress):
-    rec = TrialRecorder(real_system, real_cost_function(running_cost, terminal_cost), 1, run_dir=run_dir,
-                        resume=resume, name=name, progress=progress)
-    (trial,) = rec.run([solution.policy], label=name)
-    rec.mark_accepted(trial)
-    rec.close()
-    return BaselineResult(name, trial.policy, trial.cost, trial.trajectory, rec.trials, solution)
+def warm_start(start, problem: ControlProblem):
+    """A warm start for DDP in ``problem``: a policy, solution or controls as they are; a feedback
+    controller ``u = c(x, t)`` (the autopilot) flown in the problem's dynamics, its controls."""
+    if isinstance(start, Policy) or hasattr(start, "us") or not callable(start):
+        return start
+    return simulate(problem.dynamics, problem.x0, start, problem.horizon, problem.lower, problem.upper).us
 
 
-def approximate_model(approx_dynamics, real_system: AbstractRealSystem, running_cost, terminal_cost, x0, us0, *,
-                      method="ddp", lower=None, upper=None, max_iter=200, run_dir=None, resume=False,
-                      progress=False) -> BaselineResult:
-    """``pi_0``: DDP in the crude model (the learning loop's own step 2), flown once on the real system."""
-    sol = plan_in_model(approx_dynamics, running_cost, terminal_cost, x0, us0, method=method, lower=lower,
-                        upper=upper, max_iter=max_iter)
-    return _single_trial("approx_model", sol, real_system, running_cost, terminal_cost, run_dir, resume, progress)
-
-
-def oracle(true_dynamics, real_system: AbstractRealSystem, running_cost, terminal_cost, x0, init, *,
-           extra_inits=(), method="ddp", lower=None, upper=None, max_iter=300, run_dir=None, resume=False,
-           progress=False) -> BaselineResult:
-    """DDP on the true simulator, warm-started from ``init`` (a policy, solution or controls).
+def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Sequence | None = None, method="ddp",
+           max_iter=300, run_dir=None, resume=False, extra_inits=(), lower=None, upper=None) -> PilotResult:
+    """DDP in the problem's dynamics (the true simulator) from each warm start; the best solve is flown once.
 
     A warm start from a flight that crashed can leave DDP in a poor local
-    minimum; ``extra_inits`` are further warm starts (for example the
-    autopilot's controls), and the solve with the lowest true-simulator cost
-    is the one flown (one real trial). Its status is ``result.solution.result``.
+    minimum, so several can be given (for example the learned policy and the
+    autopilot); the solve with the lowest true-simulator cost is the one flown
+    (one real trial). Its status is ``result.solution.result``.
+
+    Args:
+        problem: the :class:`~jaxrl_approx.ControlProblem` in the true dynamics
+            (``scenario.problem(scenario.true)``).
+        real_system: where the trial runs.
+        warm_starts: policies, solutions, controls ``(H, m)`` or feedback
+            controllers (see :func:`warm_start`); default ``(problem.us0,)``.
+        method, max_iter: of each solve.
+        run_dir, resume: where the trial is recorded, and whether to reuse it.
+        *legacy, extra_inits, lower, upper: the older form ``oracle(true_dynamics,
+            real_system, running_cost, terminal_cost, x0, init, extra_inits=(...),
+            lower=, upper=)``.
+
+    Raises:
+        RuntimeError: when every solve returns a non-finite cost.
     """
+    if not isinstance(problem, ControlProblem):
+        problem = _legacy_problem(problem, legacy, lower, upper)
+        warm_starts = (problem.us0, *extra_inits)
     best = None
-    for start in (init, *extra_inits):
-        sol = ddp.solve(true_dynamics, running_cost, terminal_cost, x0, start, method=method, lower=lower,
-                        upper=upper, max_iter=max_iter, throw=False)
+    for start in warm_starts if warm_starts is not None else (problem.us0,):
+        sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0,
+                        warm_start(start, problem), method=method, lower=problem.lower, upper=problem.upper,
+                        max_iter=max_iter, throw=False)
         if np.isfinite(float(sol.cost)) and (best is None or float(sol.cost) < float(best.cost)):
             best = sol
     if best is None:
         raise RuntimeError("every oracle solve on the true simulator returned a non-finite cost.")
-    return _single_trial("oracle", best, real_system, running_cost, terminal_cost, run_dir, resume, progress)
+    return fly_once("oracle", best.policy, problem, real_system, run_dir=run_dir, resume=resume, solution=best)
 
 
 def knot_basis(horizon: int, n_knots: int) -> np.ndarray:
-    """``W (H, n_knots)``: piecewise-linear interpolation from knots spread over the horizon."""
+    """``W (H, n_knots)``: piecewise-linear interpolation from knots spread over the horizon.
+
+    Examples:
+        >>> knot_basis(3, 2).tolist()
+        [[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]]
+    """
     if not isinstance(n_knots, (int, np.integer)) or not 2 <= n_knots <= horizon:
         raise ValueError(f"n_knots must be an integer in [2, H = {horizon}], got {n_knots!r}.")
     t = np.linspace(0.0, n_knots - 1.0, horizon)
     return np.maximum(0.0, 1.0 - np.abs(t[:, None] - np.arange(n_knots)[None, :]))
 
 
-def model_free(real_system: AbstractRealSystem, running_cost, terminal_cost, init: Policy, *, budget=30,
-               n_knots=20, perturbation=(0.3, 0.03), learning_rate=0.05, optimizer=None, seed=0,
-               run_dir=None, resume=False, progress=False) -> BaselineResult:
+def model_free(problem, real_system: AbstractRealSystem, init: Policy | None = None, *legacy, budget=30, n_knots=20,
+               perturbation=(0.3, 0.03), learning_rate=0.05, optimizer=None, seed=0, run_dir=None, resume=False,
+               progress=False) -> PilotResult:
     """SPSA policy search on the real system (see the module docstring).
 
     Args:
+        problem: the :class:`~jaxrl_approx.ControlProblem` (its objective is the
+            real cost; its dynamics plan ``init`` when none is given).
         real_system: where trials run.
-        running_cost, terminal_cost: the objective.
-        init: the starting policy (its ``xs`` and ``K`` are kept).
+        init: the starting policy (its ``xs`` and ``K`` are kept); default
+            ``pi_0``, the plan in the problem's dynamics.
         budget: real trials, the first evaluation of ``init`` included.
         n_knots: knots of the feed-forward offset.
         perturbation: SPSA perturbation per control, in control units ``(m,)``.
@@ -124,42 +171,64 @@ def model_free(real_system: AbstractRealSystem, running_cost, terminal_cost, ini
             units of ``perturbation``.
         optimizer: any optax ``GradientTransformation`` instead of the default.
         seed: random seed for the perturbation signs.
+        run_dir, resume, progress: trial recording and the progress meter.
+        *legacy: the older form ``model_free(real_system, running_cost,
+            terminal_cost, init, ...)``.
     """
+    if isinstance(problem, AbstractRealSystem):  # the older form: (real_system, running_cost, terminal_cost, init)
+        real_system, (cost, init) = problem, _legacy_cost(real_system, init, *legacy)
+    else:
+        cost = trial_cost(problem)
+        if init is None:
+            init = plan_in_model(problem).policy
+    rec = TrialRecorder(real_system, cost, budget, run_dir=run_dir, resume=resume, name="model_free",
+                        progress=progress)
+    try:
+        best = _spsa(rec, init, n_knots, perturbation, optimizer or optax.adam(learning_rate), seed)
+    finally:
+        rec.close()
+    return from_trial("model_free", best, rec.trials, searches=True)
+
+
+def _no_dynamics(x, u, t):
+    return x
+
+
+def _legacy_cost(running_cost, terminal_cost, init: Policy | None = None):
+    if init is None:
+        raise TypeError("model_free(real_system, running_cost, terminal_cost, init) needs init.")
+    problem = ControlProblem(_no_dynamics, running_cost, terminal_cost, jnp.asarray(init.xs)[0], init.us)
+    return trial_cost(problem), init
+
+
+def _spsa(rec: TrialRecorder, init: Policy, n_knots, perturbation, opt, seed):
     H, m = init.us.shape
     W = jnp.asarray(knot_basis(H, n_knots), init.us.dtype)
     scale = jnp.broadcast_to(jnp.asarray(perturbation, init.us.dtype), (m,))
     if not bool(jnp.all(scale > 0)):
         raise ValueError(f"perturbation must be positive, got {perturbation}.")
-    opt = optimizer if optimizer is not None else optax.adam(learning_rate)
 
     def policy(theta):
         return Policy(us=init.us + W @ (theta * scale[None, :]), xs=init.xs, K=init.K)
 
-    rec = TrialRecorder(real_system, real_cost_function(running_cost, terminal_cost), budget, run_dir=run_dir,
-                        resume=resume, name="model_free", progress=progress)
-    try:
-        theta = jnp.zeros((n_knots, m), init.us.dtype)
-        state = opt.init(theta)
-        (best,) = rec.run([policy(theta)], label="init")
-        rec.mark_accepted(best)
-        key = jax.random.PRNGKey(seed)
-        iteration = 0
-        while rec.remaining >= 2:
-            iteration += 1
-            key, sub = jax.random.split(key)
-            delta = jax.random.rademacher(sub, theta.shape, dtype=theta.dtype)
-            plus, minus = rec.run([policy(theta + delta), policy(theta - delta)], iteration=iteration,
-                                  label="spsa")
-            for tr in (plus, minus):
-                if tr.cost < best.cost:
-                    best = tr
-                    rec.mark_accepted(tr)
-            diff = plus.cost - minus.cost
-            if not np.isfinite(diff):
-                continue
-            grad = (diff / 2.0) * delta
-            updates, state = opt.update(grad, state, theta)
-            theta = optax.apply_updates(theta, updates)
-    finally:
-        rec.close()
-    return BaselineResult("model_free", best.policy, best.cost, best.trajectory, rec.trials)
+    theta = jnp.zeros((n_knots, m), init.us.dtype)
+    state = opt.init(theta)
+    (best,) = rec.run([policy(theta)], label="init")
+    rec.mark_accepted(best)
+    key = jax.random.PRNGKey(seed)
+    iteration = 0
+    while rec.remaining >= 2:
+        iteration += 1
+        key, sub = jax.random.split(key)
+        delta = jax.random.rademacher(sub, theta.shape, dtype=theta.dtype)
+        plus, minus = rec.run([policy(theta + delta), policy(theta - delta)], iteration=iteration, label="spsa")
+        for tr in (plus, minus):
+            if tr.cost < best.cost:
+                best = tr
+                rec.mark_accepted(tr)
+        diff = plus.cost - minus.cost
+        if not np.isfinite(diff):
+            continue
+        updates, state = opt.update((diff / 2.0) * delta, state, theta)
+        theta = optax.apply_updates(theta, updates)
+    return best

@@ -1,0 +1,153 @@
+r"""The written report of a :class:`~jaxrl_approx.pilots.Comparison`.
+
+- :func:`as_json`: the ``report.json`` document;
+- :func:`table`: a plain-text summary, one row per pilot;
+- :func:`markdown`: ``report.md``;
+- :func:`figures`: the figures, ``{file stem: matplotlib Figure}``;
+- :func:`write`: all of it in a folder, with the learned policy's control file.
+
+Every file is written atomically (:mod:`jaxrl_approx.core`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core import atomic_write_json, atomic_write_text, json_value
+from ..craft import io as craft_io
+from ..pilots import Comparison
+
+FIGURE_STEMS = ("deck", "learning_curves", "deviation", "velocities", "jerk", "work", "attitude", "metrics_table")
+
+
+def format_value(v) -> str:
+    """A table cell: ``—`` for missing or non-finite, ``yes``/``no``, integers, 4 significant digits.
+
+    Examples:
+        >>> [format_value(v) for v in (None, True, 3, 262.1234, 1.4217e5, float("nan"))]
+        ['—', 'yes', '3', '262.1', '1.422e+05', '—']
+    """
+    if v is None:
+        return "—"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    v = float(v)
+    if not np.isfinite(v):
+        return "—"
+    return f"{v:.4g}" if abs(v) < 1e5 else f"{v:.3e}"
+
+
+def _learning_json(lr) -> dict[str, Any]:
+    hist = [{"iteration": int(h["iteration"]), "trials": int(h["trials"]), "real_cost": json_value(h["real_cost"]),
+             "alpha": json_value(h["alpha"])} for h in lr.history]
+    return {"trials_used": lr.trials_used, "iterations": lr.iterations, "stop_reason": lr.stop_reason,
+            "history": hist}
+
+
+def as_json(comparison: Comparison) -> dict[str, Any]:
+    """The ``report.json`` document: ``scenario``, ``methods`` (real cost, trials, metrics of each
+    pilot) and, when a pilot learned, ``learning`` (trials, iterations, stop reason, history)."""
+    sc = comparison.scenario
+    out = {
+        "scenario": {"name": sc.name, "horizon": sc.horizon, "dt_s": sc.dt_s},
+        "methods": {name: {"real_cost": json_value(p.cost), "trials": p.trials_used,
+                           "metrics": {k: json_value(v) for k, v in comparison.metrics[name].items()}}
+                    for name, p in comparison.pilots.items()},
+    }
+    if comparison.learning is not None:
+        out["learning"] = _learning_json(comparison.learning)
+    return out
+
+
+def table(comparison: Comparison) -> str:
+    """A plain-text summary table (one row per pilot)."""
+    cols = ("real_cost", "trials", "collision", "landing_error_m", "deviation_max_m", "mean_jerk_m_s3", "duration_s")
+    head = f"{'pilot':<14}" + "".join(f"{c:>17}" for c in cols)
+    rows = [head, "-" * len(head)]
+    for name, p in comparison.pilots.items():
+        vals = {"real_cost": p.cost, "trials": p.trials_used, **comparison.metrics[name]}
+        rows.append(f"{name:<14}" + "".join(f"{format_value(vals.get(c)):>17}" for c in cols))
+    return "\n".join(rows)
+
+
+def _markdown_learning(lr) -> list[str]:
+    lines = ["", "## Learning", "", f"{lr.trials_used} real trials, {lr.iterations} iterations, stopped: "
+             f"{lr.stop_reason}.", "", "| iteration | trials | real cost | alpha |", "|---:|---:|---:|---:|"]
+    for h in lr.history:
+        lines.append(f"| {h['iteration']} | {h['trials']} | {format_value(h['real_cost'])} | "
+                     f"{format_value(h['alpha'])} |")
+    return lines
+
+
+def markdown(comparison: Comparison, written: dict[str, Path] | None = None) -> str:
+    """``report.md``: pilots, criteria, learning and, given what :func:`write` wrote, the figures."""
+    sc, pilots, metrics = comparison.scenario, comparison.pilots, comparison.metrics
+    lines = [f"# jaxrl_approx report: scenario `{sc.name}`", "",
+             f"Horizon {sc.horizon} steps of {sc.dt_s:g} s; reference {float(sc.reference.length_m):.1f} m; "
+             f"model mismatch scale {float(sc.true.true.mismatch):g}.", "",
+             "## Pilots", "", "| pilot | real cost | real trials |", "|---|---:|---:|"]
+    lines += [f"| {n} | {format_value(p.cost)} | {p.trials_used} |" for n, p in pilots.items()]
+    names = list(pilots)
+    lines += ["", "## Criteria (thesis, chapter 5)", "", "| criterion | " + " | ".join(names) + " |",
+              "|---|" + "---:|" * len(names)]
+    for key in metrics[names[0]]:
+        lines.append(f"| {key} | " + " | ".join(format_value(metrics[n].get(key)) for n in names) + " |")
+    if comparison.learning is not None:
+        lines += _markdown_learning(comparison.learning)
+    if written:
+        lines += ["", "## Figures", ""] + [f"![{stem}](figures/{stem}.png)" for stem in FIGURE_STEMS
+                                           if stem in written]
+        lines += ["", "The learned policy's controls: `learned_controls.dat` (time_s thrust_N torque_N_m)."]
+    return "\n".join(lines) + "\n"
+
+
+def figures(comparison: Comparison) -> dict[str, Any]:
+    """The report's figures: ``{file stem: matplotlib Figure}``; learning curves of the pilots that search."""
+    from . import plotting
+
+    sc = comparison.scenario
+    paths = {n: p.trajectory for n, p in comparison.pilots.items()}
+    curves = {n: p.curve() for n, p in comparison.pilots.items() if p.searches}
+    oracle = comparison.pilots.get("oracle")
+    out = {
+        "deck": plotting.plot_deck(sc, paths),
+        "velocities": plotting.plot_velocities(sc, paths),
+        "deviation": plotting.plot_deviation(sc, paths),
+        "jerk": plotting.plot_jerk(sc, paths),
+        "work": plotting.plot_work(sc, paths),
+        "attitude": plotting.plot_attitude(sc, paths),
+    }
+    if curves:
+        out["learning_curves"] = plotting.plot_learning_curves(curves, oracle_cost=oracle and oracle.cost)
+    out["metrics_table"] = plotting.plot_metrics_table(dict(comparison.metrics))
+    return out
+
+
+def write(comparison: Comparison, out_dir) -> dict[str, Path]:
+    """Write ``report.json``, ``report.md``, ``figures/*.png`` and (when a pilot learned) ``learned_controls.dat``.
+
+    Returns:
+        ``{what: path}`` for every file written (figure stems, ``controls``,
+        ``report.json``, ``report.md``).
+
+    Examples:
+        >>> # written = jaxrl_approx.report.write(comparison, "run"); written["report.md"]
+    """
+    from . import plotting
+
+    out = Path(out_dir)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    written = {stem: plotting.save_figure(fig, out / "figures" / f"{stem}.png", dpi=110)
+               for stem, fig in figures(comparison).items()}
+    if comparison.learning is not None:
+        written["controls"] = craft_io.write_controls(out / "learned_controls.dat",
+                                                      np.asarray(comparison.learning.trajectory.us),
+                                                      comparison.scenario.dt_s)
+    written["report.json"] = atomic_write_json(out / "report.json", as_json(comparison))
+    written["report.md"] = atomic_write_text(out / "report.md", markdown(comparison, written))
+    return written

@@ -669,3 +669,13 @@ def test_changing_solver_numbers_does_not_recompile():
     assert second.result == ddp.RESULTS.successful and float(second.cost) != float(first.cost)
     assert float(second.history.as_dict()["mu"][0]) == 1.0  # mu0 of the new schedule
     assert float(third.cost) == float(first.cost)
+
+
+def test_a_solver_is_a_pytree_that_jit_can_trace():
+    x0, us0 = jnp.array([1.0]), jnp.zeros((10, 1))
+    solve = lambda s: ddp.solve(integrator, di_cost_1d, small_terminal, x0, us0, s, throw=False)  # noqa: E731
+    solver = ddp.ILQR(rtol=jnp.asarray(1e-10), regularisation=ddp.Regularisation(mu0=jnp.asarray(0.1)))
+    traced = eqx.filter_jit(solve)(solver)  # rtol and mu0 are tracers inside
+    direct = solve(ddp.ILQR(rtol=1e-10, regularisation=ddp.Regularisation(mu0=0.1)))
+    assert int(traced.iterations) == int(direct.iterations)
+    np.testing.assert_allclose(traced.us, direct.us, rtol=1e-12, atol=1e-14)

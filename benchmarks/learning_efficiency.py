@@ -9,8 +9,9 @@ Writes ``learning_efficiency.json``, ``learning_efficiency.md`` and
 ``learning_efficiency.png`` to ``--out`` (default ``benchmarks/results``).
 
 Part 1, the default scenario. Every method is charged one real trial per
-rollout on the real system (the true craft with deck contact and crash test),
-all through the library's ``TrialRecorder``:
+rollout on the real system (the true craft with deck contact and crash test);
+each is one of the library's pilot objects, flown by its ``fly_pilots`` (a pilot
+reads the results it builds on by name) through its ``TrialRecorder``:
 
 - ``approx_model``: ``pi_0``, DDP in the crude model, flown once.
 - ``learned``: bias-corrected DDP (``learn`` with its defaults), budget 30, line search
@@ -63,10 +64,10 @@ import numpy as np  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from jaxrl_approx import Scenario, evaluate, fly_autopilot  # noqa: E402
-from jaxrl_approx.pilots import approximate_model, model_free, oracle  # noqa: E402
-from jaxrl_approx import learn  # noqa: E402
-from jaxrl_approx.plotting import pilot_colors, save_figure  # noqa: E402
+from jaxrl_approx import (ApproxModelPilot, AutopilotPilot, LearnedPilot, ModelFreePilot, OraclePilot,  # noqa: E402
+                          Scenario, evaluate)
+from jaxrl_approx.pilots import fly_pilots  # noqa: E402
+from jaxrl_approx.report.plotting import pilot_colors, save_figure  # noqa: E402
 
 ORACLE_FACTORS = (2.0, 1.1, 1.02, 1.005)
 G_MODEL = 9.0
@@ -170,20 +171,30 @@ def flight(trajectory, scenario) -> dict:
             "ok": bool(not m["collision"] and m["landing_error_m"] <= 5.0)}
 
 
-def run_learn(sc, line_search, budget):
-    t = time.perf_counter()
-    r = learn(sc.approx, sc.real_system(), sc.running_cost, sc.terminal_cost, sc.x0, sc.initial_controls(),
-              budget=budget, lower=sc.lower, upper=sc.upper, line_search=line_search, progress=False)
-    return r, time.perf_counter() - t
+def fly(sc, pilots, context=None) -> tuple[dict, dict]:
+    """Fly pilot objects with the library's ``fly_pilots``, one at a time in list order (each may use
+    the results before it, by name) to time each: ``({name: PilotResult}, {name: seconds})``."""
+    results, seconds = dict(context or {}), {}
+    for pilot in pilots:
+        t = time.perf_counter()
+        results.update(fly_pilots(sc, [pilot], context=results, progress=False))
+        seconds[pilot.name] = time.perf_counter() - t
+    return results, seconds
 
 
-def run_oracle(sc, warm_starts: dict, max_iter):
-    """Oracle from each warm start; returns (best name, {name: result}, seconds)."""
+def learned_pilots(budget) -> list:
+    """The learned pilot with each line search: ``learned_sequential`` and ``learned_parallel``."""
+    return [LearnedPilot(budget, {"line_search": ls}, name=f"learned_{ls}") for ls in ("sequential", "parallel")]
+
+
+def run_oracle(sc, context: dict, warm_from: dict, max_iter):
+    """One oracle pilot per warm start ``{label: pilot name in context}``; returns (best label, {label: result},
+    seconds)."""
+    pilots = [OraclePilot(warm_from=(src,), options={"max_iter": max_iter}, name=f"oracle_{label}")
+              for label, src in warm_from.items()]
     t = time.perf_counter()
-    out = {}
-    for name, init in warm_starts.items():
-        out[name] = oracle(sc.true, sc.real_system(), sc.running_cost, sc.terminal_cost, sc.x0, init,
-                           lower=sc.lower, upper=sc.upper, max_iter=max_iter)
+    results, _ = fly(sc, pilots, context)
+    out = {label: results[f"oracle_{label}"] for label in warm_from}
     best = min(out, key=lambda k: out[k].cost)
     return best, out, time.perf_counter() - t
 
@@ -215,23 +226,19 @@ def learned_record(r, oracle_cost, seconds, sc) -> dict:
 # --------------------------------------------------------------------------- part 1
 def default_comparison(cfg, log) -> dict:
     sc = Scenario.default()
-    system = sc.real_system()
     out: dict = {"scenario": sc.summary()}
 
-    t = time.perf_counter()
-    pi0 = approximate_model(sc.approx, system, sc.running_cost, sc.terminal_cost, sc.x0, sc.initial_controls(),
-                            lower=sc.lower, upper=sc.upper)
-    pi0_s = time.perf_counter() - t
+    # pi0 flown on its own (learned=None), both learned pilots, and the autopilot (a robust oracle warm start)
+    flown, secs = fly(sc, [ApproxModelPilot(learned=None), *learned_pilots(cfg["budget"]), AutopilotPilot()])
+    pi0, pi0_s = flown["approx_model"], secs["approx_model"]
     log(f"approx_model: J = {pi0.cost:.6g} ({pi0_s:.1f} s)")
-
     learned = {}
     for ls in ("sequential", "parallel"):
-        r, s = run_learn(sc, ls, cfg["budget"])
+        r, s = flown[f"learned_{ls}"].learning, secs[f"learned_{ls}"]
         learned[ls] = (r, s)
         log(f"learned ({ls}): J = {r.cost:.6g} in {r.trials_used} trials, {r.stop_reason} ({s:.1f} s)")
 
-    autopilot = fly_autopilot(sc)  # the hand-tuned pilot on the true craft: a robust warm start
-    best, results, o_s = run_oracle(sc, {"learned": learned["sequential"][0].policy, "autopilot": autopilot.us},
+    best, results, o_s = run_oracle(sc, flown, {"learned": "learned_sequential", "autopilot": "autopilot"},
                                     cfg["oracle_iter"])
     J_or = results[best].cost
     log(f"oracle: J = {J_or:.6g} (warm start {best}; "
@@ -248,8 +255,7 @@ def default_comparison(cfg, log) -> dict:
     tuning = []
     t = time.perf_counter()
     for kw in cfg["tune_grid"]:
-        res = model_free(system, sc.running_cost, sc.terminal_cost, pi0.policy, budget=cfg["tune_budget"], seed=0,
-                         **kw)
+        res = fly(sc, [ModelFreePilot(cfg["tune_budget"], seed=0, options=kw)], flown)[0]["model_free"]
         tuning.append({**{k: (list(v) if isinstance(v, tuple) else v) for k, v in kw.items()},
                        "best_cost": _f(res.cost)})
         log(f"  SPSA tuning {kw}: best J after {cfg['tune_budget']} trials = {res.cost:.6g}")
@@ -260,8 +266,7 @@ def default_comparison(cfg, log) -> dict:
     runs = []
     t = time.perf_counter()
     for seed in cfg["mf_seeds"]:
-        res = model_free(system, sc.running_cost, sc.terminal_cost, pi0.policy, budget=cfg["mf_budget"], seed=seed,
-                         **chosen)
+        res = fly(sc, [ModelFreePilot(cfg["mf_budget"], seed=seed, options=chosen)], flown)[0]["model_free"]
         costs = [tr.cost for tr in res.trials]
         targets = {"learned_sequential": J_learned, **{f"{f}x_oracle": f * J_or for f in ORACLE_FACTORS}}
         runs.append({"seed": seed, "cost": _f(res.cost), "trials_used": res.trials_used,
@@ -292,12 +297,11 @@ def sweep(cfg, log) -> list[dict]:
             true_value = G_MODEL / (1.0 - v) if axis == "gravity" else v
             sc = base.variant(true_craft={key: true_value})
             t = time.perf_counter()
-            r, _ = run_learn(sc, "sequential", cfg["budget"])
-            rp, _ = run_learn(sc, "parallel", cfg["budget"])
+            flown, _ = fly(sc, [*learned_pilots(cfg["budget"]), AutopilotPilot()])
+            r, rp = flown["learned_sequential"].learning, flown["learned_parallel"].learning
             pi0 = r.trials[0]
-            autopilot = fly_autopilot(sc)
-            best_learned = r if r.cost <= rp.cost else rp
-            best, results, _ = run_oracle(sc, {"learned": best_learned.policy, "autopilot": autopilot.us},
+            best_learned = "learned_sequential" if r.cost <= rp.cost else "learned_parallel"
+            best, results, _ = run_oracle(sc, flown, {"learned": best_learned, "autopilot": "autopilot"},
                                           cfg["oracle_iter"])
             J_or = results[best].cost
             err = v if axis == "gravity" else (true_value - model_value) / true_value if model_value else None

@@ -92,21 +92,26 @@ def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas
     return jax.vmap(one)(alphas)
 
 
-def plan_in_model(problem: ControlProblem, *args, method: str = "ddp", lower=None, upper=None,
-                  **solve_options) -> ddp.Solution:
-    """Steps 1-2: DDP in the problem's model, the plan behind ``pi_0`` (``max_iter`` 200 by default).
+def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver | None = None, lower=None,
+                  upper=None, **solve_options) -> ddp.Solution:
+    """Steps 1-2: DDP in the problem's model, the plan behind ``pi_0``.
 
-    ``plan_in_model(problem, method=..., **solve_options)``, or with the problem
-    spelled out: ``plan_in_model(dynamics, running_cost, terminal_cost, x0, us0, lower=..., upper=...)``.
+    ``plan_in_model(problem, solver=ddp.DDP(max_iter=200))``, or with flat
+    options (``method=``, ``max_iter=``..., ``max_iter`` 200 by default), or with
+    the problem spelled out: ``plan_in_model(dynamics, running_cost,
+    terminal_cost, x0, us0, lower=..., upper=...)``.
 
     Raises:
         LearningError: if the solve produced non-finite controls (no trial is spent on them).
     """
     if not isinstance(problem, ControlProblem):
         problem = ControlProblem(problem, *args, lower=lower, upper=upper)
-    opts = {"max_iter": 200, "throw": False, **solve_options}
-    sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0, problem.us0,
-                    method=method, lower=problem.lower, upper=problem.upper, **opts)
+    if solver is None:
+        solver = ddp.options(**{"max_iter": 200, **solve_options})
+    elif solve_options:
+        raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(solve_options))}), not both.")
+    sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0, problem.us0, solver,
+                    lower=problem.lower, upper=problem.upper, throw=False)
     if not bool(jnp.all(jnp.isfinite(sol.us))):
         raise LearningError(f"{RESULTS[RESULTS.plan_failed]} (the DDP status: {sol.result}).")
     return sol
@@ -120,8 +125,10 @@ class BiasCorrectedDDP(eqx.Module):
     """The learning solver: bias-corrected DDP with a line search on the real system.
 
     Attributes:
-        method: ``"ddp"`` (full second order, the default) or ``"ilqr"``, for the
-            model plan and the backward passes. Over 11 mismatch points around the
+        plan: the DDP solver of the model plan (:class:`~jaxrl_approx.ddp.DDP`,
+            full second order, the default, with ``max_iter`` 200; or
+            :class:`~jaxrl_approx.ddp.ILQR`); the backward passes of the learning
+            iterations use the same method. Over 11 mismatch points around the
             default scenario (budget 30, sequential line search) full DDP reached
             1.02x the oracle at 6 points and iLQR at 3.
         alphas: the step sizes of a line search, largest first (each flown is one real trial).
@@ -132,7 +139,6 @@ class BiasCorrectedDDP(eqx.Module):
         regularisation: the ``mu`` schedule of the corrected-model backward pass
             (a :class:`~jaxrl_approx.ddp.Regularisation`; default start 0, floor 1e-6,
             cap 1e8, factor 4, not accelerated).
-        plan_options: keyword arguments of the model solve of step 2 (``max_iter`` 200 by default).
 
     Examples:
         >>> from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch
@@ -141,23 +147,22 @@ class BiasCorrectedDDP(eqx.Module):
         ((1.0, 0.5), 'SequentialSearch')
     """
 
-    method: str = eqx.field(default="ddp", static=True)
+    plan: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=200))
     alphas: tuple = eqx.field(default=(1.0, 0.5, 0.25), static=True, converter=check_alphas)
     search: AbstractRealSearch = eqx.field(default_factory=AutoSearch)
     screen: ModelScreen = eqx.field(default_factory=ModelScreen)
     safeguard: Safeguard = eqx.field(default_factory=Safeguard)
     stop: RelativeImprovement = eqx.field(default_factory=RelativeImprovement)
     regularisation: ddp.Regularisation = eqx.field(default_factory=_regularisation)
-    plan_options: tuple = eqx.field(default=(), static=True, converter=lambda d: tuple(sorted(dict(d).items())))
 
     def __check_init__(self):
-        if self.method not in ("ddp", "ilqr"):
-            raise ValueError(f"method must be 'ddp' or 'ilqr', got {self.method!r}.")
+        if not isinstance(self.plan, ddp.AbstractDDPSolver):
+            raise TypeError(f"plan must be a ddp.DDP or ddp.ILQR solver, got {self.plan!r}.")
 
     # -- the solver interface ------------------------------------------------
     def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
         """Steps 1-3: plan in the model and fly ``pi_0`` (one real trial)."""
-        plan = plan_in_model(problem, method=self.method, **dict(self.plan_options))
+        plan = plan_in_model(problem, solver=self.plan)
         (pi0,) = recorder.run([plan.policy], iteration=0, label="pi0")
         recorder.mark_accepted(pi0)
         row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),
@@ -236,7 +241,7 @@ class BiasCorrectedDDP(eqx.Module):
         reg = self.regularisation
         while mu <= reg.mu_max:
             direction = ddp.improvement(corrected, problem.running_cost, problem.terminal_cost, traj,
-                                        method=self.method, lower=problem.lower, upper=problem.upper, mu=mu)
+                                        solver=self.plan, lower=problem.lower, upper=problem.upper, mu=mu)
             if bool(direction.success):
                 costs = np.asarray(_predict(corrected, problem.running_cost, problem.terminal_cost, problem.x0,
                                             direction, traj, alphas, problem.lower, problem.upper))
@@ -260,14 +265,14 @@ class BiasCorrectedDDP(eqx.Module):
             raise TypeError(f"unknown learning option(s) {', '.join(unknown)}; known: {', '.join(FLAT_OPTIONS)}.")
         o = {**FLAT_OPTIONS, **options}
         return cls(
-            method=o["method"], alphas=o["alphas"], search=search_from_name(o["line_search"]),
+            plan=ddp.options(**{"method": o["method"], "max_iter": 200, **(o["solve_options"] or {})}),
+            alphas=o["alphas"], search=search_from_name(o["line_search"]),
             screen=ModelScreen(min_ratio=o["min_ratio"], enabled=bool(o["screen_in_model"])),
             safeguard=Safeguard(accept_only_improvements=bool(o["accept_only_improvements"]), shrink=o["shrink"],
                                 max_failures=o["max_failures"]),
             stop=RelativeImprovement(min_improvement=o["min_improvement"], patience=o["patience"]),
             regularisation=dataclasses.replace(_regularisation(), mu0=o["mu0"], factor=o["mu_factor"],
                                                mu_max=o["mu_max"]),
-            plan_options=o["solve_options"] or {},
         )
 
 

@@ -44,6 +44,17 @@ class Pilot(abc.ABC):
         name: the pilot's name in results and reports, and its folder under ``trials/``.
         uses: names of pilots whose results :meth:`fly` reads from ``context``
             when they were flown (they are flown first).
+
+    Examples:
+        >>> from jaxrl_approx import Policy
+        >>> from jaxrl_approx.pilots import fly_once
+        >>> class Hover(Pilot):  # the hover controls, open loop: one recorded real trial
+        ...     name = "hover"
+        ...     def fly(self, scenario, system, context, run_dir=None, resume=False, progress=None):
+        ...         us = scenario.hover_controls()
+        ...         policy = Policy.open_loop(us, jnp.zeros((us.shape[0] + 1, scenario.x0.shape[0])))
+        ...         return fly_once(self.name, policy, scenario.problem(), system, run_dir=run_dir, resume=resume)
+        >>> # compare_pilots(scenario, pilots=[*default_pilots(), Hover()])
     """
 
     name: str

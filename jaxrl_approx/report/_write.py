@@ -102,7 +102,8 @@ def markdown(comparison: Comparison, written: dict[str, Path] | None = None) -> 
     if written:
         lines += ["", "## Figures", ""] + [f"![{stem}](figures/{stem}.png)" for stem in FIGURE_STEMS
                                            if stem in written]
-        lines += ["", "The learned policy's controls: `learned_controls.dat` (time_s thrust_N torque_N_m)."]
+        if comparison.learning is not None:  # write() wrote its controls
+            lines += ["", "The learned policy's controls: `learned_controls.dat` (time_s thrust_N torque_N_m)."]
     return "\n".join(lines) + "\n"
 
 

@@ -27,11 +27,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import Policy, Trajectory, check_int
+from ..core import Policy, Trajectory, check_int, check_real
 from ..core._files import fingerprint, json_float
 from ._progress import progress_meter
 from ._rundir import RunDirectory, RunDirectoryError
-from ._systems import AbstractRealSystem, Outcome
+from ._systems import AbstractRealSystem, Outcome, check_event
 
 
 class BudgetExhausted(RuntimeError):
@@ -53,6 +53,8 @@ class Trial:
             feedback controller ``u = c(x, t)``.
         label: what the trial was for (``"pi0"``, ``"line_search"``, ...).
         accepted: whether the caller kept its policy as the new incumbent.
+        event: why the trial ended early (one of :data:`~jaxrl_approx.systems.EVENTS`), or ``None``.
+        rewards: the environment's reward per step ``(H,)`` where it gives them, else ``None``.
     """
 
     index: int
@@ -65,6 +67,13 @@ class Trial:
     policy: Any
     label: str = ""
     accepted: bool = False
+    event: str | None = None
+    rewards: np.ndarray | None = None
+
+    @property
+    def total_reward(self) -> float | None:
+        """The environment's return over the trial (``None`` without rewards)."""
+        return None if self.rewards is None else float(np.nansum(self.rewards))
 
     @property
     def trajectory(self) -> Trajectory:
@@ -73,7 +82,9 @@ class Trial:
     def summary(self) -> dict:
         out = {"index": self.index, "iteration": self.iteration, "alpha": json_float(self.alpha),
                "cost": json_float(self.cost), "done_at": self.done_at, "label": self.label,
-               "accepted": self.accepted}
+               "accepted": self.accepted, "event": self.event}
+        if self.rewards is not None:
+            out["total_reward"] = json_float(self.total_reward)
         if not isinstance(self.policy, Policy):
             out["controller"] = controller_digest(self.policy)
         return out
@@ -84,6 +95,20 @@ def controller_digest(controller) -> str:
     return fingerprint(type(controller).__qualname__, eqx.filter(controller, eqx.is_array))
 
 
+def check_event_costs(event_costs, system) -> dict[str, float]:
+    """``{event: penalty}`` checked: known event names, finite penalties, events the system reports."""
+    out = {}
+    for event, penalty in dict(event_costs or {}).items():
+        check_event(event, "an event_costs key")
+        out[event] = check_real(penalty, f"event_costs[{event!r}]")
+    missing = sorted(set(out) - set(getattr(system, "events", ())))
+    if missing:
+        raise ValueError(f"event_costs penalises {', '.join(missing)}, which {type(system).__name__} never reports "
+                         f"(it reports: {', '.join(system.events) or 'no events'}); give the system a crash test "
+                         "(JaxSystem(..., crashed=...)) or drop the penalty.")
+    return out
+
+
 def trial_curve(trials: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
     """Best real cost so far against real trials used: ``(trials (T,), cost (T,))``."""
     costs = np.minimum.accumulate(np.array([t.cost for t in trials], dtype=float))
@@ -92,6 +117,8 @@ def trial_curve(trials: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
 
 def _arrays(trial: Trial) -> dict:
     out = {"xs": trial.xs, "us": trial.us}
+    if trial.rewards is not None:
+        out["rewards"] = np.asarray(trial.rewards, dtype=float)
     if isinstance(trial.policy, Policy):
         p = trial.policy
         out.update(policy_us=np.asarray(p.us), policy_xs=np.asarray(p.xs), policy_K=np.asarray(p.K))
@@ -117,12 +144,16 @@ class TrialRecorder:
         name: what the run is, stored in ``run.json`` and checked on resume.
         progress: a progress meter (:class:`~jaxrl_approx.systems.AbstractProgressMeter`),
             or ``True`` / ``False`` / ``None`` (default: a bar when interactive).
+        event_costs: ``{event: penalty}`` added to the real cost of a trial
+            that ended with that event (for example ``{"crash": 1e4}``); the
+            system must be able to report each event named.
     """
 
     def __init__(self, system: AbstractRealSystem, cost: Callable[[np.ndarray, np.ndarray], float], budget: int,
                  run_dir: str | os.PathLike | None = None, resume: bool = False, name: str = "run",
-                 progress=None):
+                 progress=None, event_costs=None):
         self.budget = check_int(budget, "budget", what="real trials")
+        self.event_costs = check_event_costs(event_costs, system)
         if resume and run_dir is None:
             raise ValueError("resume=True needs run_dir: the folder of the run to continue.")
         self.system, self.cost, self.name = system, cost, name
@@ -227,11 +258,13 @@ class TrialRecorder:
             # Acceptance is not read back: the caller decides again, deterministically.
             cost = float(info["cost"]) if info["cost"] is not None else float("inf")
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost, xs=arrays["xs"], us=arrays["us"],
-                          done_at=info["done_at"], policy=policy, label=info.get("label", label))
+                          done_at=info["done_at"], policy=policy, label=info.get("label", label),
+                          event=info.get("event"), rewards=arrays.get("rewards"))
         else:
-            cost = float(self.cost(oc.xs, oc.us))
+            cost = float(self.cost(oc.xs, oc.us)) + self.event_costs.get(oc.event, 0.0)
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost if np.isfinite(cost) else float("inf"),
-                          xs=oc.xs, us=oc.us, done_at=oc.done_at, policy=policy, label=label)
+                          xs=oc.xs, us=oc.us, done_at=oc.done_at, policy=policy, label=label, event=oc.event,
+                          rewards=oc.rewards)
             if self.directory is not None:
                 self.directory.write_trial(index, _arrays(trial), trial.summary())
         self.trials.append(trial)

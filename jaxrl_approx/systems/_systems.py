@@ -40,18 +40,38 @@ from ..core import check_int
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate
 
 
+#: Why a trial can end early: a crash, a task success (an environment's own criterion), the system
+#: coming to rest, an environment's termination, its time limit, or an exception the system was told to catch.
+EVENTS = ("crash", "success", "at_rest", "terminated", "truncated", "raised")
+
+
+def check_event(event, name: str = "event"):
+    if event is not None and event not in EVENTS:
+        raise ValueError(f"{name} must be one of {', '.join(EVENTS)} (or None), got {event!r}.")
+    return event
+
+
 @dataclasses.dataclass(frozen=True)
 class Outcome:
-    """What one trial did: ``xs (H+1, n)``, ``us (H, m)`` (NumPy) and ``done_at``.
+    """What one trial did: ``xs (H+1, n)``, ``us (H, m)`` (NumPy), ``done_at`` and why it ended.
 
     ``done_at`` is the step at which the trial ended early (a crash, a
     terminated episode), or ``None`` when it ran the full horizon. From
-    ``done_at`` on the state is frozen.
+    ``done_at`` on the state is frozen. ``event`` says why it ended early (one
+    of :data:`EVENTS`; ``None`` with ``done_at``: ended, reason not given).
+    ``rewards`` ``(H,)`` are an environment's rewards per step (NaN after the
+    end), where it gives them; ``info`` its last info dictionary.
     """
 
     xs: np.ndarray
     us: np.ndarray
     done_at: int | None = None
+    event: str | None = None
+    rewards: np.ndarray | None = None
+    info: dict | None = None
+
+    def __post_init__(self):
+        check_event(self.event, "Outcome.event")
 
 
 def stack_policies(policies: Sequence[Policy]) -> Policy:
@@ -73,6 +93,8 @@ class AbstractRealSystem(abc.ABC):
 
     horizon: int
     parallel: bool = False
+    #: The events this system can report (a cost that penalises another event is refused).
+    events: tuple[str, ...] = ()
 
     @abc.abstractmethod
     def run(self, policies: Sequence) -> list[Outcome]:
@@ -118,7 +140,8 @@ def _fly(dynamics, x0, controller, horizon, lower, upper, crashed):
 
 def _outcome(xs, us, done) -> Outcome:
     hits = np.flatnonzero(done)
-    return Outcome(xs=xs, us=us, done_at=int(hits[0]) if hits.size else None)
+    at = int(hits[0]) if hits.size else None
+    return Outcome(xs=xs, us=us, done_at=at, event=None if at is None else "crash")
 
 
 class JaxSystem(AbstractRealSystem):
@@ -146,6 +169,7 @@ class JaxSystem(AbstractRealSystem):
         self.horizon = check_int(horizon, "horizon", what="control steps")
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
         self.crashed = crashed
+        self.events = () if crashed is None else ("crash",)
 
     def run(self, policies: Sequence) -> list[Outcome]:
         """Fly each item once: :class:`~jaxrl_approx.Policy` objects as one vmapped batch, any other
@@ -175,60 +199,100 @@ def _policy_control(policy, x, t, lower, upper):
     return clip_control(policy(x, t), t, lower, upper)
 
 
+def _parse_step(result, t: int) -> tuple[Any, bool, dict]:
+    """``step(u)``'s answer as ``(x_next, done, info)``."""
+    if not isinstance(result, tuple):
+        return result, False, {}
+    if len(result) == 2:
+        return result[0], bool(result[1]), {}
+    if len(result) == 3 and (result[2] is None or isinstance(result[2], dict)):
+        return result[0], bool(result[1]), dict(result[2] or {})
+    hint = (" That is a raw Gymnasium step (obs, reward, terminated, truncated, info): wrap the environment in "
+            "GymnasiumSystem instead." if len(result) == 5 else "")
+    raise ValueError(f"step(u) must return x_next, (x_next, done) or (x_next, done, info) with info a dict; at "
+                     f"step {t} it returned a tuple of {len(result)}.{hint}")
+
+
 class BlackBoxSystem(AbstractRealSystem):
     """A real system behind two plain Python callables; one trial at a time.
 
     Args:
         reset: ``reset() -> x0``, called at the start of every trial.
-        step: ``step(u) -> x_next`` or ``(x_next, done)``, with ``u`` a NumPy
-            array of shape ``(m,)``; ``done`` ends the trial early.
+        step: ``step(u) -> x_next``, ``(x_next, done)`` or ``(x_next, done,
+            info)``, with ``u`` a NumPy array of shape ``(m,)``; ``done`` ends
+            the trial early; ``info`` may say why (``info["event"]``, one of
+            :data:`EVENTS`, default ``"terminated"``) and give the step's
+            reward (``info["reward"]``).
         horizon: number of control steps ``H``.
         lower, upper: actuator box, ``(m,)`` or ``(H, m)``.
+        catch: exception types from ``step`` that end the trial (event
+            ``"raised"``) instead of propagating.
     """
 
     parallel = False
+    events = EVENTS
 
     def __init__(self, reset: Callable[[], Any], step: Callable[[np.ndarray], Any], horizon: int,
-                 lower=None, upper=None):
+                 lower=None, upper=None, catch: tuple = ()):
         if not callable(reset) or not callable(step):
             raise TypeError("reset and step must be callables: reset() -> x0 and step(u) -> x_next.")
         self._reset, self._step = reset, step
         self.horizon = check_int(horizon, "horizon", what="control steps")
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
+        self.catch = tuple(catch)
 
     def run(self, policies: Sequence) -> list[Outcome]:
         return [self._run_one(p) for p in policies]
 
-    def _run_one(self, policy: Policy) -> Outcome:
+    def _start(self, policy) -> np.ndarray:
         self.check_policy(policy)
-        x = np.asarray(self._reset(), dtype=float)
+        x0 = self._reset()
+        if isinstance(x0, tuple):
+            raise ValueError("reset() returned a tuple; it must return the state alone (a raw Gymnasium reset "
+                             "returns (obs, info): wrap the environment in GymnasiumSystem instead).")
+        x = np.asarray(x0, dtype=float)
         n = policy.xs.shape[-1] if isinstance(policy, Policy) else x.shape[-1]
         if x.ndim != 1 or x.shape[0] != n:
             raise ValueError(f"reset() returned a state of shape {x.shape}; the policy expects ({n},).")
+        return x
+
+    def _advance(self, u: np.ndarray, t: int, shape) -> tuple[np.ndarray | None, bool, dict]:
+        try:
+            x_next, done, info = _parse_step(self._step(u.copy()), t)
+        except self.catch as e:  # noqa: B030 - a tuple of exception types
+            return None, True, {"event": "raised", "error": f"{type(e).__name__}: {e}"}
+        x_next = np.asarray(x_next, dtype=float)
+        if x_next.shape != shape:
+            raise ValueError(f"step(u) returned a state of shape {x_next.shape}, expected {shape}.")
+        return x_next, done, info
+
+    def _run_one(self, policy) -> Outcome:
+        x = self._start(policy)
         lo = None if self.lower is None else jnp.asarray(self.lower)
         hi = None if self.upper is None else jnp.asarray(self.upper)
-        xs, us, done_at = [x], [], None
+        xs, us, rewards, done_at, info = [x], [], np.full(self.horizon, np.nan), None, {}
         for t in range(self.horizon):
             u = np.asarray(_policy_control(policy, jnp.asarray(x), jnp.asarray(t), lo, hi))
             us.append(u)
             if done_at is None:
-                result = self._step(u.copy())
-                if isinstance(result, tuple):
-                    x_next, done = result
-                else:
-                    x_next, done = result, False
-                x_next = np.asarray(x_next, dtype=float)
-                if x_next.shape != x.shape:
-                    raise ValueError(f"step(u) returned a state of shape {x_next.shape}, expected {x.shape}.")
-                x = x_next
+                x_next, done, info = self._advance(u, t, x.shape)
+                x = x if x_next is None else x_next
+                if "reward" in info:
+                    rewards[t] = float(info["reward"])
                 if done:
                     done_at = t + 1
             xs.append(x)
-        return Outcome(xs=np.stack(xs), us=np.stack(us), done_at=done_at)
+        event = None if done_at is None else check_event(info.get("event", "terminated"), "info['event']")
+        return Outcome(xs=np.stack(xs), us=np.stack(us), done_at=done_at, event=event,
+                       rewards=rewards if np.isfinite(rewards).any() else None, info=info or None)
 
 
 class GymnasiumSystem(BlackBoxSystem):
     """A Gymnasium environment as a real system.
+
+    ``terminated`` ends a trial with the event ``info.get("event", "terminated")``
+    (an environment wrapper can set ``"success"`` or ``"crash"`` there),
+    ``truncated`` with ``"truncated"``; every step's reward is recorded.
 
     Args:
         env: a ``gymnasium.Env``.
@@ -249,7 +313,9 @@ class GymnasiumSystem(BlackBoxSystem):
             return observation_to_state(obs)
 
         def step(u):
-            obs, _reward, terminated, truncated, _info = env.step(control_to_action(u))
-            return observation_to_state(obs), bool(terminated or truncated)
+            obs, reward, terminated, truncated, info = env.step(control_to_action(u))
+            event = info.get("event", "terminated") if terminated else "truncated"
+            return observation_to_state(obs), bool(terminated or truncated), {**info, "event": event,
+                                                                              "reward": float(reward)}
 
         super().__init__(reset, step, horizon, lower, upper)

@@ -184,3 +184,38 @@ def test_progress_is_an_object(capsys):
     assert [ln.split()[2] for ln in lines] == ["1/3", "2/3", "3/3"]
     with pytest.raises(TypeError, match="progress"):
         ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress="yes")
+
+
+PEND = ja.ControlProblem(
+    lambda x, u, t: jnp.stack([x[0] + 0.1 * x[1], x[1] + 0.1 * (-9.0 * jnp.sin(x[0]) + u[0])]),
+    lambda x, u, t: 0.1 * (x[0] - 2.5) ** 2 + 0.01 * u @ u, lambda x: 20.0 * (x[0] - 2.5) ** 2 + x[1] ** 2,
+    jnp.zeros(2), jnp.zeros((40, 1)), lower=-jnp.full(1, 6.0), upper=jnp.full(1, 6.0))
+PEND_REAL = JaxSystem(lambda x, u, t: jnp.stack([x[0] + 0.1 * x[1], x[1] + 0.1 * (-9.81 * jnp.sin(x[0]) + u[0])]),
+                      jnp.zeros(2), 40, lower=[-6.0], upper=[6.0])
+
+
+def test_an_unconverged_plan_is_continued_until_it_converges():
+    short = ddp.DDP(max_iter=2)
+    alone = ja.learning.plan_in_model(PEND, solver=short, fallbacks=())
+    assert not bool(alone.success)  # two iterations are not enough here
+    plan = ja.learning.plan_in_model(PEND, solver=short)  # iLQR, then DDP, from where it stopped
+    by_hand = ddp.solve(PEND.dynamics, PEND.running_cost, PEND.terminal_cost, PEND.x0, alone, ddp.ILQR(max_iter=500),
+                        lower=PEND.lower, upper=PEND.upper, throw=False)
+    assert bool(plan.success) and float(plan.cost) < float(alone.cost)
+    np.testing.assert_allclose(plan.cost, by_hand.cost, rtol=1e-9)  # the iLQR continuation converged
+    res = ja.learn(PEND, PEND_REAL, budget=3, progress=False, solver=BiasCorrectedDDP(plan=short))
+    assert bool(res.model_solution.success)
+
+
+def test_an_unconverged_plan_spends_no_trial_unless_allowed():
+    class NoFlights(JaxSystem):
+        def run(self, policies):
+            raise AssertionError("flew an unconverged plan")
+
+    stuck = BiasCorrectedDDP(plan=ddp.DDP(max_iter=2), plan_fallbacks=())
+    with pytest.raises(LearningError, match="did not converge.*allow_unconverged_plan=True"):
+        ja.learn(PEND, NoFlights(PEND_REAL.dynamics, jnp.zeros(2), 40), budget=3, progress=False, solver=stuck)
+    allowed = BiasCorrectedDDP(plan=ddp.DDP(max_iter=2), plan_fallbacks=(), allow_unconverged_plan=True)
+    res = ja.learn(PEND, PEND_REAL, budget=3, progress=False, solver=allowed)
+    assert bool(res.model_solution.result == ddp.RESULTS.max_iterations)  # recorded in the result
+    assert res.trials_used >= 1

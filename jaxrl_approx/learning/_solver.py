@@ -92,14 +92,22 @@ def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas
     return jax.vmap(one)(alphas)
 
 
+#: When the model solve behind ``pi_0`` stops short of convergence, it is continued from where it stopped
+#: with these solvers in turn (Gauss–Newton first, which descends from farther away, then full DDP).
+PLAN_FALLBACKS = (ddp.ILQR(max_iter=500), ddp.DDP(max_iter=500))
+
+
 def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver | None = None, lower=None,
-                  upper=None, **solve_options) -> ddp.Solution:
+                  upper=None, fallbacks=PLAN_FALLBACKS, **solve_options) -> ddp.Solution:
     """Steps 1-2: DDP in the problem's model, the plan behind ``pi_0``.
 
     ``plan_in_model(problem, solver=ddp.DDP(max_iter=200))``, or with flat
     options (``method=``, ``max_iter=``..., ``max_iter`` 200 by default), or with
     the problem spelled out: ``plan_in_model(dynamics, running_cost,
-    terminal_cost, x0, us0, lower=..., upper=...)``.
+    terminal_cost, x0, us0, lower=..., upper=...)``. A solve that does not end
+    with ``RESULTS.successful`` is continued with each of ``fallbacks`` in
+    turn until one converges; the returned solution's ``result`` says how the
+    last one ended.
 
     Raises:
         LearningError: if the solve produced non-finite controls (no trial is spent on them).
@@ -110,8 +118,13 @@ def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver 
         solver = ddp.options(**{"max_iter": 200, **solve_options})
     elif solve_options:
         raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(solve_options))}), not both.")
-    sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0, problem.us0, solver,
-                    lower=problem.lower, upper=problem.upper, throw=False)
+    f, l, lf = problem.dynamics, problem.running_cost, problem.terminal_cost
+    sol = ddp.solve(f, l, lf, problem.x0, problem.us0, solver, lower=problem.lower, upper=problem.upper, throw=False)
+    for fallback in fallbacks:
+        if bool(sol.success):
+            break
+        start = sol if bool(jnp.all(jnp.isfinite(sol.us))) else problem.us0
+        sol = ddp.solve(f, l, lf, problem.x0, start, fallback, lower=problem.lower, upper=problem.upper, throw=False)
     if not bool(jnp.all(jnp.isfinite(sol.us))):
         raise LearningError(f"{RESULTS[RESULTS.plan_failed]} (the DDP status: {sol.result}).")
     return sol
@@ -136,6 +149,11 @@ class BiasCorrectedDDP(eqx.Module):
         screen: the free screen in the corrected model (:class:`ModelScreen`).
         safeguard: acceptance and what follows a failed search (:class:`Safeguard`).
         stop: the stop rule (:class:`RelativeImprovement`).
+        plan_fallbacks: solvers that continue a model plan that did not converge,
+            in turn (default :data:`PLAN_FALLBACKS`: iLQR, then DDP, 500 iterations each).
+        allow_unconverged_plan: fly ``pi_0`` even when the model solve did not
+            converge (after the fallbacks); by
+            default that is a :class:`LearningError` before any trial.
         regularisation: the ``mu`` schedule of the corrected-model backward pass
             (a :class:`~jaxrl_approx.ddp.Regularisation`; default start 0, floor 1e-6,
             cap 1e8, factor 4, not accelerated).
@@ -154,6 +172,8 @@ class BiasCorrectedDDP(eqx.Module):
     safeguard: Safeguard = eqx.field(default_factory=Safeguard)
     stop: RelativeImprovement = eqx.field(default_factory=RelativeImprovement)
     regularisation: ddp.Regularisation = eqx.field(default_factory=_regularisation)
+    plan_fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
+    allow_unconverged_plan: bool = eqx.field(default=False, static=True)
 
     def __check_init__(self):
         if not isinstance(self.plan, ddp.AbstractDDPSolver):
@@ -162,7 +182,12 @@ class BiasCorrectedDDP(eqx.Module):
     # -- the solver interface ------------------------------------------------
     def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
         """Steps 1-3: plan in the model and fly ``pi_0`` (one real trial)."""
-        plan = plan_in_model(problem, solver=self.plan)
+        plan = plan_in_model(problem, solver=self.plan, fallbacks=self.plan_fallbacks)
+        if not bool(plan.success) and not self.allow_unconverged_plan:
+            raise LearningError(
+                f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}), even continued with "
+                f"iLQR and DDP; no real trial was spent. Check the model, the costs and the initial controls, or "
+                f"pass allow_unconverged_plan=True to fly it anyway (its status is kept in model_solution.result).")
         (pi0,) = recorder.run([plan.policy], iteration=0, label="pi0")
         recorder.mark_accepted(pi0)
         row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),
@@ -273,12 +298,14 @@ class BiasCorrectedDDP(eqx.Module):
             stop=RelativeImprovement(min_improvement=o["min_improvement"], patience=o["patience"]),
             regularisation=dataclasses.replace(_regularisation(), mu0=o["mu0"], factor=o["mu_factor"],
                                                mu_max=o["mu_max"]),
+            allow_unconverged_plan=bool(o["allow_unconverged_plan"]),
         )
 
 
 #: The flat keyword options of :func:`~jaxrl_approx.learn` and their defaults.
 FLAT_OPTIONS = dict(method="ddp", alphas=(1.0, 0.5, 0.25), line_search="auto", min_improvement=1e-4, patience=2,
                     accept_only_improvements=True, screen_in_model=True, shrink=0.5, max_failures=3, mu0=0.0,
-                    mu_factor=4.0, mu_max=1e8, min_ratio=0.1, solve_options=None)
+                    mu_factor=4.0, mu_max=1e8, min_ratio=0.1, solve_options=None,
+                    allow_unconverged_plan=False)
 
 

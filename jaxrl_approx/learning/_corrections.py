@@ -1,0 +1,158 @@
+r"""Model corrections beyond the zero-order bias, fitted to the trials already flown.
+
+- :class:`ParameterFit` (parameter identification): leaves of the approximate
+  model marked learnable (``where(model) -> leaf or tuple of leaves``) are
+  fitted to every recorded transition ``(s[t], a[t]) -> s[t+1]`` of every
+  trial, by Gauss–Newton with Levenberg–Marquardt damping on the relative
+  change ``theta = theta_0 exp(phi)`` (so a positive parameter stays positive),
+  regularised toward the nominal values: minimise
+  ``mean_t sum_j rho(W_j (s[t+1] - f_theta(s[t], a[t], t))_j) + prior |phi|^2``
+  with Huber's loss ``rho`` (quadratic within three robust spreads, linear
+  beyond, so contacts and touchdowns cannot pull the fit far) and ``W_j`` the
+  inverse robust spread (median absolute residual) of component ``j`` at the
+  nominal values. It is
+  refitted before every iteration; the time-varying bias then absorbs what is left.
+
+A transition is used only while the trial was flying: up to one step before
+it ended early (a crash, a touchdown), never in the frozen remainder.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..core import check_int, check_real
+from ..systems import Trial
+
+
+HUBER_K = 3.0
+
+
+def _leaves(where, model, check: bool = True) -> tuple:
+    picked = where(model)
+    leaves = picked if isinstance(picked, tuple) else (picked,)
+    for i, leaf in enumerate(leaves if check else ()):
+        if not (eqx.is_array(leaf) and jnp.issubdtype(jnp.result_type(leaf), jnp.floating)):
+            raise TypeError(f"learnable leaf {i} picked by `where` must be a floating-point JAX array, got "
+                            f"{type(leaf).__name__} {leaf!r}; store the parameter as jnp.asarray(value, float).")
+        if not bool(jnp.all(jnp.asarray(leaf) > 0)):
+            raise ValueError(f"learnable leaf {i} must be positive (it is fitted as a relative change), got {leaf}.")
+    return leaves
+
+
+def _with(where, model, leaves):
+    return eqx.tree_at(lambda m: _leaves(where, m, check=False), model, tuple(leaves))
+
+
+def transitions(trials: Sequence[Trial], capacity: int | None = None):
+    """``(x (N, n), u (N, m), t (N,), x_next (N, n), mask (N,))`` of every flying step of ``trials``,
+    padded to ``capacity`` trials (a power of two by default, so a growing run compiles a few times only)."""
+    H = trials[0].us.shape[0]
+    count = len(trials)
+    capacity = capacity or 1 << max(0, (count - 1).bit_length())
+    xs = np.zeros((capacity, H + 1, trials[0].xs.shape[1]))
+    us = np.zeros((capacity, H, trials[0].us.shape[1]))
+    mask = np.zeros((capacity, H), bool)
+    for i, tr in enumerate(trials):
+        xs[i], us[i] = tr.xs, tr.us
+        flying = H if tr.done_at is None else max(int(tr.done_at) - 1, 0)
+        mask[i, :flying] = np.all(np.isfinite(tr.xs[1 : flying + 1]), axis=-1)
+    ts = np.broadcast_to(np.arange(H), (capacity, H))
+    flat = lambda a: jnp.asarray(a.reshape((-1,) + a.shape[2:]))  # noqa: E731
+    return flat(xs[:, :-1]), flat(us), flat(ts), flat(xs[:, 1:]), flat(mask)
+
+
+@eqx.filter_jit
+def _fit(model, where, x, u, t, x_next, mask, prior, iterations):
+    theta0 = _leaves(where, model, check=False)
+    flat0, unravel = jax.flatten_util.ravel_pytree(theta0)
+    w = mask.astype(flat0.dtype)
+    n_used = jnp.maximum(jnp.sum(w), 1.0)
+
+    def residuals(phi):
+        fitted = _with(where, model, unravel(flat0 * jnp.exp(phi)))
+        return (x_next - jax.vmap(fitted)(x, u, t)) * w[:, None]
+
+    r0 = residuals(jnp.zeros_like(flat0))
+    # A robust spread per component (median absolute residual of the flying steps): contacts, touchdowns
+    # and other steps the model does not describe are outliers for the Cauchy loss, not the scale.
+    mad = jnp.nanmedian(jnp.where(mask[:, None], jnp.abs(r0), jnp.nan), axis=0)
+    scale = 1.4826 * mad + 1e-9 * (1.0 + jnp.nanmax(jnp.where(mask[:, None], jnp.abs(x_next), jnp.nan), axis=0))
+
+    def huber(e):  # per component; quadratic within HUBER_K robust spreads, linear beyond
+        a = jnp.abs(e)
+        return jnp.where(a <= HUBER_K, 0.5 * e**2, HUBER_K * (a - 0.5 * HUBER_K))
+
+    def objective(phi):
+        return jnp.sum(huber(residuals(phi) / scale) * w[:, None]) / n_used + prior * phi @ phi
+
+    def lm_step(carry, _):
+        phi, lam = carry
+        e = residuals(phi) / scale
+        irls = w[:, None] * jnp.minimum(1.0, HUBER_K / jnp.maximum(jnp.abs(e), 1e-300))  # Huber's IRLS weights
+        jac = jax.jacfwd(lambda p: residuals(p) / scale)(phi)  # (N, n, p)
+        jw = jac * irls[:, :, None]
+        g = jnp.einsum("nij,ni->j", jw, e) / n_used + prior * phi
+        hess = jnp.einsum("nij,nik->jk", jw, jac) / n_used + prior * jnp.eye(phi.size)
+        step = -jnp.linalg.solve(hess + lam * jnp.diag(jnp.diag(hess)), g)
+        better = objective(phi + step) < objective(phi)
+        return (jnp.where(better, phi + step, phi), jnp.where(better, lam / 3.0, lam * 4.0)), None
+
+    (phi, _), _ = jax.lax.scan(lm_step, (jnp.zeros_like(flat0), jnp.asarray(1e-3, flat0.dtype)), None,
+                               length=iterations)
+    return unravel(flat0 * jnp.exp(phi))
+
+
+class ParameterFit(eqx.Module):
+    """Parameter identification of the approximate model (see the module docstring).
+
+    Attributes:
+        where: ``where(model)`` picks the learnable leaves (positive float arrays),
+            e.g. ``lambda m: (m.params.gravity_m_s2, m.params.mass_kg)``.
+        prior: weight of the pull toward the nominal values, on the squared
+            relative change ``phi = log(theta / theta_0)``.
+        iterations: Levenberg–Marquardt iterations per fit.
+
+    Examples:
+        >>> import jax.numpy as jnp, equinox as eqx
+        >>> from jaxrl_approx.learning import ParameterFit
+        >>> class Model(eqx.Module):
+        ...     gain: jnp.ndarray
+        ...     def __call__(self, x, u, t):
+        ...         return x + self.gain * u
+        >>> fit = ParameterFit(where=lambda m: m.gain)
+        >>> x = jnp.zeros((50, 1)); u = jnp.linspace(-1, 1, 50)[:, None]
+        >>> fitted = fit.fit_transitions(Model(jnp.asarray(1.0)), x, u, jnp.zeros(50, int), 2.0 * u,
+        ...                              jnp.ones(50, bool))
+        >>> round(float(fitted.gain), 3)
+        2.0
+    """
+
+    where: Callable = eqx.field(static=True)
+    prior: float = 1e-4
+    iterations: int = eqx.field(default=20, static=True)
+
+    def __check_init__(self):
+        if not callable(self.where):
+            raise TypeError(f"where must be a function model -> learnable leaves, got {self.where!r}.")
+        check_real(self.prior, "prior", low=0.0)
+        check_int(self.iterations, "iterations")
+
+    def fit_transitions(self, model, x, u, t, x_next, mask):
+        """The model with its learnable leaves fitted to the given transitions."""
+        _leaves(self.where, model)
+        theta = _fit(model, self.where, x, u, t, x_next, mask, jnp.asarray(self.prior), self.iterations)
+        return _with(self.where, model, theta)
+
+    def fit(self, model, trials: Sequence[Trial]):
+        """The model with its learnable leaves fitted to every flying transition of ``trials``."""
+        return self.fit_transitions(model, *transitions(trials))
+
+    def values(self, model) -> tuple:
+        """The learnable leaves of ``model`` (for reports and tests)."""
+        return _leaves(self.where, model)

@@ -219,3 +219,24 @@ def test_an_unconverged_plan_spends_no_trial_unless_allowed():
     res = ja.learn(PEND, PEND_REAL, budget=3, progress=False, solver=allowed)
     assert bool(res.model_solution.result == ddp.RESULTS.max_iterations)  # recorded in the result
     assert res.trials_used >= 1
+
+
+def test_no_step_size_is_flown_twice_around_one_incumbent():
+    solver = BiasCorrectedDDP(safeguard=Safeguard(max_failures=4), search=ParallelSearch())
+    res = ja.learn(PROBLEM.with_initial_guess(jnp.full((H, 1), 0.5)), JaxSystem(_reversed, jnp.zeros(2), H),
+                   budget=30, progress=False, solver=solver)
+    by_iteration = {}
+    for t in res.trials[1:]:
+        by_iteration.setdefault(t.iteration, []).append(t)
+    failed_in_a_row, flown = 0, []
+    for it in sorted(by_iteration):
+        alphas = [t.alpha for t in by_iteration[it]]
+        # every search after a failed one flies only steps below all those flown around the same incumbent
+        assert not flown or max(alphas) < min(flown), (it, alphas, flown)
+        if any(t.accepted for t in by_iteration[it]):
+            flown = []
+        else:
+            flown += alphas
+            failed_in_a_row += 1
+    assert failed_in_a_row >= 2  # the case exercises the rule
+    assert Safeguard(shrink=0.5).shrunk((1.0, 0.5, 0.25), flown=[0.125, 0.0625]) == (0.03125, 0.015625, 0.0078125)

@@ -111,7 +111,7 @@ class Safeguard(eqx.Module):
             real cost is lower (otherwise the best step is taken regardless).
         shrink: after a search that improved nothing, the next steps move below
             every step already flown: the largest becomes ``shrink`` times the
-            smallest tried.
+            smallest flown (so no step size is flown twice around one incumbent).
         max_failures: failed searches in a row after which the run gives up.
     """
 
@@ -126,8 +126,10 @@ class Safeguard(eqx.Module):
     def accepts(self, best: Trial | None, incumbent: Trial) -> bool:
         return best is not None and (best.cost < incumbent.cost or not self.accept_only_improvements)
 
-    def shrunk(self, steps: tuple[float, ...]) -> tuple[float, ...]:
-        return tuple(a * self.shrink * min(steps) / max(steps) for a in steps)
+    def shrunk(self, steps: tuple[float, ...], flown: Sequence[float] = ()) -> tuple[float, ...]:
+        """The next steps after a failed search that flew ``flown`` (``steps`` if none was flown)."""
+        floor = min(min(flown), min(steps)) if flown else min(steps)
+        return tuple(a * self.shrink * floor / max(steps) for a in steps)
 
     def gave_up(self, failures: int) -> bool:
         return failures > self.max_failures

@@ -250,7 +250,8 @@ class BiasCorrectedDDP(eqx.Module):
             stalled = state.stalled + 1 if gain < self.stop.threshold(best.cost) else 0
             return state._replace(incumbent=best.index, mu=reg.decrease(state.mu, 1.0)[0], steps=self.alphas,
                                   failures=0, stalled=stalled)
-        return state._replace(steps=self.safeguard.shrunk(state.steps), mu=reg.increase(state.mu, 1.0)[0],
+        flown = [t.alpha for t in trials]
+        return state._replace(steps=self.safeguard.shrunk(state.steps, flown), mu=reg.increase(state.mu, 1.0)[0],
                               failures=state.failures + 1)
 
     def _direction(self, problem, corrected, traj, mu, steps, converged_below) -> _Found | None:

@@ -4,6 +4,8 @@ bias-corrected DDP learning solver (Abbeel, Quigley & Ng 2006). Knows nothing of
 from ._bias import CorrectedDynamics as CorrectedDynamics
 from ._bias import TimeVaryingBias as TimeVaryingBias
 from ._bias import corrected_model as corrected_model
+from ._corrections import FirstOrderCorrected as FirstOrderCorrected
+from ._corrections import FirstOrderCorrection as FirstOrderCorrection
 from ._corrections import ParameterFit as ParameterFit
 from ._corrections import transitions as transitions
 from ._learn import learn as learn

@@ -25,10 +25,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
 from ..core import check_int, check_real
 from ..systems import Trial
-
 
 HUBER_K = 3.0
 
@@ -80,22 +80,23 @@ def _fit(model, where, x, u, t, x_next, mask, prior, iterations):
 
     r0 = residuals(jnp.zeros_like(flat0))
     # A robust spread per component (median absolute residual of the flying steps): contacts, touchdowns
-    # and other steps the model does not describe are outliers for the Cauchy loss, not the scale.
+    # and other steps the model does not describe are outliers for the Huber loss, not the scale.
     mad = jnp.nanmedian(jnp.where(mask[:, None], jnp.abs(r0), jnp.nan), axis=0)
-    scale = 1.4826 * mad + 1e-9 * (1.0 + jnp.nanmax(jnp.where(mask[:, None], jnp.abs(x_next), jnp.nan), axis=0))
+    typical = jnp.nanmax(jnp.where(mask[:, None], jnp.abs(x_next), jnp.nan), axis=0)
+    scale = 1.4826 * mad + 1e-9 * (1.0 + typical)
 
     def huber(e):  # per component; quadratic within HUBER_K robust spreads, linear beyond
         a = jnp.abs(e)
         return jnp.where(a <= HUBER_K, 0.5 * e**2, HUBER_K * (a - 0.5 * HUBER_K))
 
     def objective(phi):
-        return jnp.sum(huber(residuals(phi) / scale) * w[:, None]) / n_used + prior * phi @ phi
+        return jnp.sum(huber(residuals(phi) / scale[None]) * w[:, None]) / n_used + prior * phi @ phi
 
     def lm_step(carry, _):
         phi, lam = carry
-        e = residuals(phi) / scale
+        e = residuals(phi) / scale[None]
         irls = w[:, None] * jnp.minimum(1.0, HUBER_K / jnp.maximum(jnp.abs(e), 1e-300))  # Huber's IRLS weights
-        jac = jax.jacfwd(lambda p: residuals(p) / scale)(phi)  # (N, n, p)
+        jac = jax.jacfwd(lambda p: residuals(p) / scale[None])(phi)  # (N, n, p)
         jw = jac * irls[:, :, None]
         g = jnp.einsum("nij,ni->j", jw, e) / n_used + prior * phi
         hess = jnp.einsum("nij,nik->jk", jw, jac) / n_used + prior * jnp.eye(phi.size)
@@ -156,3 +157,99 @@ class ParameterFit(eqx.Module):
     def values(self, model) -> tuple:
         """The learnable leaves of ``model`` (for reports and tests)."""
         return _leaves(self.where, model)
+
+
+class FirstOrderCorrected(eqx.Module):
+    """``f_hat(x, u, t) + b[t] + dA[t] (x - x_bar[t]) + dB[t] (u - u_bar[t])``.
+
+    Reproduces the nominal ``(x_bar, u_bar)`` exactly (like the zero-order
+    bias) and has Jacobians ``f_hat_x + dA``, ``f_hat_u + dB`` there.
+    """
+
+    model: object
+    bias: Array
+    xs: Array
+    us: Array
+    dA: Array
+    dB: Array
+
+    def __call__(self, x, u, t):
+        return self.model(x, u, t) + self.bias[t] + self.dA[t] @ (x - self.xs[t]) + self.dB[t] @ (u - self.us[t])
+
+
+@eqx.filter_jit
+def _jacobian_corrections(model, bias, xs_bar, us_bar, x, u, x_next, mask, window, ridge):
+    """Ridge estimates of ``[dA dB]`` per step from trials ``(K, H+1, n)``, ``(K, H, m)`` pooled over ``±window``."""
+    K, H, m = u.shape
+    n = xs_bar.shape[1]
+    ts = jnp.arange(H)
+    pred = jax.vmap(lambda xk, uk: jax.vmap(model)(xk, uk, ts))(x[:, :-1], u) + bias[None]
+    r = x_next - pred  # what the crude model plus the bias does not explain, (K, H, n)
+    z = jnp.concatenate([x[:, :-1] - xs_bar[None, :-1], u - us_bar[None]], axis=-1)  # (K, H, n+m)
+    w = mask.astype(z.dtype)
+    offsets = jnp.arange(-window, window + 1)
+
+    def at(t):
+        idx = jnp.clip(t + offsets, 0, H - 1)
+        valid = (t + offsets >= 0) & (t + offsets < H)
+        zz = z[:, idx].reshape(-1, n + m)
+        rr = r[:, idx].reshape(-1, n)
+        ww = (w[:, idx] * valid[None]).reshape(-1)
+        gram = (zz * ww[:, None]).T @ zz
+        lam = ridge * (jnp.trace(gram) / (n + m) + 1e-12)
+        return jnp.linalg.solve(gram + lam * jnp.eye(n + m), (zz * ww[:, None]).T @ rr).T  # (n, n+m)
+
+    dM = jax.vmap(at)(ts)
+    return dM[:, :, :n], dM[:, :, n:]
+
+
+class FirstOrderCorrection(eqx.Module):
+    r"""Time-varying corrections of the model's Jacobians, from the trials flown around the incumbent.
+
+    Around the nominal ``(x_bar, u_bar)`` the residual of another trial ``i``,
+    ``r = s_i[t+1] - f_hat(s_i[t], a_i[t], t) - b[t]`` (what the crude model
+    and the zero-order bias do not explain), is regressed on
+    ``z = (s_i[t] - x_bar[t], a_i[t] - u_bar[t])`` by ridge regression with the
+    crude model's Jacobians as the prior (``[dA dB] = 0``), pooling the steps
+    within ``±window`` of ``t``. The corrected model
+    (:class:`FirstOrderCorrected`) then has the Jacobians the trials show, so
+    the fixed point of the loop moves from a point where the *model's*
+    gradient vanishes toward the true optimum. Line-search trials are the
+    perturbations; trials of the last ``iterations`` iterations are used.
+
+    Attributes:
+        window: steps pooled on each side of ``t``.
+        ridge: ridge weight relative to the mean eigenvalue of the data's Gram matrix.
+        iterations: how many of the latest iterations' trials to use.
+    """
+
+    window: int = eqx.field(default=5, static=True)
+    ridge: float = 1e-3
+    iterations: int = eqx.field(default=2, static=True)
+
+    def __check_init__(self):
+        check_int(self.window, "window", minimum=0)
+        check_real(self.ridge, "ridge", low=0.0, low_open=True)
+        check_int(self.iterations, "iterations")
+
+    def correct(self, corrected, nominal, trials: Sequence[Trial], incumbent: Trial):
+        """A :class:`FirstOrderCorrected` of ``corrected`` (a ``CorrectedDynamics``) around ``nominal``, or
+        ``corrected`` itself when no trial besides the incumbent is recent enough."""
+        latest = max(t.iteration for t in trials)
+        near = [t for t in trials if t.index != incumbent.index and t.iteration > latest - self.iterations]
+        if not near:
+            return corrected
+        H = nominal.us.shape[0]
+        capacity = 1 << max(0, (len(near) - 1).bit_length())
+        xs = np.zeros((capacity, H + 1, nominal.xs.shape[1]))
+        us = np.zeros((capacity, H, nominal.us.shape[1]))
+        mask = np.zeros((capacity, H), bool)
+        stop = H if incumbent.done_at is None else max(int(incumbent.done_at) - 1, 0)
+        for i, tr in enumerate(near):
+            xs[i], us[i] = tr.xs, tr.us
+            flying = H if tr.done_at is None else max(int(tr.done_at) - 1, 0)
+            mask[i, : min(flying, stop)] = True
+        x, xs_bar, us_bar = jnp.asarray(xs), jnp.asarray(nominal.xs), jnp.asarray(nominal.us)
+        dA, dB = _jacobian_corrections(corrected.model, corrected.bias.b, xs_bar, us_bar, x, jnp.asarray(us),
+                                       x[:, 1:], jnp.asarray(mask), self.window, jnp.asarray(self.ridge))
+        return FirstOrderCorrected(corrected.model, corrected.bias.b, xs_bar, us_bar, dA, dB)

@@ -39,6 +39,7 @@ from .. import ddp
 from ..core import ControlProblem, rollout_policy, trajectory_cost
 from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
+from ._corrections import FirstOrderCorrection, ParameterFit
 from ._nominal import nominal_trajectory
 from ._parts import (AbstractRealSearch, AutoSearch, ModelScreen, RelativeImprovement, Safeguard, check_alphas,
                      search_from_name)
@@ -149,6 +150,10 @@ class BiasCorrectedDDP(eqx.Module):
         screen: the free screen in the corrected model (:class:`ModelScreen`).
         safeguard: acceptance and what follows a failed search (:class:`Safeguard`).
         stop: the stop rule (:class:`RelativeImprovement`).
+        parameter_fit: refit the model's learnable leaves to every trial before each
+            iteration (:class:`ParameterFit`); ``None`` (default): the crude model as given.
+        first_order: correct the model's Jacobians from the trials around the incumbent
+            (:class:`FirstOrderCorrection`); ``None`` (default): the zero-order bias alone.
         plan_fallbacks: solvers that continue a model plan that did not converge,
             in turn (default :data:`PLAN_FALLBACKS`: iLQR, then DDP, 500 iterations each).
         allow_unconverged_plan: fly ``pi_0`` even when the model solve did not
@@ -172,6 +177,8 @@ class BiasCorrectedDDP(eqx.Module):
     safeguard: Safeguard = eqx.field(default_factory=Safeguard)
     stop: RelativeImprovement = eqx.field(default_factory=RelativeImprovement)
     regularisation: ddp.Regularisation = eqx.field(default_factory=_regularisation)
+    parameter_fit: ParameterFit | None = None
+    first_order: FirstOrderCorrection | None = None
     plan_fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
     allow_unconverged_plan: bool = eqx.field(default=False, static=True)
 
@@ -201,9 +208,13 @@ class BiasCorrectedDDP(eqx.Module):
         if recorder.remaining <= 0:
             return state._replace(result="budget")
         incumbent = recorder.trials[state.incumbent]
-        traj = nominal_trajectory(problem.dynamics, incumbent, problem.x0, problem.lower, problem.upper)
-        bias = TimeVaryingBias.from_trajectory(problem.dynamics, traj)
-        corrected = CorrectedDynamics(problem.dynamics, bias)
+        model = problem.dynamics if self.parameter_fit is None else self.parameter_fit.fit(problem.dynamics,
+                                                                                             recorder.trials)
+        traj = nominal_trajectory(model, incumbent, problem.x0, problem.lower, problem.upper)
+        bias = TimeVaryingBias.from_trajectory(model, traj)
+        corrected = CorrectedDynamics(model, bias)
+        if self.first_order is not None:
+            corrected = self.first_order.correct(corrected, traj, recorder.trials, incumbent)
         threshold = self.stop.threshold(incumbent.cost)
         found = self._direction(problem, corrected, traj, state.mu, state.steps, threshold)
         if found is None:

@@ -1,0 +1,127 @@
+"""Model corrections beyond the zero-order bias: the first-order (Jacobian) correction and parameter fits."""
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxrl_approx as ja
+from jaxrl_approx import ddp
+from jaxrl_approx.learning import (BiasCorrectedDDP, CorrectedDynamics, FirstOrderCorrection, ParameterFit,
+                                   RelativeImprovement, TimeVaryingBias, plan_in_model)
+from jaxrl_approx.systems import JaxSystem, TrialRecorder
+
+H = 30
+A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
+B_MODEL = jnp.array([[0.005], [0.1]])
+B_TRUE = jnp.array([[0.008], [0.16]])  # the model's input gain is 40 % too small
+GOAL = jnp.array([1.0, 0.0])
+
+
+def model(x, u, t):
+    return A @ x + B_MODEL @ u
+
+
+def real(x, u, t):
+    return A @ x + B_TRUE @ u
+
+
+def running(x, u, t):
+    return (x - GOAL) @ (x - GOAL) + 0.1 * u @ u
+
+
+def terminal(x):
+    return 10.0 * (x - GOAL) @ (x - GOAL)
+
+
+LQ = ja.ControlProblem(model, running, terminal, jnp.zeros(2), jnp.zeros((H, 1)))
+NEVER_STALL = RelativeImprovement(min_improvement=0.0, patience=1000)
+
+
+def test_first_order_correction_reaches_the_true_optimum_where_the_bias_alone_does_not():
+    optimum = float(ddp.solve(real, running, terminal, jnp.zeros(2), jnp.zeros((H, 1))).cost)
+    zero = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
+                    solver=BiasCorrectedDDP(stop=NEVER_STALL))
+    first = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
+                     solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=FirstOrderCorrection()))
+    assert (zero.cost - optimum) / optimum > 1e-4  # a point of small model gradient, not the optimum
+    assert (first.cost - optimum) / optimum < 1e-6
+    assert first.trials_used <= 40
+
+
+def test_the_first_order_model_reproduces_the_nominal_and_has_the_trials_jacobians():
+    system = JaxSystem(real, jnp.zeros(2), H)
+    rec = TrialRecorder(system, lambda xs, us: 0.0, 4, progress=False)
+    base = ja.Policy.open_loop(jnp.full((H, 1), 0.5), jnp.zeros((H + 1, 2)))
+    rng = np.random.default_rng(0)
+    trials = rec.run([base] + [ja.Policy.open_loop(base.us + 0.1 * rng.standard_normal((H, 1)), base.xs)
+                               for _ in range(3)])
+    nominal = trials[0].trajectory
+    corrected = CorrectedDynamics(model, TimeVaryingBias.from_trajectory(model, nominal))
+    fo = FirstOrderCorrection(window=3).correct(corrected, nominal, trials, trials[0])
+    ts = jnp.arange(H)
+    import jax
+
+    np.testing.assert_allclose(jax.vmap(fo)(nominal.xs[:-1], nominal.us, ts), nominal.xs[1:], atol=1e-12)
+    # the input Jacobian is the real one (to the ridge's shrinkage), the state Jacobian stays A
+    np.testing.assert_allclose(B_MODEL[None] + fo.dB, np.broadcast_to(B_TRUE, (H, 2, 1)), rtol=2e-3, atol=1e-5)
+    np.testing.assert_allclose(fo.dA, 0.0, atol=5e-4)  # A (entries 0.1-1) was right: dA stays ~0
+
+
+def test_parameter_fit_recovers_gravity_mass_and_inertia_from_three_trials():
+    # the real craft is the model's physics (RK4, no drag, no misalignment, full actuators) with the true
+    # gravity, mass and inertia: what a parameter fit can identify exactly
+    sc = ja.Scenario.default().variant(true_craft={"drag_N_s_m": 0.0, "rot_drag_N_m_s": 0.0,
+                                                   "misalignment_m": 0.0, "saturation": 1.0})
+    problem = sc.problem()
+    plan = plan_in_model(problem)
+    rec = TrialRecorder(sc.real_system(), lambda xs, us: 0.0, 3, progress=False)
+    p = plan.policy
+    rec.run([p, ja.Policy(p.us * 1.03, p.xs, p.K), ja.Policy(p.us + jnp.array([[0.3, 0.02]]), p.xs, p.K)])
+    fit = ParameterFit(where=lambda m: (m.params.gravity_m_s2, m.params.mass_kg, m.params.inertia_kg_m2))
+    values = [float(v) for v in fit.values(fit.fit(problem.dynamics, rec.trials))]
+    e = sc.true.effective()
+    truth = [float(e["gravity_m_s2"]), float(e["mass_kg"]), float(e["inertia_kg_m2"])]
+    np.testing.assert_allclose(values, truth, rtol=0.01)
+    assert [float(v) for v in fit.values(problem.dynamics)] == [9.0, 1.0, 0.1]  # the model itself is untouched
+
+
+class Gain(eqx.Module):
+    gain: object
+    steps: int = eqx.field(static=True, default=1)
+
+    def __call__(self, x, u, t):
+        return x + self.gain * u
+
+
+def test_learnable_leaves_must_be_positive_float_arrays():
+    x, u = jnp.zeros((5, 1)), jnp.ones((5, 1))
+    args = (x, u, jnp.zeros(5, int), 2 * u, jnp.ones(5, bool))
+    with pytest.raises(TypeError, match="floating-point JAX array"):
+        ParameterFit(where=lambda m: m.gain).fit_transitions(Gain(2), *args)
+    with pytest.raises(TypeError, match="floating-point JAX array"):
+        ParameterFit(where=lambda m: m.steps).fit_transitions(Gain(jnp.asarray(1.0)), *args)
+    with pytest.raises(ValueError, match="positive"):
+        ParameterFit(where=lambda m: m.gain).fit_transitions(Gain(jnp.asarray(-1.0)), *args)
+    with pytest.raises(TypeError, match="where must be a function"):
+        ParameterFit(where=3)
+    with pytest.raises(ValueError, match="ridge"):
+        FirstOrderCorrection(ridge=0.0)
+    fitted = ParameterFit(where=lambda m: m.gain).fit_transitions(Gain(jnp.asarray(1.0)), *args)
+    np.testing.assert_allclose(fitted.gain, 2.0, rtol=1e-3)  # to the pull of the prior toward 1
+
+
+def test_a_parameter_fit_inside_the_loop_learns_a_wrong_gain():
+    fit = ParameterFit(where=lambda m: m.gain)
+
+    class Model(eqx.Module):
+        gain: object
+
+        def __call__(self, x, u, t):
+            return A @ x + self.gain * B_MODEL @ u
+
+    problem = LQ.with_dynamics(Model(jnp.asarray(1.0)))
+    res = ja.learn(problem, JaxSystem(real, jnp.zeros(2), H), budget=12, progress=False,
+                   solver=BiasCorrectedDDP(stop=NEVER_STALL, parameter_fit=fit))
+    optimum = float(ddp.solve(real, running, terminal, jnp.zeros(2), jnp.zeros((H, 1))).cost)
+    assert (res.cost - optimum) / optimum < 1e-6  # the fitted gain 1.6 makes the model exact

@@ -168,3 +168,64 @@ def test_report_figures_draw_every_pilot_and_the_curves_of_those_that_search():
     assert set(legend_texts(figs["deck"].axes[0])) >= {"approx_model", "learned", "autopilot"}
     cells = figs["metrics_table"].axes[0].tables[0].get_celld()
     assert [cells[0, c].get_text().get_text() for c in range(3)] == ["approx_model", "learned", "autopilot"]
+
+
+# -- figures a reader understands at a glance (issue 13) -----------------------------------------------------------
+
+def test_the_learned_flight_is_drawn_on_top_and_the_oracle_dashed(sc, paths):
+    flights = {"oracle": paths["learned"], "learned": paths["learned"], "someone_else": paths["someone_else"]}
+    for fig in (P.plot_deck(sc, flights), P.plot_deviation(sc, flights), P.plot_velocities(sc, flights)):
+        lines = {line.get_label(): line for line in fig.axes[0].get_lines()}
+        learned, oracle, other = lines["learned"], lines["oracle"], lines["someone_else"]
+        assert learned.get_zorder() > max(oracle.get_zorder(), other.get_zorder())
+        assert learned.get_linewidth() > oracle.get_linewidth()
+        assert oracle.get_linestyle() not in ("-", "solid") and learned.get_linestyle() == "-"
+
+
+def crashed_result(paths, done_at=30):
+    from jaxrl_approx import PilotResult, Trial
+
+    tr = paths["learned"]
+    trial = Trial(index=0, iteration=0, alpha=np.nan, cost=5.0, xs=tr.xs, us=tr.us, done_at=done_at, policy=None)
+    return PilotResult("approx_model", None, 5.0, trial.trajectory, [trial])
+
+
+def test_a_crashed_flight_stops_at_the_crash(sc, paths):
+    result = crashed_result(paths)
+    assert result.done_at == 30 and result.flight().xs.shape == (31, 6) and result.flight().us.shape == (30, 2)
+    fig = P.plot_velocities(sc, {"approx_model": result.flight()})
+    (line,) = [ln for ln in fig.axes[0].get_lines() if ln.get_label() == "approx_model"]
+    assert line.get_xdata().max() == pytest.approx(30 * sc.dt_s)
+    crosses = [ln for ln in fig.axes[0].get_lines() if ln.get_marker() == "X"]
+    assert crosses  # no touchdown: the flight ends in a cross
+    whole = crashed_result(paths, done_at=None)
+    assert whole.flight() is whole.trajectory
+
+
+def test_a_jerk_spike_does_not_flatten_the_jerk_plot(sc, paths):
+    t = np.arange(61) * 0.1
+    wavy = paths["learned"].xs.copy()
+    wavy[:, 1] += np.sin(t)  # a jerk of |cos t| <= 1 m/s³
+    spiky = wavy.copy()
+    spiky[40, 1] += 3.0  # one sample 3 m off: a spike of about 3 / dt^3 = 3000 m/s³
+    flights = {"learned": Trajectory(xs=wavy, us=None), "someone_else": Trajectory(xs=spiky, us=None)}
+    fig = P.plot_jerk(sc, flights)
+    render(fig)
+    (ax,) = fig.axes
+    assert ax.get_yscale() == "log"
+    smooth = ax.get_lines()[0].get_ydata()
+    bottom, top = ax.get_ylim()
+    assert top > 2000.0 and 0 < bottom < np.median(smooth[smooth > 0]) / 3  # the spike and the rest both shown
+    assert "log axis" in " ".join(t.get_text() for t in fig.texts)
+    assert legend_texts(ax) == ["learned", "someone_else"]
+
+
+def test_captions_name_the_quantities(sc, paths):
+    captions = {name: " ".join(t.get_text() for t in fig.texts) for name, fig in (
+        ("work", P.plot_work(sc, paths)), ("deviation", P.plot_deviation(sc, paths)),
+        ("curves", P.plot_learning_curves({"learned": ([1, 2], [5.0, 2.0])}, oracle_cost=1.0)))}
+    assert "energy spent" in captions["work"] and "net work" in captions["work"]
+    assert "|p - p_ref|" in captions["deviation"]
+    assert "objective J" in captions["curves"]
+    fig = P.plot_learning_curves({"learned": ([1, 2], [5.0, 2.0])})
+    assert fig.axes[0].get_ylabel() == "real cost (objective J)"

@@ -1,7 +1,8 @@
 """Pilots and the comparison: every way of flying a scenario (the approximate model's plan, the
 learned policy, the oracle, model-free search, the autopilot, a demonstration) as pilot objects that
 return one result type, :class:`PilotResult`, and :func:`compare_pilots`, which flies a list of them
-on the real system into a :class:`Comparison` (data; :mod:`jaxrl_approx.report` writes it)."""
+on the real system into a :class:`Comparison` (data; :mod:`jaxrl_approx.report` writes it).
+:class:`KeyboardPilot` is a pilot's seat: the true craft flown from the keyboard (``jaxrl-approx fly``)."""
 
 from ._baselines import approximate_model as approximate_model
 from ._baselines import fly_once as fly_once
@@ -15,6 +16,9 @@ from ._compare import compare_pilots as compare_pilots
 from ._compare import evaluate_file as evaluate_file
 from ._compare import flight_metrics as flight_metrics
 from ._compare import fly_pilots as fly_pilots
+from ._compare import warn_if_float32 as warn_if_float32
+from ._keyboard import KEYS as KEYS
+from ._keyboard import KeyboardPilot as KeyboardPilot
 from ._pilots import ApproxModelPilot as ApproxModelPilot
 from ._pilots import AutopilotPilot as AutopilotPilot
 from ._pilots import DemonstrationPilot as DemonstrationPilot

@@ -15,11 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..core import ControlProblem, Policy, Trajectory
 from ..craft import Scenario, evaluate
@@ -29,6 +32,26 @@ from ..systems import JaxSystem
 from ._baselines import fly_once
 from ._pilots import Pilot, default_pilots
 from ._result import PilotResult
+
+
+_FLOAT32_WARNED = []
+
+
+def warn_if_float32(where: str) -> bool:
+    """Warn once per process (a :class:`UserWarning`) when JAX's 64-bit mode is off; return whether it is off.
+
+    The solvers' default tolerances (``rtol=1e-10``) are below float32's
+    resolution, so without x64 everything runs, silently, to float32 precision
+    (a learned cost differs in the fourth digit).
+    """
+    if jax.config.read("jax_enable_x64"):
+        return False
+    if not _FLOAT32_WARNED:
+        _FLOAT32_WARNED.append(where)
+        warnings.warn(f"{where}: JAX is running in float32 (64-bit mode is off), so costs and tolerances are only "
+                      "float32-accurate; call jax.config.update(\"jax_enable_x64\", True) at the start of the "
+                      "program, before any array is made.", UserWarning, stacklevel=3)
+    return True
 
 
 @dataclasses.dataclass
@@ -83,6 +106,7 @@ def fly_pilots(scenario: Scenario, pilots: Sequence[Pilot], *, out_dir=None, res
     Returns:
         ``{name: PilotResult}`` in the order of ``pilots``.
     """
+    warn_if_float32("fly_pilots")
     for p in pilots:
         p.prepare(scenario)
     system = scenario.real_system()
@@ -94,8 +118,8 @@ def fly_pilots(scenario: Scenario, pilots: Sequence[Pilot], *, out_dir=None, res
 
 
 def flight_metrics(result: PilotResult, scenario: Scenario) -> dict[str, Any]:
-    """:func:`~jaxrl_approx.evaluate` of a pilot's best flight."""
-    traj = result.trajectory
+    """:func:`~jaxrl_approx.evaluate` of a pilot's best flight, as flown (cut at a crash: :meth:`PilotResult.flight`)."""
+    traj = result.flight()
     return evaluate(Trajectory(xs=jnp.asarray(traj.xs), us=None if traj.us is None else jnp.asarray(traj.us)),
                     scenario)
 
@@ -124,6 +148,7 @@ def compare_pilots(scenario: Scenario, *, budget: int = 30, seed: int = 0, out_d
         >>> # comparison = compare_pilots(Scenario.default(), budget=30, out_dir="run")
         >>> # jaxrl_approx.report.write(comparison, "run")
     """
+    warn_if_float32("compare_pilots")
     if pilots is None:
         pilots = default_pilots(budget, seed=seed, model_free_budget=model_free_budget, learn_options=learn_options,
                                 demonstration=demonstration)
@@ -131,25 +156,41 @@ def compare_pilots(scenario: Scenario, *, budget: int = 30, seed: int = 0, out_d
     return Comparison(scenario, results, {n: flight_metrics(r, scenario) for n, r in results.items()})
 
 
+def _replay_file(path: Path, scenario: Scenario) -> PilotResult:
+    """A control file flown open loop on the scenario's real system (any number of steps)."""
+    us, dt = craft_io.read_controls(path)
+    if abs(dt - scenario.dt_s) > 1e-9 * scenario.dt_s:
+        raise ValueError(f"'{path}' steps at {dt!r} s but the scenario at {scenario.dt_s!r} s.")
+    system = scenario.real_system()
+    if us.shape[0] != system.horizon:
+        system = JaxSystem(system.dynamics, system.x0, us.shape[0], system.lower, system.upper, system.crashed)
+    policy = Policy.open_loop(jnp.asarray(us), jnp.zeros((us.shape[0] + 1, scenario.x0.shape[0])))
+    problem = ControlProblem(scenario.true, scenario.running_cost, scenario.terminal_cost, scenario.x0, us)
+    return fly_once("demonstration", policy, problem, system)
+
+
 def evaluate_file(path, scenario: Scenario) -> dict[str, Any]:
-    """Metrics of a demonstration file: a control file (replayed on the real system) or a state log.
+    """Real cost and metrics of a demonstration file: a control file (replayed on the real system) or a state log.
 
     The kind is read from the file's header line, or from its column count.
+
+    Returns:
+        ``{"file", "kind", "steps", "real_cost", "crashed_at_s", "metrics"}``: ``real_cost`` is the
+        objective the optimisers minimise, on the replayed flight (``None`` for a state log, which has
+        no controls); ``crashed_at_s`` the time the flight ended in a crash (``None`` if it did not).
     """
     path = Path(path)
     kind = craft_io.sniff(path)
+    cost, crashed_at = None, None
     if kind == "controls":
-        us, dt = craft_io.read_controls(path)
-        if abs(dt - scenario.dt_s) > 1e-9 * scenario.dt_s:
-            raise ValueError(f"'{path}' steps at {dt!r} s but the scenario at {scenario.dt_s!r} s.")
-        system = scenario.real_system()
-        if us.shape[0] != system.horizon:
-            system = JaxSystem(system.dynamics, system.x0, us.shape[0], system.lower, system.upper, system.crashed)
-        policy = Policy.open_loop(jnp.asarray(us), jnp.zeros((us.shape[0] + 1, scenario.x0.shape[0])))
-        problem = ControlProblem(scenario.true, scenario.running_cost, scenario.terminal_cost, scenario.x0, us)
-        traj = fly_once("demonstration", policy, problem, system).trajectory
+        flown = _replay_file(path, scenario)
+        cost, steps = flown.cost, int(np.shape(flown.trajectory.us)[0])
+        crashed_at = None if flown.done_at is None else flown.done_at * scenario.dt_s
+        traj = flown.flight()
         traj = Trajectory(xs=jnp.asarray(traj.xs), us=jnp.asarray(traj.us))
     else:
         xs, dt = craft_io.read_states(path)
         traj = craft_io.state_trajectory(xs)
-    return {"file": str(path), "kind": kind, "steps": int(traj.xs.shape[0] - 1), "metrics": evaluate(traj, scenario)}
+        steps = int(traj.xs.shape[0] - 1)
+    return {"file": str(path), "kind": kind, "steps": steps, "real_cost": cost,
+            "crashed_at_s": crashed_at, "metrics": evaluate(traj, scenario)}

@@ -1,12 +1,16 @@
 """Presentation: figures (:mod:`.plotting`, the only module that imports matplotlib) and the
 written report of a :class:`~jaxrl_approx.pilots.Comparison` (``report.json``, ``report.md``, the
-summary table): :func:`as_json`, :func:`table`, :func:`markdown`, :func:`figures`, :func:`write`."""
+summary table): :func:`as_json`, :func:`table`, :func:`markdown`, :func:`figures`, :func:`write` (and
+:func:`oracle_ratios`, each pilot's real cost over the oracle's)."""
 
 from . import plotting as plotting
 from ._write import FIGURE_STEMS as FIGURE_STEMS
+from ._write import TABLE_COLUMNS as TABLE_COLUMNS
 from ._write import as_json as as_json
 from ._write import figures as figures
 from ._write import format_value as format_value
 from ._write import markdown as markdown
+from ._write import oracle_ratios as oracle_ratios
 from ._write import table as table
 from ._write import write as write
+from ._toml import scenario_toml as scenario_toml

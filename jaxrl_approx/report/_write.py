@@ -64,14 +64,36 @@ def as_json(comparison: Comparison) -> dict[str, Any]:
     return out
 
 
+#: The summary table's columns: (header, width, key); ``ratio`` is the real cost over the oracle's.
+TABLE_COLUMNS = (("real cost", 11, "real_cost"), ("/ oracle", 10, "ratio"), ("trials", 7, "trials"),
+                 ("collision", 10, "collision"), ("landing (m)", 12, "landing_error_m"),
+                 ("max dev (m)", 12, "deviation_max_m"), ("jerk (m/s³)", 12, "mean_jerk_m_s3"),
+                 ("flight (s)", 11, "duration_s"))
+
+
+def oracle_ratios(comparison: Comparison) -> dict[str, float] | None:
+    """``{pilot: real cost / the oracle's}``, or ``None`` without a pilot called ``oracle`` of finite cost."""
+    oracle = comparison.pilots.get("oracle")
+    if oracle is None or not np.isfinite(oracle.cost) or oracle.cost <= 0:
+        return None
+    return {n: float(p.cost) / float(oracle.cost) for n, p in comparison.pilots.items()}
+
+
 def table(comparison: Comparison) -> str:
-    """A plain-text summary table (one row per pilot)."""
-    cols = ("real_cost", "trials", "collision", "landing_error_m", "deviation_max_m", "mean_jerk_m_s3", "duration_s")
-    head = f"{'pilot':<14}" + "".join(f"{c:>17}" for c in cols)
+    """A plain-text summary table, one row per pilot, at most 100 characters wide.
+
+    The ``/ oracle`` column (real cost over the oracle's) is there when an oracle was flown; ``landing``
+    is the landing error, ``max dev`` the largest deviation from the reference, ``jerk`` the mean jerk,
+    ``flight`` the flight's duration (to the touchdown, or the crash).
+    """
+    ratios = oracle_ratios(comparison)
+    cols = [c for c in TABLE_COLUMNS if c[2] != "ratio" or ratios is not None]
+    head = f"{'pilot':<14}" + "".join(f"{h:>{w}}" for h, w, _ in cols)
     rows = [head, "-" * len(head)]
     for name, p in comparison.pilots.items():
-        vals = {"real_cost": p.cost, "trials": p.trials_used, **comparison.metrics[name]}
-        rows.append(f"{name:<14}" + "".join(f"{format_value(vals.get(c)):>17}" for c in cols))
+        vals = {"real_cost": p.cost, "trials": p.trials_used, "ratio": (ratios or {}).get(name),
+                **comparison.metrics[name]}
+        rows.append(f"{name[:13]:<14}" + "".join(f"{format_value(vals.get(k)):>{w}}" for _, w, k in cols))
     return "\n".join(rows)
 
 
@@ -84,14 +106,26 @@ def _markdown_learning(lr) -> list[str]:
     return lines
 
 
+def _markdown_pilots(comparison: Comparison) -> list[str]:
+    ratios = oracle_ratios(comparison)
+    if ratios is None:
+        return ["| pilot | real cost | real trials |", "|---|---:|---:|"] + [
+            f"| {n} | {format_value(p.cost)} | {p.trials_used} |" for n, p in comparison.pilots.items()]
+    rows = [f"| {n} | {format_value(p.cost)} | {format_value(ratios[n])} | {p.trials_used} |"
+            for n, p in comparison.pilots.items()]
+    return ["| pilot | real cost | cost / oracle | real trials |", "|---|---:|---:|---:|", *rows, "",
+            "Real cost: the objective J the optimisers minimise (tracking, effort, smoothness, deck clearance, "
+            "landing), on the flight flown on the real system. Cost / oracle: that over the oracle's, which "
+            "optimises on the true simulator (a bound, not a learner)."]
+
+
 def markdown(comparison: Comparison, written: dict[str, Path] | None = None) -> str:
     """``report.md``: pilots, criteria, learning and, given what :func:`write` wrote, the figures."""
     sc, pilots, metrics = comparison.scenario, comparison.pilots, comparison.metrics
     lines = [f"# jaxrl_approx report: scenario `{sc.name}`", "",
              f"Horizon {sc.horizon} steps of {sc.dt_s:g} s; reference {float(sc.reference.length_m):.1f} m; "
              f"model mismatch scale {float(sc.true.true.mismatch):g}.", "",
-             "## Pilots", "", "| pilot | real cost | real trials |", "|---|---:|---:|"]
-    lines += [f"| {n} | {format_value(p.cost)} | {p.trials_used} |" for n, p in pilots.items()]
+             "## Pilots", ""] + _markdown_pilots(comparison)
     names = list(pilots)
     lines += ["", "## Criteria (thesis, chapter 5)", "", "| criterion | " + " | ".join(names) + " |",
               "|---|" + "---:|" * len(names)]
@@ -112,7 +146,7 @@ def figures(comparison: Comparison) -> dict[str, Any]:
     from . import plotting
 
     sc = comparison.scenario
-    paths = {n: p.trajectory for n, p in comparison.pilots.items()}
+    paths = {n: p.flight() for n, p in comparison.pilots.items()}  # a crashed flight ends at the crash
     curves = {n: p.curve() for n, p in comparison.pilots.items() if p.searches}
     oracle = comparison.pilots.get("oracle")
     out = {

@@ -1,25 +1,37 @@
-"""The ``jaxrl-approx`` command.
+"""The ``jaxrl-approx`` command (also ``python -m jaxrl_approx``).
 
-- ``jaxrl-approx run [--out DIR] [--budget N] [--seed S] [--resume] [--scenario FILE]
-  [--demonstration FILE] [--quiet]``: every pilot on the scenario (the built-in
-  default unless ``--scenario``), a summary table, and in DIR ``report.json``,
-  ``report.md``, ``figures/*.png``, ``learned_controls.dat`` and ``trials/``.
-- ``jaxrl-approx evaluate FILE [--scenario FILE]``: the criteria of a
-  demonstration (a control file, replayed on the real craft, or a state log).
+- ``jaxrl-approx run [--out DIR] [--budget N] [--scenario FILE] [--demonstration FILE] [--resume]
+  [--line-search {auto,parallel,sequential}] [--method {ddp,ilqr}] [...]``: every pilot on the
+  scenario (the built-in default unless ``--scenario``), a summary table, and in DIR
+  ``report.json``, ``report.md``, ``figures/*.png``, ``learned_controls.dat`` and ``trials/``.
+- ``jaxrl-approx evaluate FILE [--scenario FILE]``: the real cost and the criteria of a control
+  file (replayed on the real craft) or a state log, as JSON.
+- ``jaxrl-approx scenario [--scenario FILE] [--dump [FILE]]``: a scenario's summary, or the whole
+  scenario as an editable TOML file that ``--scenario`` reads back.
+- ``jaxrl-approx fly [--scenario FILE] [--out FILE] [--speed X]``: fly the true craft from the
+  keyboard in a window, in real time, and record the controls as a control file.
 
-Bad input is a one-line error and exit status 2; an interrupted run says how
-to resume (exit status 130).
+Options are checked, and the files named read, before the scenario is built. Bad input is a
+one-line error and exit status 2; an interrupted run says how to resume (exit status 130).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+
+#: Python names in library messages, and what the command calls them.
+_CLI_TERMS = {"resume=True": "--resume", "line_search=": "--line-search ", "budget=": "--budget "}
+
+
+class UsageError(ValueError):
+    """Bad command-line input found after parsing (a file that does not exist, a run folder in use)."""
 
 
 def _positive_int(text: str) -> int:
@@ -32,13 +44,43 @@ def _positive_int(text: str) -> int:
     return v
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="jaxrl-approx",
-        description="Learn to fly a craft in a handful of real trials from a crude model "
-        "(bias-corrected DDP, Abbeel-Quigley-Ng), and judge it against other pilots.",
-    )
-    sub = p.add_subparsers(dest="command", required=True, metavar="{run,evaluate}")
+def _number(low: float, high: float = math.inf, closed_low: bool = False):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(v) and (v >= low if closed_low else v > low) and v <= high):
+            bound = f"{'>=' if closed_low else '>'} {low:g}" + (f" and <= {high:g}" if high < math.inf else "")
+            raise argparse.ArgumentTypeError(f"expected a number {bound}, got {text}")
+        return v
+
+    return parse
+
+
+def _alphas(text: str) -> tuple[float, ...]:
+    parse = _number(0.0, 1.0)
+    try:
+        values = tuple(parse(t) for t in text.split(",") if t.strip())
+    except argparse.ArgumentTypeError as e:
+        raise argparse.ArgumentTypeError(f"step sizes in (0, 1] separated by commas: {e}") from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected step sizes in (0, 1] separated by commas, e.g. 1,0.5,0.25")
+    return values
+
+
+def _version() -> str:
+    import jaxrl_approx
+
+    return jaxrl_approx.__version__
+
+
+def _add_scenario(p) -> None:
+    p.add_argument("--scenario", metavar="FILE", help="a TOML or JSON scenario (default: the built-in one; "
+                   "`jaxrl-approx scenario --dump FILE` writes it to start from)")
+
+
+def _run_parser(sub) -> None:
     run = sub.add_parser("run", help="fly every pilot on a scenario and write a report",
                          description="Fly every pilot (learned, approximate model, oracle, model-free, autopilot "
                          "[, demonstration]) on the scenario and write report.json, report.md, figures/, "
@@ -47,18 +89,111 @@ def _parser() -> argparse.ArgumentParser:
                      help="output folder (default: ./jaxrl-approx-run)")
     run.add_argument("--budget", type=_positive_int, default=30, metavar="N",
                      help="real trials for the learning loop and for model-free search (default: 30)")
+    run.add_argument("--model-free-budget", type=_positive_int, metavar="N",
+                     help="real trials for model-free search (default: --budget)")
     run.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the model-free search (default: 0)")
-    run.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
-    run.add_argument("--scenario", metavar="FILE", help="a TOML or JSON scenario (default: the built-in one)")
+    run.add_argument("--resume", action="store_true",
+                     help="continue the run in --out without flying its recorded trials again (a folder with "
+                     "no recorded trial starts a new run)")
+    _add_scenario(run)
     run.add_argument("--demonstration", metavar="FILE",
-                     help="a control file (time_s thrust_N torque_N_m per line) to compare as a pilot")
-    run.add_argument("--quiet", action="store_true", help="no progress bars and no summary table")
-    ev = sub.add_parser("evaluate", help="the thesis's criteria for a demonstration file",
-                        description="Print the criteria (JSON) of a control file, replayed on the real craft, "
-                        "or of a state log.")
+                     help="a control file (time_s thrust_N torque_N_m per line; `jaxrl-approx fly` records one) "
+                     "to compare as a pilot")
+    learn = run.add_argument_group("learning", "options of the learning solver (jaxrl_approx.learn)")
+    learn.add_argument("--line-search", choices=("auto", "parallel", "sequential"), default="auto",
+                       help="fly each iteration's step sizes all at once (parallel), largest first until one "
+                       "improves (sequential), or parallel where the real system can (auto, the default)")
+    learn.add_argument("--method", choices=("ddp", "ilqr"), default="ddp",
+                       help="second-order DDP or iLQR for the plan and the backward pass (default: ddp)")
+    learn.add_argument("--alphas", type=_alphas, metavar="A,B,...", default=(1.0, 0.5, 0.25),
+                       help="line-search step sizes in (0, 1] (default: 1,0.5,0.25)")
+    learn.add_argument("--min-improvement", type=_number(0.0, closed_low=True), default=1e-4, metavar="R",
+                       help="stop when the real cost improves by less than this fraction (default: 1e-4)")
+    learn.add_argument("--patience", type=_positive_int, default=2, metavar="N",
+                       help="... for N accepted steps in a row (default: 2)")
+    learn.add_argument("--max-failures", type=_positive_int, default=3, metavar="N",
+                       help="stop after N failed line searches in a row (default: 3)")
+    out = run.add_mutually_exclusive_group()
+    out.add_argument("--progress", action="store_true",
+                     help="progress bars even when not on a terminal (default: on a terminal only)")
+    out.add_argument("--quiet", action="store_true", help="no progress bars and no summary table")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="jaxrl-approx",
+        description="Learn to fly a craft in a handful of real trials from a crude model "
+        "(bias-corrected DDP, Abbeel-Quigley-Ng), and judge it against other pilots.",
+    )
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{run,evaluate,scenario,fly}")
+    _run_parser(sub)
+    ev = sub.add_parser("evaluate", help="the real cost and the thesis's criteria of a control file or state log",
+                        description="Print (JSON) the real cost and the criteria of a control file, replayed on the "
+                        "real craft, or of a state log (no real cost: it has no controls).")
     ev.add_argument("file", metavar="FILE", help="control file or state log")
-    ev.add_argument("--scenario", metavar="FILE", help="a TOML or JSON scenario (default: the built-in one)")
+    _add_scenario(ev)
+    sc = sub.add_parser("scenario", help="a scenario's summary, or the scenario as an editable TOML file",
+                        description="Print a scenario's summary; with --dump, write the whole scenario (the "
+                        "built-in default unless --scenario) as a TOML file to edit and pass to --scenario.")
+    _add_scenario(sc)
+    sc.add_argument("--dump", nargs="?", const="-", metavar="FILE",
+                    help="write the scenario as TOML to FILE (default: standard output)")
+    sc.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
+    fly = sub.add_parser("fly", help="fly the true craft from the keyboard and record a control file",
+                         description="Open a window and fly the real craft in real time: up/down thrust, "
+                         "left/right tilt, w/s trim, q stop. The controls are written as a control file for "
+                         "`run --demonstration` and `evaluate`.")
+    _add_scenario(fly)
+    fly.add_argument("--out", default="flight_controls.dat", metavar="FILE",
+                     help="the control file to write (default: ./flight_controls.dat)")
+    fly.add_argument("--speed", type=_number(0.0, 4.0), default=1.0, metavar="X",
+                     help="time runs X times real time (default: 1; 0.5 is slow motion)")
     return p
+
+
+# -- checks before anything is built ------------------------------------------------------------------------------
+
+def _check_file(path, option: str, suffixes: tuple[str, ...] | None = None) -> None:
+    if path is None:
+        return
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"{option} {path}: the file does not exist or is not a file.")
+    if suffixes and p.suffix.lower() not in suffixes:
+        raise UsageError(f"{option} {path}: a scenario file must end in {' or '.join(suffixes)}.")
+
+
+def _recorded_trials(out: Path) -> int:
+    return len(list((out / "trials").glob("*/trials/*.json"))) if (out / "trials").is_dir() else 0
+
+
+def _check_run(args) -> bool:
+    """Check the run's files and folder before anything is built; return whether to resume."""
+    _check_file(args.scenario, "--scenario", (".toml", ".json"))
+    _check_file(args.demonstration, "--demonstration")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: it is a file, not a folder.")
+    recorded = _recorded_trials(out)
+    if recorded and not args.resume:
+        raise UsageError(f"{out} already holds a run ({recorded} recorded trials): continue it with --resume, "
+                         "or pick another --out.")
+    if args.resume and not recorded:
+        print(f"jaxrl-approx: {out} holds no recorded trial to resume: starting a new run.", file=sys.stderr)
+        return False
+    return args.resume
+
+
+def _learn_options(args) -> dict:
+    """The learning options, checked by building the solver from them (before the scenario)."""
+    from .learning import BiasCorrectedDDP
+
+    options = {"line_search": args.line_search, "method": args.method, "alphas": args.alphas,
+               "min_improvement": args.min_improvement, "patience": args.patience,
+               "max_failures": args.max_failures}
+    BiasCorrectedDDP.from_options(**options)
+    return options
 
 
 def _scenario(path):
@@ -67,38 +202,127 @@ def _scenario(path):
     return Scenario.default() if path is None else Scenario.from_file(path)
 
 
-def _run(args) -> int:
+def _x64() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+
+
+# -- the commands -------------------------------------------------------------------------------------------------
+
+def _run(args) -> int:
+    resume = _check_run(args)
+    _x64()
     from . import report
+    from .craft import io as craft_io
     from .pilots import compare_pilots
 
+    if args.demonstration is not None:
+        craft_io.read_controls(args.demonstration)  # its format now; its steps once the scenario is known
+    learn_options = _learn_options(args)
     scenario = _scenario(args.scenario)
     out = Path(args.out)
     if not args.quiet:
         print(f"scenario '{scenario.name}': {scenario.horizon} steps of {scenario.dt_s:g} s; "
               f"budget {args.budget} real trials; writing to {out}/", flush=True)
-    comparison = compare_pilots(scenario, budget=args.budget, seed=args.seed, out_dir=out, resume=args.resume,
-                                progress=not args.quiet, demonstration=args.demonstration)
+    progress = False if args.quiet else (True if args.progress else None)
+    comparison = compare_pilots(scenario, budget=args.budget, seed=args.seed, out_dir=out, resume=resume,
+                                progress=progress, demonstration=args.demonstration,
+                                model_free_budget=args.model_free_budget, learn_options=learn_options)
     written = report.write(comparison, out)
     if not args.quiet:
-        print()
-        print(report.table(comparison))
-        lr = comparison.learning
-        print(f"\nlearning: {lr.trials_used} real trials, {lr.iterations} iterations, stopped: {lr.stop_reason}")
-        print(f"report: {written['report.md']}  ({len(list((out / 'figures').glob('*.png')))} figures in {out}/figures)")
+        _summary(comparison, written, out, report)
     return 0
+
+
+def _summary(comparison, written, out: Path, report) -> None:
+    print()
+    print(report.table(comparison))
+    print("real cost: the objective J minimised (tracking, effort, smoothness, clearance, landing) on the real "
+          "flight;\n/ oracle: over the oracle's (DDP on the true simulator, a bound).")
+    lr = comparison.learning
+    if lr is not None:
+        print(f"\nlearning: {lr.trials_used} real trials, {lr.iterations} iterations, stopped: {lr.stop_reason}")
+    print(f"report: {written['report.md']}  ({len(list((out / 'figures').glob('*.png')))} figures in {out}/figures)")
 
 
 def _evaluate(args) -> int:
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
+    _check_file(args.file, "FILE")
+    _check_file(args.scenario, "--scenario", (".toml", ".json"))
+    _x64()
+    from .craft import io as craft_io
     from .pilots import evaluate_file
 
+    craft_io.sniff(args.file)
     print(json.dumps(evaluate_file(args.file, _scenario(args.scenario)), indent=2, default=float))
     return 0
+
+
+def _scenario_command(args) -> int:
+    _check_file(args.scenario, "--scenario", (".toml", ".json"))
+    if args.dump not in (None, "-") and Path(args.dump).exists() and not args.force:
+        raise UsageError(f"--dump {args.dump}: the file exists; pass --force to overwrite it.")
+    _x64()
+    from . import report
+
+    scenario = _scenario(args.scenario)
+    if args.dump is None:
+        print(json.dumps(scenario.summary(), indent=2))
+        return 0
+    source = "The built-in default scenario" if args.scenario is None else f"The scenario of {args.scenario}"
+    header = (f"{source}, from jaxrl_approx {_version()}, every key written out.\n"
+              "Edit it, then: jaxrl-approx run --scenario THIS_FILE. Keys left out take the built-in defaults.")
+    text = report.scenario_toml(scenario.to_config(), header,
+                                defaults={"horizon": scenario.horizon, "start": list(map(float, scenario.x0))})
+    if args.dump == "-":
+        sys.stdout.write(text)
+    else:
+        from .core import atomic_write_text
+
+        atomic_write_text(Path(args.dump), text)
+        print(f"wrote {args.dump}", file=sys.stderr)
+    return 0
+
+
+def _fly(args) -> int:
+    _check_file(args.scenario, "--scenario", (".toml", ".json"))
+    _x64()
+    from .pilots import KeyboardPilot, evaluate_file
+    from .report.plotting import FlightWindow
+
+    seat = KeyboardPilot(_scenario(args.scenario))
+    try:
+        window = FlightWindow.open(seat)
+    except RuntimeError as e:
+        raise UsageError(f"fly: {e}") from None
+    print("fly: up/down thrust, left/right tilt, w/s trim, q stop; the clock starts at the first key.",
+          file=sys.stderr)
+    window.show(speed=args.speed)
+    return _flown(seat, args.out, evaluate_file)
+
+
+def _flown(seat, out, evaluate_file) -> int:
+    """After the window: write the control file and say how the flight scores."""
+    if seat.step == 0:
+        print("fly: nothing was flown; no file written.", file=sys.stderr)
+        return 0
+    path = seat.write(out)
+    result = evaluate_file(path, seat.scenario)
+    m = result["metrics"]
+    print(f"fly: {seat.status} after {seat.step * seat.scenario.dt_s:.1f} s; wrote {path}\n"
+          f"real cost {result['real_cost']:.6g}; landing error {m['landing_error_m']:.3g} m; "
+          f"collision {'yes' if m['collision'] else 'no'}\n"
+          f"compare it: jaxrl-approx run --demonstration {path}")
+    return 0
+
+
+_COMMANDS = {"run": _run, "evaluate": _evaluate, "scenario": _scenario_command, "fly": _fly}
+
+
+def _in_cli_terms(message: str) -> str:
+    for python, cli in _CLI_TERMS.items():
+        message = message.replace(python, cli)
+    return message
 
 
 def main(argv=None) -> int:
@@ -108,12 +332,12 @@ def main(argv=None) -> int:
     from .systems import RunDirectoryError
 
     try:
-        return _run(args) if args.command == "run" else _evaluate(args)
-    except (ScenarioError, DataFileError, RunDirectoryError, ValueError, OSError) as e:
-        print(f"jaxrl-approx: error: {e}", file=sys.stderr)
+        return _COMMANDS[args.command](args)
+    except (UsageError, ScenarioError, DataFileError, RunDirectoryError, ValueError, OSError) as e:
+        print(f"jaxrl-approx: error: {_in_cli_terms(str(e))}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        where = getattr(args, "out", None)
+        where = getattr(args, "out", None) if args.command == "run" else None
         hint = f"; every finished trial is in {where}/trials — continue with --resume" if where else ""
         print(f"\njaxrl-approx: interrupted{hint}", file=sys.stderr)
         return EXIT_INTERRUPTED

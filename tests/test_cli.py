@@ -151,7 +151,7 @@ def test_bad_options_exit_2(capsys):
     assert e.value.code == 2
     assert "positive integer" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
-        cli.main(["fly"])
+        cli.main(["teleport"])  # an unknown command ("fly" is a command now)
     assert e.value.code == 2
 
 
@@ -300,12 +300,12 @@ REPORT_JSON = {
         {"iteration": 1, "trials": 3, "real_cost": 300.5, "alpha": 0.5},
         {"iteration": 2, "trials": 4, "real_cost": 262.123456789, "alpha": 1.0}]},
 }
-TABLE = [
-    "pilot                 real_cost           trials        collision  landing_error_m  deviation_max_m   mean_jerk_m_s3       duration_s",
-    "-------------------------------------------------------------------------------------------------------------------------------------",
-    "approx_model          1.422e+05                1              yes            21.75            22.53            2.328               12",
-    "learned                   262.1                4               no           0.1205            1.113           0.3006               12",
-    "autopilot                     —                1               no               10                2                3                6",
+TABLE = [  # at most 100 columns (issue 13); no "/ oracle" column without an oracle
+    "pilot           real cost trials collision landing (m) max dev (m) jerk (m/s³) flight (s)",
+    "-----------------------------------------------------------------------------------------",
+    "approx_model    1.422e+05      1       yes       21.75       22.53       2.328         12",
+    "learned             262.1      4        no      0.1205       1.113      0.3006         12",
+    "autopilot               —      1        no          10           2           3          6",
 ]
 MARKDOWN = [
     "# jaxrl_approx report: scenario `hop`", "", "Horizon 120 steps of 0.1 s; reference 50.1 m; model mismatch scale 1.",
@@ -334,3 +334,153 @@ def test_the_report_functions_give_what_the_comparison_methods_gave():
     assert report.markdown(comparison) == "\n".join(MARKDOWN) + "\n"
     written = {"jerk": 1, "deck": 1, "learning_curves": 1}  # figures in the report's order, not this one
     assert report.markdown(comparison, written) == "\n".join(MARKDOWN + FIGURES_MD) + "\n"
+
+
+# -- a complete command (issue 13) ---------------------------------------------------------------------------------
+
+def test_version_and_python_dash_m(capsys):
+    import subprocess
+    import sys
+
+    import jaxrl_approx
+
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"jaxrl-approx {jaxrl_approx.__version__}"
+    done = subprocess.run([sys.executable, "-m", "jaxrl_approx", "--version"], capture_output=True, text=True,
+                          check=True)
+    assert done.stdout.strip() == f"jaxrl-approx {jaxrl_approx.__version__}"
+
+
+@pytest.fixture
+def no_flying(monkeypatch):
+    """compare_pilots replaced by a stand-in that records what the command asked for, and flies nothing."""
+    import jaxrl_approx.pilots
+
+    asked = {}
+
+    def record(scenario, **kwargs):
+        asked.update(kwargs, scenario=scenario)
+        raise KeyboardInterrupt  # stop the command there
+
+    monkeypatch.setattr(jaxrl_approx.pilots, "compare_pilots", record)
+    return asked
+
+
+def test_learning_options_and_progress_reach_the_pilots(no_flying, tmp_path):
+    argv = ["run", "--scenario", HOP, "--out", str(tmp_path / "o"), "--line-search", "sequential", "--method", "ilqr",
+            "--alphas", "1,0.3", "--patience", "3", "--max-failures", "2", "--min-improvement", "0.01",
+            "--model-free-budget", "7"]
+    assert cli.main(argv) == cli.EXIT_INTERRUPTED
+    assert no_flying["learn_options"] == {"line_search": "sequential", "method": "ilqr", "alphas": (1.0, 0.3),
+                                          "patience": 3, "max_failures": 2, "min_improvement": 0.01}
+    assert no_flying["model_free_budget"] == 7
+    assert no_flying["progress"] is None  # bars only on a terminal
+    assert cli.main(argv + ["--progress"]) == cli.EXIT_INTERRUPTED and no_flying["progress"] is True
+    assert cli.main(argv + ["--quiet"]) == cli.EXIT_INTERRUPTED and no_flying["progress"] is False
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--line-search", "zigzag"], "invalid choice"), (["--method", "newton"], "invalid choice"),
+    (["--alphas", "1,0"], "(0, 1]"), (["--patience", "0"], "positive integer"), (["--progress", "--quiet"], "not allowed"),
+])
+def test_bad_learning_options_exit_2_before_anything_is_built(argv, needle, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["run", *argv])
+    assert e.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_missing_files_are_reported_before_the_scenario_is_built(monkeypatch, tmp_path, capsys):
+    from jaxrl_approx import Scenario
+
+    def never(*args, **kwargs):
+        raise AssertionError("the scenario was built before the files were checked")
+
+    monkeypatch.setattr(Scenario, "from_file", never)
+    monkeypatch.setattr(Scenario, "default", never)
+    for argv in (["--demonstration", str(tmp_path / "none.dat")], ["--scenario", str(tmp_path / "none.toml")],
+                 ["--scenario", __file__]):
+        assert cli.main(["run", "--out", str(tmp_path / "o"), *argv]) == cli.EXIT_USAGE
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("jaxrl-approx: error: --") and len(err.splitlines()) == 1
+    bad = tmp_path / "bad.dat"
+    bad.write_text("# controls\n0 9 0\n0.1 9 x\n")
+    assert cli.main(["run", "--out", str(tmp_path / "o"), "--demonstration", str(bad)]) == cli.EXIT_USAGE
+    assert "line 3" in capsys.readouterr().err
+
+
+def test_resume_on_an_empty_folder_starts_a_new_run(no_flying, tmp_path, capsys):
+    assert cli.main(["run", "--scenario", HOP, "--out", str(tmp_path / "new"), "--resume"]) == cli.EXIT_INTERRUPTED
+    assert "starting a new run" in capsys.readouterr().err and no_flying["resume"] is False
+
+
+def test_messages_say_resume_in_cli_terms(finished_run, capsys):
+    assert cli.main(["run", "--scenario", HOP, "--out", str(finished_run), "--quiet"]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "--resume" in err and "resume=True" not in err
+
+
+def test_evaluate_prints_the_real_cost(finished_run, capsys):
+    assert cli.main(["evaluate", str(finished_run / "learned_controls.dat"), "--scenario", HOP]) == 0
+    out = json.loads(capsys.readouterr().out)
+    report = json.loads((finished_run / "report.json").read_text())
+    np.testing.assert_allclose(out["real_cost"], report["methods"]["learned"]["real_cost"], rtol=1e-9)
+    assert out["crashed_at_s"] is None
+
+
+def test_the_report_gives_the_ratio_to_the_oracle_and_the_table_fits_100_columns(finished_run):
+    md = (finished_run / "report.md").read_text()
+    report = json.loads((finished_run / "report.json").read_text())
+    ratio = report["methods"]["learned"]["real_cost"] / report["methods"]["oracle"]["real_cost"]
+    assert "| pilot | real cost | cost / oracle | real trials |" in md
+    from jaxrl_approx import report as rep
+
+    assert f"| learned | {rep.format_value(report['methods']['learned']['real_cost'])} | {rep.format_value(ratio)} |" in md
+    table = rep.table(synthetic_comparison())
+    assert max(len(line) for line in table.splitlines()) <= 100
+
+
+def test_every_pilot_s_flight_is_recorded(finished_run):
+    report = json.loads((finished_run / "report.json").read_text())
+    for name in report["methods"]:
+        folder = "learned" if name == "approx_model" else name  # pi_0 is the learned pilot's trial 0
+        assert (finished_run / "trials" / folder / "trials" / "000000.npz").exists(), name
+
+
+def test_scenario_dump_reads_back_to_the_same_scenario(tmp_path, capsys):
+    import tomllib
+
+    from jaxrl_approx import Scenario
+
+    path = tmp_path / "mine.toml"
+    assert cli.main(["scenario", "--dump", str(path)]) == 0
+    default = Scenario.default().config
+    assert Scenario.from_file(path).config == default
+    assert cli.main(["scenario", "--dump", str(path)]) == cli.EXIT_USAGE  # no silent overwrite
+    assert "--force" in capsys.readouterr().err
+    assert cli.main(["scenario", "--dump"]) == 0  # to standard output
+    assert tomllib.loads(capsys.readouterr().out)["true_craft"] == default["true_craft"]
+    hop = tmp_path / "hop.toml"
+    assert cli.main(["scenario", "--scenario", HOP, "--dump", str(hop)]) == 0
+    assert Scenario.from_file(hop).config == Scenario.from_file(HOP).config
+    example = Path(__file__).parent.parent / "scenarios" / "default.toml"
+    assert Scenario.from_file(example).config == default  # the example in the repository
+
+
+def test_float32_is_warned_about_once():
+    import subprocess
+    import sys
+
+    code = f"""
+import warnings
+import jaxrl_approx as ja
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    sc = ja.Scenario.from_file({HOP!r})
+    ja.compare_pilots(sc, pilots=[])
+    ja.compare_pilots(sc, pilots=[])
+mine = [w for w in caught if "float32" in str(w.message)]
+assert len(mine) == 1 and mine[0].category is UserWarning, [str(w.message) for w in caught]
+assert 'jax.config.update("jax_enable_x64", True)' in str(mine[0].message)
+"""
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -221,22 +221,28 @@ def test_an_unconverged_plan_spends_no_trial_unless_allowed():
     assert res.trials_used >= 1
 
 
-def test_no_step_size_is_flown_twice_around_one_incumbent():
-    solver = BiasCorrectedDDP(safeguard=Safeguard(max_failures=4), search=ParallelSearch())
+def test_no_policy_is_flown_twice_around_one_incumbent():
+    # No step helps on this real system, and the shrink after a failed search brings step sizes back that
+    # were flown before; with a direction that did not change, that would fly the same policy again for a
+    # cost already known. A policy already flown around the incumbent is never flown again.
+    solver = BiasCorrectedDDP(safeguard=Safeguard(max_failures=6, shrink=0.5), search=ParallelSearch(),
+                              screen=ja.learning.ModelScreen(enabled=False), alphas=(1.0, 0.5, 0.25, 0.125))
     res = ja.learn(PROBLEM.with_initial_guess(jnp.full((H, 1), 0.5)), JaxSystem(_reversed, jnp.zeros(2), H),
                    budget=30, progress=False, solver=solver)
-    by_iteration = {}
+    seen = {}
     for t in res.trials[1:]:
-        by_iteration.setdefault(t.iteration, []).append(t)
-    failed_in_a_row, flown = 0, []
-    for it in sorted(by_iteration):
-        alphas = [t.alpha for t in by_iteration[it]]
-        # every search after a failed one flies only steps below all those flown around the same incumbent
-        assert not flown or max(alphas) < min(flown), (it, alphas, flown)
-        if any(t.accepted for t in by_iteration[it]):
-            flown = []
-        else:
-            flown += alphas
-            failed_in_a_row += 1
-    assert failed_in_a_row >= 2  # the case exercises the rule
-    assert Safeguard(shrink=0.5).shrunk((1.0, 0.5, 0.25), flown=[0.125, 0.0625]) == (0.03125, 0.015625, 0.0078125)
+        key = ja.core.fingerprint(t.policy)
+        assert key not in seen, f"trial {t.index} flies the policy of trial {seen[key]} again"
+        seen[key] = t.index
+    assert len(res.trials) > 5
+    assert Safeguard(shrink=0.5).shrunk((1.0, 0.5, 0.25)) == (0.125, 0.0625, 0.03125)
+
+
+def test_the_safeguard_drops_candidates_already_flown():
+    base = ja.Policy(us=jnp.ones((H, 1)), xs=jnp.zeros((H + 1, 2)), K=jnp.zeros((H, 1, 2)))
+    same = ja.Policy(us=base.us + 1e-12, xs=base.xs, K=base.K)  # the same policy to rounding
+    other = ja.Policy(us=base.us + 1e-3, xs=base.xs, K=base.K)
+    alphas, kept = Safeguard().unflown([0.5, 0.25], [same, other], flown=[base])
+    assert alphas == [0.25] and kept[0] is other
+    assert Safeguard(repeat_tol=1e-2).unflown([0.5, 0.25], [same, other], flown=[base])[0] == []
+    assert Safeguard().unflown([1.0], [base], flown=[])[0] == [1.0]

@@ -110,26 +110,44 @@ class Safeguard(eqx.Module):
         accept_only_improvements: a policy replaces the incumbent only if its
             real cost is lower (otherwise the best step is taken regardless).
         shrink: after a search that improved nothing, the next steps move below
-            every step already flown: the largest becomes ``shrink`` times the
-            smallest flown (so no step size is flown twice around one incumbent).
+            every step of the failed set: the largest becomes ``shrink`` times the
+            smallest of the set.
         max_failures: failed searches in a row after which the run gives up.
+        repeat_tol: a candidate policy within this relative distance of one
+            already flown around the incumbent (max-norm of the controls and
+            gains) is not flown again: it would only repeat a known cost.
     """
 
     accept_only_improvements: bool = eqx.field(default=True, static=True)
     shrink: float = 0.5
     max_failures: int = eqx.field(default=3, static=True)
+    repeat_tol: float = 1e-9
 
     def __check_init__(self):
+        check_real(self.repeat_tol, "repeat_tol", low=0.0)
         check_real(self.shrink, "shrink", low=0.0, high=1.0, low_open=True, high_open=True)
         check_int(self.max_failures, "max_failures", minimum=0)
 
     def accepts(self, best: Trial | None, incumbent: Trial) -> bool:
         return best is not None and (best.cost < incumbent.cost or not self.accept_only_improvements)
 
-    def shrunk(self, steps: tuple[float, ...], flown: Sequence[float] = ()) -> tuple[float, ...]:
-        """The next steps after a failed search that flew ``flown`` (``steps`` if none was flown)."""
-        floor = min(min(flown), min(steps)) if flown else min(steps)
-        return tuple(a * self.shrink * floor / max(steps) for a in steps)
+    def shrunk(self, steps: tuple[float, ...]) -> tuple[float, ...]:
+        """The next steps after a failed search."""
+        return tuple(a * self.shrink * min(steps) / max(steps) for a in steps)
+
+    def unflown(self, alphas: Sequence[float], policies: Sequence, flown: Sequence) -> tuple[list, list]:
+        """The candidates ``(alphas, policies)`` whose policy is not (within ``repeat_tol``) one of ``flown``."""
+
+        def close(p, q) -> bool:
+            if not (hasattr(q, "us") and hasattr(q, "K")) or np.shape(p.us) != np.shape(q.us):
+                return False
+            du = np.max(np.abs(np.asarray(p.us) - np.asarray(q.us))) / (1.0 + np.max(np.abs(np.asarray(q.us))))
+            dk = np.max(np.abs(np.asarray(p.K) - np.asarray(q.K)), initial=0.0) / (
+                1.0 + np.max(np.abs(np.asarray(q.K)), initial=0.0))
+            return max(du, dk) <= self.repeat_tol
+
+        keep = [(a, p) for a, p in zip(alphas, policies) if not any(close(p, q) for q in flown)]
+        return [a for a, _ in keep], [p for _, p in keep]
 
     def gave_up(self, failures: int) -> bool:
         return failures > self.max_failures

@@ -212,20 +212,25 @@ class BiasCorrectedDDP(eqx.Module):
                                                                                              recorder.trials)
         traj = nominal_trajectory(model, incumbent, problem.x0, problem.lower, problem.upper)
         bias = TimeVaryingBias.from_trajectory(model, traj)
-        corrected = CorrectedDynamics(model, bias)
-        if self.first_order is not None:
-            corrected = self.first_order.correct(corrected, traj, recorder.trials, incumbent)
+        zero_order = CorrectedDynamics(model, bias)
         threshold = self.stop.threshold(incumbent.cost)
-        found = self._direction(problem, corrected, traj, state.mu, state.steps, threshold)
+        found = None
+        if self.first_order is not None:
+            first = self.first_order.correct(zero_order, traj, recorder.trials, incumbent)
+            found = self._direction(problem, first, traj, state.mu, state.steps, threshold)
+        if found is None:  # no first-order correction, or none that gives a usable direction: the bias alone
+            found = self._direction(problem, zero_order, traj, state.mu, state.steps, threshold)
         if found is None:
             return state._replace(result="regularisation_exhausted")
         if float(found.direction.expected_reduction(1.0)) <= threshold:
             return state._replace(result="converged")  # the corrected model predicts less than epsilon to gain
         iteration = state.iteration + 1
-        candidates = found.candidates[: recorder.remaining]
+        flown = [t.policy for t in recorder.trials[incumbent.index + 1:]]
+        candidates, policies = self.safeguard.unflown(
+            found.candidates, [found.direction.policy(traj, a) for a in found.candidates], flown)
+        candidates, policies = candidates[: recorder.remaining], policies[: recorder.remaining]
         trials: list[Trial] = []
         if candidates:
-            policies = [found.direction.policy(traj, a) for a in candidates]
             trials = self.search.fly(recorder, policies, candidates, incumbent.cost, iteration)
         new = self._update(recorder, state._replace(mu=found.mu), incumbent, trials)
         taken = recorder.trials[new.incumbent].alpha if new.failures == 0 else float("nan")
@@ -261,8 +266,7 @@ class BiasCorrectedDDP(eqx.Module):
             stalled = state.stalled + 1 if gain < self.stop.threshold(best.cost) else 0
             return state._replace(incumbent=best.index, mu=reg.decrease(state.mu, 1.0)[0], steps=self.alphas,
                                   failures=0, stalled=stalled)
-        flown = [t.alpha for t in trials]
-        return state._replace(steps=self.safeguard.shrunk(state.steps, flown), mu=reg.increase(state.mu, 1.0)[0],
+        return state._replace(steps=self.safeguard.shrunk(state.steps), mu=reg.increase(state.mu, 1.0)[0],
                               failures=state.failures + 1)
 
     def _direction(self, problem, corrected, traj, mu, steps, converged_below) -> _Found | None:

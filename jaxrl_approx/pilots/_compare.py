@@ -33,7 +33,6 @@ from ._baselines import fly_once
 from ._pilots import Pilot, default_pilots
 from ._result import PilotResult
 
-
 _FLOAT32_WARNED = []
 
 
@@ -118,7 +117,7 @@ def fly_pilots(scenario: Scenario, pilots: Sequence[Pilot], *, out_dir=None, res
 
 
 def flight_metrics(result: PilotResult, scenario: Scenario) -> dict[str, Any]:
-    """:func:`~jaxrl_approx.evaluate` of a pilot's best flight, as flown (cut at a crash: :meth:`PilotResult.flight`)."""
+    """:func:`~jaxrl_approx.evaluate` of a pilot's best flight as flown (cut at a crash: :meth:`PilotResult.flight`)."""
     traj = result.flight()
     return evaluate(Trajectory(xs=jnp.asarray(traj.xs), us=None if traj.us is None else jnp.asarray(traj.us)),
                     scenario)

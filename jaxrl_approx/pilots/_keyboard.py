@@ -91,7 +91,8 @@ class KeyboardPilot:
         self.status = "waiting"
         self.xs = [np.asarray(scenario.x0, float)]
         self.us: list[np.ndarray] = []
-        _step(self._dynamics, self._crashed, jnp.asarray(self.xs[0]), jnp.asarray(self.lower), jnp.asarray(0))  # compile now
+        # compile the step now, not at the first key
+        _step(self._dynamics, self._crashed, jnp.asarray(self.xs[0]), jnp.asarray(self.lower), jnp.asarray(0))
 
     # -- keys ---------------------------------------------------------------
     def press(self, key: str | None) -> None:

@@ -60,7 +60,7 @@ class Pilot(abc.ABC):
     name: str
     uses: tuple[str, ...] = ()
 
-    def prepare(self, scenario: Scenario) -> None:
+    def prepare(self, scenario: Scenario) -> None:  # noqa: B027 - a hook with nothing to do by default
         """Check, before any pilot flies, that this one can fly ``scenario`` (default: nothing to check)."""
 
     @abc.abstractmethod
@@ -219,7 +219,7 @@ class DemonstrationPilot(Pilot):
                              f"{scenario.horizon}; give one control line per step.")
         return jnp.asarray(us)
 
-    def prepare(self, scenario: Scenario) -> None:
+    def prepare(self, scenario: Scenario) -> None:  # noqa: B027 - a hook with nothing to do by default
         self.controls(scenario)
 
     def fly(self, scenario, system, context, run_dir=None, resume=False, progress=None) -> PilotResult:

@@ -4,6 +4,7 @@ summary table): :func:`as_json`, :func:`table`, :func:`markdown`, :func:`figures
 :func:`oracle_ratios`, each pilot's real cost over the oracle's)."""
 
 from . import plotting as plotting
+from ._toml import scenario_toml as scenario_toml
 from ._write import FIGURE_STEMS as FIGURE_STEMS
 from ._write import TABLE_COLUMNS as TABLE_COLUMNS
 from ._write import as_json as as_json
@@ -13,4 +14,3 @@ from ._write import markdown as markdown
 from ._write import oracle_ratios as oracle_ratios
 from ._write import table as table
 from ._write import write as write
-from ._toml import scenario_toml as scenario_toml

@@ -106,9 +106,9 @@ def _crashed(s, scenario) -> bool:
 
 
 def _end_marker(ax, x, y, color, crashed: bool, zorder: float) -> None:
-    """A cross at the end of a flight that crashed (no legend entry)."""
+    """A cross at the end of a flight that crashed (no legend entry), above every line."""
     if crashed:
-        ax.plot([x], [y], "X", color=color, ms=7, mec="white", mew=0.8, zorder=zorder + 0.5, label="_end")
+        ax.plot([x], [y], "X", color=color, ms=8, mec="white", mew=0.8, zorder=max(zorder, 8) + 0.5, label="_end")
 
 
 def _check_paths(paths) -> None:
@@ -443,7 +443,7 @@ _STATUS = {"waiting": "press an arrow key to start", "flying": "flying", "crashe
 
 
 class FlightWindow:
-    """The window of ``jaxrl-approx fly``: the deck, the craft, and the keys of a :class:`~jaxrl_approx.pilots.KeyboardPilot`.
+    """The window of ``jaxrl-approx fly``: the deck, the craft, and a :class:`~jaxrl_approx.pilots.KeyboardPilot`.
 
     Two views: the whole deck with the reference and the path flown (top), and
     the craft close up, the view following it (bottom). Key presses and

@@ -246,3 +246,21 @@ def test_the_safeguard_drops_candidates_already_flown():
     assert alphas == [0.25] and kept[0] is other
     assert Safeguard(repeat_tol=1e-2).unflown([0.5, 0.25], [same, other], flown=[base])[0] == []
     assert Safeguard().unflown([1.0], [base], flown=[])[0] == [1.0]
+
+
+def test_a_continuation_that_dominates_the_real_cost_is_not_linearised_around():
+    # A falling body that crashes at the ground; the model knows no ground, so its continuation falls on
+    # through it, and the running cost makes that fictional flight far dearer than the frozen real one.
+    fall = lambda x, u, t: jnp.stack([x[0] + 0.1 * x[1], x[1] + 0.1 * (u[0] - 9.81)])  # noqa: E731
+    cost = lambda x, u, t: 100.0 * jnp.minimum(x[0], 0.0) ** 2 + 0.01 * u @ u  # noqa: E731
+    problem = ja.ControlProblem(fall, cost, lambda x: 0.0 * x[0], jnp.array([1.0, 0.0]), jnp.zeros((20, 1)))
+    system = JaxSystem(fall, jnp.array([1.0, 0.0]), 20, crashed=lambda x: x[0] < 0.0)
+    rec = TrialRecorder(system, ja.learning.real_cost_function(cost, problem.terminal_cost), 1, progress=False)
+    (crashed,) = rec.run([ja.Policy.open_loop(jnp.zeros((20, 1)), jnp.zeros((21, 2)))])
+    assert crashed.event == "crash"
+    continued = BiasCorrectedDDP().nominal(problem, fall, crashed)
+    assert float(continued.xs[-1, 0]) < float(crashed.xs[-1, 0]) - 1.0  # fell on through the ground
+    recorded = BiasCorrectedDDP(continuation_limit=2.0).nominal(problem, fall, crashed)
+    np.testing.assert_array_equal(np.asarray(recorded.xs), crashed.xs)
+    with pytest.raises(ValueError, match="continuation_limit"):
+        BiasCorrectedDDP(continuation_limit=-1.0)

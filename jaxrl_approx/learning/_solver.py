@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, rollout_policy, trajectory_cost
+from ..core import ControlProblem, Trajectory, check_real, rollout_policy, trajectory_cost
 from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
 from ._corrections import FirstOrderCorrection, ParameterFit
@@ -80,6 +80,11 @@ class _Found(NamedTuple):
     model_now: float
     predicted_of: dict
     candidates: list
+
+
+@eqx.filter_jit
+def _objective(running_cost, terminal_cost, xs, us):
+    return trajectory_cost(running_cost, terminal_cost, xs, us)
 
 
 @eqx.filter_jit
@@ -154,6 +159,13 @@ class BiasCorrectedDDP(eqx.Module):
             iteration (:class:`ParameterFit`); ``None`` (default): the crude model as given.
         first_order: correct the model's Jacobians from the trials around the incumbent
             (:class:`FirstOrderCorrection`); ``None`` (default): the zero-order bias alone.
+        continuation_limit: after a trial that ended early, the loop linearises
+            around its flight continued in the model, unless that continuation
+            costs more than this multiple of the real cost; then around the
+            recorded flight itself. Default ``inf`` (always the continuation):
+            over eight sweep points with a crashed incumbent, a limit of 2 helped
+            at one (gravity error 5 %: 35x to 21x the oracle) and hurt at one
+            (true inertia 0.5: 3.6x to 17x), so it is not on by default.
         plan_fallbacks: solvers that continue a model plan that did not converge,
             in turn (default :data:`PLAN_FALLBACKS`: iLQR, then DDP, 500 iterations each).
         allow_unconverged_plan: fly ``pi_0`` even when the model solve did not
@@ -179,10 +191,12 @@ class BiasCorrectedDDP(eqx.Module):
     regularisation: ddp.Regularisation = eqx.field(default_factory=_regularisation)
     parameter_fit: ParameterFit | None = None
     first_order: FirstOrderCorrection | None = None
+    continuation_limit: float = float("inf")
     plan_fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
     allow_unconverged_plan: bool = eqx.field(default=False, static=True)
 
     def __check_init__(self):
+        check_real(self.continuation_limit, "continuation_limit", low=0.0, allow_inf=True)
         if not isinstance(self.plan, ddp.AbstractDDPSolver):
             raise TypeError(f"plan must be a ddp.DDP or ddp.ILQR solver, got {self.plan!r}.")
 
@@ -210,7 +224,7 @@ class BiasCorrectedDDP(eqx.Module):
         incumbent = recorder.trials[state.incumbent]
         model = problem.dynamics if self.parameter_fit is None else self.parameter_fit.fit(problem.dynamics,
                                                                                              recorder.trials)
-        traj = nominal_trajectory(model, incumbent, problem.x0, problem.lower, problem.upper)
+        traj = self.nominal(problem, model, incumbent)
         bias = TimeVaryingBias.from_trajectory(model, traj)
         zero_order = CorrectedDynamics(model, bias)
         threshold = self.stop.threshold(incumbent.cost)
@@ -268,6 +282,19 @@ class BiasCorrectedDDP(eqx.Module):
                                   failures=0, stalled=stalled)
         return state._replace(steps=self.safeguard.shrunk(state.steps), mu=reg.increase(state.mu, 1.0)[0],
                               failures=state.failures + 1)
+
+    def nominal(self, problem: ControlProblem, model, incumbent: Trial):
+        """What the iteration linearises around: the incumbent's flight, continued in the model after it
+        ended early, unless that continuation costs (in the model) more than ``continuation_limit`` times
+        the real flight: a continuation through the deck would then dominate the objective and the step
+        would optimise a flight that never happened, so the recorded (frozen) flight is used instead."""
+        traj = nominal_trajectory(model, incumbent, problem.x0, problem.lower, problem.upper)
+        if incumbent.done_at is None or not np.isfinite(incumbent.cost):
+            return traj
+        model_cost = float(_objective(problem.running_cost, problem.terminal_cost, traj.xs, traj.us))
+        if model_cost <= self.continuation_limit * abs(incumbent.cost):
+            return traj
+        return Trajectory(xs=jnp.asarray(incumbent.xs), us=jnp.asarray(incumbent.us))
 
     def _direction(self, problem, corrected, traj, mu, steps, converged_below) -> _Found | None:
         """Step 5: the backward pass in the corrected model, screened there (no real trials).

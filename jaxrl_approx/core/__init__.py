@@ -1,5 +1,6 @@
 """The core: trajectories, the affine feedback policy, the one simulation loop, the objective,
-the control problem and the argument checks. Every other room builds on this one; it imports none.
+the control problem, the argument and resource checks, and atomic files. Every other room builds
+on this one; it imports none.
 """
 
 from ._checks import check_int as check_int
@@ -8,9 +9,15 @@ from ._files import atomic_write_bytes as atomic_write_bytes
 from ._files import atomic_write_json as atomic_write_json
 from ._files import atomic_write_text as atomic_write_text
 from ._files import fingerprint as fingerprint
+from ._files import json_checksum as json_checksum
 from ._files import json_value as json_value
+from ._files import remove_orphans as remove_orphans
+from ._files import sha256_hex as sha256_hex
 from ._objective import trajectory_cost as trajectory_cost
 from ._problem import ControlProblem as ControlProblem
+from ._resources import ResourceError as ResourceError
+from ._resources import check_ddp_memory as check_ddp_memory
+from ._resources import ddp_bytes as ddp_bytes
 from ._rollout import Dynamics as Dynamics
 from ._rollout import Policy as Policy
 from ._rollout import Trajectory as Trajectory

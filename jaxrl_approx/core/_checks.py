@@ -135,3 +135,50 @@ def check_real(value, name: str, *, low: float | None = None, high: float | None
         kind = "a number" if allow_inf else "a finite number"
         raise ValueError(f"{name} must be {kind} in {lo}, {hi}, got {value!r}.")
     return v
+
+
+def _abstract(fun, name: str, signature: str, *args):
+    """``jax.eval_shape`` of ``fun(*args)``; a failure becomes a ``ValueError`` that names ``name``."""
+    if not callable(fun):
+        raise TypeError(f"{name} must be callable {signature}, got {type(fun).__name__}.")
+    try:
+        out = jax.eval_shape(fun, *args)
+    except Exception as e:  # noqa: BLE001 - any failure of the user's function is reported with its name
+        shapes = ", ".join(f"{a.shape}" for a in args)
+        raise ValueError(f"{name}{signature} fails for arguments of shapes {shapes} ({type(e).__name__}: {e}); "
+                         "do x0 and the controls have the sizes the model expects?") from e
+    if not hasattr(out, "shape"):
+        raise ValueError(f"{name}{signature} must return one array, got {type(out).__name__}.")
+    return out
+
+
+def check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -> None:
+    """Check once, abstractly (``jax.eval_shape``), that ``f(x, u, t)`` returns a state ``(n,)`` and the
+    costs return scalars, for a state ``(n,)`` and a control ``(m,)``; messages name the function."""
+    x = jax.ShapeDtypeStruct((n,), dtype)
+    u = jax.ShapeDtypeStruct((m,), dtype)
+    t = jax.ShapeDtypeStruct((), jnp.arange(1).dtype)
+    out = _abstract(dynamics, "dynamics", "(x, u, t)", x, u, t)
+    if out.shape != (n,):
+        raise ValueError(f"dynamics(x, u, t) returned shape {out.shape} for a state of shape ({n},) and a control "
+                         f"of shape ({m},); it must return the next state, shape ({n},): is x0 the model's state?")
+    if running_cost is not None:
+        out = _abstract(running_cost, "running_cost", "(x, u, t)", x, u, t)
+        if out.shape != ():
+            raise ValueError(f"running_cost(x, u, t) must return a scalar, got shape {out.shape}.")
+    if terminal_cost is not None:
+        out = _abstract(terminal_cost, "terminal_cost", "(x)", x)
+        if out.shape != ():
+            raise ValueError(f"terminal_cost(x) must return a scalar, got shape {out.shape}.")
+
+
+def check_control_count(m: int, lower, upper, name: str = "us0") -> None:
+    """The box's control count must be ``m`` (the controls' last axis): a message that names ``name``."""
+    for side, b in (("lower", lower), ("upper", upper)):
+        if b is None:
+            continue
+        shape = np.shape(b)
+        if len(shape) in (1, 2) and shape[-1] != m:
+            raise ValueError(f"{side} must have shape (m,) = ({m},) or (H, {m}) to match {name}, got {shape}: {name} "
+                             f"has {m} control(s) per step but {side} has {shape[-1]}; if the system has {shape[-1]} "
+                             f"controls, give {name} of shape (H, {shape[-1]}).")

@@ -7,6 +7,11 @@ initial guess ``us0`` for the model solve (controls ``(H, m)``, or a warm start
 accepted by :func:`jaxrl_approx.ddp.solve`), and the control box
 ``lower``/``upper`` (``(m,)`` or ``(H, m)``, ``None`` for unbounded). For the
 craft it is built by :meth:`jaxrl_approx.Scenario.problem`.
+
+Construction checks the problem once, before anything is solved: the box has
+``m`` controls like ``us0``, ``f`` returns a state ``(n,)`` and the costs scalars
+(abstractly, ``jax.eval_shape``), and the DDP arrays of its horizon fit in
+memory; the messages name the argument and the expected shape.
 """
 
 from __future__ import annotations
@@ -19,8 +24,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._checks import check_controls, check_x0
+from ._checks import check_control_count, check_controls, check_model, check_x0, float_dtype
 from ._objective import trajectory_cost
+from ._resources import check_ddp_memory
 from ._rollout import Policy, Trajectory
 
 
@@ -57,10 +63,14 @@ class ControlProblem(eqx.Module):
                 raise TypeError(f"{name} must be callable, got {type(fn).__name__}.")
         self.dynamics, self.running_cost, self.terminal_cost = dynamics, running_cost, terminal_cost
         self.x0 = check_x0(x0)
-        _horizon_of(us0)
+        horizon = _horizon_of(us0)
         self.us0 = us0 if hasattr(us0, "us") else jnp.asarray(us0)
         self.lower = None if lower is None else jnp.asarray(lower)
         self.upper = None if upper is None else jnp.asarray(upper)
+        n, m = self.state_size, self.control_size
+        check_control_count(m, self.lower, self.upper, "us0")
+        check_model(dynamics, running_cost, terminal_cost, n, m, float_dtype(self.x0, getattr(self.us0, "us", self.us0)))
+        check_ddp_memory(horizon, n, m)
 
     @property
     def horizon(self) -> int:

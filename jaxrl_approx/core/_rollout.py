@@ -131,7 +131,9 @@ def rollout_policy(
     """Roll a feedback :class:`Policy` through ``dynamics`` from ``x0``.
 
     Controls are clipped to ``[lower, upper]`` (``(m,)`` or ``(H, m)``; ``None``
-    for unbounded) before they are applied and recorded.
+    for unbounded) before they are applied and recorded. The policy's shapes,
+    the box's control count and the shape ``f`` returns are checked first
+    (``ValueError`` naming what does not fit).
     """
     x0 = jnp.asarray(x0)
     _check_x0_us(x0, policy.us, "policy.us")
@@ -140,6 +142,15 @@ def rollout_policy(
             f"policy.xs has state size {policy.xs.shape[-1]} but x0 has {x0.shape[0]}; "
             "the policy was built for another system."
         )
+    horizon, m = policy.us.shape
+    n = x0.shape[0]
+    if policy.K.shape != (horizon, m, n) or policy.xs.shape[0] != horizon + 1:
+        raise ValueError(f"policy.K must have shape (H, m, n) = ({horizon}, {m}, {n}) and policy.xs (H+1, n) = "
+                         f"({horizon + 1}, {n}), got {policy.K.shape} and {policy.xs.shape}.")
     lower = None if lower is None else jnp.asarray(lower)
     upper = None if upper is None else jnp.asarray(upper)
-    return simulate(dynamics, x0, policy, policy.us.shape[0], lower, upper)
+    from ._checks import check_control_count, check_model, float_dtype  # _checks imports this module
+
+    check_control_count(m, lower, upper, "policy.us")
+    check_model(dynamics, None, None, n, m, float_dtype(x0, policy.us))
+    return simulate(dynamics, x0, policy, horizon, lower, upper)

@@ -409,12 +409,16 @@ def exploding(x, u, t):
 
 
 def test_blow_up_is_nonfinite_status_and_error():
+    # Without the feasibility phase a start whose rollout blows up is reported as such ...
     x0, us0 = jnp.array([1.0]), jnp.zeros((20, 1))
-    sol = ddp.solve(exploding, di_cost_1d, small_terminal, x0, us0, throw=False)
+    sol = ddp.solve(exploding, di_cost_1d, small_terminal, x0, us0, throw=False, feasibility_phase=False)
     assert sol.result == ddp.RESULTS.nonfinite
     assert int(sol.iterations) == 0
     with pytest.raises(eqx.EquinoxRuntimeError, match="non-finite"):
-        ddp.solve(exploding, di_cost_1d, small_terminal, x0, us0)
+        ddp.solve(exploding, di_cost_1d, small_terminal, x0, us0, feasibility_phase=False)
+    # ... and with it (the default) the same start is made feasible first and then solved.
+    rescued = ddp.solve(exploding, di_cost_1d, small_terminal, x0, us0, throw=False)
+    assert rescued.result == ddp.RESULTS.successful and bool(jnp.isfinite(rescued.cost))
 
 
 def di_cost_1d(x, u, t):

@@ -2,7 +2,9 @@
 
 Entry points: :func:`solve` (the full solve), :func:`solve_batch` (many
 starts, lanes refilled as they finish) and :func:`improvement` (one backward
-pass around a given trajectory, for the learning loop).
+pass around a given trajectory, for the learning loop); :func:`feasible_start`
+(a multiple-shooting first phase for starts whose rollout spins out, which
+``solve`` runs by itself when a start cannot be improved at all).
 
 The options are objects: the solvers :class:`DDP` (full second order) and
 :class:`ILQR` (Gauss–Newton), both :class:`AbstractDDPSolver`, with a
@@ -16,6 +18,9 @@ from ._batch import solve_batch as solve_batch
 from ._derivatives import Derivatives as Derivatives
 from ._derivatives import dynamics_curvature as dynamics_curvature
 from ._derivatives import linearise as linearise
+from ._feasibility import FeasibleStart as FeasibleStart
+from ._feasibility import feasible_start as feasible_start
+from ._feasibility import preferred_states as preferred_states
 from . import linalg as linalg
 from ._boxqp import BoxQPResult as BoxQPResult
 from ._boxqp import BoxQPStatus as BoxQPStatus

@@ -96,6 +96,7 @@ def backward_pass(
     du_upper: Array | None,
     k_warm: Array,
     second_order: bool,
+    defects: Array | None = None,
 ) -> Direction:
     """One regularised backward pass (traced code; no argument checks).
 
@@ -125,6 +126,8 @@ def backward_pass(
     # Homogeneous F̂ (H, 1+n, 1+p) and L̂ (H, 1+p, 1+p); μ f_uᵀ [0 f_x f_u] (H, m, 1+p).
     f_hat = jnp.pad(d.fz, ((0, 0), (1, 0), (1, 0)))
     f_hat = f_hat.at[:, 0, 0].set(1)
+    if defects is not None:  # multiple shooting: δx[t+1] = f̄[t] + f_z δz (the affine column of F̂)
+        f_hat = f_hat.at[:, 1:, 0].set(defects)
     l_hat = jnp.concatenate(
         [jnp.pad(d.lz, ((0, 0), (1, 0)))[:, None, :], jnp.concatenate([d.lz[:, :, None], d.lzz], axis=2)],
         axis=1,

@@ -41,10 +41,14 @@ class Regularisation(eqx.Module):
     accelerate: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):
-        check_real(self.mu0, "mu0", low=0.0)
-        check_real(self.mu_min, "mu_min", low=0.0, low_open=True)
-        check_real(self.mu_max, "mu_max", low=0.0, low_open=True, allow_inf=True)
+        mu0 = check_real(self.mu0, "mu0", low=0.0)
+        mu_min = check_real(self.mu_min, "mu_min", low=0.0, low_open=True)
+        mu_max = check_real(self.mu_max, "mu_max", low=0.0, low_open=True)  # finite: the loops stop at it
         check_real(self.factor, "mu_factor", low=1.0, low_open=True)
+        if not mu_min <= mu_max:
+            raise ValueError(f"mu_min must be <= mu_max, got mu_min={mu_min!r} and mu_max={mu_max!r}.")
+        if not mu0 <= mu_max:
+            raise ValueError(f"mu0 must be <= mu_max, got mu0={mu0!r} and mu_max={mu_max!r}.")
 
     def increase(self, mu, delta):
         """``(μ, Δ)`` after a failure (a failed backward pass or a rejected step)."""
@@ -69,5 +73,7 @@ class Regularisation(eqx.Module):
         return jnp.where(mu >= self.mu_min, mu, 0), delta
 
     def exhausted(self, mu):
-        """Whether ``μ`` has passed ``μ_max``."""
-        return mu > self.mu_max
+        """Whether ``μ`` has passed ``μ_max`` (or is not a number)."""
+        if isinstance(mu, (int, float)):
+            return not mu <= self.mu_max
+        return ~(mu <= self.mu_max)

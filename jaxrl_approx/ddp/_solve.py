@@ -49,14 +49,21 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from ..core._checks import as_bounds, check_controls, check_x0, float_dtype
+from ..core._checks import as_bounds, check_control_count, check_controls, check_model, check_x0, float_dtype
+from ..core._resources import check_ddp_memory
 from ..core._objective import trajectory_cost
 from ..core._rollout import Policy, Trajectory, rollout_policy
 from ._backward import backward_pass
 from ._derivatives import linearise
+from ._feasibility import run_phase
 from ._jit import filter_jit
 from ._options import AbstractDDPSolver, as_solver
 from ._solution import _FIELDS, RESULTS, History, Solution
+
+
+#: Failed backward passes in a row after which the regularisation counts as exhausted, whatever ``μ``
+#: (with ``factor`` barely above 1, ``μ`` would take forever to pass ``μ_max``).
+MAX_FAILED_PASSES = 1024
 
 
 def total_cost(running_cost: Callable, terminal_cost: Callable, trajectory: Trajectory) -> Array:
@@ -96,6 +103,7 @@ class State(NamedTuple):
     mu: Array
     delta: Array
     it: Array  # iterations taken (line searches along a backward-pass direction)
+    fails: Array  # failed backward passes in a row (bounded by MAX_FAILED_PASSES)
     small_change: Array
     pending: Array  # a direction waits for its line search
     first: Array  # the pending "direction" is the initial guess's own rollout
@@ -151,6 +159,7 @@ def init_state(problem: Problem, x0: Array, init: Policy, k0: Array) -> State:
         mu=problem.solver.regularisation.mu0,
         delta=jnp.ones((), dtype),
         it=jnp.array(0),
+        fails=jnp.array(0),
         small_change=jnp.array(False),
         pending=jnp.array(True),
         first=jnp.array(True),
@@ -269,7 +278,8 @@ def step(problem: Problem, c: State) -> State:
     cap = it >= p.max_iter
     failed_pass = live & finite & ~d.success
     mu_up2, delta_up2 = reg.increase(mu, delta)
-    exhausted = failed_pass & reg.exhausted(mu_up2)
+    fails = jnp.where(failed_pass, c.fails + 1, jnp.where(ok, 0, c.fails))
+    exhausted = failed_pass & (reg.exhausted(mu_up2) | (fails >= MAX_FAILED_PASSES))
     nonfinite = start_bad | (live & ~finite)
 
     result = RESULTS.where(converged, RESULTS.successful, c.result)
@@ -290,6 +300,7 @@ def step(problem: Problem, c: State) -> State:
         mu=jnp.where(failed_pass, mu_up2, mu),
         delta=jnp.where(failed_pass, delta_up2, delta),
         it=it,
+        fails=fails,
         small_change=small_change,
         pending=ok & ~converged & ~cap,
         first=jnp.zeros_like(c.first),
@@ -375,6 +386,22 @@ def prepare(dynamics, running_cost, terminal_cost, solver: AbstractDDPSolver, ho
                    upper=upper, solver=traced_solver(solver, dtype))  # fmt: skip
 
 
+def _stuck_at_start(sol: Solution) -> bool:
+    """Whether a (concrete) solve failed without taking a single step."""
+    if any(isinstance(a, jax.core.Tracer) for a in (sol.iterations, sol.cost)):
+        return False
+    return int(sol.iterations) == 0 and bool(sol.result != RESULTS.successful)
+
+
+def _restart(problem: Problem, x0: Array, init: Policy, failed: Solution) -> Solution:
+    """The solve from the feasibility phase's trajectory (``failed`` when the phase cannot make one)."""
+    start = run_phase(problem, x0, init.us)
+    if not bool(start.feasible):
+        return failed
+    sol = _solve(problem, x0, start.policy, jnp.zeros_like(init.us))
+    return sol if bool(jnp.isfinite(sol.cost)) else failed
+
+
 def solve(
     dynamics: Callable,
     running_cost: Callable,
@@ -386,6 +413,7 @@ def solve(
     lower: ArrayLike | None = None,
     upper: ArrayLike | None = None,
     throw: bool = True,
+    feasibility_phase: bool = True,
     **options,
 ) -> Solution:
     """Minimise ``J = Σ_t l(x[t], u[t], t) + l_f(x[H])`` by DDP or iLQR.
@@ -414,6 +442,13 @@ def solve(
         throw: raise on any status other than ``RESULTS.successful`` (works
             under ``jit``); with ``False`` read ``Solution.result`` instead
             (per lane under ``vmap``).
+        feasibility_phase: when the start cannot be improved at all (the
+            solve stops at iteration 0: its rollout spins out, no backward
+            pass succeeds), make it feasible by multiple shooting
+            (:func:`~jaxrl_approx.ddp.feasible_start`) and solve again from
+            there; the history is then that of the second solve. Outside
+            ``jit`` / ``vmap`` only (there the first result is returned). A
+            start that can be improved is never touched.
         **options: instead of ``solver``, the flat keywords of
             :func:`~jaxrl_approx.ddp.options`: ``method`` (``"ddp"`` or
             ``"ilqr"``), ``max_iter`` (100), ``rtol`` (1e-10), ``gtol``
@@ -447,9 +482,14 @@ def solve(
     x0, init, k0 = as_initial_guess(x0, us0)
     solver = as_solver(solver, options)
     horizon, m = init.us.shape
+    check_control_count(m, lower, upper, "us0")
+    check_model(dynamics, running_cost, terminal_cost, x0.shape[0], m, x0.dtype)
+    check_ddp_memory(horizon, x0.shape[0], m, _round_size(solver))
     problem = prepare(dynamics, running_cost, terminal_cost, solver, horizon, m, x0.dtype, lower, upper)
     k0 = jnp.zeros((horizon, m), x0.dtype) if k0 is None else k0
     sol = _solve(problem, x0, init, k0)
+    if feasibility_phase and _stuck_at_start(sol):
+        sol = _restart(problem, x0, init, sol)
     if throw:
         sol = sol.result.error_if(sol, sol.result != RESULTS.successful)
     return sol

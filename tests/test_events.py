@@ -96,6 +96,7 @@ def test_event_costs_are_added_to_the_real_cost_and_survive_resume(tmp_path):
     crash, hover = rec.run([hold(0.0, 2), hold(9.81, 2)])
     assert crash.event == "crash" and crash.cost == pytest.approx(1000.0)
     assert hover.event is None and hover.cost == pytest.approx(H * 9.81**2)
+    rec.close()  # one writer at a time: the run directory is locked until the recorder closes
     again = TrialRecorder(system, cost, 2, run_dir=tmp_path, resume=True, progress=False, event_costs={"crash": 1e3})
     replayed = again.run([hold(0.0, 2), hold(9.81, 2)])
     assert [t.event for t in replayed] == ["crash", None] and replayed[0].cost == crash.cost

@@ -233,7 +233,9 @@ def test_a_resumed_non_finite_trial_keeps_its_infinite_cost(tmp_path):
     first = TrialRecorder(system, lambda xs, us: float("nan"), budget=2, run_dir=tmp_path)
     (t0,) = first.run([pol])
     assert t0.cost == float("inf")
-    again = TrialRecorder(system, lambda xs, us: 0.0, budget=2, run_dir=tmp_path, resume=True)
+    first.close()  # one writer at a time: the run directory is locked until the recorder closes
+    # Resume recomputes each stored cost with the current objective (it must match: inf only matches inf).
+    again = TrialRecorder(system, lambda xs, us: float("nan"), budget=2, run_dir=tmp_path, resume=True)
     (r0,) = again.run([pol])
     assert again.resumed == 1 and r0.cost == float("inf")  # JSON stores it as null; not read back as NaN
 

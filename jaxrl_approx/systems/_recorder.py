@@ -7,7 +7,10 @@ it refuses to exceed the budget, computes each trial's real cost, and (with a
 run directory, :class:`~jaxrl_approx.systems.RunDirectory`) writes each trial
 to disk as soon as it happens.
 
-With ``resume=True`` the recorded trials are replayed instead of flown again:
+With ``resume=True`` the recorded trials are first verified (the run
+directory checks every file; the recorder recomputes each stored cost from
+the stored trajectory with the current objective, relative tolerance
+``COST_RTOL``, inf only matching inf) and then replayed instead of flown again:
 a deterministic caller asks for the same policies in the same order, gets the
 recorded outcomes back, and continues from where the run stopped; a policy
 that does not match the record is an error. A caller that saved its own state
@@ -32,6 +35,10 @@ from ..core._files import fingerprint, json_float
 from ._progress import progress_meter
 from ._rundir import RunDirectory, RunDirectoryError
 from ._systems import AbstractRealSystem, Outcome, check_event
+
+
+#: Relative tolerance between a recorded trial's stored cost and its recomputation on resume.
+COST_RTOL = 1e-9
 
 
 class BudgetExhausted(RuntimeError):
@@ -163,6 +170,25 @@ class TrialRecorder:
         self._meter = progress_meter(progress)
         self._handle = self._meter.start(self.budget, name)
 
+    def _real_cost(self, xs, us, event) -> float:
+        cost = float(self.cost(xs, us)) + self.event_costs.get(event, 0.0)
+        return cost if np.isfinite(cost) else float("inf")
+
+    def _verified(self, index: int) -> tuple[dict, dict]:
+        """Recorded trial ``index``, its stored cost checked against its stored trajectory under the current
+        objective (before the trial is used: replayed or restored)."""
+        info, arrays = self._recorded[index]
+        stored = float("inf") if info["cost"] is None else float(info["cost"])
+        now = self._real_cost(arrays["xs"], arrays["us"], info["event"])
+        same = stored == now or (np.isfinite(now) and abs(stored - now) <= COST_RTOL * max(abs(stored), abs(now)))
+        if not same:
+            raise RunDirectoryError(
+                f"trial record {self.directory.trial_record_path(index)} says cost {stored!r}, but its stored "
+                f"trajectory costs {now!r} under the current objective: the run was made with another cost "
+                "(or event costs), or the files were edited. Resume with that run's settings, or pick another "
+                "folder.")
+        return info, arrays
+
     @property
     def run_dir(self):
         return None if self.directory is None else self.directory.path
@@ -198,7 +224,7 @@ class TrialRecorder:
             raise RunDirectoryError(f"{self.run_dir} holds {len(self._recorded)} trials but its saved state counts "
                                     f"{count}; the folder was changed by hand. Pick another folder.")
         for i in range(count):
-            info, arrays = self._recorded[i]
+            info, arrays = self._verified(i)
             policy = Policy(us=jnp.asarray(arrays["policy_us"]), xs=jnp.asarray(arrays["policy_xs"]),
                             K=jnp.asarray(arrays["policy_K"])) if "policy_us" in arrays else None
             alpha = float("nan") if info.get("alpha") is None else float(info["alpha"])
@@ -213,7 +239,7 @@ class TrialRecorder:
                 f"recorded trial {index} in {self.run_dir} was run with another policy; the run directory "
                 "belongs to a different run (other settings or scenario). Pick another folder."
             )
-        return info, arrays
+        return self._verified(index)
 
     def run(self, policies: Sequence[Any], *, iteration: int = 0, alphas: Sequence[float] | None = None,
             label: str = "", stop_when: Callable[[Trial], bool] | None = None) -> list[Trial]:
@@ -261,8 +287,8 @@ class TrialRecorder:
                           done_at=info["done_at"], policy=policy, label=info.get("label", label),
                           event=info.get("event"), rewards=arrays.get("rewards"))
         else:
-            cost = float(self.cost(oc.xs, oc.us)) + self.event_costs.get(oc.event, 0.0)
-            trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost if np.isfinite(cost) else float("inf"),
+            cost = self._real_cost(oc.xs, oc.us, oc.event)
+            trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost,
                           xs=oc.xs, us=oc.us, done_at=oc.done_at, policy=policy, label=label, event=oc.event,
                           rewards=oc.rewards)
             if self.directory is not None:
@@ -272,9 +298,12 @@ class TrialRecorder:
         return trial
 
     def close(self) -> None:
+        """Close the progress meter and release the run directory (idempotent)."""
         if self._handle is not None:
             self._meter.close(self._handle)
             self._handle = None
+        if self.directory is not None:
+            self.directory.close()
 
 
 

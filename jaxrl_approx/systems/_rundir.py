@@ -2,26 +2,61 @@ r"""Run directories: where a run's trials and state live on disk.
 
 Layout of ``run_dir``::
 
-    run.json                 what the run is (name, horizon, budget)
+    run.lock                 who holds the folder (pid, host, since), under an flock
+    run.json                 what the run is (name, horizon, budget), with its checksum
     trials/000000.npz        xs, us and the policy's arrays (policy_us, policy_xs, policy_K)
-    trials/000000.json       index, iteration, alpha, cost, done_at, label, accepted
-    state/state.json         the learning solver's loop state after its last finished iteration
-    state/<name>.npz         arrays a solver keeps beside its state (the model plan behind pi_0)
+    trials/000000.json       index, iteration, alpha, cost, done_at, label, accepted, event; the
+                             SHA-256 of the .npz and the record's own checksum
+    state/state.json         the learning solver's loop state after its last finished iteration,
+                             the names and SHA-256 of its arrays, and its checksum
+    state/<name>.<sha>.npz   arrays a solver keeps beside its state (the model plan behind pi_0)
 
-Every file is written atomically (:func:`jaxrl_approx.core.atomic_write_bytes`);
-a trial's JSON is written after its arrays and marks it as recorded.
+Rules:
+
+- One writer at a time: opening takes an exclusive ``fcntl.flock`` on
+  ``run.lock`` and writes the holder into it; a second opener fails at once
+  with a :class:`RunDirectoryError` that names the holder. The kernel drops the
+  lock of a killed process, so a lock file whose holder is gone is taken over
+  (:attr:`RunDirectory.stale_holder` says whose it was). The lock goes with
+  :meth:`RunDirectory.close`, garbage collection or the end of the process.
+- Every file is written atomically (:func:`jaxrl_approx.core.atomic_write_bytes`);
+  a trial's JSON is written after its arrays and marks it as recorded. A
+  solver's arrays are stored under their checksum and named by the state file
+  written after them, so a kill between the two leaves the old pair intact.
+  Temporary files a killed writer left behind are removed on opening.
+- Opening checks that ``trials/`` and ``state/`` can be written, before anything is flown.
+- Reading verifies: a record's checksum, the SHA-256 of its arrays, the keys
+  and types of the record, the shapes of the arrays against the horizon. Any
+  fault is a :class:`RunDirectoryError` that names the file (never a raw
+  ``BadZipFile``, ``EOFError`` or ``KeyError``). The recorder then recomputes
+  each trial's cost from its stored trajectory
+  (:class:`~jaxrl_approx.TrialRecorder`).
 """
 
 from __future__ import annotations
 
+import datetime
+import errno
 import io
 import json
+import os
+import socket
+import weakref
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..core import atomic_write_bytes, atomic_write_json
+from ..core import atomic_write_bytes, atomic_write_json, json_checksum, remove_orphans, sha256_hex
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX
+    fcntl = None
+
+LOCK_NAME = "run.lock"
+_UNREADABLE = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile)
 
 
 class RunDirectoryError(ValueError):
@@ -41,40 +76,260 @@ def _read_json(path: Path) -> Any:
         raise RunDirectoryError(f"{path} is unreadable ({e}); remove the folder or pick another.") from e
 
 
+def _read_record(path: Path, what: str) -> dict:
+    """A JSON object with a ``checksum`` of the rest, verified; the rest is returned."""
+    rec = _read_json(path)
+    if not isinstance(rec, dict):
+        raise RunDirectoryError(f"{path} holds a JSON {type(rec).__name__}, not {what}; the file was replaced or "
+                                "edited. Remove the folder or pick another.")
+    rec = dict(rec)
+    stored = rec.pop("checksum", None)
+    if stored is None:
+        raise RunDirectoryError(f"{path} has no checksum (written by an older version, or edited), so it cannot "
+                                "be verified; start the run in a new folder.")
+    if stored != json_checksum(rec):
+        raise RunDirectoryError(f"{path} was changed after it was written (its checksum does not match); the run "
+                                "cannot be trusted. Remove the folder or pick another.")
+    return rec
+
+
+def _write_record(path: Path, rec: dict) -> None:
+    atomic_write_json(path, {**rec, "checksum": json_checksum(rec)})
+
+
+def _load_npz(path: Path, sha256: str | None, named_by: Path) -> dict:
+    """The arrays of ``path``, after checking its SHA-256 against the one ``named_by`` recorded."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise RunDirectoryError(f"{path} (named by {named_by}) is unreadable: {e.strerror or e}.") from e
+    if sha256 is None or sha256_hex(data) != sha256:
+        raise RunDirectoryError(f"{path} does not match the checksum recorded in {named_by}: it was truncated, "
+                                "changed or replaced. Remove the folder or pick another.")
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except _UNREADABLE as e:
+        raise RunDirectoryError(f"{path} is unreadable: {type(e).__name__}: {e}") from e
+
+
+# -- the lock --------------------------------------------------------------------------------------
+def _holder_text(holder: dict | None) -> str:
+    if not holder:
+        return "another process (it left no details)"
+    return (f"pid {holder.get('pid')} on {holder.get('host')} since {holder.get('since')}"
+            f"{' (' + str(holder['name']) + ')' if holder.get('name') else ''}")
+
+
+def _read_holder(fd: int) -> dict | None:
+    try:
+        text = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip()
+        holder = json.loads(text) if text else None
+    except (OSError, ValueError):
+        return None
+    return holder if isinstance(holder, dict) else None
+
+
+def _pid_alive(pid) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, TypeError, ValueError):
+        return True
+    return True
+
+
+def _release(fd: int) -> None:
+    """Empty the lock file (a clean release), drop the lock, close the descriptor."""
+    try:
+        os.ftruncate(fd, 0)
+    except OSError:
+        pass
+    try:
+        if fcntl is not None:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    except OSError:
+        pass
+    try:
+        os.close(fd)
+    except OSError:
+        pass
+
+
+class _Lock:
+    """An exclusive lock on a folder's ``run.lock``, released by :meth:`release`, GC or process exit."""
+
+    def __init__(self, folder: Path, name: str):
+        path = folder / LOCK_NAME
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as e:
+            raise RunDirectoryError(f"cannot open the lock file {path}: {e.strerror or e}; is {folder} writable?")
+        try:
+            previous = self._take(fd, folder)
+            me = {"pid": os.getpid(), "host": socket.gethostname(), "name": name,
+                  "since": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, (json.dumps(me) + "\n").encode(), 0)
+            os.fsync(fd)
+        except BaseException:
+            os.close(fd)
+            raise
+        self.path, self.stale_holder = path, previous
+        self._finalizer = weakref.finalize(self, _release, fd)
+
+    @staticmethod
+    def _take(fd: int, folder: Path) -> dict | None:
+        """Lock ``fd`` or raise naming the holder; returns the details a dead holder left (a stale lock)."""
+        holder = _read_holder(fd)
+        try:
+            if fcntl is None:
+                raise OSError(errno.ENOSYS, "no fcntl")
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunDirectoryError(f"{folder} is in use by another run: {_holder_text(_read_holder(fd))}. Wait for "
+                                    "it to finish (or stop it), or pick another folder.") from None
+        except OSError as e:  # a file system without flock: judge by the recorded holder
+            if e.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+                raise RunDirectoryError(f"cannot lock {folder / LOCK_NAME}: {e.strerror or e}.") from e
+            if holder and (holder.get("host") != socket.gethostname() or _pid_alive(holder.get("pid"))):
+                raise RunDirectoryError(f"{folder} is in use by another run: {_holder_text(holder)} (this file "
+                                        f"system has no locks; if that run is gone, delete {LOCK_NAME}).") from None
+        return holder
+
+    def release(self) -> None:
+        self._finalizer()
+
+    @property
+    def held(self) -> bool:
+        return self._finalizer.alive
+
+
+# -- trial records ---------------------------------------------------------------------------------
+_NUMBER = (int, float)
+_TRIAL_TYPES = {"index": (int,), "iteration": (int,), "alpha": _NUMBER + (type(None),),
+                "cost": _NUMBER + (type(None),), "done_at": (int, type(None)), "label": (str,), "accepted": (bool,),
+                "event": (str, type(None))}
+
+
+def _check_record(info: dict, index: int, path: Path) -> None:
+    for key, types in _TRIAL_TYPES.items():
+        if key not in info:
+            raise RunDirectoryError(f"trial record {path} has no {key!r}; the file was edited or is not a trial.")
+        value = info[key]
+        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+            raise RunDirectoryError(f"trial record {path}: {key} = {value!r} has the wrong type.")
+    if info["index"] != index:
+        raise RunDirectoryError(f"trial record {path} says it is trial {info['index']}, not {index}.")
+
+
+def _check_arrays(arrays: dict, horizon: int, path: Path) -> None:
+    """Shapes of a trial's arrays against the horizon (and each other)."""
+    for key in ("xs", "us"):
+        if key not in arrays:
+            raise RunDirectoryError(f"trial file {path} has no array {key!r}; it is not a trial's arrays.")
+    xs, us = arrays["xs"], arrays["us"]
+    ok = (xs.ndim == 2 and us.ndim == 2 and xs.shape[0] == horizon + 1 and us.shape[0] == horizon
+          and all(np.issubdtype(a.dtype, np.floating) for a in arrays.values()))
+    n, m = (xs.shape[-1], us.shape[-1]) if ok else (0, 0)
+    expected = {"policy_us": (horizon, m), "policy_xs": (horizon + 1, n), "policy_K": (horizon, m, n),
+                "rewards": (horizon,)}
+    ok = ok and all(arrays[k].shape == shape for k, shape in expected.items() if k in arrays)
+    if not ok:
+        shapes = ", ".join(f"{k} {a.shape} {a.dtype}" for k, a in arrays.items())
+        raise RunDirectoryError(f"trial file {path} holds arrays of the wrong shape or type for horizon {horizon} "
+                                f"({shapes}); it belongs to another run or was edited.")
+
+
 class RunDirectory:
-    """One run's folder: opened for a new run, or for ``resume`` of the run it holds.
+    """One run's folder, held by this process: opened for a new run, or for ``resume`` of the run it holds.
 
     Args:
         path: the folder (created when missing).
         name: what the run is (``"learn"``, ``"oracle"``...), checked on resume.
-        horizon: the real system's horizon, checked on resume.
+        horizon: the real system's horizon, checked on resume and against every stored trial.
         budget: the trial budget, stored in ``run.json``.
         resume: continue the run the folder holds; without it, a folder that
             already holds trials is an error.
+
+    Raises:
+        RunDirectoryError: the folder is held by another run (the message names
+            it), cannot be written, belongs to another run, or holds a file that
+            fails its checks (the message names the file).
     """
 
     def __init__(self, path, name: str, horizon: int, budget: int, resume: bool):
         self.path = Path(path)
         self.name = name
-        meta = {"name": name, "horizon": int(horizon)}
+        self.horizon = int(horizon)
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RunDirectoryError(f"cannot create the run directory {self.path}: {e.strerror or e}.") from e
+        self._lock = _Lock(self.path, name)
+        self._arrays: dict[str, dict] = {}
+        self._sums: dict[int, str] = {}
+        try:
+            self._open(int(budget), resume)
+        except BaseException:
+            self._lock.release()
+            raise
+
+    @property
+    def stale_holder(self) -> dict | None:
+        """The holder a killed run left in the lock file (``pid``, ``host``, ``since``), or ``None``."""
+        return self._lock.stale_holder
+
+    def close(self) -> None:
+        """Release the folder (idempotent)."""
+        self._lock.release()
+
+    @property
+    def locked(self) -> bool:
+        return self._lock.held
+
+    def _open(self, budget: int, resume: bool) -> None:
+        for folder in (self.path, self.trial_dir, self.state_dir):
+            remove_orphans(folder)
+        meta = {"name": self.name, "horizon": self.horizon}
         meta_path = self.path / "run.json"
         existing = sorted(self.trial_dir.glob("*.json")) if self.trial_dir.is_dir() else []
-        if meta_path.exists():
-            old = _read_json(meta_path)
-            if resume and {k: old.get(k) for k in meta} != meta:
-                raise RunDirectoryError(
-                    f"{self.path} holds a run of {old.get('name')!r} with horizon {old.get('horizon')}, "
-                    f"not {name!r} with horizon {horizon}; pick another folder."
-                )
         if existing and not resume:
             raise RunDirectoryError(
                 f"{self.path} already holds {len(existing)} recorded trials; pass resume=True to continue "
-                "that run, or pick an empty folder."
-            )
+                "that run, or pick an empty folder.")
+        if resume and (meta_path.exists() or existing):
+            if not meta_path.exists():
+                raise RunDirectoryError(f"{self.path} holds trials but no run.json; it cannot be resumed.")
+            old = _read_record(meta_path, "a run description")
+            if {k: old.get(k) for k in meta} != meta:
+                raise RunDirectoryError(
+                    f"{self.path} holds a run of {old.get('name')!r} with horizon {old.get('horizon')}, "
+                    f"not {self.name!r} with horizon {self.horizon}; pick another folder.")
+        self._check_writable()
         self.recorded: list[tuple[dict, dict]] = [self._read_trial(i, p) for i, p in enumerate(existing)]
         if not resume:
             self.clear_state()
-        atomic_write_json(meta_path, {**meta, "budget": int(budget)})
+        self._write(meta_path, {**meta, "budget": budget})
+
+    def _write(self, path: Path, rec: dict) -> None:
+        try:
+            _write_record(path, rec)
+        except OSError as e:
+            raise RunDirectoryError(f"cannot write {path}: {e.strerror or e}.") from e
+
+    def _check_writable(self) -> None:
+        """Create ``trials/`` and ``state/`` and write a probe in each: refused before anything is flown."""
+        for folder in (self.trial_dir, self.state_dir):
+            probe = folder / ".write-probe"
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                atomic_write_bytes(probe, b"", make_parents=False)
+                probe.unlink()
+            except OSError as e:
+                raise RunDirectoryError(f"cannot write to {folder} ({e.strerror or e}); nothing has been flown. "
+                                        "Make it writable or pick another folder.") from e
 
     @property
     def trial_dir(self) -> Path:
@@ -83,21 +338,27 @@ class RunDirectory:
     def _read_trial(self, i: int, jpath: Path) -> tuple[dict, dict]:
         if jpath.stem != f"{i:06d}":
             raise RunDirectoryError(f"{self.trial_dir} is missing trial {i:06d}; the run cannot be resumed.")
-        info = _read_json(jpath)
-        try:
-            with np.load(jpath.with_suffix(".npz")) as z:
-                arrays = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as e:
-            raise RunDirectoryError(f"trial file {jpath.with_suffix('.npz')} is unreadable: {e}") from e
+        info = _read_record(jpath, "a trial record")
+        _check_record(info, i, jpath)
+        sha = info.pop("npz_sha256", None)
+        arrays = _load_npz(jpath.with_suffix(".npz"), sha, jpath)
+        _check_arrays(arrays, self.horizon, jpath.with_suffix(".npz"))
+        self._sums[i] = sha
         return info, arrays
 
+    def trial_record_path(self, index: int) -> Path:
+        return self.trial_dir / f"{index:06d}.json"
+
     def write_trial(self, index: int, arrays: dict, summary: dict) -> None:
-        stem = self.trial_dir / f"{index:06d}"
-        atomic_write_bytes(stem.with_suffix(".npz"), npz_bytes(**arrays))
-        atomic_write_json(stem.with_suffix(".json"), summary)
+        """Write a trial: its arrays, then its record (with the arrays' SHA-256), which marks it recorded."""
+        data = npz_bytes(**arrays)
+        atomic_write_bytes(self.trial_dir / f"{index:06d}.npz", data)
+        self._sums[index] = sha256_hex(data)
+        self.write_summary(index, summary)
 
     def write_summary(self, index: int, summary: dict) -> None:
-        atomic_write_json(self.trial_dir / f"{index:06d}.json", summary)
+        """Rewrite a written trial's record (for example after it was accepted)."""
+        _write_record(self.trial_record_path(index), {**summary, "npz_sha256": self._sums[index]})
 
     # -- a solver's state ----------------------------------------------------
     @property
@@ -105,28 +366,52 @@ class RunDirectory:
         return self.path / "state"
 
     def save_state(self, state: dict) -> None:
-        """Write the loop state (plain JSON) after a finished iteration."""
-        atomic_write_json(self.state_dir / "state.json", state)
-
-    def load_state(self) -> dict | None:
+        """Write the loop state (plain JSON) after a finished iteration, naming the arrays saved so far."""
         path = self.state_dir / "state.json"
-        return _read_json(path) if path.exists() else None
+        _write_record(path, {"state": state, "arrays": dict(self._arrays)})
+        keep = {entry["file"] for entry in self._arrays.values()}
+        for p in self.state_dir.glob("*.npz"):
+            if p.name not in keep:
+                p.unlink(missing_ok=True)
 
-    def save_arrays(self, name: str, arrays: dict) -> None:
-        atomic_write_bytes(self.state_dir / f"{name}.npz", npz_bytes(**arrays))
-
-    def load_arrays(self, name: str) -> dict | None:
-        path = self.state_dir / f"{name}.npz"
+    def _saved(self) -> dict | None:
+        path = self.state_dir / "state.json"
         if not path.exists():
             return None
-        try:
-            with np.load(path) as z:
-                return {k: z[k] for k in z.files}
-        except (OSError, ValueError) as e:
-            raise RunDirectoryError(f"{path} is unreadable: {e}") from e
+        rec = _read_record(path, "a saved solver state")
+        if not isinstance(rec.get("state"), dict) or not isinstance(rec.get("arrays"), dict):
+            raise RunDirectoryError(f"{path} does not hold a saved solver state; the file was edited.")
+        return rec
+
+    def load_state(self) -> dict | None:
+        """The state saved last (verified against its checksum), or ``None``."""
+        rec = self._saved()
+        if rec is None:
+            return None
+        self._arrays = {k: v for k, v in rec["arrays"].items() if isinstance(v, dict)}
+        return rec["state"]
+
+    def save_arrays(self, name: str, arrays: dict) -> None:
+        """Write arrays beside the state; the next :meth:`save_state` names them."""
+        data = npz_bytes(**arrays)
+        sha = sha256_hex(data)
+        file = f"{name}.{sha[:16]}.npz"
+        atomic_write_bytes(self.state_dir / file, data)
+        self._arrays[name] = {"file": file, "sha256": sha}
+
+    def load_arrays(self, name: str) -> dict | None:
+        """The arrays the saved state names ``name`` (verified against their SHA-256), or ``None``."""
+        rec = self._saved()
+        entry = None if rec is None else rec["arrays"].get(name)
+        if entry is None:
+            return None
+        state_path = self.state_dir / "state.json"
+        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str) or "/" in entry["file"]:
+            raise RunDirectoryError(f"{state_path} names its arrays {name!r} wrongly; the file was edited.")
+        return _load_npz(self.state_dir / entry["file"], entry.get("sha256"), state_path)
 
     def clear_state(self) -> None:
+        self._arrays = {}
         if self.state_dir.is_dir():
             for p in (self.state_dir / "state.json", *self.state_dir.glob("*.npz")):
-                if p.exists():
-                    p.unlink()
+                p.unlink(missing_ok=True)

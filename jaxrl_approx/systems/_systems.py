@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core import check_int
+from ..core._checks import check_model
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate
 
 
@@ -77,6 +78,21 @@ class Outcome:
 def stack_policies(policies: Sequence[Policy]) -> Policy:
     """Stack policies along a new leading axis (for ``vmap``)."""
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *policies)
+
+
+def _control_count(lower, upper) -> int | None:
+    for b in (lower, upper):
+        if b is not None:
+            return int(b.shape[-1])
+    return None
+
+
+def _check_controls(system, policy) -> None:
+    """A policy's control count against the system's box (when it has one)."""
+    m = _control_count(system.lower, system.upper)
+    if isinstance(policy, Policy) and m is not None and policy.us.shape[-1] != m:
+        raise ValueError(f"the policy has {policy.us.shape[-1]} control(s) per step but the system's box has {m}; "
+                         f"build the policy with controls of shape (H, {m}).")
 
 
 def _bounds(value, name):
@@ -169,6 +185,14 @@ class JaxSystem(AbstractRealSystem):
         self.horizon = check_int(horizon, "horizon", what="control steps")
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
         self.crashed = crashed
+        m = _control_count(self.lower, self.upper)
+        if m is not None:  # the box says how many controls: check the dynamics once, abstractly
+            check_model(dynamics, None, None, x0.shape[0], m, self.x0.dtype)
+        if crashed is not None:
+            shape = jax.eval_shape(crashed, jax.ShapeDtypeStruct(x0.shape, self.x0.dtype)).shape
+            if shape != ():
+                raise ValueError(f"crashed(x) must return one boolean for a state of shape {x0.shape}, got shape "
+                                 f"{shape}.")
         self.events = () if crashed is None else ("crash",)
 
     def run(self, policies: Sequence) -> list[Outcome]:
@@ -176,6 +200,7 @@ class JaxSystem(AbstractRealSystem):
         feedback controller ``u = c(x, t)`` through :meth:`fly`."""
         for p in policies:
             self.check_policy(p)
+            _check_controls(self, p)
         if not all(isinstance(p, Policy) for p in policies):
             return [self.run([p])[0] if isinstance(p, Policy) else self.fly(p) for p in policies]
         batch = stack_policies(policies)
@@ -246,6 +271,7 @@ class BlackBoxSystem(AbstractRealSystem):
 
     def _start(self, policy) -> np.ndarray:
         self.check_policy(policy)
+        _check_controls(self, policy)
         x0 = self._reset()
         if isinstance(x0, tuple):
             raise ValueError("reset() returned a tuple; it must return the state alone (a raw Gymnasium reset "
@@ -254,6 +280,8 @@ class BlackBoxSystem(AbstractRealSystem):
         n = policy.xs.shape[-1] if isinstance(policy, Policy) else x.shape[-1]
         if x.ndim != 1 or x.shape[0] != n:
             raise ValueError(f"reset() returned a state of shape {x.shape}; the policy expects ({n},).")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"reset() returned a non-finite state {x.tolist()}; a trial cannot start there.")
         return x
 
     def _advance(self, u: np.ndarray, t: int, shape) -> tuple[np.ndarray | None, bool, dict]:

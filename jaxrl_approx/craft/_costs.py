@@ -4,6 +4,8 @@ The DDP objective is ``J = sum_t l(x[t], u[t], t) + l_f(x[H])`` with
 ``l = tracking + effort + smoothness + clearance`` (:class:`RunningCost`) and
 ``l_f`` the landing cost (:class:`LandingCost`). Every term is a pure function
 of ``(x, u, t)``; weights are array fields, so changing them never recompiles.
+Concrete weights are checked on construction: finite and non-negative, of the
+right shape (a NaN weight would otherwise surface only as a failed solve).
 
 - Tracking: ``w_pos |p - p_ref[t]|^2 + w_vel |v - v_ref[t]|^2 + w_theta theta^2``.
 - Effort: ``sum_i w_i (u_i - u_hover_i)^2`` (thrust measured from hover).
@@ -25,8 +27,9 @@ of ``(x, u, t)``; weights are array fields, so changing them never recompiles.
 from __future__ import annotations
 
 import equinox as eqx
-
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from ._deck import Deck
@@ -35,6 +38,19 @@ from ._reference import Reference
 
 def _f(v) -> Array:
     return jnp.asarray(v, dtype=jnp.result_type(float))
+
+
+def _w(v, name: str, shape: tuple = (), positive: bool = False) -> Array:
+    """A weight as an array, checked where it is concrete: the shape, finite, ``>= 0`` (``> 0``)."""
+    a = _f(v)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}.")
+    if isinstance(a, jax.core.Tracer):
+        return a
+    values = np.asarray(a)
+    if not (np.all(np.isfinite(values)) and np.all(values > 0 if positive else values >= 0)):
+        raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}, got {values.tolist()}.")
+    return a
 
 
 class TrackingCost(eqx.Module):
@@ -54,7 +70,7 @@ class TrackingCost(eqx.Module):
 
     def __init__(self, reference: Reference, w_pos=0.02, w_vel=0.02, w_theta=1.0):
         self.reference = reference
-        self.w_pos, self.w_vel, self.w_theta = _f(w_pos), _f(w_vel), _f(w_theta)
+        self.w_pos, self.w_vel, self.w_theta = _w(w_pos, "w_pos"), _w(w_vel, "w_vel"), _w(w_theta, "w_theta")
 
     def __call__(self, x: Array, u: Array, t: Array) -> Array:
         dp = x[:2] - self.reference.xy[t]
@@ -74,7 +90,8 @@ class EffortCost(eqx.Module):
     weights: Array
 
     def __init__(self, u_hover, weights=(0.1, 1.0)):
-        self.u_hover, self.weights = _f(u_hover), _f(weights)
+        self.u_hover = _f(u_hover)
+        self.weights = _w(weights, "weights", self.u_hover.shape)
 
     def __call__(self, x: Array, u: Array, t: Array) -> Array:
         du = u - self.u_hover
@@ -95,7 +112,8 @@ class SmoothnessCost(eqx.Module):
     w_omega: Array
 
     def __init__(self, mass_kg, w_jerk=0.01, w_omega=1.0):
-        self.mass_kg, self.w_jerk, self.w_omega = _f(mass_kg), _f(w_jerk), _f(w_omega)
+        self.mass_kg = _w(mass_kg, "mass_kg", positive=True)
+        self.w_jerk, self.w_omega = _w(w_jerk, "w_jerk"), _w(w_omega, "w_omega")
 
     def __call__(self, x: Array, u: Array, t: Array) -> Array:
         jerk = u[0] * x[5] / self.mass_kg
@@ -121,8 +139,9 @@ class ClearanceCost(eqx.Module):
 
     def __init__(self, deck: Deck, weight=50.0, margin_m=2.0, sharpness_per_m=4.0, pad_fade_m=4.0):
         self.deck = deck
-        self.weight, self.margin_m = _f(weight), _f(margin_m)
-        self.sharpness_per_m, self.pad_fade_m = _f(sharpness_per_m), _f(pad_fade_m)
+        self.weight, self.margin_m = _w(weight, "weight"), _w(margin_m, "margin_m")
+        self.sharpness_per_m = _w(sharpness_per_m, "sharpness_per_m", positive=True)
+        self.pad_fade_m = _w(pad_fade_m, "pad_fade_m", positive=True)
 
     def margin(self, x_m: Array) -> Array:
         """Margin at horizontal position ``x_m``: ``margin_m`` away from pads, 0 over them.
@@ -174,7 +193,8 @@ class LandingCost(eqx.Module):
 
     def __init__(self, target_xy, w_pos=200.0, w_vel=100.0, w_theta=100.0, w_omega=10.0):
         self.target_xy = _f(target_xy)
-        self.w_pos, self.w_vel, self.w_theta, self.w_omega = _f(w_pos), _f(w_vel), _f(w_theta), _f(w_omega)
+        self.w_pos, self.w_vel = _w(w_pos, "w_pos"), _w(w_vel, "w_vel")
+        self.w_theta, self.w_omega = _w(w_theta, "w_theta"), _w(w_omega, "w_omega")
 
     def __call__(self, x: Array) -> Array:
         dp = x[:2] - self.target_xy

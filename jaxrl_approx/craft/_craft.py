@@ -74,6 +74,15 @@ def _check_nonnegative(value, name: str) -> None:
         raise ValueError(f"{name} must be finite and >= 0, got {v}.")
 
 
+def _check_at_most_one(value, name: str) -> None:
+    try:
+        v = float(value)
+    except jax.errors.ConcretizationTypeError:
+        return
+    if not v <= 1.0:
+        raise ValueError(f"{name} must be in (0, 1] (a fraction of the nominal limits), got {v}.")
+
+
 class CraftParams(eqx.Module):
     """Nominal craft: what the approximate model believes.
 
@@ -183,6 +192,7 @@ class TrueCraftParams(eqx.Module):
         for name, v in (("drag_N_s_m", drag_N_s_m), ("rot_drag_N_m_s", rot_drag_N_m_s), ("mismatch", mismatch)):
             _check_nonnegative(v, name)
         _check_positive(saturation, "saturation")
+        _check_at_most_one(saturation, "saturation")
         check_int(substeps, "substeps")
         self.gravity_m_s2 = _as_float(gravity_m_s2, "gravity_m_s2")
         self.mass_kg = _as_float(mass_kg, "mass_kg")

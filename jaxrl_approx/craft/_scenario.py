@@ -13,7 +13,12 @@ numbers, the same shape as a TOML or JSON scenario file)::
     start = [x, y, theta, vx, vy, omega]   # optional: default at rest on the start pad
 
 Sections and keys that are left out take the defaults of :func:`default_config`;
-an unknown key is an error that names it. :meth:`Scenario.variant` builds a
+an unknown key is an error that names it, and so is a value out of range
+(:data:`RULES`: finite, positive masses and steps, non-negative weights of the
+right length, saturation in (0, 1]), a craft that cannot hover within its
+thrust limit (the model's, and the real one's at its mismatch and saturation),
+a waypoint inside the terrain, or a horizon whose DDP arrays would not fit in
+memory (checked before anything is allocated). :meth:`Scenario.variant` builds a
 variant from Python with the same keys, for example
 ``Scenario.default().variant(true_craft={"mismatch": 0.5})``.
 """
@@ -28,6 +33,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -37,7 +43,7 @@ from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, Smoothn
 from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
 from ._deck import Deck, DeckContact, Pad, default_deck, default_hull
 from ._reference import Reference, Waypoints, default_waypoints, resample
-from ..core import ControlProblem, check_int
+from ..core import ControlProblem, ResourceError, check_ddp_memory, check_int, check_real
 from ..systems import JaxSystem
 
 
@@ -81,6 +87,102 @@ def default_config() -> dict[str, Any]:
         "horizon": None,
         "start": None,
     }
+
+
+_POSITIVE = dict(low=0.0, low_open=True)
+_NONNEGATIVE = dict(low=0.0)
+_WEIGHTS = {"costs.tracking": ("w_pos", "w_vel", "w_theta"), "costs.smoothness": ("w_jerk", "w_omega"),
+            "costs.landing": ("w_pos", "w_vel", "w_theta", "w_omega")}
+#: Every number of a configuration's craft, true craft and costs, and the interval it must lie in.
+RULES: dict[str, dict[str, Any]] = {
+    "craft": {k: _POSITIVE for k in ("mass_kg", "inertia_kg_m2", "gravity_m_s2", "thrust_max_N", "torque_max_N_m",
+                                     "dt_s")},
+    "true_craft": {"gravity_m_s2": _POSITIVE, "mass_kg": _POSITIVE, "inertia_kg_m2": _POSITIVE,
+                   "drag_N_s_m": _NONNEGATIVE, "rot_drag_N_m_s": _NONNEGATIVE, "misalignment_m": {},
+                   "saturation": dict(low=0.0, low_open=True, high=1.0), "mismatch": _NONNEGATIVE,
+                   "substeps": "int"},
+    **{section: {k: _NONNEGATIVE for k in keys} for section, keys in _WEIGHTS.items()},
+    "costs.effort": {"weights": ("vector", 2)},
+    "costs.clearance": {"weight": _NONNEGATIVE, "margin_m": _NONNEGATIVE, "sharpness_per_m": _POSITIVE,
+                        "pad_fade_m": _POSITIVE},
+}
+
+
+def _number(value, path: str, **interval) -> float:
+    if isinstance(value, (str, bytes, bool, np.bool_)) or np.ndim(value) != 0:
+        raise ScenarioError(f"scenario key '{path}' must be a number, got {value!r}.")
+    try:
+        return check_real(value, f"scenario key '{path}'", **interval)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
+
+
+def _check_value(value, path: str, rule) -> None:
+    if rule == "int":
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ScenarioError(f"scenario key '{path}' must be an integer >= 1, got {value!r}.")
+    elif isinstance(rule, tuple):  # ("vector", length): non-negative weights
+        if isinstance(value, (str, bytes)) or np.ndim(value) != 1 or len(value) != rule[1]:
+            raise ScenarioError(f"scenario key '{path}' must be a list of {rule[1]} numbers, got {value!r}.")
+        for i, v in enumerate(value):
+            _number(v, f"{path}[{i}]", **_NONNEGATIVE)
+    else:
+        _number(value, path, **rule)
+
+
+def check_config(cfg: dict) -> None:
+    """Every number of the craft, the true craft and the costs (:data:`RULES`), the name and the horizon;
+    a :class:`ScenarioError` names the key."""
+    if not isinstance(cfg["name"], str):
+        raise ScenarioError(f"scenario key 'name' must be a string, got {cfg['name']!r}.")
+    for section, rules in RULES.items():
+        table = cfg
+        for part in section.split("."):
+            table = table[part]
+        for key, rule in rules.items():
+            _check_value(table[key], f"{section}.{key}", rule)
+    if cfg["horizon"] is not None:
+        try:
+            check_int(cfg["horizon"], "horizon", what="steps")
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
+
+
+def _check_thrust(nominal: CraftParams, true: TrueCraft) -> None:
+    """Both crafts can hover within their thrust limit (the real one at its mismatch and saturation)."""
+    hover = float(nominal.hover_thrust_N)
+    if not hover < float(nominal.thrust_max_N):
+        raise ScenarioError(f"scenario key 'craft.thrust_max_N' = {float(nominal.thrust_max_N):g} N is not above the "
+                            f"model's hover thrust craft.mass_kg x craft.gravity_m_s2 = {hover:g} N; the model craft "
+                            "could not climb. Raise the thrust limit or lower the mass.")
+    e = {k: float(v) for k, v in true.effective().items()}
+    mismatch = float(true.true.mismatch)
+    for key in ("mass_kg", "inertia_kg_m2", "gravity_m_s2", "thrust_max_N", "torque_max_N_m"):
+        if not e[key] > 0:
+            raise ScenarioError(f"scenario key 'true_craft.mismatch' = {mismatch:g} makes the real craft's {key} "
+                                f"{e[key]:g}; it must stay positive.")
+    weight = e["mass_kg"] * e["gravity_m_s2"]
+    if not weight < e["thrust_max_N"]:
+        raise ScenarioError(f"the real craft cannot hover: its weight (true_craft.mass_kg x true_craft.gravity_m_s2 at "
+                            f"mismatch {mismatch:g}) is {weight:g} N, not below its thrust limit (craft.thrust_max_N "
+                            f"x true_craft.saturation) of {e['thrust_max_N']:g} N. Raise 'craft.thrust_max_N' or "
+                            "'true_craft.saturation'.")
+
+
+def _check_waypoints(deck: Deck, wp: Waypoints) -> None:
+    """Every waypoint clear of the deck (the upright hull at it)."""
+    states = jnp.concatenate([jnp.asarray(wp.xy_m), jnp.zeros((wp.xy_m.shape[0], 4))], axis=1)
+    clearance = np.asarray(jax.vmap(deck.clearance)(states))
+    for i in np.flatnonzero(clearance < -1e-6):
+        raise ScenarioError(f"scenario key 'waypoints.xy_m[{i}]' = {wp.xy_m[i].tolist()} puts the hull inside the "
+                            f"deck (clearance {clearance[i]:.3f} m); move the waypoint above the terrain.")
+
+
+def _check_size(horizon: int) -> None:
+    try:
+        check_ddp_memory(horizon, 6, 2)
+    except ResourceError as e:
+        raise ScenarioError(f"scenario key 'horizon' = {horizon:,}: {e}") from None
 
 
 def _merge(base: dict, override: dict, where: str) -> dict:
@@ -177,18 +279,16 @@ class Scenario:
 
     @classmethod
     def _build(cls, cfg: dict) -> "Scenario":
+        check_config(cfg)
         nominal = CraftParams(**cfg["craft"])
         true_params = TrueCraftParams(**cfg["true_craft"])
+        _check_thrust(nominal, TrueCraft(nominal, true_params))
         d = cfg["deck"]
         deck = Deck(d["vertices"], Pad(**d["start_pad"]), Pad(**d["landing_pad"]), d["hull"])
         wp = Waypoints(cfg["waypoints"]["t_s"], cfg["waypoints"]["xy_m"])
         dt = float(cfg["craft"]["dt_s"])
         horizon = cfg["horizon"]
-        if horizon is not None:
-            try:
-                horizon = check_int(horizon, "horizon", what="steps")
-            except ValueError as e:
-                raise ScenarioError(str(e)) from None
+        _check_size(int(horizon) if horizon is not None else int(round(wp.duration_s / dt)))
         reference = resample(wp, dt, horizon)
         horizon = reference.horizon
         if cfg["start"] is None:
@@ -210,6 +310,7 @@ class Scenario:
                 f"the reference starts inside the deck at {np.asarray(reference.xy[0]).tolist()} m "
                 f"(hull clearance {float(deck.clearance(ref0)):.3f} m); move the first waypoint above the terrain."
             )
+        _check_waypoints(deck, wp)
         c = cfg["costs"]
         running = RunningCost(
             TrackingCost(reference, **c["tracking"]),

@@ -18,7 +18,8 @@ step::
 
 Rules for both: ``#`` starts a comment (to the end of the line), blank lines
 are ignored, every other line has exactly the table's columns, all finite
-numbers. Times start at 0 and advance by one uniform step ``dt`` (relative
+plain decimal numbers (``9``, ``-0.5``, ``1e-3``; not ``9_0``, which Python's
+``float`` would read as 90, nor ``inf`` or ``nan``). Times start at 0 and advance by one uniform step ``dt`` (relative
 tolerance 1e-9); ``dt`` is the writer's header value (``dt_s = ...``) when
 present, otherwise ``t_1 - t_0``. A line that breaks a rule raises
 :class:`DataFileError` naming the file, the line number and the fault.
@@ -50,10 +51,25 @@ CONTROL_COLUMNS = ("time_s",) + CONTROL_NAMES
 STATE_COLUMNS = ("time_s",) + STATE_NAMES
 _DT_HEADER = re.compile(r"dt_s\s*=\s*([^\s)]+)")
 _TIME_RTOL = 1e-9
+_NUMBER = re.compile(r"^[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?$")  # ASCII digits only
+_NONFINITE = re.compile(r"^[+-]?(?:inf|infinity|nan)$", re.IGNORECASE)
 
 
 class DataFileError(ValueError):
     """A control file or state log that cannot be read (the message says where and why)."""
+
+
+def _parse_number(field: str, where: str) -> float:
+    """A plain decimal number (``9``, ``-0.5``, ``1e-3``), finite; not what else Python's ``float`` reads
+    (``9_0`` is 90 to it, so are non-ASCII digits; ``infinity``, ``nan``)."""
+    if _NUMBER.match(field):
+        v = float(field)
+        if math.isfinite(v):
+            return v
+    if _NONFINITE.match(field) or _NUMBER.match(field):
+        raise DataFileError(f"{where} = {field!r} is not finite.")
+    hint = " (digit separators such as '_' are not allowed)" if "_" in field else ""
+    raise DataFileError(f"{where} = {field!r} is not a number{hint}.")
 
 
 def _check_dt(dt_s, name: str = "dt_s") -> float:
@@ -112,6 +128,8 @@ def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, 
             m = _DT_HEADER.search(comment)
             if m:
                 try:
+                    if not _NUMBER.match(m.group(1)):
+                        raise ValueError(m.group(1))
                     header_dt = _check_dt(m.group(1))
                 except ValueError:
                     raise DataFileError(f"{where}, line {no}: header dt_s = {m.group(1)!r} is not a positive number.") from None
@@ -122,15 +140,7 @@ def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, 
             raise DataFileError(
                 f"{where}, line {no}: expected {len(columns)} columns ({' '.join(columns)}), got {len(fields)}."
             )
-        values = []
-        for name, field in zip(columns, fields):
-            try:
-                v = float(field)
-            except ValueError:
-                raise DataFileError(f"{where}, line {no}: {name} = {field!r} is not a number.") from None
-            if not math.isfinite(v):
-                raise DataFileError(f"{where}, line {no}: {name} = {field!r} is not finite.")
-            values.append(v)
+        values = [_parse_number(field, f"{where}, line {no}: {name}") for name, field in zip(columns, fields)]
         rows.append(values)
         line_nos.append(no)
     if not rows:

@@ -1,0 +1,484 @@
+"""Reliability: one writer per run directory, verified resumes, files that are whole and readable,
+bounded loops, and bad input refused up front with the argument (or the file) named.
+
+Each test is one defect of the reliability issue (or a family of them); ``tests/test_fault_injection.py``
+kills runs and corrupts files at random.
+"""
+
+import gc
+import io
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxrl_approx as ja
+from jaxrl_approx import ddp
+from jaxrl_approx.core import ResourceError, atomic_write_bytes, ddp_bytes, json_checksum, sha256_hex
+from jaxrl_approx.craft.io import DataFileError, read_controls
+from jaxrl_approx.systems import BlackBoxSystem, JaxSystem, RunDirectory, RunDirectoryError, TrialRecorder
+
+H = 20
+X0 = jnp.zeros(1)
+
+
+def real(x, u, t):
+    return x + 0.1 * u + 0.05
+
+
+def cost(xs, us):
+    return float(np.sum((np.asarray(xs)[:, 0] - 1.0) ** 2) + 0.1 * np.sum(np.asarray(us) ** 2))
+
+
+def policy(level: float):
+    return ja.Policy.open_loop(jnp.full((H, 1), level), jnp.zeros((H + 1, 1)))
+
+
+class Counting(BlackBoxSystem):
+    """A black-box system that counts the trials it flies."""
+
+    def __init__(self):
+        self.flown = 0
+        state = {}
+
+        def reset():
+            self.flown += 1
+            state["x"] = np.zeros(1)
+            return state["x"]
+
+        def step(u):
+            state["x"] = state["x"] + 0.1 * u + 0.05
+            return state["x"]
+
+        super().__init__(reset, step, H)
+
+
+def record(run_dir, levels=(0.5, 1.0), **kw):
+    rec = TrialRecorder(JaxSystem(real, X0, H), cost, 4, run_dir=run_dir, progress=False, **kw)
+    trials = rec.run([policy(a) for a in levels])
+    rec.close()
+    return trials
+
+
+def resume(run_dir, levels=(0.5, 1.0), cost_fn=cost):
+    rec = TrialRecorder(JaxSystem(real, X0, H), cost_fn, 4, run_dir=run_dir, resume=True, progress=False)
+    try:
+        return rec.run([policy(a) for a in levels])
+    finally:
+        rec.close()
+
+
+# -------------------------------------------------------------------------------- the lock
+def test_a_second_writer_in_the_same_process_fails_naming_the_holder(tmp_path):
+    first = TrialRecorder(JaxSystem(real, X0, H), cost, 4, run_dir=tmp_path, progress=False, name="mine")
+    first.run([policy(0.5)])
+    holder = f"pid {os.getpid()} on {socket.gethostname()} since .* \\(mine\\)"
+    with pytest.raises(RunDirectoryError, match=f"in use by another run: {holder}"):
+        TrialRecorder(JaxSystem(real, X0, H), cost, 4, run_dir=tmp_path, resume=True, progress=False, name="mine")
+    with pytest.raises(RunDirectoryError, match="in use by another run"):
+        RunDirectory(tmp_path, "other", H, 4, resume=False)  # refused before it can clear anything
+    assert len(list((tmp_path / "trials").glob("*.json"))) == 1
+    first.close()
+    RunDirectory(tmp_path, "mine", H, 4, resume=True).close()  # released: the run can go on
+
+
+def test_the_lock_goes_with_garbage_collection(tmp_path):
+    rec = TrialRecorder(JaxSystem(real, X0, H), cost, 4, run_dir=tmp_path, progress=False)
+    del rec
+    gc.collect()
+    RunDirectory(tmp_path, "run", H, 4, resume=True).close()
+
+
+HOLD = """
+import sys, time
+from jaxrl_approx.systems import RunDirectory
+d = RunDirectory(sys.argv[1], "holder", 20, 4, resume=False)
+print("held", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_lock_held_by_another_process_and_its_stale_lock_after_a_kill(tmp_path):
+    child = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "held"
+        with pytest.raises(RunDirectoryError, match=f"in use by another run: pid {child.pid} on .* \\(holder\\)"):
+            RunDirectory(tmp_path, "holder", H, 4, resume=True)
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+    d = RunDirectory(tmp_path, "holder", H, 4, resume=True)  # the kernel dropped the lock with the process
+    assert d.stale_holder["pid"] == child.pid and d.stale_holder["name"] == "holder"
+    d.close()
+    assert RunDirectory(tmp_path, "holder", H, 4, resume=True).stale_holder is None  # a clean release leaves none
+
+
+def test_a_stale_lock_file_of_a_dead_pid_is_taken_over(tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (tmp_path / "run.lock").write_text(json.dumps({"pid": dead.pid, "host": socket.gethostname(),
+                                                   "since": "2026-01-01T00:00:00+00:00", "name": "killed"}))
+    d = RunDirectory(tmp_path, "run", H, 4, resume=False)
+    assert d.stale_holder["pid"] == dead.pid and d.locked
+    d.close()
+    assert not d.locked
+
+
+# ------------------------------------------------------------------ resume verifies what it reads
+def _rewrite(path, edit):
+    """Apply ``edit`` to a record and write it back with a fresh checksum (a consistent, hostile edit)."""
+    rec = json.loads(path.read_text())
+    rec.pop("checksum")
+    edit(rec)
+    path.write_text(json.dumps({**rec, "checksum": json_checksum(rec)}))
+
+
+def _replace_npz(run_dir, index, change):
+    """Change a trial's arrays and fix both checksums, so that only the cost check can tell."""
+    npz = run_dir / "trials" / f"{index:06d}.npz"
+    with np.load(npz) as z:
+        arrays = {k: z[k] for k in z.files}
+    change(arrays)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    npz.write_bytes(buf.getvalue())
+    _rewrite(npz.with_suffix(".json"), lambda r: r.update(npz_sha256=sha256_hex(buf.getvalue())))
+
+
+def _nan_states(a):
+    a["xs"] = a["xs"].copy()
+    a["xs"][3, 0] = np.nan
+
+
+CORRUPTIONS = {
+    "cost edited": (lambda d: (d / "trials/000001.json").write_text(
+        (d / "trials/000001.json").read_text().replace('"cost": ', '"cost": 0.001 + 0 * ')), "000001.json"),
+    "cost edited, checksum redone": (lambda d: _rewrite(d / "trials/000001.json", lambda r: r.update(cost=0.001)),
+                                     "000001.json.*says cost 0.001"),
+    "states scaled, checksums redone": (lambda d: _replace_npz(d, 0, lambda a: a.update(xs=a["xs"] * 1.5)),
+                                        "000000.json.*says cost"),
+    "states NaN, checksums redone": (lambda d: _replace_npz(d, 1, _nan_states), "000001.json.*says cost"),
+    "npz truncated": (lambda d: (d / "trials/000000.npz").write_bytes((d / "trials/000000.npz").read_bytes()[:100]),
+                      "000000.npz does not match the checksum"),
+    "npz not a zip, checksum redone": (lambda d: _garbage_npz(d), "000000.npz is unreadable"),
+    "npz without xs, checksums redone": (lambda d: _replace_npz(d, 0, lambda a: a.pop("xs")),
+                                         "000000.npz has no array 'xs'"),
+    "npz of another horizon": (lambda d: _replace_npz(d, 0, lambda a: a.update(xs=a["xs"][:5])),
+                               "000000.npz holds arrays of the wrong shape"),
+    "record without a key": (lambda d: _rewrite(d / "trials/000000.json", lambda r: r.pop("done_at")),
+                             "000000.json has no 'done_at'"),
+    "record of the wrong type": (lambda d: _rewrite(d / "trials/000000.json", lambda r: r.update(label=3)),
+                                 "000000.json: label = 3"),
+    "record is a list": (lambda d: (d / "trials/000001.json").write_text("[1, 2]"),
+                         "000001.json holds a JSON list"),
+    "record truncated": (lambda d: (d / "trials/000001.json").write_text('{"index": 1, "co'),
+                         "000001.json is unreadable"),
+    "record without checksum": (lambda d: (d / "trials/000000.json").write_text(json.dumps({"index": 0})),
+                                "000000.json has no checksum"),
+    "first trial missing": (lambda d: (d / "trials/000000.json").unlink(), "missing trial 000000"),
+    "run.json is a list": (lambda d: (d / "run.json").write_text("[]"), "run.json holds a JSON list"),
+    "run.json edited": (lambda d: _rewrite(d / "run.json", lambda r: r.update(horizon=21)), "horizon 21"),
+}
+
+
+def _garbage_npz(d):
+    data = b"not a zip file at all"
+    (d / "trials/000000.npz").write_bytes(data)
+    _rewrite(d / "trials/000000.json", lambda r: r.update(npz_sha256=sha256_hex(data)))
+
+
+@pytest.mark.parametrize("what", sorted(CORRUPTIONS))
+def test_a_corrupted_or_edited_run_is_refused_with_the_file_named(tmp_path, what):
+    corrupt, match = CORRUPTIONS[what]
+    record(tmp_path)
+    corrupt(tmp_path)
+    with pytest.raises(RunDirectoryError, match=match):
+        resume(tmp_path)
+
+
+def test_a_resume_with_another_objective_is_refused(tmp_path):
+    record(tmp_path)
+    with pytest.raises(RunDirectoryError, match="000000.json says cost .* under the current objective"):
+        resume(tmp_path, cost_fn=lambda xs, us: 2 * cost(xs, us))
+    assert [t.cost for t in resume(tmp_path)] == [t.cost for t in record(tmp_path / "again")]
+
+
+def test_trial_files_carry_checksums(tmp_path):
+    record(tmp_path)
+    rec = json.loads((tmp_path / "trials/000000.json").read_text())
+    assert rec["npz_sha256"] == sha256_hex((tmp_path / "trials/000000.npz").read_bytes())
+    assert rec.pop("checksum") == json_checksum(rec)
+
+
+def test_the_saved_state_is_verified(tmp_path):
+    d = RunDirectory(tmp_path, "run", H, 4, resume=False)
+    d.save_arrays("plan", {"a": np.arange(3.0)})
+    d.save_state({"k": 1})
+    d.save_arrays("plan", {"a": np.arange(4.0)})  # a kill here leaves the old pair intact
+    d.close()
+    d = RunDirectory(tmp_path, "run", H, 4, resume=True)
+    assert d.load_state() == {"k": 1}
+    np.testing.assert_array_equal(d.load_arrays("plan")["a"], np.arange(3.0))
+    d.close()
+    (plan,) = [p for p in (tmp_path / "state").glob("plan.*.npz") if p.stat().st_size == _size(np.arange(3.0))]
+    plan.write_bytes(plan.read_bytes()[:-10])
+    d = RunDirectory(tmp_path, "run", H, 4, resume=True)
+    with pytest.raises(RunDirectoryError, match="plan.* does not match the checksum recorded in .*state.json"):
+        d.load_arrays("plan")
+    (tmp_path / "state/state.json").write_text("[]")
+    with pytest.raises(RunDirectoryError, match="state.json holds a JSON list"):
+        d.load_state()
+    d.close()
+
+
+def _size(a) -> int:
+    buf = io.BytesIO()
+    np.savez(buf, a=a)
+    return len(buf.getvalue())
+
+
+# ------------------------------------------------------------------------- writable, whole files
+def test_an_unwritable_trials_folder_is_refused_before_anything_flies(tmp_path):
+    (tmp_path / "trials").write_text("a file where the folder should be")
+    system = Counting()
+    with pytest.raises(RunDirectoryError, match="cannot write to .*trials.*nothing has been flown"):
+        ja.learn(lambda x, u, t: x + 0.1 * u, system, lambda x, u, t: (x[0] - 1) ** 2 + 0.1 * u @ u,
+                 lambda x: 10 * (x[0] - 1) ** 2, X0, jnp.zeros((H, 1)), budget=3, run_dir=tmp_path, progress=False)
+    assert system.flown == 0
+
+
+@pytest.mark.skipif(shutil.which("chattr") is None, reason="needs chattr")
+def test_a_read_only_trials_folder_is_refused_before_anything_flies(tmp_path):
+    (tmp_path / "trials").mkdir()
+    if subprocess.run(["chattr", "+i", str(tmp_path / "trials")], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not supported here")
+    try:
+        system = Counting()
+        with pytest.raises(RunDirectoryError, match="cannot write to .*trials"):
+            TrialRecorder(system, cost, 3, run_dir=tmp_path, progress=False)
+        assert system.flown == 0
+    finally:
+        subprocess.run(["chattr", "-i", str(tmp_path / "trials")])
+
+
+def test_orphaned_temporary_files_are_removed_on_opening(tmp_path):
+    record(tmp_path)
+    orphans = [tmp_path / ".run.json.ab3_x9k2.tmp", tmp_path / "trials" / ".000002.npz.q1w2e3r4.tmp"]
+    for p in orphans:
+        p.write_bytes(b"half a file")
+    (tmp_path / "notes.tmp").write_text("not ours")
+    resume(tmp_path)
+    assert not any(p.exists() for p in orphans) and (tmp_path / "notes.tmp").exists()
+
+
+def test_files_are_created_with_the_umask_not_0600(tmp_path):
+    old = os.umask(0o022)
+    try:
+        record(tmp_path / "run")
+        for p in (tmp_path / "run").rglob("*.*"):
+            if p.is_file():
+                assert oct(p.stat().st_mode & 0o777) == "0o644", p
+        os.umask(0o077)
+        assert oct(atomic_write_bytes(tmp_path / "private", b"x").stat().st_mode & 0o777) == "0o600"
+        os.chmod(tmp_path / "private", 0o640)
+        assert oct(atomic_write_bytes(tmp_path / "private", b"y").stat().st_mode & 0o777) == "0o640"  # kept
+    finally:
+        os.umask(old)
+
+
+# ---------------------------------------------------------------------- bounded loops, options
+def unactuated(x, u, t):
+    return x + 0.0 * u  # f_u = 0: no μ makes the backward pass succeed
+
+
+def nonconvex(x, u, t):
+    return 0.5 * x @ x - 0.5 * u @ u
+
+
+def test_a_backward_pass_that_always_fails_stops(tmp_path):
+    args = (unactuated, nonconvex, lambda x: x @ x, jnp.ones(1), jnp.zeros((5, 1)))
+    sol = ddp.solve(*args, throw=False)
+    assert sol.result == ddp.RESULTS.regularisation_exhausted and int(sol.iterations) == 0
+    # a factor barely above 1 would take ~1e10 passes to reach mu_max: the pass count stops it
+    slow = ddp.DDP(regularisation=ddp.Regularisation(mu0=1.0, factor=1.0 + 1e-9, accelerate=False))
+    t = time.perf_counter()
+    sol = ddp.solve(*args, slow, throw=False)
+    assert sol.result == ddp.RESULTS.regularisation_exhausted and time.perf_counter() - t < 60
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(mu_max=float("inf")), "mu_max must be a finite number"),
+        (dict(mu0=10.0, mu_max=1.0), "mu0 must be <= mu_max"),
+        (dict(mu_min=10.0, mu_max=1.0), "mu_min must be <= mu_max"),
+        (dict(mu_factor=1.0), "mu_factor"),
+        (dict(mu0=float("nan")), "mu0"),
+        (dict(min_ratio=float("nan")), "min_ratio"),
+        (dict(rtol=float("inf")), "rtol"),
+    ],
+)
+def test_numeric_options_are_checked_with_the_argument_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ddp.options(**kwargs)
+
+
+def test_learning_options_are_checked_with_the_argument_named():
+    for kw, match in ((dict(mu_factor=1.0), "mu_factor"), (dict(mu_max=float("inf")), "mu_max"),
+                      (dict(min_ratio=float("nan")), "min_ratio"), (dict(shrink=1.5), "shrink")):
+        with pytest.raises(ValueError, match=match):
+            ja.learning.BiasCorrectedDDP.from_options(**kw)
+
+
+# ------------------------------------------------------------------------- shapes at the entries
+@pytest.fixture(scope="module")
+def sc():
+    return ja.Scenario.default()
+
+
+def test_a_state_of_the_wrong_size_is_named(sc):
+    with pytest.raises(ValueError, match=r"dynamics\(x, u, t\) fails for arguments of shapes \(5,\), \(2,\)"):
+        ddp.solve(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0[:5], sc.hover_controls(), lower=sc.lower,
+                  upper=sc.upper)
+    with pytest.raises(ValueError, match=r"do x0 and the controls have the sizes the model expects"):
+        ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0[:5], sc.hover_controls())
+    with pytest.raises(ValueError, match=r"dynamics\(x, u, t\) fails for arguments of shapes \(7,\)"):
+        JaxSystem(sc.approx, jnp.zeros(7), 10, lower=sc.lower, upper=sc.upper)
+    with pytest.raises(ValueError, match=r"returned shape \(6,\) for a state of shape \(7,\)"):
+        ddp.solve(lambda x, u, t: sc.approx(x[:6], u, t), sc.running_cost, sc.terminal_cost, jnp.zeros(7),
+                  sc.hover_controls())
+
+
+def test_controls_of_the_wrong_count_are_named(sc):
+    one = jnp.full((sc.horizon, 1), 9.0)
+    with pytest.raises(ValueError, match=r"us0 has 1 control\(s\) per step but lower has 2"):
+        ddp.solve(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, one, lower=sc.lower, upper=sc.upper)
+    with pytest.raises(ValueError, match=r"us0 has 1 control\(s\) per step"):
+        ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, one, sc.lower, sc.upper)
+    wrong = ja.Policy.open_loop(one, jnp.zeros((sc.horizon + 1, 6)))
+    with pytest.raises(ValueError, match=r"policy.us has 1 control\(s\) per step"):
+        ja.rollout_policy(sc.approx, sc.x0, wrong, sc.lower, sc.upper)
+    with pytest.raises(ValueError, match=r"the policy has 1 control\(s\) per step but the system's box has 2"):
+        sc.real_system().run([wrong])
+    box = BlackBoxSystem(lambda: np.zeros(6), lambda u: np.zeros(6), sc.horizon, lower=sc.lower, upper=sc.upper)
+    with pytest.raises(ValueError, match="the system's box has 2"):
+        box.run([wrong])
+
+
+def test_functions_returning_the_wrong_shape_are_named():
+    x0, us0 = jnp.zeros(2), jnp.zeros((5, 1))
+    good_f, good_l, good_lf = (lambda x, u, t: x + u[0]), (lambda x, u, t: x @ x + u @ u), (lambda x: x @ x)
+    cases = [
+        ((lambda x, u, t: jnp.concatenate([x, u]), good_l, good_lf), r"dynamics\(x, u, t\) returned shape \(3,\)"),
+        ((good_f, lambda x, u, t: x * 2, good_lf), r"running_cost\(x, u, t\) must return a scalar, got shape \(2,\)"),
+        ((good_f, good_l, lambda x: x), r"terminal_cost\(x\) must return a scalar"),
+        ((lambda x, u: x, good_l, good_lf), r"dynamics\(x, u, t\) fails for arguments of shapes .*TypeError"),
+        ((good_f, good_l, lambda x: (x @ x, x)), r"terminal_cost\(x\) must return one array"),
+    ]
+    for (f, l, lf), match in cases:
+        with pytest.raises(ValueError, match=match):
+            ddp.solve(f, l, lf, x0, us0)
+        with pytest.raises(ValueError, match=match):
+            ja.ControlProblem(f, l, lf, x0, us0)
+    with pytest.raises(ValueError, match=r"policy.K must have shape \(H, m, n\) = \(5, 1, 2\)"):
+        ja.rollout_policy(good_f, x0, ja.Policy(us=us0, xs=jnp.zeros((6, 2)), K=jnp.zeros((5, 2, 2))))
+    with pytest.raises(ValueError, match=r"crashed\(x\) must return one boolean"):
+        JaxSystem(good_f, x0, 5, crashed=lambda x: x > 0)
+    with pytest.raises(ValueError, match="reset\\(\\) returned a non-finite state"):
+        BlackBoxSystem(lambda: np.full(1, np.nan), lambda u: np.zeros(1), H).run([policy(0.0)])
+
+
+# ---------------------------------------------------------------------- resources, up front
+def test_a_horizon_too_large_for_memory_is_refused_with_the_estimate():
+    n, horizon = 200, 100_000  # ~580 GB of DDP arrays; the start state and controls are small
+    assert ddp_bytes(horizon, n, 1) > 500e9
+    x0, us0 = jnp.zeros(n), jnp.zeros((horizon, 1))
+    f, l, lf = (lambda x, u, t: x + u[0]), (lambda x, u, t: x @ x + u @ u), (lambda x: x @ x)
+    t = time.perf_counter()
+    with pytest.raises(ResourceError, match=r"horizon 100,000 .* needs about .* GiB of memory but only .* GiB"):
+        ddp.solve(f, l, lf, x0, us0)
+    with pytest.raises(ResourceError, match="GiB"):
+        ja.ControlProblem(f, l, lf, x0, us0)
+    with pytest.raises(ja.ScenarioError, match=r"'horizon' = 100,000,000: .* needs about .* GiB"):
+        ja.Scenario.from_config({"horizon": 10**8})
+    assert time.perf_counter() - t < 30  # refused, not attempted
+
+
+# ------------------------------------------------------------------------- scenario and files
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ({"costs": {"clearance": {"weight": float("nan")}}}, "'costs.clearance.weight' must be a finite number"),
+        ({"costs": {"tracking": {"w_pos": -1.0}}}, "'costs.tracking.w_pos' must be a finite number in \\[0"),
+        ({"costs": {"effort": {"weights": [0.1, 1.0, 2.0]}}}, "'costs.effort.weights' must be a list of 2"),
+        ({"costs": {"effort": {"weights": [0.1, -1.0]}}}, "'costs.effort.weights\\[1\\]'"),
+        ({"costs": {"landing": {"w_pos": "200"}}}, "'costs.landing.w_pos' must be a number"),
+        ({"costs": {"clearance": {"sharpness_per_m": 0.0}}}, "'costs.clearance.sharpness_per_m'"),
+        ({"true_craft": {"saturation": 5.0}}, "'true_craft.saturation' must be a finite number in \\(0, 1\\]"),
+        ({"true_craft": {"saturation": 0.0}}, "'true_craft.saturation'"),
+        ({"true_craft": {"substeps": 0}}, "'true_craft.substeps' must be an integer >= 1"),
+        ({"true_craft": {"mismatch": -1.0}}, "'true_craft.mismatch'"),
+        ({"true_craft": {"misalignment_m": float("inf")}}, "'true_craft.misalignment_m'"),
+        ({"craft": {"mass_kg": True}}, "'craft.mass_kg' must be a number"),
+        ({"craft": {"thrust_max_N": 8.0}}, "'craft.thrust_max_N' = 8 N is not above the model's hover thrust"),
+        ({"true_craft": {"mass_kg": 2.5}}, "the real craft cannot hover: its weight .* 24.5"),
+        ({"true_craft": {"saturation": 0.4}}, "the real craft cannot hover"),
+        ({"waypoints": {"t_s": [0.0, 30.0, 60.0], "xy_m": [[5.0, 0.7], [100.0, 20.0], [250.0, 18.7]]}},
+         "'waypoints.xy_m\\[1\\]' = \\[100.0, 20.0\\] puts the hull inside the deck"),
+        ({"name": 5}, "'name' must be a string"),
+    ],
+)
+def test_every_scenario_value_is_checked_with_the_key_named(override, match):
+    with pytest.raises(ja.ScenarioError, match=match):
+        ja.Scenario.from_config(override)
+
+
+def test_a_nan_in_any_number_of_the_craft_or_costs_is_refused_by_name():
+    cfg = ja.default_config()
+    names = []
+    for section in ("craft", "true_craft", *(f"costs.{k}" for k in cfg["costs"])):
+        table = cfg
+        for part in section.split("."):
+            table = table[part]
+        names += [(section, k) for k, v in table.items() if isinstance(v, (int, float, list))]
+    assert len(names) > 25
+    for section, key in names:
+        bad = {}
+        leaf = bad
+        for part in section.split("."):
+            leaf = leaf.setdefault(part, {})
+        value = ja.default_config()
+        for part in section.split("."):
+            value = value[part]
+        leaf[key] = [float("nan")] * len(value[key]) if isinstance(value[key], list) else float("nan")
+        with pytest.raises(ja.ScenarioError, match=f"'{section}.{key}"):
+            ja.Scenario.from_config(bad)
+
+
+def test_cost_terms_refuse_bad_weights_from_python():
+    with pytest.raises(ValueError, match="w_theta must be finite and >= 0"):
+        ja.TrackingCost(ja.Scenario.default().reference, w_theta=-1.0)
+    with pytest.raises(ValueError, match=r"weights must have shape \(2,\)"):
+        ja.EffortCost(jnp.zeros(2), weights=(1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match="saturation must be in \\(0, 1\\]"):
+        ja.TrueCraftParams(saturation=1.5)
+
+
+@pytest.mark.parametrize("field, hint", [("9_0", "digit separators"), ("٩", "not a number"), ("1e", "not a number"),
+                                         ("infinity", "not finite"), ("1e999", "not finite")])
+def test_control_files_take_plain_numbers_only(tmp_path, field, hint):
+    p = tmp_path / "c.dat"
+    p.write_text(f"# dt_s = 0.1\n0 9 0\n0.1 {field} 0\n")
+    with pytest.raises(DataFileError, match=f"line 3: thrust_N = '{field}' .*{hint}"):
+        read_controls(p)
+    p.write_text("# dt_s = 1_0\n0 9 0\n")
+    with pytest.raises(DataFileError, match="line 1: header dt_s"):
+        read_controls(p)

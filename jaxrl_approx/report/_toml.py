@@ -101,6 +101,7 @@ def scenario_toml(config: dict, header: str = "", defaults: dict | None = None) 
         name = "x"
         # horizon = 40  # control steps; default: the waypoints' duration / craft.dt_s
         <BLANKLINE>
+        # The approximate model the planner believes (CraftParams): the crude model.
         [craft]
         mass_kg = 1.0
         <BLANKLINE>

@@ -20,6 +20,7 @@ ALLOWED = {
     "pilots": {"core", "ddp", "systems", "learning", "craft"},
     "report": {"core", "ddp", "systems", "learning", "craft", "pilots"},
     "cli": {"core", "ddp", "systems", "learning", "craft", "pilots", "report"},
+    "__main__": {"cli"},
 }
 
 # Numeric kernels written as one traced program, where splitting would only move lines around.
@@ -66,7 +67,7 @@ def test_every_module_lives_in_a_room():
     top = {p.name for p in PKG.glob("*.py")}
     assert {"__init__.py", "cli.py"} <= top <= {"__init__.py", "__main__.py", "cli.py"}
     rooms = {p.name for p in PKG.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
-    assert rooms == set(ALLOWED) - {"cli"}
+    assert rooms == set(ALLOWED) - {"cli", "__main__"}
 
 
 @pytest.mark.parametrize("path", _package_files(), ids=lambda p: str(p.relative_to(PKG)))

@@ -264,3 +264,16 @@ def test_a_continuation_that_dominates_the_real_cost_is_not_linearised_around():
     np.testing.assert_array_equal(np.asarray(recorded.xs), crashed.xs)
     with pytest.raises(ValueError, match="continuation_limit"):
         BiasCorrectedDDP(continuation_limit=-1.0)
+
+
+def test_float32_gets_a_clear_warning(monkeypatch):
+    import jax
+
+    from jaxrl_approx.core import _dtype
+
+    monkeypatch.setattr(_dtype, "_WARNED", [])
+    monkeypatch.setattr(jax.config, "read", lambda name: False if name == "jax_enable_x64" else None)
+    with pytest.warns(UserWarning, match='learn: JAX is running in float32.*jax_enable_x64'):
+        assert ja.core.warn_if_float32("learn") is True
+    monkeypatch.setattr(jax.config, "read", lambda name: True)
+    assert ja.core.warn_if_float32("learn") is False

@@ -167,6 +167,7 @@ def learn(
         >>> result.trials_used <= 10, result.cost < result.pi0_cost
         (True, True)
     """
+    warn_if_float32("learn")
     problem = _as_problem(problem, running_cost, terminal_cost, x0, us0, lower, upper)
     if solver is not None and options:
         raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")

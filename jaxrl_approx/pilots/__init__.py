@@ -16,7 +16,6 @@ from ._compare import compare_pilots as compare_pilots
 from ._compare import evaluate_file as evaluate_file
 from ._compare import flight_metrics as flight_metrics
 from ._compare import fly_pilots as fly_pilots
-from ._compare import warn_if_float32 as warn_if_float32
 from ._keyboard import KEYS as KEYS
 from ._keyboard import KeyboardPilot as KeyboardPilot
 from ._pilots import ApproxModelPilot as ApproxModelPilot

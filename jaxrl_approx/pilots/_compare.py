@@ -15,16 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import ControlProblem, Policy, Trajectory
+from ..core import ControlProblem, Policy, Trajectory, warn_if_float32
 from ..craft import Scenario, evaluate
 from ..craft import io as craft_io
 from ..learning import LearningResult
@@ -33,24 +31,6 @@ from ._baselines import fly_once
 from ._pilots import Pilot, default_pilots
 from ._result import PilotResult
 
-_FLOAT32_WARNED = []
-
-
-def warn_if_float32(where: str) -> bool:
-    """Warn once per process (a :class:`UserWarning`) when JAX's 64-bit mode is off; return whether it is off.
-
-    The solvers' default tolerances (``rtol=1e-10``) are below float32's
-    resolution, so without x64 everything runs, silently, to float32 precision
-    (a learned cost differs in the fourth digit).
-    """
-    if jax.config.read("jax_enable_x64"):
-        return False
-    if not _FLOAT32_WARNED:
-        _FLOAT32_WARNED.append(where)
-        warnings.warn(f"{where}: JAX is running in float32 (64-bit mode is off), so costs and tolerances are only "
-                      "float32-accurate; call jax.config.update(\"jax_enable_x64\", True) at the start of the "
-                      "program, before any array is made.", UserWarning, stacklevel=3)
-    return True
 
 
 @dataclasses.dataclass

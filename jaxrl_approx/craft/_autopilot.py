@@ -38,9 +38,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from ..core._rollout import Dynamics, Trajectory, simulate
 from ._craft import CraftParams
 from ._reference import Reference
-from ..core._rollout import Dynamics, Trajectory, simulate
 
 
 def _f(v) -> Array:

@@ -69,7 +69,6 @@ import numpy as np
 
 from ..core import check_int
 from ._deck import LANDING_SPEED_M_S
-
 from ._reference import resample
 
 METRIC_KEYS = (

@@ -18,10 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, trajectory_cost
-from ..core import fingerprint
+from ..core import ControlProblem, fingerprint, trajectory_cost, warn_if_float32
 from ..systems import AbstractRealSystem, RunDirectoryError, TrialRecorder
-from ._results import HISTORY_KEYS, NORMAL, RESULTS, LearningError, LearningResult, status
+from ._results import HISTORY_KEYS, NORMAL, RESULTS, LearningError, LearningResult
 from ._solver import BiasCorrectedDDP, LearnState
 
 

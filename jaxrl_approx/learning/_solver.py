@@ -41,8 +41,15 @@ from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
 from ._corrections import FirstOrderCorrection, ParameterFit
 from ._nominal import nominal_trajectory
-from ._parts import (AbstractRealSearch, AutoSearch, ModelScreen, RelativeImprovement, Safeguard, check_alphas,
-                     search_from_name)
+from ._parts import (
+    AbstractRealSearch,
+    AutoSearch,
+    ModelScreen,
+    RelativeImprovement,
+    Safeguard,
+    check_alphas,
+    search_from_name,
+)
 from ._results import RESULTS, LearningError, LearningResult, status
 
 

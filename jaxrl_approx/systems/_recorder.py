@@ -221,8 +221,10 @@ class TrialRecorder:
         label and acceptance, and its policy rebuilt from the stored arrays.
         """
         if count > len(self._recorded) or self.trials:
+            first = len(self._recorded)
+            missing = "" if self.directory is None else f" ({self.directory.trial_record_path(first)} is missing)"
             raise RunDirectoryError(f"{self.run_dir} holds {len(self._recorded)} trials but its saved state counts "
-                                    f"{count}; the folder was changed by hand. Pick another folder.")
+                                    f"{count}{missing}; the folder was changed by hand. Pick another folder.")
         for i in range(count):
             info, arrays = self._verified(i)
             policy = Policy(us=jnp.asarray(arrays["policy_us"]), xs=jnp.asarray(arrays["policy_xs"]),

@@ -202,10 +202,26 @@ def _scenario(path):
     return Scenario.default() if path is None else Scenario.from_file(path)
 
 
+def compilation_cache_dir() -> Path | None:
+    """Where the command keeps JAX's persistent compilation cache: ``$JAXRL_APPROX_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/jaxrl_approx/xla`` (``~/.cache/jaxrl_approx/xla``); ``None`` when the variable is ``off``."""
+    import os
+
+    value = os.environ.get("JAXRL_APPROX_CACHE_DIR")
+    if value is not None:
+        return None if value.strip().lower() in ("", "off", "0", "none") else Path(value).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "jaxrl_approx" / "xla"
+
+
 def _x64() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    cache = compilation_cache_dir()
+    if cache is not None:  # a second run loads its compiled solvers instead of compiling them again
+        jax.config.update("jax_compilation_cache_dir", str(cache))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
 # -- the commands -------------------------------------------------------------------------------------------------

@@ -30,3 +30,8 @@ def key():
 
 
 __all__ = ["tree_allclose", "jnp"]
+
+# The command keeps a persistent compilation cache in the user's cache folder; the tests leave it alone.
+import os  # noqa: E402
+
+os.environ.setdefault("JAXRL_APPROX_CACHE_DIR", "off")

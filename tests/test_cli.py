@@ -484,3 +484,32 @@ assert len(mine) == 1 and mine[0].category is UserWarning, [str(w.message) for w
 assert 'jax.config.update("jax_enable_x64", True)' in str(mine[0].message)
 """
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_the_compilation_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("JAXRL_APPROX_CACHE_DIR", str(tmp_path / "xla"))
+    assert cli.compilation_cache_dir() == tmp_path / "xla"
+    monkeypatch.setenv("JAXRL_APPROX_CACHE_DIR", "off")
+    assert cli.compilation_cache_dir() is None
+    monkeypatch.delenv("JAXRL_APPROX_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert cli.compilation_cache_dir() == tmp_path / "jaxrl_approx" / "xla"
+
+
+def test_a_second_run_loads_compiled_programs_from_the_cache(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "JAXRL_APPROX_CACHE_DIR": str(tmp_path / "xla")}
+    cmd = [sys.executable, "-m", "jaxrl_approx", "evaluate", str(tmp_path / "c.dat")]
+    from jaxrl_approx.craft import io as craft_io
+
+    craft_io.write_controls(tmp_path / "c.dat", np.tile([9.0, 0.0], (600, 1)), 0.1)
+    first = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr
+    entries = sorted(p.name for p in (tmp_path / "xla").iterdir())
+    assert entries  # the compiled programs were written
+    second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0 and second.stdout == first.stdout
+    assert sorted(p.name for p in (tmp_path / "xla").iterdir()) == entries  # nothing new to compile

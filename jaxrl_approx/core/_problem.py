@@ -69,7 +69,8 @@ class ControlProblem(eqx.Module):
         self.upper = None if upper is None else jnp.asarray(upper)
         n, m = self.state_size, self.control_size
         check_control_count(m, self.lower, self.upper, "us0")
-        check_model(dynamics, running_cost, terminal_cost, n, m, float_dtype(self.x0, getattr(self.us0, "us", self.us0)))
+        dtype = float_dtype(self.x0, getattr(self.us0, "us", self.us0))
+        check_model(dynamics, running_cost, terminal_cost, n, m, dtype)
         check_ddp_memory(horizon, n, m)
 
     @property

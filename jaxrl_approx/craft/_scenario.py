@@ -38,13 +38,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from ..core import ControlProblem, ResourceError, check_ddp_memory, check_int, check_real
+from ..systems import JaxSystem
 from ._autopilot import fly_autopilot
 from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, SmoothnessCost, TrackingCost
 from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
 from ._deck import Deck, DeckContact, Pad, default_deck, default_hull
 from ._reference import Reference, Waypoints, default_waypoints, resample
-from ..core import ControlProblem, ResourceError, check_ddp_memory, check_int, check_real
-from ..systems import JaxSystem
 
 
 class ScenarioError(ValueError):
@@ -296,7 +296,8 @@ class Scenario:
         else:
             x0 = jnp.asarray(cfg["start"], dtype=float)
             if x0.shape != (6,):
-                raise ScenarioError(f"start must be a state [x, y, theta, vx, vy, omega] of 6 numbers, got shape {x0.shape}.")
+                raise ScenarioError(f"start must be a state [x, y, theta, vx, vy, omega] of 6 numbers, got shape "
+                                    f"{x0.shape}.")
         if not bool(jnp.all(jnp.isfinite(x0))):
             raise ScenarioError(f"start state must be finite, got {np.asarray(x0).tolist()}.")
         if float(deck.clearance(x0)) < -1e-6:

@@ -43,9 +43,9 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from ._craft import CONTROL_NAMES, STATE_NAMES
 from ..core._files import atomic_write_text
 from ..core._rollout import Trajectory, rollout
+from ._craft import CONTROL_NAMES, STATE_NAMES
 
 CONTROL_COLUMNS = ("time_s",) + CONTROL_NAMES
 STATE_COLUMNS = ("time_s",) + STATE_NAMES
@@ -132,7 +132,8 @@ def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, 
                         raise ValueError(m.group(1))
                     header_dt = _check_dt(m.group(1))
                 except ValueError:
-                    raise DataFileError(f"{where}, line {no}: header dt_s = {m.group(1)!r} is not a positive number.") from None
+                    raise DataFileError(f"{where}, line {no}: header dt_s = {m.group(1)!r} is not a positive "
+                                        "number.") from None
         fields = body.split()
         if not fields:
             continue

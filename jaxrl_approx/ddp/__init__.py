@@ -12,19 +12,19 @@ The options are objects: the solvers :class:`DDP` (full second order) and
 keywords (``method="ilqr", max_iter=200, ...``) that ``solve`` also accepts.
 """
 
+from . import linalg as linalg
 from ._backward import Direction as Direction
 from ._backward import improvement as improvement
 from ._batch import solve_batch as solve_batch
+from ._boxqp import BoxQPResult as BoxQPResult
+from ._boxqp import BoxQPStatus as BoxQPStatus
+from ._boxqp import boxqp as boxqp
 from ._derivatives import Derivatives as Derivatives
 from ._derivatives import dynamics_curvature as dynamics_curvature
 from ._derivatives import linearise as linearise
 from ._feasibility import FeasibleStart as FeasibleStart
 from ._feasibility import feasible_start as feasible_start
 from ._feasibility import preferred_states as preferred_states
-from . import linalg as linalg
-from ._boxqp import BoxQPResult as BoxQPResult
-from ._boxqp import BoxQPStatus as BoxQPStatus
-from ._boxqp import boxqp as boxqp
 from ._options import DDP as DDP
 from ._options import ILQR as ILQR
 from ._options import AbstractDDPSolver as AbstractDDPSolver

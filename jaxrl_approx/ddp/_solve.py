@@ -50,8 +50,8 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from ..core._checks import as_bounds, check_control_count, check_controls, check_model, check_x0, float_dtype
-from ..core._resources import check_ddp_memory
 from ..core._objective import trajectory_cost
+from ..core._resources import check_ddp_memory
 from ..core._rollout import Policy, Trajectory, rollout_policy
 from ._backward import backward_pass
 from ._derivatives import linearise
@@ -59,7 +59,6 @@ from ._feasibility import run_phase
 from ._jit import filter_jit
 from ._options import AbstractDDPSolver, as_solver
 from ._solution import _FIELDS, RESULTS, History, Solution
-
 
 #: Failed backward passes in a row after which the regularisation counts as exhausted, whatever ``μ``
 #: (with ``factor`` barely above 1, ``μ`` would take forever to pass ``μ_max``).

@@ -26,7 +26,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -34,8 +33,7 @@ from ..core import Policy, Trajectory, check_int, check_real
 from ..core._files import fingerprint, json_float
 from ._progress import progress_meter
 from ._rundir import RunDirectory, RunDirectoryError
-from ._systems import AbstractRealSystem, Outcome, check_event
-
+from ._systems import AbstractRealSystem, check_event
 
 #: Relative tolerance between a recorded trial's stored cost and its recomputation on resume.
 COST_RTOL = 1e-9

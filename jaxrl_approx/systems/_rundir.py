@@ -165,7 +165,8 @@ class _Lock:
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
         except OSError as e:
-            raise RunDirectoryError(f"cannot open the lock file {path}: {e.strerror or e}; is {folder} writable?")
+            raise RunDirectoryError(f"cannot open the lock file {path}: {e.strerror or e}; is {folder} "
+                                    "writable?") from e
         try:
             previous = self._take(fd, folder)
             me = {"pid": os.getpid(), "host": socket.gethostname(), "name": name,

@@ -40,7 +40,6 @@ from ..core import check_int
 from ..core._checks import check_model
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate
 
-
 #: Why a trial can end early: a crash, a task success (an environment's own criterion), the system
 #: coming to rest, an environment's termination, its time limit, or an exception the system was told to catch.
 EVENTS = ("crash", "success", "at_rest", "terminated", "truncated", "raised")

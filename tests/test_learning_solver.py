@@ -277,3 +277,15 @@ def test_float32_gets_a_clear_warning(monkeypatch):
         assert ja.core.warn_if_float32("learn") is True
     monkeypatch.setattr(jax.config, "read", lambda name: True)
     assert ja.core.warn_if_float32("learn") is False
+
+
+def test_a_non_finite_real_trial_stops_the_run_with_its_status():
+    class Broken(JaxSystem):
+        def run(self, policies):
+            out = super().run(policies)
+            return [type(o)(xs=np.full_like(o.xs, np.nan), us=o.us, done_at=o.done_at) for o in out]
+
+    res = ja.learn(PROBLEM, Broken(real, jnp.zeros(2), H), budget=10, progress=False)
+    assert res.stop_reason == "nonfinite_trial" and res.trials_used == 1  # no bias fitted to NaN, no more trials
+    with pytest.raises(LearningError, match="non-finite states or cost"):
+        ja.learn(PROBLEM, Broken(real, jnp.zeros(2), H), budget=10, progress=False, throw=True)

@@ -20,7 +20,7 @@ import numpy as np
 from .. import ddp
 from ..core import ControlProblem, fingerprint, trajectory_cost, warn_if_float32
 from ..systems import AbstractRealSystem, RunDirectoryError, TrialRecorder
-from ._results import HISTORY_KEYS, NORMAL, RESULTS, LearningError, LearningResult
+from ._results import HISTORY_KEYS, NORMAL, RESULTS, LearningError, LearningResult, status
 from ._solver import BiasCorrectedDDP, LearnState
 
 
@@ -75,14 +75,22 @@ def restore_state(recorder: TrialRecorder, setup: str = "") -> LearnState | None
         raise RunDirectoryError(
             f"{recorder.run_dir} holds a run of another problem or other solver settings (its trials were run "
             "with another policy); pick another folder, or resume with the settings of that run.")
-    f = saved["learn_state"]
-    plan = jax.tree_util.tree_unflatten(_plan_treedef(), [jnp.asarray(arrays[f"leaf_{i}"]) for i in range(len(arrays))])
-    history = tuple({k: (float("nan") if row[k] is None else row[k]) for k in HISTORY_KEYS} for row in f["history"])
-    recorder.restore(int(f["trials"]))
-    return LearnState(iteration=int(f["iteration"]), incumbent=int(f["incumbent"]), mu=float(f["mu"]),
-                      steps=tuple(float(a) for a in f["steps"]), failures=int(f["failures"]),
-                      stalled=int(f["stalled"]), result=f["result"], history=history, trials=int(f["trials"]),
-                      plan=plan)
+    try:
+        f = saved["learn_state"]
+        leaves = [jnp.asarray(arrays[f"leaf_{i}"]) for i in range(len(arrays))]
+        plan = jax.tree_util.tree_unflatten(_plan_treedef(), leaves)
+        history = tuple({k: (float("nan") if row[k] is None else row[k]) for k in HISTORY_KEYS} for row in f["history"])
+        state = LearnState(iteration=int(f["iteration"]), incumbent=int(f["incumbent"]), mu=float(f["mu"]),
+                           steps=tuple(float(a) for a in f["steps"]), failures=int(f["failures"]),
+                           stalled=int(f["stalled"]), result=f["result"], history=history, trials=int(f["trials"]),
+                           plan=plan)
+        if state.result is not None:
+            status(state.result)  # a known status name
+    except (KeyError, TypeError, ValueError) as e:
+        raise RunDirectoryError(f"{recorder.run_dir}/state/state.json does not hold a learning state this version "
+                                f"can read ({type(e).__name__}: {e}); pick another folder.") from None
+    recorder.restore(state.trials)
+    return state
 
 
 def _as_problem(problem, running_cost, terminal_cost, x0, us0, lower, upper) -> ControlProblem:

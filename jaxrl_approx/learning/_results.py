@@ -22,7 +22,9 @@ class RESULTS(eqx.Enumeration):
                           "model's derivatives may be too wrong here (raise max_failures or check the model)")
     regularisation_exhausted = ("up to mu_max, the corrected model found no step that passes its test (the backward "
                                 "pass failed, or no step size improved in the model); check the model and costs")
-    plan_failed = ("the model solve behind pi_0 returned non-finite controls; no real trial was spent. Check the "
+    nonfinite_trial = ("a real trial returned non-finite states or cost; the loop stopped rather than fit a bias "
+                       "to it. Check the real system (its reset and step) and the costs")
+    plan_failed = ("the model solve behind pi_0 returned non-finite controls, states or cost; no real trial was spent. Check the "
                    "approximate model, the costs and the initial controls")
 
 

@@ -138,9 +138,18 @@ def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver 
             break
         start = sol if bool(jnp.all(jnp.isfinite(sol.us))) else problem.us0
         sol = ddp.solve(f, l, lf, problem.x0, start, fallback, lower=problem.lower, upper=problem.upper, throw=False)
-    if not bool(jnp.all(jnp.isfinite(sol.us))):
+    if not all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.cost)):
         raise LearningError(f"{RESULTS[RESULTS.plan_failed]} (the DDP status: {sol.result}).")
     return sol
+
+
+def _finite(trial: Trial) -> bool:
+    """A trial the loop can fit a bias to: finite cost and states."""
+    return bool(np.isfinite(trial.cost) and np.all(np.isfinite(trial.xs)))
+
+
+#: The most backward passes one iteration tries while raising mu (whatever the factor).
+MAX_PASSES = 1024
 
 
 def _regularisation():
@@ -222,13 +231,16 @@ class BiasCorrectedDDP(eqx.Module):
                    alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
                    mu=float(self.regularisation.mu0), improved=True)
         return LearnState(iteration=0, incumbent=pi0.index, mu=float(self.regularisation.mu0), steps=self.alphas,
-                          failures=0, stalled=0, result=None, history=(row,), trials=recorder.used, plan=plan)
+                          failures=0, stalled=0, result=None if _finite(pi0) else "nonfinite_trial", history=(row,),
+                          trials=recorder.used, plan=plan)
 
     def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
         """One iteration: bias, direction (screened in the model), real line search, safeguards."""
         if recorder.remaining <= 0:
             return state._replace(result="budget")
         incumbent = recorder.trials[state.incumbent]
+        if not _finite(incumbent):
+            return state._replace(result="nonfinite_trial")
         model = problem.dynamics if self.parameter_fit is None else self.parameter_fit.fit(problem.dynamics,
                                                                                              recorder.trials)
         traj = self.nominal(problem, model, incumbent)
@@ -314,7 +326,9 @@ class BiasCorrectedDDP(eqx.Module):
         grid = self.screen.grid(steps)
         alphas = jnp.asarray((0.0,) + grid, traj.us.dtype)
         reg = self.regularisation
-        while mu <= reg.mu_max:
+        for _ in range(MAX_PASSES):
+            if mu > reg.mu_max:
+                break
             direction = ddp.improvement(corrected, problem.running_cost, problem.terminal_cost, traj,
                                         solver=self.plan, lower=problem.lower, upper=problem.upper, mu=mu)
             if bool(direction.success):

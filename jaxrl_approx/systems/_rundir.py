@@ -65,7 +65,7 @@ class RunDirectoryError(ValueError):
 
 def npz_bytes(**arrays) -> bytes:
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    np.savez_compressed(buf, **arrays)  # trials are mostly smooth float64 series: about 4x smaller
     return buf.getvalue()
 
 

@@ -60,3 +60,14 @@ def test_the_docs_extra_is_in_the_test_extra():
     extras = PYPROJECT["project"]["optional-dependencies"]
     assert "jaxrl_approx[docs]" in extras["test"]
     assert {r.split(">=")[0] for r in extras["docs"]} >= {"mkdocs", "mkdocstrings-python", "mkdocs-jupyter"}
+
+
+def test_the_package_is_ruff_clean():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-m", "ruff", "check", "jaxrl_approx"], cwd=root, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr

@@ -166,7 +166,7 @@ def options(method: str = "ddp", **keywords) -> DDP | ILQR:
         >>> ddp.options(tol=1e-3)
         Traceback (most recent call last):
         ...
-        TypeError: 'tol' is not a DDP option; the options are method, max_iter, rtol, gtol, mu0, mu_min, mu_max, mu_factor, min_ratio, alphas, alpha_batch.
+        TypeError: 'tol' is not a DDP option; the options are method, max_iter, rtol, gtol, mu0, mu_min, ...
     """
     for name in keywords:
         if name not in LEGACY_KEYWORDS:

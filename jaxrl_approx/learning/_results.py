@@ -24,8 +24,8 @@ class RESULTS(eqx.Enumeration):
                                 "pass failed, or no step size improved in the model); check the model and costs")
     nonfinite_trial = ("a real trial returned non-finite states or cost; the loop stopped rather than fit a bias "
                        "to it. Check the real system (its reset and step) and the costs")
-    plan_failed = ("the model solve behind pi_0 returned non-finite controls, states or cost; no real trial was spent. Check the "
-                   "approximate model, the costs and the initial controls")
+    plan_failed = ("the model solve behind pi_0 returned non-finite controls, states or cost; no real trial was "
+                   "spent. Check the approximate model, the costs and the initial controls")
 
 
 #: The statuses that end a run normally; the others are failures (``throw=True`` raises on them).

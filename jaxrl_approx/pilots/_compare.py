@@ -32,7 +32,6 @@ from ._pilots import Pilot, default_pilots
 from ._result import PilotResult
 
 
-
 @dataclasses.dataclass
 class Comparison:
     """Pilots flown on one scenario (see :func:`compare_pilots`).

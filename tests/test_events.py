@@ -111,3 +111,13 @@ def test_event_costs_are_checked_against_what_the_system_reports():
     with pytest.raises(ValueError, match="event_costs\\['crash'\\]"):
         TrialRecorder(JaxSystem(falling, jnp.zeros(2), H, crashed=lambda x: x[0] < 0), lambda xs, us: 0.0, 1,
                       event_costs={"crash": float("nan")})
+
+
+def test_a_horizon_beyond_the_time_limit_is_refused_unless_allowed():
+    env = gym.make("Pendulum-v1")  # time limit 200 steps
+    with pytest.raises(ValueError, match="beyond the environment's time limit of 200"):
+        GymnasiumSystem(env, lambda o: o, lambda u: u, 250)
+    system = GymnasiumSystem(env, lambda o: o, lambda u: u, 250, allow_truncation=True)
+    (out,) = system.run([Policy.open_loop(jnp.zeros((250, 1)), jnp.zeros((251, 3)))])
+    assert out.done_at == 200 and out.event == "truncated"
+    assert GymnasiumSystem(env, lambda o: o, lambda u: u, 200).horizon == 200

@@ -325,15 +325,25 @@ class GymnasiumSystem(BlackBoxSystem):
         env: a ``gymnasium.Env``.
         observation_to_state: map from an observation to the model's state ``(n,)``.
         control_to_action: map from a model control ``(m,)`` to an action.
-        horizon: number of control steps (at most the environment's time limit).
+        horizon: number of control steps, at most the environment's time limit
+            (``env.spec.max_episode_steps``): a longer horizon would cut every
+            trial short, and is refused unless ``allow_truncation``.
         seed: seed passed to ``env.reset`` at every trial, so trials start alike.
         reset_options: ``options`` passed to ``env.reset``.
         lower, upper: actuator box in model controls.
+        allow_truncation: accept a horizon beyond the time limit (trials then
+            end with the event ``"truncated"``).
     """
 
     def __init__(self, env, observation_to_state: Callable, control_to_action: Callable, horizon: int,
-                 seed: int | None = 0, reset_options: dict | None = None, lower=None, upper=None):
+                 seed: int | None = 0, reset_options: dict | None = None, lower=None, upper=None,
+                 allow_truncation: bool = False):
         self.env = env
+        limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)
+        if limit is not None and check_int(horizon, "horizon", what="control steps") > limit and not allow_truncation:
+            raise ValueError(f"horizon {horizon} is beyond the environment's time limit of {limit} steps "
+                             f"(env.spec.max_episode_steps), so every trial would be cut at step {limit}; pass "
+                             f"horizon <= {limit}, or allow_truncation=True to accept the cut.")
 
         def reset():
             obs, _ = env.reset(seed=seed, options=reset_options)

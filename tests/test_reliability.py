@@ -241,7 +241,7 @@ def test_the_saved_state_is_verified(tmp_path):
 
 def _size(a) -> int:
     buf = io.BytesIO()
-    np.savez(buf, a=a)
+    np.savez_compressed(buf, a=a)  # as the run directory stores arrays
     return len(buf.getvalue())
 
 

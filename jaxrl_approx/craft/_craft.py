@@ -51,7 +51,7 @@ def _as_float(value, name: str) -> Array:
     return arr
 
 
-def _check_positive(value, name: str) -> None:
+def _check_value(value, name: str, ok, what: str) -> None:
     # Only concrete values can be checked; traced values (inside jit) pass through.
     try:
         v = float(value)
@@ -59,28 +59,20 @@ def _check_positive(value, name: str) -> None:
         return
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number, got {value!r}.") from None
-    if not v > 0 or not jnp.isfinite(v):
-        raise ValueError(f"{name} must be a finite positive number, got {v}.")
+    if not (ok(v) and jnp.isfinite(v)):
+        raise ValueError(f"{name} must be {what}, got {v}.")
+
+
+def _check_positive(value, name: str) -> None:
+    _check_value(value, name, lambda v: v > 0, "a finite positive number")
 
 
 def _check_nonnegative(value, name: str) -> None:
-    try:
-        v = float(value)
-    except jax.errors.ConcretizationTypeError:
-        return
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}.") from None
-    if not v >= 0 or not jnp.isfinite(v):
-        raise ValueError(f"{name} must be finite and >= 0, got {v}.")
+    _check_value(value, name, lambda v: v >= 0, "finite and >= 0")
 
 
 def _check_at_most_one(value, name: str) -> None:
-    try:
-        v = float(value)
-    except jax.errors.ConcretizationTypeError:
-        return
-    if not v <= 1.0:
-        raise ValueError(f"{name} must be in (0, 1] (a fraction of the nominal limits), got {v}.")
+    _check_value(value, name, lambda v: v <= 1.0, "in (0, 1] (a fraction of the nominal limits)")
 
 
 class CraftParams(eqx.Module):

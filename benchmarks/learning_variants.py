@@ -10,6 +10,8 @@ For each point of the one-factor sweep of ``learning_efficiency.py`` (same true 
 
 - ``bias``: today's default (zero-order time-varying bias only);
 - ``first_order``: plus the Jacobian correction from the trials around the incumbent (``FirstOrderCorrection``);
+- ``first_order_ridge0.1``: the same with a hundred times the ridge (``ridge=0.1``: corrections shrunk harder
+  toward the crude model's Jacobians);
 - ``continuation``: the bias, but a crashed incumbent's model continuation is not linearised around when it
   costs more than twice the real flight (``continuation_limit=2``);
 - ``first_order+continuation``: both.
@@ -37,6 +39,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 VARIANTS = {
     "bias": dict(),
     "first_order": dict(first_order=FirstOrderCorrection()),
+    "first_order_ridge0.1": dict(first_order=FirstOrderCorrection(ridge=0.1)),
     "continuation": dict(continuation_limit=2.0),
     "first_order+continuation": dict(first_order=FirstOrderCorrection(), continuation_limit=2.0),
 }

@@ -94,6 +94,10 @@ def _public_only(path: Path):
     for line, target in _imports(path):
         if target.startswith("jaxrl_approx") and any(p.startswith("_") for p in target.split(".")[1:]):
             bad.append((line, target))
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):  # from jaxrl_approx.x import _private
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("jaxrl_approx"):
+            bad += [(node.lineno, f"{node.module}.{a.name}") for a in node.names
+                    if a.name.startswith("_") and not a.name.startswith("__")]
     return bad
 
 

@@ -266,17 +266,25 @@ def test_a_continuation_that_dominates_the_real_cost_is_not_linearised_around():
         BiasCorrectedDDP(continuation_limit=-1.0)
 
 
-def test_float32_gets_a_clear_warning(monkeypatch):
-    import jax
+def test_float32_gets_a_clear_warning_from_learn():
+    import subprocess
+    import sys
 
-    from jaxrl_approx.core import _dtype
+    code = """
+import warnings
+import jax.numpy as jnp
+import jaxrl_approx as ja
+f = lambda x, u, t: x + 0.1 * u
+p = ja.ControlProblem(f, lambda x, u, t: (x[0] - 1) ** 2 + u @ u, lambda x: x @ x, jnp.zeros(1), jnp.zeros((5, 1)))
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    ja.learn(p, ja.JaxSystem(f, jnp.zeros(1), 5), budget=2, progress=False)
+mine = [str(w.message) for w in caught if "float32" in str(w.message)]
+assert len(mine) == 1 and mine[0].startswith("learn: JAX is running in float32"), mine
+assert 'jax.config.update("jax_enable_x64", True)' in mine[0]
+"""
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
 
-    monkeypatch.setattr(_dtype, "_WARNED", [])
-    monkeypatch.setattr(jax.config, "read", lambda name: False if name == "jax_enable_x64" else None)
-    with pytest.warns(UserWarning, match='learn: JAX is running in float32.*jax_enable_x64'):
-        assert ja.core.warn_if_float32("learn") is True
-    monkeypatch.setattr(jax.config, "read", lambda name: True)
-    assert ja.core.warn_if_float32("learn") is False
 
 
 def test_a_non_finite_real_trial_stops_the_run_with_its_status():

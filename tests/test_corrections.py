@@ -125,3 +125,18 @@ def test_a_parameter_fit_inside_the_loop_learns_a_wrong_gain():
                    solver=BiasCorrectedDDP(stop=NEVER_STALL, parameter_fit=fit))
     optimum = float(ddp.solve(real, running, terminal, jnp.zeros(2), jnp.zeros((H, 1))).cost)
     assert (res.cost - optimum) / optimum < 1e-6  # the fitted gain 1.6 makes the model exact
+
+
+def test_non_finite_states_of_a_trial_are_masked_not_summed():
+    from jaxrl_approx.learning import stacked_trials
+    from jaxrl_approx.systems import Trial
+
+    u = jnp.linspace(-1.0, 1.0, 20)[:, None]
+    xs = np.concatenate([np.zeros((1, 1)), np.cumsum(2.0 * np.asarray(u), axis=0)])  # x' = x + 2 u
+    bad = xs.copy()
+    bad[7] = np.nan
+    trials = [Trial(i, 0, float("nan"), 0.0, x, np.asarray(u), None, None) for i, x in enumerate((xs, bad))]
+    stx, _, mask = stacked_trials(trials)
+    assert np.all(np.isfinite(stx)) and mask[0].all() and not mask[1, 6] and not mask[1, 7] and mask[1, 8]
+    fitted = ParameterFit(where=lambda m: m.gain).fit(Gain(jnp.asarray(1.0)), trials)
+    np.testing.assert_allclose(fitted.gain, 2.0, rtol=1e-3)  # the NaN trial's other steps still count

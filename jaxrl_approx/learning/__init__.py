@@ -7,6 +7,7 @@ from ._bias import corrected_model as corrected_model
 from ._corrections import FirstOrderCorrected as FirstOrderCorrected
 from ._corrections import FirstOrderCorrection as FirstOrderCorrection
 from ._corrections import ParameterFit as ParameterFit
+from ._corrections import stacked_trials as stacked_trials
 from ._corrections import transitions as transitions
 from ._learn import learn as learn
 from ._learn import real_cost_function as real_cost_function

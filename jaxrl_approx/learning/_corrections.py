@@ -49,20 +49,32 @@ def _with(where, model, leaves):
     return eqx.tree_at(lambda m: _leaves(where, m, check=False), model, tuple(leaves))
 
 
-def transitions(trials: Sequence[Trial], capacity: int | None = None):
-    """``(x (N, n), u (N, m), t (N,), x_next (N, n), mask (N,))`` of every flying step of ``trials``,
-    padded to ``capacity`` trials (a power of two by default, so a growing run compiles a few times only)."""
+def _flying(trial: Trial, horizon: int) -> int:
+    """Steps of ``trial`` that were flown freely: up to one before it ended early."""
+    return horizon if trial.done_at is None else max(int(trial.done_at) - 1, 0)
+
+
+def stacked_trials(trials: Sequence[Trial], stop: int | None = None):
+    """``xs (K, H+1, n)``, ``us (K, H, m)`` and ``mask (K, H)`` of the flying, finite steps of ``trials``
+    (before ``stop`` if given), padded to a power of two of trials so that a growing run compiles a few
+    times only; non-finite entries are zeroed so a masked step cannot reach a sum as NaN."""
     H = trials[0].us.shape[0]
-    count = len(trials)
-    capacity = capacity or 1 << max(0, (count - 1).bit_length())
+    capacity = 1 << max(0, (len(trials) - 1).bit_length())
     xs = np.zeros((capacity, H + 1, trials[0].xs.shape[1]))
     us = np.zeros((capacity, H, trials[0].us.shape[1]))
     mask = np.zeros((capacity, H), bool)
     for i, tr in enumerate(trials):
-        xs[i], us[i] = tr.xs, tr.us
-        flying = H if tr.done_at is None else max(int(tr.done_at) - 1, 0)
-        mask[i, :flying] = np.all(np.isfinite(tr.xs[1 : flying + 1]), axis=-1)
-    ts = np.broadcast_to(np.arange(H), (capacity, H))
+        xs[i], us[i] = np.nan_to_num(tr.xs, nan=0.0, posinf=0.0, neginf=0.0), tr.us
+        n = min(_flying(tr, H), H if stop is None else stop)
+        mask[i, :n] = np.all(np.isfinite(tr.xs[: n + 1]), axis=-1)[1:] & np.all(np.isfinite(tr.xs[:n]), axis=-1)
+    return xs, us, mask
+
+
+def transitions(trials: Sequence[Trial]):
+    """``(x (N, n), u (N, m), t (N,), x_next (N, n), mask (N,))`` of every flying step of ``trials``
+    (see :func:`stacked_trials`)."""
+    xs, us, mask = stacked_trials(trials)
+    ts = np.broadcast_to(np.arange(us.shape[1]), mask.shape)
     flat = lambda a: jnp.asarray(a.reshape((-1,) + a.shape[2:]))  # noqa: E731
     return flat(xs[:, :-1]), flat(us), flat(ts), flat(xs[:, 1:]), flat(mask)
 
@@ -239,16 +251,7 @@ class FirstOrderCorrection(eqx.Module):
         near = [t for t in trials if t.index != incumbent.index and t.iteration > latest - self.iterations]
         if not near:
             return corrected
-        H = nominal.us.shape[0]
-        capacity = 1 << max(0, (len(near) - 1).bit_length())
-        xs = np.zeros((capacity, H + 1, nominal.xs.shape[1]))
-        us = np.zeros((capacity, H, nominal.us.shape[1]))
-        mask = np.zeros((capacity, H), bool)
-        stop = H if incumbent.done_at is None else max(int(incumbent.done_at) - 1, 0)
-        for i, tr in enumerate(near):
-            xs[i], us[i] = tr.xs, tr.us
-            flying = H if tr.done_at is None else max(int(tr.done_at) - 1, 0)
-            mask[i, : min(flying, stop)] = True
+        xs, us, mask = stacked_trials(near, stop=_flying(incumbent, nominal.us.shape[0]))
         x, xs_bar, us_bar = jnp.asarray(xs), jnp.asarray(nominal.xs), jnp.asarray(nominal.us)
         dA, dB = _jacobian_corrections(corrected.model, corrected.bias.b, xs_bar, us_bar, x, jnp.asarray(us),
                                        x[:, 1:], jnp.asarray(mask), self.window, jnp.asarray(self.ridge))

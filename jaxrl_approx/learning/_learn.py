@@ -12,26 +12,20 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, fingerprint, trajectory_cost, warn_if_float32
+from ..core import ControlProblem, fingerprint, warn_if_float32
 from ..systems import AbstractRealSystem, RunDirectoryError, TrialRecorder
 from ._results import HISTORY_KEYS, NORMAL, RESULTS, LearningError, LearningResult, status
-from ._solver import BiasCorrectedDDP, LearnState
-
-
-@eqx.filter_jit
-def _cost(running_cost, terminal_cost, xs, us):
-    return trajectory_cost(running_cost, terminal_cost, xs, us)
+from ._solver import BiasCorrectedDDP, LearnState, _objective
 
 
 def real_cost_function(running_cost, terminal_cost) -> Callable[[np.ndarray, np.ndarray], float]:
     """``cost(xs, us) -> float``: the objective evaluated on a recorded trial (jitted once)."""
-    return lambda xs, us: float(_cost(running_cost, terminal_cost, jnp.asarray(xs), jnp.asarray(us)))
+    return lambda xs, us: float(_objective(running_cost, terminal_cost, jnp.asarray(xs), jnp.asarray(us)))
 
 
 def _plan_treedef():

@@ -7,8 +7,16 @@ import pytest
 
 import jaxrl_approx as ja
 from jaxrl_approx import ddp
-from jaxrl_approx.learning import (BiasCorrectedDDP, CorrectedDynamics, FirstOrderCorrection, ParameterFit,
-                                   RelativeImprovement, TimeVaryingBias, plan_in_model)
+from jaxrl_approx.learning import (
+    BiasCorrectedDDP,
+    CorrectedDynamics,
+    FirstOrderCorrection,
+    ParameterFit,
+    RelativeImprovement,
+    Replan,
+    TimeVaryingBias,
+    plan_in_model,
+)
 from jaxrl_approx.systems import JaxSystem, TrialRecorder
 
 H = 30
@@ -41,7 +49,7 @@ NEVER_STALL = RelativeImprovement(min_improvement=0.0, patience=1000)
 def test_first_order_correction_reaches_the_true_optimum_where_the_bias_alone_does_not():
     optimum = float(ddp.solve(real, running, terminal, jnp.zeros(2), jnp.zeros((H, 1))).cost)
     zero = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
-                    solver=BiasCorrectedDDP(stop=NEVER_STALL))
+                    solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=None))
     first = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
                      solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=FirstOrderCorrection()))
     assert (zero.cost - optimum) / optimum > 1e-4  # a point of small model gradient, not the optimum
@@ -140,3 +148,60 @@ def test_non_finite_states_of_a_trial_are_masked_not_summed():
     assert np.all(np.isfinite(stx)) and mask[0].all() and not mask[1, 6] and not mask[1, 7] and mask[1, 8]
     fitted = ParameterFit(where=lambda m: m.gain).fit(Gain(jnp.asarray(1.0)), trials)
     np.testing.assert_allclose(fitted.gain, 2.0, rtol=1e-3)  # the NaN trial's other steps still count
+
+
+class GainModel(eqx.Module):
+    """The LQ model with its input gain as a learnable leaf (1.0: the crude model)."""
+
+    gain: object
+
+    def __call__(self, x, u, t):
+        return A @ x + self.gain * B_MODEL @ u
+
+
+LEARNABLE_LQ = LQ.with_dynamics(GainModel(jnp.asarray(1.0)), learnable=lambda m: m.gain)
+OPTIMUM = float(ddp.solve(real, running, terminal, jnp.zeros(2), jnp.zeros((H, 1))).cost)
+
+
+def test_a_problem_with_learnable_leaves_is_identified_and_replanned_by_default():
+    res = ja.learn(LEARNABLE_LQ, JaxSystem(real, jnp.zeros(2), H), budget=10, progress=False)
+    # pi0, then the re-plan in the model whose gain was fitted (1.6) to pi0's flight: the true optimum at once
+    assert res.trials[1].label == "replan" and res.trials[1].accepted
+    assert res.history[1]["replanned"] is True and res.history[1]["trials"] == 2
+    assert (res.trials[1].cost - OPTIMUM) / OPTIMUM < 1e-6
+    assert (res.pi0_cost - OPTIMUM) / OPTIMUM > 4e-3  # the crude plan was not
+    # the fitted gain does not move again, so no second re-plan is flown
+    assert [t.label for t in res.trials].count("replan") == 1
+
+
+def test_without_learnable_leaves_nothing_is_fitted_or_replanned():
+    res = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=8, progress=False)
+    assert "replan" not in [t.label for t in res.trials]
+    assert not any(row["replanned"] for row in res.history)
+
+
+def test_replanning_can_be_switched_off_and_backs_off_after_failures():
+    off = BiasCorrectedDDP(replan=Replan(enabled=False), first_order=None)
+    res = ja.learn(LEARNABLE_LQ, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, solver=off)
+    assert "replan" not in [t.label for t in res.trials]
+    rule = Replan(min_change=0.01, backoff=4.0)
+    assert rule.due((1.02,), (1.0,)) and not rule.due((1.005,), (1.0,))
+    assert not rule.due((1.02,), (1.0,), failed=1) and rule.due((1.05,), (1.0,), failed=1)
+    assert not rule.due((), ())  # nothing learnable
+    with pytest.raises(ValueError, match="backoff"):
+        Replan(backoff=0.5)
+    with pytest.raises(TypeError, match="Replan.solver"):
+        Replan(solver="ddp")
+
+
+def test_learnable_must_pick_positive_float_leaves_of_the_dynamics():
+    with pytest.raises(TypeError, match="learnable could not pick"):
+        LQ.with_dynamics(GainModel(jnp.asarray(1.0)), learnable=lambda m: m.mass)
+    with pytest.raises(TypeError, match="floating-point JAX array"):
+        LQ.with_dynamics(GainModel(2), learnable=lambda m: m.gain)
+    with pytest.raises(ValueError, match="positive"):
+        LQ.with_dynamics(GainModel(jnp.asarray(-1.0)), learnable=lambda m: m.gain)
+    with pytest.raises(TypeError, match="learnable must be a function"):
+        LQ.with_dynamics(GainModel(jnp.asarray(1.0)), learnable="gain")
+    assert LEARNABLE_LQ.with_initial_guess(jnp.ones((H, 1))).learnable is LEARNABLE_LQ.learnable
+    assert LEARNABLE_LQ.with_dynamics(real).learnable is None  # other dynamics: their own leaves, none given

@@ -6,8 +6,15 @@ import pytest
 
 import jaxrl_approx as ja
 from jaxrl_approx import ddp
-from jaxrl_approx.learning import (RESULTS, BiasCorrectedDDP, LearningError, ParallelSearch, RelativeImprovement,
-                                   Safeguard, SequentialSearch)
+from jaxrl_approx.learning import (
+    RESULTS,
+    BiasCorrectedDDP,
+    LearningError,
+    ParallelSearch,
+    RelativeImprovement,
+    Safeguard,
+    SequentialSearch,
+)
 from jaxrl_approx.systems import JaxSystem, RunDirectoryError, TextProgressMeter, TrialRecorder
 
 H = 30
@@ -137,7 +144,9 @@ def _reversed(x, u, t):  # the real actuator pushes the other way: no model step
 
 
 def test_a_failed_line_search_is_a_status_and_throw_raises():
-    kw = dict(budget=20, progress=False, solver=BiasCorrectedDDP(safeguard=Safeguard(max_failures=1)))
+    kw = dict(budget=20, progress=False, solver=BiasCorrectedDDP(safeguard=Safeguard(max_failures=1),
+                                                                       first_order=None))
+    # the zero-order bias alone: the crude model's input gain has the wrong sign, so no step improves
     res = ja.learn(PROBLEM.with_initial_guess(jnp.full((H, 1), 0.5)), JaxSystem(_reversed, jnp.zeros(2), H), **kw)
     assert res.stop_reason == "line_search_failed" and bool(res.result == RESULTS.line_search_failed)
     assert res.cost == res.pi0_cost  # nothing accepted

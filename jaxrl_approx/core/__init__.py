@@ -4,7 +4,9 @@ on this one; it imports none.
 """
 
 from ._checks import check_int as check_int
+from ._checks import check_learnable as check_learnable
 from ._checks import check_real as check_real
+from ._checks import learnable_leaves as learnable_leaves
 from ._dtype import warn_if_float32 as warn_if_float32
 from ._files import atomic_write_bytes as atomic_write_bytes
 from ._files import atomic_write_json as atomic_write_json

@@ -7,6 +7,7 @@ shows up as the ``nonfinite`` status instead.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -182,3 +183,27 @@ def check_control_count(m: int, lower, upper, name: str = "us0") -> None:
             raise ValueError(f"{side} must have shape (m,) = ({m},) or (H, {m}) to match {name}, got {shape}: {name} "
                              f"has {m} control(s) per step but {side} has {shape[-1]}; if the system has {shape[-1]} "
                              f"controls, give {name} of shape (H, {shape[-1]}).")
+
+
+def learnable_leaves(where, model, check: bool = True) -> tuple:
+    """The leaves ``where(model)`` picks, as a tuple; with ``check``, each must be a positive float array."""
+    if not callable(where):
+        raise TypeError(f"learnable must be a function model -> leaf or tuple of leaves, got {where!r}.")
+    picked = where(model)
+    leaves = picked if isinstance(picked, tuple) else (picked,)
+    for i, leaf in enumerate(leaves if check else ()):
+        if not (eqx.is_array(leaf) and jnp.issubdtype(jnp.result_type(leaf), jnp.floating)):
+            raise TypeError(f"learnable leaf {i} picked by `where` must be a floating-point JAX array, got "
+                            f"{type(leaf).__name__} {leaf!r}; store the parameter as jnp.asarray(value, float).")
+        if is_concrete(leaf) and not bool(jnp.all(jnp.asarray(leaf) > 0)):
+            raise ValueError(f"learnable leaf {i} must be positive (it is fitted as a relative change), got {leaf}.")
+    return leaves
+
+
+def check_learnable(where, model) -> None:
+    """Raise a clear error unless ``where(model)`` picks positive float arrays of ``model``."""
+    try:
+        learnable_leaves(where, model)
+    except (AttributeError, IndexError, KeyError) as e:
+        raise TypeError(f"learnable could not pick leaves of the dynamics ({type(e).__name__}: {e}); give a "
+                        "function of the dynamics, e.g. lambda f: (f.params.mass_kg, f.params.gravity_m_s2).") from None

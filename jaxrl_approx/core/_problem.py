@@ -5,8 +5,11 @@ pilots share: the (approximate) dynamics ``f(x, u, t)``, the running cost
 ``l(x, u, t)`` and terminal cost ``l_f(x)``, the start state ``x0 (n,)``, the
 initial guess ``us0`` for the model solve (controls ``(H, m)``, or a warm start
 accepted by :func:`jaxrl_approx.ddp.solve`), and the control box
-``lower``/``upper`` (``(m,)`` or ``(H, m)``, ``None`` for unbounded). For the
-craft it is built by :meth:`jaxrl_approx.Scenario.problem`.
+``lower``/``upper`` (``(m,)`` or ``(H, m)``, ``None`` for unbounded), and
+optionally ``learnable``: ``where(dynamics) -> leaf or tuple of leaves``, the
+model's uncertain physical parameters (positive float arrays), which the
+learning loop identifies from the trials by default. For the craft it is built
+by :meth:`jaxrl_approx.Scenario.problem` (gravity, mass and inertia learnable).
 
 Construction checks the problem once, before anything is solved: the box has
 ``m`` controls like ``us0``, ``f`` returns a state ``(n,)`` and the costs scalars
@@ -24,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._checks import check_control_count, check_controls, check_model, check_x0, float_dtype
+from ._checks import check_control_count, check_controls, check_learnable, check_model, check_x0, float_dtype
 from ._objective import trajectory_cost
 from ._resources import check_ddp_memory
 from ._rollout import Policy, Trajectory
@@ -56,8 +59,9 @@ class ControlProblem(eqx.Module):
     us0: Any
     lower: Array | None
     upper: Array | None
+    learnable: Callable | None = eqx.field(static=True)
 
-    def __init__(self, dynamics, running_cost, terminal_cost, x0, us0, lower=None, upper=None):
+    def __init__(self, dynamics, running_cost, terminal_cost, x0, us0, lower=None, upper=None, learnable=None):
         for name, fn in (("dynamics", dynamics), ("running_cost", running_cost), ("terminal_cost", terminal_cost)):
             if not callable(fn):
                 raise TypeError(f"{name} must be callable, got {type(fn).__name__}.")
@@ -72,6 +76,9 @@ class ControlProblem(eqx.Module):
         dtype = float_dtype(self.x0, getattr(self.us0, "us", self.us0))
         check_model(dynamics, running_cost, terminal_cost, n, m, dtype)
         check_ddp_memory(horizon, n, m)
+        if learnable is not None:
+            check_learnable(learnable, dynamics)
+        self.learnable = learnable
 
     @property
     def horizon(self) -> int:
@@ -90,12 +97,13 @@ class ControlProblem(eqx.Module):
         """``J`` of a trajectory under this problem's objective."""
         return trajectory_cost(self.running_cost, self.terminal_cost, jnp.asarray(xs), jnp.asarray(us))
 
-    def with_dynamics(self, dynamics) -> "ControlProblem":
-        """The same problem in other dynamics (for example the true simulator, for the oracle)."""
+    def with_dynamics(self, dynamics, learnable=None) -> "ControlProblem":
+        """The same problem in other dynamics (for example the true simulator, for the oracle); the
+        learnable leaves are the other dynamics' own (``learnable``, none by default)."""
         return ControlProblem(dynamics, self.running_cost, self.terminal_cost, self.x0, self.us0, self.lower,
-                              self.upper)
+                              self.upper, learnable)
 
     def with_initial_guess(self, us0) -> "ControlProblem":
         """The same problem with another initial guess (controls or a warm start)."""
         return ControlProblem(self.dynamics, self.running_cost, self.terminal_cost, self.x0, us0, self.lower,
-                              self.upper)
+                              self.upper, self.learnable)

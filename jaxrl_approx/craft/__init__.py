@@ -18,6 +18,7 @@ from ._craft import ApproxCraft as ApproxCraft
 from ._craft import CraftParams as CraftParams
 from ._craft import TrueCraft as TrueCraft
 from ._craft import TrueCraftParams as TrueCraftParams
+from ._craft import physical_parameters as physical_parameters
 from ._deck import LANDING_SPEED_M_S as LANDING_SPEED_M_S
 from ._deck import Deck as Deck
 from ._deck import DeckContact as DeckContact

@@ -224,6 +224,11 @@ class ApproxCraft(eqx.Module):
         return x + p.dt_s * rigid_body_rates(x, u[0], u[1], p.mass_kg, p.inertia_kg_m2, p.gravity_m_s2)
 
 
+def physical_parameters(model: ApproxCraft) -> tuple[Array, Array, Array]:
+    """The approximate model's uncertain physics, learnable by the learning loop: gravity, mass, inertia."""
+    return model.params.gravity_m_s2, model.params.mass_kg, model.params.inertia_kg_m2
+
+
 class TrueCraft(eqx.Module):
     """The true simulator ``f(x, u, t)``: RK4 with sub-steps and the true physics."""
 

@@ -42,7 +42,7 @@ from ..core import ControlProblem, ResourceError, check_ddp_memory, check_int, c
 from ..systems import JaxSystem
 from ._autopilot import fly_autopilot
 from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, SmoothnessCost, TrackingCost
-from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
+from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams, physical_parameters
 from ._deck import Deck, DeckContact, Pad, default_deck, default_hull
 from ._reference import Reference, Waypoints, default_waypoints, resample
 
@@ -355,9 +355,11 @@ class Scenario:
     def problem(self, dynamics=None) -> ControlProblem:
         """The control problem every pilot shares: the approximate model (or ``dynamics``, for example
         :attr:`true` for the oracle), the costs, the start state, :meth:`initial_controls` as the initial
-        guess, and the actuator box."""
+        guess, and the actuator box. The approximate model's gravity, mass and inertia are marked learnable
+        (:func:`physical_parameters`), so the learning loop identifies them by default."""
         return ControlProblem(self.approx if dynamics is None else dynamics, self.running_cost, self.terminal_cost,
-                              self.x0, self.initial_controls(), self.lower, self.upper)
+                              self.x0, self.initial_controls(), self.lower, self.upper,
+                              learnable=physical_parameters if dynamics is None else None)
 
     def real_system(self) -> JaxSystem:
         """The true simulator as a real system: with a ground (gentle touchdowns on a

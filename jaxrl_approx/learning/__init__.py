@@ -20,6 +20,7 @@ from ._parts import AutoSearch as AutoSearch
 from ._parts import ModelScreen as ModelScreen
 from ._parts import ParallelSearch as ParallelSearch
 from ._parts import RelativeImprovement as RelativeImprovement
+from ._parts import Replan as Replan
 from ._parts import Safeguard as Safeguard
 from ._parts import SequentialSearch as SequentialSearch
 from ._results import RESULTS as RESULTS

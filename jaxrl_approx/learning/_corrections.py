@@ -27,22 +27,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..core import check_int, check_real
+from ..core import check_int, check_real, learnable_leaves
 from ..systems import Trial
 
 HUBER_K = 3.0
 
 
 def _leaves(where, model, check: bool = True) -> tuple:
-    picked = where(model)
-    leaves = picked if isinstance(picked, tuple) else (picked,)
-    for i, leaf in enumerate(leaves if check else ()):
-        if not (eqx.is_array(leaf) and jnp.issubdtype(jnp.result_type(leaf), jnp.floating)):
-            raise TypeError(f"learnable leaf {i} picked by `where` must be a floating-point JAX array, got "
-                            f"{type(leaf).__name__} {leaf!r}; store the parameter as jnp.asarray(value, float).")
-        if not bool(jnp.all(jnp.asarray(leaf) > 0)):
-            raise ValueError(f"learnable leaf {i} must be positive (it is fitted as a relative change), got {leaf}.")
-    return leaves
+    return learnable_leaves(where, model, check)
 
 
 def _with(where, model, leaves):
@@ -126,7 +118,9 @@ class ParameterFit(eqx.Module):
 
     Attributes:
         where: ``where(model)`` picks the learnable leaves (positive float arrays),
-            e.g. ``lambda m: (m.params.gravity_m_s2, m.params.mass_kg)``.
+            e.g. ``lambda m: (m.params.gravity_m_s2, m.params.mass_kg)``; ``None``
+            (default): the problem's :attr:`~jaxrl_approx.ControlProblem.learnable`
+            leaves (nothing is fitted when it has none).
         prior: weight of the pull toward the nominal values, on the squared
             relative change ``phi = log(theta / theta_0)``.
         iterations: Levenberg–Marquardt iterations per fit.
@@ -146,29 +140,37 @@ class ParameterFit(eqx.Module):
         2.0
     """
 
-    where: Callable = eqx.field(static=True)
+    where: Callable | None = eqx.field(default=None, static=True)
     prior: float = 1e-4
     iterations: int = eqx.field(default=20, static=True)
 
     def __check_init__(self):
-        if not callable(self.where):
-            raise TypeError(f"where must be a function model -> learnable leaves, got {self.where!r}.")
+        if self.where is not None and not callable(self.where):
+            raise TypeError(f"where must be a function model -> learnable leaves (or None: the problem's "
+                            f"learnable leaves), got {self.where!r}.")
         check_real(self.prior, "prior", low=0.0)
         check_int(self.iterations, "iterations")
 
-    def fit_transitions(self, model, x, u, t, x_next, mask):
+    def picker(self, learnable: Callable | None = None) -> Callable | None:
+        """The leaves this fit identifies: its own ``where``, else the problem's ``learnable`` (or ``None``)."""
+        return self.where if self.where is not None else learnable
+
+    def fit_transitions(self, model, x, u, t, x_next, mask, learnable: Callable | None = None):
         """The model with its learnable leaves fitted to the given transitions."""
-        _leaves(self.where, model)
-        theta = _fit(model, self.where, x, u, t, x_next, mask, jnp.asarray(self.prior), self.iterations)
-        return _with(self.where, model, theta)
+        where = self.picker(learnable)
+        if where is None:
+            raise ValueError("ParameterFit has no leaves to fit: give where=, or a problem with learnable=.")
+        _leaves(where, model)
+        theta = _fit(model, where, x, u, t, x_next, mask, jnp.asarray(self.prior), self.iterations)
+        return _with(where, model, theta)
 
-    def fit(self, model, trials: Sequence[Trial]):
+    def fit(self, model, trials: Sequence[Trial], learnable: Callable | None = None):
         """The model with its learnable leaves fitted to every flying transition of ``trials``."""
-        return self.fit_transitions(model, *transitions(trials))
+        return self.fit_transitions(model, *transitions(trials), learnable=learnable)
 
-    def values(self, model) -> tuple:
+    def values(self, model, learnable: Callable | None = None) -> tuple:
         """The learnable leaves of ``model`` (for reports and tests)."""
-        return _leaves(self.where, model)
+        return _leaves(self.picker(learnable), model)
 
 
 class FirstOrderCorrected(eqx.Module):

@@ -50,6 +50,7 @@ def save_state(recorder: TrialRecorder, state: LearnState, setup: str = "") -> N
     fields = state._asdict()
     fields.pop("plan")
     fields["steps"] = list(fields["steps"])
+    fields["fitted_at"] = list(fields["fitted_at"])
     fields["history"] = [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
                          for row in fields["history"]]
     recorder.directory.save_state({"learn_state": fields, "setup": setup})
@@ -77,7 +78,8 @@ def restore_state(recorder: TrialRecorder, setup: str = "") -> LearnState | None
         state = LearnState(iteration=int(f["iteration"]), incumbent=int(f["incumbent"]), mu=float(f["mu"]),
                            steps=tuple(float(a) for a in f["steps"]), failures=int(f["failures"]),
                            stalled=int(f["stalled"]), result=f["result"], history=history, trials=int(f["trials"]),
-                           plan=plan)
+                           plan=plan, fitted_at=tuple(float(v) for v in f["fitted_at"]),
+                           replans_failed=int(f["replans_failed"]))
         if state.result is not None:
             status(state.result)  # a known status name
     except (KeyError, TypeError, ValueError) as e:

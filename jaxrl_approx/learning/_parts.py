@@ -1,5 +1,6 @@
 r"""The parts of the learning solver that vary: the real line search, the screen in the corrected
-model, the safeguard after a failed search, and the stop rule (thesis §4.2, steps 6-7).
+model, the safeguard after a failed search, the stop rule (thesis §4.2, steps 6-7), and the re-plan
+in an identified model.
 
 Each is a small equinox Module whose fields are its options, validated when it is built.
 """
@@ -12,6 +13,7 @@ from collections.abc import Sequence
 import equinox as eqx
 import numpy as np
 
+from .. import ddp
 from ..core import check_int, check_real
 from ..systems import Trial, TrialRecorder
 
@@ -169,3 +171,47 @@ class RelativeImprovement(eqx.Module):
 
     def stalled(self, count: int) -> bool:
         return count >= self.patience
+
+
+class Replan(eqx.Module):
+    """Certainty-equivalent re-planning after identification (the free model-side work).
+
+    When the model's learnable leaves (a :class:`~jaxrl_approx.learning.ParameterFit`)
+    have moved by more than ``min_change`` (relative, in any leaf) since the last
+    re-plan, the iteration first solves the fitted model itself (no bias: a bias
+    fitted to a flight that crashed describes that flight only) with ``solver``,
+    warm-started from the incumbent's controls, and flies that plan with its
+    feedback gains: one real trial. It replaces the incumbent if its real cost is
+    lower; otherwise the iteration goes on with the bias-corrected step, and the
+    next re-plan waits for ``backoff`` times the change (per failed re-plan in a
+    row: refits that only add a trial's worth of data move the leaves a little,
+    and their re-plans repeat a known cost). With
+    nothing learnable the fitted model is the crude one, whose plan is ``pi_0``,
+    so there is no re-plan.
+
+    Attributes:
+        solver: the DDP solver of the re-plan (default full DDP, 100 iterations).
+        min_change: the relative change of a learnable leaf that makes a new re-plan worth a trial.
+        backoff: the factor on ``min_change`` per failed re-plan in a row.
+        enabled: ``False`` turns re-planning off.
+    """
+
+    solver: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=100))
+    min_change: float = 0.01
+    backoff: float = 4.0
+    enabled: bool = eqx.field(default=True, static=True)
+
+    def __check_init__(self):
+        check_real(self.min_change, "min_change", low=0.0)
+        check_real(self.backoff, "backoff", low=1.0)
+        if not isinstance(self.solver, ddp.AbstractDDPSolver):
+            raise TypeError(f"Replan.solver must be a ddp.DDP or ddp.ILQR solver, got {self.solver!r}.")
+
+    def due(self, values: tuple, last: tuple, failed: int = 0) -> bool:
+        """Whether the fitted leaves ``values`` (flattened floats) differ by more than ``min_change`` (times
+        ``backoff ** failed``) from ``last``, those the last re-plan was solved with (the model's own values
+        before any)."""
+        if not self.enabled or not values or len(values) != len(last):
+            return False
+        now, then = np.asarray(values, float), np.asarray(last, float)
+        return bool(np.max(np.abs(now / then - 1.0)) > self.min_change * self.backoff**failed)

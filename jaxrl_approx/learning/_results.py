@@ -53,7 +53,7 @@ class LearningError(RuntimeError):
 
 #: The keys of a history row, in order.
 HISTORY_KEYS = ("iteration", "real_cost", "predicted_cost", "expected_reduction", "alpha", "trials", "bias_norm", "mu",
-                "improved")
+                "improved", "replanned")
 
 STOP_REASONS = {name: RESULTS[getattr(RESULTS, name)] for name in RESULTS._name_to_item}  # noqa: SLF001
 

@@ -46,6 +46,7 @@ from ._parts import (
     AutoSearch,
     ModelScreen,
     RelativeImprovement,
+    Replan,
     Safeguard,
     check_alphas,
     search_from_name,
@@ -67,6 +68,9 @@ class LearnState(NamedTuple):
         history: one row (a dict) per iteration, as in :class:`LearningResult`.
         trials: trials recorded when this state was made.
         plan: the DDP solution in the approximate model behind ``pi_0``.
+        fitted_at: the learnable leaves (flattened floats) the last re-plan was solved with, the model's
+            own values before any; ``()`` when nothing is learnable.
+        replans_failed: re-plans in a row that did not improve the real cost.
     """
 
     iteration: int
@@ -79,6 +83,8 @@ class LearnState(NamedTuple):
     history: tuple
     trials: int
     plan: ddp.Solution
+    fitted_at: tuple = ()
+    replans_failed: int = 0
 
 
 class _Found(NamedTuple):
@@ -205,8 +211,9 @@ class BiasCorrectedDDP(eqx.Module):
     safeguard: Safeguard = eqx.field(default_factory=Safeguard)
     stop: RelativeImprovement = eqx.field(default_factory=RelativeImprovement)
     regularisation: ddp.Regularisation = eqx.field(default_factory=_regularisation)
-    parameter_fit: ParameterFit | None = None
-    first_order: FirstOrderCorrection | None = None
+    parameter_fit: ParameterFit | None = eqx.field(default_factory=ParameterFit)
+    replan: Replan = eqx.field(default_factory=Replan)
+    first_order: FirstOrderCorrection | None = eqx.field(default_factory=FirstOrderCorrection)
     continuation_limit: float = float("inf")
     plan_fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
     allow_unconverged_plan: bool = eqx.field(default=False, static=True)
@@ -229,10 +236,10 @@ class BiasCorrectedDDP(eqx.Module):
         recorder.mark_accepted(pi0)
         row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),
                    alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
-                   mu=float(self.regularisation.mu0), improved=True)
+                   mu=float(self.regularisation.mu0), improved=True, replanned=False)
         return LearnState(iteration=0, incumbent=pi0.index, mu=float(self.regularisation.mu0), steps=self.alphas,
                           failures=0, stalled=0, result=None if _finite(pi0) else "nonfinite_trial", history=(row,),
-                          trials=recorder.used, plan=plan)
+                          trials=recorder.used, plan=plan, fitted_at=self._values(problem, problem.dynamics))
 
     def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
         """One iteration: bias, direction (screened in the model), real line search, safeguards."""
@@ -241,8 +248,14 @@ class BiasCorrectedDDP(eqx.Module):
         incumbent = recorder.trials[state.incumbent]
         if not _finite(incumbent):
             return state._replace(result="nonfinite_trial")
-        model = problem.dynamics if self.parameter_fit is None else self.parameter_fit.fit(problem.dynamics,
-                                                                                             recorder.trials)
+        model = self._identified(problem, recorder.trials)
+        values = self._values(problem, model)
+        if self.replan.due(values, state.fitted_at, state.replans_failed):
+            state, accepted = self._replan(problem, recorder, state, incumbent, model, values)
+            if accepted:
+                return state
+            if recorder.remaining <= 0:
+                return state._replace(result="budget")
         traj = self.nominal(problem, model, incumbent)
         bias = TimeVaryingBias.from_trajectory(model, traj)
         zero_order = CorrectedDynamics(model, bias)
@@ -272,7 +285,7 @@ class BiasCorrectedDDP(eqx.Module):
                    predicted_cost=pred.get(taken, pred[max(pred)]),
                    expected_reduction=float(found.direction.expected_reduction(1.0)), alpha=taken,
                    trials=recorder.used, bias_norm=float(bias.norm()), mu=new.mu,
-                   improved=bool(trials and min(t.cost for t in trials) < incumbent.cost))
+                   improved=bool(trials and min(t.cost for t in trials) < incumbent.cost), replanned=False)
         result = "converged" if self.stop.stalled(new.stalled) else None
         result = "line_search_failed" if result is None and self.safeguard.gave_up(new.failures) else result
         return new._replace(iteration=iteration, history=state.history + (row,), trials=recorder.used, result=result)
@@ -289,6 +302,47 @@ class BiasCorrectedDDP(eqx.Module):
                               model_solution=state.plan, budget=recorder.budget)
 
     # -- the parts -----------------------------------------------------------
+    def _identified(self, problem: ControlProblem, trials):
+        """The model with its learnable leaves fitted to ``trials`` (the crude model when nothing is learnable)."""
+        where = None if self.parameter_fit is None else self.parameter_fit.picker(problem.learnable)
+        if where is None:
+            return problem.dynamics
+        return self.parameter_fit.fit(problem.dynamics, trials, learnable=problem.learnable)
+
+    def _values(self, problem: ControlProblem, model) -> tuple:
+        """The learnable leaves of ``model`` as a tuple of floats (``()`` when nothing is learnable)."""
+        where = None if self.parameter_fit is None else self.parameter_fit.picker(problem.learnable)
+        if where is None:
+            return ()
+        leaves = self.parameter_fit.values(model, learnable=problem.learnable)
+        return tuple(float(v) for leaf in leaves for v in np.ravel(np.asarray(leaf)))
+
+    def _replan(self, problem, recorder, state: LearnState, incumbent: Trial, model, values) -> tuple:
+        """The re-plan in the identified model, flown once (:class:`Replan`); ``(state, accepted)``."""
+        state = state._replace(fitted_at=values, replans_failed=state.replans_failed + 1)
+        sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, jnp.asarray(incumbent.us),
+                        self.replan.solver, lower=problem.lower, upper=problem.upper, throw=False)
+        if not all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.K)):
+            return state, False
+        flown = [t.policy for t in recorder.trials[incumbent.index + 1:]]
+        _, policies = self.safeguard.unflown([1.0], [sol.policy], flown)
+        if not policies:
+            return state, False
+        iteration = state.iteration + 1
+        (trial,) = recorder.run(policies, iteration=iteration, label="replan")
+        if not self.safeguard.accepts(trial, incumbent) or not trial.cost < incumbent.cost:
+            return state, False
+        recorder.mark_accepted(trial)
+        # a re-plan that gains less than the stop rule's threshold was not worth its trial: the next one backs
+        # off as after a failure (the stop rule itself counts the bias-corrected steps only)
+        small = incumbent.cost - trial.cost < self.stop.threshold(trial.cost)
+        row = dict(iteration=iteration, real_cost=trial.cost, predicted_cost=float(sol.cost),
+                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
+                   mu=state.mu, improved=True, replanned=True)
+        return state._replace(iteration=iteration, incumbent=trial.index, steps=self.alphas, failures=0,
+                              replans_failed=state.replans_failed if small else 0,
+                              history=state.history + (row,), trials=recorder.used), True
+
     def _update(self, recorder: TrialRecorder, state: LearnState, incumbent: Trial, trials: list) -> LearnState:
         """Acceptance and the safeguards after a line search."""
         best = min(trials, key=lambda tr: tr.cost) if trials else None

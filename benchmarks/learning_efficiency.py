@@ -66,6 +66,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from jaxrl_approx import (ApproxModelPilot, AutopilotPilot, LearnedPilot, ModelFreePilot, OraclePilot,  # noqa: E402
                           Scenario, evaluate)
+from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch  # noqa: E402
 from jaxrl_approx.pilots import fly_pilots  # noqa: E402
 from jaxrl_approx.report.plotting import pilot_colors, save_figure  # noqa: E402
 
@@ -80,6 +81,8 @@ FULL = dict(
     tune_grid=[dict(n_knots=k, perturbation=(0.3 * s, 0.03 * s), learning_rate=lr)
                for k in (5, 10, 20) for s in (1.0, 2.0, 4.0, 8.0) for lr in (0.05, 0.1, 0.2)],
     oracle_iter=300,
+    sweep_mf_budget=300,
+    grid={"gravity": [0.0, 0.1, 0.2, 0.3], "mass": [1.0, 1.1, 1.2, 1.4]},
     sweep={
         "gravity": [0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4],
         "mass": [1.0, 1.1, 1.2, 1.3, 1.4, 1.6],
@@ -95,6 +98,8 @@ QUICK = dict(
     tune_grid=[dict(n_knots=10, perturbation=(0.6, 0.06), learning_rate=0.1),
                dict(n_knots=20, perturbation=(0.3, 0.03), learning_rate=0.05)],
     oracle_iter=20,
+    sweep_mf_budget=10,
+    grid={"gravity": [0.1], "mass": [1.2]},
     sweep={"gravity": [0.0, 0.2], "mass": [1.2]},
 )
 
@@ -288,40 +293,92 @@ def default_comparison(cfg, log) -> dict:
 
 
 # --------------------------------------------------------------------------- part 2
-def sweep(cfg, log) -> list[dict]:
+def thesis_pilot(budget) -> LearnedPilot:
+    """The method as the thesis states it (zero-order bias, no identification, no first-order correction),
+    sequential line search: what today's defaults are measured against."""
+    solver = BiasCorrectedDDP(search=SequentialSearch(), parameter_fit=None, first_order=None)
+    return LearnedPilot(budget, {"solver": solver}, name="thesis")
+
+
+def _method_record(x, J_or, sc) -> dict:
+    return {"cost": _f(x.cost), "trials_used": x.trials_used, "stop_reason": getattr(x, "stop_reason", None),
+            "ratio_to_oracle": _f(x.cost / J_or),
+            "trials_to_1.02x_oracle": trials_to_reach([t.cost for t in x.trials], 1.02 * J_or),
+            "trials_to_1.1x_oracle": trials_to_reach([t.cost for t in x.trials], 1.1 * J_or),
+            "near_duplicate_trials": near_duplicates(x.trials), **flight(x.trajectory, sc)}
+
+
+def sweep_point(sc, cfg, mf_options) -> tuple[dict, dict, str]:
+    """Every method at one true craft: ``(records, oracle record, oracle's warm start)``.
+
+    The oracle is DDP on the true simulator from four warm starts (both learned policies, the thesis's
+    and the autopilot's); the lowest cost is the reference, so no learned policy can sit below it
+    unnoticed (a learned policy is itself one of its starts)."""
+    pilots = [ApproxModelPilot(learned=None), *learned_pilots(cfg["budget"]), thesis_pilot(cfg["budget"]),
+              AutopilotPilot(), ModelFreePilot(cfg["sweep_mf_budget"], seed=0, options=mf_options)]
+    flown, _ = fly(sc, pilots)
+    warm = {"learned": "learned_sequential", "learned_parallel": "learned_parallel", "thesis": "thesis",
+            "autopilot": "autopilot"}
+    best, results, _ = run_oracle(sc, flown, warm, cfg["oracle_iter"])
+    J_or = results[best].cost
+    pi0 = flown["approx_model"]
+    records = {"pi0": {"cost": _f(pi0.cost), "done_at": pi0.trials[0].done_at, "ratio_to_oracle": _f(pi0.cost / J_or),
+                       **flight(pi0.trajectory, sc)},
+               "learned": _method_record(flown["learned_sequential"].learning, J_or, sc),
+               "learned_parallel": _method_record(flown["learned_parallel"].learning, J_or, sc),
+               "thesis": _method_record(flown["thesis"].learning, J_or, sc),
+               "model_free": {**_method_record(flown["model_free"], J_or, sc), "budget": cfg["sweep_mf_budget"]}}
+    return records, oracle_record(best, results, sc), best
+
+
+def sweep(cfg, log, mf_options) -> list[dict]:
+    """The one-factor sweep and the two-factor grid (gravity error x true mass)."""
     base = Scenario.default()
+    points = [(axis, v, {AXES[axis][0]: G_MODEL / (1.0 - v) if axis == "gravity" else v})
+              for axis, values in cfg["sweep"].items() for v in values]
+    points += [("gravity x mass", (e, m), {"gravity_m_s2": G_MODEL / (1.0 - e), "mass_kg": m})
+               for e in cfg["grid"]["gravity"] for m in cfg["grid"]["mass"]]
     rows = []
-    for axis, values in cfg["sweep"].items():
-        key, model_value, _ = AXES[axis]
-        for v in values:
-            true_value = G_MODEL / (1.0 - v) if axis == "gravity" else v
-            sc = base.variant(true_craft={key: true_value})
-            t = time.perf_counter()
-            flown, _ = fly(sc, [*learned_pilots(cfg["budget"]), AutopilotPilot()])
-            r, rp = flown["learned_sequential"].learning, flown["learned_parallel"].learning
-            pi0 = r.trials[0]
-            best_learned = "learned_sequential" if r.cost <= rp.cost else "learned_parallel"
-            best, results, _ = run_oracle(sc, flown, {"learned": best_learned, "autopilot": "autopilot"},
-                                          cfg["oracle_iter"])
-            J_or = results[best].cost
-            err = v if axis == "gravity" else (true_value - model_value) / true_value if model_value else None
-            row = {
-                "axis": axis, "value": v, "true_craft": {key: true_value},
-                "model_error_pct": None if err is None else round(100 * err, 1),
-                "pi0": {"cost": _f(pi0.cost), "done_at": pi0.done_at, **flight(pi0.trajectory, sc)},
-                **{name: {"cost": _f(x.cost), "trials_used": x.trials_used, "stop_reason": x.stop_reason,
-                          "ratio_to_oracle": _f(x.cost / J_or),
-                          "trials_to_1.1x_oracle": trials_to_reach([t.cost for t in x.trials], 1.1 * J_or),
-                          "near_duplicate_trials": near_duplicates(x.trials), **flight(x.trajectory, sc)}
-                   for name, x in (("learned", r), ("learned_parallel", rp))},
-                "oracle": oracle_record(best, results, sc),
-                "seconds": round(time.perf_counter() - t, 2),
-            }
-            rows.append(row)
-            log(f"{axis:8s} {v:<5g} (true {key} = {true_value:.4g}): pi0 {pi0.cost:.4g} | learned seq {r.cost:.4g} in "
-                f"{r.trials_used} ({r.stop_reason}), par {rp.cost:.4g} in {rp.trials_used} ({rp.stop_reason}) | "
-                f"oracle {J_or:.4g} [{best}] | ratios {r.cost / J_or:.4g}, {rp.cost / J_or:.4g} ({row['seconds']:.1f} s)")
+    for axis, v, true_craft in points:
+        sc = base.variant(true_craft=true_craft)
+        t = time.perf_counter()
+        records, oracle, best = sweep_point(sc, cfg, mf_options)
+        err = None
+        if axis in AXES:
+            key, model_value, _ = AXES[axis]
+            tv = true_craft[key]
+            err = v if axis == "gravity" else (tv - model_value) / tv if model_value else None
+        row = {"axis": axis, "value": list(v) if isinstance(v, tuple) else v, "true_craft": true_craft,
+               "model_error_pct": None if err is None else round(100 * err, 1), **records, "oracle": oracle,
+               "seconds": round(time.perf_counter() - t, 2)}
+        rows.append(row)
+        log(f"{axis:14s} {str(v):<12s}: pi0 {records['pi0']['ratio_to_oracle']:.4g} | learned "
+            + ", ".join(f"{k} {records[k]['ratio_to_oracle']:.4g} ({records[k]['trials_used']})"
+                        for k in ("learned", "learned_parallel", "thesis", "model_free"))
+            + f" | oracle {oracle['cost']:.5g} [{best}] ({row['seconds']:.1f} s)")
     return rows
+
+
+def sweep_summary(rows) -> dict:
+    """Per method and part: points within 1.02x / 1.1x of the oracle, worse than pi0, colliding where the
+    oracle does not, median trials to 1.02x."""
+    out = {}
+    for part, keep in (("one-factor sweep", lambda r: r["axis"] in AXES), ("gravity x mass grid",
+                                                                            lambda r: r["axis"] not in AXES)):
+        sel = [r for r in rows if keep(r)]
+        if not sel:
+            continue
+        out[part] = {}
+        for m in ("learned", "learned_parallel", "thesis", "model_free"):
+            ratios = [r[m]["ratio_to_oracle"] for r in sel]
+            hits = [r[m]["trials_to_1.02x_oracle"] for r in sel if r[m]["trials_to_1.02x_oracle"] is not None]
+            out[part][m] = {"points": len(sel), "within_1.02x": sum(x is not None and x <= 1.02 for x in ratios),
+                            "within_1.1x": sum(x is not None and x <= 1.1 for x in ratios),
+                            "worse_than_pi0": sum(r[m]["cost"] > r["pi0"]["cost"] for r in sel),
+                            "colliding_where_oracle_does_not": sum(r[m]["collision"] and not
+                                                                   r["oracle"]["flight"]["collision"] for r in sel),
+                            "median_trials_to_1.02x": None if not hits else float(np.median(hits))}
+    return out
 
 
 # --------------------------------------------------------------------------- reporting
@@ -370,25 +427,35 @@ def default_rows(d) -> tuple[list, list]:
 
 
 def sweep_rows(rows) -> tuple[list, list]:
-    header = ["axis", "value", "model error %", "pi0 J", "pi0 crash / land err m",
-              "seq J", "seq trials (stop)", "seq J/oracle", "seq crash / land err m",
-              "par J", "par trials (stop)", "par J/oracle", "par crash / land err m", "oracle J", "pi0 / oracle"]
+    header = ["axis", "value", "pi0 / oracle", "learned (seq) J/oracle, trials (stop)", "1.02x at",
+              "learned (par)", "thesis (seq)", "model-free", "oracle J [warm start]", "collisions"]
     out = []
     for r in rows:
-        p, o = r["pi0"], r["oracle"]
-        tc = next(iter(r["true_craft"].values()))
-        value = f"g_true {tc:.3g}" if r["axis"] == "gravity" else f"{tc:g}"
-        cells = [r["axis"], value, _n(r["model_error_pct"], "{:g}"), _n(p["cost"]),
-                 f"{_yn(p['collision'])} / {_n(p['landing_error_m'], '{:.2f}')}"]
-        for key in ("learned", "learned_parallel"):
-            L = r[key]
-            cells += [_n(L["cost"], "{:.5g}"), f"{L['trials_used']} ({L['stop_reason']})",
-                      _n(L["ratio_to_oracle"], "{:.4f}"),
-                      f"{_yn(L['collision'])} / {_n(L['landing_error_m'], '{:.2f}')}"]
+        o = r["oracle"]
+        if r["axis"] in AXES:
+            tc = r["true_craft"][AXES[r["axis"]][0]]
+            value = f"g_true {tc:.3g}" if r["axis"] == "gravity" else f"{tc:g}"
+        else:
+            value = f"g err {r['value'][0]:g}, mass {r['value'][1]:g}"
+        L = r["learned"]
+        cell = lambda x: f"{_n(x['ratio_to_oracle'], '{:.4f}')} ({x['trials_used']})"  # noqa: E731
         flag = "" if o["status"] == "ok" and not o["flight"]["collision"] else " †"
-        cells += [_n(o["cost"], "{:.5g}") + flag, _n(p["cost"] / o["cost"] if p["cost"] and o["cost"] else None, "{:.3g}")]
-        out.append(cells)
+        crashes = [k for k in ("pi0", "learned", "learned_parallel", "thesis", "model_free") if r[k]["collision"]]
+        out.append([r["axis"], value, _n(r["pi0"]["ratio_to_oracle"], "{:.3g}"),
+                    f"{_n(L['ratio_to_oracle'], '{:.4f}')} ({L['trials_used']}, {L['stop_reason']})",
+                    _n(L["trials_to_1.02x_oracle"], "{}"), cell(r["learned_parallel"]), cell(r["thesis"]),
+                    cell(r["model_free"]), f"{_n(o['cost'], '{:.5g}')}{flag} [{o['warm_start']}]",
+                    ", ".join(crashes) or "none"])
     return header, out
+
+
+def summary_rows(summary) -> tuple[list, list]:
+    header = ["part", "method", "within 1.02x", "within 1.1x", "worse than pi0", "collides (oracle does not)",
+              "median trials to 1.02x"]
+    rows = [[part, m, f"{v['within_1.02x']} / {v['points']}", v["within_1.1x"], v["worse_than_pi0"],
+             v["colliding_where_oracle_does_not"], _n(v["median_trials_to_1.02x"], "{:g}")]
+            for part, methods in summary.items() for m, v in methods.items()]
+    return header, rows
 
 
 def tuning_rows(mf) -> tuple[list, list]:
@@ -456,7 +523,8 @@ def main(argv=None) -> int:
 
     d = default_comparison(cfg, log)
     t1 = time.perf_counter()
-    rows = sweep(cfg, log)
+    rows = sweep(cfg, log, d["model_free"]["chosen"])
+    summary = sweep_summary(rows)
     t2 = time.perf_counter()
     result = {
         "benchmark": "learning_efficiency",
@@ -474,6 +542,7 @@ def main(argv=None) -> int:
                      "ok": "no collision and landing error <= 5 m"},
         "runtime_s": {"default": round(t1 - t0, 1), "sweep": round(t2 - t1, 1), "total": round(t2 - t0, 1)},
         "default": d,
+        "sweep_summary": summary,
         "sweep": rows,
     }
     (out / "learning_efficiency.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -516,15 +585,21 @@ def main(argv=None) -> int:
         "",
         md_table(h3, r3),
         "",
-        f"## Mismatch sweep (one factor at a time; learned = DDP, budget {cfg['budget']}; seq / par = "
-        "sequential / parallel line search)",
+        f"## Mismatch sweep and gravity x mass grid (budget {cfg['budget']}; model-free budget "
+        f"{cfg['sweep_mf_budget']})",
         "",
-        "Gravity: the model keeps 9.0 m/s²; the true gravity is 9.0 / (1 − error). Mass, inertia, drag: the true "
-        "craft's value (model 1.0 kg, 0.1 kg m², no drag); every other true-craft parameter at its default. "
-        "\"crash / land err\": `metrics.evaluate` collision and distance from the landing point at the end of the "
-        "flight (ok: no collision and ≤ 5 m). Oracle: the better of DDP on the true simulator warm-started from "
-        "the better learned policy and from the autopilot flown on the true craft; † = the oracle solve did not end "
-        "cleanly or its flight collides (not a trustworthy lower bound there).",
+        "One factor at a time, then a two-factor grid. Gravity: the model keeps 9.0 m/s²; the true gravity is "
+        "9.0 / (1 − error). Mass, inertia, drag: the true craft's value (model 1.0 kg, 0.1 kg m², no drag); every "
+        "other true-craft parameter at its default. Methods: `learned` = `learn` with the library's defaults "
+        "(parameter identification of the problem's learnable leaves, re-plan, first-order correction; "
+        "sequential line search), `learned (par)` the same with the parallel line search, `thesis` = the "
+        "zero-order bias alone (no identification, no first-order correction; sequential), `model-free` = SPSA "
+        "with the default scenario's tuned settings. Cells: J / oracle (trials used). \"1.02x at\": trials until "
+        "the learned (sequential) cost was within 1.02x. Oracle: DDP on the true simulator from four warm starts "
+        "(both learned policies, the thesis's and the autopilot's), the lowest; † = that solve did not end with "
+        "success or its flight collides. Collisions: which flights touch the deck anywhere but the pads.",
+        "",
+        md_table(*summary_rows(summary)),
         "",
         md_table(h2, r2),
         "",

@@ -8,7 +8,8 @@ Run from the repository root (after ``learning_efficiency.py``, whose oracle it 
 For each point of the one-factor sweep of ``learning_efficiency.py`` (same true crafts), the learning solver
 ``BiasCorrectedDDP`` with the sequential line search and budget 30 runs in these variants:
 
-- ``bias``: today's default (zero-order time-varying bias only);
+- ``bias``: the thesis's method (zero-order time-varying bias only; no identification of the problem's
+  learnable leaves, which today's default adds: ``parameter_fit=None`` in every variant here);
 - ``first_order``: plus the Jacobian correction from the trials around the incumbent (``FirstOrderCorrection``);
 - ``first_order_ridge0.1``: the same with a hundred times the ridge (``ridge=0.1``: corrections shrunk harder
   toward the crude model's Jacobians);
@@ -36,12 +37,15 @@ import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, FirstOrderCorrection, SequentialSearch  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
+# Every variant without identification (parameter_fit=None): the crude model's Jacobians corrected or not.
+# Today's defaults (identification, re-plan, first order) are measured in learning_efficiency.py.
+_CRUDE = dict(parameter_fit=None, first_order=None)
 VARIANTS = {
-    "bias": dict(),
-    "first_order": dict(first_order=FirstOrderCorrection()),
-    "first_order_ridge0.1": dict(first_order=FirstOrderCorrection(ridge=0.1)),
-    "continuation": dict(continuation_limit=2.0),
-    "first_order+continuation": dict(first_order=FirstOrderCorrection(), continuation_limit=2.0),
+    "bias": dict(_CRUDE),
+    "first_order": dict(_CRUDE, first_order=FirstOrderCorrection(always=True)),
+    "first_order_ridge0.1": dict(_CRUDE, first_order=FirstOrderCorrection(ridge=0.1, always=True)),
+    "continuation": dict(_CRUDE, continuation_limit=2.0),
+    "first_order+continuation": dict(_CRUDE, first_order=FirstOrderCorrection(always=True), continuation_limit=2.0),
 }
 
 

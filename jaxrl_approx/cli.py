@@ -215,13 +215,16 @@ def compilation_cache_dir() -> Path | None:
 
 
 def _x64() -> None:
+    import os
+
     import jax
 
     jax.config.update("jax_enable_x64", True)
     cache = compilation_cache_dir()
     if cache is not None:  # a second run loads its compiled solvers instead of compiling them again
         jax.config.update("jax_compilation_cache_dir", str(cache))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+        if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:  # JAX's own variable wins
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
 # -- the commands -------------------------------------------------------------------------------------------------

@@ -501,7 +501,10 @@ def test_a_second_run_loads_compiled_programs_from_the_cache(tmp_path):
     import subprocess
     import sys
 
-    env = {**os.environ, "JAXRL_APPROX_CACHE_DIR": str(tmp_path / "xla")}
+    # every program is cached (not only those that compile for 0.2 s or more: on a loaded machine a program
+    # near that line is written by one run and not the other)
+    env = {**os.environ, "JAXRL_APPROX_CACHE_DIR": str(tmp_path / "xla"),
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     cmd = [sys.executable, "-m", "jaxrl_approx", "evaluate", str(tmp_path / "c.dat")]
     from jaxrl_approx.craft import io as craft_io
 

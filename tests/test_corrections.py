@@ -51,7 +51,7 @@ def test_first_order_correction_reaches_the_true_optimum_where_the_bias_alone_do
     zero = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
                     solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=None))
     first = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
-                     solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=FirstOrderCorrection()))
+                     solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=FirstOrderCorrection(always=True)))
     assert (zero.cost - optimum) / optimum > 1e-4  # a point of small model gradient, not the optimum
     assert (first.cost - optimum) / optimum < 1e-6
     assert first.trials_used <= 40

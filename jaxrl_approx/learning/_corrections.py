@@ -231,15 +231,27 @@ class FirstOrderCorrection(eqx.Module):
     gradient vanishes toward the true optimum. Line-search trials are the
     perturbations; trials of the last ``iterations`` iterations are used.
 
+    By default the correction is applied only to an identified model (a
+    problem with learnable leaves, fitted by the solver's ``parameter_fit``):
+    there the remaining Jacobian errors are small and the few trials around
+    the incumbent estimate them well. Corrections of a crude model's Jacobians
+    from those few trials are large and noisy; on the 22-point mismatch sweep
+    they reached 1.02x the oracle at 5 points against 10 for the bias alone,
+    while with identification they raised it from 20 to 21 and moved the
+    default scenario's fixed point from 1.005x to 1.0004x. ``always=True``
+    applies it to any model.
+
     Attributes:
         window: steps pooled on each side of ``t``.
         ridge: ridge weight relative to the mean eigenvalue of the data's Gram matrix.
         iterations: how many of the latest iterations' trials to use.
+        always: correct a model that was not identified too.
     """
 
     window: int = eqx.field(default=5, static=True)
     ridge: float = 1e-3
     iterations: int = eqx.field(default=2, static=True)
+    always: bool = eqx.field(default=False, static=True)
 
     def __check_init__(self):
         check_int(self.window, "window", minimum=0)

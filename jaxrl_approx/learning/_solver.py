@@ -178,9 +178,13 @@ class BiasCorrectedDDP(eqx.Module):
         safeguard: acceptance and what follows a failed search (:class:`Safeguard`).
         stop: the stop rule (:class:`RelativeImprovement`).
         parameter_fit: refit the model's learnable leaves to every trial before each
-            iteration (:class:`ParameterFit`); ``None`` (default): the crude model as given.
+            iteration (:class:`ParameterFit`; by default the problem's ``learnable`` leaves, nothing
+            when it has none); ``None``: the crude model as given.
+        replan: after a refit that moved the leaves, fly the plan of the identified model
+            once (:class:`Replan`).
         first_order: correct the model's Jacobians from the trials around the incumbent
-            (:class:`FirstOrderCorrection`); ``None`` (default): the zero-order bias alone.
+            (:class:`FirstOrderCorrection`, the default: applied to an identified model only);
+            ``None``: the zero-order bias alone.
         continuation_limit: after a trial that ended early, the loop linearises
             around its flight continued in the model, unless that continuation
             costs more than this multiple of the real cost; then around the
@@ -261,7 +265,7 @@ class BiasCorrectedDDP(eqx.Module):
         zero_order = CorrectedDynamics(model, bias)
         threshold = self.stop.threshold(incumbent.cost)
         found = None
-        if self.first_order is not None:
+        if self.first_order is not None and (self.first_order.always or values):
             first = self.first_order.correct(zero_order, traj, recorder.trials, incumbent)
             found = self._direction(problem, first, traj, state.mu, state.steps, threshold)
         if found is None:  # no first-order correction, or none that gives a usable direction: the bias alone

@@ -517,6 +517,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     dirty = _dirty_library()  # at start-up, just after the library was imported: what this run used
+    commit = _git_commit()  # likewise (the checkout may move on while the benchmark runs)
 
     def log(msg):
         print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
@@ -530,7 +531,7 @@ def main(argv=None) -> int:
         "benchmark": "learning_efficiency",
         "quick": args.quick,
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "commit": _git_commit(),
+        "commit": commit,
         "uncommitted_library_changes": dirty,
         "jax": jax.__version__, "python": platform.python_version(), "platform": platform.platform(),
         "device": str(jax.devices()[0]), "cpu_count": os.cpu_count(), "float64": True,

@@ -18,7 +18,8 @@ that improves.
   simulator. One trial at a time.
 - :class:`GymnasiumSystem`: a Gymnasium environment with user maps
   ``observation_to_state(obs)`` and ``control_to_action(u)``; a trial ends
-  early when the environment terminates.
+  early when the environment terminates. With ``vector=n`` it flies ``n``
+  trials at once on a Gymnasium vector environment (``parallel``).
 
 A trial that ends early keeps its last state for the remaining steps (the
 craft lies where it crashed), so its cost counts the rest of the horizon.
@@ -39,6 +40,7 @@ import numpy as np
 from ..core import check_int
 from ..core._checks import check_model
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate
+from ._vector import batch, make_vector_env, sub_info, unbatch
 
 #: Why a trial can end early: a crash, a task success (an environment's own criterion), the system
 #: coming to rest, an environment's termination, its time limit, or an exception the system was told to catch.
@@ -223,6 +225,12 @@ def _policy_control(policy, x, t, lower, upper):
     return clip_control(policy(x, t), t, lower, upper)
 
 
+@eqx.filter_jit
+def _policy_controls(policies, xs, t, lower, upper):
+    """:func:`_policy_control` of a stack of policies at their states ``xs`` ``(k, n)``: one call per step."""
+    return jax.vmap(lambda p, x: clip_control(p(x, t), t, lower, upper))(policies, xs)
+
+
 def _parse_step(result, t: int) -> tuple[Any, bool, dict]:
     """``step(u)``'s answer as ``(x_next, done, info)``."""
     if not isinstance(result, tuple):
@@ -271,7 +279,11 @@ class BlackBoxSystem(AbstractRealSystem):
     def _start(self, policy) -> np.ndarray:
         self.check_policy(policy)
         _check_controls(self, policy)
-        x0 = self._reset()
+        return self._start_state(self._reset(), policy)
+
+    @staticmethod
+    def _start_state(x0, policy) -> np.ndarray:
+        """``reset()``'s answer checked as the start state of ``policy``'s trial."""
         if isinstance(x0, tuple):
             raise ValueError("reset() returned a tuple; it must return the state alone (a raw Gymnasium reset "
                              "returns (obs, info): wrap the environment in GymnasiumSystem instead).")
@@ -293,66 +305,188 @@ class BlackBoxSystem(AbstractRealSystem):
             raise ValueError(f"step(u) returned a state of shape {x_next.shape}, expected {shape}.")
         return x_next, done, info
 
-    def _run_one(self, policy) -> Outcome:
-        x = self._start(policy)
+    def _box(self):
         lo = None if self.lower is None else jnp.asarray(self.lower)
         hi = None if self.upper is None else jnp.asarray(self.upper)
-        xs, us, rewards, done_at, info = [x], [], np.full(self.horizon, np.nan), None, {}
+        return lo, hi
+
+    def _run_one(self, policy) -> Outcome:
+        episode = _Episode(self._start(policy), self.horizon)
+        lo, hi = self._box()
         for t in range(self.horizon):
-            u = np.asarray(_policy_control(policy, jnp.asarray(x), jnp.asarray(t), lo, hi))
-            us.append(u)
-            if done_at is None:
-                x_next, done, info = self._advance(u, t, x.shape)
-                x = x if x_next is None else x_next
-                if "reward" in info:
-                    rewards[t] = float(info["reward"])
-                if done:
-                    done_at = t + 1
-            xs.append(x)
-        event = None if done_at is None else check_event(info.get("event", "terminated"), "info['event']")
-        return Outcome(xs=np.stack(xs), us=np.stack(us), done_at=done_at, event=event,
-                       rewards=rewards if np.isfinite(rewards).any() else None, info=info or None)
+            u = np.asarray(_policy_control(policy, episode.x, np.asarray(t), lo, hi))  # NumPy in: no copies
+            if episode.done_at is None:
+                episode.advance(t, *self._advance(u, t, episode.x.shape))
+            episode.record(u)
+        return episode.outcome()
+
+
+class _Episode:
+    """One trial of a black box as it is flown: states, controls, rewards, and how it ended."""
+
+    def __init__(self, x0: np.ndarray, horizon: int):
+        self.x, self.xs, self.us = x0, [x0], []
+        self.rewards, self.done_at, self.info = np.full(horizon, np.nan), None, {}
+
+    def advance(self, t: int, x_next: np.ndarray | None, done: bool, info: dict) -> None:
+        """Step ``t`` flown: the next state (``None``: keep the last good one), whether it ended, its info."""
+        self.x = self.x if x_next is None else x_next
+        if "reward" in info:
+            self.rewards[t] = float(info["reward"])
+        if done:
+            self.done_at = t + 1
+        self.info = info
+
+    def record(self, u: np.ndarray) -> None:
+        self.us.append(u)
+        self.xs.append(self.x)
+
+    def outcome(self) -> Outcome:
+        event = None if self.done_at is None else check_event(self.info.get("event", "terminated"), "info['event']")
+        return Outcome(xs=np.stack(self.xs), us=np.stack(self.us), done_at=self.done_at, event=event,
+                       rewards=self.rewards if np.isfinite(self.rewards).any() else None, info=self.info or None)
+
+
+def _gym_step(observation_to_state, obs, reward, terminated, truncated, info) -> tuple[Any, bool, dict]:
+    """A Gymnasium step as ``(x_next, done, info)``: the event from ``info`` or ``terminated``/``truncated``."""
+    event = info.get("event", "terminated") if terminated else "truncated"
+    return observation_to_state(obs), bool(terminated or truncated), {**info, "event": event, "reward": float(reward)}
+
+
+def _check_time_limit(spec, horizon: int, allow_truncation: bool) -> int:
+    limit = getattr(spec, "max_episode_steps", None)
+    horizon = check_int(horizon, "horizon", what="control steps")
+    if limit is not None and horizon > limit and not allow_truncation:
+        raise ValueError(f"horizon {horizon} is beyond the environment's time limit of {limit} steps "
+                         f"(env.spec.max_episode_steps), so every trial would be cut at step {limit}; pass "
+                         f"horizon <= {limit}, or allow_truncation=True to accept the cut.")
+    return horizon
 
 
 class GymnasiumSystem(BlackBoxSystem):
-    """A Gymnasium environment as a real system.
+    """A Gymnasium environment as a real system, one trial at a time or several at once.
 
     ``terminated`` ends a trial with the event ``info.get("event", "terminated")``
     (an environment wrapper can set ``"success"`` or ``"crash"`` there),
     ``truncated`` with ``"truncated"``; every step's reward is recorded.
 
+    With ``vector=n``, ``env`` is ``make_env()``, a function that builds a fresh
+    environment, and a batch of policies (a line search's step sizes) is flown
+    ``n`` at a time on ``n`` copies in a Gymnasium vector environment
+    (``AsyncVectorEnv``, or ``SyncVectorEnv`` with ``asynchronous=False``):
+    ``parallel`` is then true, so the default line search flies every step
+    size of an iteration at once. Each sub-environment episode is one trial,
+    reset with ``seed`` like the sequential system's, and recorded in the
+    order of the batch; episodes may end at different steps (the
+    environment's auto-reset episodes are never recorded). The outcomes equal
+    the sequential system's on the same seed. A batch smaller than ``n``
+    steps the spare sub-environments with the first policy's actions and
+    records nothing of them. Call :meth:`close` when done (or let the
+    process end).
+
     Args:
-        env: a ``gymnasium.Env``.
+        env: a ``gymnasium.Env`` (or, with ``vector``, ``make_env() -> gymnasium.Env``).
         observation_to_state: map from an observation to the model's state ``(n,)``.
         control_to_action: map from a model control ``(m,)`` to an action.
         horizon: number of control steps, at most the environment's time limit
             (``env.spec.max_episode_steps``): a longer horizon would cut every
             trial short, and is refused unless ``allow_truncation``.
-        seed: seed passed to ``env.reset`` at every trial, so trials start alike.
+        seed: seed passed to ``env.reset`` at every trial, so trials start alike
+            (an integer with ``vector``: the sub-environments must start alike).
         reset_options: ``options`` passed to ``env.reset``.
         lower, upper: actuator box in model controls.
         allow_truncation: accept a horizon beyond the time limit (trials then
             end with the event ``"truncated"``).
+        vector: how many trials to fly at once (``None``: one at a time, on ``env``).
+        asynchronous: with ``vector``, one sub-process per copy (``AsyncVectorEnv``)
+            or all in this process (``SyncVectorEnv``, no speed-up; for tests).
+        context: with ``vector``, the ``multiprocessing`` start method of
+            ``AsyncVectorEnv`` (``None``: the platform's default; ``"spawn"``
+            when this process must not fork).
     """
 
     def __init__(self, env, observation_to_state: Callable, control_to_action: Callable, horizon: int,
                  seed: int | None = 0, reset_options: dict | None = None, lower=None, upper=None,
-                 allow_truncation: bool = False):
-        self.env = env
-        limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)
-        if limit is not None and check_int(horizon, "horizon", what="control steps") > limit and not allow_truncation:
-            raise ValueError(f"horizon {horizon} is beyond the environment's time limit of {limit} steps "
-                             f"(env.spec.max_episode_steps), so every trial would be cut at step {limit}; pass "
-                             f"horizon <= {limit}, or allow_truncation=True to accept the cut.")
+                 allow_truncation: bool = False, *, vector: int | None = None, asynchronous: bool = True,
+                 context: str | None = None):
+        self.vector = None if vector is None else check_int(vector, "vector", what="sub-environments")
+        if self.vector is not None and not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"vector={vector} needs seed= an integer, got {seed!r}: every sub-environment is reset "
+                             "with it, so that the trials flown at once start alike (and as the sequential system's).")
+        self.env, self.seed, self.reset_options = env, seed, reset_options
+        self.observation_to_state, self.control_to_action = observation_to_state, control_to_action
+        self.vector_env = None if self.vector is None else make_vector_env(env, self.vector, asynchronous, context)
+        self.parallel = self.vector is not None
+        self._x0 = None
+        spec = getattr(env, "spec", None) if self.vector is None else self.vector_env.get_attr("spec")[0]
+        horizon = _check_time_limit(spec, horizon, allow_truncation)
 
         def reset():
             obs, _ = env.reset(seed=seed, options=reset_options)
             return observation_to_state(obs)
 
         def step(u):
-            obs, reward, terminated, truncated, info = env.step(control_to_action(u))
-            event = info.get("event", "terminated") if terminated else "truncated"
-            return observation_to_state(obs), bool(terminated or truncated), {**info, "event": event,
-                                                                              "reward": float(reward)}
+            return _gym_step(observation_to_state, *env.step(control_to_action(u)))
 
         super().__init__(reset, step, horizon, lower, upper)
+
+    def run(self, policies: Sequence) -> list[Outcome]:
+        """Fly each policy once: in turn, or with ``vector=n`` ``n`` at a time."""
+        if self.vector is None:
+            return super().run(policies)
+        policies, n = list(policies), self.vector
+        return [oc for i in range(0, len(policies), n) for oc in self._run_together(policies[i:i + n])]
+
+    def close(self) -> None:
+        """Close the environment (the vector environment and its sub-processes)."""
+        (self.env if self.vector_env is None else self.vector_env).close()
+
+    def _vector_starts(self, policies) -> list[_Episode]:
+        """Reset every sub-environment with the seed; one episode per policy, all starting alike."""
+        obs, _ = self.vector_env.reset(seed=[int(self.seed)] * self.vector, options=self.reset_options)
+        starts = [np.asarray(self.observation_to_state(o), dtype=float)
+                  for o in unbatch(self.vector_env.observation_space, obs)]
+        first = starts[0] if self._x0 is None else self._x0
+        if not all(x.shape == first.shape and np.array_equal(x, first) for x in starts):
+            raise ValueError(f"reset(seed={self.seed}) started the sub-environments (or this batch and the first) in "
+                             "different states: the environment's reset does not follow its seed (it should call "
+                             "super().reset(seed=seed) and draw from self.np_random), so trials flown at once would "
+                             "not start alike. Fix its reset, or use the sequential GymnasiumSystem (vector=None).")
+        self._x0 = first
+        return [_Episode(self._start_state(x, p), self.horizon) for x, p in zip(starts, policies)]
+
+    def _step_together(self, t: int, episodes: list[_Episode], us: list[np.ndarray]) -> None:
+        """Step ``t`` on every sub-environment; the episodes still running take their step."""
+        live = [i for i, e in enumerate(episodes) if e.done_at is None]
+        if not live:
+            return
+        actions = [self.control_to_action(us[i]) for i in range(len(episodes))]
+        actions += [actions[0]] * (self.vector - len(actions))
+        obs, rewards, terminated, truncated, infos = self.vector_env.step(batch(self.vector_env, actions))
+        obs = unbatch(self.vector_env.observation_space, obs)
+        for i in live:
+            x_next, done, info = _gym_step(self.observation_to_state, obs[i], rewards[i], bool(terminated[i]),
+                                           bool(truncated[i]), sub_info(infos, i))
+            x_next = np.asarray(x_next, dtype=float)
+            if x_next.shape != episodes[i].x.shape:
+                raise ValueError(f"observation_to_state returned a state of shape {x_next.shape}, expected "
+                                 f"{episodes[i].x.shape}.")
+            episodes[i].advance(t, x_next, done, info)
+
+    def _run_together(self, policies: list) -> list[Outcome]:
+        for p in policies:
+            self.check_policy(p)
+            _check_controls(self, p)
+        episodes = self._vector_starts(policies)
+        lo, hi = self._box()
+        stacked = stack_policies(policies) if all(isinstance(p, Policy) for p in policies) else None
+        for t in range(self.horizon):
+            if stacked is not None:
+                us = list(np.asarray(_policy_controls(stacked, np.stack([e.x for e in episodes]), np.asarray(t), lo,
+                                                      hi)))
+            else:
+                us = [np.asarray(_policy_control(p, e.x, np.asarray(t), lo, hi)) for p, e in zip(policies, episodes)]
+            self._step_together(t, episodes, us)
+            for e, u in zip(episodes, us):
+                e.record(u)
+        return [e.outcome() for e in episodes]

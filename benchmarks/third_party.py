@@ -1,0 +1,407 @@
+"""A third-party environment: Gymnasium's LunarLanderContinuous-v3 (Box2D) flown from a crude model.
+
+Run from the repository root (needs ``pip install -e '.[box2d]'``)::
+
+    python benchmarks/third_party.py             # 10 seeds x 2 costs, vector timing (~10 min on 2 CPU cores)
+    python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
+
+Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).
+
+Nobody here wrote the environment: the lander is a Box2D body on two sprung
+legs, with contact, a random initial push at every ``reset``, a main engine
+that only fires above 50 % throttle (``action[0] > 0`` gives 50-100 % power)
+and side engines that only fire above 50 % (``|action[1]| > 0.5``), with a
+random dispersion of every impulse. The crude model is what a user writes in a
+few lines from the Gymnasium docs and source (:func:`lander`): a rigid body in
+the environment's observation units, thrust along the body axis, gravity, a
+side thrust that also turns the body, no legs, no ground, no dead zones, no
+dispersion; mass and inertia from the polygon in the source, nothing fitted.
+
+The model's controls are ``u = (p, s)``: main-engine power ``p`` in [0, 1]
+(action ``2 p - 1``, so the model is right above 50 % and wrong below it,
+where the real engine is off) and side power ``s`` in [-1, 1] (action ``s``,
+wrong for ``|s| < 0.5``).
+
+Success is the environment's own criterion for a landing: the episode
+terminates because the lander came to rest (``not lander.awake``, the +100
+branch of ``step``) without a crash (``game_over``) or leaving the screen,
+with the lander between the pad's flags. An episode that ends by ``game_over``
+or ``|x| >= 1`` is a crash; at rest off the pad is ``at_rest``. The total
+reward, and whether it reaches Gymnasium's "solved" threshold of 200, is
+reported beside it (the reward is counted over this benchmark's horizon,
+not the environment's 1000-step limit, so it is a second opinion, not the
+criterion). Each seed is one environment ``reset`` seed (terrain, initial
+push, engine dispersion); every episode is one trial of ``learn`` with its
+default options, budget 20, counted at the environment's own ``reset``.
+
+Two costs, both what a user would write (track to the pad, land softly, save
+fuel), differing only in where the pad is aimed: ``pad`` aims at the
+observation's zero height (where the legs touch); ``settle`` aims 0.05 below
+it, so that the model (which has no ground) wants the lander to press onto
+the pad, not hover over it. The vector part times a 3-step line search on
+the sequential ``GymnasiumSystem`` against ``vector=3`` (``AsyncVectorEnv``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import functools
+import json
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import gymnasium as gym  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxrl_approx as ja  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, real_cost_function  # noqa: E402
+from jaxrl_approx.systems import GymnasiumSystem, TrialRecorder  # noqa: E402
+
+ENV_ID = "LunarLanderContinuous-v3"
+HORIZON = 400  # 8 s at 50 steps/s; the environment's limit is 1000
+BUDGET = 20
+
+# --- the crude model, from the constants of gymnasium/envs/box2d/lunar_lander.py -------------------
+SCALE, FPS = 30.0, 50.0
+GRAVITY_M_S2 = 10.0
+_POLY = np.array([(-14, 17), (-17, 0), (-17, -10), (17, -10), (17, 0), (14, 17)], float) / SCALE
+_AREA_M2 = 0.5 * abs(_POLY[:, 0] @ np.roll(_POLY[:, 1], -1) - _POLY[:, 1] @ np.roll(_POLY[:, 0], -1))
+MASS_KG = 5.0 * _AREA_M2  # density 5 (the legs are left out)
+INERTIA_KG_M2 = MASS_KG * ((34 / SCALE) ** 2 + (27 / SCALE) ** 2) / 12  # as a 34 x 27 px box
+MAIN_IMPULSE_N_S = 13.0 * 4 / SCALE  # MAIN_ENGINE_POWER x the engine's offset, per step at full power
+SIDE_IMPULSE_N_S = 0.6 * 12 / SCALE  # SIDE_ENGINE_POWER x SIDE_ENGINE_AWAY
+SIDE_LEVER_M = 14 / SCALE  # SIDE_ENGINE_HEIGHT
+# observation units: x / 10 m, y / (20/3) m, vx / 5 m/s, vy / 7.5 m/s, theta in rad, omega / 2.5 rad/s
+X_M, Y_M, VX_M_S, VY_M_S, OMEGA_RAD_S = 10.0, 20.0 / 3.0, 5.0, 7.5, 2.5
+HOVER_POWER = GRAVITY_M_S2 / FPS * MASS_KG / MAIN_IMPULSE_N_S
+LOWER, UPPER = np.array([0.0, -1.0]), np.array([1.0, 1.0])
+
+
+def lander(x, u, t):
+    """The crude model: state ``(x, y, vx, vy, theta, omega)`` in observation units, ``u = (p, s)``."""
+    s, c = jnp.sin(x[4]), jnp.cos(x[4])
+    main, side = MAIN_IMPULSE_N_S * u[0], SIDE_IMPULSE_N_S * u[1]
+    vx = VX_M_S * x[2] + (-s * main + c * side) / MASS_KG  # impulses change the velocity, then Euler
+    vy = VY_M_S * x[3] + (c * main + s * side) / MASS_KG - GRAVITY_M_S2 / FPS
+    omega = OMEGA_RAD_S * x[5] - side * SIDE_LEVER_M / INERTIA_KG_M2
+    dt = 1.0 / FPS
+    return jnp.stack([x[0] + vx * dt / X_M, x[1] + vy * dt / Y_M, vx / VX_M_S, vy / VY_M_S, x[4] + omega * dt,
+                      omega / OMEGA_RAD_S])
+
+
+# --- the costs: track to the pad, land softly, save fuel -----------------------------------------------
+AIMS = {"pad": 0.0, "settle": -0.05}  # target height in observation units (0: where the legs touch)
+
+
+def costs(aim: float):
+    """``running(x, u, t)`` and ``terminal(x)`` aiming at height ``aim`` over the pad."""
+
+    def running(x, u, t):
+        track = x[0] ** 2 + (x[1] - aim) ** 2 + x[2] ** 2 + x[3] ** 2 + x[4] ** 2 + 0.1 * x[5] ** 2
+        return 0.1 * (track + 0.3 * u[0] ** 2 + 0.03 * u[1] ** 2)
+
+    def terminal(x):
+        return 100 * (x[0] ** 2 + (x[1] - aim) ** 2 + x[2] ** 2 + x[3] ** 2) + 50 * x[4] ** 2 + 10 * x[5] ** 2
+
+    return running, terminal
+
+
+# --- the environment, with the reason an episode ended ---------------------------------------------------
+class LanderEvents(gym.Wrapper):
+    """Names why an episode terminated, from the environment's own state: ``crash`` (``game_over`` or off
+    the screen), ``success`` (at rest between the flags), ``at_rest`` (at rest elsewhere)."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if terminated:
+            env = self.env.unwrapped
+            pad = [(h - X_M) / X_M for h in (env.helipad_x1, env.helipad_x2)]
+            if env.game_over or abs(obs[0]) >= 1.0 or env.lander.awake:
+                event = "crash"
+            else:
+                event = "success" if pad[0] <= obs[0] <= pad[1] else "at_rest"
+            info = {**info, "event": event}
+        return obs, reward, terminated, truncated, info
+
+
+def make_env():
+    return LanderEvents(gym.make(ENV_ID))
+
+
+def to_state(obs):
+    return np.asarray(obs[:6], dtype=float)  # the leg contacts are left out: the model has no legs
+
+
+def to_action(u):
+    return np.array([2.0 * u[0] - 1.0, u[1]], dtype=np.float32)
+
+
+def lander_system(seed: int, **kw) -> GymnasiumSystem:
+    env = make_env if kw.get("vector") else make_env()
+    return GymnasiumSystem(env, to_state, to_action, HORIZON, seed=seed, lower=LOWER, upper=UPPER, **kw)
+
+
+def problem_for(seed: int, aim: float) -> ja.ControlProblem:
+    obs, _ = make_env().reset(seed=seed)
+    running, terminal = costs(aim)
+    us0 = jnp.tile(jnp.array([HOVER_POWER, 0.0]), (HORIZON, 1))
+    return ja.ControlProblem(lander, running, terminal, jnp.asarray(to_state(obs)), us0, jnp.asarray(LOWER),
+                             jnp.asarray(UPPER))
+
+
+# --- one seed ----------------------------------------------------------------------------------------------
+def trial_record(t) -> dict:
+    us = np.asarray(t.us)
+    end = t.done_at or HORIZON
+    near = np.asarray(t.xs)[:end, 1] < 0.02  # within 0.02 (13 cm) of the legs' touchdown height
+    reward = t.total_reward
+    return {"index": t.index, "iteration": t.iteration, "alpha": None if np.isnan(t.alpha) else t.alpha,
+            "label": t.label, "accepted": t.accepted, "cost": t.cost, "event": t.event, "done_at": t.done_at,
+            "total_reward": reward, "solved_200": bool(reward is not None and reward >= 200),
+            "success": t.event == "success", "end_state": np.asarray(t.xs)[end].round(4).tolist(),
+            "steps_near_pad": int(near.sum()),
+            "main_on_near_pad": int(np.sum(near & (us[:end, 0] > 0.5))),
+            "side_on_near_pad": int(np.sum(near & (np.abs(us[:end, 1]) > 0.5)))}
+
+
+def outcome(t) -> dict:
+    r = trial_record(t)
+    return {k: r[k] for k in ("index", "event", "success", "done_at", "total_reward", "solved_200", "cost",
+                              "end_state", "main_on_near_pad")}
+
+
+def run_seed(seed: int, aim_name: str, log, vector: int | None = None) -> tuple[dict, object]:
+    problem = problem_for(seed, AIMS[aim_name])
+    system = lander_system(seed, vector=vector)
+    t0 = time.perf_counter()
+    result = ja.learn(problem, system, budget=BUDGET, progress=False)
+    seconds = time.perf_counter() - t0
+    trials = [trial_record(t) for t in result.trials]
+    first = next((r["index"] + 1 for r in trials if r["success"]), None)
+    pi0, best = result.trials[0], next(t for t in result.trials if t.policy is result.policy)
+    row = {"seed": seed, "cost": aim_name, "x0": np.asarray(problem.x0).round(4).tolist(),
+           "vector": vector, "model_plan": {"converged": bool(result.model_solution.success),
+                                            "model_cost": float(result.model_solution.cost)},
+           "pi0": outcome(pi0), "learned": outcome(best), "episodes_used": result.trials_used,
+           "episodes_to_first_success": first, "any_success": first is not None,
+           "stop_reason": result.stop_reason, "seconds": seconds, "trials": trials,
+           "history": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in h.items()}
+                       for h in result.history]}
+    if vector:
+        system.close()
+    log(f"seed {seed:2d} {aim_name:6s}{' vector' if vector else ''}: pi0 {pi0.event} ({pi0.total_reward:.0f}) "
+        f"-> learned {best.event} "
+        f"({best.total_reward:.0f}, trial {best.index}), first success at episode {first}, "
+        f"{result.trials_used} episodes, {result.stop_reason}, {seconds:.1f} s")
+    return row, result
+
+
+# --- parallel trials: a 3-step line search, sequential against vector environments ------------------------
+class Latency(gym.Wrapper):
+    """Sleeps ``seconds`` in every step: a slower simulator or a robot's control period, which a vector
+    environment overlaps (the sleep leaves the CPU free)."""
+
+    def __init__(self, env, seconds: float):
+        super().__init__(env)
+        self.seconds = seconds
+
+    def step(self, action):
+        time.sleep(self.seconds)
+        return self.env.step(action)
+
+
+def make_slow_env(seconds: float):
+    return Latency(make_env(), seconds) if seconds > 0 else make_env()
+
+
+def timing_systems(seed: int, n: int, latency_s: float) -> dict:
+    make = functools.partial(make_slow_env, latency_s)
+    kw = dict(seed=seed, lower=LOWER, upper=UPPER)
+    return {"sequential": GymnasiumSystem(make(), to_state, to_action, HORIZON, **kw),
+            "SyncVectorEnv": GymnasiumSystem(make, to_state, to_action, HORIZON, vector=n, asynchronous=False, **kw),
+            "AsyncVectorEnv": GymnasiumSystem(make, to_state, to_action, HORIZON, vector=n, **kw)}
+
+
+def vector_timing(seed: int, policies: list, cost, repeats: int, latency_s: float, log) -> dict:
+    """Wall time of flying ``policies`` (one line search) through a recorder: in turn, and ``vector=len``
+    on a ``SyncVectorEnv`` and an ``AsyncVectorEnv``, each step delayed by ``latency_s``."""
+    n = len(policies)
+    t0 = time.perf_counter()
+    systems = timing_systems(seed, n, latency_s)
+    build = time.perf_counter() - t0
+    times, flown = {k: [] for k in systems}, {}
+    try:
+        for rep in range(repeats + 1):  # the first round compiles the policies' controls and is not timed
+            for name, system in systems.items():
+                recorder = TrialRecorder(system, cost, n, progress=False)
+                t0 = time.perf_counter()
+                flown[name] = recorder.run(policies, alphas=[1.0, 0.5, 0.25][:n], label="line_search")
+                if rep:
+                    times[name].append(time.perf_counter() - t0)
+                recorder.close()
+    finally:
+        for system in systems.values():
+            system.close()
+    ref = flown["sequential"]
+    diff = max(float(np.max(np.abs(a.xs - b.xs))) for k in systems for a, b in zip(ref, flown[k]))
+    same = all(a.done_at == b.done_at and a.event == b.event for k in systems for a, b in zip(ref, flown[k]))
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    log(f"line search of {n} on seed {seed}, step latency {1e3 * latency_s:g} ms: "
+        + ", ".join(f"{k} {v:.3f} s" for k, v in med.items()) + f"; max |xs diff| {diff:.1e}")
+    return {"seed": seed, "trials": n, "repeats": repeats, "latency_ms": 1e3 * latency_s, "seconds": times,
+            "median_s": med, "speedup": {k: med["sequential"] / v for k, v in med.items()},
+            "build_s": build, "max_abs_state_diff": diff, "same_events": same,
+            "episode_steps": [t.done_at or HORIZON for t in ref], "cpu_count": os.cpu_count()}
+
+
+# --- tables --------------------------------------------------------------------------------------------------
+def _f(v, fmt="{:.4g}"):
+    return "—" if v is None else fmt.format(v)
+
+
+def _oc(o) -> str:
+    return f"{o['event'] or 'none (hovering at the horizon)'}"
+
+
+def md_table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
+
+
+def seed_rows(rows) -> tuple[list, list]:
+    header = ["seed", "π0 outcome", "π0 reward", "π0 cost", "learned outcome", "learned reward", "learned cost",
+              "first success (episode)", "episodes used", "stop"]
+    out = [[r["seed"], _oc(r["pi0"]), _f(r["pi0"]["total_reward"], "{:.0f}"), _f(r["pi0"]["cost"]),
+            _oc(r["learned"]), _f(r["learned"]["total_reward"], "{:.0f}"), _f(r["learned"]["cost"]),
+            _f(r["episodes_to_first_success"], "{}"), r["episodes_used"], r["stop_reason"]] for r in rows]
+    return header, out
+
+
+def summary(rows) -> dict:
+    return {"seeds": len(rows), "pi0_success": sum(r["pi0"]["success"] for r in rows),
+            "learned_success": sum(r["learned"]["success"] for r in rows),
+            "any_success_within_budget": sum(r["any_success"] for r in rows),
+            "pi0_solved_200": sum(r["pi0"]["solved_200"] for r in rows),
+            "learned_solved_200": sum(r["learned"]["solved_200"] for r in rows),
+            "learned_fails_where_pi0_succeeds": [r["seed"] for r in rows if r["pi0"]["success"]
+                                                 and not r["learned"]["success"]],
+            "learned_succeeds_where_pi0_fails": [r["seed"] for r in rows if r["learned"]["success"]
+                                                 and not r["pi0"]["success"]]}
+
+
+def diagnose(r) -> str:
+    """What the incumbent of a seed that did not land did, from its recorded trials."""
+    best = next(t for t in r["trials"] if t["index"] == r["learned"]["index"])
+    events = {}
+    for t in r["trials"]:
+        events[str(t["event"])] = events.get(str(t["event"]), 0) + 1
+    what = {None: f"never came to rest within {HORIZON} steps: {best['steps_near_pad']} steps within 0.02 of "
+                  f"touchdown height, {best['main_on_near_pad']} of them with the main engine firing (p > 0.5)",
+            "crash": f"crashed at step {best['done_at']}", "at_rest": "came to rest off the pad"}[best["event"]]
+    improved = sum(1 for h in r["history"][1:] if h["improved"])
+    return (f"seed {r['seed']} ({r['cost']}): incumbent trial {best['index']} {what}; end state "
+            f"{best['end_state']}; events over {r['episodes_used']} episodes {events}; {improved} of "
+            f"{len(r['history']) - 1} iterations improved the real cost ({r['pi0']['cost']:.4g} -> "
+            f"{r['learned']['cost']:.4g}); stop: {r['stop_reason']}")
+
+
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def markdown(result: dict) -> str:
+    s = result["settings"]
+    lines = [f"# Third-party environment: {ENV_ID}" + (" (quick smoke run)" if s["quick"] else ""), "",
+             f"Generated by `benchmarks/third_party.py` on {result['date']} "
+             f"(commit `{(result['commit'] or '?')[:10]}`, "
+             f"gymnasium {result['gymnasium']}, jax {result['jax']}, {result['cpu_count']} cores, float64); runtime "
+             f"{result['seconds']:.0f} s. `learn` with the library's default options (`{result['solver']}`), budget "
+             f"{s['budget']} episodes per seed, horizon {s['horizon']} steps ({s['horizon'] / FPS:.0f} s); one "
+             "episode = one trial, counted at the environment's own `reset(seed=seed)`.", "",
+             "Success: the episode terminates because the lander is at rest (`not lander.awake`) between the "
+             "flags, without `game_over`; *reward* is the episode's total over the horizon (Gymnasium's 'solved' is "
+             "200); *cost* is the real cost J of the recorded flight under the benchmark's cost.", ""]
+    for name, block in result["runs"].items():
+        sm = block["summary"]
+        lines += [f"## Cost `{name}`" + (" (vector=3, parallel line search)" if block["vector"] else ""), "",
+                  f"Aim {block['aim']:+g} in observation height. π0 succeeds on {sm['pi0_success']} of {sm['seeds']} "
+                  f"seeds, the learned policy on {sm['learned_success']}; some episode succeeds within the budget on "
+                  f"{sm['any_success_within_budget']}. Reward ≥ 200: π0 {sm['pi0_solved_200']}, learned "
+                  f"{sm['learned_solved_200']}.", "", md_table(*seed_rows(block["rows"])), ""]
+    if result["vector_timing"]:
+        v0 = result["vector_timing"][0]
+        lines += ["## Parallel trials: a 3-step line search", "",
+                  f"The first three line-search policies of seed {v0['seed']} (cost `settle`; episodes of "
+                  f"{v0['episode_steps']} steps) flown through a `TrialRecorder`: in turn, and with "
+                  f"`GymnasiumSystem(make_env, ..., vector={v0['trials']})` on a `SyncVectorEnv` "
+                  "(`asynchronous=False`) and an `AsyncVectorEnv` (default), median wall time of "
+                  f"{v0['repeats']} rounds after an untimed one, on {v0['cpu_count']} shared cores. The second "
+                  "row delays every step by a sleep (a slower simulator, or a robot's control period).", "",
+                  md_table(["step latency", *[f"{k} (s)" for k in v0["median_s"]], "speed-up Sync / Async"],
+                           [[f"{v['latency_ms']:g} ms", *[f"{x:.3f}" for x in v["median_s"].values()],
+                             f"×{v['speedup']['SyncVectorEnv']:.2f} / ×{v['speedup']['AsyncVectorEnv']:.2f}"]
+                            for v in result["vector_timing"]]), "",
+                  "Every vector trial equals the sequential one (max |Δx| "
+                  f"{max(v['max_abs_state_diff'] for v in result['vector_timing']):.1e}, same ends and events: "
+                  f"{all(v['same_events'] for v in result['vector_timing'])}).", ""]
+    lines += ["## Diagnosis of the seeds that did not land", ""]
+    fails = [diagnose(r) for block in result["runs"].values() for r in block["rows"] if not r["learned"]["success"]]
+    lines += [f"- {d}" for d in fails] or ["Every seed landed."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="2 seeds, the settle cost only, fewer timing rounds")
+    parser.add_argument("--seeds", type=int, default=10, help="reset seeds 0..N-1 (default 10)")
+    parser.add_argument("--no-vector-learn", action="store_true", help="skip learn on vector=3 (parallel search)")
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = lambda msg: print(msg, flush=True)  # noqa: E731
+    seeds = range(2 if args.quick else args.seeds)
+    plan = [("settle", None)] if args.quick else [("settle", None), ("pad", None)]
+    plan += [] if args.no_vector_learn or args.quick else [("settle", 3)]
+    t0 = time.perf_counter()
+    runs, results = {}, {}
+    for aim_name, vector in plan:
+        key = aim_name + ("_vector3" if vector else "")
+        pairs = [run_seed(seed, aim_name, log, vector) for seed in seeds]
+        rows = [p[0] for p in pairs]
+        results[key] = [p[1] for p in pairs]
+        runs[key] = {"aim": AIMS[aim_name], "vector": vector, "summary": summary(rows), "rows": rows}
+    first = results["settle"][0]
+    cost = real_cost_function(*costs(AIMS["settle"]))
+    timing = [vector_timing(0, [t.policy for t in first.trials[1:4]], cost, 3 if args.quick else 10, lat, log)
+              for lat in (0.0, 0.002)] if len(first.trials) >= 4 else []
+    result = {"benchmark": "third_party", "env": ENV_ID, "date": datetime.date.today().isoformat(),
+              "commit": _git_commit(), "jax": jax.__version__, "gymnasium": gym.__version__,
+              "python": platform.python_version(), "cpu_count": os.cpu_count(),
+              "solver": repr(BiasCorrectedDDP()), "seconds": time.perf_counter() - t0,
+              "settings": {"quick": args.quick, "budget": BUDGET, "horizon": HORIZON, "seeds": list(seeds),
+                           "aims": AIMS, "model": {"mass_kg": MASS_KG, "inertia_kg_m2": INERTIA_KG_M2,
+                                                   "hover_power": HOVER_POWER}},
+              "runs": runs, "vector_timing": timing}
+    (out / "third_party.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / "third_party.md").write_text(markdown(result))
+    for block in runs.values():
+        log(json.dumps(block["summary"]))
+    print(f"wrote {out / 'third_party.json'} and .md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

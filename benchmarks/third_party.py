@@ -159,9 +159,12 @@ def problem_for(seed: int, aim: float) -> ja.ControlProblem:
 
 
 # --- one seed ----------------------------------------------------------------------------------------------
-def trial_record(t) -> dict:
+def trial_record(t, cost) -> dict:
+    """One trial's summary; ``cost(xs, us)`` is the real cost without event terms."""
     us = np.asarray(t.us)
     end = t.done_at or HORIZON
+    idle = us.copy()
+    idle[end:] = 0.0  # the controls the policy would have given after the episode ended, not flown
     near = np.asarray(t.xs)[:end, 1] < 0.02  # within 0.02 (13 cm) of the legs' touchdown height
     reward = t.total_reward
     return {"index": t.index, "iteration": t.iteration, "alpha": None if np.isnan(t.alpha) else t.alpha,
@@ -170,11 +173,11 @@ def trial_record(t) -> dict:
             "success": t.event == "success", "end_state": np.asarray(t.xs)[end].round(4).tolist(),
             "steps_near_pad": int(near.sum()),
             "main_on_near_pad": int(np.sum(near & (us[:end, 0] > 0.5))),
-            "side_on_near_pad": int(np.sum(near & (np.abs(us[:end, 1]) > 0.5)))}
+            "side_on_near_pad": int(np.sum(near & (np.abs(us[:end, 1]) > 0.5))),
+            "cost_of_unflown_controls": t.cost - float(cost(t.xs, idle))}
 
 
-def outcome(t) -> dict:
-    r = trial_record(t)
+def outcome(r: dict) -> dict:
     return {k: r[k] for k in ("index", "event", "success", "done_at", "total_reward", "solved_200", "cost",
                               "end_state", "main_on_near_pad")}
 
@@ -185,14 +188,19 @@ def run_seed(seed: int, aim_name: str, log, vector: int | None = None) -> tuple[
     t0 = time.perf_counter()
     result = ja.learn(problem, system, budget=BUDGET, progress=False)
     seconds = time.perf_counter() - t0
-    trials = [trial_record(t) for t in result.trials]
+    trials = [trial_record(t, real_cost_function(problem.running_cost, problem.terminal_cost)) for t in result.trials]
     first = next((r["index"] + 1 for r in trials if r["success"]), None)
     pi0, best = result.trials[0], next(t for t in result.trials if t.policy is result.policy)
+    landed = [r for r in trials if r["success"]]
+    for r, t in zip(trials, result.trials):  # an episode that flew exactly as an earlier one taught nothing new
+        r["repeats_trial"] = next((e.index for e in result.trials[:t.index] if np.array_equal(e.xs, t.xs)), None)
     row = {"seed": seed, "cost": aim_name, "x0": np.asarray(problem.x0).round(4).tolist(),
            "vector": vector, "model_plan": {"converged": bool(result.model_solution.success),
                                             "model_cost": float(result.model_solution.cost)},
-           "pi0": outcome(pi0), "learned": outcome(best), "episodes_used": result.trials_used,
+           "pi0": outcome(trials[0]), "learned": outcome(trials[best.index]), "episodes_used": result.trials_used,
            "episodes_to_first_success": first, "any_success": first is not None,
+           "cheapest_landing": min(landed, key=lambda r: r["cost"])["index"] if landed else None,
+           "repeated_flights": sum(r["repeats_trial"] is not None for r in trials),
            "stop_reason": result.stop_reason, "seconds": seconds, "trials": trials,
            "history": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in h.items()}
                        for h in result.history]}
@@ -292,6 +300,7 @@ def summary(rows) -> dict:
             "any_success_within_budget": sum(r["any_success"] for r in rows),
             "pi0_solved_200": sum(r["pi0"]["solved_200"] for r in rows),
             "learned_solved_200": sum(r["learned"]["solved_200"] for r in rows),
+            "repeated_flights": sum(r["repeated_flights"] for r in rows),
             "learned_fails_where_pi0_succeeds": [r["seed"] for r in rows if r["pi0"]["success"]
                                                  and not r["learned"]["success"]],
             "learned_succeeds_where_pi0_fails": [r["seed"] for r in rows if r["learned"]["success"]
@@ -308,10 +317,16 @@ def diagnose(r) -> str:
                   f"touchdown height, {best['main_on_near_pad']} of them with the main engine firing (p > 0.5)",
             "crash": f"crashed at step {best['done_at']}", "at_rest": "came to rest off the pad"}[best["event"]]
     improved = sum(1 for h in r["history"][1:] if h["improved"])
+    landing = r["cheapest_landing"]
+    ranked = ("" if landing is None else f"; the cheapest landing flown, trial {landing}, costs "
+              f"{r['trials'][landing]['cost']:.4g} (of which {r['trials'][landing]['cost_of_unflown_controls']:.3g} "
+              "for controls after it came to rest), more than the incumbent: the cost ranks this non-landing first")
+    repeats = [(t["index"], t["repeats_trial"]) for t in r["trials"] if t["repeats_trial"] is not None]
+    ranked += f"; episodes that repeated an earlier flight exactly (episode, repeated): {repeats}" if repeats else ""
     return (f"seed {r['seed']} ({r['cost']}): incumbent trial {best['index']} {what}; end state "
             f"{best['end_state']}; events over {r['episodes_used']} episodes {events}; {improved} of "
             f"{len(r['history']) - 1} iterations improved the real cost ({r['pi0']['cost']:.4g} -> "
-            f"{r['learned']['cost']:.4g}); stop: {r['stop_reason']}")
+            f"{r['learned']['cost']:.4g}); stop: {r['stop_reason']}{ranked}")
 
 
 def _git_commit() -> str | None:
@@ -339,7 +354,8 @@ def markdown(result: dict) -> str:
                   f"Aim {block['aim']:+g} in observation height. π0 succeeds on {sm['pi0_success']} of {sm['seeds']} "
                   f"seeds, the learned policy on {sm['learned_success']}; some episode succeeds within the budget on "
                   f"{sm['any_success_within_budget']}. Reward ≥ 200: π0 {sm['pi0_solved_200']}, learned "
-                  f"{sm['learned_solved_200']}.", "", md_table(*seed_rows(block["rows"])), ""]
+                  f"{sm['learned_solved_200']}. Episodes that flew exactly as an earlier one of the same seed: "
+                  f"{sm['repeated_flights']}.", "", md_table(*seed_rows(block["rows"])), ""]
     if result["vector_timing"]:
         v0 = result["vector_timing"][0]
         lines += ["## Parallel trials: a 3-step line search", "",

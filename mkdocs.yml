@@ -12,6 +12,7 @@ nav:
   - The command: cli.md
   - Reading the report: report.md
   - Flying it yourself: fly.md
+  - Gymnasium environments: gymnasium.md
   - API:
       - Overview: api/index.md
       - core: api/core.md

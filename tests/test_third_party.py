@@ -1,0 +1,82 @@
+"""The crude lunar-lander model and costs of ``benchmarks/third_party.py``: what they claim to be (default
+suite, no Box2D), and against Gymnasium's LunarLanderContinuous-v3 itself (slow, needs Box2D)."""
+
+import importlib.util
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxrl_approx import Policy
+
+_SPEC = importlib.util.spec_from_file_location(
+    "third_party", Path(__file__).resolve().parents[1] / "benchmarks" / "third_party.py")
+tp = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(tp)
+
+REST = jnp.array([0.05, 0.3, 0.0, 0.0, 0.0, 0.0])
+
+
+def test_model_constants_come_from_the_source_polygon():
+    # LANDER_POLY's area is 867 px^2 at 30 px/m, density 5; the engine gives 13 * 4/30 N s per step
+    assert tp.MASS_KG == pytest.approx(5.0 * 867 / 900, rel=1e-12)
+    assert tp.HOVER_POWER == pytest.approx(0.2 * tp.MASS_KG / (13 * 4 / 30), rel=1e-12)
+    assert 0.5 < tp.HOVER_POWER < 0.6  # the real engine can hold the lander: hover is above its 50 % cut-off
+
+
+def test_hover_power_balances_gravity_and_engine_off_falls_at_g():
+    hover = tp.lander(REST, jnp.array([tp.HOVER_POWER, 0.0]), 0)
+    np.testing.assert_allclose(hover, REST, atol=1e-15)  # at rest, held exactly
+    fall = tp.lander(REST, jnp.zeros(2), 0)
+    np.testing.assert_allclose(fall[3], -10.0 / 50 / 7.5, rtol=1e-12)  # one step of g, in observation units
+    np.testing.assert_allclose(fall[1], REST[1] + fall[3] * 7.5 / 50 / (20 / 3), rtol=1e-12)  # then moves
+
+
+def test_side_thrust_pushes_along_the_body_and_turns_it_clockwise():
+    nxt = tp.lander(REST, jnp.array([tp.HOVER_POWER, 1.0]), 0)
+    assert nxt[2] > 0 and nxt[5] < 0  # +x push, negative angular velocity (the source's signs)
+    tilted = REST.at[4].set(0.3)
+    up = tp.lander(tilted, jnp.array([1.0, 0.0]), 0)
+    assert up[2] < 0  # thrust along a body tilted counter-clockwise pushes to -x
+
+
+@pytest.mark.parametrize("aim", sorted(tp.AIMS))
+def test_costs_are_smallest_at_the_aim_with_the_engines_off(aim):
+    running, terminal = tp.costs(tp.AIMS[aim])
+    target = jnp.array([0.0, tp.AIMS[aim], 0.0, 0.0, 0.0, 0.0])
+    assert float(running(target, jnp.zeros(2), 0)) == 0.0 and float(terminal(target)) == 0.0
+    np.testing.assert_allclose(jax.grad(terminal)(target), 0.0, atol=1e-15)
+    assert float(terminal(target.at[1].add(0.1))) == pytest.approx(100 * 0.01, rel=1e-12)
+    assert float(running(target, jnp.array([tp.HOVER_POWER, 0.0]), 0)) == pytest.approx(
+        0.1 * 0.3 * tp.HOVER_POWER**2, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_model_against_the_box2d_lander():
+    pytest.importorskip("Box2D")
+    env = tp.make_env()
+    env.reset(seed=0)
+    assert env.unwrapped.lander.mass == pytest.approx(tp.MASS_KG, rel=1e-6)
+    obs, *_ = env.step(np.array([-1.0, 0.0], np.float32))
+    steps = [env.step(np.array([-1.0, 0.0], np.float32))[0] for _ in range(3)]
+    np.testing.assert_allclose(steps[-1][3] - steps[-2][3], -10.0 / 50 / 7.5, rtol=0.02)  # free fall at g
+    vy = [env.step(tp.to_action(np.array([tp.HOVER_POWER, 0.0])))[0][3] for _ in range(20)]
+    assert abs(np.mean(np.diff(vy))) < 0.1 * 10.0 / 50 / 7.5  # the model's hover power nearly holds it
+
+
+@pytest.mark.slow
+def test_lander_events_and_the_vector_system_on_box2d():
+    pytest.importorskip("Box2D")
+    H = tp.HORIZON
+    off = Policy.open_loop(jnp.zeros((H, 2)), jnp.zeros((H + 1, 6)))
+    full = Policy.open_loop(jnp.tile(jnp.array([0.7, 0.0]), (H, 1)), jnp.zeros((H + 1, 6)))
+    hover = Policy.open_loop(jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]), (H, 1)), jnp.zeros((H + 1, 6)))
+    sequential = tp.lander_system(3).run([off, full, hover])
+    assert sequential[0].event == "crash" and sequential[0].rewards[sequential[0].done_at - 1] == -100
+    vec = tp.lander_system(3, vector=3, asynchronous=False)
+    for a, b in zip(vec.run([off, full, hover]), sequential):
+        np.testing.assert_allclose(a.xs, b.xs, atol=1e-12)
+        np.testing.assert_allclose(a.rewards, b.rewards, atol=1e-12)
+        assert (a.done_at, a.event) == (b.done_at, b.event)

@@ -80,3 +80,13 @@ def test_lander_events_and_the_vector_system_on_box2d():
         np.testing.assert_allclose(a.xs, b.xs, atol=1e-12)
         np.testing.assert_allclose(a.rewards, b.rewards, atol=1e-12)
         assert (a.done_at, a.event) == (b.done_at, b.event)
+
+
+@pytest.mark.slow
+def test_learn_with_the_defaults_lands_seed_0_and_counts_every_episode():
+    pytest.importorskip("Box2D")
+    row, result = tp.run_seed(0, "settle", lambda msg: None)
+    assert row["pi0"]["success"] and row["learned"]["success"]  # measured: both land (rewards 297 and 306)
+    assert row["learned"]["cost"] <= row["pi0"]["cost"] and row["learned"]["total_reward"] >= 200
+    assert row["episodes_used"] == len(result.trials) <= tp.BUDGET
+    assert [t["index"] for t in row["trials"]] == list(range(row["episodes_used"]))

@@ -2,7 +2,7 @@
 
 Run from the repository root (needs ``pip install -e '.[box2d]'``)::
 
-    python benchmarks/third_party.py             # 10 seeds x 2 costs, vector timing (~10 min on 2 CPU cores)
+    python benchmarks/third_party.py             # 20 seeds x (2 costs + vector=3), timing (~25 min, 2 cores)
     python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
 
 Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).
@@ -30,7 +30,7 @@ or ``|x| >= 1`` is a crash; at rest off the pad is ``at_rest``. The total
 reward, and whether it reaches Gymnasium's "solved" threshold of 200, is
 reported beside it (the reward is counted over this benchmark's horizon,
 not the environment's 1000-step limit, so it is a second opinion, not the
-criterion). Each seed is one environment ``reset`` seed (terrain, initial
+criterion). Each of 20 seeds is one environment ``reset`` seed (terrain, initial
 push, engine dispersion); every episode is one trial of ``learn`` with its
 default options, budget 20, counted at the environment's own ``reset``.
 
@@ -63,7 +63,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP, real_cost_function  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, LearningError, plan_in_model, real_cost_function  # noqa: E402, E501
 from jaxrl_approx.systems import GymnasiumSystem, TrialRecorder  # noqa: E402
 
 ENV_ID = "LunarLanderContinuous-v3"
@@ -182,34 +182,64 @@ def outcome(r: dict) -> dict:
                               "end_state", "main_on_near_pad")}
 
 
+def learn_record(seed: int, aim_name: str, problem, result, seconds: float, vector) -> dict:
+    """The record of one seed's learning run: the outcomes, every episode, the history."""
+    trials = [trial_record(t, real_cost_function(problem.running_cost, problem.terminal_cost)) for t in result.trials]
+    first = next((r["index"] + 1 for r in trials if r["success"]), None)
+    best = next(t for t in result.trials if t.policy is result.policy)
+    landed = [r for r in trials if r["success"]]
+    for r, t in zip(trials, result.trials):  # an episode that flew exactly as an earlier one taught nothing new
+        r["repeats_trial"] = next((e.index for e in result.trials[:t.index] if np.array_equal(e.xs, t.xs)), None)
+    return {"seed": seed, "cost": aim_name, "x0": np.asarray(problem.x0).round(4).tolist(),
+            "vector": vector, "model_plan": {"converged": bool(result.model_solution.success),
+                                             "model_cost": float(result.model_solution.cost)},
+            "pi0": outcome(trials[0]), "learned": outcome(trials[best.index]), "episodes_used": result.trials_used,
+            "episodes_to_first_success": first, "any_success": first is not None,
+            "cheapest_landing": min(landed, key=lambda r: r["cost"])["index"] if landed else None,
+            "repeated_flights": sum(r["repeats_trial"] is not None for r in trials),
+            "stop_reason": result.stop_reason, "seconds": seconds, "trials": trials,
+            "history": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in h.items()}
+                        for h in result.history]}
+
+
+def plan_failure(seed: int, aim_name: str, problem, vector, error: Exception) -> dict:
+    """The record of a seed whose model plan did not converge (``learn`` refuses it before any episode): how
+    the default solve ended, and, as a diagnosis only, what that plan and learning from it do when flown."""
+    defaults = BiasCorrectedDDP()
+    plan = plan_in_model(problem, solver=defaults.plan, fallbacks=defaults.plan_fallbacks)
+    t0 = time.perf_counter()
+    flown = ja.learn(problem, lander_system(seed), budget=BUDGET, progress=False, allow_unconverged_plan=True)
+    diagnosis = learn_record(seed, aim_name, problem, flown, time.perf_counter() - t0, None)
+    return {"seed": seed, "cost": aim_name, "x0": np.asarray(problem.x0).round(4).tolist(), "vector": vector,
+            "model_plan": {"converged": bool(plan.success), "error": str(error), "status": ja.ddp.RESULTS[plan.result],
+                           "iterations": int(plan.iterations), "grad_norm": float(plan.grad_norm),
+                           "model_cost": float(plan.cost), "max_abs_theta": float(np.abs(plan.xs[:, 4]).max()),
+                           "min_y": float(np.min(plan.xs[:, 1]))},
+            "pi0": None, "learned": None, "episodes_used": 0, "episodes_to_first_success": None,
+            "any_success": False, "cheapest_landing": None, "repeated_flights": 0, "stop_reason": "plan_failed",
+            "seconds": None, "trials": [], "history": [], "unconverged_plan_flown": diagnosis}
+
+
 def run_seed(seed: int, aim_name: str, log, vector: int | None = None) -> tuple[dict, object]:
     problem = problem_for(seed, AIMS[aim_name])
     system = lander_system(seed, vector=vector)
     t0 = time.perf_counter()
-    result = ja.learn(problem, system, budget=BUDGET, progress=False)
-    seconds = time.perf_counter() - t0
-    trials = [trial_record(t, real_cost_function(problem.running_cost, problem.terminal_cost)) for t in result.trials]
-    first = next((r["index"] + 1 for r in trials if r["success"]), None)
-    pi0, best = result.trials[0], next(t for t in result.trials if t.policy is result.policy)
-    landed = [r for r in trials if r["success"]]
-    for r, t in zip(trials, result.trials):  # an episode that flew exactly as an earlier one taught nothing new
-        r["repeats_trial"] = next((e.index for e in result.trials[:t.index] if np.array_equal(e.xs, t.xs)), None)
-    row = {"seed": seed, "cost": aim_name, "x0": np.asarray(problem.x0).round(4).tolist(),
-           "vector": vector, "model_plan": {"converged": bool(result.model_solution.success),
-                                            "model_cost": float(result.model_solution.cost)},
-           "pi0": outcome(trials[0]), "learned": outcome(trials[best.index]), "episodes_used": result.trials_used,
-           "episodes_to_first_success": first, "any_success": first is not None,
-           "cheapest_landing": min(landed, key=lambda r: r["cost"])["index"] if landed else None,
-           "repeated_flights": sum(r["repeats_trial"] is not None for r in trials),
-           "stop_reason": result.stop_reason, "seconds": seconds, "trials": trials,
-           "history": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in h.items()}
-                       for h in result.history]}
-    if vector:
-        system.close()
-    log(f"seed {seed:2d} {aim_name:6s}{' vector' if vector else ''}: pi0 {pi0.event} ({pi0.total_reward:.0f}) "
-        f"-> learned {best.event} "
-        f"({best.total_reward:.0f}, trial {best.index}), first success at episode {first}, "
-        f"{result.trials_used} episodes, {result.stop_reason}, {seconds:.1f} s")
+    try:
+        result = ja.learn(problem, system, budget=BUDGET, progress=False)
+    except LearningError as e:  # the default refuses an unconverged plan before any episode
+        result = None
+        row = plan_failure(seed, aim_name, problem, vector, e)
+    else:
+        row = learn_record(seed, aim_name, problem, result, time.perf_counter() - t0, vector)
+    finally:
+        if vector:
+            system.close()
+    shown = row if result is not None else row["unconverged_plan_flown"]
+    log(f"seed {seed:2d} {aim_name:6s}{' vector' if vector else ''}: "
+        + ("" if result is not None else "PLAN NOT CONVERGED (no episode); flown anyway: ")
+        + f"pi0 {shown['pi0']['event']} ({shown['pi0']['total_reward']:.0f}) -> learned {shown['learned']['event']} "
+        f"({shown['learned']['total_reward']:.0f}, trial {shown['learned']['index']}), first success at episode "
+        f"{shown['episodes_to_first_success']}, {shown['episodes_used']} episodes, {shown['stop_reason']}")
     return row, result
 
 
@@ -288,27 +318,44 @@ def md_table(header, rows) -> str:
 def seed_rows(rows) -> tuple[list, list]:
     header = ["seed", "π0 outcome", "π0 reward", "π0 cost", "learned outcome", "learned reward", "learned cost",
               "first success (episode)", "episodes used", "stop"]
-    out = [[r["seed"], _oc(r["pi0"]), _f(r["pi0"]["total_reward"], "{:.0f}"), _f(r["pi0"]["cost"]),
-            _oc(r["learned"]), _f(r["learned"]["total_reward"], "{:.0f}"), _f(r["learned"]["cost"]),
-            _f(r["episodes_to_first_success"], "{}"), r["episodes_used"], r["stop_reason"]] for r in rows]
+    out = []
+    for r in rows:
+        if r["pi0"] is None:  # no episode: the model plan did not converge
+            out.append([r["seed"], "plan not converged: no episode", "—", "—", "—", "—", "—", "—", 0, r["stop_reason"]])
+            continue
+        out.append([r["seed"], _oc(r["pi0"]), _f(r["pi0"]["total_reward"], "{:.0f}"), _f(r["pi0"]["cost"]),
+                    _oc(r["learned"]), _f(r["learned"]["total_reward"], "{:.0f}"), _f(r["learned"]["cost"]),
+                    _f(r["episodes_to_first_success"], "{}"), r["episodes_used"], r["stop_reason"]])
     return header, out
 
 
+def _ok(o, key="success") -> bool:
+    return o is not None and bool(o[key])
+
+
 def summary(rows) -> dict:
-    return {"seeds": len(rows), "pi0_success": sum(r["pi0"]["success"] for r in rows),
-            "learned_success": sum(r["learned"]["success"] for r in rows),
+    return {"seeds": len(rows), "pi0_success": sum(_ok(r["pi0"]) for r in rows),
+            "learned_success": sum(_ok(r["learned"]) for r in rows),
             "any_success_within_budget": sum(r["any_success"] for r in rows),
-            "pi0_solved_200": sum(r["pi0"]["solved_200"] for r in rows),
-            "learned_solved_200": sum(r["learned"]["solved_200"] for r in rows),
+            "pi0_solved_200": sum(_ok(r["pi0"], "solved_200") for r in rows),
+            "learned_solved_200": sum(_ok(r["learned"], "solved_200") for r in rows),
             "repeated_flights": sum(r["repeated_flights"] for r in rows),
-            "learned_fails_where_pi0_succeeds": [r["seed"] for r in rows if r["pi0"]["success"]
-                                                 and not r["learned"]["success"]],
-            "learned_succeeds_where_pi0_fails": [r["seed"] for r in rows if r["learned"]["success"]
-                                                 and not r["pi0"]["success"]]}
+            "plan_not_converged": [r["seed"] for r in rows if r["pi0"] is None],
+            "learned_fails_where_pi0_succeeds": [r["seed"] for r in rows if _ok(r["pi0"]) and not _ok(r["learned"])],
+            "learned_succeeds_where_pi0_fails": [r["seed"] for r in rows if _ok(r["learned"]) and not _ok(r["pi0"])]}
 
 
 def diagnose(r) -> str:
     """What the incumbent of a seed that did not land did, from its recorded trials."""
+    if r["pi0"] is None:
+        plan, flown = r["model_plan"], r["unconverged_plan_flown"]
+        return (f"seed {r['seed']} ({r['cost']}): no episode: `learn` refused the model plan ({plan['status']}; "
+                f"{plan['iterations']} iterations of the last fallback, gradient norm {plan['grad_norm']:.3g}; "
+                f"model cost {plan['model_cost']:.4g}, the plan tilts to |theta| = {plan['max_abs_theta']:.2f} rad and "
+                f"sinks to y = {plan['min_y']:.2f}, through the ground the model does not have). "
+                f"Flown anyway as a diagnosis (allow_unconverged_plan=True, not the default): pi0 "
+                f"{flown['pi0']['event']}, learned {flown['learned']['event']} after {flown['episodes_used']} "
+                f"episodes, first landing at episode {flown['episodes_to_first_success']}")
     best = next(t for t in r["trials"] if t["index"] == r["learned"]["index"])
     events = {}
     for t in r["trials"]:
@@ -375,15 +422,20 @@ def markdown(result: dict) -> str:
                   f"{max(v['max_abs_state_diff'] for v in result['vector_timing']):.1e}, same ends and events: "
                   f"{all(v['same_events'] for v in result['vector_timing'])}).", ""]
     lines += ["## Diagnosis of the seeds that did not land", ""]
-    failed = [r for block in result["runs"].values() for r in block["rows"] if not r["learned"]["success"]]
+    failed = [r for block in result["runs"].values() for r in block["rows"] if not _ok(r["learned"])]
     lines += diagnosis_summary(failed, result["runs"]) + [f"- {diagnose(r)}" for r in failed] or ["Every seed landed."]
     return "\n".join(lines) + "\n"
 
 
 def diagnosis_summary(failed: list, runs: dict) -> list[str]:
     """What the failures have in common, counted from the records (the mechanisms are the environment's)."""
+    refused = [r for r in failed if r["pi0"] is None]
+    failed = [r for r in failed if r["pi0"] is not None]
+    head = ([f"{len(refused)} runs spent no episode: the model plan did not converge, even continued with the "
+             "default fallbacks, and `learn` refuses to fly it (the seeds and what the plan does when flown "
+             "anyway are listed below)."] if refused else [])
     if not failed:
-        return []
+        return head + [""] if head else []
     inc = [next(t for t in r["trials"] if t["index"] == r["learned"]["index"]) for r in failed]
     half = [max(t["main_on_near_pad"], t["side_on_near_pad"]) > t["steps_near_pad"] / 2 for t in inc]
     hover = sum(t["event"] is None and h for t, h in zip(inc, half))
@@ -395,7 +447,8 @@ def diagnosis_summary(failed: list, runs: dict) -> list[str]:
     landings = [t for block in runs.values() for r in block["rows"] for t in r["trials"] if t["success"]]
     charged = np.median([t["cost_of_unflown_controls"] for t in landings]) if landings else float("nan")
     gave_up = sum(r["stop_reason"] == "line_search_failed" for r in failed)
-    return [f"{len(failed)} learned policies did not land. {hover} of them end on (or just over) the legs with an "
+    return head + [
+            f"{len(failed)} learned policies did not land. {hover} of them end on (or just over) the legs with an "
             f"engine firing in most of their steps near the pad ({main} the main engine, the rest a side engine): "
             "an engine impulse wakes the Box2D body, so the "
             "episode cannot terminate at rest while an engine fires. The crude model has no ground, so cutting "
@@ -413,7 +466,7 @@ def diagnosis_summary(failed: list, runs: dict) -> list[str]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 seeds, the settle cost only, fewer timing rounds")
-    parser.add_argument("--seeds", type=int, default=10, help="reset seeds 0..N-1 (default 10)")
+    parser.add_argument("--seeds", type=int, default=20, help="reset seeds 0..N-1 (default 20)")
     parser.add_argument("--no-vector-learn", action="store_true", help="skip learn on vector=3 (parallel search)")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
     parser.add_argument("--markdown-only", action="store_true", help="rewrite the .md from the .json in --out")
@@ -435,9 +488,10 @@ def main(argv=None) -> int:
         rows = [p[0] for p in pairs]
         results[key] = [p[1] for p in pairs]
         runs[key] = {"aim": AIMS[aim_name], "vector": vector, "summary": summary(rows), "rows": rows}
-    first = results["settle"][0]
+    k = next(i for i, r in enumerate(results["settle"]) if r is not None)  # a seed whose plan converged
+    first, seed0 = results["settle"][k], runs["settle"]["rows"][k]["seed"]
     cost = real_cost_function(*costs(AIMS["settle"]))
-    timing = [vector_timing(0, [t.policy for t in first.trials[1:4]], cost, 3 if args.quick else 10, lat, log)
+    timing = [vector_timing(seed0, [t.policy for t in first.trials[1:4]], cost, 3 if args.quick else 10, lat, log)
               for lat in (0.0, 0.002)] if len(first.trials) >= 4 else []
     result = {"benchmark": "third_party", "env": ENV_ID, "date": datetime.date.today().isoformat(),
               "commit": _git_commit(), "jax": jax.__version__, "gymnasium": gym.__version__,

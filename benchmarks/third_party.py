@@ -345,11 +345,15 @@ def summary(rows) -> dict:
             "learned_succeeds_where_pi0_fails": [r["seed"] for r in rows if _ok(r["learned"]) and not _ok(r["pi0"])]}
 
 
+def _run(r) -> str:
+    return r["cost"] + (f", vector={r['vector']}" if r["vector"] else "")
+
+
 def diagnose(r) -> str:
     """What the incumbent of a seed that did not land did, from its recorded trials."""
     if r["pi0"] is None:
         plan, flown = r["model_plan"], r["unconverged_plan_flown"]
-        return (f"seed {r['seed']} ({r['cost']}): no episode: `learn` refused the model plan ({plan['status']}; "
+        return (f"seed {r['seed']} ({_run(r)}): no episode: `learn` refused the model plan ({plan['status']}; "
                 f"{plan['iterations']} iterations of the last fallback, gradient norm {plan['grad_norm']:.3g}; "
                 f"model cost {plan['model_cost']:.4g}, the plan tilts to |theta| = {plan['max_abs_theta']:.2f} rad and "
                 f"sinks to y = {plan['min_y']:.2f}, through the ground the model does not have). "
@@ -371,7 +375,7 @@ def diagnose(r) -> str:
               "for controls after it came to rest), more than the incumbent: the cost ranks this non-landing first")
     repeats = [(t["index"], t["repeats_trial"]) for t in r["trials"] if t["repeats_trial"] is not None]
     ranked += f"; episodes that repeated an earlier flight exactly (episode, repeated): {repeats}" if repeats else ""
-    return (f"seed {r['seed']} ({r['cost']}): incumbent trial {best['index']} {what}; end state "
+    return (f"seed {r['seed']} ({_run(r)}): incumbent trial {best['index']} {what}; end state "
             f"{best['end_state']}; events over {r['episodes_used']} episodes {events}; {improved} of "
             f"{len(r['history']) - 1} iterations improved the real cost ({r['pi0']['cost']:.4g} -> "
             f"{r['learned']['cost']:.4g}); stop: {r['stop_reason']}{ranked}")

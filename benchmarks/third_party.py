@@ -505,7 +505,7 @@ def main(argv=None) -> int:
                            "aims": AIMS, "model": {"mass_kg": MASS_KG, "inertia_kg_m2": INERTIA_KG_M2,
                                                    "hover_power": HOVER_POWER}},
               "runs": runs, "vector_timing": timing}
-    (out / "third_party.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / "third_party.json").write_text(json.dumps(result, separators=(",", ":")) + "\n")  # ~1200 episodes
     (out / "third_party.md").write_text(markdown(result))
     for block in runs.values():
         log(json.dumps(block["summary"]))

@@ -1,0 +1,517 @@
+"""A third-party environment: Gymnasium's LunarLanderContinuous-v3 (Box2D) flown from a crude model.
+
+Run from the repository root (needs ``pip install -e '.[box2d]'``)::
+
+    python benchmarks/third_party.py             # 20 seeds x (2 costs + vector=3), timing (~25 min, 2 cores)
+    python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
+
+Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).
+
+Nobody here wrote the environment: the lander is a Box2D body on two sprung
+legs, with contact, a random initial push at every ``reset``, a main engine
+that only fires above 50 % throttle (``action[0] > 0`` gives 50-100 % power)
+and side engines that only fire above 50 % (``|action[1]| > 0.5``), with a
+random dispersion of every impulse. The crude model is what a user writes in a
+few lines from the Gymnasium docs and source (:func:`lander`): a rigid body in
+the environment's observation units, thrust along the body axis, gravity, a
+side thrust that also turns the body, no legs, no ground, no dead zones, no
+dispersion; mass and inertia from the polygon in the source, nothing fitted.
+
+The model's controls are ``u = (p, s)``: main-engine power ``p`` in [0, 1]
+(action ``2 p - 1``, so the model is right above 50 % and wrong below it,
+where the real engine is off) and side power ``s`` in [-1, 1] (action ``s``,
+wrong for ``|s| < 0.5``).
+
+Success is the environment's own criterion for a landing: the episode
+terminates because the lander came to rest (``not lander.awake``, the +100
+branch of ``step``) without a crash (``game_over``) or leaving the screen,
+with the lander between the pad's flags. An episode that ends by ``game_over``
+or ``|x| >= 1`` is a crash; at rest off the pad is ``at_rest``. The total
+reward, and whether it reaches Gymnasium's "solved" threshold of 200, is
+reported beside it (the reward is counted over this benchmark's horizon,
+not the environment's 1000-step limit, so it is a second opinion, not the
+criterion). Each of 20 seeds is one environment ``reset`` seed (terrain, initial
+push, engine dispersion); every episode is one trial of ``learn`` with its
+default options, budget 20, counted at the environment's own ``reset``.
+
+Two costs, both what a user would write (track to the pad, land softly, save
+fuel), differing only in where the pad is aimed: ``pad`` aims at the
+observation's zero height (where the legs touch); ``settle`` aims 0.05 below
+it, so that the model (which has no ground) wants the lander to press onto
+the pad, not hover over it. The vector part times a 3-step line search on
+the sequential ``GymnasiumSystem`` against ``vector=3`` (``AsyncVectorEnv``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import functools
+import json
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import gymnasium as gym  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxrl_approx as ja  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, LearningError, plan_in_model, real_cost_function  # noqa: E402, E501
+from jaxrl_approx.systems import GymnasiumSystem, TrialRecorder  # noqa: E402
+
+ENV_ID = "LunarLanderContinuous-v3"
+HORIZON = 400  # 8 s at 50 steps/s; the environment's limit is 1000
+BUDGET = 20
+
+# --- the crude model, from the constants of gymnasium/envs/box2d/lunar_lander.py -------------------
+SCALE, FPS = 30.0, 50.0
+GRAVITY_M_S2 = 10.0
+_POLY = np.array([(-14, 17), (-17, 0), (-17, -10), (17, -10), (17, 0), (14, 17)], float) / SCALE
+_AREA_M2 = 0.5 * abs(_POLY[:, 0] @ np.roll(_POLY[:, 1], -1) - _POLY[:, 1] @ np.roll(_POLY[:, 0], -1))
+MASS_KG = 5.0 * _AREA_M2  # density 5 (the legs are left out)
+INERTIA_KG_M2 = MASS_KG * ((34 / SCALE) ** 2 + (27 / SCALE) ** 2) / 12  # as a 34 x 27 px box
+MAIN_IMPULSE_N_S = 13.0 * 4 / SCALE  # MAIN_ENGINE_POWER x the engine's offset, per step at full power
+SIDE_IMPULSE_N_S = 0.6 * 12 / SCALE  # SIDE_ENGINE_POWER x SIDE_ENGINE_AWAY
+SIDE_LEVER_M = 14 / SCALE  # SIDE_ENGINE_HEIGHT
+# observation units: x / 10 m, y / (20/3) m, vx / 5 m/s, vy / 7.5 m/s, theta in rad, omega / 2.5 rad/s
+X_M, Y_M, VX_M_S, VY_M_S, OMEGA_RAD_S = 10.0, 20.0 / 3.0, 5.0, 7.5, 2.5
+HOVER_POWER = GRAVITY_M_S2 / FPS * MASS_KG / MAIN_IMPULSE_N_S
+LOWER, UPPER = np.array([0.0, -1.0]), np.array([1.0, 1.0])
+
+
+def lander(x, u, t):
+    """The crude model: state ``(x, y, vx, vy, theta, omega)`` in observation units, ``u = (p, s)``."""
+    s, c = jnp.sin(x[4]), jnp.cos(x[4])
+    main, side = MAIN_IMPULSE_N_S * u[0], SIDE_IMPULSE_N_S * u[1]
+    vx = VX_M_S * x[2] + (-s * main + c * side) / MASS_KG  # impulses change the velocity, then Euler
+    vy = VY_M_S * x[3] + (c * main + s * side) / MASS_KG - GRAVITY_M_S2 / FPS
+    omega = OMEGA_RAD_S * x[5] - side * SIDE_LEVER_M / INERTIA_KG_M2
+    dt = 1.0 / FPS
+    return jnp.stack([x[0] + vx * dt / X_M, x[1] + vy * dt / Y_M, vx / VX_M_S, vy / VY_M_S, x[4] + omega * dt,
+                      omega / OMEGA_RAD_S])
+
+
+# --- the costs: track to the pad, land softly, save fuel -----------------------------------------------
+AIMS = {"pad": 0.0, "settle": -0.05}  # target height in observation units (0: where the legs touch)
+
+
+def costs(aim: float):
+    """``running(x, u, t)`` and ``terminal(x)`` aiming at height ``aim`` over the pad."""
+
+    def running(x, u, t):
+        track = x[0] ** 2 + (x[1] - aim) ** 2 + x[2] ** 2 + x[3] ** 2 + x[4] ** 2 + 0.1 * x[5] ** 2
+        return 0.1 * (track + 0.3 * u[0] ** 2 + 0.03 * u[1] ** 2)
+
+    def terminal(x):
+        return 100 * (x[0] ** 2 + (x[1] - aim) ** 2 + x[2] ** 2 + x[3] ** 2) + 50 * x[4] ** 2 + 10 * x[5] ** 2
+
+    return running, terminal
+
+
+# --- the environment, with the reason an episode ended ---------------------------------------------------
+class LanderEvents(gym.Wrapper):
+    """Names why an episode terminated, from the environment's own state: ``crash`` (``game_over`` or off
+    the screen), ``success`` (at rest between the flags), ``at_rest`` (at rest elsewhere)."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if terminated:
+            env = self.env.unwrapped
+            pad = [(h - X_M) / X_M for h in (env.helipad_x1, env.helipad_x2)]
+            if env.game_over or abs(obs[0]) >= 1.0 or env.lander.awake:
+                event = "crash"
+            else:
+                event = "success" if pad[0] <= obs[0] <= pad[1] else "at_rest"
+            info = {**info, "event": event}
+        return obs, reward, terminated, truncated, info
+
+
+def make_env():
+    return LanderEvents(gym.make(ENV_ID))
+
+
+def to_state(obs):
+    return np.asarray(obs[:6], dtype=float)  # the leg contacts are left out: the model has no legs
+
+
+def to_action(u):
+    return np.array([2.0 * u[0] - 1.0, u[1]], dtype=np.float32)
+
+
+def lander_system(seed: int, **kw) -> GymnasiumSystem:
+    env = make_env if kw.get("vector") else make_env()
+    return GymnasiumSystem(env, to_state, to_action, HORIZON, seed=seed, lower=LOWER, upper=UPPER, **kw)
+
+
+def problem_for(seed: int, aim: float) -> ja.ControlProblem:
+    obs, _ = make_env().reset(seed=seed)
+    running, terminal = costs(aim)
+    us0 = jnp.tile(jnp.array([HOVER_POWER, 0.0]), (HORIZON, 1))
+    return ja.ControlProblem(lander, running, terminal, jnp.asarray(to_state(obs)), us0, jnp.asarray(LOWER),
+                             jnp.asarray(UPPER))
+
+
+# --- one seed ----------------------------------------------------------------------------------------------
+def trial_record(t, cost) -> dict:
+    """One trial's summary; ``cost(xs, us)`` is the real cost without event terms."""
+    us = np.asarray(t.us)
+    end = t.done_at or HORIZON
+    idle = us.copy()
+    idle[end:] = 0.0  # the controls the policy would have given after the episode ended, not flown
+    near = np.asarray(t.xs)[:end, 1] < 0.02  # within 0.02 (13 cm) of the legs' touchdown height
+    reward = t.total_reward
+    return {"index": t.index, "iteration": t.iteration, "alpha": None if np.isnan(t.alpha) else t.alpha,
+            "label": t.label, "accepted": t.accepted, "cost": t.cost, "event": t.event, "done_at": t.done_at,
+            "total_reward": reward, "solved_200": bool(reward is not None and reward >= 200),
+            "success": t.event == "success", "end_state": np.asarray(t.xs)[end].round(4).tolist(),
+            "steps_near_pad": int(near.sum()),
+            "main_on_near_pad": int(np.sum(near & (us[:end, 0] > 0.5))),
+            "side_on_near_pad": int(np.sum(near & (np.abs(us[:end, 1]) > 0.5))),
+            "cost_of_unflown_controls": t.cost - float(cost(t.xs, idle))}
+
+
+def outcome(r: dict) -> dict:
+    return {k: r[k] for k in ("index", "event", "success", "done_at", "total_reward", "solved_200", "cost",
+                              "end_state", "main_on_near_pad")}
+
+
+def learn_record(seed: int, aim_name: str, problem, result, seconds: float, vector) -> dict:
+    """The record of one seed's learning run: the outcomes, every episode, the history."""
+    trials = [trial_record(t, real_cost_function(problem.running_cost, problem.terminal_cost)) for t in result.trials]
+    first = next((r["index"] + 1 for r in trials if r["success"]), None)
+    best = next(t for t in result.trials if t.policy is result.policy)
+    landed = [r for r in trials if r["success"]]
+    for r, t in zip(trials, result.trials):  # an episode that flew exactly as an earlier one taught nothing new
+        r["repeats_trial"] = next((e.index for e in result.trials[:t.index] if np.array_equal(e.xs, t.xs)), None)
+    return {"seed": seed, "cost": aim_name, "x0": np.asarray(problem.x0).round(4).tolist(),
+            "vector": vector, "model_plan": {"converged": bool(result.model_solution.success),
+                                             "model_cost": float(result.model_solution.cost)},
+            "pi0": outcome(trials[0]), "learned": outcome(trials[best.index]), "episodes_used": result.trials_used,
+            "episodes_to_first_success": first, "any_success": first is not None,
+            "cheapest_landing": min(landed, key=lambda r: r["cost"])["index"] if landed else None,
+            "repeated_flights": sum(r["repeats_trial"] is not None for r in trials),
+            "stop_reason": result.stop_reason, "seconds": seconds, "trials": trials,
+            "history": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in h.items()}
+                        for h in result.history]}
+
+
+def plan_failure(seed: int, aim_name: str, problem, vector, error: Exception) -> dict:
+    """The record of a seed whose model plan did not converge (``learn`` refuses it before any episode): how
+    the default solve ended, and, as a diagnosis only, what that plan and learning from it do when flown."""
+    defaults = BiasCorrectedDDP()
+    plan = plan_in_model(problem, solver=defaults.plan, fallbacks=defaults.plan_fallbacks)
+    t0 = time.perf_counter()
+    flown = ja.learn(problem, lander_system(seed), budget=BUDGET, progress=False, allow_unconverged_plan=True)
+    diagnosis = learn_record(seed, aim_name, problem, flown, time.perf_counter() - t0, None)
+    return {"seed": seed, "cost": aim_name, "x0": np.asarray(problem.x0).round(4).tolist(), "vector": vector,
+            "model_plan": {"converged": bool(plan.success), "error": str(error), "status": ja.ddp.RESULTS[plan.result],
+                           "iterations": int(plan.iterations), "grad_norm": float(plan.grad_norm),
+                           "model_cost": float(plan.cost), "max_abs_theta": float(np.abs(plan.xs[:, 4]).max()),
+                           "min_y": float(np.min(plan.xs[:, 1]))},
+            "pi0": None, "learned": None, "episodes_used": 0, "episodes_to_first_success": None,
+            "any_success": False, "cheapest_landing": None, "repeated_flights": 0, "stop_reason": "plan_failed",
+            "seconds": None, "trials": [], "history": [], "unconverged_plan_flown": diagnosis}
+
+
+def run_seed(seed: int, aim_name: str, log, vector: int | None = None) -> tuple[dict, object]:
+    problem = problem_for(seed, AIMS[aim_name])
+    system = lander_system(seed, vector=vector)
+    t0 = time.perf_counter()
+    try:
+        result = ja.learn(problem, system, budget=BUDGET, progress=False)
+    except LearningError as e:  # the default refuses an unconverged plan before any episode
+        result = None
+        row = plan_failure(seed, aim_name, problem, vector, e)
+    else:
+        row = learn_record(seed, aim_name, problem, result, time.perf_counter() - t0, vector)
+    finally:
+        if vector:
+            system.close()
+    shown = row if result is not None else row["unconverged_plan_flown"]
+    log(f"seed {seed:2d} {aim_name:6s}{' vector' if vector else ''}: "
+        + ("" if result is not None else "PLAN NOT CONVERGED (no episode); flown anyway: ")
+        + f"pi0 {shown['pi0']['event']} ({shown['pi0']['total_reward']:.0f}) -> learned {shown['learned']['event']} "
+        f"({shown['learned']['total_reward']:.0f}, trial {shown['learned']['index']}), first success at episode "
+        f"{shown['episodes_to_first_success']}, {shown['episodes_used']} episodes, {shown['stop_reason']}")
+    return row, result
+
+
+# --- parallel trials: a 3-step line search, sequential against vector environments ------------------------
+class Latency(gym.Wrapper):
+    """Sleeps ``seconds`` in every step: a slower simulator or a robot's control period, which a vector
+    environment overlaps (the sleep leaves the CPU free)."""
+
+    def __init__(self, env, seconds: float):
+        super().__init__(env)
+        self.seconds = seconds
+
+    def step(self, action):
+        time.sleep(self.seconds)
+        return self.env.step(action)
+
+
+def make_slow_env(seconds: float):
+    return Latency(make_env(), seconds) if seconds > 0 else make_env()
+
+
+def timing_systems(seed: int, n: int, latency_s: float) -> dict:
+    make = functools.partial(make_slow_env, latency_s)
+    kw = dict(seed=seed, lower=LOWER, upper=UPPER)
+    return {"sequential": GymnasiumSystem(make(), to_state, to_action, HORIZON, **kw),
+            "SyncVectorEnv": GymnasiumSystem(make, to_state, to_action, HORIZON, vector=n, asynchronous=False, **kw),
+            "AsyncVectorEnv": GymnasiumSystem(make, to_state, to_action, HORIZON, vector=n, **kw)}
+
+
+def vector_timing(seed: int, policies: list, cost, repeats: int, latency_s: float, log) -> dict:
+    """Wall time of flying ``policies`` (one line search) through a recorder: in turn, and ``vector=len``
+    on a ``SyncVectorEnv`` and an ``AsyncVectorEnv``, each step delayed by ``latency_s``."""
+    n = len(policies)
+    t0 = time.perf_counter()
+    systems = timing_systems(seed, n, latency_s)
+    build = time.perf_counter() - t0
+    times, flown = {k: [] for k in systems}, {}
+    try:
+        for rep in range(repeats + 1):  # the first round compiles the policies' controls and is not timed
+            for name, system in systems.items():
+                recorder = TrialRecorder(system, cost, n, progress=False)
+                t0 = time.perf_counter()
+                flown[name] = recorder.run(policies, alphas=[1.0, 0.5, 0.25][:n], label="line_search")
+                if rep:
+                    times[name].append(time.perf_counter() - t0)
+                recorder.close()
+    finally:
+        for system in systems.values():
+            system.close()
+    ref = flown["sequential"]
+    diff = max(float(np.max(np.abs(a.xs - b.xs))) for k in systems for a, b in zip(ref, flown[k]))
+    same = all(a.done_at == b.done_at and a.event == b.event for k in systems for a, b in zip(ref, flown[k]))
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    log(f"line search of {n} on seed {seed}, step latency {1e3 * latency_s:g} ms: "
+        + ", ".join(f"{k} {v:.3f} s" for k, v in med.items()) + f"; max |xs diff| {diff:.1e}")
+    return {"seed": seed, "trials": n, "repeats": repeats, "latency_ms": 1e3 * latency_s, "seconds": times,
+            "median_s": med, "speedup": {k: med["sequential"] / v for k, v in med.items()},
+            "build_s": build, "max_abs_state_diff": diff, "same_events": same,
+            "episode_steps": [t.done_at or HORIZON for t in ref], "cpu_count": os.cpu_count()}
+
+
+# --- tables --------------------------------------------------------------------------------------------------
+def _f(v, fmt="{:.4g}"):
+    return "—" if v is None else fmt.format(v)
+
+
+def _oc(o) -> str:
+    return f"{o['event'] or 'none (hovering at the horizon)'}"
+
+
+def md_table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
+
+
+def seed_rows(rows) -> tuple[list, list]:
+    header = ["seed", "π0 outcome", "π0 reward", "π0 cost", "learned outcome", "learned reward", "learned cost",
+              "first success (episode)", "episodes used", "stop"]
+    out = []
+    for r in rows:
+        if r["pi0"] is None:  # no episode: the model plan did not converge
+            out.append([r["seed"], "plan not converged: no episode", "—", "—", "—", "—", "—", "—", 0, r["stop_reason"]])
+            continue
+        out.append([r["seed"], _oc(r["pi0"]), _f(r["pi0"]["total_reward"], "{:.0f}"), _f(r["pi0"]["cost"]),
+                    _oc(r["learned"]), _f(r["learned"]["total_reward"], "{:.0f}"), _f(r["learned"]["cost"]),
+                    _f(r["episodes_to_first_success"], "{}"), r["episodes_used"], r["stop_reason"]])
+    return header, out
+
+
+def _ok(o, key="success") -> bool:
+    return o is not None and bool(o[key])
+
+
+def summary(rows) -> dict:
+    return {"seeds": len(rows), "pi0_success": sum(_ok(r["pi0"]) for r in rows),
+            "learned_success": sum(_ok(r["learned"]) for r in rows),
+            "any_success_within_budget": sum(r["any_success"] for r in rows),
+            "pi0_solved_200": sum(_ok(r["pi0"], "solved_200") for r in rows),
+            "learned_solved_200": sum(_ok(r["learned"], "solved_200") for r in rows),
+            "repeated_flights": sum(r["repeated_flights"] for r in rows),
+            "plan_not_converged": [r["seed"] for r in rows if r["pi0"] is None],
+            "learned_fails_where_pi0_succeeds": [r["seed"] for r in rows if _ok(r["pi0"]) and not _ok(r["learned"])],
+            "learned_succeeds_where_pi0_fails": [r["seed"] for r in rows if _ok(r["learned"]) and not _ok(r["pi0"])]}
+
+
+def _run(r) -> str:
+    return r["cost"] + (f", vector={r['vector']}" if r["vector"] else "")
+
+
+def diagnose(r) -> str:
+    """What the incumbent of a seed that did not land did, from its recorded trials."""
+    if r["pi0"] is None:
+        plan, flown = r["model_plan"], r["unconverged_plan_flown"]
+        return (f"seed {r['seed']} ({_run(r)}): no episode: `learn` refused the model plan ({plan['status']}; "
+                f"{plan['iterations']} iterations of the last fallback, gradient norm {plan['grad_norm']:.3g}; "
+                f"model cost {plan['model_cost']:.4g}, the plan tilts to |theta| = {plan['max_abs_theta']:.2f} rad and "
+                f"sinks to y = {plan['min_y']:.2f}, through the ground the model does not have). "
+                f"Flown anyway as a diagnosis (allow_unconverged_plan=True, not the default): pi0 "
+                f"{flown['pi0']['event']}, learned {flown['learned']['event']} after {flown['episodes_used']} "
+                f"episodes, first landing at episode {flown['episodes_to_first_success']}")
+    best = next(t for t in r["trials"] if t["index"] == r["learned"]["index"])
+    events = {}
+    for t in r["trials"]:
+        events[str(t["event"])] = events.get(str(t["event"]), 0) + 1
+    what = {None: f"never came to rest within {HORIZON} steps: {best['steps_near_pad']} steps within 0.02 of "
+                  f"touchdown height, {best['main_on_near_pad']} of them with the main engine firing (p > 0.5), "
+                  f"{best['side_on_near_pad']} with a side engine firing (|s| > 0.5)",
+            "crash": f"crashed at step {best['done_at']}", "at_rest": "came to rest off the pad"}[best["event"]]
+    improved = sum(1 for h in r["history"][1:] if h["improved"])
+    landing = r["cheapest_landing"]
+    ranked = ("" if landing is None else f"; the cheapest landing flown, trial {landing}, costs "
+              f"{r['trials'][landing]['cost']:.4g} (of which {r['trials'][landing]['cost_of_unflown_controls']:.3g} "
+              "for controls after it came to rest), more than the incumbent: the cost ranks this non-landing first")
+    repeats = [(t["index"], t["repeats_trial"]) for t in r["trials"] if t["repeats_trial"] is not None]
+    ranked += f"; episodes that repeated an earlier flight exactly (episode, repeated): {repeats}" if repeats else ""
+    return (f"seed {r['seed']} ({_run(r)}): incumbent trial {best['index']} {what}; end state "
+            f"{best['end_state']}; events over {r['episodes_used']} episodes {events}; {improved} of "
+            f"{len(r['history']) - 1} iterations improved the real cost ({r['pi0']['cost']:.4g} -> "
+            f"{r['learned']['cost']:.4g}); stop: {r['stop_reason']}{ranked}")
+
+
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def markdown(result: dict) -> str:
+    s = result["settings"]
+    lines = [f"# Third-party environment: {ENV_ID}" + (" (quick smoke run)" if s["quick"] else ""), "",
+             f"Generated by `benchmarks/third_party.py` on {result['date']} "
+             f"(commit `{(result['commit'] or '?')[:10]}`, "
+             f"gymnasium {result['gymnasium']}, jax {result['jax']}, {result['cpu_count']} cores, float64); runtime "
+             f"{result['seconds']:.0f} s. `learn` with the library's default options "
+             f"(`{' '.join(result['solver'].split())}`), budget "
+             f"{s['budget']} episodes per seed, horizon {s['horizon']} steps ({s['horizon'] / FPS:.0f} s); one "
+             "episode = one trial, counted at the environment's own `reset(seed=seed)`.", "",
+             "Success: the episode terminates because the lander is at rest (`not lander.awake`) between the "
+             "flags, without `game_over`; *reward* is the episode's total over the horizon (Gymnasium's 'solved' is "
+             "200); *cost* is the real cost J of the recorded flight under the benchmark's cost.", ""]
+    for name, block in result["runs"].items():
+        sm = block["summary"]
+        lines += [f"## Cost `{name}`" + (" (vector=3, parallel line search)" if block["vector"] else ""), "",
+                  f"Aim {block['aim']:+g} in observation height. π0 succeeds on {sm['pi0_success']} of {sm['seeds']} "
+                  f"seeds, the learned policy on {sm['learned_success']}; some episode succeeds within the budget on "
+                  f"{sm['any_success_within_budget']}. Reward ≥ 200: π0 {sm['pi0_solved_200']}, learned "
+                  f"{sm['learned_solved_200']}. Episodes that flew exactly as an earlier one of the same seed: "
+                  f"{sm['repeated_flights']}.", "", md_table(*seed_rows(block["rows"])), ""]
+    if result["vector_timing"]:
+        v0 = result["vector_timing"][0]
+        lines += ["## Parallel trials: a 3-step line search", "",
+                  f"The first three line-search policies of seed {v0['seed']} (cost `settle`; episodes of "
+                  f"{v0['episode_steps']} steps) flown through a `TrialRecorder`: in turn, and with "
+                  f"`GymnasiumSystem(make_env, ..., vector={v0['trials']})` on a `SyncVectorEnv` "
+                  "(`asynchronous=False`) and an `AsyncVectorEnv` (default), median wall time of "
+                  f"{v0['repeats']} rounds after an untimed one, on {v0['cpu_count']} shared cores. The second "
+                  "row delays every step by a sleep (a slower simulator, or a robot's control period).", "",
+                  md_table(["step latency", *[f"{k} (s)" for k in v0["median_s"]], "speed-up Sync / Async"],
+                           [[f"{v['latency_ms']:g} ms", *[f"{x:.3f}" for x in v["median_s"].values()],
+                             f"×{v['speedup']['SyncVectorEnv']:.2f} / ×{v['speedup']['AsyncVectorEnv']:.2f}"]
+                            for v in result["vector_timing"]]), "",
+                  "Every vector trial equals the sequential one (max |Δx| "
+                  f"{max(v['max_abs_state_diff'] for v in result['vector_timing']):.1e}, same ends and events: "
+                  f"{all(v['same_events'] for v in result['vector_timing'])}).", ""]
+    lines += ["## Diagnosis of the seeds that did not land", ""]
+    failed = [r for block in result["runs"].values() for r in block["rows"] if not _ok(r["learned"])]
+    lines += diagnosis_summary(failed, result["runs"]) + [f"- {diagnose(r)}" for r in failed] or ["Every seed landed."]
+    return "\n".join(lines) + "\n"
+
+
+def diagnosis_summary(failed: list, runs: dict) -> list[str]:
+    """What the failures have in common, counted from the records (the mechanisms are the environment's)."""
+    refused = [r for r in failed if r["pi0"] is None]
+    failed = [r for r in failed if r["pi0"] is not None]
+    head = ([f"{len(refused)} runs spent no episode: the model plan did not converge, even continued with the "
+             "default fallbacks, and `learn` refuses to fly it (the seeds and what the plan does when flown "
+             "anyway are listed below)."] if refused else [])
+    if not failed:
+        return head + [""] if head else []
+    inc = [next(t for t in r["trials"] if t["index"] == r["learned"]["index"]) for r in failed]
+    half = [max(t["main_on_near_pad"], t["side_on_near_pad"]) > t["steps_near_pad"] / 2 for t in inc]
+    hover = sum(t["event"] is None and h for t, h in zip(inc, half))
+    main = sum(t["event"] is None and t["main_on_near_pad"] > t["steps_near_pad"] / 2 for t in inc)
+    ranked = sum(r["cheapest_landing"] is not None for r in failed)
+    flipped = sum(r["cheapest_landing"] is not None and (lambda t, b: t["cost"] - t["cost_of_unflown_controls"] <
+                  b["cost"] - b["cost_of_unflown_controls"])(r["trials"][r["cheapest_landing"]], b) for r, b in
+                  zip(failed, inc))
+    landings = [t for block in runs.values() for r in block["rows"] for t in r["trials"] if t["success"]]
+    charged = np.median([t["cost_of_unflown_controls"] for t in landings]) if landings else float("nan")
+    gave_up = sum(r["stop_reason"] == "line_search_failed" for r in failed)
+    return head + [
+            f"{len(failed)} learned policies did not land. {hover} of them end on (or just over) the legs with an "
+            f"engine firing in most of their steps near the pad ({main} the main engine, the rest a side engine): "
+            "an engine impulse wakes the Box2D body, so the "
+            "episode cannot terminate at rest while an engine fires. The crude model has no ground, so cutting "
+            "the engine there drops the model lander below its aim, and the corrected model keeps the crude "
+            "model's derivatives: the improvement direction keeps the engines on. The real cost does not see "
+            "the rest either: `learn` has no event terms (the recorder's `event_costs` are not among its "
+            "options), and a trial that ended is held in its last state while its cost still counts the "
+            f"controls the policy would have given (median {charged:.3g} cost units per landing, "
+            "`cost_of_unflown_controls`). In "
+            f"{ranked} of the {len(failed)} runs a landing was flown and costs more than the non-landing kept; "
+            f"without the charge for unflown controls it would rank first in {flipped} of them. "
+            f"{gave_up} stopped on `line_search_failed` before the budget.", ""]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="2 seeds, the settle cost only, fewer timing rounds")
+    parser.add_argument("--seeds", type=int, default=20, help="reset seeds 0..N-1 (default 20)")
+    parser.add_argument("--no-vector-learn", action="store_true", help="skip learn on vector=3 (parallel search)")
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
+    parser.add_argument("--markdown-only", action="store_true", help="rewrite the .md from the .json in --out")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.markdown_only:
+        (out / "third_party.md").write_text(markdown(json.loads((out / "third_party.json").read_text())))
+        return 0
+    log = lambda msg: print(msg, flush=True)  # noqa: E731
+    seeds = range(2 if args.quick else args.seeds)
+    plan = [("settle", None)] if args.quick else [("settle", None), ("pad", None)]
+    plan += [] if args.no_vector_learn or args.quick else [("settle", 3)]
+    t0 = time.perf_counter()
+    runs, results = {}, {}
+    for aim_name, vector in plan:
+        key = aim_name + ("_vector3" if vector else "")
+        pairs = [run_seed(seed, aim_name, log, vector) for seed in seeds]
+        rows = [p[0] for p in pairs]
+        results[key] = [p[1] for p in pairs]
+        runs[key] = {"aim": AIMS[aim_name], "vector": vector, "summary": summary(rows), "rows": rows}
+    k = next(i for i, r in enumerate(results["settle"]) if r is not None)  # a seed whose plan converged
+    first, seed0 = results["settle"][k], runs["settle"]["rows"][k]["seed"]
+    cost = real_cost_function(*costs(AIMS["settle"]))
+    timing = [vector_timing(seed0, [t.policy for t in first.trials[1:4]], cost, 3 if args.quick else 10, lat, log)
+              for lat in (0.0, 0.002)] if len(first.trials) >= 4 else []
+    result = {"benchmark": "third_party", "env": ENV_ID, "date": datetime.date.today().isoformat(),
+              "commit": _git_commit(), "jax": jax.__version__, "gymnasium": gym.__version__,
+              "python": platform.python_version(), "cpu_count": os.cpu_count(),
+              "solver": repr(BiasCorrectedDDP()), "seconds": time.perf_counter() - t0,
+              "settings": {"quick": args.quick, "budget": BUDGET, "horizon": HORIZON, "seeds": list(seeds),
+                           "aims": AIMS, "model": {"mass_kg": MASS_KG, "inertia_kg_m2": INERTIA_KG_M2,
+                                                   "hover_power": HOVER_POWER}},
+              "runs": runs, "vector_timing": timing}
+    (out / "third_party.json").write_text(json.dumps(result, separators=(",", ":")) + "\n")  # ~1200 episodes
+    (out / "third_party.md").write_text(markdown(result))
+    for block in runs.values():
+        log(json.dumps(block["summary"]))
+    print(f"wrote {out / 'third_party.json'} and .md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

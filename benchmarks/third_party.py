@@ -58,6 +58,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import equinox as eqx  # noqa: E402
 import gymnasium as gym  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -86,16 +87,33 @@ HOVER_POWER = GRAVITY_M_S2 / FPS * MASS_KG / MAIN_IMPULSE_N_S
 LOWER, UPPER = np.array([0.0, -1.0]), np.array([1.0, 1.0])
 
 
-def lander(x, u, t):
-    """The crude model: state ``(x, y, vx, vy, theta, omega)`` in observation units, ``u = (p, s)``."""
-    s, c = jnp.sin(x[4]), jnp.cos(x[4])
-    main, side = MAIN_IMPULSE_N_S * u[0], SIDE_IMPULSE_N_S * u[1]
-    vx = VX_M_S * x[2] + (-s * main + c * side) / MASS_KG  # impulses change the velocity, then Euler
-    vy = VY_M_S * x[3] + (c * main + s * side) / MASS_KG - GRAVITY_M_S2 / FPS
-    omega = OMEGA_RAD_S * x[5] - side * SIDE_LEVER_M / INERTIA_KG_M2
-    dt = 1.0 / FPS
-    return jnp.stack([x[0] + vx * dt / X_M, x[1] + vy * dt / Y_M, vx / VX_M_S, vy / VY_M_S, x[4] + omega * dt,
-                      omega / OMEGA_RAD_S])
+class Lander(eqx.Module):
+    """The crude model: state ``(x, y, vx, vy, theta, omega)`` in observation units, ``u = (p, s)``.
+
+    Its gravity and the two engines' impulses per step are leaves, which the problem marks learnable (a user
+    who guessed constants from the docs knows these are the uncertain ones); the shapes are fixed."""
+
+    gravity_m_s2: jax.Array = eqx.field(converter=jnp.asarray, default=GRAVITY_M_S2)
+    main_impulse_n_s: jax.Array = eqx.field(converter=jnp.asarray, default=MAIN_IMPULSE_N_S)
+    side_impulse_n_s: jax.Array = eqx.field(converter=jnp.asarray, default=SIDE_IMPULSE_N_S)
+
+    def __call__(self, x, u, t):
+        s, c = jnp.sin(x[4]), jnp.cos(x[4])
+        main, side = self.main_impulse_n_s * u[0], self.side_impulse_n_s * u[1]
+        vx = VX_M_S * x[2] + (-s * main + c * side) / MASS_KG  # impulses change the velocity, then Euler
+        vy = VY_M_S * x[3] + (c * main + s * side) / MASS_KG - self.gravity_m_s2 / FPS
+        omega = OMEGA_RAD_S * x[5] - side * SIDE_LEVER_M / INERTIA_KG_M2
+        dt = 1.0 / FPS
+        return jnp.stack([x[0] + vx * dt / X_M, x[1] + vy * dt / Y_M, vx / VX_M_S, vy / VY_M_S, x[4] + omega * dt,
+                          omega / OMEGA_RAD_S])
+
+
+lander = Lander()
+
+
+def learnable(model: Lander):
+    """The leaves the learning loop identifies: gravity and the engines' impulses."""
+    return model.gravity_m_s2, model.main_impulse_n_s, model.side_impulse_n_s
 
 
 # --- the costs: track to the pad, land softly, save fuel -----------------------------------------------
@@ -155,7 +173,7 @@ def problem_for(seed: int, aim: float) -> ja.ControlProblem:
     running, terminal = costs(aim)
     us0 = jnp.tile(jnp.array([HOVER_POWER, 0.0]), (HORIZON, 1))
     return ja.ControlProblem(lander, running, terminal, jnp.asarray(to_state(obs)), us0, jnp.asarray(LOWER),
-                             jnp.asarray(UPPER))
+                             jnp.asarray(UPPER), learnable=learnable)
 
 
 # --- one seed ----------------------------------------------------------------------------------------------

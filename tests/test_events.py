@@ -121,3 +121,21 @@ def test_a_horizon_beyond_the_time_limit_is_refused_unless_allowed():
     (out,) = system.run([Policy.open_loop(jnp.zeros((250, 1)), jnp.zeros((251, 3)))])
     assert out.done_at == 200 and out.event == "truncated"
     assert GymnasiumSystem(env, lambda o: o, lambda u: u, 200).horizon == 200
+
+
+def test_learn_charges_event_costs_to_every_trial_it_flies(tmp_path):
+    import jaxrl_approx as ja
+
+    system = JaxSystem(falling, jnp.array([0.2, 0.0]), H, crashed=lambda x: x[0] < 0.0)
+    weak_gravity = lambda x, u, t: jnp.stack([x[0] + 0.1 * x[1], x[1] + 0.1 * (u[0] - 5.0)])  # noqa: E731
+    problem = ja.ControlProblem(weak_gravity, lambda x, u, t: (x[0] - 0.2) ** 2 + 1e-3 * u @ u,
+                                lambda x: 10 * x[1] ** 2, jnp.array([0.2, 0.0]), jnp.zeros((H, 1)))
+    res = ja.learn(problem, system, budget=6, progress=False, event_costs={"crash": 500.0}, run_dir=tmp_path)
+    assert res.trials[0].event == "crash"  # the model's plan holds 5 N against 9.81: it falls onto the ground
+    for t in res.trials:
+        assert t.cost == pytest.approx(float(problem.cost(t.xs, t.us)) + 500.0 * (t.event == "crash"), rel=1e-12)
+    with pytest.raises(ja.RunDirectoryError, match="another problem or other solver settings"):
+        ja.learn(problem, system, budget=6, progress=False, event_costs={"crash": 1.0}, run_dir=tmp_path, resume=True)
+    with pytest.raises(ValueError, match="never reports"):
+        ja.learn(problem, JaxSystem(falling, jnp.array([0.2, 0.0]), H), budget=2, progress=False,
+                 event_costs={"crash": 1.0})

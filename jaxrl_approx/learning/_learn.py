@@ -36,9 +36,12 @@ def _plan_treedef():
     return jax.tree_util.tree_structure(template)
 
 
-def setup_fingerprint(problem: ControlProblem, solver: BiasCorrectedDDP) -> str:
-    """What a saved state belongs to: the problem's values and callables, and the solver's options."""
-    return fingerprint(problem, repr(solver))
+def setup_fingerprint(problem: ControlProblem, solver: BiasCorrectedDDP, event_costs: dict | None = None) -> str:
+    """What a saved state belongs to: the problem's values and callables, the solver's options and the event
+    penalties."""
+    if not event_costs:
+        return fingerprint(problem, repr(solver))
+    return fingerprint(problem, repr(solver), repr(sorted(event_costs.items())))
 
 
 def save_state(recorder: TrialRecorder, state: LearnState, setup: str = "") -> None:
@@ -119,6 +122,7 @@ def learn(
     resume: bool = False,
     progress=None,
     throw: bool = False,
+    event_costs: dict | None = None,
     **options,
 ) -> LearningResult:
     """Learn a policy for ``real_system`` from a crude model and few real trials.
@@ -146,6 +150,10 @@ def learn(
         throw: raise :class:`~jaxrl_approx.learning.LearningError` when the run
             stops on a failure (``line_search_failed``, ``regularisation_exhausted``)
             instead of returning it in ``result``.
+        event_costs: ``{event: penalty}`` added to the real cost of every trial that
+            ended with that event (for example ``{"crash": 1e4}`` or a negative
+            ``{"success": -100.0}``); the system must report those events
+            (:class:`~jaxrl_approx.systems.TrialRecorder`).
         **options: the solver's options by their flat names, instead of
             ``solver``: ``method`` ("ddp" or "ilqr"), ``alphas``, ``line_search``
             ("auto", "parallel", "sequential"), ``min_improvement``, ``patience``,
@@ -176,9 +184,9 @@ def learn(
         raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")
     solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
     recorder = TrialRecorder(real_system, real_cost_function(problem.running_cost, problem.terminal_cost), budget,
-                             run_dir=run_dir, resume=resume, name="learn", progress=progress)
+                             run_dir=run_dir, resume=resume, name="learn", progress=progress, event_costs=event_costs)
     try:
-        setup = setup_fingerprint(problem, solver)
+        setup = setup_fingerprint(problem, solver, recorder.event_costs)
         state = restore_state(recorder, setup) if resume else None
         if state is None:
             state = solver.init(problem, recorder)

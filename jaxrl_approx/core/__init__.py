@@ -4,6 +4,8 @@ on this one; it imports none.
 """
 
 from ._checks import check_int as check_int
+from ._checks import check_key as check_key
+from ._checks import check_keys as check_keys
 from ._checks import check_real as check_real
 from ._dtype import warn_if_float32 as warn_if_float32
 from ._files import atomic_write_bytes as atomic_write_bytes

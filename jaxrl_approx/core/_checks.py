@@ -182,3 +182,32 @@ def check_control_count(m: int, lower, upper, name: str = "us0") -> None:
             raise ValueError(f"{side} must have shape (m,) = ({m},) or (H, {m}) to match {name}, got {shape}: {name} "
                              f"has {m} control(s) per step but {side} has {shape[-1]}; if the system has {shape[-1]} "
                              f"controls, give {name} of shape (H, {shape[-1]}).")
+
+
+def check_key(key, name: str = "key") -> Array:
+    """A ``jax.random`` key as raw ``uint32`` data of shape ``(2,)``: ``jax.random.PRNGKey(seed)``, or a
+    typed key (``jax.random.key(seed)``, turned into its data); anything else is a ``ValueError`` naming
+    ``name`` and the fix. Shapes only are checked, so it works on traced keys (inside ``jit`` / ``vmap``)."""
+    if hasattr(key, "dtype") and jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    try:
+        arr = jnp.asarray(key)
+    except TypeError:
+        raise ValueError(f"{name} must be a jax.random key (jax.random.PRNGKey(seed)), got {key!r}.") from None
+    if arr.shape != (2,) or arr.dtype != jnp.uint32:
+        raise ValueError(f"{name} must be one jax.random key: jax.random.PRNGKey(seed), uint32 of shape (2,); got "
+                         f"{arr.dtype} of shape {arr.shape}. For a batch pass one key per trial "
+                         "(jax.random.split(key, count) has shape (count, 2)).")
+    return arr
+
+
+def check_keys(keys, count: int, name: str = "keys") -> Array:
+    """``count`` keys stacked, ``uint32`` of shape ``(count, 2)`` (see :func:`check_key`)."""
+    if hasattr(keys, "dtype") and jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
+        keys = jax.random.key_data(keys)
+    arr = jnp.asarray(keys) if not isinstance(keys, (list, tuple)) else jnp.stack(
+        [check_key(k, f"{name}[{i}]") for i, k in enumerate(keys)]) if keys else jnp.zeros((0, 2), jnp.uint32)
+    if arr.shape != (count, 2) or arr.dtype != jnp.uint32:
+        raise ValueError(f"{name} must hold one jax.random key per trial: uint32 of shape ({count}, 2) "
+                         f"(jax.random.split(key, {count})); got {arr.dtype} of shape {arr.shape}.")
+    return arr

@@ -60,6 +60,8 @@ class Trial:
         accepted: whether the caller kept its policy as the new incumbent.
         event: why the trial ended early (one of :data:`~jaxrl_approx.systems.EVENTS`), or ``None``.
         rewards: the environment's reward per step ``(H,)`` where it gives them, else ``None``.
+        key: the ``jax.random`` key data ``(k0, k1)`` of the trial's noise on a system that takes keys
+            (``jax.numpy.asarray(key, "uint32")`` flies it again), else ``None``.
     """
 
     index: int
@@ -74,6 +76,7 @@ class Trial:
     accepted: bool = False
     event: str | None = None
     rewards: np.ndarray | None = None
+    key: tuple[int, int] | None = None
 
     @property
     def total_reward(self) -> float | None:
@@ -90,6 +93,8 @@ class Trial:
                "accepted": self.accepted, "event": self.event}
         if self.rewards is not None:
             out["total_reward"] = json_float(self.total_reward)
+        if self.key is not None:
+            out["key"] = [int(k) for k in self.key]
         if not isinstance(self.policy, Policy):
             out["controller"] = controller_digest(self.policy)
         return out
@@ -242,7 +247,7 @@ class TrialRecorder:
         return self._verified(index)
 
     def run(self, policies: Sequence[Any], *, iteration: int = 0, alphas: Sequence[float] | None = None,
-            label: str = "", stop_when: Callable[[Trial], bool] | None = None) -> list[Trial]:
+            label: str = "", stop_when: Callable[[Trial], bool] | None = None, keys=None) -> list[Trial]:
         """Fly ``policies`` as real trials and return the recorded :class:`Trial` s.
 
         Items are :class:`~jaxrl_approx.Policy` objects or, on a system that
@@ -250,6 +255,8 @@ class TrialRecorder:
         Without ``stop_when`` the whole batch goes to the system at once (a
         ``parallel`` system runs it in one go); with it, one at a time,
         stopping after the first trial for which ``stop_when(trial)`` is true.
+        ``keys`` (one ``jax.random`` key per policy, on a ``seedable`` system)
+        fix each trial's noise; the key a trial flew with is in :attr:`Trial.key`.
         Raises :class:`BudgetExhausted` if the budget cannot cover the whole
         batch (ask for at most :attr:`remaining`).
         """
@@ -264,17 +271,22 @@ class TrialRecorder:
         chunks = [list(range(len(policies)))] if stop_when is None else [[i] for i in range(len(policies))]
         out: list[Trial] = []
         for chunk in chunks if policies else []:
-            outcomes = self._outcomes([policies[i] for i in chunk])
+            outcomes = self._outcomes([policies[i] for i in chunk], None if keys is None else [keys[i] for i in chunk])
             out += [self._make_trial(oc, policies[i], iteration, alphas[i], label) for i, oc in zip(chunk, outcomes)]
             if stop_when is not None and stop_when(out[-1]):
                 break
         return out
 
-    def _outcomes(self, policies: list) -> list:
+    def _outcomes(self, policies: list, keys=None) -> list:
         start = len(self.trials)
         n_rec = max(0, min(len(policies), len(self._recorded) - start))
         replayed = [("recorded", *self._checked(start + j, policies[j])) for j in range(n_rec)]
-        return replayed + (self.system.run(policies[n_rec:]) if n_rec < len(policies) else [])
+        if n_rec == len(policies):
+            return replayed
+        rest = policies[n_rec:]
+        if keys is None:  # a system of the protocol before keys need not take them
+            return replayed + self.system.run(rest)
+        return replayed + self.system.run(rest, keys=jnp.stack([jnp.asarray(k, jnp.uint32) for k in keys[n_rec:]]))
 
     def _make_trial(self, oc, policy, iteration: int, alpha: float, label: str) -> Trial:
         index = len(self.trials)
@@ -285,12 +297,13 @@ class TrialRecorder:
             cost = float(info["cost"]) if info["cost"] is not None else float("inf")
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost, xs=arrays["xs"], us=arrays["us"],
                           done_at=info["done_at"], policy=policy, label=info.get("label", label),
-                          event=info.get("event"), rewards=arrays.get("rewards"))
+                          event=info.get("event"), rewards=arrays.get("rewards"),
+                          key=None if info.get("key") is None else tuple(int(k) for k in info["key"]))
         else:
             cost = self._real_cost(oc.xs, oc.us, oc.event)
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost,
                           xs=oc.xs, us=oc.us, done_at=oc.done_at, policy=policy, label=label, event=oc.event,
-                          rewards=oc.rewards)
+                          rewards=oc.rewards, key=oc.key)
             if self.directory is not None:
                 self.directory.write_trial(index, _arrays(trial), trial.summary())
         self.trials.append(trial)

@@ -12,13 +12,19 @@ that improves.
 - :class:`JaxSystem`: any JAX dynamics (the true craft). A batch of policies is
   rolled out at once with ``jax.vmap`` through :func:`jaxrl_approx.rollout_policy`.
   With ``crashed(x) -> bool`` (for the craft, ``deck.collides``) the state
-  freezes where the crash happened, and the outcome says when.
+  freezes where the crash happened, and the outcome says when. Its dynamics may
+  be random (:class:`AbstractRandomDynamics`, for the craft the wind): then every
+  trial takes a ``jax.random`` key, given (``run(policies, keys=...)``, vmapped
+  with the policies; the same key, the same flight) or drawn from the system's
+  own stream (``seed``), and the outcome says which.
 - :class:`BlackBoxSystem`: plain Python ``reset() -> x0`` and
   ``step(u) -> x_next`` (or ``(x_next, done)``): a game, a robot, a NumPy
-  simulator. One trial at a time.
+  simulator. One trial at a time. It draws its own noise afresh every trial and
+  cannot be seeded (``keys`` are refused).
 - :class:`GymnasiumSystem`: a Gymnasium environment with user maps
   ``observation_to_state(obs)`` and ``control_to_action(u)``; a trial ends
-  early when the environment terminates.
+  early when the environment terminates. ``run(policies, keys=...)`` seeds each
+  episode's ``env.reset`` from its key.
 
 A trial that ends early keeps its last state for the remaining steps (the
 craft lies where it crashed), so its cost counts the rest of the horizon.
@@ -36,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import check_int
+from ..core import check_int, check_keys
 from ..core._checks import check_model
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate
 
@@ -60,7 +66,8 @@ class Outcome:
     ``done_at`` on the state is frozen. ``event`` says why it ended early (one
     of :data:`EVENTS`; ``None`` with ``done_at``: ended, reason not given).
     ``rewards`` ``(H,)`` are an environment's rewards per step (NaN after the
-    end), where it gives them; ``info`` its last info dictionary.
+    end), where it gives them; ``info`` its last info dictionary; ``key`` the
+    ``jax.random`` key data of the trial's noise on a system that takes keys.
     """
 
     xs: np.ndarray
@@ -69,6 +76,7 @@ class Outcome:
     event: str | None = None
     rewards: np.ndarray | None = None
     info: dict | None = None
+    key: tuple[int, int] | None = None
 
     def __post_init__(self):
         check_event(self.event, "Outcome.event")
@@ -108,12 +116,15 @@ class AbstractRealSystem(abc.ABC):
 
     horizon: int
     parallel: bool = False
+    #: Whether :meth:`run` takes ``keys`` (one ``jax.random`` key per trial) that fix the trial's noise.
+    seedable: bool = False
     #: The events this system can report (a cost that penalises another event is refused).
     events: tuple[str, ...] = ()
 
     @abc.abstractmethod
-    def run(self, policies: Sequence) -> list[Outcome]:
-        """Run each policy (or feedback controller ``u = c(x, t)``) once from the system's start state."""
+    def run(self, policies: Sequence, keys=None) -> list[Outcome]:
+        """Run each policy (or feedback controller ``u = c(x, t)``) once from the system's start state;
+        ``keys`` (one ``jax.random`` key per policy) on a :attr:`seedable` system."""
 
     def check_policy(self, policy) -> None:
         if isinstance(policy, Policy) and policy.horizon != self.horizon:
@@ -121,6 +132,21 @@ class AbstractRealSystem(abc.ABC):
                 f"policy horizon {policy.horizon} does not match the system's horizon {self.horizon}; "
                 "build the policy on the same horizon."
             )
+
+
+class AbstractRandomDynamics(eqx.Module):
+    """Dynamics with noise: ``realise(key)`` is the dynamics ``f(x, u, t)`` of one draw, a pure
+    function of the ``jax.random`` key (vmappable over keys). :class:`JaxSystem` flies each trial in
+    the draw of its key."""
+
+    @abc.abstractmethod
+    def realise(self, key):
+        """The dynamics ``f(x, u, t)`` in the noise drawn from ``key``."""
+
+
+def _key_tuple(key) -> tuple[int, int]:
+    data = np.asarray(key, dtype=np.uint32)
+    return int(data[0]), int(data[1])
 
 
 class StopOnCrash(eqx.Module):
@@ -141,22 +167,30 @@ def _done(crashed, xs):
     return jnp.zeros(xs.shape[:-1], bool) if crashed is None else jnp.vectorize(crashed, signature="(n)->()")(xs)
 
 
+def _realised(dynamics, key):
+    return dynamics if key is None else dynamics.realise(key)
+
+
 @eqx.filter_jit
-def _run_batch(dynamics, x0, policies, lower, upper, crashed):
-    traj = jax.vmap(lambda p: rollout_policy(_with_crash(dynamics, crashed), x0, p, lower, upper))(policies)
+def _run_batch(dynamics, x0, policies, lower, upper, crashed, keys=None):
+    def one(p, key):
+        return rollout_policy(_with_crash(_realised(dynamics, key), crashed), x0, p, lower, upper)
+
+    traj = jax.vmap(one)(policies, keys)
     return traj.xs, traj.us, _done(crashed, traj.xs)
 
 
 @eqx.filter_jit
-def _fly(dynamics, x0, controller, horizon, lower, upper, crashed):
-    traj = simulate(_with_crash(dynamics, crashed), x0, controller, horizon, lower, upper)
+def _fly(dynamics, x0, controller, horizon, lower, upper, crashed, key=None):
+    traj = simulate(_with_crash(_realised(dynamics, key), crashed), x0, controller, horizon, lower, upper)
     return traj.xs, traj.us, _done(crashed, traj.xs)
 
 
-def _outcome(xs, us, done) -> Outcome:
+def _outcome(xs, us, done, key=None) -> Outcome:
     hits = np.flatnonzero(done)
     at = int(hits[0]) if hits.size else None
-    return Outcome(xs=xs, us=us, done_at=at, event=None if at is None else "crash")
+    return Outcome(xs=xs, us=us, done_at=at, event=None if at is None else "crash",
+                   key=None if key is None else _key_tuple(key))
 
 
 class JaxSystem(AbstractRealSystem):
@@ -169,11 +203,14 @@ class JaxSystem(AbstractRealSystem):
         lower, upper: actuator box applied to every control, ``(m,)`` or ``(H, m)``.
         crashed: optional ``crashed(x) -> bool``; the trial ends at the first
             crashed state, which is then held.
+        seed: on random dynamics (:class:`AbstractRandomDynamics`), the seed of the stream that a
+            trial's key is drawn from when the caller gives none.
     """
 
     parallel = True
 
-    def __init__(self, dynamics, x0, horizon: int, lower=None, upper=None, crashed: Callable | None = None):
+    def __init__(self, dynamics, x0, horizon: int, lower=None, upper=None, crashed: Callable | None = None,
+                 seed: int = 0):
         x0 = np.asarray(x0, dtype=float)
         if x0.ndim != 1:
             raise ValueError(f"x0 must have shape (n,), got {x0.shape}.")
@@ -184,9 +221,13 @@ class JaxSystem(AbstractRealSystem):
         self.horizon = check_int(horizon, "horizon", what="control steps")
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
         self.crashed = crashed
+        self.seedable = isinstance(dynamics, AbstractRandomDynamics)
+        self.seed = int(seed)
+        self._stream = jax.random.PRNGKey(self.seed)
         m = _control_count(self.lower, self.upper)
         if m is not None:  # the box says how many controls: check the dynamics once, abstractly
-            check_model(dynamics, None, None, x0.shape[0], m, self.x0.dtype)
+            one = dynamics.realise(jax.random.PRNGKey(0)) if self.seedable else dynamics
+            check_model(one, None, None, x0.shape[0], m, self.x0.dtype)
         if crashed is not None:
             shape = jax.eval_shape(crashed, jax.ShapeDtypeStruct(x0.shape, self.x0.dtype)).shape
             if shape != ():
@@ -194,28 +235,49 @@ class JaxSystem(AbstractRealSystem):
                                  f"{shape}.")
         self.events = () if crashed is None else ("crash",)
 
-    def run(self, policies: Sequence) -> list[Outcome]:
+    def draw_keys(self, count: int):
+        """``count`` fresh keys ``(count, 2)`` from the system's own stream (random dynamics only)."""
+        self._stream, sub = jax.random.split(self._stream)
+        return jax.random.split(sub, count)
+
+    def _keys(self, keys, count: int):
+        if keys is None:
+            return self.draw_keys(count) if self.seedable and count else None
+        if not self.seedable:
+            raise ValueError("keys were given but this JaxSystem's dynamics are deterministic (not an "
+                             "AbstractRandomDynamics): every trial is the same; pass keys=None.")
+        return check_keys(keys, count, "keys")
+
+    def run(self, policies: Sequence, keys=None) -> list[Outcome]:
         """Fly each item once: :class:`~jaxrl_approx.Policy` objects as one vmapped batch, any other
-        feedback controller ``u = c(x, t)`` through :meth:`fly`."""
+        feedback controller ``u = c(x, t)`` through :meth:`fly`; on random dynamics item ``i`` in the
+        draw of ``keys[i]`` (default: fresh keys from the system's stream)."""
         for p in policies:
             self.check_policy(p)
             _check_controls(self, p)
+        keys = self._keys(keys, len(policies))
         if not all(isinstance(p, Policy) for p in policies):
-            return [self.run([p])[0] if isinstance(p, Policy) else self.fly(p) for p in policies]
+            ks = [None] * len(policies) if keys is None else list(keys)
+            return [self.run([p], None if k is None else k[None])[0] if isinstance(p, Policy) else self.fly(p, k)
+                    for p, k in zip(policies, ks)]
         batch = stack_policies(policies)
         lo = None if self.lower is None else jnp.asarray(self.lower)
         hi = None if self.upper is None else jnp.asarray(self.upper)
-        xs, us, done = (np.asarray(a) for a in _run_batch(self.dynamics, self.x0, batch, lo, hi, self.crashed))
-        return [_outcome(xs[i], us[i], done[i]) for i in range(len(policies))]
+        xs, us, done = (np.asarray(a) for a in _run_batch(self.dynamics, self.x0, batch, lo, hi, self.crashed,
+                                                          keys))
+        return [_outcome(xs[i], us[i], done[i], None if keys is None else keys[i]) for i in range(len(policies))]
 
-    def fly(self, controller) -> Outcome:
+    def fly(self, controller, key=None) -> Outcome:
         """Fly any feedback controller ``u = controller(x, t)`` (an equinox Module, e.g. the
-        autopilot) once, with the same box, crash test and freezing as :meth:`run`."""
+        autopilot) once, with the same box, crash test and freezing as :meth:`run` (and, on random
+        dynamics, in the draw of ``key``; default: a fresh key)."""
+        key = None if key is None and not self.seedable else self._keys(None if key is None else [key], 1)
+        key = None if key is None else key[0]
         lo = None if self.lower is None else jnp.asarray(self.lower)
         hi = None if self.upper is None else jnp.asarray(self.upper)
         xs, us, done = (np.asarray(a) for a in _fly(self.dynamics, self.x0, controller, self.horizon, lo, hi,
-                                                     self.crashed))
-        return _outcome(xs, us, done)
+                                                     self.crashed, key))
+        return _outcome(xs, us, done, key)
 
 
 @eqx.filter_jit
@@ -265,7 +327,10 @@ class BlackBoxSystem(AbstractRealSystem):
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
         self.catch = tuple(catch)
 
-    def run(self, policies: Sequence) -> list[Outcome]:
+    def run(self, policies: Sequence, keys=None) -> list[Outcome]:
+        if keys is not None:
+            raise ValueError(f"{type(self).__name__} cannot be seeded: it draws its own noise afresh every trial; "
+                             "pass keys=None (compare its trials with a statistical acceptance rule instead).")
         return [self._run_one(p) for p in policies]
 
     def _start(self, policy) -> np.ndarray:
@@ -328,7 +393,8 @@ class GymnasiumSystem(BlackBoxSystem):
         horizon: number of control steps, at most the environment's time limit
             (``env.spec.max_episode_steps``): a longer horizon would cut every
             trial short, and is refused unless ``allow_truncation``.
-        seed: seed passed to ``env.reset`` at every trial, so trials start alike.
+        seed: seed passed to ``env.reset`` at every trial, so trials start alike (unless ``run`` is
+            given keys: then each episode's own).
         reset_options: ``options`` passed to ``env.reset``.
         lower, upper: actuator box in model controls.
         allow_truncation: accept a horizon beyond the time limit (trials then
@@ -345,8 +411,10 @@ class GymnasiumSystem(BlackBoxSystem):
                              f"(env.spec.max_episode_steps), so every trial would be cut at step {limit}; pass "
                              f"horizon <= {limit}, or allow_truncation=True to accept the cut.")
 
+        self._episode_seed = None
+
         def reset():
-            obs, _ = env.reset(seed=seed, options=reset_options)
+            obs, _ = env.reset(seed=seed if self._episode_seed is None else self._episode_seed, options=reset_options)
             return observation_to_state(obs)
 
         def step(u):
@@ -356,3 +424,20 @@ class GymnasiumSystem(BlackBoxSystem):
                                                                               "reward": float(reward)}
 
         super().__init__(reset, step, horizon, lower, upper)
+
+    seedable = True
+
+    def run(self, policies: Sequence, keys=None) -> list[Outcome]:
+        """Run each policy as one episode; with ``keys`` (one ``jax.random`` key per policy) episode
+        ``i`` is reset with the seed ``keys[i]`` gives (its last 31 bits), so a key repeats an episode."""
+        if keys is None:
+            return super().run(policies)
+        keys = np.asarray(check_keys(keys, len(policies), "keys"))
+        out = []
+        for p, k in zip(policies, keys):
+            self._episode_seed = int(k[1] & 0x7FFFFFFF)
+            try:
+                out.append(dataclasses.replace(self._run_one(p), key=_key_tuple(k)))
+            finally:
+                self._episode_seed = None
+        return out

@@ -31,5 +31,10 @@ from ._reference import resample as resample
 from ._scenario import Scenario as Scenario
 from ._scenario import ScenarioError as ScenarioError
 from ._scenario import default_config as default_config
+from ._wind import WIND_LEVELS as WIND_LEVELS
+from ._wind import GustyCraft as GustyCraft
+from ._wind import WindParams as WindParams
+from ._wind import WindSample as WindSample
+from ._wind import WindyCraft as WindyCraft
 from .metrics import evaluate as evaluate
 from .metrics import evaluate_series as evaluate_series

@@ -254,13 +254,29 @@ class TrueCraft(eqx.Module):
         )
 
     def __call__(self, x: Array, u: Array, t=None) -> Array:
+        return self.advance(x, u)
+
+    def advance(self, x: Array, u: Array, air_m_s=None, actuator_noise=None) -> Array:
+        """One control step from ``x`` under the command ``u``.
+
+        Args:
+            air_m_s: ``air_m_s(s) -> (2,)``, the air's velocity at state ``s`` (wind; drag acts on the
+                velocity relative to the air, ``-drag (v - w)``); ``None``: still air, exactly ``__call__``.
+            actuator_noise: ``(2,)`` added to the command before the actuators clip it; ``None``: none.
+        """
         e = self.effective()
+        if actuator_noise is not None:
+            u = u + actuator_noise
         thrust = jnp.clip(u[0], 0.0, e["thrust_max_N"])
         torque = jnp.clip(u[1], -e["torque_max_N_m"], e["torque_max_N_m"]) + e["misalignment_m"] * thrust
 
         def rates(s):
-            return rigid_body_rates(s, thrust, torque, e["mass_kg"], e["inertia_kg_m2"], e["gravity_m_s2"],
-                                    e["drag_N_s_m"], e["rot_drag_N_m_s"])
+            r = rigid_body_rates(s, thrust, torque, e["mass_kg"], e["inertia_kg_m2"], e["gravity_m_s2"],
+                                 e["drag_N_s_m"], e["rot_drag_N_m_s"])
+            if air_m_s is None:
+                return r
+            push = e["drag_N_s_m"] * air_m_s(s) / e["mass_kg"]  # the wind's share of -drag (v - w) / m
+            return r + jnp.concatenate([jnp.zeros(3, r.dtype), push, jnp.zeros(1, r.dtype)])
 
         h = self.nominal.dt_s / self.true.substeps
 

@@ -10,6 +10,7 @@ numbers, the same shape as a TOML or JSON scenario file)::
     [deck]                   # vertices = [[x, y], ...], start_pad / landing_pad = {x_m, half_width_m}, hull
     [waypoints]              # t_s = [...], xy_m = [[x, y], ...]
     [costs.tracking] [costs.effort] [costs.smoothness] [costs.clearance] [costs.landing]
+    [wind]                   # level = "none" | "light" | "moderate" | "strong", and any WindParams value
     start = [x, y, theta, vx, vy, omega]   # optional: default at rest on the start pad
 
 Sections and keys that are left out take the defaults of :func:`default_config`;
@@ -18,7 +19,11 @@ an unknown key is an error that names it, and so is a value out of range
 right length, saturation in (0, 1]), a craft that cannot hover within its
 thrust limit (the model's, and the real one's at its mismatch and saturation),
 a waypoint inside the terrain, or a horizon whose DDP arrays would not fit in
-memory (checked before anything is allocated). :meth:`Scenario.variant` builds a
+memory (checked before anything is allocated). The ``[wind]`` section's values
+default to those of its ``level`` (:data:`~jaxrl_approx.craft.WIND_LEVELS`);
+with any wind or noise the real system is random, one ``jax.random`` key per
+trial (:meth:`Scenario.real_system`); at level ``none`` it is exactly the
+deterministic true craft. :meth:`Scenario.variant` builds a
 variant from Python with the same keys, for example
 ``Scenario.default().variant(true_craft={"mismatch": 0.5})``.
 """
@@ -45,6 +50,7 @@ from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, Smoothn
 from ._craft import ApproxCraft, CraftParams, TrueCraft, TrueCraftParams
 from ._deck import Deck, DeckContact, Pad, default_deck, default_hull
 from ._reference import Reference, Waypoints, default_waypoints, resample
+from ._wind import WIND_LEVELS, WindParams, WindyCraft, wind_level
 
 
 class ScenarioError(ValueError):
@@ -58,12 +64,17 @@ def _defaults(cls, *skip: str) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
 
-def default_config() -> dict[str, Any]:
+def default_config(wind: str = "none") -> dict[str, Any]:
     """The built-in default scenario as a plain, editable configuration.
 
     The craft's, the true craft's and the costs' values are the defaults of their
-    classes (:class:`CraftParams`, :class:`TrueCraftParams`, the cost terms).
+    classes (:class:`CraftParams`, :class:`TrueCraftParams`, the cost terms); the
+    wind's those of the level ``wind`` (:data:`~jaxrl_approx.craft.WIND_LEVELS`).
     """
+    try:
+        wind_values = {"level": wind, **wind_level(wind)}
+    except ValueError as e:
+        raise ScenarioError(f"scenario key 'wind.level': {e}") from None
     deck = default_deck()
     wp = default_waypoints()
     return {
@@ -84,6 +95,7 @@ def default_config() -> dict[str, Any]:
             "clearance": _defaults(ClearanceCost, "deck"),
             "landing": _defaults(LandingCost, "target_xy"),
         },
+        "wind": wind_values,
         "horizon": None,
         "start": None,
     }
@@ -102,6 +114,9 @@ RULES: dict[str, dict[str, Any]] = {
                    "saturation": dict(low=0.0, low_open=True, high=1.0), "mismatch": _NONNEGATIVE,
                    "substeps": "int"},
     **{section: {k: _NONNEGATIVE for k in keys} for section, keys in _WEIGHTS.items()},
+    "wind": {"gust_std_m_s": _NONNEGATIVE, "correlation_time_s": _POSITIVE, "shear_exponent": _NONNEGATIVE,
+             "reference_height_m": _POSITIVE, "thrust_noise_N": _NONNEGATIVE, "torque_noise_N_m": _NONNEGATIVE,
+             "mean_m_s": ("signed", 2)},
     "costs.effort": {"weights": ("vector", 2)},
     "costs.clearance": {"weight": _NONNEGATIVE, "margin_m": _NONNEGATIVE, "sharpness_per_m": _POSITIVE,
                         "pad_fade_m": _POSITIVE},
@@ -121,11 +136,11 @@ def _check_value(value, path: str, rule) -> None:
     if rule == "int":
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ScenarioError(f"scenario key '{path}' must be an integer >= 1, got {value!r}.")
-    elif isinstance(rule, tuple):  # ("vector", length): non-negative weights
+    elif isinstance(rule, tuple):  # ("vector", length): non-negative weights; ("signed", length): any numbers
         if isinstance(value, (str, bytes)) or np.ndim(value) != 1 or len(value) != rule[1]:
             raise ScenarioError(f"scenario key '{path}' must be a list of {rule[1]} numbers, got {value!r}.")
         for i, v in enumerate(value):
-            _number(v, f"{path}[{i}]", **_NONNEGATIVE)
+            _number(v, f"{path}[{i}]", **(_NONNEGATIVE if rule[0] == "vector" else {}))
     else:
         _number(value, path, **rule)
 
@@ -200,6 +215,16 @@ def _merge(base: dict, override: dict, where: str) -> dict:
     return out
 
 
+def _level_of(config: dict) -> str:
+    """The wind level a (partial) configuration names (``none`` when it names none), checked."""
+    wind = config.get("wind", {})
+    level = wind.get("level", "none") if isinstance(wind, dict) else "none"
+    if level not in WIND_LEVELS:
+        raise ScenarioError(f"scenario key 'wind.level' must be one of {', '.join(WIND_LEVELS)}, got {level!r}; "
+                            "pick one of those (and override single values of it in the [wind] section).")
+    return level
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Scenario:
     """Everything one flight task needs, built from a configuration.
@@ -214,6 +239,8 @@ class Scenario:
         reference: the reference on the control grid.
         running_cost: ``l(x, u, t)``; terminal_cost: ``l_f(x)``.
         x0: start state ``(6,)``; horizon: number of control steps ``H``.
+        wind: the wind and actuator noise of the real craft (:class:`~jaxrl_approx.craft.WindParams`);
+        wind_level: the level it was built from (``none``, ``light``, ``moderate``, ``strong``).
     """
 
     name: str
@@ -227,6 +254,8 @@ class Scenario:
     terminal_cost: LandingCost
     x0: Array
     horizon: int
+    wind: WindParams = dataclasses.field(default_factory=WindParams)
+    wind_level: str = "none"
 
     # -- construction -------------------------------------------------------
     @classmethod
@@ -239,7 +268,7 @@ class Scenario:
         """Build from a (partial) configuration merged over the defaults."""
         if not isinstance(config, dict):
             raise ScenarioError(f"a scenario configuration must be a dict, got {type(config).__name__}.")
-        cfg = _merge(default_config(), config, "")
+        cfg = _merge(default_config(_level_of(config)), config, "")
         try:
             return cls._build(cfg)
         except ScenarioError:
@@ -270,9 +299,13 @@ class Scenario:
     def variant(self, **overrides) -> "Scenario":
         """A new scenario with some configuration keys replaced.
 
-        Example: ``sc.variant(true_craft={"mismatch": 0.3}, name="mild")``.
+        Example: ``sc.variant(true_craft={"mismatch": 0.3}, name="mild")``. A new wind level
+        (``wind={"level": "moderate"}``) takes that level's values, with the other keys given there.
         """
-        return type(self).from_config(_merge(self.config, overrides, ""))
+        base = self.config
+        if isinstance(overrides.get("wind"), dict) and "level" in overrides["wind"]:
+            base = {**base, "wind": default_config(_level_of(overrides))["wind"]}
+        return type(self).from_config(_merge(base, overrides, ""))
 
     def to_config(self) -> dict:
         return copy.deepcopy(self.config)
@@ -320,10 +353,11 @@ class Scenario:
             ClearanceCost(deck, **c["clearance"]),
         )
         terminal = LandingCost(deck.landing_xy, **c["landing"])
+        wind = WindParams(**{k: v for k, v in cfg["wind"].items() if k != "level"})
         return cls(
             name=str(cfg["name"]), config=cfg, approx=ApproxCraft(nominal), true=TrueCraft(nominal, true_params),
             deck=deck, waypoints=wp, reference=reference, running_cost=running, terminal_cost=terminal,
-            x0=x0, horizon=int(horizon),
+            x0=x0, horizon=int(horizon), wind=wind, wind_level=str(cfg["wind"]["level"]),
         )
 
     # -- conveniences -------------------------------------------------------
@@ -359,13 +393,27 @@ class Scenario:
         return ControlProblem(self.approx if dynamics is None else dynamics, self.running_cost, self.terminal_cost,
                               self.x0, self.initial_controls(), self.lower, self.upper)
 
-    def real_system(self) -> JaxSystem:
+    @property
+    def windy(self) -> bool:
+        """Whether the real craft is random (any wind, gust or actuator noise)."""
+        return not self.wind.is_calm()
+
+    def random_dynamics(self, ground: bool = False) -> WindyCraft:
+        """The true craft in this scenario's wind (:class:`~jaxrl_approx.craft.WindyCraft`): ``realise(key)``
+        is one draw; with ``ground`` inside the deck's ground (as the real system flies it)."""
+        contact = DeckContact(self.true, self.deck) if ground else None
+        return WindyCraft(self.true, self.wind, self.horizon, contact)
+
+    def real_system(self, seed: int = 0) -> JaxSystem:
         """The true simulator as a real system: with a ground (gentle touchdowns on a
-        pad come to rest) and a crash test (any other contact ends the trial)."""
-        return JaxSystem(DeckContact(self.true, self.deck), self.x0, self.horizon, self.lower, self.upper,
-                         crashed=self.deck.collides)
+        pad come to rest) and a crash test (any other contact ends the trial). In wind
+        (:attr:`windy`) every trial flies in the draw of its ``jax.random`` key (given to
+        ``run``, or drawn from a stream seeded by ``seed``); without, exactly the deterministic craft."""
+        dynamics = self.random_dynamics(ground=True) if self.windy else DeckContact(self.true, self.deck)
+        return JaxSystem(dynamics, self.x0, self.horizon, self.lower, self.upper, crashed=self.deck.collides,
+                         seed=seed)
 
     def summary(self) -> dict:
         return {"name": self.name, "horizon": self.horizon, "dt_s": self.dt_s,
                 "duration_s": self.horizon * self.dt_s, "reference_length_m": float(self.reference.length_m),
-                "mismatch": float(self.true.true.mismatch)}
+                "mismatch": float(self.true.true.mismatch), "wind": self.wind_level}

@@ -28,6 +28,8 @@ SECTION_NOTES = {
     "costs.smoothness": "Jerk and angular rate.",
     "costs.clearance": "Keeping the hull clear of the deck (a soft barrier, faded out over the pads).",
     "costs.landing": "The terminal cost: landing on the pad, level and at rest.",
+    "wind": "Wind and actuator noise on the real craft (WindParams): level none, light, moderate or strong; "
+            "the values below override the level's. Any wind makes every trial a draw of a jax.random key.",
 }
 
 _TOP_NOTES = {

@@ -404,6 +404,13 @@ class Scenario:
         contact = DeckContact(self.true, self.deck) if ground else None
         return WindyCraft(self.true, self.wind, self.horizon, contact)
 
+    def mean_wind_dynamics(self):
+        """The true craft in this scenario's mean wind, without gusts or noise: deterministic ``f(x, u, t)``
+        (the true craft itself when calm). The sample-average oracle plans its gains in it."""
+        if not self.windy:
+            return self.true
+        return WindyCraft(self.true, self.wind.mean_only(), self.horizon).realise(jax.random.PRNGKey(0))
+
     def real_system(self, seed: int = 0) -> JaxSystem:
         """The true simulator as a real system: with a ground (gentle touchdowns on a
         pad come to rest) and a crash test (any other contact ends the trial). In wind

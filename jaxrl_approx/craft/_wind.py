@@ -106,6 +106,11 @@ class WindParams(eqx.Module):
         """The named level of :data:`WIND_LEVELS`."""
         return cls(**wind_level(name))
 
+    def mean_only(self) -> "WindParams":
+        """The same mean wind and height profile without gusts or actuator noise (a deterministic draw)."""
+        zero = jnp.zeros_like(self.gust_std_m_s)
+        return eqx.tree_at(lambda w: (w.gust_std_m_s, w.thrust_noise_N, w.torque_noise_N_m), self, (zero, zero, zero))
+
     def is_calm(self) -> bool:
         """No wind and no noise at all (concrete values only): the real craft is deterministic."""
         leaves = (self.mean_m_s, self.gust_std_m_s, self.thrust_noise_N, self.torque_noise_N_m)

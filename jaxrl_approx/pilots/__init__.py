@@ -27,3 +27,6 @@ from ._pilots import OraclePilot as OraclePilot
 from ._pilots import Pilot as Pilot
 from ._pilots import default_pilots as default_pilots
 from ._result import PilotResult as PilotResult
+from ._stochastic import HeldOut as HeldOut
+from ._stochastic import held_out as held_out
+from ._stochastic import sample_average_oracle as sample_average_oracle

@@ -1,0 +1,169 @@
+r"""Pilots on a noisy real system: the sample-average oracle and the held-out evaluation.
+
+On a real system whose dynamics are random (:class:`~jaxrl_approx.systems.AbstractRandomDynamics`:
+``f_k = realise(key_k)``) the objective is the expected cost ``E_key J(pi; f_key)`` of a feedback
+policy ``pi: u[t] = u_bar[t] + K[t] (x[t] - x_bar[t])``.
+
+- :func:`sample_average_oracle`: the best that local optimisation on the true simulator can do in
+  that objective. DDP in the mean dynamics gives ``(u_bar0, x_bar, K)``; then ``u_bar`` is optimised
+  by iLQR on the *sample average* over ``N`` training keys, in a stacked state ``X = (x_1..x_N)``
+  with the gains in the loop::
+
+      x_k[t+1] = f_k(x_k[t], clip(u_bar[t] + K[t] (x_k[t] - x_bar[t])), t)
+      J(u_bar) = (1/N) sum_k [ sum_t l(x_k[t], u_k[t], t) + l_f(x_k[H]) ]
+
+  (one control sequence and the DDP feedback gains; an open-loop average would drift apart).
+- :func:`held_out`: the expected cost, a 95 % confidence interval and the crash rate of a policy
+  flown on keys never used to fit it, one real trial per key through a
+  :class:`~jaxrl_approx.TrialRecorder` of its own (not counted as the pilot's trials).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import ddp
+from ..core import ControlProblem, Policy, check_keys, clip_control, rollout, trajectory_cost
+from ..systems import AbstractRealSystem, TrialRecorder
+from ._baselines import trial_cost, warm_start
+
+
+class _ClosedLoop(eqx.Module):
+    """The ``N`` realisations under ``u_bar + K (x_k - x_bar)`` in one stacked state ``(N n,)``."""
+
+    realisations: Any  # the dynamics of each key, stacked along a leading axis
+    K: jax.Array
+    xs: jax.Array
+    lower: Any
+    upper: Any
+    count: int = eqx.field(static=True)
+
+    def controls(self, X, u, t):
+        xs = X.reshape(self.count, -1)
+        return jax.vmap(lambda x: clip_control(u + self.K[t] @ (x - self.xs[t]), t, self.lower, self.upper))(xs)
+
+    def __call__(self, X, u, t):
+        xs, us = X.reshape(self.count, -1), self.controls(X, u, t)
+        step = eqx.filter_vmap(lambda f, x, v: f(x, v, t))
+        return step(self.realisations, xs, us).reshape(-1)
+
+
+class _MeanRunning(eqx.Module):
+    loop: _ClosedLoop
+    running_cost: Any
+
+    def __call__(self, X, u, t):
+        us = self.loop.controls(X, u, t)
+        xs = X.reshape(self.loop.count, -1)
+        return jnp.mean(jax.vmap(lambda x, v: self.running_cost(x, v, t))(xs, us))
+
+
+class _MeanTerminal(eqx.Module):
+    count: int = eqx.field(static=True)
+    terminal_cost: Any
+
+    def __call__(self, X):
+        return jnp.mean(jax.vmap(self.terminal_cost)(X.reshape(self.count, -1)))
+
+
+def _realisations(random_dynamics, keys):
+    return eqx.filter_vmap(random_dynamics.realise)(keys)
+
+
+def sample_average_oracle(problem: ControlProblem, random_dynamics, keys, *, warm_starts=None,
+                          max_iter: int = 300, saa_iter: int = 60) -> tuple[Policy, dict]:
+    """The sample-average oracle's policy (module docstring) and what it found.
+
+    Args:
+        problem: the problem in the *mean* dynamics (no gusts, no noise), its costs and its box.
+        random_dynamics: the true simulator's random dynamics (``realise(key)``), without a ground.
+        keys: ``(N, 2)`` training keys of the sample average.
+        warm_starts: warm starts of the mean-dynamics solve (see :func:`~jaxrl_approx.pilots.warm_start`).
+        max_iter, saa_iter: iterations of the mean-dynamics DDP and of the sample-average iLQR.
+
+    Returns:
+        ``(policy, info)``: the feedback policy to fly, and ``{"mean_solution", "saa_solution",
+        "train_cost"}`` (the sample-average cost over the training keys, of the first and the last).
+    """
+    keys = check_keys(keys, int(np.shape(keys)[0]), "keys")
+    best = None
+    for start in warm_starts if warm_starts is not None else (problem.us0,):
+        sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0,
+                        warm_start(start, problem), method="ddp", lower=problem.lower, upper=problem.upper,
+                        max_iter=max_iter, throw=False)
+        if np.isfinite(float(sol.cost)) and (best is None or float(sol.cost) < float(best.cost)):
+            best = sol
+    if best is None:
+        raise RuntimeError("every oracle solve in the mean dynamics returned a non-finite cost.")
+    mean_policy = best.policy
+    lo = None if problem.lower is None else jnp.asarray(problem.lower)
+    hi = None if problem.upper is None else jnp.asarray(problem.upper)
+    loop = _ClosedLoop(_realisations(random_dynamics, keys), mean_policy.K, mean_policy.xs, lo, hi, keys.shape[0])
+    X0 = jnp.tile(problem.x0, keys.shape[0])
+    running, terminal = _MeanRunning(loop, problem.running_cost), _MeanTerminal(keys.shape[0], problem.terminal_cost)
+    saa = ddp.solve(loop, running, terminal, X0, mean_policy.us, method="ilqr", lower=problem.lower,
+                    upper=problem.upper, max_iter=saa_iter, throw=False, feasibility_phase=False)
+    start = rollout(loop, X0, mean_policy.us)
+    first = float(trajectory_cost(running, terminal, start.xs, start.us))
+    use = np.isfinite(float(saa.cost)) and float(saa.cost) < first
+    policy = Policy(us=saa.us if use else mean_policy.us, xs=mean_policy.xs, K=mean_policy.K)
+    return policy, {"mean_solution": best, "saa_solution": saa, "train_cost": (first, float(saa.cost))}
+
+
+@dataclasses.dataclass
+class HeldOut:
+    """A policy flown on held-out keys: every cost, whether each flight crashed, and the flights.
+
+    Attributes:
+        costs: real cost of each flight ``(N,)``.
+        crashed: whether each flight ended in a crash ``(N,)``.
+        flights: ``[xs (H+1, n)]`` of each flight (cut at a crash).
+        keys: the keys ``(N, 2)``.
+    """
+
+    costs: np.ndarray
+    crashed: np.ndarray
+    flights: list
+    keys: np.ndarray
+
+    @property
+    def expected_cost(self) -> float:
+        return float(np.mean(self.costs))
+
+    @property
+    def ci95(self) -> tuple[float, float]:
+        """Normal 95 % interval of the mean, ``mean +- 1.96 s / sqrt(N)``."""
+        half = 1.96 * float(np.std(self.costs, ddof=1)) / np.sqrt(len(self.costs)) if len(self.costs) > 1 else np.inf
+        return self.expected_cost - half, self.expected_cost + half
+
+    @property
+    def crash_rate(self) -> float:
+        return float(np.mean(self.crashed))
+
+    def summary(self) -> dict:
+        """The fields of ``report.json``: ``expected_cost``, ``expected_cost_ci95``, ``crash_rate``,
+        ``held_out_keys``."""
+        low, high = self.ci95
+        return {"expected_cost": self.expected_cost, "expected_cost_ci95": [float(low), float(high)],
+                "crash_rate": self.crash_rate,
+                "held_out_keys": int(len(self.costs))}
+
+
+def held_out(flown, problem: ControlProblem, system: AbstractRealSystem, keys, name: str = "held_out") -> HeldOut:
+    """Fly ``flown`` (a policy or a feedback controller) once on each of ``keys`` and measure it."""
+    keys = check_keys(keys, int(np.shape(keys)[0]), "keys")
+    rec = TrialRecorder(system, trial_cost(problem), int(keys.shape[0]), name=name, progress=False)
+    try:
+        trials = rec.run([flown] * int(keys.shape[0]), keys=keys, label="held_out")
+    finally:
+        rec.close()
+    costs = np.array([t.cost for t in trials])
+    crashed = np.array([t.event == "crash" for t in trials])
+    flights = [t.xs if t.done_at is None else t.xs[: max(int(t.done_at), 1) + 1] for t in trials]
+    return HeldOut(costs=costs, crashed=crashed, flights=flights, keys=np.asarray(keys))

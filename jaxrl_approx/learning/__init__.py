@@ -13,6 +13,11 @@ from ._learn import learn as learn
 from ._learn import real_cost_function as real_cost_function
 from ._learn import restore_state as restore_state
 from ._learn import save_state as save_state
+from ._noise import AbstractAcceptance as AbstractAcceptance
+from ._noise import NoiseAware as NoiseAware
+from ._noise import PairedComparison as PairedComparison
+from ._noise import TrialAverage as TrialAverage
+from ._noise import WelchTest as WelchTest
 from ._nominal import ReplayThenModel as ReplayThenModel
 from ._nominal import nominal_trajectory as nominal_trajectory
 from ._parts import AbstractRealSearch as AbstractRealSearch

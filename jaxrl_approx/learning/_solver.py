@@ -190,6 +190,9 @@ class BiasCorrectedDDP(eqx.Module):
         regularisation: the ``mu`` schedule of the corrected-model backward pass
             (a :class:`~jaxrl_approx.ddp.Regularisation`; default start 0, floor 1e-6,
             cap 1e8, factor 4, not accelerated).
+        noise: on a noisy real system, :class:`~jaxrl_approx.learning.NoiseAware` (several trials per
+            policy, the bias from their average, paired or statistical acceptance) runs ``init`` and
+            ``step`` instead; ``None`` (default): one trial per policy, as above.
 
     Examples:
         >>> from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch
@@ -210,6 +213,7 @@ class BiasCorrectedDDP(eqx.Module):
     continuation_limit: float = float("inf")
     plan_fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
     allow_unconverged_plan: bool = eqx.field(default=False, static=True)
+    noise: object = None  # a NoiseAware (learning/_noise.py), or None
 
     def __check_init__(self):
         check_real(self.continuation_limit, "continuation_limit", low=0.0, allow_inf=True)
@@ -219,6 +223,8 @@ class BiasCorrectedDDP(eqx.Module):
     # -- the solver interface ------------------------------------------------
     def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
         """Steps 1-3: plan in the model and fly ``pi_0`` (one real trial)."""
+        if self.noise is not None:  # noise-aware learning (learning/_noise.py)
+            return self.noise.init(self, problem, recorder)
         plan = plan_in_model(problem, solver=self.plan, fallbacks=self.plan_fallbacks)
         if not bool(plan.success) and not self.allow_unconverged_plan:
             raise LearningError(
@@ -236,6 +242,8 @@ class BiasCorrectedDDP(eqx.Module):
 
     def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
         """One iteration: bias, direction (screened in the model), real line search, safeguards."""
+        if self.noise is not None:  # noise-aware learning (learning/_noise.py)
+            return self.noise.step(self, problem, recorder, state)
         if recorder.remaining <= 0:
             return state._replace(result="budget")
         incumbent = recorder.trials[state.incumbent]

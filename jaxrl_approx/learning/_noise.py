@@ -1,0 +1,262 @@
+r"""Learning on a noisy real system: the objective is the expected real cost ``E J(pi)``.
+
+A noisy trial's cost is one sample, a bias fitted to one trial fits its noise too, and a line
+search that compares single trials compares noise. :class:`NoiseAware`, plugged into the
+learning solver (``BiasCorrectedDDP(noise=NoiseAware())``), changes three things:
+
+1. **Several trials per policy.** Every policy the loop evaluates (``pi_0`` and each line-search
+   candidate) is flown ``repeats`` times, all real trials. On a system that can be seeded
+   (``system.seedable``) they fly on the same ``repeats`` common keys every time (drawn once
+   from ``seed``), so the loop minimises the sample average over those keys and every comparison
+   is paired (common random numbers).
+2. **The bias from several trials** (:class:`TrialAverage`). The trajectory the iteration
+   linearises around is the mean (or the component-wise median, robust to a stray flight) of
+   the incumbent's flights ``(s_i, a_i)``, each continued in the model after a crash; the bias
+   ``b[t] = s_bar[t+1] - f_hat(s_bar[t], a_bar[t], t)`` makes the model reproduce that average
+   flight, and the DDP direction ``(k, K)`` comes from it as before. The gains ``K`` are flown as
+   feedback, ``u = a_bar[t] + alpha k[t] + K[t] (x - s_bar[t])``, which is what keeps a gusty
+   flight near its plan.
+3. **Acceptance by a rule about the mean** (:class:`PairedComparison`, :class:`WelchTest`). With
+   common keys a candidate replaces the incumbent when its mean paired difference
+   ``d_i = J(cand, key_i) - J(inc, key_i)`` is below zero (optionally: significantly, a one-sided
+   paired t-test at level ``error_rate``). Without keys (a black box) the two sets of costs are
+   independent samples, and a candidate is accepted only when a one-sided Welch t-test rejects
+   "the candidate is no better" at level ``error_rate``: for normal costs of equal mean the test
+   accepts with probability at most ``error_rate`` (the stated false-accept rate; tests check it on
+   a noisy toy problem).
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import numpy as np
+from scipy.special import stdtrit
+
+from .. import ddp
+from ..core import Trajectory, check_int, check_real
+from ..systems import Trial, TrialRecorder
+from ._bias import CorrectedDynamics, TimeVaryingBias
+from ._results import LearningError
+from ._solver import LearnState, plan_in_model
+
+ESTIMATES = ("mean", "median")
+
+
+class AbstractAcceptance(eqx.Module):
+    """Whether a candidate's costs beat the incumbent's (both ``(R,)``; paired: flown on the same keys)."""
+
+    @abc.abstractmethod
+    def accepts(self, candidate: np.ndarray, incumbent: np.ndarray, paired: bool) -> bool:
+        """True when the candidate is to replace the incumbent."""
+
+
+class PairedComparison(AbstractAcceptance):
+    """Common random numbers: the mean paired difference below zero; with ``error_rate``, a one-sided
+    paired t-test at that level as well. On unpaired costs it falls back to :class:`WelchTest`."""
+
+    error_rate: float | None = None
+
+    def __check_init__(self):
+        if self.error_rate is not None:
+            check_real(self.error_rate, "error_rate", low=0.0, high=0.5, low_open=True)
+
+    def accepts(self, candidate, incumbent, paired: bool) -> bool:
+        candidate, incumbent = np.asarray(candidate, float), np.asarray(incumbent, float)
+        if not paired:
+            return WelchTest(0.05 if self.error_rate is None else self.error_rate).accepts(candidate, incumbent, False)
+        d = candidate - incumbent
+        if not np.all(np.isfinite(d)) or not np.mean(d) < 0:
+            return False
+        if self.error_rate is None or d.size < 2:
+            return True
+        spread = np.std(d, ddof=1)
+        if spread == 0:
+            return True
+        t = np.mean(d) / (spread / np.sqrt(d.size))
+        return bool(t < stdtrit(d.size - 1, self.error_rate))
+
+
+class WelchTest(AbstractAcceptance):
+    """A one-sided Welch t-test on independent samples: accept when "the candidate's mean is not
+    lower" is rejected at level ``error_rate`` (the false-accept rate for normal costs of equal mean)."""
+
+    error_rate: float = 0.05
+
+    def __check_init__(self):
+        check_real(self.error_rate, "error_rate", low=0.0, high=0.5, low_open=True)
+
+    def accepts(self, candidate, incumbent, paired: bool = False) -> bool:
+        a, b = np.asarray(candidate, float), np.asarray(incumbent, float)
+        if a.size < 2 or b.size < 2 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            return False
+        va, vb = np.var(a, ddof=1) / a.size, np.var(b, ddof=1) / b.size
+        if va + vb == 0:
+            return bool(np.mean(a) < np.mean(b))
+        t = (np.mean(a) - np.mean(b)) / np.sqrt(va + vb)
+        dof = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+        return bool(t < stdtrit(dof, self.error_rate))
+
+
+class TrialAverage(eqx.Module):
+    """The flight the bias is fitted to: the mean or component-wise median of several flights."""
+
+    estimate: str = eqx.field(default="mean", static=True)
+
+    def __check_init__(self):
+        if self.estimate not in ESTIMATES:
+            raise ValueError(f"estimate must be one of {', '.join(ESTIMATES)}, got {self.estimate!r}.")
+
+    def trajectory(self, flights: Sequence[Trajectory]) -> Trajectory:
+        xs = np.stack([np.asarray(f.xs) for f in flights])
+        us = np.stack([np.asarray(f.us) for f in flights])
+        pick = np.mean if self.estimate == "mean" else np.median
+        return Trajectory(xs=jax.numpy.asarray(pick(xs, axis=0)), us=jax.numpy.asarray(pick(us, axis=0)))
+
+
+def group(trials: Sequence[Trial], index: int) -> list[Trial]:
+    """The trials that evaluated the same policy as trial ``index``: its iteration, step and label."""
+    ref = trials[index]
+
+    def same(t: Trial) -> bool:
+        alpha = (np.isnan(t.alpha) and np.isnan(ref.alpha)) or t.alpha == ref.alpha
+        return t.iteration == ref.iteration and t.label == ref.label and alpha
+
+    return [t for t in trials if same(t)]
+
+
+def group_cost(trials: Sequence[Trial]) -> float:
+    return float(np.mean([t.cost for t in trials]))
+
+
+class NoiseAware(eqx.Module):
+    """Noise-aware learning (module docstring); ``BiasCorrectedDDP(noise=NoiseAware())``.
+
+    Attributes:
+        repeats: real trials per evaluated policy (>= 1).
+        average: how the incumbent's flights are combined for the bias (:class:`TrialAverage`).
+        acceptance: the rule that decides whether a candidate replaces the incumbent; ``None``:
+            :class:`PairedComparison` where the system can be seeded, else :class:`WelchTest`.
+        seed: seed of the common keys (seedable systems).
+    """
+
+    repeats: int = eqx.field(default=4, static=True)
+    average: TrialAverage = eqx.field(default_factory=TrialAverage)
+    acceptance: AbstractAcceptance | None = None
+    seed: int = eqx.field(default=0, static=True)
+
+    def __check_init__(self):
+        check_int(self.repeats, "repeats")
+
+    # -- the pieces ------------------------------------------------------------------------------
+    def keys(self, recorder: TrialRecorder):
+        """The common keys ``(repeats, 2)`` where the system can be seeded, else ``None``."""
+        if not getattr(recorder.system, "seedable", False):
+            return None
+        return jax.random.split(jax.random.PRNGKey(self.seed), self.repeats)
+
+    def rule(self, recorder: TrialRecorder) -> AbstractAcceptance:
+        if self.acceptance is not None:
+            return self.acceptance
+        return PairedComparison() if getattr(recorder.system, "seedable", False) else WelchTest()
+
+    def evaluate(self, recorder: TrialRecorder, policies: Sequence, alphas: Sequence[float], iteration: int,
+                 label: str) -> list[list[Trial]]:
+        """Fly each policy ``repeats`` times (on the common keys where it can); one group of trials each."""
+        keys = self.keys(recorder)
+        flat = [p for p in policies for _ in range(self.repeats)]
+        steps = [a for a in alphas for _ in range(self.repeats)]
+        all_keys = None if keys is None else [k for _ in policies for k in keys]
+        trials = recorder.run(flat, iteration=iteration, alphas=steps, label=label, keys=all_keys)
+        return [trials[i * self.repeats:(i + 1) * self.repeats] for i in range(len(policies))]
+
+    def corrected(self, solver, problem, recorder: TrialRecorder, incumbent: list[Trial]):
+        """The model (refitted if the solver fits one), the average flight and the corrected model."""
+        model = problem.dynamics if solver.parameter_fit is None else solver.parameter_fit.fit(problem.dynamics,
+                                                                                               recorder.trials)
+        flights = [solver.nominal(problem, model, t) for t in incumbent]
+        traj = self.average.trajectory(flights)
+        bias = TimeVaryingBias.from_trajectory(model, traj)
+        return traj, bias, CorrectedDynamics(model, bias)
+
+    # -- the solver's init and step under noise -----------------------------------------------------
+    def init(self, solver, problem, recorder: TrialRecorder):
+        """Plan in the model and fly ``pi_0`` ``repeats`` times."""
+        plan = plan_in_model(problem, solver=solver.plan, fallbacks=solver.plan_fallbacks)
+        if not bool(plan.success) and not solver.allow_unconverged_plan:
+            raise LearningError(f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}); no real "
+                                "trial was spent. Pass allow_unconverged_plan=True to fly it anyway.")
+        (trials,) = self.evaluate(recorder, [plan.policy], [float("nan")], 0, "pi0")
+        for t in trials:
+            recorder.mark_accepted(t)
+        finite = all(np.isfinite(t.cost) and np.all(np.isfinite(t.xs)) for t in trials)
+        mu = float(solver.regularisation.mu0)
+        row = dict(iteration=0, real_cost=group_cost(trials), predicted_cost=float(plan.cost),
+                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
+                   mu=mu, improved=True)
+        return LearnState(iteration=0, incumbent=trials[0].index, mu=mu, steps=solver.alphas, failures=0, stalled=0,
+                          result=None if finite else "nonfinite_trial", history=(row,), trials=recorder.used,
+                          plan=plan)
+
+    def step(self, solver, problem, recorder: TrialRecorder, state):
+        """One iteration: bias from the incumbent's flights, direction, candidates flown ``repeats`` times."""
+        if recorder.remaining < self.repeats:
+            return state._replace(result="budget")
+        incumbent = group(recorder.trials, state.incumbent)
+        cost = group_cost(incumbent)
+        if not np.isfinite(cost):
+            return state._replace(result="nonfinite_trial")
+        traj, bias, corrected = self.corrected(solver, problem, recorder, incumbent)
+        threshold = solver.stop.threshold(cost)
+        found = solver._direction(problem, corrected, traj, state.mu, state.steps, threshold)
+        if found is None:
+            return state._replace(result="regularisation_exhausted")
+        if float(found.direction.expected_reduction(1.0)) <= threshold:
+            return state._replace(result="converged")
+        iteration = state.iteration + 1
+        candidates = list(found.candidates)[: recorder.remaining // self.repeats]
+        accepted, flown = self._search(solver, recorder, found, traj, candidates, incumbent, iteration)
+        new = self._update(solver, recorder, state._replace(mu=found.mu), cost, accepted)
+        pred = found.predicted_of
+        taken = accepted[0].alpha if accepted else float("nan")
+        row = dict(iteration=iteration, real_cost=group_cost(group(recorder.trials, new.incumbent)),
+                   predicted_cost=pred.get(taken, pred[max(pred)]),
+                   expected_reduction=float(found.direction.expected_reduction(1.0)), alpha=taken,
+                   trials=recorder.used, bias_norm=float(bias.norm()), mu=new.mu, improved=bool(accepted))
+        result = "converged" if solver.stop.stalled(new.stalled) else None
+        result = "line_search_failed" if result is None and solver.safeguard.gave_up(new.failures) else result
+        return new._replace(iteration=iteration, history=state.history + (row,), trials=recorder.used, result=result)
+
+    def _search(self, solver, recorder, found, traj, candidates, incumbent, iteration):
+        """Fly the candidates (all at once, or largest first until one is accepted); the accepted group
+        with the lowest mean, or ``[]``."""
+        rule, paired = self.rule(recorder), self.keys(recorder) is not None
+        inc_costs = np.array([t.cost for t in incumbent])
+        policies = [found.direction.policy(traj, a) for a in candidates]
+        sequential = solver.search.sequential(recorder.system)
+        chunks = [[i] for i in range(len(candidates))] if sequential else [list(range(len(candidates)))]
+        best, flown = [], []
+        for chunk in chunks if candidates else []:
+            groups = self.evaluate(recorder, [policies[i] for i in chunk], [candidates[i] for i in chunk], iteration,
+                                   "line_search")
+            flown += groups
+            ok = [g for g in groups if rule.accepts(np.array([t.cost for t in g]), inc_costs, paired)]
+            if ok:
+                best = min(ok, key=group_cost)
+                break
+        return best, flown
+
+    def _update(self, solver, recorder, state, incumbent_cost: float, accepted: list[Trial]):
+        reg = solver.regularisation
+        if accepted:
+            for t in accepted:
+                recorder.mark_accepted(t)
+            gain = incumbent_cost - group_cost(accepted)
+            stalled = state.stalled + 1 if gain < solver.stop.threshold(group_cost(accepted)) else 0
+            return state._replace(incumbent=accepted[0].index, mu=reg.decrease(state.mu, 1.0)[0], steps=solver.alphas,
+                                  failures=0, stalled=stalled)
+        return state._replace(steps=solver.safeguard.shrunk(state.steps), mu=reg.increase(state.mu, 1.0)[0],
+                              failures=state.failures + 1)

@@ -1,9 +1,12 @@
 """The ``jaxrl-approx`` command (also ``python -m jaxrl_approx``).
 
 - ``jaxrl-approx run [--out DIR] [--budget N] [--scenario FILE] [--demonstration FILE] [--resume]
+  [--wind {none,light,moderate,strong}] [--held-out-keys N]
   [--line-search {auto,parallel,sequential}] [--method {ddp,ilqr}] [...]``: every pilot on the
   scenario (the built-in default unless ``--scenario``), a summary table, and in DIR
   ``report.json``, ``report.md``, ``figures/*.png``, ``learned_controls.dat`` and ``trials/``.
+  With wind the learned pilot learns noise-aware, the oracle is the sample-average oracle, and
+  every pilot is also measured on held-out wind keys.
 - ``jaxrl-approx evaluate FILE [--scenario FILE]``: the real cost and the criteria of a control
   file (replayed on the real craft) or a state log, as JSON.
 - ``jaxrl-approx scenario [--scenario FILE] [--dump [FILE]]``: a scenario's summary, or the whole
@@ -96,6 +99,14 @@ def _run_parser(sub) -> None:
                      help="continue the run in --out without flying its recorded trials again (a folder with "
                      "no recorded trial starts a new run)")
     _add_scenario(run)
+    run.add_argument("--wind", choices=("none", "light", "moderate", "strong"), metavar="LEVEL",
+                     help="fly in wind: none, light, moderate or strong (default: the scenario's own, none for the "
+                     "built-in one); with wind every pilot is also measured on --held-out-keys wind draws")
+    run.add_argument("--held-out-keys", type=_positive_int, default=100, metavar="N",
+                     help="in wind, the held-out wind draws each pilot is flown on (default: 100)")
+    run.add_argument("--repeats", type=_positive_int, default=8, metavar="R",
+                     help="in wind, real trials per policy the learned pilot evaluates, on R common wind draws "
+                     "(default: 8; give --budget 60 or more)")
     run.add_argument("--demonstration", metavar="FILE",
                      help="a control file (time_s thrust_N torque_N_m per line; `jaxrl-approx fly` records one) "
                      "to compare as a pilot")
@@ -237,18 +248,28 @@ def _run(args) -> int:
         craft_io.read_controls(args.demonstration)  # its format now; its steps once the scenario is known
     learn_options = _learn_options(args)
     scenario = _scenario(args.scenario)
+    if args.wind is not None:
+        scenario = scenario.variant(wind={"level": args.wind})
     out = Path(args.out)
     if not args.quiet:
+        wind = f"; wind {scenario.wind_level}" if scenario.windy else ""
         print(f"scenario '{scenario.name}': {scenario.horizon} steps of {scenario.dt_s:g} s; "
-              f"budget {args.budget} real trials; writing to {out}/", flush=True)
+              f"budget {args.budget} real trials{wind}; writing to {out}/", flush=True)
     progress = False if args.quiet else (True if args.progress else None)
     comparison = compare_pilots(scenario, budget=args.budget, seed=args.seed, out_dir=out, resume=resume,
                                 progress=progress, demonstration=args.demonstration,
-                                model_free_budget=args.model_free_budget, learn_options=learn_options)
+                                model_free_budget=args.model_free_budget, learn_options=learn_options,
+                                held_out_keys=args.held_out_keys, noise=_noise(args, scenario))
     written = report.write(comparison, out)
     if not args.quiet:
         _summary(comparison, written, out, report)
     return 0
+
+
+def _noise(args, scenario):
+    from .learning import NoiseAware
+
+    return NoiseAware(repeats=args.repeats) if scenario.windy else None
 
 
 def _summary(comparison, written, out: Path, report) -> None:
@@ -256,6 +277,10 @@ def _summary(comparison, written, out: Path, report) -> None:
     print(report.table(comparison))
     print("real cost: the objective J minimised (tracking, effort, smoothness, clearance, landing) on the real "
           "flight;\n/ oracle: over the oracle's (DDP on the true simulator, a bound).")
+    for name, h in comparison.held_out.items():
+        low, high = h.ci95
+        print(f"{name:<14} expected cost {h.expected_cost:.5g} [{low:.5g}, {high:.5g}], crash rate "
+              f"{100 * h.crash_rate:.1f} % on {len(h.costs)} held-out wind draws")
     lr = comparison.learning
     if lr is not None:
         print(f"\nlearning: {lr.trials_used} real trials, {lr.iterations} iterations, stopped: {lr.stop_reason}")

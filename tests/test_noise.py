@@ -166,3 +166,26 @@ def test_sample_average_oracle_beats_its_mean_dynamics_plan_on_held_out_keys():
     saa = held_out(policy, mean, real, test)
     plain = held_out(info["mean_solution"].policy, mean, real, test)
     assert saa.expected_cost <= plain.expected_cost * (1 + 1e-9)
+
+
+@pytest.mark.slow
+def test_run_with_wind_reports_held_out_costs_and_draws_the_fan(tmp_path):
+    from pathlib import Path
+
+    from jaxrl_approx import cli
+
+    hop = str(Path(__file__).parent / "data" / "hop.toml")
+    out = tmp_path / "windy"
+    assert cli.main(["run", "--scenario", hop, "--budget", "8", "--repeats", "3", "--wind", "moderate",
+                     "--held-out-keys", "12",
+                     "--out", str(out), "--quiet"]) == 0
+    import json
+
+    report = json.loads((out / "report.json").read_text())
+    assert report["scenario"]["wind"] == "moderate"
+    for name, m in report["methods"].items():
+        assert {"expected_cost", "expected_cost_ci95", "crash_rate", "held_out_keys"} <= set(m), name
+        low, high = m["expected_cost_ci95"]
+        assert low <= m["expected_cost"] <= high and 0.0 <= m["crash_rate"] <= 1.0 and m["held_out_keys"] == 12
+    assert report["methods"]["learned"]["trials"] <= 8
+    assert (out / "figures" / "fan.png").is_file() and "## In wind" in (out / "report.md").read_text()

@@ -8,7 +8,9 @@ learning solver (``BiasCorrectedDDP(noise=NoiseAware())``), changes three things
    candidate) is flown ``repeats`` times, all real trials. On a system that can be seeded
    (``system.seedable``) they fly on the same ``repeats`` common keys every time (drawn once
    from ``seed``), so the loop minimises the sample average over those keys and every comparison
-   is paired (common random numbers).
+   is paired (common random numbers). The candidates of a line search are flown largest first
+   (sequentially, unless the solver's search is :class:`~jaxrl_approx.learning.ParallelSearch`),
+   stopping at the first that is accepted.
 2. **The bias from several trials** (:class:`TrialAverage`). The trajectory the iteration
    linearises around is the mean (or the component-wise median, robust to a stray flight) of
    the incumbent's flights ``(s_i, a_i)``, each continued in the model after a crash; the bias
@@ -40,6 +42,7 @@ from .. import ddp
 from ..core import Trajectory, check_int, check_real
 from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
+from ._parts import AutoSearch
 from ._results import LearningError
 from ._solver import LearnState, plan_in_model
 
@@ -143,7 +146,7 @@ class NoiseAware(eqx.Module):
         seed: seed of the common keys (seedable systems).
     """
 
-    repeats: int = eqx.field(default=4, static=True)
+    repeats: int = eqx.field(default=8, static=True)
     average: TrialAverage = eqx.field(default_factory=TrialAverage)
     acceptance: AbstractAcceptance | None = None
     seed: int = eqx.field(default=0, static=True)
@@ -236,7 +239,8 @@ class NoiseAware(eqx.Module):
         rule, paired = self.rule(recorder), self.keys(recorder) is not None
         inc_costs = np.array([t.cost for t in incumbent])
         policies = [found.direction.policy(traj, a) for a in candidates]
-        sequential = solver.search.sequential(recorder.system)
+        # Each candidate costs `repeats` trials: under noise `auto` flies largest first, stopping at an acceptance.
+        sequential = isinstance(solver.search, AutoSearch) or solver.search.sequential(recorder.system)
         chunks = [[i] for i in range(len(candidates))] if sequential else [list(range(len(candidates)))]
         best, flown = [], []
         for chunk in chunks if candidates else []:

@@ -19,17 +19,22 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..core import ControlProblem, Policy, Trajectory, warn_if_float32
 from ..craft import Scenario, evaluate
 from ..craft import io as craft_io
-from ..learning import LearningResult
+from ..learning import LearningResult, NoiseAware
 from ..systems import JaxSystem
 from ._baselines import fly_once
 from ._pilots import Pilot, default_pilots
 from ._result import PilotResult
+from ._stochastic import HeldOut, held_out
+
+#: Seed of the held-out keys of a windy comparison (never used for learning or the oracle's training keys).
+HELD_OUT_SEED = 20_061_006
 
 
 @dataclasses.dataclass
@@ -40,11 +45,14 @@ class Comparison:
         scenario: the task.
         pilots: ``{name: PilotResult}``, in the order the pilots were listed.
         metrics: ``{name: evaluate(flight, scenario)}`` of each pilot's best flight.
+        held_out: in wind, ``{name: HeldOut}``: each pilot's policy flown on the held-out keys
+            (expected cost, its 95 % interval, crash rate); empty on a deterministic craft.
     """
 
     scenario: Scenario
     pilots: dict[str, PilotResult]
     metrics: dict[str, dict[str, Any]]
+    held_out: dict[str, HeldOut] = dataclasses.field(default_factory=dict)
 
     @property
     def learning(self) -> LearningResult | None:
@@ -105,7 +113,8 @@ def flight_metrics(result: PilotResult, scenario: Scenario) -> dict[str, Any]:
 def compare_pilots(scenario: Scenario, *, budget: int = 30, seed: int = 0, out_dir=None, resume: bool = False,
                    progress=None, demonstration: str | os.PathLike | None = None,
                    model_free_budget: int | None = None, learn_options: dict | None = None,
-                   pilots: Sequence[Pilot] | None = None) -> Comparison:
+                   pilots: Sequence[Pilot] | None = None, held_out_keys: int = 100,
+                   noise: NoiseAware | None = None) -> Comparison:
     """Fly every pilot on ``scenario`` and judge each flight (see the module docstring).
 
     Args:
@@ -120,7 +129,10 @@ def compare_pilots(scenario: Scenario, *, budget: int = 30, seed: int = 0, out_d
             replay on the real system as the ``demonstration`` pilot.
         learn_options: extra keyword arguments for :func:`~jaxrl_approx.learn`.
         pilots: the pilot objects to fly instead of :func:`default_pilots`
-            (which the arguments above configure).
+            (which the arguments above configure; in wind the learned pilot learns noise-aware).
+        held_out_keys: in wind (:attr:`~jaxrl_approx.Scenario.windy`), how many held-out keys
+            every pilot's policy is flown on for :attr:`Comparison.held_out`.
+        noise: in wind, the learned pilot's noise-aware parts (default ``NoiseAware()``).
 
     Examples:
         >>> # comparison = compare_pilots(Scenario.default(), budget=30, out_dir="run")
@@ -129,9 +141,19 @@ def compare_pilots(scenario: Scenario, *, budget: int = 30, seed: int = 0, out_d
     warn_if_float32("compare_pilots")
     if pilots is None:
         pilots = default_pilots(budget, seed=seed, model_free_budget=model_free_budget, learn_options=learn_options,
-                                demonstration=demonstration)
+                                demonstration=demonstration,
+                                noise=(noise or NoiseAware()) if scenario.windy else None)
     results = fly_pilots(scenario, pilots, out_dir=out_dir, resume=resume, progress=progress)
-    return Comparison(scenario, results, {n: flight_metrics(r, scenario) for n, r in results.items()})
+    measured = held_out_evaluation(scenario, results, held_out_keys) if scenario.windy else {}
+    return Comparison(scenario, results, {n: flight_metrics(r, scenario) for n, r in results.items()}, measured)
+
+
+def held_out_evaluation(scenario: Scenario, results: Mapping[str, PilotResult], count: int) -> dict[str, HeldOut]:
+    """Every pilot's policy flown on the same ``count`` held-out keys (seed :data:`HELD_OUT_SEED`)."""
+    keys = jax.random.split(jax.random.PRNGKey(HELD_OUT_SEED), count)
+    system, problem = scenario.real_system(), scenario.problem()
+    return {n: held_out(r.policy, problem, system, keys, name=f"{n}_held_out") for n, r in results.items()
+            if r.policy is not None}
 
 
 def _replay_file(path: Path, scenario: Scenario) -> PilotResult:

@@ -13,7 +13,8 @@ to that list.
   learned pilot's first trial when that was flown).
 - :class:`LearnedPilot`: the learning loop (:func:`~jaxrl_approx.learn`).
 - :class:`OraclePilot`: DDP on the true simulator, warm-started from earlier
-  pilots (the learned policy, the autopilot), one trial.
+  pilots (the learned policy, the autopilot), one trial; in wind the
+  sample-average oracle (:func:`~jaxrl_approx.pilots.sample_average_oracle`).
 - :class:`ModelFreePilot`: SPSA policy search from ``pi_0``.
 - :class:`AutopilotPilot`: the hand-tuned cascaded PD tracker, one flight.
 - :class:`DemonstrationPilot`: a control file replayed open loop, one flight.
@@ -26,15 +27,17 @@ import dataclasses
 import os
 from collections.abc import Mapping
 
+import jax
 import jax.numpy as jnp
 
 from ..core import Policy
 from ..craft import Autopilot, Scenario
 from ..craft import io as craft_io
-from ..learning import learn
+from ..learning import BiasCorrectedDDP, NoiseAware, learn
 from ..systems import AbstractRealSystem
-from ._baselines import approximate_model, fly_once, model_free, oracle
+from ._baselines import approximate_model, fly_once, model_free, oracle, warm_start
 from ._result import PilotResult, from_trial
+from ._stochastic import sample_average_oracle
 
 
 class Pilot(abc.ABC):
@@ -110,15 +113,22 @@ class LearnedPilot(Pilot):
         budget: real trials.
         options: further keyword arguments of :func:`~jaxrl_approx.learn`
             (for example ``{"line_search": "sequential"}``, or ``{"solver": BiasCorrectedDDP(...)}``).
+        noise: noise-aware learning (:class:`~jaxrl_approx.learning.NoiseAware`) plugged into the
+            solver the options build; ``None``: learning as on a deterministic system.
     """
 
     budget: int = 30
     options: dict = dataclasses.field(default_factory=dict)
     name: str = "learned"
+    noise: NoiseAware | None = None
 
     def fly(self, scenario, system, context, run_dir=None, resume=False, progress=None) -> PilotResult:
+        options = dict(self.options)
+        if self.noise is not None:  # the flat options build the solver; the noise parts plug into it
+            solver = options.pop("solver", None) or BiasCorrectedDDP.from_options(**options)
+            options = {"solver": dataclasses.replace(solver, noise=self.noise)}
         res = learn(scenario.problem(), system, budget=self.budget, run_dir=run_dir, resume=resume, progress=progress,
-                    **self.options)
+                    **options)
         return PilotResult(self.name, res.policy, res.cost, res.trajectory, list(res.trials), learning=res,
                            searches=True)
 
@@ -133,11 +143,16 @@ class OraclePilot(Pilot):
             simulator); those not flown are skipped, and with none the
             problem's initial guess is the warm start.
         options: further keyword arguments of :func:`~jaxrl_approx.oracle`.
+        sample_average: in wind (:attr:`Scenario.windy`), the number of training keys of the
+            sample-average oracle (its gains planned in the mean wind).
+        seed: seed of those training keys.
     """
 
     warm_from: tuple[str, ...] = ("learned", "autopilot")
     options: dict = dataclasses.field(default_factory=dict)
     name: str = "oracle"
+    sample_average: int = 8
+    seed: int = 1
 
     @property
     def uses(self) -> tuple[str, ...]:
@@ -146,6 +161,13 @@ class OraclePilot(Pilot):
     def fly(self, scenario, system, context, run_dir=None, resume=False, progress=None) -> PilotResult:
         problem = scenario.problem(scenario.true)
         starts = tuple(context[n].policy for n in self.warm_from if n in context) or None
+        if scenario.windy:
+            mean = scenario.problem(scenario.mean_wind_dynamics())
+            keys = jax.random.split(jax.random.PRNGKey(self.seed), self.sample_average)
+            starts = None if starts is None else tuple(warm_start(s, mean) for s in starts)
+            policy, info = sample_average_oracle(mean, scenario.random_dynamics(), keys, warm_starts=starts)
+            return fly_once(self.name, policy, problem, system, run_dir=run_dir, resume=resume,
+                            solution=info["mean_solution"])
         res = oracle(problem, system, warm_starts=starts, run_dir=run_dir, resume=resume, **self.options)
         return dataclasses.replace(res, name=self.name)
 
@@ -229,14 +251,15 @@ class DemonstrationPilot(Pilot):
 
 
 def default_pilots(budget: int = 30, *, seed: int = 0, model_free_budget: int | None = None,
-                   learn_options: dict | None = None, demonstration: str | os.PathLike | None = None) -> list[Pilot]:
+                   learn_options: dict | None = None, demonstration: str | os.PathLike | None = None,
+                   noise: NoiseAware | None = None) -> list[Pilot]:
     """The pilots of ``jaxrl-approx run``: approximate model, learned, oracle, model-free, autopilot
-    (and a demonstration, given its control file).
+    (and a demonstration, given its control file). ``noise``: the learned pilot learns noise-aware.
 
     Examples:
         >>> [p.name for p in default_pilots(budget=10)]
         ['approx_model', 'learned', 'oracle', 'model_free', 'autopilot']
     """
-    pilots = [ApproxModelPilot(), LearnedPilot(budget, dict(learn_options or {})), OraclePilot(),
+    pilots = [ApproxModelPilot(), LearnedPilot(budget, dict(learn_options or {}), noise=noise), OraclePilot(),
               ModelFreePilot(model_free_budget or budget, seed), AutopilotPilot()]
     return pilots + ([] if demonstration is None else [DemonstrationPilot(demonstration)])

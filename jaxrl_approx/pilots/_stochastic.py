@@ -156,11 +156,15 @@ class HeldOut:
 
 
 def held_out(flown, problem: ControlProblem, system: AbstractRealSystem, keys, name: str = "held_out") -> HeldOut:
-    """Fly ``flown`` (a policy or a feedback controller) once on each of ``keys`` and measure it."""
+    """Fly ``flown`` (a policy or a feedback controller) once on each of ``keys`` and measure it.
+
+    A system that cannot be seeded (a black box, a deterministic simulator) is flown as many times,
+    each trial on its own fresh noise (the keys then only say how many)."""
     keys = check_keys(keys, int(np.shape(keys)[0]), "keys")
     rec = TrialRecorder(system, trial_cost(problem), int(keys.shape[0]), name=name, progress=False)
+    seeded = getattr(system, "seedable", False)
     try:
-        trials = rec.run([flown] * int(keys.shape[0]), keys=keys, label="held_out")
+        trials = rec.run([flown] * int(keys.shape[0]), keys=keys if seeded else None, label="held_out")
     finally:
         rec.close()
     costs = np.array([t.cost for t in trials])

@@ -20,7 +20,8 @@ from ..core import atomic_write_json, atomic_write_text, json_value
 from ..craft import io as craft_io
 from ..pilots import Comparison
 
-FIGURE_STEMS = ("deck", "learning_curves", "deviation", "velocities", "jerk", "work", "attitude", "metrics_table")
+FIGURE_STEMS = ("deck", "learning_curves", "deviation", "velocities", "jerk", "work", "attitude", "metrics_table",
+                "fan")
 
 
 def format_value(v) -> str:
@@ -51,7 +52,11 @@ def _learning_json(lr) -> dict[str, Any]:
 
 def as_json(comparison: Comparison) -> dict[str, Any]:
     """The ``report.json`` document: ``scenario``, ``methods`` (real cost, trials, metrics of each
-    pilot) and, when a pilot learned, ``learning`` (trials, iterations, stop reason, history)."""
+    pilot) and, when a pilot learned, ``learning`` (trials, iterations, stop reason, history).
+
+    In wind (``comparison.held_out``) the scenario also says its ``wind`` level, and each method
+    also has ``expected_cost``, ``expected_cost_ci95`` (``[low, high]``), ``crash_rate`` and
+    ``held_out_keys`` (how many), measured on the held-out keys."""
     sc = comparison.scenario
     out = {
         "scenario": {"name": sc.name, "horizon": sc.horizon, "dt_s": sc.dt_s},
@@ -59,6 +64,10 @@ def as_json(comparison: Comparison) -> dict[str, Any]:
                            "metrics": {k: json_value(v) for k, v in comparison.metrics[name].items()}}
                     for name, p in comparison.pilots.items()},
     }
+    if comparison.held_out:
+        out["scenario"]["wind"] = sc.wind_level
+        for name, measured in comparison.held_out.items():
+            out["methods"][name].update({k: json_value(v) for k, v in measured.summary().items()})
     if comparison.learning is not None:
         out["learning"] = _learning_json(comparison.learning)
     return out
@@ -119,6 +128,17 @@ def _markdown_pilots(comparison: Comparison) -> list[str]:
             "optimises on the true simulator (a bound, not a learner)."]
 
 
+def _markdown_held_out(comparison: Comparison) -> list[str]:
+    rows = []
+    for name, h in comparison.held_out.items():
+        low, high = h.ci95
+        rows.append(f"| {name} | {format_value(h.expected_cost)} | [{format_value(low)}, {format_value(high)}] | "
+                    f"{100 * h.crash_rate:.1f} % | {len(h.costs)} |")
+    return ["", f"## In wind (level `{comparison.scenario.wind_level}`)", "",
+            "Each pilot's policy flown once on each held-out wind key (keys no pilot learned or planned on).", "",
+            "| pilot | expected cost | 95 % interval | crash rate | held-out keys |", "|---|---:|---|---:|---:|", *rows]
+
+
 def markdown(comparison: Comparison, written: dict[str, Path] | None = None) -> str:
     """``report.md``: pilots, criteria, learning and, given what :func:`write` wrote, the figures."""
     sc, pilots, metrics = comparison.scenario, comparison.pilots, comparison.metrics
@@ -131,6 +151,8 @@ def markdown(comparison: Comparison, written: dict[str, Path] | None = None) -> 
               "|---|" + "---:|" * len(names)]
     for key in metrics[names[0]]:
         lines.append(f"| {key} | " + " | ".join(format_value(metrics[n].get(key)) for n in names) + " |")
+    if comparison.held_out:
+        lines += _markdown_held_out(comparison)
     if comparison.learning is not None:
         lines += _markdown_learning(comparison.learning)
     if written:
@@ -160,6 +182,9 @@ def figures(comparison: Comparison) -> dict[str, Any]:
     if curves:
         out["learning_curves"] = plotting.plot_learning_curves(curves, oracle_cost=oracle and oracle.cost)
     out["metrics_table"] = plotting.plot_metrics_table(dict(comparison.metrics))
+    if comparison.held_out:
+        out["fan"] = plotting.plot_fan(sc, {n: h.flights for n, h in comparison.held_out.items()},
+                                       {n: list(h.crashed) for n, h in comparison.held_out.items()})
     return out
 
 

@@ -187,6 +187,45 @@ def plot_deck(scenario, paths: Mapping, title: str = "Deck, reference and flight
     return fig
 
 
+def plot_fan(scenario, fans: Mapping, crashed: Mapping | None = None, max_flights: int = 60) -> Figure:
+    """A fan of held-out flights per pilot: one panel each, the deck, the reference and up to
+    ``max_flights`` flights of the pilot's policy on held-out wind keys (thin lines; a cross where
+    one crashed).
+
+    Args:
+        scenario: the scenario flown.
+        fans: ``{pilot name: [xs (T+1, n), ...]}``, each flight cut at its crash.
+        crashed: ``{pilot name: [bool, ...]}``: which flights crashed (default: none marked).
+        max_flights: the most flights drawn per panel.
+    """
+    if not isinstance(fans, Mapping) or not fans:
+        raise ValueError("fans must be a non-empty dict {pilot name: [xs, ...]}.")
+    colors = pilot_colors(["reference", *fans])
+    v, ref = np.asarray(scenario.deck.vertices), np.asarray(scenario.reference.xy)
+    x_lo, x_hi = v[0, 0] - 5.0, v[-1, 0] + 5.0
+    ground, y_hi = v[:, 1].min() - 5.0, max(v[:, 1].max(), ref[:, 1].max()) + 15.0
+    caption = ("Each panel: one pilot's policy flown on held-out wind keys (thin lines, a cross where a flight hit "
+               "the deck); the dotted line is the reference.")
+    fig, axes = _figure(nrows=len(fans), figsize=(11.0, 2.1 * len(fans) + 0.6), caption=caption)
+    for ax, (name, flights) in zip(axes, fans.items()):
+        _draw_deck(ax, scenario.deck, x_lo, x_hi, ground)
+        marks = list((crashed or {}).get(name, [False] * len(flights)))
+        for xs, hit in list(zip(flights, marks))[:max_flights]:
+            xs = np.asarray(xs)
+            ax.plot(xs[:, 0], xs[:, 1], color=colors[name], lw=0.6, alpha=0.35, zorder=4)
+            if hit:
+                ax.plot(xs[-1, 0], xs[-1, 1], "X", color=colors[name], ms=5, mec="white", mew=0.5, zorder=6)
+        ax.plot(ref[:, 0], ref[:, 1], ":", color=colors["reference"], lw=1.0, zorder=9)
+        rate = f", {100 * np.mean(marks):.0f} % crashed" if marks else ""
+        ax.set_title(f"{name}: {min(len(flights), max_flights)} of {len(flights)} held-out flights{rate}",
+                     fontsize="small")
+        ax.set_xlim(x_lo, x_hi)
+        ax.set_ylim(ground, y_hi)
+        ax.set_ylabel("y (m)")
+    axes[-1].set_xlabel("x (m)")
+    return fig
+
+
 def plot_velocities(scenario, paths: Mapping, show_reference: bool = True) -> Figure:
     """Velocity in x, in y, and its magnitude over time (3 axes; thesis figure 6)."""
     series = _series(scenario, paths)

@@ -1,0 +1,199 @@
+"""Learning on a noisy real craft: expected real cost on held-out wind keys against real trials (issue 10).
+
+Run from the repository root::
+
+    python benchmarks/noisy_learning.py            # the four wind levels, ~25 min on 2 shared CPU cores
+    python benchmarks/noisy_learning.py --quick    # moderate wind only, 50 held-out keys
+
+For each wind level (``none``, ``light``, ``moderate``, ``strong``; :data:`jaxrl_approx.craft.WIND_LEVELS`) on the
+default scenario, with the same ``--budget`` (60) real trials:
+
+- ``pi0``: DDP in the crude model, flown as it is;
+- ``noise_unaware``: today's learning (``BiasCorrectedDDP()``: one trial per policy, the bias from the last
+  trial, single trials compared), every trial on a fresh wind draw;
+- ``noise_aware``: ``BiasCorrectedDDP(noise=NoiseAware(repeats=R))``: each policy flown on ``R`` common wind keys,
+  the bias from the mean of the incumbent's flights, paired acceptance;
+- ``oracle``: the sample-average oracle on the true simulator (``sample_average_oracle``: gains from DDP in the
+  mean wind, controls by iLQR over ``--oracle-keys`` training draws) -- not a learner, a bound;
+- ``model_free``: SPSA from ``pi0`` on the real system (fresh draws), the best trial so far.
+
+Every policy is measured on the same ``--held-out`` (200) held-out keys (never used to learn or plan): expected
+cost, a 95 % interval, crash rate. The learners' incumbents are measured after 10, 20, ..., 60 trials.
+Writes ``noisy_learning.json`` and ``noisy_learning.md`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import jaxrl_approx as ja  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, NoiseAware  # noqa: E402
+from jaxrl_approx.pilots import approximate_model, held_out, model_free, sample_average_oracle  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+LEVELS = ("none", "light", "moderate", "strong")
+HELD_OUT_SEED = 777_000
+
+
+def _measure(policy, sc, system, keys) -> dict:
+    return held_out(policy, sc.problem(), system, keys).summary()
+
+
+def _incumbent_at(trials, count: int):
+    """The policy a learner would hand over after ``count`` trials: its last accepted trial whose whole
+    evaluation (every trial of the same iteration, step and label) was flown by then."""
+    done = trials[:count]
+    for t in reversed(done):
+        if not t.accepted:
+            continue
+        same = [u for u in trials if u.iteration == t.iteration and u.label == t.label
+                and (u.alpha == t.alpha or (np.isnan(u.alpha) and np.isnan(t.alpha)))]
+        if max(u.index for u in same) < count:
+            return t
+    return done[0]
+
+
+def _curve(trials, checkpoints, sc, system, keys, pick) -> list:
+    cache, out = {}, []
+    for c in checkpoints:
+        if c > len(trials):
+            break
+        t = pick(trials, c)
+        if t.index not in cache:
+            cache[t.index] = _measure(t.policy, sc, system, keys)
+        out.append({"trials": c, "trial": t.index, **cache[t.index]})
+    return out
+
+
+def _best_so_far(trials, count: int):
+    return min(trials[:count], key=lambda t: t.cost)
+
+
+def run_level(level: str, args, keys, log) -> dict:
+    sc = ja.Scenario.default().variant(wind={"level": level})
+    system = sc.real_system(seed=3)
+    checkpoints = tuple(range(10, args.budget + 1, 10))
+    out = {"level": level, "wind": {k: v for k, v in sc.config["wind"].items()}}
+    t0 = time.perf_counter()
+    pi0 = approximate_model(sc.problem(), system)
+    out["pi0"] = {"trials": 1, **_measure(pi0.policy, sc, system, keys)}
+    log(f"[{level}] pi0 {out['pi0']['expected_cost']:.5g} ({time.perf_counter() - t0:.0f} s)")
+
+    t = time.perf_counter()
+    mean = sc.problem(sc.mean_wind_dynamics())
+    train = jax.random.split(jax.random.PRNGKey(1), args.oracle_keys)
+    policy, info = (sample_average_oracle(mean, sc.random_dynamics(), train) if sc.windy else
+                    (None, {"mean_solution": ja.oracle(sc.problem(sc.true), system).solution}))
+    policy = info["mean_solution"].policy if policy is None else policy
+    out["oracle"] = {"trials": 1, "train_keys": args.oracle_keys if sc.windy else 0,
+                     **_measure(policy, sc, system, keys), "seconds": round(time.perf_counter() - t, 1)}
+    out["mean_wind_ddp"] = _measure(info["mean_solution"].policy, sc, system, keys)
+    log(f"[{level}] oracle {out['oracle']['expected_cost']:.5g} (mean-wind DDP "
+        f"{out['mean_wind_ddp']['expected_cost']:.5g}; {out['oracle']['seconds']:.0f} s)")
+
+    for name, solver in (("noise_unaware", BiasCorrectedDDP()),
+                         ("noise_aware", BiasCorrectedDDP(noise=NoiseAware(repeats=args.repeats)))):
+        t = time.perf_counter()
+        res = ja.learn(sc.problem(), system, budget=args.budget, progress=False, solver=solver)
+        curve = _curve(res.trials, checkpoints, sc, system, keys, _incumbent_at)
+        final = _measure(res.policy, sc, system, keys)
+        out[name] = {"trials": res.trials_used, "stop": res.stop_reason, "last_real_cost": res.cost,
+                     "curve": curve, **final, "seconds": round(time.perf_counter() - t, 1)}
+        log(f"[{level}] {name} {final['expected_cost']:.5g} in {res.trials_used} ({res.stop_reason}; "
+            f"{out[name]['seconds']:.0f} s)")
+
+    t = time.perf_counter()
+    mf = model_free(sc.problem(), system, pi0.policy, budget=args.budget, seed=0)
+    curve = _curve(mf.trials, checkpoints, sc, system, keys, _best_so_far)
+    best = _best_so_far(mf.trials, len(mf.trials))
+    out["model_free"] = {"trials": mf.trials_used, "curve": curve, **_measure(best.policy, sc, system, keys),
+                         "seconds": round(time.perf_counter() - t, 1)}
+    log(f"[{level}] model_free {out['model_free']['expected_cost']:.5g}")
+    out["seconds"] = round(time.perf_counter() - t0, 1)
+    return out
+
+
+METHODS = ("pi0", "noise_unaware", "noise_aware", "oracle", "model_free")
+
+
+def _fmt(v, spec="{:.4g}") -> str:
+    return "—" if v is None or not np.isfinite(v) else spec.format(v)
+
+
+def markdown(result: dict) -> str:
+    lines = ["# Learning on a noisy real craft", "",
+             f"Generated by `benchmarks/noisy_learning.py` on {result['date']} (commit `{result['commit'][:10]}`, jax "
+             f"{result['jax']}, {result['cpu_count']} shared CPU cores, float64); runtime {result['seconds']:.0f} s. "
+             f"Budget {result['budget']} real trials; noise-aware learning flies each policy on "
+             f"{result['repeats']} common keys; the sample-average oracle plans on {result['oracle_keys']} training "
+             f"keys. Every number is measured on the same {result['held_out']} held-out wind keys (default scenario, "
+             "true craft with deck contact and crash test).", ""]
+    for lv in result["levels"]:
+        oracle = lv["oracle"]["expected_cost"]
+        lines += [f"## Wind `{lv['level']}`", "", "| method | real trials | expected cost | 95 % interval | / oracle "
+                  "| crash rate |", "|---|---:|---:|---|---:|---:|"]
+        for m in METHODS:
+            r = lv[m]
+            lo, hi = r["expected_cost_ci95"]
+            lines.append(f"| {m} | {r['trials']} | {_fmt(r['expected_cost'])} | [{_fmt(lo)}, {_fmt(hi)}] | "
+                         f"{_fmt(r['expected_cost'] / oracle, '{:.3f}')} | {100 * r['crash_rate']:.1f} % |")
+        lines += ["", f"Mean-wind DDP (the oracle's first stage): {_fmt(lv['mean_wind_ddp']['expected_cost'])}.",
+                  "", "Expected cost / oracle against real trials (the incumbent handed over after that many):", "",
+                  "| trials | noise_unaware | noise_aware | model_free |", "|---:|---:|---:|---:|"]
+        counts = sorted({c["trials"] for m in ("noise_unaware", "noise_aware", "model_free") for c in lv[m]["curve"]})
+        for c in counts:
+            cells = []
+            for m in ("noise_unaware", "noise_aware", "model_free"):
+                hit = [p for p in lv[m]["curve"] if p["trials"] == c]
+                cells.append(f"{hit[0]['expected_cost'] / oracle:.3f} ({100 * hit[0]['crash_rate']:.0f} %)" if hit
+                             else "—")
+            lines.append(f"| {c} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="moderate wind only, 50 held-out keys")
+    p.add_argument("--levels", nargs="*", default=None, choices=LEVELS)
+    p.add_argument("--budget", type=int, default=60)
+    p.add_argument("--repeats", type=int, default=8)
+    p.add_argument("--held-out", type=int, default=200)
+    p.add_argument("--oracle-keys", type=int, default=8)
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args(argv)
+    levels = args.levels or (("moderate",) if args.quick else LEVELS)
+    held = 50 if args.quick else args.held_out
+    keys = jax.random.split(jax.random.PRNGKey(HELD_OUT_SEED), held)
+    t0 = time.perf_counter()
+    result = {"date": datetime.date.today().isoformat(), "jax": jax.__version__, "python": platform.python_version(),
+              "cpu_count": __import__("os").cpu_count(), "budget": args.budget, "repeats": args.repeats,
+              "held_out": held, "oracle_keys": args.oracle_keys, "levels": []}
+    try:
+        result["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        result["commit"] = "?"
+    args.out.mkdir(parents=True, exist_ok=True)
+    stem = "noisy_learning_quick" if args.quick else "noisy_learning"
+    for level in levels:
+        result["levels"].append(run_level(level, args, keys, lambda m: print(m, flush=True)))
+        result["seconds"] = time.perf_counter() - t0
+        (args.out / f"{stem}.json").write_text(json.dumps(result, indent=1, default=float))
+        (args.out / f"{stem}.md").write_text(markdown(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

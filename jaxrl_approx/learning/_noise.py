@@ -5,7 +5,11 @@ search that compares single trials compares noise. :class:`NoiseAware`, plugged 
 learning solver (``BiasCorrectedDDP(noise=NoiseAware())``), changes three things:
 
 1. **Several trials per policy.** Every policy the loop evaluates (``pi_0`` and each line-search
-   candidate) is flown ``repeats`` times, all real trials. On a system that can be seeded
+   candidate) is flown several times, all real trials: one at first (far from the optimum a step gains
+   much more than the noise), doubling up to ``repeats`` once a step gains less than ``grow_below`` or
+   a line search fails (on the default moderate wind, 60 trials: 1.02x the sample-average oracle's
+   expected cost starting from one, 1.04x with ``repeats`` = 8 from the start;
+   ``benchmarks/results/noisy_learning.md``). On a system that can be seeded
    (``system.seedable``) they fly on the same ``repeats`` common keys every time (drawn once
    from ``seed``), so the loop minimises the sample average over those keys and every comparison
    is paired (common random numbers). The candidates of a line search are flown largest first
@@ -144,15 +148,30 @@ class NoiseAware(eqx.Module):
         acceptance: the rule that decides whether a candidate replaces the incumbent; ``None``:
             :class:`PairedComparison` where the system can be seeded, else :class:`WelchTest`.
         seed: seed of the common keys (seedable systems).
+        start: trials per policy at the start (default 1; ``None``: always ``repeats``). Far from the
+            optimum a step gains much more than the noise, so a few trials suffice; the count doubles
+            (up to ``repeats``) after an accepted step that gains less than ``grow_below`` (relative)
+            and after a failed line search, the incumbent then flown on the further common keys
+            (those trials keep its iteration, step and label, so they join its group).
+        grow_below: the relative gain below which the count doubles.
     """
 
     repeats: int = eqx.field(default=8, static=True)
     average: TrialAverage = eqx.field(default_factory=TrialAverage)
     acceptance: AbstractAcceptance | None = None
     seed: int = eqx.field(default=0, static=True)
+    start: int | None = eqx.field(default=1, static=True)
+    grow_below: float = 0.05
 
     def __check_init__(self):
         check_int(self.repeats, "repeats")
+        if self.start is not None:
+            check_int(self.start, "start", maximum=self.repeats)
+        check_real(self.grow_below, "grow_below", low=0.0)
+
+    @property
+    def first(self) -> int:
+        return self.repeats if self.start is None else self.start
 
     # -- the pieces ------------------------------------------------------------------------------
     def keys(self, recorder: TrialRecorder):
@@ -167,14 +186,28 @@ class NoiseAware(eqx.Module):
         return PairedComparison() if getattr(recorder.system, "seedable", False) else WelchTest()
 
     def evaluate(self, recorder: TrialRecorder, policies: Sequence, alphas: Sequence[float], iteration: int,
-                 label: str) -> list[list[Trial]]:
-        """Fly each policy ``repeats`` times (on the common keys where it can); one group of trials each."""
+                 label: str, count: int | None = None, offset: int = 0) -> list[list[Trial]]:
+        """Fly each policy ``count`` times (default ``repeats``), on common keys ``offset..offset+count-1``
+        where the system can be seeded; one group of trials each."""
+        count = self.repeats if count is None else count
         keys = self.keys(recorder)
-        flat = [p for p in policies for _ in range(self.repeats)]
-        steps = [a for a in alphas for _ in range(self.repeats)]
-        all_keys = None if keys is None else [k for _ in policies for k in keys]
+        flat = [p for p in policies for _ in range(count)]
+        steps = [a for a in alphas for _ in range(count)]
+        all_keys = None if keys is None else [k for _ in policies for k in keys[offset:offset + count]]
         trials = recorder.run(flat, iteration=iteration, alphas=steps, label=label, keys=all_keys)
-        return [trials[i * self.repeats:(i + 1) * self.repeats] for i in range(len(policies))]
+        return [trials[i * count:(i + 1) * count] for i in range(len(policies))]
+
+    def grow(self, recorder: TrialRecorder, incumbent: list[Trial]) -> list[Trial]:
+        """The incumbent flown on the next common keys, doubling its trials (up to ``repeats``, within budget)."""
+        have = len(incumbent)
+        more = min(have, self.repeats - have, recorder.remaining)
+        if more <= 0:
+            return incumbent
+        ref = incumbent[0]
+        (extra,) = self.evaluate(recorder, [ref.policy], [ref.alpha], ref.iteration, ref.label, more, have)
+        for t in extra:
+            recorder.mark_accepted(t)
+        return incumbent + extra
 
     def corrected(self, solver, problem, recorder: TrialRecorder, incumbent: list[Trial]):
         """The model (refitted if the solver fits one), the average flight and the corrected model."""
@@ -192,7 +225,7 @@ class NoiseAware(eqx.Module):
         if not bool(plan.success) and not solver.allow_unconverged_plan:
             raise LearningError(f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}); no real "
                                 "trial was spent. Pass allow_unconverged_plan=True to fly it anyway.")
-        (trials,) = self.evaluate(recorder, [plan.policy], [float("nan")], 0, "pi0")
+        (trials,) = self.evaluate(recorder, [plan.policy], [float("nan")], 0, "pi0", self.first)
         for t in trials:
             recorder.mark_accepted(t)
         finite = all(np.isfinite(t.cost) and np.all(np.isfinite(t.xs)) for t in trials)
@@ -206,9 +239,9 @@ class NoiseAware(eqx.Module):
 
     def step(self, solver, problem, recorder: TrialRecorder, state):
         """One iteration: bias from the incumbent's flights, direction, candidates flown ``repeats`` times."""
-        if recorder.remaining < self.repeats:
-            return state._replace(result="budget")
         incumbent = group(recorder.trials, state.incumbent)
+        if recorder.remaining < len(incumbent):
+            return state._replace(result="budget")
         cost = group_cost(incumbent)
         if not np.isfinite(cost):
             return state._replace(result="nonfinite_trial")
@@ -220,9 +253,9 @@ class NoiseAware(eqx.Module):
         if float(found.direction.expected_reduction(1.0)) <= threshold:
             return state._replace(result="converged")
         iteration = state.iteration + 1
-        candidates = list(found.candidates)[: recorder.remaining // self.repeats]
+        candidates = list(found.candidates)[: recorder.remaining // len(incumbent)]
         accepted, flown = self._search(solver, recorder, found, traj, candidates, incumbent, iteration)
-        new = self._update(solver, recorder, state._replace(mu=found.mu), cost, accepted)
+        new = self._grown(solver, recorder, state._replace(mu=found.mu), cost, incumbent, accepted)
         pred = found.predicted_of
         taken = accepted[0].alpha if accepted else float("nan")
         row = dict(iteration=iteration, real_cost=group_cost(group(recorder.trials, new.incumbent)),
@@ -238,6 +271,7 @@ class NoiseAware(eqx.Module):
         with the lowest mean, or ``[]``."""
         rule, paired = self.rule(recorder), self.keys(recorder) is not None
         inc_costs = np.array([t.cost for t in incumbent])
+        count = len(incumbent)
         policies = [found.direction.policy(traj, a) for a in candidates]
         # Each candidate costs `repeats` trials: under noise `auto` flies largest first, stopping at an acceptance.
         sequential = isinstance(solver.search, AutoSearch) or solver.search.sequential(recorder.system)
@@ -245,13 +279,26 @@ class NoiseAware(eqx.Module):
         best, flown = [], []
         for chunk in chunks if candidates else []:
             groups = self.evaluate(recorder, [policies[i] for i in chunk], [candidates[i] for i in chunk], iteration,
-                                   "line_search")
+                                   "line_search", count)
             flown += groups
             ok = [g for g in groups if rule.accepts(np.array([t.cost for t in g]), inc_costs, paired)]
             if ok:
                 best = min(ok, key=group_cost)
                 break
         return best, flown
+
+    def _grown(self, solver, recorder, state, cost: float, incumbent: list[Trial], accepted: list[Trial]):
+        """Acceptance and safeguards, after doubling the trials per policy where a step gained little or
+        none was accepted (a failure on few trials may be the noise's: then no shrink, no failure)."""
+        small = bool(accepted) and cost - group_cost(accepted) < self.grow_below * abs(cost)
+        if (small or not accepted) and len(incumbent) < self.repeats:
+            if not accepted:
+                grown = self.grow(recorder, incumbent)
+                if len(grown) > len(incumbent):
+                    return state
+            else:
+                accepted = self.grow(recorder, accepted)
+        return self._update(solver, recorder, state, cost, accepted)
 
     def _update(self, solver, recorder, state, incumbent_cost: float, accepted: list[Trial]):
         reg = solver.regularisation

@@ -144,7 +144,7 @@ class OraclePilot(Pilot):
             problem's initial guess is the warm start.
         options: further keyword arguments of :func:`~jaxrl_approx.oracle`.
         sample_average: in wind (:attr:`Scenario.windy`), the number of training keys of the
-            sample-average oracle (its gains planned in the mean wind).
+            sample-average oracle (its gains planned in the mean wind); twice as many more validate it.
         seed: seed of those training keys.
     """
 
@@ -163,9 +163,10 @@ class OraclePilot(Pilot):
         starts = tuple(context[n].policy for n in self.warm_from if n in context) or None
         if scenario.windy:
             mean = scenario.problem(scenario.mean_wind_dynamics())
-            keys = jax.random.split(jax.random.PRNGKey(self.seed), self.sample_average)
+            keys = jax.random.split(jax.random.PRNGKey(self.seed), 3 * self.sample_average)
             starts = None if starts is None else tuple(warm_start(s, mean) for s in starts)
-            policy, info = sample_average_oracle(mean, scenario.random_dynamics(), keys, warm_starts=starts)
+            policy, info = sample_average_oracle(mean, scenario.random_dynamics(), keys[: self.sample_average],
+                                                 warm_starts=starts, validation_keys=keys[self.sample_average:])
             return fly_once(self.name, policy, problem, system, run_dir=run_dir, resume=resume,
                             solution=info["mean_solution"])
         res = oracle(problem, system, warm_starts=starts, run_dir=run_dir, resume=resume, **self.options)

@@ -76,8 +76,18 @@ def _realisations(random_dynamics, keys):
     return eqx.filter_vmap(random_dynamics.realise)(keys)
 
 
+def _average_cost(problem, random_dynamics, policy: Policy, keys) -> float:
+    """The mean cost of ``policy`` over the draws of ``keys`` (no ground), in the stacked state."""
+    lo = None if problem.lower is None else jnp.asarray(problem.lower)
+    hi = None if problem.upper is None else jnp.asarray(problem.upper)
+    loop = _ClosedLoop(_realisations(random_dynamics, keys), policy.K, policy.xs, lo, hi, keys.shape[0])
+    running, terminal = _MeanRunning(loop, problem.running_cost), _MeanTerminal(keys.shape[0], problem.terminal_cost)
+    traj = rollout(loop, jnp.tile(problem.x0, keys.shape[0]), policy.us)
+    return float(trajectory_cost(running, terminal, traj.xs, traj.us))
+
+
 def sample_average_oracle(problem: ControlProblem, random_dynamics, keys, *, warm_starts=None,
-                          max_iter: int = 300, saa_iter: int = 60) -> tuple[Policy, dict]:
+                          max_iter: int = 300, saa_iter: int = 60, validation_keys=None) -> tuple[Policy, dict]:
     """The sample-average oracle's policy (module docstring) and what it found.
 
     Args:
@@ -86,6 +96,9 @@ def sample_average_oracle(problem: ControlProblem, random_dynamics, keys, *, war
         keys: ``(N, 2)`` training keys of the sample average.
         warm_starts: warm starts of the mean-dynamics solve (see :func:`~jaxrl_approx.pilots.warm_start`).
         max_iter, saa_iter: iterations of the mean-dynamics DDP and of the sample-average iLQR.
+        validation_keys: further keys ``(V, 2)``; given, the sample-average controls are kept only if
+            their mean cost over these draws beats the mean-dynamics plan's (a sample average over few
+            keys can fit those keys' gusts).
 
     Returns:
         ``(policy, info)``: the feedback policy to fly, and ``{"mean_solution", "saa_solution",
@@ -111,9 +124,16 @@ def sample_average_oracle(problem: ControlProblem, random_dynamics, keys, *, war
                     upper=problem.upper, max_iter=saa_iter, throw=False, feasibility_phase=False)
     start = rollout(loop, X0, mean_policy.us)
     first = float(trajectory_cost(running, terminal, start.xs, start.us))
-    use = np.isfinite(float(saa.cost)) and float(saa.cost) < first
-    policy = Policy(us=saa.us if use else mean_policy.us, xs=mean_policy.xs, K=mean_policy.K)
-    return policy, {"mean_solution": best, "saa_solution": saa, "train_cost": (first, float(saa.cost))}
+    candidate = Policy(us=saa.us, xs=mean_policy.xs, K=mean_policy.K)
+    use = bool(np.isfinite(float(saa.cost)) and float(saa.cost) < first)
+    info = {"mean_solution": best, "saa_solution": saa, "train_cost": (first, float(saa.cost))}
+    if use and validation_keys is not None:
+        validation_keys = check_keys(validation_keys, int(np.shape(validation_keys)[0]), "validation_keys")
+        info["validation_cost"] = tuple(_average_cost(problem, random_dynamics, p, validation_keys)
+                                        for p in (mean_policy, candidate))
+        use = info["validation_cost"][1] < info["validation_cost"][0]
+    info["sample_average_kept"] = use
+    return (candidate if use else mean_policy), info
 
 
 @dataclasses.dataclass

@@ -7,6 +7,7 @@ from . import plotting as plotting
 from ._toml import scenario_toml as scenario_toml
 from ._write import FIGURE_STEMS as FIGURE_STEMS
 from ._write import TABLE_COLUMNS as TABLE_COLUMNS
+from ._write import WIND_FIGURE_STEMS as WIND_FIGURE_STEMS
 from ._write import as_json as as_json
 from ._write import figures as figures
 from ._write import format_value as format_value

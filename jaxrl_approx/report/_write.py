@@ -20,8 +20,9 @@ from ..core import atomic_write_json, atomic_write_text, json_value
 from ..craft import io as craft_io
 from ..pilots import Comparison
 
-FIGURE_STEMS = ("deck", "learning_curves", "deviation", "velocities", "jerk", "work", "attitude", "metrics_table",
-                "fan")
+FIGURE_STEMS = ("deck", "learning_curves", "deviation", "velocities", "jerk", "work", "attitude", "metrics_table")
+#: The figures drawn only in wind (a comparison with held-out measurements).
+WIND_FIGURE_STEMS = ("fan",)
 
 
 def format_value(v) -> str:
@@ -156,8 +157,8 @@ def markdown(comparison: Comparison, written: dict[str, Path] | None = None) -> 
     if comparison.learning is not None:
         lines += _markdown_learning(comparison.learning)
     if written:
-        lines += ["", "## Figures", ""] + [f"![{stem}](figures/{stem}.png)" for stem in FIGURE_STEMS
-                                           if stem in written]
+        stems = FIGURE_STEMS + WIND_FIGURE_STEMS
+        lines += ["", "## Figures", ""] + [f"![{stem}](figures/{stem}.png)" for stem in stems if stem in written]
         if comparison.learning is not None:  # write() wrote its controls
             lines += ["", "The learned policy's controls: `learned_controls.dat` (time_s thrust_N torque_N_m)."]
     return "\n".join(lines) + "\n"

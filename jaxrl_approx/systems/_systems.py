@@ -223,7 +223,7 @@ class JaxSystem(AbstractRealSystem):
         self.crashed = crashed
         self.seedable = isinstance(dynamics, AbstractRandomDynamics)
         self.seed = int(seed)
-        self._stream = jax.random.PRNGKey(self.seed)
+        self._stream = jax.random.PRNGKey(self.seed) if self.seedable else None  # no PRNG work when deterministic
         m = _control_count(self.lower, self.upper)
         if m is not None:  # the box says how many controls: check the dynamics once, abstractly
             one = dynamics.realise(jax.random.PRNGKey(0)) if self.seedable else dynamics

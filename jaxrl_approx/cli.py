@@ -105,8 +105,8 @@ def _run_parser(sub) -> None:
     run.add_argument("--held-out-keys", type=_positive_int, default=100, metavar="N",
                      help="in wind, the held-out wind draws each pilot is flown on (default: 100)")
     run.add_argument("--repeats", type=_positive_int, default=8, metavar="R",
-                     help="in wind, real trials per policy the learned pilot evaluates, on R common wind draws "
-                     "(default: 8; give --budget 60 or more)")
+                     help="in wind, the most real trials per policy the learned pilot evaluates, on common wind "
+                     "draws: one at first, doubling as its steps gain less (default: 8)")
     run.add_argument("--demonstration", metavar="FILE",
                      help="a control file (time_s thrust_N torque_N_m per line; `jaxrl-approx fly` records one) "
                      "to compare as a pilot")

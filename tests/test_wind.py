@@ -159,3 +159,33 @@ def test_a_scenario_file_names_its_wind(tmp_path):
     assert 'level = "light"' in dumped
     (tmp_path / "again.toml").write_text(dumped)
     assert Scenario.from_file(tmp_path / "again.toml").to_config() == sc.to_config()
+
+
+def test_gymnasium_seeds_each_episode_from_its_key_and_a_black_box_is_measured_on_fresh_noise():
+    from jaxrl_approx.systems import GymnasiumSystem
+
+    class Env:  # a stand-in for a Gymnasium environment: its noise comes from the reset seed
+        spec = None
+
+        def reset(self, seed=None, options=None):
+            self.rng, self.x = np.random.default_rng(seed), 0.0
+            return np.array([self.x]), {}
+
+        def step(self, action):
+            self.x += float(action[0]) + self.rng.normal()
+            return np.array([self.x]), 0.0, False, False, {}
+
+    env = Env()
+    system = GymnasiumSystem(env, lambda o: o, lambda u: u, 4, seed=0)
+    policy = ja.Policy.open_loop(jnp.zeros((4, 1)), jnp.zeros((5, 1)))
+    keys = jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(1), jax.random.PRNGKey(2)])
+    a, b, c = system.run([policy] * 3, keys=keys)
+    assert system.seedable and a.key == b.key and np.array_equal(a.xs, b.xs) and not np.allclose(a.xs, c.xs)
+    plain = system.run([policy] * 2)  # no keys: the configured seed, every episode alike
+    assert np.array_equal(plain[0].xs, plain[1].xs) and plain[0].key is None
+    rng = np.random.default_rng(0)
+    box = BlackBoxSystem(lambda: np.zeros(1), lambda u: np.asarray(u) + rng.normal(size=1), 4)
+    problem = ja.ControlProblem(lambda x, u, t: x + u, lambda x, u, t: x @ x, lambda x: x @ x, jnp.zeros(1),
+                                jnp.zeros((4, 1)))
+    measured = ja.pilots.held_out(policy, problem, box, jax.random.split(jax.random.PRNGKey(0), 6))
+    assert len(set(np.round(measured.costs, 12))) == 6 and measured.summary()["held_out_keys"] == 6

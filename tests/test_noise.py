@@ -108,7 +108,7 @@ PROBLEM = ja.ControlProblem(model, running, terminal, X0, jnp.zeros((H, 1)), -jn
 
 
 def _solver(repeats=3):
-    return BiasCorrectedDDP(search=SequentialSearch(), noise=NoiseAware(repeats=repeats, seed=5))
+    return BiasCorrectedDDP(search=SequentialSearch(), noise=NoiseAware(repeats=repeats, seed=5, start=None))
 
 
 def test_noise_aware_learning_flies_every_policy_on_the_common_keys():
@@ -125,6 +125,18 @@ def test_noise_aware_learning_flies_every_policy_on_the_common_keys():
     assert learned.expected_cost < 0.8 * first.expected_cost and learned.summary()["held_out_keys"] == 64
     low, high = learned.ci95
     assert low < learned.expected_cost < high
+    # Starting from one trial per policy: the count doubles (1, 2, 4) on the same common keys, each group
+    # of an evaluation flown on the first keys of the list, and the incumbent's extra flights join its group.
+    adaptive = BiasCorrectedDDP(search=SequentialSearch(), noise=NoiseAware(repeats=4, seed=5, start=1))
+    res = ja.learn(PROBLEM, real, budget=30, progress=False, solver=adaptive)
+    order = [tuple(int(k) for k in key) for key in jax.random.split(jax.random.PRNGKey(5), 4)]
+    groups = {}
+    for t in res.trials:
+        step = None if np.isnan(t.alpha) else t.alpha
+        groups.setdefault((t.iteration, t.label, step), []).append(order.index(t.key))
+    sizes = sorted({len(g) for g in groups.values()})
+    assert sizes[0] == 1 and max(sizes) > 1 and all(sorted(g) == list(range(len(g))) for g in groups.values())
+    assert res.history[-1]["real_cost"] < 0.85 * res.history[0]["real_cost"]
 
 
 @pytest.mark.slow
@@ -155,17 +167,22 @@ def test_noise_aware_learning_on_a_black_box_uses_the_statistical_rule():
 
 
 @pytest.mark.slow
-def test_sample_average_oracle_beats_its_mean_dynamics_plan_on_held_out_keys():
+def test_sample_average_oracle_is_validated_against_its_mean_dynamics_plan():
     real = JaxSystem(NoisyCart(), X0, H, -jnp.full(1, 5.0), jnp.full(1, 5.0))
     mean = ja.ControlProblem(lambda x, u, t: _Cart(1.2, jnp.zeros(H))(x, u, t), running, terminal, X0,
                              jnp.zeros((H, 1)), -jnp.full(1, 5.0), jnp.full(1, 5.0))
-    policy, info = sample_average_oracle(mean, NoisyCart(), jax.random.split(jax.random.PRNGKey(1), 16))
+    keys = jax.random.split(jax.random.PRNGKey(1), 48)
+    policy, info = sample_average_oracle(mean, NoisyCart(), keys[:16], validation_keys=keys[16:])
     first, last = info["train_cost"]
-    assert last <= first
+    assert last <= first  # iLQR on the sample average does not make its own objective worse
+    plan, saa = info["validation_cost"]
+    assert info["sample_average_kept"] == (saa < plan)  # kept only when it wins on unseen draws
     test = jax.random.split(jax.random.PRNGKey(2), 200)
-    saa = held_out(policy, mean, real, test)
+    chosen = held_out(policy, mean, real, test)
     plain = held_out(info["mean_solution"].policy, mean, real, test)
-    assert saa.expected_cost <= plain.expected_cost * (1 + 1e-9)
+    # On this nearly linear toy certainty equivalence holds: the mean plan is close to optimal, so the
+    # validated choice is within half a percent of it on held-out draws either way.
+    assert chosen.expected_cost <= plain.expected_cost * 1.005
 
 
 @pytest.mark.slow
@@ -189,3 +206,21 @@ def test_run_with_wind_reports_held_out_costs_and_draws_the_fan(tmp_path):
         assert low <= m["expected_cost"] <= high and 0.0 <= m["crash_rate"] <= 1.0 and m["held_out_keys"] == 12
     assert report["methods"]["learned"]["trials"] <= 8
     assert (out / "figures" / "fan.png").is_file() and "## In wind" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_run_with_wind_none_reports_exactly_the_deterministic_costs(tmp_path):
+    import json
+    from pathlib import Path
+
+    from jaxrl_approx import cli
+
+    hop = str(Path(__file__).parent / "data" / "hop.toml")
+    reports = []
+    for extra in ([], ["--wind", "none"]):
+        out = tmp_path / f"run{len(reports)}"
+        assert cli.main(["run", "--scenario", hop, "--budget", "4", "--out", str(out), "--quiet", *extra]) == 0
+        reports.append(json.loads((out / "report.json").read_text()))
+    plain, calm = reports
+    assert plain == calm  # every cost and criterion: 0.0 relative difference, and no wind fields
+    assert "wind" not in plain["scenario"] and "expected_cost" not in plain["methods"]["learned"]

@@ -306,7 +306,9 @@ class NoiseAware(eqx.Module):
             for t in accepted:
                 recorder.mark_accepted(t)
             gain = incumbent_cost - group_cost(accepted)
-            stalled = state.stalled + 1 if gain < solver.stop.threshold(group_cost(accepted)) else 0
+            # A small gain on fewer than `repeats` trials says little yet: only full evaluations count to the stop.
+            full = len(accepted) >= self.repeats
+            stalled = state.stalled + 1 if gain < solver.stop.threshold(group_cost(accepted)) and full else 0
             return state._replace(incumbent=accepted[0].index, mu=reg.decrease(state.mu, 1.0)[0], steps=solver.alphas,
                                   failures=0, stalled=stalled)
         return state._replace(steps=solver.safeguard.shrunk(state.steps), mu=reg.increase(state.mu, 1.0)[0],

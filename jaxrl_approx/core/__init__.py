@@ -4,6 +4,8 @@ on this one; it imports none.
 """
 
 from ._checks import check_int as check_int
+from ._checks import check_key as check_key
+from ._checks import check_keys as check_keys
 from ._checks import check_learnable as check_learnable
 from ._checks import check_real as check_real
 from ._checks import learnable_leaves as learnable_leaves

@@ -207,3 +207,32 @@ def check_learnable(where, model) -> None:
     except (AttributeError, IndexError, KeyError) as e:
         raise TypeError(f"learnable could not pick leaves of the dynamics ({type(e).__name__}: {e}); give a "
                         "function of the dynamics, e.g. lambda f: (f.params.mass_kg, f.params.gravity_m_s2).") from None
+
+
+def check_key(key, name: str = "key") -> Array:
+    """A ``jax.random`` key as raw ``uint32`` data of shape ``(2,)``: ``jax.random.PRNGKey(seed)``, or a
+    typed key (``jax.random.key(seed)``, turned into its data); anything else is a ``ValueError`` naming
+    ``name`` and the fix. Shapes only are checked, so it works on traced keys (inside ``jit`` / ``vmap``)."""
+    if hasattr(key, "dtype") and jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    try:
+        arr = jnp.asarray(key)
+    except TypeError:
+        raise ValueError(f"{name} must be a jax.random key (jax.random.PRNGKey(seed)), got {key!r}.") from None
+    if arr.shape != (2,) or arr.dtype != jnp.uint32:
+        raise ValueError(f"{name} must be one jax.random key: jax.random.PRNGKey(seed), uint32 of shape (2,); got "
+                         f"{arr.dtype} of shape {arr.shape}. For a batch pass one key per trial "
+                         "(jax.random.split(key, count) has shape (count, 2)).")
+    return arr
+
+
+def check_keys(keys, count: int, name: str = "keys") -> Array:
+    """``count`` keys stacked, ``uint32`` of shape ``(count, 2)`` (see :func:`check_key`)."""
+    if hasattr(keys, "dtype") and jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
+        keys = jax.random.key_data(keys)
+    arr = jnp.asarray(keys) if not isinstance(keys, (list, tuple)) else jnp.stack(
+        [check_key(k, f"{name}[{i}]") for i, k in enumerate(keys)]) if keys else jnp.zeros((0, 2), jnp.uint32)
+    if arr.shape != (count, 2) or arr.dtype != jnp.uint32:
+        raise ValueError(f"{name} must hold one jax.random key per trial: uint32 of shape ({count}, 2) "
+                         f"(jax.random.split(key, {count})); got {arr.dtype} of shape {arr.shape}.")
+    return arr

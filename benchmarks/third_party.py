@@ -503,6 +503,7 @@ def main(argv=None) -> int:
     plan = [("settle", None)] if args.quick else [("settle", None), ("pad", None)]
     plan += [] if args.no_vector_learn or args.quick else [("settle", 3)]
     t0 = time.perf_counter()
+    commit = _git_commit()  # at start-up: the checkout may move on while the benchmark runs
     runs, results = {}, {}
     for aim_name, vector in plan:
         key = aim_name + ("_vector3" if vector else "")
@@ -516,7 +517,7 @@ def main(argv=None) -> int:
     timing = [vector_timing(seed0, [t.policy for t in first.trials[1:4]], cost, 3 if args.quick else 10, lat, log)
               for lat in (0.0, 0.002)] if len(first.trials) >= 4 else []
     result = {"benchmark": "third_party", "env": ENV_ID, "date": datetime.date.today().isoformat(),
-              "commit": _git_commit(), "jax": jax.__version__, "gymnasium": gym.__version__,
+              "commit": commit, "jax": jax.__version__, "gymnasium": gym.__version__,
               "python": platform.python_version(), "cpu_count": os.cpu_count(),
               "solver": repr(BiasCorrectedDDP()), "seconds": time.perf_counter() - t0,
               "settings": {"quick": args.quick, "budget": BUDGET, "horizon": HORIZON, "seeds": list(seeds),

@@ -38,6 +38,7 @@ from jax.typing import ArrayLike
 
 from ..core._checks import as_bounds, check_method, check_trajectory
 from ..core._rollout import Policy, Trajectory
+from . import _kernel
 from ._boxqp import BoxQPStatus, boxqp
 from ._derivatives import Derivatives, dynamics_curvature_z, linearise
 from ._options import AbstractDDPSolver
@@ -177,7 +178,7 @@ def backward_pass(
     v_hat0 = jnp.pad(d.vxx, ((1, 0), (1, 0)))
     v_hat0 = v_hat0.at[1:, 0].set(d.vx).at[0, 1:].set(d.vx)
     inputs = (f_hat, l_hat, reg, zs, ts, du_lower, du_upper, k_warm)
-    _, (gains, stats, free, ok) = jax.lax.scan(step, v_hat0, inputs, reverse=True)
+    _, (gains, stats, free, ok) = _kernel.scan(step, v_hat0, inputs, reverse=True)
     k, K = gains[:, :, 0], gains[:, :, 1:]
     grad_norm = jnp.mean(jnp.max(jnp.abs(k) / (jnp.abs(us) + 1), axis=1))
     return Direction(

@@ -1,0 +1,134 @@
+r"""Scans compiled as one XLA:CPU kernel.
+
+On CPU, XLA runs a ``lax.scan`` as a while loop whose body is a sequence of
+small kernels (one per fusion) dispatched by its thunk runtime; each costs
+about 0.1 µs whatever it computes. A DDP backward step is 10–20 such kernels
+on ``n, m ≤ 12`` matrices, so dispatch, not arithmetic, set its speed
+(``benchmarks/ddp_throughput.py``, section "per-kernel floor"). XLA:CPU can
+instead emit a whole loop as one native function: it does so for loops that
+read and write under a kilobyte, and for any ``call`` carrying the frontend
+attribute ``xla_cpu_small_call``. :func:`scan` wraps the scan in such a call
+(a ``jax.jit(..., inline=False)`` under :func:`jax.experimental.xla_metadata.set_xla_metadata`).
+
+That emitter does not support every operation (custom calls such as LAPACK
+and callbacks, scatter, sort, FFT, collectives), so the body's jaxpr is
+checked first against a list of plain array primitives, nested calls and
+loops included; any other primitive, another backend than CPU, or
+``JAXRL_APPROX_SINGLE_KERNEL=0`` in the environment gives the plain
+``lax.scan``. Both paths run the same operations; the results agree to
+rounding (the emitters may order a sum differently).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from jax.experimental.xla_metadata import set_xla_metadata
+from jax.extend.core import ClosedJaxpr, Jaxpr
+
+#: Environment variable that turns the single-kernel scans off ("0").
+ENV_SWITCH = "JAXRL_APPROX_SINGLE_KERNEL"
+
+# Primitives that XLA:CPU's whole-computation emitter handles (elementwise, shape, reductions,
+# small dots, control flow). Anything else keeps the scan on the thunk runtime.
+_PLAIN = frozenset(
+    """abs acos acosh add and argmax argmin asin asinh atan atan2 atanh bitcast_convert_type
+    broadcast_in_dim cbrt ceil clamp concatenate cond convert_element_type copy copy_p cos cosh
+    cumlogsumexp cummax cummin cumprod cumsum div dot_general dynamic_slice dynamic_update_slice eq
+    erf erf_inv erfc exp exp2 expm1 expand_dims floor ge gt imag integer_pow iota is_finite le lgamma
+    log log1p logistic lt max min mul ne neg nextafter not or pad pow real reduce_and reduce_max
+    reduce_min reduce_or reduce_precision reduce_prod reduce_sum reduce_xor rem reshape rev round
+    rsqrt scan select_n shift_left shift_right_arithmetic shift_right_logical sign sin sinh slice
+    sqrt square squeeze stop_gradient sub tan tanh transpose while xor optimization_barrier
+    pjit jit closed_call core_call remat checkpoint custom_jvp_call custom_vjp_call
+    custom_vjp_call_jaxpr custom_lin split add_any gather stack unstack platform_index""".split()
+)
+
+
+def enabled() -> bool:
+    """Whether single-kernel scans are on: the CPU backend and not ``JAXRL_APPROX_SINGLE_KERNEL=0``."""
+    return os.environ.get(ENV_SWITCH, "1") != "0" and jax.default_backend() == "cpu"
+
+
+def _sub_jaxprs(eqn):
+    for value in eqn.params.values():
+        for v in value if isinstance(value, (tuple, list)) else (value,):
+            if isinstance(v, ClosedJaxpr):
+                yield v.jaxpr
+            elif isinstance(v, Jaxpr):
+                yield v
+
+
+def plain(jaxpr) -> bool:
+    """Whether every primitive of ``jaxpr`` (nested ones included) is in the supported list."""
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name not in _PLAIN:
+            return False
+        if not all(plain(sub) for sub in _sub_jaxprs(eqn)):
+            return False
+    return True
+
+
+def scan(step: Callable, init, xs, *, reverse: bool = False):
+    """``jax.lax.scan(step, init, xs, reverse=reverse)``, as one kernel where it can."""
+
+    def run(init_, xs_):
+        return jax.lax.scan(step, init_, xs_, reverse=reverse)
+
+    return single_kernel(run)(init, xs)
+
+
+def scan_until_failure(step: Callable, init, xs, flag: Callable, *, chunk: int):
+    """A reverse scan that stops early once a step has failed: ``lax.scan(step, init, xs, reverse=True)``
+    run in chunks of ``chunk`` steps (each one :func:`scan`), last chunk first, until a chunk has a step
+    whose ``flag(y)`` is false.
+
+    Returns the ``ys`` of the scan; those of the chunks not run are zeros (``False``). The DDP backward
+    pass fails at its first non-positive-definite ``Q̃_uu``, mostly within a few steps of ``t = H``;
+    a failed pass (which raises ``μ`` and repeats) then costs one chunk instead of ``H`` steps. The
+    final carry is not returned (padding steps, with zero inputs, run after ``t = 0``).
+    """
+    length = jax.tree_util.tree_leaves(xs)[0].shape[0]
+    count = -(-length // chunk)
+    pad = count * chunk - length
+    chunks = jax.tree_util.tree_map(
+        lambda a: jnp.concatenate([jnp.zeros((pad, *a.shape[1:]), a.dtype), a]).reshape(count, chunk, *a.shape[1:]), xs
+    )
+    one = jax.tree_util.tree_map(lambda a: a[0], chunks)
+    y_shapes = jax.eval_shape(lambda c, x: jax.lax.scan(step, c, x, reverse=True)[1], init, one)
+    ys0 = jax.tree_util.tree_map(lambda s: jnp.zeros((count, *s.shape), s.dtype), y_shapes)
+    padded = jnp.arange(count * chunk).reshape(count, chunk) < pad
+
+    def body(c):
+        j, carry, ys, _ = c
+        i = count - 1 - j
+        carry, y = scan(step, carry, jax.tree_util.tree_map(lambda a: a[i], chunks), reverse=True)
+        ys = jax.tree_util.tree_map(lambda a, b: jax.lax.dynamic_update_index_in_dim(a, b, i, 0), ys, y)
+        return j + 1, carry, ys, jnp.all(flag(y) | padded[i])
+
+    start = (jnp.array(0), init, ys0, jnp.array(True))
+    _, _, ys, _ = jax.lax.while_loop(lambda c: c[3] & (c[0] < count), body, start)
+    return jax.tree_util.tree_map(lambda a: a.reshape(count * chunk, *a.shape[2:])[pad:], ys)
+
+
+def single_kernel(fun: Callable) -> Callable:
+    """``fun`` (of arrays) as one XLA:CPU kernel where :func:`enabled` and its jaxpr is :func:`plain`.
+
+    Only for loops over small per-step work: the kernel runs on one thread, so a large batched
+    operation inside it would lose XLA's multi-threading.
+    """
+
+    def call(*args):
+        if not enabled():
+            return fun(*args)
+        closed = jax.make_jaxpr(fun)(*args)
+        if not plain(closed.jaxpr):
+            return fun(*args)
+        inner = jax.jit(fun, inline=False)
+        with set_xla_metadata(xla_cpu_small_call="true", inlineable="false"):
+            return inner(*args)
+
+    return call

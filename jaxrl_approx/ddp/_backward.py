@@ -41,6 +41,7 @@ from ..core._rollout import Policy, Trajectory
 from . import _kernel
 from ._boxqp import BoxQPStatus, boxqp
 from ._derivatives import Derivatives, dynamics_curvature_z, linearise
+from ._jit import filter_jit
 from ._options import AbstractDDPSolver
 from .linalg import cho_solve, cholesky, mm, mv, vv
 
@@ -194,7 +195,7 @@ def backward_pass(
     )
 
 
-@eqx.filter_jit
+@filter_jit
 def _improvement(dynamics, running_cost, terminal_cost, xs, us, lower, upper, mu, k_warm, second_order):
     derivs = linearise(dynamics, running_cost, terminal_cost, xs, us)
     du_lower = None if lower is None else lower - us

@@ -23,6 +23,7 @@ from jax.typing import ArrayLike
 from ..core import check_int
 from ..core._checks import check_controls, float_dtype
 from ..core._rollout import Policy
+from . import _kernel
 from ._jit import filter_jit
 from ._options import AbstractDDPSolver, as_solver
 from ._solution import Solution
@@ -36,7 +37,8 @@ def _start(problem: Problem, x0s, us) -> State:
         init = Policy(us=u, xs=jnp.zeros((u.shape[0] + 1, n), u.dtype), K=jnp.zeros(u.shape + (n,), u.dtype))
         return init_state(problem, x0, init, jnp.zeros_like(u))
 
-    return jax.vmap(one)(x0s, us)
+    with _kernel.allowing(False):  # batched scan bodies are beyond the single-kernel emitter
+        return jax.vmap(one)(x0s, us)
 
 
 @filter_jit
@@ -50,7 +52,8 @@ def _run(problem: Problem, state: State, chunk) -> State:
 
         return jax.lax.while_loop(cond, body, (c, jnp.zeros((), chunk.dtype)))[0]
 
-    return jax.vmap(one)(state)
+    with _kernel.allowing(False):
+        return jax.vmap(one)(state)
 
 
 @filter_jit

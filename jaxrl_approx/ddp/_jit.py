@@ -6,6 +6,10 @@ same program about twice as fast, and the scan bodies of DDP (many tiny
 kernels) run as fast or faster (``benchmarks/README.md``). JAX accepts
 compile options only on an outermost ``jit``, so a call with traced arguments
 (under a user's ``jit`` or ``vmap``) takes the plain ``eqx.filter_jit`` path.
+
+The top-level path also lets the package's scans run as single kernels
+(:mod:`._kernel`); should XLA fail to compile one, that call is compiled again
+without them, and so are later calls with the same static arguments.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ import functools
 import equinox as eqx
 import jax
 
+from . import _kernel
+
 CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
@@ -22,11 +28,16 @@ def filter_jit(fun):
     """Like ``eqx.filter_jit(fun)`` (positional arguments only, array outputs)."""
     plain = eqx.filter_jit(fun)
 
-    def combined(dynamic, static):
-        leaves, treedef = static
-        return fun(*eqx.combine(dynamic, jax.tree_util.tree_unflatten(treedef, leaves)))
+    def traced(single_kernel):
+        def combined(dynamic, static):
+            leaves, treedef = static
+            with _kernel.allowing(single_kernel):
+                return fun(*eqx.combine(dynamic, jax.tree_util.tree_unflatten(treedef, leaves)))
 
-    tuned = jax.jit(combined, static_argnums=1, compiler_options=CPU_COMPILER_OPTIONS)
+        return jax.jit(combined, static_argnums=1, compiler_options=CPU_COMPILER_OPTIONS)
+
+    tuned, tuned_plain = traced(True), traced(False)
+    failed = set()  # static arguments whose single-kernel compile failed
 
     @functools.wraps(fun)
     def call(*args):
@@ -34,7 +45,14 @@ def filter_jit(fun):
         if jax.default_backend() != "cpu" or any(isinstance(a, jax.core.Tracer) for a in leaves):
             return plain(*args)
         dynamic, static = eqx.partition(args, eqx.is_array)
-        leaves, treedef = jax.tree_util.tree_flatten(static)  # hashable, as in eqx.filter_jit
-        return tuned(dynamic, (tuple(leaves), treedef))
+        key = (tuple(jax.tree_util.tree_leaves(static)), jax.tree_util.tree_structure(static))  # as eqx.filter_jit
+        if key not in failed:
+            try:
+                return tuned(dynamic, key)
+            except jax.errors.JaxRuntimeError as err:
+                if not _kernel.emitter_failure(err):
+                    raise
+                failed.add(key)
+        return tuned_plain(dynamic, key)
 
     return call

@@ -11,16 +11,27 @@ attribute ``xla_cpu_small_call``. :func:`scan` wraps the scan in such a call
 (a ``jax.jit(..., inline=False)`` under :func:`jax.experimental.xla_metadata.set_xla_metadata`).
 
 That emitter does not support every operation (custom calls such as LAPACK
-and callbacks, scatter, sort, FFT, collectives), so the body's jaxpr is
-checked first against a list of plain array primitives, nested calls and
-loops included; any other primitive, another backend than CPU, or
-``JAXRL_APPROX_SINGLE_KERNEL=0`` in the environment gives the plain
-``lax.scan``. Both paths run the same operations; the results agree to
-rounding (the emitters may order a sum differently).
+and callbacks, scatter, sort, FFT, collectives, dots, and the fusions XLA
+forms for batched bodies), so a scan is one kernel only
+
+- inside a top-level call compiled by :func:`._jit.filter_jit` on CPU, which
+  marks its tracing with :func:`allowing` (under a user's ``jit`` or ``vmap``
+  the compile options and the batching are not ours to know), and not under
+  the package's own ``vmap`` (:mod:`._batch` traces its lanes with
+  ``allowing(False)``);
+- when the body's jaxpr holds only primitives of a list of plain array
+  operations (nested calls and loops included);
+- unless ``JAXRL_APPROX_SINGLE_KERNEL=0`` is in the environment.
+
+Otherwise it is the plain ``lax.scan``; and a compile that still fails in the
+single-kernel emitter is redone without it (:func:`emitter_failure`). Both
+paths run the same operations; the results agree to rounding.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import os
 from collections.abc import Callable
 
@@ -37,7 +48,7 @@ ENV_SWITCH = "JAXRL_APPROX_SINGLE_KERNEL"
 _PLAIN = frozenset(
     """abs acos acosh add and argmax argmin asin asinh atan atan2 atanh bitcast_convert_type
     broadcast_in_dim cbrt ceil clamp concatenate cond convert_element_type copy copy_p cos cosh
-    cumlogsumexp cummax cummin cumprod cumsum div dot_general dynamic_slice dynamic_update_slice eq
+    cumlogsumexp cummax cummin cumprod cumsum div dynamic_slice dynamic_update_slice eq
     erf erf_inv erfc exp exp2 expm1 expand_dims floor ge gt imag integer_pow iota is_finite le lgamma
     log log1p logistic lt max min mul ne neg nextafter not or pad pow real reduce_and reduce_max
     reduce_min reduce_or reduce_precision reduce_prod reduce_sum reduce_xor rem reshape rev round
@@ -48,9 +59,28 @@ _PLAIN = frozenset(
 )
 
 
+_ALLOWED = contextvars.ContextVar("jaxrl_approx_single_kernel", default=False)
+
+
+@contextlib.contextmanager
+def allowing(flag: bool):
+    """Scans traced inside may (``True``) or may not (``False``) become single kernels."""
+    token = _ALLOWED.set(flag)
+    try:
+        yield
+    finally:
+        _ALLOWED.reset(token)
+
+
 def enabled() -> bool:
-    """Whether single-kernel scans are on: the CPU backend and not ``JAXRL_APPROX_SINGLE_KERNEL=0``."""
-    return os.environ.get(ENV_SWITCH, "1") != "0" and jax.default_backend() == "cpu"
+    """Whether a scan traced now may be one kernel: :func:`allowing`, CPU, and the environment switch."""
+    return _ALLOWED.get() and os.environ.get(ENV_SWITCH, "1") != "0" and jax.default_backend() == "cpu"
+
+
+def emitter_failure(err: Exception) -> bool:
+    """Whether a compile error comes from XLA:CPU's single-kernel emitter (then compile without it)."""
+    text = str(err)
+    return "not implemented on CPU" in text or "Failed to materialize symbols" in text
 
 
 def _sub_jaxprs(eqn):

@@ -359,6 +359,132 @@ def reference_comparison(horizons, repeats, log, skip_h=()) -> list[dict]:
     return out
 
 
+# ----------------------------------------------------- planar craft (shared problem)
+
+SINGLE_KERNEL_ENV = "JAXRL_APPROX_SINGLE_KERNEL"  # "0": every scan on XLA's thunk runtime (jaxrl_approx.ddp)
+PLANAR_FILE = ROOT.parent / "shared" / "bench" / "planar_craft.py"
+PLANAR = dict(M=1.0, I=0.5, G=9.81, DT=0.05, W_U=1e-3)
+
+
+def planar_problem(horizon: int):
+    """``(f, l, l_f, x0, us0)`` of the planar thrust+torque tracking problem, a JAX port of
+    ``../shared/bench/planar_craft.py`` (the problem other libraries were timed on): Euler at 0.05 s,
+    tracking cost, start zeros(6), hover controls. New callables on every call (a fresh jit trace)."""
+    import jax.numpy as jnp
+
+    mass, inertia, g, dt, w_u = (PLANAR[k] for k in ("M", "I", "G", "DT", "W_U"))
+    u_hover = jnp.array([g * mass, 0.0])
+    s = np.arange(horizon + 1) / horizon
+    ref = jnp.asarray(np.stack([100.0 * s, 20.0 * np.sin(np.pi * s / 2)], axis=1))
+
+    def f(x, u, t):
+        th = x[2]
+        return x + dt * jnp.stack([x[3], x[4], x[5], -(u[0] / mass) * jnp.sin(th), (u[0] / mass) * jnp.cos(th) - g,
+                                   u[1] / inertia])  # fmt: skip
+
+    def running(x, u, t):
+        e, du = x[:2] - ref[t], u - u_hover
+        return 0.5 * jnp.sum(e**2) + 0.5 * w_u * jnp.sum(du**2)
+
+    def terminal(x):
+        return 10.0 * (jnp.sum((x[:2] - ref[horizon]) ** 2) + jnp.sum(x[3:5] ** 2))
+
+    return f, running, terminal, jnp.zeros(6), jnp.tile(u_hover, (horizon, 1))
+
+
+def planar_check(horizon: int) -> dict:
+    """The JAX port's cost of a perturbed hover rollout against the NumPy original (when it is there)."""
+    import importlib.util
+
+    from jaxrl_approx import ddp, rollout
+
+    if not PLANAR_FILE.exists():
+        return dict(checked=False, reason=f"{PLANAR_FILE} not found")
+    spec = importlib.util.spec_from_file_location("planar_craft", PLANAR_FILE)
+    ref = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ref)
+    f, l, lf, x0, us0 = planar_problem(horizon)
+    us = np.asarray(us0) + 0.3 * np.sin(np.arange(horizon))[:, None]
+    ours = float(ddp.total_cost(l, lf, rollout(f, x0, us)))
+    theirs = float(ref.rollout_cost(us, horizon))
+    return dict(checked=True, jax_cost=ours, numpy_cost=theirs, rel_diff=abs(ours / theirs - 1))
+
+
+def planar_cases(horizons, repeats, log) -> list[dict]:
+    """µs per knot per iteration on the planar craft, with single-kernel scans on (default) and off."""
+    import jax
+
+    from jaxrl_approx import ddp
+
+    out = []
+    for horizon in horizons:
+        for method in ("ilqr", "ddp"):
+            for single in ("1", "0"):
+                os.environ[SINGLE_KERNEL_ENV] = single
+                f, l, lf, x0, us0 = planar_problem(horizon)
+
+                def run(f=f, l=l, lf=lf, x0=x0, us0=us0, method=method):
+                    return ddp.solve(f, l, lf, x0, us0, method=method, max_iter=300, throw=False)
+
+                first, steady, sol = timed(run, repeats)
+                it, best = int(sol.iterations), min(steady)
+                r = dict(horizon=horizon, method=method, single_kernel=single == "1", compile_s=first - best,
+                         solve_s=best, iterations=it, us_per_knot_iter=1e6 * best / (it * horizon),
+                         cost=float(sol.cost), status=_status(sol.result), load_average=list(os.getloadavg()))
+                out.append(r)
+                log(f"  planar H={horizon} {method:4s} single_kernel={single}  {r['us_per_knot_iter']:.2f} us/knot/it  "
+                    f"it {it}  compile {r['compile_s']:.2f} s  J {r['cost']:.9f}  {r['status']}")  # fmt: skip
+    os.environ.pop(SINGLE_KERNEL_ENV, None)
+    jax.clear_caches()
+    return out
+
+
+def kernel_floor(horizon: int, repeats: int, log) -> dict:
+    """XLA:CPU's cost per kernel: a scan of ``horizon`` steps whose body is ``k`` dependent scalar
+    fusions (``sqrt`` of a product: XLA does not fuse it across uses), on the thunk runtime and as
+    one kernel (the ``xla_cpu_small_call`` attribute that ``jaxrl_approx.ddp`` sets)."""
+    import jax
+    import jax.numpy as jnp
+    from jax.experimental.xla_metadata import set_xla_metadata
+
+    def chain(k):
+        def run(v, xs):
+            def step(v, x):
+                for _ in range(k):
+                    v = jnp.sqrt(v[0, 0] * v[1, 1] + x[0, 0]) * v
+                return v, v[0]
+
+            return jax.lax.scan(step, v, xs)
+
+        return run
+
+    def single(fun):
+        inner = jax.jit(fun, inline=False)
+
+        def call(*args):
+            with set_xla_metadata(xla_cpu_small_call="true", inlineable="false"):
+                return inner(*args)
+
+        return call
+
+    v0, xs = jnp.ones((9, 9)), jnp.full((horizon, 9, 9), 0.01)
+    rows = []
+    for k in (1, 4, 16):
+        row = dict(fusions=k)
+        for name, wrap in (("thunks", lambda fn: fn), ("single_kernel", single)):
+            fn = jax.jit(wrap(chain(k)), compiler_options={"xla_cpu_use_fusion_emitters": False})
+            _, steady, _ = timed(lambda fn=fn: fn(v0, xs), max(repeats, 5) * 4)
+            row[name + "_ns_per_step"] = 1e9 * min(steady) / horizon
+        rows.append(row)
+        log(f"  floor k={k:2d} fusions/step: thunk runtime {row['thunks_ns_per_step']:.0f} ns/step, "
+            f"single kernel {row['single_kernel_ns_per_step']:.0f} ns/step")  # fmt: skip
+    per_kernel = (rows[-1]["thunks_ns_per_step"] - rows[0]["thunks_ns_per_step"]) / (rows[-1]["fusions"] - 1)
+    per_kernel_single = (rows[-1]["single_kernel_ns_per_step"] - rows[0]["single_kernel_ns_per_step"]) / (
+        rows[-1]["fusions"] - 1)
+    return dict(horizon=horizon, rows=rows, ns_per_kernel_thunks=per_kernel,
+                ns_per_fusion_single_kernel=per_kernel_single)
+
+
 # -------------------------------------------------------------------- report
 
 
@@ -376,6 +502,7 @@ def report(data) -> str:
     parts += ["## Single solves (warm start: the autopilot flown in the same system)", "",
               md_table(["model", "H", "method", "dtype", "limits", "compile s", "ms/iter", "iters", "solve ms",
                         "cost", "status"], rows), ""]  # fmt: skip
+    parts += planar_report(data)
     if data.get("batch"):
         b = data["batch"]
         rows = [["vmap(solve)", f"{b['vmap']['solves_per_s']:.1f}", f"{b['vmap']['converged']:.2f}", ""],
@@ -407,6 +534,57 @@ def report(data) -> str:
     return "\n".join(parts) + "\n"
 
 
+def true_ratio(cases, horizon=600) -> list[dict]:
+    """DDP / iLQR time per iteration on the true simulator (float64), with and without the box."""
+    out = []
+    for limits in (False, True):
+        pick = {c["method"]: c for c in cases if c["problem"] == "true" and c["horizon"] == horizon
+                and c["dtype"] == "float64" and c["limits"] == limits}  # fmt: skip
+        if {"ddp", "ilqr"} <= set(pick):
+            out.append(dict(horizon=horizon, limits=limits, ddp_ms_per_iter=pick["ddp"]["ms_per_iter"],
+                            ilqr_ms_per_iter=pick["ilqr"]["ms_per_iter"],
+                            ratio=pick["ddp"]["ms_per_iter"] / pick["ilqr"]["ms_per_iter"]))  # fmt: skip
+    return out
+
+
+def planar_report(data) -> list[str]:
+    parts = []
+    if data.get("planar"):
+        pc = data["planar"]
+        chk = pc["check"]
+        rows = [[c["horizon"], c["method"], "on" if c["single_kernel"] else "off (thunks)",
+                 f"{c['us_per_knot_iter']:.2f}", c["iterations"], f"{c['compile_s']:.2f}", f"{c['cost']:.9f}",
+                 c["status"], f"{c['load_average'][0]:.1f}"] for c in pc["cases"]]  # fmt: skip
+        parts += ["## Planar craft (`../shared/bench/planar_craft.py`, float64, hover start, no box)", "",
+                  md_table(["H", "method", "single-kernel scans", "µs/knot/iter", "iters", "compile s", "cost",
+                            "status", "load (1 min)"], rows), ""]  # fmt: skip
+        for h in sorted({c["horizon"] for c in pc["cases"]}):
+            by = {(c["method"], c["single_kernel"]): c for c in pc["cases"] if c["horizon"] == h}
+            if ("ilqr", True) in by and ("ddp", True) in by:
+                il, dd = by[("ilqr", True)]["us_per_knot_iter"], by[("ddp", True)]["us_per_knot_iter"]
+                parts.append(f"- H={h}: iLQR {il:.2f} µs/knot/iter (goal ≤ 1.4; crocoddyl native 0.7), full DDP "
+                             f"{dd:.2f} = {dd / il:.2f}× iLQR per iteration (goal ≤ 1.5×).")
+        parts.append("- JAX port checked against the NumPy original: " + (
+            f"cost of a perturbed hover rollout {chk['jax_cost']:.6f} vs {chk['numpy_cost']:.6f} "
+            f"(rel. diff {chk['rel_diff']:.1e})" if chk.get("checked") else chk.get("reason", "not checked")))
+        parts.append("")
+    if data.get("floor"):
+        fl = data["floor"]
+        rows = [[r["fusions"], f"{r['thunks_ns_per_step']:.0f}", f"{r['single_kernel_ns_per_step']:.0f}"]
+                for r in fl["rows"]]
+        parts += [f"## Per-kernel floor of XLA:CPU (scan of {fl['horizon']} steps, k dependent scalar fusions)", "",
+                  md_table(["fusions per step", "thunk runtime ns/step", "single kernel ns/step"], rows), "",
+                  f"- thunk runtime: {fl['ns_per_kernel_thunks']:.0f} ns per kernel launch; in one kernel "
+                  f"{fl['ns_per_fusion_single_kernel']:.0f} ns per fused op.", ""]  # fmt: skip
+    ratios = true_ratio(data.get("cases", []))
+    if ratios:
+        parts += ["## True simulator (RK4, 4 sub-steps): DDP / iLQR per iteration, H=600, float64", "",
+                  md_table(["limits", "DDP ms/iter", "iLQR ms/iter", "ratio (goal ≤ 3)"],
+                           [["yes" if r["limits"] else "no", f"{r['ddp_ms_per_iter']:.2f}",
+                             f"{r['ilqr_ms_per_iter']:.2f}", f"{r['ratio']:.2f}"] for r in ratios]), ""]  # fmt: skip
+    return parts
+
+
 def _git_commit():
     try:
         return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
@@ -421,6 +599,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"), help="output folder")
     parser.add_argument("--repeats", type=int, default=None, help="steady-state repeats per case")
     parser.add_argument("--worker", choices=["float32"], help=argparse.SUPPRESS)
+    parser.add_argument("--only", choices=["planar"], help="only the planar-craft and per-kernel-floor sections")
     args = parser.parse_args(argv)
     quick = args.quick
     repeats = args.repeats or (2 if quick else 3)
@@ -441,6 +620,16 @@ def main(argv=None) -> int:
     import jax
 
     t_start = time.perf_counter()
+    log("planar craft (shared problem), single-kernel scans on and off")
+    planar = dict(check=planar_check(600), cases=planar_cases((200,) if quick else (200, 600, 2000), repeats, log))
+    log("per-kernel floor of XLA:CPU")
+    floor = kernel_floor(600, repeats, log)
+    if args.only == "planar":
+        data = dict(meta=dict(machine=f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)",
+                              jax=jax.__version__, commit=_git_commit(), load_average=list(os.getloadavg()),
+                              quick=quick, repeats=repeats, notes=[]), planar=planar, floor=floor)  # fmt: skip
+        log("\n".join(planar_report(data)))
+        return 0
     log("float64 single solves")
     cases = solve_cases("float64", horizons, problems, repeats, max_iter, log)
     log("float32 single solves (subprocess, jax_enable_x64 off)")
@@ -462,6 +651,12 @@ def main(argv=None) -> int:
         reference, casadi_version = [], None
         log("  casadi is not installed (pip install -e '.[bench]'): skipped")
     notes = [
+        "single-kernel scans (jaxrl_approx.ddp): on CPU the DDP backward scan is compiled as one XLA kernel "
+        "(xla_cpu_small_call) in top-level calls; 'off (thunks)' = JAXRL_APPROX_SINGLE_KERNEL=0, every fusion of a "
+        "scan step its own thunk (~0.1 us each, see the per-kernel floor). The line-search rollout "
+        "(core.rollout_policy, K @ dx as a dot) stays on the thunk runtime.",
+        "planar craft: us/knot/iter = fastest steady solve / (iterations * H); failed backward passes (mu raised) "
+        "and line-search rounds are inside that time, not counted as iterations.",
         "compile s = first call minus the fastest steady call (tracing, lowering, XLA compile); ms/iter = fastest "
         "steady solve / iterations (the initial rollout included); costs and statuses are float64 unless dtype says "
         "float32.",
@@ -475,6 +670,9 @@ def main(argv=None) -> int:
                   python=platform.python_version(), jax=jax.__version__, casadi=casadi_version,
                   commit=_git_commit(), load_average=list(os.getloadavg()), quick=quick, repeats=repeats,
                   flight_s=FLIGHT_S, wall_s=None, notes=notes),  # fmt: skip
+        planar=planar,
+        floor=floor,
+        true_ratio=true_ratio(cases),
         cases=cases,
         batch=bat,
         reference=reference,

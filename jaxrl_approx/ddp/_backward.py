@@ -179,8 +179,14 @@ def backward_pass(
     v_hat0 = jnp.pad(d.vxx, ((1, 0), (1, 0)))
     v_hat0 = v_hat0.at[1:, 0].set(d.vx).at[0, 1:].set(d.vx)
     inputs = (f_hat, l_hat, reg, zs, ts, du_lower, du_upper, k_warm)
-    chunk = max(32, -(-horizon // 12))  # a failed pass costs one chunk; each chunk costs ~15 small kernels
-    gains, stats, free, ok = _kernel.scan_until_failure(step, v_hat0, inputs, lambda y: y[3], chunk=chunk)
+    if second_order:
+        # DDP's (V_x·f)_uu makes Q̃_uu indefinite near t = H until μ is large: its failed passes stop after
+        # one chunk. Gauss–Newton Q_uu is positive definite when l_uu is: iLQR runs one unchunked scan
+        # (chunks cost it ~20 % on the planar craft, ``benchmarks/ddp_throughput.py``).
+        chunk = max(32, -(-horizon // 12))
+        gains, stats, free, ok = _kernel.scan_until_failure(step, v_hat0, inputs, lambda y: y[3], chunk=chunk)
+    else:
+        _, (gains, stats, free, ok) = _kernel.scan(step, v_hat0, inputs, reverse=True)
     k, K = gains[:, :, 0], gains[:, :, 1:]
     grad_norm = jnp.mean(jnp.max(jnp.abs(k) / (jnp.abs(us) + 1), axis=1))
     return Direction(

@@ -110,6 +110,10 @@ def backward_pass(
     keeps the scan body (and its compile time) small. ``V̂[0, 0]`` accumulates
     ``Σ (2 kᵀQ_u + kᵀQ_uu k)`` and is not used.
 
+    On CPU the scan runs as one XLA kernel where :mod:`._kernel` allows it (each
+    fusion of a step is otherwise its own ~0.1 µs launch); DDP's runs in chunks
+    that stop at the first failed step, so that a failed pass costs one chunk.
+
     Args:
         dynamics: ``f(x, u, t)``, used only by full DDP for ``(V_x·f)``'s Hessian.
         derivs: :class:`Derivatives` along ``(xs, us)``.

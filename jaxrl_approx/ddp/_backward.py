@@ -38,8 +38,10 @@ from jax.typing import ArrayLike
 
 from ..core._checks import as_bounds, check_method, check_trajectory
 from ..core._rollout import Policy, Trajectory
+from . import _kernel
 from ._boxqp import BoxQPStatus, boxqp
 from ._derivatives import Derivatives, dynamics_curvature_z, linearise
+from ._jit import filter_jit
 from ._options import AbstractDDPSolver
 from .linalg import cho_solve, cholesky, mm, mv, vv
 
@@ -107,6 +109,10 @@ def backward_pass(
     formulas of the module docstring in four small matrix products, which
     keeps the scan body (and its compile time) small. ``V̂[0, 0]`` accumulates
     ``Σ (2 kᵀQ_u + kᵀQ_uu k)`` and is not used.
+
+    On CPU the scan runs as one XLA kernel where :mod:`._kernel` allows it (each
+    fusion of a step is otherwise its own ~0.1 µs launch); DDP's runs in chunks
+    that stop at the first failed step, so that a failed pass costs one chunk.
 
     Args:
         dynamics: ``f(x, u, t)``, used only by full DDP for ``(V_x·f)``'s Hessian.
@@ -177,7 +183,14 @@ def backward_pass(
     v_hat0 = jnp.pad(d.vxx, ((1, 0), (1, 0)))
     v_hat0 = v_hat0.at[1:, 0].set(d.vx).at[0, 1:].set(d.vx)
     inputs = (f_hat, l_hat, reg, zs, ts, du_lower, du_upper, k_warm)
-    _, (gains, stats, free, ok) = jax.lax.scan(step, v_hat0, inputs, reverse=True)
+    if second_order:
+        # DDP's (V_x·f)_uu makes Q̃_uu indefinite near t = H until μ is large: its failed passes stop after
+        # one chunk. Gauss–Newton Q_uu is positive definite when l_uu is: iLQR runs one unchunked scan
+        # (chunks cost it ~20 % on the planar craft, ``benchmarks/ddp_throughput.py``).
+        chunk = max(32, -(-horizon // 12))
+        gains, stats, free, ok = _kernel.scan_until_failure(step, v_hat0, inputs, lambda y: y[3], chunk=chunk)
+    else:
+        _, (gains, stats, free, ok) = _kernel.scan(step, v_hat0, inputs, reverse=True)
     k, K = gains[:, :, 0], gains[:, :, 1:]
     grad_norm = jnp.mean(jnp.max(jnp.abs(k) / (jnp.abs(us) + 1), axis=1))
     return Direction(
@@ -193,7 +206,7 @@ def backward_pass(
     )
 
 
-@eqx.filter_jit
+@filter_jit
 def _improvement(dynamics, running_cost, terminal_cost, xs, us, lower, upper, mu, k_warm, second_order):
     derivs = linearise(dynamics, running_cost, terminal_cost, xs, us)
     du_lower = None if lower is None else lower - us

@@ -71,6 +71,7 @@ def test_single_kernel_solve_equals_plain_on_the_craft(monkeypatch, sc, method, 
     assert_same_solution(plain, fast)
 
 
+@pytest.mark.slow  # ~50 s: the true simulator's one-kernel DDP compiles for ~20 s (the craft model's are in the suite)
 @pytest.mark.parametrize("method", ["ilqr", "ddp"])
 def test_single_kernel_solve_equals_plain_on_the_true_craft_and_planar_craft(monkeypatch, sc, method):
     us0 = fly_autopilot(sc, sc.true).us
@@ -158,7 +159,7 @@ def _random_points(key, n, m, count, scale):
     return xs, us, vs
 
 
-@pytest.mark.parametrize("model", ["approx", "true", "planar"])
+@pytest.mark.parametrize("model", ["approx", pytest.param("true", marks=pytest.mark.slow), "planar"])
 def test_curvature_equals_full_hessian_contraction(sc, model, key):
     f = {"approx": sc.approx, "true": sc.true, "planar": planar_craft(10)[0]}[model]
     n, m = 6, 2
@@ -234,6 +235,7 @@ def test_no_solve_function_recompiles_for_new_values(sc):
     assert events == []
 
 
+@pytest.mark.slow  # ~15 s of true-simulator compiles; the craft model's no-recompile test is in the suite
 def test_true_craft_ddp_does_not_recompile_for_new_parameters(sc):
     us0 = fly_autopilot(sc, sc.true).us
 

@@ -64,7 +64,10 @@ def test_boxqp_matches_active_set_enumeration(qp):
         assert np.all(x >= lower) and np.all(x <= upper)  # exactly feasible
         value = g @ x + 0.5 * x @ hess @ x
         assert value <= value_ref + 1e-10 * (1 + abs(value_ref))
-        np.testing.assert_allclose(x, x_ref, rtol=1e-7, atol=1e-8)
+        # The solver stops once an iteration improves the value by less than rel_improve_tol (1e-12) of it, so
+        # x is as close as that value gap allows: |x - x*| <= sqrt(2 * 1e-12 * (1 + |J*|) / lambda_min), with
+        # lambda_min >= 0.1 here (a failing draw: 2.7e-8 off, its value 4e-17 off).
+        np.testing.assert_allclose(x, x_ref, rtol=1e-7, atol=1e-8 + np.sqrt(2e-12 * (1 + abs(value_ref)) / 0.1))
         # The factor is the Cholesky factor of H on the free set, identity elsewhere.
         free = np.asarray(r.free)
         chol = np.asarray(r.chol)

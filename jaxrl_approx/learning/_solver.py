@@ -249,7 +249,7 @@ class BiasCorrectedDDP(eqx.Module):
                    mu=float(self.regularisation.mu0), improved=True, replanned=False)
         return LearnState(iteration=0, incumbent=pi0.index, mu=float(self.regularisation.mu0), steps=self.alphas,
                           failures=0, stalled=0, result=None if _finite(pi0) else "nonfinite_trial", history=(row,),
-                          trials=recorder.used, plan=plan, fitted_at=self._values(problem, problem.dynamics))
+                          trials=recorder.used, plan=plan, fitted_at=self._identified(problem, None)[1])
 
     def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
         """One iteration: bias, direction (screened in the model), real line search, safeguards."""
@@ -260,8 +260,7 @@ class BiasCorrectedDDP(eqx.Module):
         incumbent = recorder.trials[state.incumbent]
         if not _finite(incumbent):
             return state._replace(result="nonfinite_trial")
-        model = self._identified(problem, recorder.trials)
-        values = self._values(problem, model)
+        model, values = self._identified(problem, recorder.trials)
         if self.replan.due(values, state.fitted_at, state.replans_failed):
             state, accepted = self._replan(problem, recorder, state, incumbent, model, values)
             if accepted:
@@ -314,20 +313,16 @@ class BiasCorrectedDDP(eqx.Module):
                               model_solution=state.plan, budget=recorder.budget)
 
     # -- the parts -----------------------------------------------------------
-    def _identified(self, problem: ControlProblem, trials):
-        """The model with its learnable leaves fitted to ``trials`` (the crude model when nothing is learnable)."""
-        where = None if self.parameter_fit is None else self.parameter_fit.picker(problem.learnable)
-        if where is None:
-            return problem.dynamics
-        return self.parameter_fit.fit(problem.dynamics, trials, learnable=problem.learnable)
-
-    def _values(self, problem: ControlProblem, model) -> tuple:
-        """The learnable leaves of ``model`` as a tuple of floats (``()`` when nothing is learnable)."""
-        where = None if self.parameter_fit is None else self.parameter_fit.picker(problem.learnable)
-        if where is None:
-            return ()
-        leaves = self.parameter_fit.values(model, learnable=problem.learnable)
-        return tuple(float(v) for leaf in leaves for v in np.ravel(np.asarray(leaf)))
+    def _identified(self, problem: ControlProblem, trials) -> tuple:
+        """``(model, values)``: the model with its learnable leaves fitted to ``trials`` (the problem's own
+        model when ``trials`` is ``None``) and those leaves as a tuple of floats; ``(problem.dynamics, ())``
+        when nothing is learnable."""
+        fit = self.parameter_fit
+        if fit is None or fit.picker(problem.learnable) is None:
+            return problem.dynamics, ()
+        model = problem.dynamics if trials is None else fit.fit(problem.dynamics, trials, learnable=problem.learnable)
+        leaves = fit.values(model, learnable=problem.learnable)
+        return model, tuple(float(v) for leaf in leaves for v in np.ravel(np.asarray(leaf)))
 
     def _replan(self, problem, recorder, state: LearnState, incumbent: Trial, model, values) -> tuple:
         """The re-plan in the identified model, flown once (:class:`Replan`); ``(state, accepted)``."""
@@ -342,7 +337,7 @@ class BiasCorrectedDDP(eqx.Module):
             return state, False
         iteration = state.iteration + 1
         (trial,) = recorder.run(policies, iteration=iteration, label="replan")
-        if not self.safeguard.accepts(trial, incumbent) or not trial.cost < incumbent.cost:
+        if not trial.cost < incumbent.cost:  # a re-plan replaces the incumbent only if it is better
             return state, False
         recorder.mark_accepted(trial)
         # a re-plan that gains less than the stop rule's threshold was not worth its trial: the next one backs

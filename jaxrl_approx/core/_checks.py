@@ -7,6 +7,9 @@ shows up as the ``nonfinite`` status instead.
 
 from __future__ import annotations
 
+import collections
+import threading
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -153,9 +156,45 @@ def _abstract(fun, name: str, signature: str, *args):
     return out
 
 
+#: Models already checked, by their static structure and array shapes (as ``jit`` caches them): a
+#: learning run calls the solver many times with the same model, and each abstract trace costs
+#: milliseconds. Bounded, oldest out first.
+_CHECKED: collections.OrderedDict = collections.OrderedDict()
+_CHECKED_MAX = 512
+_CHECKED_LOCK = threading.Lock()
+
+
+def _check_key(funs, n, m, dtype):
+    dynamic, static = eqx.partition(funs, eqx.is_array)
+    key = (jax.tree_util.tree_structure(static), tuple(jax.tree_util.tree_leaves(static)),
+           tuple((np.shape(a), jnp.result_type(a)) for a in jax.tree_util.tree_leaves(dynamic)), n, m,
+           jnp.dtype(dtype))
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
 def check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -> None:
     """Check once, abstractly (``jax.eval_shape``), that ``f(x, u, t)`` returns a state ``(n,)`` and the
-    costs return scalars, for a state ``(n,)`` and a control ``(m,)``; messages name the function."""
+    costs return scalars, for a state ``(n,)`` and a control ``(m,)``; messages name the function. A model
+    with the static structure and array shapes of one already checked is not traced again."""
+    key = _check_key((dynamics, running_cost, terminal_cost), n, m, dtype)
+    if key is not None:
+        with _CHECKED_LOCK:
+            if key in _CHECKED:
+                _CHECKED.move_to_end(key)
+                return
+    _check_model(dynamics, running_cost, terminal_cost, n, m, dtype)
+    if key is not None:
+        with _CHECKED_LOCK:
+            _CHECKED[key] = True
+            while len(_CHECKED) > _CHECKED_MAX:
+                _CHECKED.popitem(last=False)
+
+
+def _check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -> None:
     x = jax.ShapeDtypeStruct((n,), dtype)
     u = jax.ShapeDtypeStruct((m,), dtype)
     t = jax.ShapeDtypeStruct((), jnp.arange(1).dtype)

@@ -51,6 +51,7 @@ from .learning import LearningResult as LearningResult
 from .learning import TimeVaryingBias as TimeVaryingBias
 from .learning import corrected_model as corrected_model
 from .learning import learn as learn
+from .learning import learn_batch as learn_batch
 from .pilots import ApproxModelPilot as ApproxModelPilot
 from .pilots import AutopilotPilot as AutopilotPilot
 from .pilots import Comparison as Comparison
@@ -65,6 +66,7 @@ from .pilots import compare_pilots as compare_pilots
 from .pilots import default_pilots as default_pilots
 from .pilots import model_free as model_free
 from .pilots import oracle as oracle
+from .pilots import sweep as sweep
 from .systems import AbstractRealSystem as AbstractRealSystem
 from .systems import BlackBoxSystem as BlackBoxSystem
 from .systems import BudgetExhausted as BudgetExhausted

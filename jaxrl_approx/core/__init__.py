@@ -18,6 +18,10 @@ from ._files import json_checksum as json_checksum
 from ._files import json_value as json_value
 from ._files import remove_orphans as remove_orphans
 from ._files import sha256_hex as sha256_hex
+from ._lockstep import Lockstep as Lockstep
+from ._lockstep import batchable as batchable
+from ._lockstep import run_workers as run_workers
+from ._lockstep import vmapped as vmapped
 from ._objective import trajectory_cost as trajectory_cost
 from ._problem import ControlProblem as ControlProblem
 from ._resources import ResourceError as ResourceError

@@ -37,6 +37,7 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from ..core._checks import as_bounds, check_method, check_trajectory
+from ..core._lockstep import batchable
 from ..core._rollout import Policy, Trajectory
 from . import _kernel
 from ._boxqp import BoxQPStatus, boxqp
@@ -206,6 +207,7 @@ def backward_pass(
     )
 
 
+@batchable
 @filter_jit
 def _improvement(dynamics, running_cost, terminal_cost, xs, us, lower, upper, mu, k_warm, second_order):
     derivs = linearise(dynamics, running_cost, terminal_cost, xs, us)

@@ -41,6 +41,7 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
+from ..core._lockstep import batchable
 from ..core._objective import trajectory_cost
 from ..core._rollout import Policy
 from ._backward import Direction, backward_pass
@@ -184,6 +185,7 @@ def _phase_step(problem, x0: Array, c: _Phase, max_iter) -> _Phase:
     )
 
 
+@batchable
 @filter_jit
 def _phase(problem, x0: Array, xs: Array | None, us: Array, max_iter) -> FeasibleStart:
     us = _clip(us, problem.lower, problem.upper)

@@ -50,6 +50,7 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from ..core._checks import as_bounds, check_control_count, check_controls, check_model, check_x0, float_dtype
+from ..core._lockstep import batchable
 from ..core._objective import trajectory_cost
 from ..core._resources import check_ddp_memory
 from ..core._rollout import Policy, Trajectory, rollout_policy
@@ -327,6 +328,7 @@ def final(c: State) -> Solution:
     )
 
 
+@batchable
 @filter_jit
 def _solve(problem: Problem, x0, init, k0) -> Solution:
     c = init_state(problem, x0, init, k0)

@@ -1,6 +1,7 @@
 """Learning with an inaccurate model: the time-varying bias, the corrected model and the
 bias-corrected DDP learning solver (Abbeel, Quigley & Ng 2006). Knows nothing of the craft."""
 
+from ._batch import learn_batch as learn_batch
 from ._bias import CorrectedDynamics as CorrectedDynamics
 from ._bias import TimeVaryingBias as TimeVaryingBias
 from ._bias import corrected_model as corrected_model

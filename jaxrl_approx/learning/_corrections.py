@@ -28,6 +28,7 @@ import numpy as np
 from jax import Array
 
 from ..core import check_int, check_real, learnable_leaves
+from ..core._lockstep import batchable
 from ..systems import Trial
 
 HUBER_K = 3.0
@@ -71,6 +72,7 @@ def transitions(trials: Sequence[Trial]):
     return flat(xs[:, :-1]), flat(us), flat(ts), flat(xs[:, 1:]), flat(mask)
 
 
+@batchable
 @eqx.filter_jit
 def _fit(model, where, x, u, t, x_next, mask, prior, iterations):
     theta0 = _leaves(where, model, check=False)
@@ -191,6 +193,7 @@ class FirstOrderCorrected(eqx.Module):
         return self.model(x, u, t) + self.bias[t] + self.dA[t] @ (x - self.xs[t]) + self.dB[t] @ (u - self.us[t])
 
 
+@batchable
 @eqx.filter_jit
 def _jacobian_corrections(model, bias, xs_bar, us_bar, x, u, x_next, mask, window, ridge):
     """Ridge estimates of ``[dA dB]`` per step from trials ``(K, H+1, n)``, ``(K, H, m)`` pooled over ``±window``."""

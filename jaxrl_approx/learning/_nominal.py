@@ -7,6 +7,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..core import Trajectory, rollout_policy
+from ..core._lockstep import batchable
 from ..systems import Trial
 
 
@@ -28,6 +29,7 @@ class ReplayThenModel(eqx.Module):
         return jnp.where(t + 1 <= self.done_at, self.xs[t + 1], self.model(x, u, t))
 
 
+@batchable
 @eqx.filter_jit
 def _nominal(model, x0, trial_xs, done_at, policy, lower, upper):
     return rollout_policy(ReplayThenModel(model, trial_xs, done_at), x0, policy, lower, upper)

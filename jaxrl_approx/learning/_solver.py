@@ -37,6 +37,7 @@ import numpy as np
 
 from .. import ddp
 from ..core import ControlProblem, Trajectory, check_real, rollout_policy, trajectory_cost
+from ..core._lockstep import batchable
 from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
 from ._corrections import FirstOrderCorrection, ParameterFit
@@ -95,11 +96,13 @@ class _Found(NamedTuple):
     candidates: list
 
 
+@batchable
 @eqx.filter_jit
 def _objective(running_cost, terminal_cost, xs, us):
     return trajectory_cost(running_cost, terminal_cost, xs, us)
 
 
+@batchable
 @eqx.filter_jit
 def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas, lower, upper):
     """Corrected-model cost of each step size's policy (no real trials)."""

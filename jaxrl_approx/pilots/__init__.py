@@ -30,3 +30,5 @@ from ._result import PilotResult as PilotResult
 from ._stochastic import HeldOut as HeldOut
 from ._stochastic import held_out as held_out
 from ._stochastic import sample_average_oracle as sample_average_oracle
+from ._sweep import SWEEP_COLUMNS as SWEEP_COLUMNS
+from ._sweep import sweep as sweep

@@ -45,6 +45,7 @@ import numpy as np
 
 from ..core import check_int, check_keys
 from ..core._checks import check_model
+from ..core._lockstep import batchable
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate
 from ._vector import batch, make_vector_env, sub_info, unbatch
 
@@ -173,6 +174,7 @@ def _realised(dynamics, key):
     return dynamics if key is None else dynamics.realise(key)
 
 
+@batchable
 @eqx.filter_jit
 def _run_batch(dynamics, x0, policies, lower, upper, crashed, keys=None):
     def one(p, key):

@@ -18,8 +18,10 @@ separate groups of the same round.
 Workers are coroutines in one OS thread, not threads: they never run JAX
 computations at the same time. (Running learning loops in Python threads was
 tried first: two threads executing XLA:CPU programs at once hung in
-``block_until_ready`` on this 2-core machine.) The order of work is fixed, so a
-batch is reproducible.
+``block_until_ready`` on a 2-core machine, in XLA's multi-threaded Eigen pool;
+``--xla_cpu_multi_thread_eigen=false`` avoids that, and is needed for
+``--xla_force_host_platform_device_count`` sharding on a CPU.) The order of
+work is fixed, so a batch is reproducible.
 
 Outside a lockstep a batchable function is just the function: single runs are
 untouched. Inside a traced function (tracer arguments) the rendezvous is
@@ -113,10 +115,10 @@ class Lockstep:
         devices = list(devices) if devices is not None else []
         self.devices = devices
         if len(devices) > 1:
-            mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
-            self._sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+            self._mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
+            self._sharding = jax.sharding.NamedSharding(self._mesh, jax.sharding.PartitionSpec("batch"))
         else:
-            self._sharding = None
+            self._mesh = self._sharding = None
         self.rounds = 0  #: rendezvous rounds served
         self.batched_calls = 0  #: calls that ran inside a vmapped group of two or more
         self.single_calls = 0  #: calls that ran alone (a group of one, or not batchable)
@@ -198,9 +200,11 @@ class Lockstep:
         dynamics += [dynamics[-1]] * (lanes - len(dynamics))  # padding lanes repeat the last call
         try:
             stacked = _stacker(lanes)(*dynamics)
-            if self._sharding is not None:
+            if self._sharding is None:
+                outs = _unstacker(lanes)(vmapped(fn)(stacked, key))
+            else:
                 stacked = jax.device_put(stacked, self._sharding)
-            outs = _unstacker(lanes)(vmapped(fn)(stacked, key))
+                outs = _unstacker(lanes)(vmapped(fn, self._mesh)(stacked, key))
         except Exception:  # not vmappable (a callback, a host check): these calls run one by one from now on
             self._unbatchable.add(gkey)
             return self._run_alone(members)
@@ -212,15 +216,27 @@ class Lockstep:
 
 
 @functools.lru_cache(maxsize=None)
-def vmapped(fn):
+def vmapped(fn, mesh: jax.sharding.Mesh | None = None):
     """The program a lockstep runs a group of ``fn``'s calls with: ``jit(vmap(fn))`` over the array
-    arguments, the rest static; one per function, kept across lockstep batches (so a second batch with
-    new values does not compile again)."""
+    arguments, the rest static; one per function (and mesh), kept across lockstep batches (so a second
+    batch with new values does not compile again).
+
+    With a ``mesh`` (one axis, ``"batch"``) the lanes are split over its devices with
+    :func:`jax.shard_map`: each device runs the vmapped calls of its own lanes, its loops to its own
+    lanes' end, and nothing crosses devices (a partitioned ``vmap`` of a ``while_loop`` would agree on
+    every step across devices, and hung on two host CPU devices here)."""
 
     def lanes(dynamic, static_key):
         leaves, treedef = static_key
         static = jax.tree_util.tree_unflatten(treedef, leaves)
-        return jax.vmap(lambda d: fn(*eqx.combine(d, static)))(dynamic)
+
+        def local(d):
+            return jax.vmap(lambda one: fn(*eqx.combine(one, static)))(d)
+
+        if mesh is None:
+            return local(dynamic)
+        spec = jax.sharding.PartitionSpec("batch")
+        return jax.shard_map(local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(dynamic)
 
     return jax.jit(lanes, static_argnums=1)
 

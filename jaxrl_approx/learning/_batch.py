@@ -9,10 +9,11 @@ worker. How the workers share the machine is the ``mode``:
   rollouts of the real trials on a :class:`~jaxrl_approx.JaxSystem`, the real
   costs) meet at a rendezvous and run as one ``jax.vmap`` per group of equal
   shapes (:mod:`jaxrl_approx.core._lockstep`), sharded over ``devices`` with a
-  ``Mesh`` / ``NamedSharding``. Results equal single runs up to rounding; a
-  learning run's decisions compare costs, so a rounding difference can, rarely,
-  send a run down another path of about the same cost
-  (``benchmarks/ddp_throughput.py`` counts them).
+  ``Mesh`` / ``NamedSharding``. Each vmapped call equals the single call up to
+  rounding; a learning run compares costs and some of its solves amplify
+  rounding (on the craft, the first re-plan from a crashed flight), so a run can
+  part from its single run after such a step (``benchmarks/ddp_throughput.py``
+  counts how often).
 - ``"serial"``: one after another, each exactly a single run.
 
 Several hosts: the learning problems are independent, so no collective is
@@ -25,6 +26,8 @@ afterwards (README, "Batched learning").
 from __future__ import annotations
 
 from collections.abc import Sequence
+
+import warnings
 
 import jax
 import numpy as np
@@ -130,6 +133,10 @@ def learn_batch(
     solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
     devices = resolve_devices(devices)
     mode = resolve_mode(mode, devices)
+    if devices is not None and len(devices) > 1 and all(d.platform == "cpu" for d in devices):
+        warnings.warn("learn_batch on several host CPU devices: XLA:CPU programs running on two host devices at "
+                      "once were seen to hang on a 2-core machine (benchmarks/results/ddp_throughput.md); set "
+                      "XLA_FLAGS=--xla_cpu_multi_thread_eigen=false, or use one device.", UserWarning, stacklevel=2)
 
     def task(i):
         return lambda: learn(problems[i], systems[i], budget=budgets[i], solver=solver, run_dir=run_dirs[i],

@@ -161,8 +161,7 @@ def batch(horizon, n_starts, method, repeats, log) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from jaxrl_approx import Autopilot, ddp
-    from jaxrl_approx import simulate
+    from jaxrl_approx import Autopilot, ddp, simulate
 
     sc = scenario(horizon)
     f, l, lf, x0, _, lo, hi = problem(sc, "approx", "float64")
@@ -488,6 +487,175 @@ def kernel_floor(horizon: int, repeats: int, log) -> dict:
 # -------------------------------------------------------------------- report
 
 
+# --------------------------------------------------------------------------- batched learning
+SHARDED_TIMEOUT_S = 420
+SHARDED_WORKER = """
+import json, os, sys, time
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false"
+sys.path.insert(0, {bench!r})
+import jax
+jax.config.update("jax_enable_x64", True)
+from ddp_throughput import timed_sweeps
+print(json.dumps(timed_sweeps({quick!r}, [("lockstep", "all")], passes=1)))
+"""
+
+
+def _sweep_scenarios(quick: bool):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import learning_efficiency as le
+
+    from jaxrl_approx import Scenario
+
+    base = Scenario.default()
+    points = le.sweep_points(le.QUICK if quick else le.FULL, grid=False)
+    return [base.variant(true_craft=tc, name=f"{axis} {v}") for axis, v, tc in points]
+
+
+def timed_sweeps(quick: bool, modes, passes: int = 2) -> list[dict]:
+    """``jaxrl_approx.sweep`` of the learning benchmark's one-factor points (the learned pilot's defaults,
+    sequential line search, budget 30) in each ``(mode, devices)``, ``passes`` times each: wall seconds per
+    pass (the first compiles what no earlier pass did), the table's costs and trials."""
+    import jaxrl_approx as ja
+    from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch, learn_batch
+
+    scenarios = _sweep_scenarios(quick)
+    solver = BiasCorrectedDDP(search=SequentialSearch())
+    out = []
+    for mode, devices in modes:
+        for p in range(passes):
+            t = time.perf_counter()
+            problems = [sc.problem() for sc in scenarios]
+            systems = [sc.real_system() for sc in scenarios]
+            results, stats = learn_batch(problems, systems, budget=30, solver=solver, mode=mode, devices=devices,
+                                         return_exceptions=True, return_stats=True)
+            seconds = time.perf_counter() - t
+            ok = [r for r in results if isinstance(r, ja.LearningResult)]
+            out.append(dict(mode=mode, devices=stats["devices"], pass_=p + 1, seconds=seconds, stats=stats,
+                            points=len(scenarios), failed=len(results) - len(ok),
+                            costs=[float(r.cost) if isinstance(r, ja.LearningResult) else None for r in results],
+                            trials=[int(r.trials_used) if isinstance(r, ja.LearningResult) else None
+                                    for r in results],
+                            load_average=list(os.getloadavg())))
+    return out
+
+
+def _agreement(runs, ref) -> dict:
+    """How a run's costs and trial counts compare with the reference run's (the serial loop)."""
+    pairs = [(a, b) for a, b in zip(runs["costs"], ref["costs"]) if a is not None and b is not None]
+    rel = max((abs(a - b) / abs(b) for a, b in pairs), default=0.0)
+    same = sum(a == b for a, b in zip(runs["trials"], ref["trials"]))
+    ratio = [a / b for a, b in pairs]
+    return dict(max_rel_cost_diff=rel, same_trial_counts=same, worst_cost_ratio=max(ratio, default=1.0),
+                best_cost_ratio=min(ratio, default=1.0))
+
+
+def batched_learning(quick: bool, log) -> dict:
+    """The learning benchmark's one-factor sweep as a loop of single runs, in lockstep, and in lockstep
+    sharded over two host CPU devices (a subprocess, ``--xla_force_host_platform_device_count=2``)."""
+    runs = timed_sweeps(quick, [("serial", None), ("lockstep", None)], passes=2)
+    for r in runs:
+        log(f"  {r['mode']:9s} pass {r['pass_']}: {r['seconds']:.1f} s ({r['points']} points)")
+    code = SHARDED_WORKER.format(bench=str(ROOT / "benchmarks"), quick=quick)
+    sharded, hung = [], None
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    try:
+        stdout, stderr = proc.communicate(timeout=SHARDED_TIMEOUT_S)
+        if proc.returncode != 0:
+            sys.stderr.write(stderr[-4000:])
+            raise RuntimeError("sharded worker failed")
+        sharded = json.loads(stdout.strip().splitlines()[-1])
+    except subprocess.TimeoutExpired:
+        cpu = [_cpu_seconds(proc.pid)]
+        time.sleep(10)
+        cpu.append(_cpu_seconds(proc.pid))
+        proc.kill()
+        proc.communicate()
+        hung = dict(after_s=SHARDED_TIMEOUT_S, cpu_s_in_last_10_s=cpu[1] - cpu[0])
+        log(f"  lockstep sharded over 2 host devices: not finished within {SHARDED_TIMEOUT_S} s "
+            f"({hung['cpu_s_in_last_10_s']:.2f} CPU s in its last 10 s)")
+    for r in sharded:
+        log(f"  {r['mode']:9s} devices {r['devices']} pass {r['pass_']}: {r['seconds']:.1f} s (2 forced host devices)")
+    ref = next(r for r in runs if r["mode"] == "serial" and r["pass_"] == 2)
+    for r in runs + sharded:
+        r["vs_serial"] = _agreement(r, ref)
+    return dict(points=ref["points"], budget=30, runs=runs, sharded=sharded, sharded_hung_after_s=hung, gpu=None)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a running process (Linux ``/proc``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cache_effect(log) -> dict:
+    """``jaxrl-approx run`` on the default scenario twice with an empty persistent compilation cache."""
+    import tempfile
+
+    exe = Path(sys.executable).with_name("jaxrl-approx")
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "JAXRL_APPROX_CACHE_DIR": str(Path(tmp) / "xla")}
+        env.pop("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", None)
+        seconds = []
+        for i in range(2):
+            t = time.perf_counter()
+            proc = subprocess.run([str(exe), "run", "--out", str(Path(tmp) / f"run{i}"), "--quiet"],
+                                  capture_output=True, text=True, env=env)
+            seconds.append(time.perf_counter() - t)
+            if proc.returncode != 0:
+                sys.stderr.write(proc.stderr[-4000:])
+                raise RuntimeError("jaxrl-approx run failed")
+            log(f"  jaxrl-approx run #{i + 1}: {seconds[-1]:.1f} s")
+        size = sum(f.stat().st_size for f in (Path(tmp) / "xla").rglob("*") if f.is_file())
+    return dict(first_s=seconds[0], second_s=seconds[1], speedup=seconds[0] / seconds[1], cache_mb=size / 1e6,
+                load_average=list(os.getloadavg()))
+
+
+def batched_report(data) -> list[str]:
+    parts = []
+    b = data.get("batched_learning")
+    if b:
+        rows = []
+        for r in b["runs"] + b["sharded"]:
+            ag = r["vs_serial"]
+            st = r["stats"]
+            how = r["mode"] + (f", sharded over {r['devices']} host devices" if r["devices"] > 1 else "")
+            if r in b["sharded"]:
+                how += " (subprocess with 2 forced host devices)"
+            rows.append([how, r["pass_"], f"{r['seconds']:.1f}", f"{ag['max_rel_cost_diff']:.1e}",
+                         f"{ag['same_trial_counts']} / {r['points']}",
+                         f"{ag['best_cost_ratio']:.4f}–{ag['worst_cost_ratio']:.4f}",
+                         st.get("batched_calls", "—"), st.get("single_calls", "—"), st.get("rounds", "—"),
+                         f"{r['load_average'][0]:.1f}"])
+        serial = {r["pass_"]: r["seconds"] for r in b["runs"] if r["mode"] == "serial"}
+        best = min((r for r in b["runs"] + b["sharded"] if r["pass_"] == 2), key=lambda r: r["seconds"])
+        parts += [f"## Batched learning: the learning benchmark's {b['points']}-point one-factor sweep "
+                  f"(`jaxrl_approx.learning.learn_batch`, budget {b['budget']}, sequential line search)", "",
+                  md_table(["how", "pass", "wall s", "max rel. cost diff vs serial", "same trial count",
+                            "cost / serial cost", "batched calls", "single calls", "rounds", "load (1 min)"],
+                           rows), "",
+                  "- Pass 1 compiles what no earlier pass in the process did (the serial pass compiles the "
+                  "single-run programs, lockstep's first pass its vmapped ones); pass 2 is warm.",
+                  f"- Fastest warm pass: {best['mode']} ({best['devices']} device(s)), {best['seconds']:.1f} s against "
+                  f"{serial.get(2, float('nan')):.1f} s for the loop of single runs: "
+                  f"{serial.get(2, float('nan')) / best['seconds']:.2f}× (goal ≥ 4×).",
+                  (f"- Sharded over 2 forced host CPU devices: the subprocess had not finished after "
+                   f"{b['sharded_hung_after_s']['after_s']} s and was stopped; in its last 10 s it used "
+                   f"{b['sharded_hung_after_s']['cpu_s_in_last_10_s']:.2f} CPU s (idle: wedged, as two Python "
+                   f"threads running XLA:CPU programs at once were). `tests/test_batch_learning.py` shards a small "
+                   f"batch on two host devices and checks it equals the unsharded one." if
+                   b.get("sharded_hung_after_s") else ""),
+                  "- GPU batch of ≥ 1024 problems: not measured (no GPU was lent to this project's sessions)." if not
+                  b.get("gpu") else "", ""]  # fmt: skip
+    c = data.get("cache")
+    if c:
+        parts += ["## Persistent compilation cache: `jaxrl-approx run` twice, empty cache before the first", "",
+                  md_table(["first run s", "second run s", "speedup (goal ≥ 2×)", "cache MB"],
+                           [[f"{c['first_s']:.1f}", f"{c['second_s']:.1f}", f"{c['speedup']:.2f}×",
+                             f"{c['cache_mb']:.0f}"]]), ""]  # fmt: skip
+    return parts
+
+
 def md_table(header, rows) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
@@ -503,6 +671,7 @@ def report(data) -> str:
               md_table(["model", "H", "method", "dtype", "limits", "compile s", "ms/iter", "iters", "solve ms",
                         "cost", "status"], rows), ""]  # fmt: skip
     parts += planar_report(data)
+    parts += batched_report(data)
     if data.get("batch"):
         b = data["batch"]
         rows = [["vmap(solve)", f"{b['vmap']['solves_per_s']:.1f}", f"{b['vmap']['converged']:.2f}", ""],
@@ -599,7 +768,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"), help="output folder")
     parser.add_argument("--repeats", type=int, default=None, help="steady-state repeats per case")
     parser.add_argument("--worker", choices=["float32"], help=argparse.SUPPRESS)
-    parser.add_argument("--only", choices=["planar"], help="only the planar-craft and per-kernel-floor sections")
+    parser.add_argument("--only", choices=["planar", "batched"],
+                        help="only the planar-craft and per-kernel-floor sections, or only batched learning and the "
+                             "compilation cache (merged into the results already in --out)")
     args = parser.parse_args(argv)
     quick = args.quick
     repeats = args.repeats or (2 if quick else 3)
@@ -620,6 +791,8 @@ def main(argv=None) -> int:
     import jax
 
     t_start = time.perf_counter()
+    if args.only == "batched":
+        return batched_main(args, quick, log)
     log("planar craft (shared problem), single-kernel scans on and off")
     planar = dict(check=planar_check(600), cases=planar_cases((200,) if quick else (200, 600, 2000), repeats, log))
     log("per-kernel floor of XLA:CPU")
@@ -641,6 +814,10 @@ def main(argv=None) -> int:
     cases += json.loads(proc.stdout.strip().splitlines()[-1])
     log("batch of perturbed starts")
     bat = batch(200 if quick else 600, 16 if quick else 64, "ddp", repeats, log)
+    log("batched learning (the learning benchmark's one-factor sweep)")
+    batched = batched_learning(quick, log)
+    log("persistent compilation cache")
+    cache = cache_effect(log)
     log("CasADi + Ipopt reference")
     try:
         import casadi
@@ -675,6 +852,8 @@ def main(argv=None) -> int:
         true_ratio=true_ratio(cases),
         cases=cases,
         batch=bat,
+        batched_learning=batched,
+        cache=cache,
         reference=reference,
     )
     data["meta"]["wall_s"] = time.perf_counter() - t_start
@@ -687,6 +866,27 @@ def main(argv=None) -> int:
     log("")
     log(text)
     log(f"wrote {out / (name + '.json')} and {out / (name + '.md')} in {data['meta']['wall_s']:.0f} s")
+    return 0
+
+
+def batched_main(args, quick: bool, log) -> int:
+    """``--only batched``: batched learning and the cache effect, merged into the saved results."""
+    out = Path(args.out)
+    name = "ddp_throughput_quick" if quick else "ddp_throughput"
+    path = out / f"{name}.json"
+    data = json.loads(path.read_text()) if path.exists() else dict(meta=dict(notes=[]), cases=[])
+    log("batched learning (the learning benchmark's one-factor sweep)")
+    data["batched_learning"] = batched_learning(quick, log)
+    log("persistent compilation cache")
+    data["cache"] = cache_effect(log)
+    data["meta"]["batched_commit"] = _git_commit()
+    data["meta"]["batched_load_average"] = list(os.getloadavg())
+    data["meta"].setdefault("machine", f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)")
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1))
+    text = report(data)
+    (out / f"{name}.md").write_text(text)
+    log(text)
     return 0
 
 

@@ -64,8 +64,17 @@ import numpy as np  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from jaxrl_approx import (ApproxModelPilot, AutopilotPilot, LearnedPilot, ModelFreePilot, OraclePilot,  # noqa: E402
-                          Scenario, evaluate)
+from jaxrl_approx import (  # noqa: E402
+    ApproxModelPilot,
+    AutopilotPilot,
+    LearnedPilot,
+    ModelFreePilot,
+    OraclePilot,
+    PilotResult,
+    Scenario,
+    evaluate,
+)
+from jaxrl_approx import sweep as batch_sweep  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch  # noqa: E402
 from jaxrl_approx.pilots import fly_pilots  # noqa: E402
 from jaxrl_approx.report.plotting import pilot_colors, save_figure  # noqa: E402
@@ -308,15 +317,18 @@ def _method_record(x, J_or, sc) -> dict:
             "near_duplicate_trials": near_duplicates(x.trials), **flight(x.trajectory, sc)}
 
 
-def sweep_point(sc, cfg, mf_options) -> tuple[dict, dict, str]:
-    """Every method at one true craft: ``(records, oracle record, oracle's warm start)``.
+def sweep_point(sc, cfg, mf_options, learned: dict) -> tuple[dict, dict, str]:
+    """Every method at one true craft: ``(records, oracle record, oracle's warm start)``; ``learned`` holds
+    the learning runs of this point (``{pilot name: LearningResult}``, from :func:`learn_all`).
 
     The oracle is DDP on the true simulator from four warm starts (both learned policies, the thesis's
     and the autopilot's); the lowest cost is the reference, so no learned policy can sit below it
     unnoticed (a learned policy is itself one of its starts)."""
-    pilots = [ApproxModelPilot(learned=None), *learned_pilots(cfg["budget"]), thesis_pilot(cfg["budget"]),
-              AutopilotPilot(), ModelFreePilot(cfg["sweep_mf_budget"], seed=0, options=mf_options)]
-    flown, _ = fly(sc, pilots)
+    context = {name: PilotResult(name, r.policy, r.cost, r.trajectory, list(r.trials), learning=r, searches=True)
+               for name, r in learned.items()}
+    pilots = [ApproxModelPilot(learned=None), AutopilotPilot(),
+              ModelFreePilot(cfg["sweep_mf_budget"], seed=0, options=mf_options)]
+    flown, _ = fly(sc, pilots, context)
     warm = {"learned": "learned_sequential", "learned_parallel": "learned_parallel", "thesis": "thesis",
             "autopilot": "autopilot"}
     best, results, _ = run_oracle(sc, flown, warm, cfg["oracle_iter"])
@@ -331,18 +343,45 @@ def sweep_point(sc, cfg, mf_options) -> tuple[dict, dict, str]:
     return records, oracle_record(best, results, sc), best
 
 
-def sweep(cfg, log, mf_options) -> list[dict]:
-    """The one-factor sweep and the two-factor grid (gravity error x true mass)."""
-    base = Scenario.default()
+def sweep_points(cfg, grid: bool = True) -> list[tuple]:
+    """``(axis, value, true_craft overrides)`` of the one-factor sweep (and, with ``grid``, the two-factor
+    grid); ``benchmarks/ddp_throughput.py`` times batched learning on the same points."""
     points = [(axis, v, {AXES[axis][0]: G_MODEL / (1.0 - v) if axis == "gravity" else v})
               for axis, values in cfg["sweep"].items() for v in values]
-    points += [("gravity x mass", (e, m), {"gravity_m_s2": G_MODEL / (1.0 - e), "mass_kg": m})
-               for e in cfg["grid"]["gravity"] for m in cfg["grid"]["mass"]]
+    if grid:
+        points += [("gravity x mass", (e, m), {"gravity_m_s2": G_MODEL / (1.0 - e), "mass_kg": m})
+                   for e in cfg["grid"]["gravity"] for m in cfg["grid"]["mass"]]
+    return points
+
+
+def learn_all(scenarios, budget, log) -> tuple[list[dict], float]:
+    """The three learning methods on every scenario with the library's sweep (``jaxrl_approx.sweep``, serial:
+    each run exactly a single ``learn``); ``([{pilot name: LearningResult} per scenario], seconds)``."""
+    methods = {"learned_sequential": {"line_search": "sequential"}, "learned_parallel": {"line_search": "parallel"},
+               "thesis": {"solver": thesis_pilot(budget).options["solver"]}}
+    out = [{} for _ in scenarios]
+    t = time.perf_counter()
+    for name, options in methods.items():
+        table = batch_sweep(scenarios, budget=budget, mode="serial", **options)
+        for i, (r, err) in enumerate(zip(table["result"], table["error"])):
+            if r is None:
+                raise RuntimeError(f"{name} could not learn {scenarios[i].name}: {err}")
+            out[i][name] = r
+        log(f"  {name}: {len(scenarios)} points learned ({time.perf_counter() - t:.0f} s so far)")
+    return out, time.perf_counter() - t
+
+
+def sweep(cfg, log, mf_options) -> tuple[list[dict], float]:
+    """The one-factor sweep and the two-factor grid (gravity error x true mass); ``(rows, seconds of the
+    batched learning runs)``."""
+    base = Scenario.default()
+    points = sweep_points(cfg)
+    scenarios = [base.variant(true_craft=tc, name=f"{axis} {v}") for axis, v, tc in points]
+    learned, learn_s = learn_all(scenarios, cfg["budget"], log)
     rows = []
-    for axis, v, true_craft in points:
-        sc = base.variant(true_craft=true_craft)
+    for (axis, v, true_craft), sc, runs in zip(points, scenarios, learned):
         t = time.perf_counter()
-        records, oracle, best = sweep_point(sc, cfg, mf_options)
+        records, oracle, best = sweep_point(sc, cfg, mf_options, runs)
         err = None
         if axis in AXES:
             key, model_value, _ = AXES[axis]
@@ -350,13 +389,13 @@ def sweep(cfg, log, mf_options) -> list[dict]:
             err = v if axis == "gravity" else (tv - model_value) / tv if model_value else None
         row = {"axis": axis, "value": list(v) if isinstance(v, tuple) else v, "true_craft": true_craft,
                "model_error_pct": None if err is None else round(100 * err, 1), **records, "oracle": oracle,
-               "seconds": round(time.perf_counter() - t, 2)}
+               "seconds": round(time.perf_counter() - t, 2)}  # the other pilots and the oracle
         rows.append(row)
         log(f"{axis:14s} {str(v):<12s}: pi0 {records['pi0']['ratio_to_oracle']:.4g} | learned "
             + ", ".join(f"{k} {records[k]['ratio_to_oracle']:.4g} ({records[k]['trials_used']})"
                         for k in ("learned", "learned_parallel", "thesis", "model_free"))
             + f" | oracle {oracle['cost']:.5g} [{best}] ({row['seconds']:.1f} s)")
-    return rows
+    return rows, learn_s
 
 
 def sweep_summary(rows) -> dict:
@@ -524,7 +563,7 @@ def main(argv=None) -> int:
 
     d = default_comparison(cfg, log)
     t1 = time.perf_counter()
-    rows = sweep(cfg, log, d["model_free"]["chosen"])
+    rows, learn_s = sweep(cfg, log, d["model_free"]["chosen"])
     summary = sweep_summary(rows)
     t2 = time.perf_counter()
     result = {
@@ -541,7 +580,8 @@ def main(argv=None) -> int:
                      "sweep": "one factor at a time around the default; gravity: g_true = 9.0 / (1 - error), "
                               "model g = 9.0; mass, inertia, drag: the true craft's value",
                      "ok": "no collision and landing error <= 5 m"},
-        "runtime_s": {"default": round(t1 - t0, 1), "sweep": round(t2 - t1, 1), "total": round(t2 - t0, 1)},
+        "runtime_s": {"default": round(t1 - t0, 1), "sweep": round(t2 - t1, 1),
+                      "sweep_learning_batched": round(learn_s, 1), "total": round(t2 - t0, 1)},
         "default": d,
         "sweep_summary": summary,
         "sweep": rows,

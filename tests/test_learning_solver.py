@@ -216,6 +216,27 @@ def test_an_unconverged_plan_is_continued_until_it_converges():
     assert bool(res.model_solution.success)
 
 
+def test_a_restart_fallback_solves_again_from_the_initial_controls():
+    short = ddp.DDP(max_iter=2)
+    ilqr = ddp.ILQR(max_iter=500)
+    restarted = ja.learning.plan_in_model(PEND, solver=short, fallbacks=(ja.learning.Restart(ilqr),))
+    fresh = ddp.solve(PEND.dynamics, PEND.running_cost, PEND.terminal_cost, PEND.x0, PEND.us0, ilqr,
+                      lower=PEND.lower, upper=PEND.upper, throw=False)
+    continued = ja.learning.plan_in_model(PEND, solver=short, fallbacks=(ilqr,))
+    assert bool(restarted.success) and bool(fresh.success)
+    assert int(restarted.iterations) == int(fresh.iterations) != int(continued.iterations)
+    np.testing.assert_allclose(restarted.us, fresh.us, rtol=0, atol=1e-12)  # the same solve, from us0
+
+
+def test_the_default_plan_fallbacks_continue_first_and_restart_last():
+    # A fallback runs only when all before it failed: keeping the two continuations first keeps every plan
+    # that converged with them; the restart from the initial controls only adds a chance for the rest.
+    chain = ja.learning.PLAN_FALLBACKS
+    assert chain[:2] == (ddp.ILQR(max_iter=500), ddp.DDP(max_iter=500))
+    assert chain[2] == ja.learning.Restart(ddp.ILQR(max_iter=500)) and chain[3] == ddp.DDP(max_iter=500)
+    assert BiasCorrectedDDP().plan_fallbacks is chain
+
+
 def test_an_unconverged_plan_spends_no_trial_unless_allowed():
     class NoFlights(JaxSystem):
         def run(self, policies):

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxrl_approx as ja
 from jaxrl_approx import Policy
 
 _SPEC = importlib.util.spec_from_file_location(
@@ -51,6 +52,28 @@ def test_costs_are_smallest_at_the_aim_with_the_engines_off(aim):
     assert float(terminal(target.at[1].add(0.1))) == pytest.approx(100 * 0.01, rel=1e-12)
     assert float(running(target, jnp.array([tp.HOVER_POWER, 0.0]), 0)) == pytest.approx(
         0.1 * 0.3 * tp.HOVER_POWER**2, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_a_plan_stuck_after_the_continuations_converges_when_restarted():
+    # Reset seed 18 of LunarLanderContinuous-v3 (its first observation, to 8 digits; no Box2D needed), settle
+    # cost: full DDP from the hover guess flips the lander over and still crawls downhill after DDP 200, iLQR
+    # 500 and DDP 500 (the chain before the restart); iLQR from the hover guess converges (about 17 s).
+    from jaxrl_approx import ddp
+    from jaxrl_approx.learning import PLAN_FALLBACKS, plan_in_model
+
+    x0 = jnp.array([0.00650425, 1.41972423, 0.65879679, 0.39127856, -0.00753003, -0.14922732])
+    running, terminal = tp.costs(tp.AIMS["settle"])
+    us0 = jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]), (tp.HORIZON, 1))
+    problem = ja.ControlProblem(tp.lander, running, terminal, x0, us0, jnp.asarray(tp.LOWER), jnp.asarray(tp.UPPER))
+    first = ddp.DDP(max_iter=200)  # the learning solver's default plan
+    old = plan_in_model(problem, solver=first, fallbacks=PLAN_FALLBACKS[:2])
+    assert old.result == ddp.RESULTS.max_iterations and float(old.cost) > 300  # measured 326.3
+    assert float(np.abs(old.xs[:, 4]).max()) > 5.0  # upside down and round (5.7 rad)
+    new = plan_in_model(problem, solver=first)
+    assert bool(new.success)
+    assert float(new.cost) == pytest.approx(26.1517, abs=1e-3)  # measured 26.15172
+    assert float(np.abs(new.xs[:, 4]).max()) < 1.0  # upright (0.62 rad at most)
 
 
 @pytest.mark.slow

@@ -33,6 +33,8 @@ from ._results import STOP_REASONS as STOP_REASONS
 from ._results import LearningError as LearningError
 from ._results import LearningResult as LearningResult
 from ._solver import FLAT_OPTIONS as FLAT_OPTIONS
+from ._solver import PLAN_FALLBACKS as PLAN_FALLBACKS
 from ._solver import BiasCorrectedDDP as BiasCorrectedDDP
 from ._solver import LearnState as LearnState
+from ._solver import Restart as Restart
 from ._solver import plan_in_model as plan_in_model

@@ -111,9 +111,27 @@ def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas
     return jax.vmap(one)(alphas)
 
 
+class Restart(eqx.Module):
+    """A plan fallback that solves again from the problem's initial controls ``us0`` with ``solver``, not
+    from where the last solve stopped.
+
+    A solve that wandered into a poor basin crawls there whatever continues it: on the lunar lander of
+    ``benchmarks/third_party.py`` (settle cost, reset seed 18) full DDP from the hover guess (initial cost
+    1.3e5) raised ``mu`` to 1.8e7 at once, flipped the lander over (|theta| 5.7 rad) and was still descending
+    at cost 328 after DDP 200, iLQR 500 and DDP 500; iLQR from the hover guess converges in 70 iterations at
+    cost 26.2 (Gauss–Newton's ``Q_uu`` is positive definite from any start, so it descends straight from far
+    away)."""
+
+    solver: ddp.AbstractDDPSolver
+
+
 #: When the model solve behind ``pi_0`` stops short of convergence, it is continued from where it stopped
-#: with these solvers in turn (Gauss–Newton first, which descends from farther away, then full DDP).
-PLAN_FALLBACKS = (ddp.ILQR(max_iter=500), ddp.DDP(max_iter=500))
+#: with these in turn (Gauss–Newton first, which descends from farther away, then full DDP); when neither
+#: converges, it is solved again from the initial controls with Gauss–Newton, then continued with DDP
+#: (:class:`Restart`). A fallback runs only when everything before it did not converge, so a plan that
+#: converged with a shorter chain is the same with this one.
+PLAN_FALLBACKS = (ddp.ILQR(max_iter=500), ddp.DDP(max_iter=500), Restart(ddp.ILQR(max_iter=500)),
+                  ddp.DDP(max_iter=500))
 
 
 def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver | None = None, lower=None,
@@ -125,8 +143,9 @@ def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver 
     the problem spelled out: ``plan_in_model(dynamics, running_cost,
     terminal_cost, x0, us0, lower=..., upper=...)``. A solve that does not end
     with ``RESULTS.successful`` is continued with each of ``fallbacks`` in
-    turn until one converges; the returned solution's ``result`` says how the
-    last one ended.
+    turn until one converges (a solver continues from where the last one
+    stopped, a :class:`Restart` starts again from ``problem.us0``); the
+    returned solution's ``result`` says how the last one ended.
 
     Raises:
         LearningError: if the solve produced non-finite controls (no trial is spent on them).
@@ -142,7 +161,9 @@ def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver 
     for fallback in fallbacks:
         if bool(sol.success):
             break
-        start = sol if bool(jnp.all(jnp.isfinite(sol.us))) else problem.us0
+        restart = isinstance(fallback, Restart)
+        start = sol if bool(jnp.all(jnp.isfinite(sol.us))) and not restart else problem.us0
+        fallback = fallback.solver if restart else fallback
         sol = ddp.solve(f, l, lf, problem.x0, start, fallback, lower=problem.lower, upper=problem.upper, throw=False)
     if not all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.cost)):
         raise LearningError(f"{RESULTS[RESULTS.plan_failed]} (the DDP status: {sol.result}).")
@@ -193,7 +214,9 @@ class BiasCorrectedDDP(eqx.Module):
             at one (gravity error 5 %: 35x to 21x the oracle) and hurt at one
             (true inertia 0.5: 3.6x to 17x), so it is not on by default.
         plan_fallbacks: solvers that continue a model plan that did not converge,
-            in turn (default :data:`PLAN_FALLBACKS`: iLQR, then DDP, 500 iterations each).
+            in turn, or a :class:`Restart` that solves again from the initial controls (default
+            :data:`PLAN_FALLBACKS`: iLQR, then DDP, then iLQR from the initial controls, then DDP;
+            500 iterations each).
         allow_unconverged_plan: fly ``pi_0`` even when the model solve did not
             converge (after the fallbacks); by
             default that is a :class:`LearningError` before any trial.
@@ -239,9 +262,10 @@ class BiasCorrectedDDP(eqx.Module):
         plan = plan_in_model(problem, solver=self.plan, fallbacks=self.plan_fallbacks)
         if not bool(plan.success) and not self.allow_unconverged_plan:
             raise LearningError(
-                f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}), even continued with "
-                f"iLQR and DDP; no real trial was spent. Check the model, the costs and the initial controls, or "
-                f"pass allow_unconverged_plan=True to fly it anyway (its status is kept in model_solution.result).")
+                f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}), even after the "
+                f"{len(self.plan_fallbacks)} plan fallbacks; no real trial was spent. Check the model, the costs and "
+                f"the initial controls, or pass allow_unconverged_plan=True to fly it anyway (its status is kept "
+                f"in model_solution.result).")
         (pi0,) = recorder.run([plan.policy], iteration=0, label="pi0")
         recorder.mark_accepted(pi0)
         row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),

@@ -2,7 +2,7 @@
 
 Run from the repository root (needs ``pip install -e '.[box2d]'``)::
 
-    python benchmarks/third_party.py             # 20 seeds x (2 costs + vector=3), timing (~25 min, 2 cores)
+    python benchmarks/third_party.py             # 20 seeds x (3 costs + vector=3), timing (~40 min, 2 cores)
     python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
 
 Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).
@@ -34,12 +34,19 @@ criterion). Each of 20 seeds is one environment ``reset`` seed (terrain, initial
 push, engine dispersion); every episode is one trial of ``learn`` with its
 default options, budget 20, counted at the environment's own ``reset``.
 
-Two costs, both what a user would write (track to the pad, land softly, save
-fuel), differing only in where the pad is aimed: ``pad`` aims at the
-observation's zero height (where the legs touch); ``settle`` aims 0.05 below
-it, so that the model (which has no ground) wants the lander to press onto
-the pad, not hover over it. The vector part times a 3-step line search on
-the sequential ``GymnasiumSystem`` against ``vector=3`` (``AsyncVectorEnv``).
+Three costs, all what a user would write (track to the pad, land softly, save
+fuel): ``pad`` aims at the observation's zero height (where the legs touch);
+``settle`` aims 0.05 below it, so that the model (which has no ground) wants
+the lander to press onto the pad, not hover over it; ``pad_reward`` is
+``pad`` with a landing reward through ``learn(..., event_costs={"success":
+-10})``: the real cost of every episode that ended with the environment's own
+landing is lowered by 10 cost units (about half of a typical flight's cost,
+15-30; the ranking of flights, which is all the reward changes, is the same
+for any reward larger than the 1-2 units that separate a landing from a
+hover). The model and its improvement direction do not see the reward: it
+acts through which flights the loop accepts. The vector part times a 3-step
+line search on the sequential ``GymnasiumSystem`` against ``vector=3``
+(``AsyncVectorEnv``).
 """
 
 from __future__ import annotations
@@ -118,6 +125,9 @@ def learnable(model: Lander):
 
 # --- the costs: track to the pad, land softly, save fuel -----------------------------------------------
 AIMS = {"pad": 0.0, "settle": -0.05}  # target height in observation units (0: where the legs touch)
+LANDING_REWARD = 10.0  # cost units off the real cost of an episode that landed (the pad_reward cost)
+#: The benchmark's costs: the aim, and the event terms ``learn`` adds to the real cost (``event_costs``).
+RUNS = {"settle": ("settle", None), "pad": ("pad", None), "pad_reward": ("pad", {"success": -LANDING_REWARD})}
 
 
 def costs(aim: float):
@@ -177,38 +187,43 @@ def problem_for(seed: int, aim: float) -> ja.ControlProblem:
 
 
 # --- one seed ----------------------------------------------------------------------------------------------
-def trial_record(t, cost) -> dict:
-    """One trial's summary; ``cost(xs, us)`` is the real cost without event terms."""
+def trial_record(t, cost, event_costs=None) -> dict:
+    """One trial's summary; ``cost(xs, us)`` is the real cost without event terms, ``event_costs`` those
+    ``learn`` added to ``t.cost``."""
     us = np.asarray(t.us)
     end = t.done_at or HORIZON
     idle = us.copy()
     idle[end:] = 0.0  # the controls the policy would have given after the episode ended, not flown
     near = np.asarray(t.xs)[:end, 1] < 0.02  # within 0.02 (13 cm) of the legs' touchdown height
     reward = t.total_reward
+    events = (event_costs or {}).get(t.event, 0.0)
     return {"index": t.index, "iteration": t.iteration, "alpha": None if np.isnan(t.alpha) else t.alpha,
-            "label": t.label, "accepted": t.accepted, "cost": t.cost, "event": t.event, "done_at": t.done_at,
+            "label": t.label, "accepted": t.accepted, "cost": t.cost, "event_cost": events, "event": t.event,
+            "done_at": t.done_at,
             "total_reward": reward, "solved_200": bool(reward is not None and reward >= 200),
             "success": t.event == "success", "end_state": np.asarray(t.xs)[end].round(4).tolist(),
             "steps_near_pad": int(near.sum()),
             "main_on_near_pad": int(np.sum(near & (us[:end, 0] > 0.5))),
             "side_on_near_pad": int(np.sum(near & (np.abs(us[:end, 1]) > 0.5))),
-            "cost_of_unflown_controls": t.cost - float(cost(t.xs, idle))}
+            "cost_of_unflown_controls": t.cost - events - float(cost(t.xs, idle))}
 
 
 def outcome(r: dict) -> dict:
     return {k: r[k] for k in ("index", "event", "success", "done_at", "total_reward", "solved_200", "cost",
-                              "end_state", "main_on_near_pad")}
+                              "event_cost", "end_state", "main_on_near_pad")}
 
 
-def learn_record(seed: int, aim_name: str, problem, result, seconds: float, vector) -> dict:
+def learn_record(seed: int, name: str, problem, result, seconds: float, vector) -> dict:
     """The record of one seed's learning run: the outcomes, every episode, the history."""
-    trials = [trial_record(t, real_cost_function(problem.running_cost, problem.terminal_cost)) for t in result.trials]
+    events = RUNS[name][1]
+    cost = real_cost_function(problem.running_cost, problem.terminal_cost)
+    trials = [trial_record(t, cost, events) for t in result.trials]
     first = next((r["index"] + 1 for r in trials if r["success"]), None)
     best = next(t for t in result.trials if t.policy is result.policy)
     landed = [r for r in trials if r["success"]]
     for r, t in zip(trials, result.trials):  # an episode that flew exactly as an earlier one taught nothing new
         r["repeats_trial"] = next((e.index for e in result.trials[:t.index] if np.array_equal(e.xs, t.xs)), None)
-    return {"seed": seed, "cost": aim_name, "x0": np.asarray(problem.x0).round(4).tolist(),
+    return {"seed": seed, "cost": name, "x0": np.asarray(problem.x0).round(4).tolist(),
             "vector": vector, "model_plan": {"converged": bool(result.model_solution.success),
                                              "model_cost": float(result.model_solution.cost)},
             "pi0": outcome(trials[0]), "learned": outcome(trials[best.index]), "episodes_used": result.trials_used,
@@ -220,15 +235,16 @@ def learn_record(seed: int, aim_name: str, problem, result, seconds: float, vect
                         for h in result.history]}
 
 
-def plan_failure(seed: int, aim_name: str, problem, vector, error: Exception) -> dict:
+def plan_failure(seed: int, name: str, problem, vector, error: Exception) -> dict:
     """The record of a seed whose model plan did not converge (``learn`` refuses it before any episode): how
     the default solve ended, and, as a diagnosis only, what that plan and learning from it do when flown."""
     defaults = BiasCorrectedDDP()
     plan = plan_in_model(problem, solver=defaults.plan, fallbacks=defaults.plan_fallbacks)
     t0 = time.perf_counter()
-    flown = ja.learn(problem, lander_system(seed), budget=BUDGET, progress=False, allow_unconverged_plan=True)
-    diagnosis = learn_record(seed, aim_name, problem, flown, time.perf_counter() - t0, None)
-    return {"seed": seed, "cost": aim_name, "x0": np.asarray(problem.x0).round(4).tolist(), "vector": vector,
+    flown = ja.learn(problem, lander_system(seed), budget=BUDGET, progress=False, allow_unconverged_plan=True,
+                     event_costs=RUNS[name][1])
+    diagnosis = learn_record(seed, name, problem, flown, time.perf_counter() - t0, None)
+    return {"seed": seed, "cost": name, "x0": np.asarray(problem.x0).round(4).tolist(), "vector": vector,
             "model_plan": {"converged": bool(plan.success), "error": str(error), "status": ja.ddp.RESULTS[plan.result],
                            "iterations": int(plan.iterations), "grad_norm": float(plan.grad_norm),
                            "model_cost": float(plan.cost), "max_abs_theta": float(np.abs(plan.xs[:, 4]).max()),
@@ -238,22 +254,23 @@ def plan_failure(seed: int, aim_name: str, problem, vector, error: Exception) ->
             "seconds": None, "trials": [], "history": [], "unconverged_plan_flown": diagnosis}
 
 
-def run_seed(seed: int, aim_name: str, log, vector: int | None = None) -> tuple[dict, object]:
-    problem = problem_for(seed, AIMS[aim_name])
+def run_seed(seed: int, name: str, log, vector: int | None = None) -> tuple[dict, object]:
+    aim, events = RUNS[name]
+    problem = problem_for(seed, AIMS[aim])
     system = lander_system(seed, vector=vector)
     t0 = time.perf_counter()
     try:
-        result = ja.learn(problem, system, budget=BUDGET, progress=False)
+        result = ja.learn(problem, system, budget=BUDGET, progress=False, event_costs=events)
     except LearningError as e:  # the default refuses an unconverged plan before any episode
         result = None
-        row = plan_failure(seed, aim_name, problem, vector, e)
+        row = plan_failure(seed, name, problem, vector, e)
     else:
-        row = learn_record(seed, aim_name, problem, result, time.perf_counter() - t0, vector)
+        row = learn_record(seed, name, problem, result, time.perf_counter() - t0, vector)
     finally:
         if vector:
             system.close()
     shown = row if result is not None else row["unconverged_plan_flown"]
-    log(f"seed {seed:2d} {aim_name:6s}{' vector' if vector else ''}: "
+    log(f"seed {seed:2d} {name:10s}{' vector' if vector else ''}: "
         + ("" if result is not None else "PLAN NOT CONVERGED (no episode); flown anyway: ")
         + f"pi0 {shown['pi0']['event']} ({shown['pi0']['total_reward']:.0f}) -> learned {shown['learned']['event']} "
         f"({shown['learned']['total_reward']:.0f}, trial {shown['learned']['index']}), first success at episode "
@@ -328,6 +345,12 @@ def _oc(o) -> str:
     return f"{o['event'] or 'none (hovering at the horizon)'}"
 
 
+def _cost(o) -> str:
+    """The real cost, with the flight's cost and the event term apart when there is one."""
+    e = o.get("event_cost") or 0.0
+    return _f(o["cost"]) + (f" ({_f(o['cost'] - e)} {e:+g})" if e else "")
+
+
 def md_table(header, rows) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return "\n".join(lines + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
@@ -341,8 +364,8 @@ def seed_rows(rows) -> tuple[list, list]:
         if r["pi0"] is None:  # no episode: the model plan did not converge
             out.append([r["seed"], "plan not converged: no episode", "—", "—", "—", "—", "—", "—", 0, r["stop_reason"]])
             continue
-        out.append([r["seed"], _oc(r["pi0"]), _f(r["pi0"]["total_reward"], "{:.0f}"), _f(r["pi0"]["cost"]),
-                    _oc(r["learned"]), _f(r["learned"]["total_reward"], "{:.0f}"), _f(r["learned"]["cost"]),
+        out.append([r["seed"], _oc(r["pi0"]), _f(r["pi0"]["total_reward"], "{:.0f}"), _cost(r["pi0"]),
+                    _oc(r["learned"]), _f(r["learned"]["total_reward"], "{:.0f}"), _cost(r["learned"]),
                     _f(r["episodes_to_first_success"], "{}"), r["episodes_used"], r["stop_reason"]])
     return header, out
 
@@ -418,11 +441,15 @@ def markdown(result: dict) -> str:
              "episode = one trial, counted at the environment's own `reset(seed=seed)`.", "",
              "Success: the episode terminates because the lander is at rest (`not lander.awake`) between the "
              "flags, without `game_over`; *reward* is the episode's total over the horizon (Gymnasium's 'solved' is "
-             "200); *cost* is the real cost J of the recorded flight under the benchmark's cost.", ""]
+             "200); *cost* is the real cost J of the recorded flight under the benchmark's cost, with the event term "
+             "`learn` added (shown apart in brackets: flight, event).", ""]
     for name, block in result["runs"].items():
         sm = block["summary"]
         lines += [f"## Cost `{name}`" + (" (vector=3, parallel line search)" if block["vector"] else ""), "",
-                  f"Aim {block['aim']:+g} in observation height. π0 succeeds on {sm['pi0_success']} of {sm['seeds']} "
+                  f"Aim {block['aim']:+g} in observation height"
+                  + (f", event costs {block['event_costs']} (`learn(..., event_costs=...)`)"
+                     if block.get("event_costs") else ", no event costs")
+                  + f". π0 succeeds on {sm['pi0_success']} of {sm['seeds']} "
                   f"seeds, the learned policy on {sm['learned_success']}; some episode succeeds within the budget on "
                   f"{sm['any_success_within_budget']}. Reward ≥ 200: π0 {sm['pi0_solved_200']}, learned "
                   f"{sm['learned_solved_200']}. Episodes that flew exactly as an earlier one of the same seed: "
@@ -453,9 +480,9 @@ def diagnosis_summary(failed: list, runs: dict) -> list[str]:
     """What the failures have in common, counted from the records (the mechanisms are the environment's)."""
     refused = [r for r in failed if r["pi0"] is None]
     failed = [r for r in failed if r["pi0"] is not None]
-    head = ([f"{len(refused)} runs spent no episode: the model plan did not converge, even continued with the "
-             "default fallbacks, and `learn` refuses to fly it (the seeds and what the plan does when flown "
-             "anyway are listed below)."] if refused else [])
+    head = ([f"{len(refused)} runs spent no episode: the model plan did not converge, even after the default "
+             "fallbacks (continued, then solved again from the initial controls), and `learn` refuses to fly it "
+             "(the seeds and what the plan does when flown anyway are listed below)."] if refused else [])
     if not failed:
         return head + [""] if head else []
     inc = [next(t for t in r["trials"] if t["index"] == r["learned"]["index"]) for r in failed]
@@ -469,19 +496,22 @@ def diagnosis_summary(failed: list, runs: dict) -> list[str]:
     landings = [t for block in runs.values() for r in block["rows"] for t in r["trials"] if t["success"]]
     charged = np.median([t["cost_of_unflown_controls"] for t in landings]) if landings else float("nan")
     gave_up = sum(r["stop_reason"] == "line_search_failed" for r in failed)
+    never = sum(r["cheapest_landing"] is None for r in failed)
+    never_rewarded = sum(r["cheapest_landing"] is None and bool(RUNS[r["cost"]][1]) for r in failed)
     return head + [
             f"{len(failed)} learned policies did not land. {hover} of them end on (or just over) the legs with an "
             f"engine firing in most of their steps near the pad ({main} the main engine, the rest a side engine): "
             "an engine impulse wakes the Box2D body, so the "
             "episode cannot terminate at rest while an engine fires. The crude model has no ground, so cutting "
             "the engine there drops the model lander below its aim, and the corrected model keeps the crude "
-            "model's derivatives: the improvement direction keeps the engines on. The real cost does not see "
-            "the rest either: `learn` has no event terms (the recorder's `event_costs` are not among its "
-            "options), and a trial that ended is held in its last state while its cost still counts the "
-            f"controls the policy would have given (median {charged:.3g} cost units per landing, "
-            "`cost_of_unflown_controls`). In "
+            "model's derivatives: the improvement direction keeps the engines on. Without event terms the real "
+            "cost does not see the rest either: a trial that ended is held in its last state while its cost "
+            f"still counts the controls the policy would have given (median {charged:.3g} cost units per "
+            "landing, `cost_of_unflown_controls`). In "
             f"{ranked} of the {len(failed)} runs a landing was flown and costs more than the non-landing kept; "
-            f"without the charge for unflown controls it would rank first in {flipped} of them. "
+            f"without the charge for unflown controls it would rank first in {flipped} of them. In {never} of "
+            f"the {len(failed)} runs no episode landed at all ({never_rewarded} of them with a landing reward, "
+            "which changes only which flown episodes are kept, so it acts only after a first landing). "
             f"{gave_up} stopped on `line_search_failed` before the budget.", ""]
 
 
@@ -500,17 +530,18 @@ def main(argv=None) -> int:
         return 0
     log = lambda msg: print(msg, flush=True)  # noqa: E731
     seeds = range(2 if args.quick else args.seeds)
-    plan = [("settle", None)] if args.quick else [("settle", None), ("pad", None)]
+    plan = [("settle", None)] if args.quick else [("settle", None), ("pad", None), ("pad_reward", None)]
     plan += [] if args.no_vector_learn or args.quick else [("settle", 3)]
     t0 = time.perf_counter()
     commit = _git_commit()  # at start-up: the checkout may move on while the benchmark runs
     runs, results = {}, {}
-    for aim_name, vector in plan:
-        key = aim_name + ("_vector3" if vector else "")
-        pairs = [run_seed(seed, aim_name, log, vector) for seed in seeds]
+    for name, vector in plan:
+        key = name + ("_vector3" if vector else "")
+        pairs = [run_seed(seed, name, log, vector) for seed in seeds]
         rows = [p[0] for p in pairs]
         results[key] = [p[1] for p in pairs]
-        runs[key] = {"aim": AIMS[aim_name], "vector": vector, "summary": summary(rows), "rows": rows}
+        runs[key] = {"aim": AIMS[RUNS[name][0]], "event_costs": RUNS[name][1], "vector": vector,
+                     "summary": summary(rows), "rows": rows}
     k = next(i for i, r in enumerate(results["settle"]) if r is not None)  # a seed whose plan converged
     first, seed0 = results["settle"][k], runs["settle"]["rows"][k]["seed"]
     cost = real_cost_function(*costs(AIMS["settle"]))
@@ -521,7 +552,8 @@ def main(argv=None) -> int:
               "python": platform.python_version(), "cpu_count": os.cpu_count(),
               "solver": repr(BiasCorrectedDDP()), "seconds": time.perf_counter() - t0,
               "settings": {"quick": args.quick, "budget": BUDGET, "horizon": HORIZON, "seeds": list(seeds),
-                           "aims": AIMS, "model": {"mass_kg": MASS_KG, "inertia_kg_m2": INERTIA_KG_M2,
+                           "aims": AIMS, "runs": {k: {"aim": a, "event_costs": e} for k, (a, e) in RUNS.items()},
+                           "model": {"mass_kg": MASS_KG, "inertia_kg_m2": INERTIA_KG_M2,
                                                    "hover_power": HOVER_POWER}},
               "runs": runs, "vector_timing": timing}
     (out / "third_party.json").write_text(json.dumps(result, separators=(",", ":")) + "\n")  # ~1200 episodes

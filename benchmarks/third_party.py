@@ -2,7 +2,7 @@
 
 Run from the repository root (needs ``pip install -e '.[box2d]'``)::
 
-    python benchmarks/third_party.py             # 20 seeds x (3 costs + vector=3), timing (~40 min, 2 cores)
+    python benchmarks/third_party.py             # 20 seeds x (3 costs + 2 with vector=3), timing (~20 min)
     python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
 
 Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).
@@ -41,12 +41,14 @@ the lander to press onto the pad, not hover over it; ``pad_reward`` is
 ``pad`` with a landing reward through ``learn(..., event_costs={"success":
 -10})``: the real cost of every episode that ended with the environment's own
 landing is lowered by 10 cost units (about half of a typical flight's cost,
-15-30; the ranking of flights, which is all the reward changes, is the same
-for any reward larger than the 1-2 units that separate a landing from a
-hover). The model and its improvement direction do not see the reward: it
-acts through which flights the loop accepts. The vector part times a 3-step
-line search on the sequential ``GymnasiumSystem`` against ``vector=3``
-(``AsyncVectorEnv``).
+15-30; the reward only reorders flights, and a landing and a hover differ by
+1-2 units: rewards of 3, 10 and 100 flew the same episodes on seeds 0, 2 and
+5). The model and its improvement direction do not see the reward: it
+acts through which flights the loop accepts. ``settle`` and ``settle_reward``
+(``settle`` with the same landing reward) are also learned with ``vector=3``
+(``AsyncVectorEnv``: the line search flies its three steps at once), and the
+vector part times a 3-step line search on the sequential ``GymnasiumSystem``
+against ``vector=3``.
 """
 
 from __future__ import annotations
@@ -127,7 +129,8 @@ def learnable(model: Lander):
 AIMS = {"pad": 0.0, "settle": -0.05}  # target height in observation units (0: where the legs touch)
 LANDING_REWARD = 10.0  # cost units off the real cost of an episode that landed (the pad_reward cost)
 #: The benchmark's costs: the aim, and the event terms ``learn`` adds to the real cost (``event_costs``).
-RUNS = {"settle": ("settle", None), "pad": ("pad", None), "pad_reward": ("pad", {"success": -LANDING_REWARD})}
+RUNS = {"settle": ("settle", None), "pad": ("pad", None), "pad_reward": ("pad", {"success": -LANDING_REWARD}),
+        "settle_reward": ("settle", {"success": -LANDING_REWARD})}
 
 
 def costs(aim: float):
@@ -531,7 +534,7 @@ def main(argv=None) -> int:
     log = lambda msg: print(msg, flush=True)  # noqa: E731
     seeds = range(2 if args.quick else args.seeds)
     plan = [("settle", None)] if args.quick else [("settle", None), ("pad", None), ("pad_reward", None)]
-    plan += [] if args.no_vector_learn or args.quick else [("settle", 3)]
+    plan += [] if args.no_vector_learn or args.quick else [("settle", 3), ("settle_reward", 3)]
     t0 = time.perf_counter()
     commit = _git_commit()  # at start-up: the checkout may move on while the benchmark runs
     runs, results = {}, {}

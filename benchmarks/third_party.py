@@ -540,7 +540,15 @@ def main(argv=None) -> int:
     runs, results = {}, {}
     for name, vector in plan:
         key = name + ("_vector3" if vector else "")
-        pairs = [run_seed(seed, name, log, vector) for seed in seeds]
+        pairs = []
+        for seed in seeds:
+            pairs.append(run_seed(seed, name, log, vector))
+            # each seed compiles kernels for its own cost functions; a run that kept them all died after 88
+            # seed runs ("LLVM compilation error: Cannot allocate memory", then a segfault), as when the
+            # process's memory maps (vm.max_map_count 65530) run out; cleared, they stay at about 1170
+            jax.clear_caches()
+            if os.environ.get("THIRD_PARTY_MAPS"):
+                log(f"memory maps: {len(Path('/proc/self/maps').read_text().splitlines())}")
         rows = [p[0] for p in pairs]
         results[key] = [p[1] for p in pairs]
         runs[key] = {"aim": AIMS[RUNS[name][0]], "event_costs": RUNS[name][1], "vector": vector,

@@ -2,7 +2,7 @@
 
 Run from the repository root (needs ``pip install -e '.[box2d]'``)::
 
-    python benchmarks/third_party.py             # 20 seeds x (3 costs + 2 with vector=3), timing (~20 min)
+    python benchmarks/third_party.py             # 20 seeds x (3 costs + 2 with vector=3), timing (~37 min)
     python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
 
 Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).

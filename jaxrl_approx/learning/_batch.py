@@ -25,9 +25,8 @@ afterwards (README, "Batched learning").
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import warnings
+from collections.abc import Sequence
 
 import jax
 import numpy as np

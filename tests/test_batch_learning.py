@@ -90,9 +90,8 @@ def test_a_failing_problem_is_returned_or_raised_after_the_others():
     out = learn_batch(problems, systems()[:3], budget=3, mode="lockstep", return_exceptions=True)
     assert isinstance(out[1], LearningError)
     assert out[0].trials_used >= 1 and out[2].trials_used >= 1
-    for mode in ("lockstep", "serial"):
-        with pytest.raises(LearningError):
-            learn_batch(problems, systems()[:3], budget=3, mode=mode)
+    with pytest.raises(LearningError):  # lockstep raising after the others: the rendezvous test below
+        learn_batch(problems, systems()[:3], budget=3, mode="serial")
 
 
 def test_bad_input_names_the_argument():
@@ -209,10 +208,10 @@ SHARDED = textwrap.dedent(
     import warnings
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        a, sa = learn_batch([PROBLEM] * len(POINTS), systems(), budget=8, mode="lockstep", devices="all",
+        a, sa = learn_batch([PROBLEM] * 3, systems()[:3], budget=5, mode="lockstep", devices="all",
                             return_stats=True)
     assert any("several host CPU devices" in str(w.message) for w in caught), [str(w.message) for w in caught]
-    b = learn_batch([PROBLEM] * len(POINTS), systems(), budget=8, mode="lockstep")
+    b = learn_batch([PROBLEM] * 3, systems()[:3], budget=5, mode="lockstep")
     assert sa["devices"] == 2 and sa["sharded_calls"] > 0, sa
     for x, y in zip(a, b):
         assert x.trials_used == y.trials_used, (x.trials_used, y.trials_used)

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
-
 from ..craft import Scenario, evaluate
 from ..learning import LearningError, learn_batch
 
@@ -79,9 +77,3 @@ def sweep(scenarios: Sequence[Scenario], *, budget: int = 30, solver=None, mode:
             table[c].append(row[c])
     return table
 
-
-def as_rows(table: dict[str, list]) -> list[dict]:
-    """The table's rows as dicts (without the ``result`` objects): what ``json.dump`` can write."""
-    n = len(next(iter(table.values())))
-    return [{c: (None if isinstance(v, float) and not np.isfinite(v) else v)
-             for c in table if c != "result" for v in [table[c][i]]} for i in range(n)]

@@ -327,3 +327,46 @@ def test_a_non_finite_real_trial_stops_the_run_with_its_status():
     assert res.stop_reason == "nonfinite_trial" and res.trials_used == 1  # no bias fitted to NaN, no more trials
     with pytest.raises(LearningError, match="non-finite states or cost"):
         ja.learn(PROBLEM, Broken(real, jnp.zeros(2), H), budget=10, progress=False, throw=True)
+
+
+def test_an_accepted_step_sets_where_the_next_search_starts():
+    # A larger step of the same search failed: start at the accepted one. The accepted step was the largest
+    # flown: start at twice it, never above the largest of alphas. Off: start at alphas again.
+    alphas = (1.0, 0.5, 0.25)
+    assert Safeguard().resumed(alphas, 0.5, [1.0, 0.5]) == (0.5, 0.25, 0.125)
+    assert Safeguard().resumed(alphas, 0.25, [1.0, 0.5, 0.25]) == (0.25, 0.125, 0.0625)
+    assert Safeguard().resumed(alphas, 0.25, [0.25]) == (0.5, 0.25, 0.125)
+    assert Safeguard().resumed(alphas, 0.5, [0.5, 0.25]) == alphas
+    assert Safeguard().resumed(alphas, 1.0, [1.0]) == alphas
+    # a parallel search flies every step anyway: the next set brackets the accepted step from above
+    assert Safeguard().resumed(alphas, 0.25, [1.0, 0.5, 0.25], sequential=False) == (0.5, 0.25, 0.125)
+    assert Safeguard().resumed(alphas, 0.5, [1.0, 0.5, 0.25], sequential=False) == alphas
+    assert Safeguard(resume=False).resumed(alphas, 0.25, [1.0, 0.5, 0.25]) == alphas
+
+
+def _overshooting(x, u, t):
+    return A @ x + 4.0 * (B @ u) + jnp.array([0.02, -0.1])  # the real input gain is 4x the model's
+
+
+def test_every_search_after_an_accepted_step_starts_where_the_last_one_said():
+    # On a real system whose input gain is 4x the model's, full steps overshoot and smaller ones are
+    # accepted; each search after an accepted line-search step flies its first step at the resumed size.
+    # (the model screen is off, so every search flies its steps from the first)
+    solver = BiasCorrectedDDP(search=SequentialSearch(), parameter_fit=None, first_order=None,
+                              screen=ja.learning.ModelScreen(enabled=False))
+    res = ja.learn(PROBLEM, JaxSystem(_overshooting, jnp.zeros(2), H), budget=25, progress=False, solver=solver)
+    searches = {}
+    for t in res.trials:
+        if t.label == "line_search":
+            searches.setdefault(t.iteration, []).append(t)
+    resumed = 0
+    for it in sorted(searches)[:-1]:
+        flown = searches[it]
+        accepted = [t for t in flown if t.accepted]
+        following = searches.get(it + 1)
+        if not accepted or following is None:
+            continue
+        expected = Safeguard().resumed(solver.alphas, accepted[0].alpha, [t.alpha for t in flown])
+        assert following[0].alpha == pytest.approx(expected[0], rel=1e-12), (it, following[0].alpha, expected)
+        resumed += expected[0] < solver.alphas[0]
+    assert resumed >= 1, "no search accepted a step below a failed larger one: the case tests nothing"

@@ -118,12 +118,21 @@ class Safeguard(eqx.Module):
         repeat_tol: a candidate policy within this relative distance of one
             already flown around the incumbent (max-norm of the controls and
             gains) is not flown again: it would only repeat a known cost.
+        resume: after an accepted step, the next search's steps are ``alphas``
+            scaled to where the real cost said the step belongs (a trust region
+            on the step size, never above the largest of ``alphas``): a
+            sequential search starts at the accepted step when a larger one of
+            the same search failed, at twice it when it was the first flown; a
+            parallel search, which flies every step anyway, brackets it from
+            above (its largest step twice the accepted one). ``False``: every
+            search after an accepted step flies ``alphas`` again.
     """
 
     accept_only_improvements: bool = eqx.field(default=True, static=True)
     shrink: float = 0.5
     max_failures: int = eqx.field(default=3, static=True)
     repeat_tol: float = 1e-9
+    resume: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):
         check_real(self.repeat_tol, "repeat_tol", low=0.0)
@@ -132,6 +141,17 @@ class Safeguard(eqx.Module):
 
     def accepts(self, best: Trial | None, incumbent: Trial) -> bool:
         return best is not None and (best.cost < incumbent.cost or not self.accept_only_improvements)
+
+    def resumed(self, alphas: tuple[float, ...], accepted: float, flown: Sequence[float],
+                sequential: bool = True) -> tuple[float, ...]:
+        """The next steps after a search that accepted step ``accepted`` among the steps ``flown``: ``alphas``
+        scaled so that the largest is ``accepted`` (a sequential search in which a larger step failed) or
+        ``2 accepted`` (it was the first flown, or the search was parallel), at most ``max(alphas)``."""
+        if not self.resume or not np.isfinite(accepted):
+            return tuple(alphas)
+        top = accepted * (2.0 if accepted >= max(flown) or not sequential else 1.0)
+        scale = min(1.0, top / max(alphas))
+        return tuple(a * scale for a in alphas)
 
     def shrunk(self, steps: tuple[float, ...]) -> tuple[float, ...]:
         """The next steps after a failed search."""

@@ -385,7 +385,9 @@ class BiasCorrectedDDP(eqx.Module):
             recorder.mark_accepted(best)
             gain = incumbent.cost - best.cost
             stalled = state.stalled + 1 if gain < self.stop.threshold(best.cost) else 0
-            return state._replace(incumbent=best.index, mu=reg.decrease(state.mu, 1.0)[0], steps=self.alphas,
+            steps = self.safeguard.resumed(self.alphas, best.alpha, [t.alpha for t in trials],
+                                           self.search.sequential(recorder.system))
+            return state._replace(incumbent=best.index, mu=reg.decrease(state.mu, 1.0)[0], steps=steps,
                                   failures=0, stalled=stalled)
         return state._replace(steps=self.safeguard.shrunk(state.steps), mu=reg.increase(state.mu, 1.0)[0],
                               failures=state.failures + 1)

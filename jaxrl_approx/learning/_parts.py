@@ -213,12 +213,17 @@ class Replan(eqx.Module):
         solver: the DDP solver of the re-plan (default full DDP, 100 iterations).
         min_change: the relative change of a learnable leaf that makes a new re-plan worth a trial.
         backoff: the factor on ``min_change`` per failed re-plan in a row.
+        screen: fly the re-plan only if the bias-corrected fitted model (the
+            zero-order bias of the incumbent's flight added) predicts it cheaper
+            than the incumbent; a re-plan screened out counts as a failed one,
+            with no trial spent.
         enabled: ``False`` turns re-planning off.
     """
 
     solver: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=100))
     min_change: float = 0.01
     backoff: float = 4.0
+    screen: bool = eqx.field(default=True, static=True)
     enabled: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):

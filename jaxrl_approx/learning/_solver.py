@@ -104,6 +104,14 @@ def _objective(running_cost, terminal_cost, xs, us):
 
 @batchable
 @eqx.filter_jit
+def _policy_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper):
+    """Cost of a policy's closed-loop rollout in ``dynamics`` (no real trial)."""
+    rolled = rollout_policy(dynamics, x0, policy, lower, upper)
+    return trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
+
+
+@batchable
+@eqx.filter_jit
 def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas, lower, upper):
     """Corrected-model cost of each step size's policy (no real trials)."""
 
@@ -362,6 +370,14 @@ class BiasCorrectedDDP(eqx.Module):
         _, policies = self.safeguard.unflown([1.0], [sol.policy], flown)
         if not policies:
             return state, False
+        if self.replan.screen:  # free: the fitted model with the incumbent's bias, against the incumbent there
+            traj = self.nominal(problem, model, incumbent)
+            corrected = CorrectedDynamics(model, TimeVaryingBias.from_trajectory(model, traj))
+            now = float(_objective(problem.running_cost, problem.terminal_cost, traj.xs, traj.us))
+            predicted = float(_policy_cost(corrected, problem.running_cost, problem.terminal_cost, problem.x0,
+                                           sol.policy, problem.lower, problem.upper))
+            if not predicted < now:
+                return state, False
         iteration = state.iteration + 1
         (trial,) = recorder.run(policies, iteration=iteration, label="replan")
         if not trial.cost < incumbent.cost:  # a re-plan replaces the incumbent only if it is better

@@ -205,3 +205,22 @@ def test_learnable_must_pick_positive_float_leaves_of_the_dynamics():
         LQ.with_dynamics(GainModel(jnp.asarray(1.0)), learnable="gain")
     assert LEARNABLE_LQ.with_initial_guess(jnp.ones((H, 1))).learnable is LEARNABLE_LQ.learnable
     assert LEARNABLE_LQ.with_dynamics(real).learnable is None  # other dynamics: their own leaves, none given
+
+
+def _disturbed(x, u, t):
+    return real(x, u, t) + jnp.array([0.0, 0.05]) * jnp.sin(0.3 * t)  # a push the learnable gain cannot explain
+
+
+def test_a_replan_the_corrected_model_predicts_worse_is_not_flown():
+    # The gain fitted to pi0's flight on a disturbed system moves, and the fitted model's own plan (no bias)
+    # ignores the push: flown, it costs more than pi0. The fitted model with pi0's bias predicts that for
+    # free, so by default no trial is spent on it; the re-plan still counts as a failed one (it backs off).
+    system = JaxSystem(_disturbed, jnp.zeros(2), H)
+    blind = ja.learn(LEARNABLE_LQ, system, budget=6, progress=False,
+                     solver=BiasCorrectedDDP(replan=Replan(screen=False)))
+    assert blind.trials[1].label == "replan" and not blind.trials[1].accepted
+    assert blind.trials[1].cost > blind.pi0_cost
+    screened = ja.learn(LEARNABLE_LQ, system, budget=6, progress=False)
+    assert "replan" not in [t.label for t in screened.trials[:3]]
+    assert screened.trials[1].label == "line_search" and screened.trials[1].cost < screened.pi0_cost
+    assert screened.cost <= blind.cost * (1 + 1e-3)

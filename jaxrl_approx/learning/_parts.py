@@ -213,10 +213,12 @@ class Replan(eqx.Module):
         solver: the DDP solver of the re-plan (default full DDP, 100 iterations).
         min_change: the relative change of a learnable leaf that makes a new re-plan worth a trial.
         backoff: the factor on ``min_change`` per failed re-plan in a row.
-        screen: fly the re-plan only if the bias-corrected fitted model (the
-            zero-order bias of the incumbent's flight added) predicts it cheaper
-            than the incumbent; a re-plan screened out counts as a failed one,
-            with no trial spent.
+        screen: when the incumbent flew its whole horizon, fly the re-plan only
+            if the bias-corrected fitted model (the zero-order bias of the
+            incumbent's flight added) predicts it cheaper than the incumbent; a
+            re-plan screened out counts as a failed one, with no trial spent.
+            After a flight that ended early the bias describes that flight only
+            and says nothing of a re-plan's: the re-plan is flown unscreened.
         enabled: ``False`` turns re-planning off.
     """
 

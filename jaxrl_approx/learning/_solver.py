@@ -370,7 +370,7 @@ class BiasCorrectedDDP(eqx.Module):
         _, policies = self.safeguard.unflown([1.0], [sol.policy], flown)
         if not policies:
             return state, False
-        if self.replan.screen:  # free: the fitted model with the incumbent's bias, against the incumbent there
+        if self.replan.screen and incumbent.done_at is None:  # free: the fitted model with the incumbent's bias
             traj = self.nominal(problem, model, incumbent)
             corrected = CorrectedDynamics(model, TimeVaryingBias.from_trajectory(model, traj))
             now = float(_objective(problem.running_cost, problem.terminal_cost, traj.xs, traj.us))

@@ -214,13 +214,13 @@ def _disturbed(x, u, t):
 def test_a_replan_the_corrected_model_predicts_worse_is_not_flown():
     # The gain fitted to pi0's flight on a disturbed system moves, and the fitted model's own plan (no bias)
     # ignores the push: flown, it costs more than pi0. The fitted model with pi0's bias predicts that for
-    # free, so by default no trial is spent on it; the re-plan still counts as a failed one (it backs off).
+    # free, so with the screen on no trial is spent on it; the re-plan still counts as a failed one.
     system = JaxSystem(_disturbed, jnp.zeros(2), H)
-    blind = ja.learn(LEARNABLE_LQ, system, budget=6, progress=False,
-                     solver=BiasCorrectedDDP(replan=Replan(screen=False)))
+    blind = ja.learn(LEARNABLE_LQ, system, budget=6, progress=False)  # the default: unscreened
     assert blind.trials[1].label == "replan" and not blind.trials[1].accepted
     assert blind.trials[1].cost > blind.pi0_cost
-    screened = ja.learn(LEARNABLE_LQ, system, budget=6, progress=False)
+    screened = ja.learn(LEARNABLE_LQ, system, budget=6, progress=False,
+                        solver=BiasCorrectedDDP(replan=Replan(screen=True)))
     assert "replan" not in [t.label for t in screened.trials[:3]]
     assert screened.trials[1].label == "line_search" and screened.trials[1].cost < screened.pi0_cost
     assert screened.cost <= blind.cost * (1 + 1e-3)

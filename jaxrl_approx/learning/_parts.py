@@ -219,13 +219,20 @@ class Replan(eqx.Module):
             re-plan screened out counts as a failed one, with no trial spent.
             After a flight that ended early the bias describes that flight only
             and says nothing of a re-plan's: the re-plan is flown unscreened.
+            Off by default: on the lunar lander's pad cost
+            (``benchmarks/third_party.py``) it kept the re-plans that crash
+            from being flown, but on the craft's mismatch sweep it screened out
+            the re-plans that lift a craft too heavy for the model off the deck
+            (true mass 1.6 kg: 1.0004x the oracle unscreened, 4398x screened),
+            because a bias fitted to a flight held by deck contact predicts
+            nothing of a flight that leaves it.
         enabled: ``False`` turns re-planning off.
     """
 
     solver: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=100))
     min_change: float = 0.01
     backoff: float = 4.0
-    screen: bool = eqx.field(default=True, static=True)
+    screen: bool = eqx.field(default=False, static=True)
     enabled: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):

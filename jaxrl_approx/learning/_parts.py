@@ -125,7 +125,9 @@ class Safeguard(eqx.Module):
             the same search failed, at twice it when it was the first flown; a
             parallel search, which flies every step anyway, brackets it from
             above (its largest step twice the accepted one). ``False``: every
-            search after an accepted step flies ``alphas`` again.
+            search after an accepted step flies ``alphas`` again. The
+            noise-aware loop (:class:`~jaxrl_approx.learning.NoiseAware`), where
+            one search's ranking of steps is itself noisy, starts at ``alphas``.
     """
 
     accept_only_improvements: bool = eqx.field(default=True, static=True)

@@ -332,27 +332,28 @@ def test_a_non_finite_real_trial_stops_the_run_with_its_status():
 def test_an_accepted_step_sets_where_the_next_search_starts():
     # A larger step of the same search failed: start at the accepted one. The accepted step was the largest
     # flown: start at twice it, never above the largest of alphas. Off: start at alphas again.
-    alphas = (1.0, 0.5, 0.25)
-    assert Safeguard().resumed(alphas, 0.5, [1.0, 0.5]) == (0.5, 0.25, 0.125)
-    assert Safeguard().resumed(alphas, 0.25, [1.0, 0.5, 0.25]) == (0.25, 0.125, 0.0625)
-    assert Safeguard().resumed(alphas, 0.25, [0.25]) == (0.5, 0.25, 0.125)
-    assert Safeguard().resumed(alphas, 0.5, [0.5, 0.25]) == alphas
-    assert Safeguard().resumed(alphas, 1.0, [1.0]) == alphas
+    alphas, on = (1.0, 0.5, 0.25), Safeguard(resume=True)
+    assert on.resumed(alphas, 0.5, [1.0, 0.5]) == (0.5, 0.25, 0.125)
+    assert on.resumed(alphas, 0.25, [1.0, 0.5, 0.25]) == (0.25, 0.125, 0.0625)
+    assert on.resumed(alphas, 0.25, [0.25]) == (0.5, 0.25, 0.125)
+    assert on.resumed(alphas, 0.5, [0.5, 0.25]) == alphas
+    assert on.resumed(alphas, 1.0, [1.0]) == alphas
     # a parallel search flies every step anyway: the next set brackets the accepted step from above
-    assert Safeguard().resumed(alphas, 0.25, [1.0, 0.5, 0.25], sequential=False) == (0.5, 0.25, 0.125)
-    assert Safeguard().resumed(alphas, 0.5, [1.0, 0.5, 0.25], sequential=False) == alphas
-    assert Safeguard(resume=False).resumed(alphas, 0.25, [1.0, 0.5, 0.25]) == alphas
+    assert on.resumed(alphas, 0.25, [1.0, 0.5, 0.25], sequential=False) == (0.5, 0.25, 0.125)
+    assert on.resumed(alphas, 0.5, [1.0, 0.5, 0.25], sequential=False) == alphas
+    assert Safeguard().resumed(alphas, 0.25, [1.0, 0.5, 0.25]) == alphas  # off by default
 
 
 def _overshooting(x, u, t):
     return A @ x + 4.0 * (B @ u) + jnp.array([0.02, -0.1])  # the real input gain is 4x the model's
 
 
-def test_every_search_after_an_accepted_step_starts_where_the_last_one_said():
+def test_with_resume_every_search_after_an_accepted_step_starts_where_the_last_one_said():
     # On a real system whose input gain is 4x the model's, full steps overshoot and smaller ones are
     # accepted; each search after an accepted line-search step flies its first step at the resumed size.
     # (the model screen is off, so every search flies its steps from the first)
-    solver = BiasCorrectedDDP(search=SequentialSearch(), parameter_fit=None, first_order=None,
+    rule = Safeguard(resume=True)
+    solver = BiasCorrectedDDP(search=SequentialSearch(), parameter_fit=None, first_order=None, safeguard=rule,
                               screen=ja.learning.ModelScreen(enabled=False))
     res = ja.learn(PROBLEM, JaxSystem(_overshooting, jnp.zeros(2), H), budget=25, progress=False, solver=solver)
     searches = {}
@@ -366,7 +367,7 @@ def test_every_search_after_an_accepted_step_starts_where_the_last_one_said():
         following = searches.get(it + 1)
         if not accepted or following is None:
             continue
-        expected = Safeguard().resumed(solver.alphas, accepted[0].alpha, [t.alpha for t in flown])
+        expected = rule.resumed(solver.alphas, accepted[0].alpha, [t.alpha for t in flown])
         assert following[0].alpha == pytest.approx(expected[0], rel=1e-12), (it, following[0].alpha, expected)
         resumed += expected[0] < solver.alphas[0]
     assert resumed >= 1, "no search accepted a step below a failed larger one: the case tests nothing"

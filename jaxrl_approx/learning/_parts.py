@@ -124,17 +124,24 @@ class Safeguard(eqx.Module):
             sequential search starts at the accepted step when a larger one of
             the same search failed, at twice it when it was the first flown; a
             parallel search, which flies every step anyway, brackets it from
-            above (its largest step twice the accepted one). ``False``: every
-            search after an accepted step flies ``alphas`` again. The
-            noise-aware loop (:class:`~jaxrl_approx.learning.NoiseAware`), where
-            one search's ranking of steps is itself noisy, starts at ``alphas``.
+            above (its largest step twice the accepted one). ``False`` (the
+            default): every search after an accepted step flies ``alphas``
+            again. On the craft it saves trials (default scenario, sequential:
+            within 1.001x of the oracle at trial 13 instead of 14, converged
+            after 18 trials instead of 21; the mismatch sweep and grid reach
+            1.02x at as many points), but on the lunar lander's pad cost
+            (``benchmarks/third_party.py``), where the real cost is not smooth
+            in the step, small steps kept the loop hovering and it landed on 6
+            of 20 seeds instead of 12. The noise-aware loop
+            (:class:`~jaxrl_approx.learning.NoiseAware`) always starts at
+            ``alphas``.
     """
 
     accept_only_improvements: bool = eqx.field(default=True, static=True)
     shrink: float = 0.5
     max_failures: int = eqx.field(default=3, static=True)
     repeat_tol: float = 1e-9
-    resume: bool = eqx.field(default=True, static=True)
+    resume: bool = eqx.field(default=False, static=True)
 
     def __check_init__(self):
         check_real(self.repeat_tol, "repeat_tol", low=0.0)

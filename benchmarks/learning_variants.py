@@ -18,7 +18,7 @@ For each point of the one-factor sweep of ``learning_efficiency.py`` (same true 
 - ``first_order+continuation``: both.
 
 Ratios are to the oracle of ``benchmarks/results/learning_efficiency.json`` (DDP on the true simulator, the
-better of two warm starts). Writes ``learning_variants.json`` and ``learning_variants.md`` to ``--out``.
+lowest of four warm starts). Writes ``learning_variants.json`` and ``learning_variants.md`` to ``--out``.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, FirstOrderCorrection, SequentialSearch  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
+AXES = ("gravity", "mass", "inertia", "drag")  # the one-factor sweep's axes in learning_efficiency.json
 # Every variant without identification (parameter_fit=None): the crude model's Jacobians corrected or not.
 # Today's defaults (identification, re-plan, first order) are measured in learning_efficiency.py.
 _CRUDE = dict(parameter_fit=None, first_order=None)
@@ -88,6 +89,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(RESULTS))
     args = p.parse_args(argv)
     sweep = json.loads((RESULTS / "learning_efficiency.json").read_text())["sweep"]
+    sweep = [point for point in sweep if point["axis"] in AXES]  # the one-factor sweep, not the two-factor grid
     if args.quick:
         sweep = sweep[:1] + sweep[8:10]
     t0 = time.perf_counter()

@@ -2,7 +2,7 @@
 
 Run from the repository root (after ``learning_efficiency.py``, whose oracle it uses)::
 
-    python benchmarks/learning_variants.py            # the 22-point sweep, ~10 min on 2 CPU cores
+    python benchmarks/learning_variants.py            # the 22-point sweep, ~2 min on 2 CPU cores (127 s measured)
     python benchmarks/learning_variants.py --quick    # three points
 
 For each point of the one-factor sweep of ``learning_efficiency.py`` (same true crafts), the learning solver

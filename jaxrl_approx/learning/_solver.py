@@ -102,12 +102,16 @@ def _objective(running_cost, terminal_cost, xs, us):
     return trajectory_cost(running_cost, terminal_cost, xs, us)
 
 
+def _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper):
+    """Cost of a policy's closed-loop rollout in ``dynamics`` (no real trial; traced code)."""
+    rolled = rollout_policy(dynamics, x0, policy, lower, upper)
+    return trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
+
+
 @batchable
 @eqx.filter_jit
 def _policy_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper):
-    """Cost of a policy's closed-loop rollout in ``dynamics`` (no real trial)."""
-    rolled = rollout_policy(dynamics, x0, policy, lower, upper)
-    return trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
+    return _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper)
 
 
 @batchable
@@ -116,8 +120,7 @@ def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas
     """Corrected-model cost of each step size's policy (no real trials)."""
 
     def one(alpha):
-        rolled = rollout_policy(corrected, x0, direction.policy(traj, alpha), lower, upper)
-        return trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
+        return _rolled_cost(corrected, running_cost, terminal_cost, x0, direction.policy(traj, alpha), lower, upper)
 
     return jax.vmap(one)(alphas)
 
@@ -296,15 +299,15 @@ class BiasCorrectedDDP(eqx.Module):
         if not _finite(incumbent):
             return state._replace(result="nonfinite_trial")
         model, values = self._identified(problem, recorder.trials)
+        traj = self.nominal(problem, model, incumbent)
+        bias = TimeVaryingBias.from_trajectory(model, traj)
+        zero_order = CorrectedDynamics(model, bias)
         if self.replan.due(values, state.fitted_at, state.replans_failed):
-            state, accepted = self._replan(problem, recorder, state, incumbent, model, values)
+            state, accepted = self._replan(problem, recorder, state, incumbent, model, values, zero_order, traj)
             if accepted:
                 return state
             if recorder.remaining <= 0:
                 return state._replace(result="budget")
-        traj = self.nominal(problem, model, incumbent)
-        bias = TimeVaryingBias.from_trajectory(model, traj)
-        zero_order = CorrectedDynamics(model, bias)
         threshold = self.stop.threshold(incumbent.cost)
         found = None
         if self.first_order is not None and (self.first_order.always or values):
@@ -359,8 +362,10 @@ class BiasCorrectedDDP(eqx.Module):
         leaves = fit.values(model, learnable=problem.learnable)
         return model, tuple(float(v) for leaf in leaves for v in np.ravel(np.asarray(leaf)))
 
-    def _replan(self, problem, recorder, state: LearnState, incumbent: Trial, model, values) -> tuple:
-        """The re-plan in the identified model, flown once (:class:`Replan`); ``(state, accepted)``."""
+    def _replan(self, problem, recorder, state: LearnState, incumbent: Trial, model, values, corrected,
+                traj) -> tuple:
+        """The re-plan in the identified model, flown once (:class:`Replan`); ``(state, accepted)``.
+        ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its screen)."""
         state = state._replace(fitted_at=values, replans_failed=state.replans_failed + 1)
         sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, jnp.asarray(incumbent.us),
                         self.replan.solver, lower=problem.lower, upper=problem.upper, throw=False)
@@ -371,8 +376,6 @@ class BiasCorrectedDDP(eqx.Module):
         if not policies:
             return state, False
         if self.replan.screen and incumbent.done_at is None:  # free: the fitted model with the incumbent's bias
-            traj = self.nominal(problem, model, incumbent)
-            corrected = CorrectedDynamics(model, TimeVaryingBias.from_trajectory(model, traj))
             now = float(_objective(problem.running_cost, problem.terminal_cost, traj.xs, traj.us))
             predicted = float(_policy_cost(corrected, problem.running_cost, problem.terminal_cost, problem.x0,
                                            sol.policy, problem.lower, problem.upper))

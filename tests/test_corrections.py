@@ -94,6 +94,25 @@ def test_parameter_fit_recovers_gravity_mass_and_inertia_from_three_trials():
     assert [float(v) for v in fit.values(problem.dynamics)] == [9.0, 1.0, 0.1]  # the model itself is untouched
 
 
+def test_parameter_fit_recovers_the_drag_the_crude_model_leaves_out_from_zero():
+    # the craft's default learnable leaves: gravity, mass, inertia and the translational drag, which the
+    # model has at zero (fitted as an absolute value); the real craft drags with 0.15 N s/m
+    sc = ja.Scenario.default().variant(true_craft={"drag_N_s_m": 0.15, "rot_drag_N_m_s": 0.0,
+                                                   "misalignment_m": 0.0, "saturation": 1.0})
+    problem = sc.problem()
+    assert float(problem.dynamics.params.drag_N_s_m) == 0.0
+    plan = plan_in_model(problem)
+    rec = TrialRecorder(sc.real_system(), lambda xs, us: 0.0, 3, progress=False)
+    p = plan.policy
+    rec.run([p, ja.Policy(p.us * 1.03, p.xs, p.K), ja.Policy(p.us + jnp.array([[0.3, 0.02]]), p.xs, p.K)])
+    fit = ParameterFit()
+    values = [float(v) for v in fit.values(fit.fit(problem.dynamics, rec.trials, learnable=problem.learnable),
+                                           learnable=problem.learnable)]
+    e = sc.true.effective()
+    truth = [float(e[k]) for k in ("gravity_m_s2", "mass_kg", "inertia_kg_m2", "drag_N_s_m")]
+    np.testing.assert_allclose(values, truth, rtol=0.01)
+
+
 class Gain(eqx.Module):
     gain: object
     steps: int = eqx.field(static=True, default=1)
@@ -102,21 +121,36 @@ class Gain(eqx.Module):
         return x + self.gain * u
 
 
-def test_learnable_leaves_must_be_positive_float_arrays():
+def test_learnable_leaves_must_be_finite_float_arrays():
     x, u = jnp.zeros((5, 1)), jnp.ones((5, 1))
     args = (x, u, jnp.zeros(5, int), 2 * u, jnp.ones(5, bool))
     with pytest.raises(TypeError, match="floating-point JAX array"):
         ParameterFit(where=lambda m: m.gain).fit_transitions(Gain(2), *args)
     with pytest.raises(TypeError, match="floating-point JAX array"):
         ParameterFit(where=lambda m: m.steps).fit_transitions(Gain(jnp.asarray(1.0)), *args)
-    with pytest.raises(ValueError, match="positive"):
-        ParameterFit(where=lambda m: m.gain).fit_transitions(Gain(jnp.asarray(-1.0)), *args)
+    with pytest.raises(ValueError, match="learnable leaf 0 must be finite"):
+        ParameterFit(where=lambda m: m.gain).fit_transitions(Gain(jnp.asarray(float("nan"))), *args)
     with pytest.raises(TypeError, match="where must be a function"):
         ParameterFit(where=3)
     with pytest.raises(ValueError, match="ridge"):
         FirstOrderCorrection(ridge=0.0)
     fitted = ParameterFit(where=lambda m: m.gain).fit_transitions(Gain(jnp.asarray(1.0)), *args)
     np.testing.assert_allclose(fitted.gain, 2.0, rtol=1e-3)  # to the pull of the prior toward 1
+
+
+def test_a_zero_leaf_is_fitted_as_a_value_and_a_negative_one_keeps_its_sign():
+    x, u = jnp.zeros((5, 1)), jnp.ones((5, 1))
+    t, mask = jnp.zeros(5, int), jnp.ones(5, bool)
+    fit = ParameterFit(where=lambda m: m.gain)
+    zero = fit.fit_transitions(Gain(jnp.asarray(0.0)), x, u, t, 2 * u, mask)  # a term the model leaves out
+    np.testing.assert_allclose(zero.gain, 2.0, rtol=5e-3)  # to the pull of the prior toward 0
+    down = fit.fit_transitions(Gain(jnp.asarray(0.0)), x, u, t, -0.5 * u, mask)  # a zero leaf may go either way
+    np.testing.assert_allclose(down.gain, -0.5, rtol=5e-3)
+    negative = fit.fit_transitions(Gain(jnp.asarray(-1.0)), x, u, t, -3 * u, mask)
+    np.testing.assert_allclose(negative.gain, -3.0, rtol=1e-3)
+    mixed = fit.fit_transitions(Gain(jnp.array([0.0, 1.0])), jnp.zeros((5, 2)), jnp.ones((5, 2)), t,
+                                jnp.tile(jnp.array([0.3, 1.5]), (5, 1)), mask)
+    np.testing.assert_allclose(mixed.gain, [0.3, 1.5], rtol=5e-3)  # per entry: a value and a relative change
 
 
 def test_a_parameter_fit_inside_the_loop_learns_a_wrong_gain():
@@ -188,19 +222,20 @@ def test_replanning_can_be_switched_off_and_backs_off_after_failures():
     assert rule.due((1.02,), (1.0,)) and not rule.due((1.005,), (1.0,))
     assert not rule.due((1.02,), (1.0,), failed=1) and rule.due((1.05,), (1.0,), failed=1)
     assert not rule.due((), ())  # nothing learnable
+    assert rule.due((1.0, 0.03), (1.0, 0.0)) and not rule.due((1.0, 0.0), (1.0, 0.0))  # a leaf that left zero
     with pytest.raises(ValueError, match="backoff"):
         Replan(backoff=0.5)
     with pytest.raises(TypeError, match="Replan.solver"):
         Replan(solver="ddp")
 
 
-def test_learnable_must_pick_positive_float_leaves_of_the_dynamics():
+def test_learnable_must_pick_finite_float_leaves_of_the_dynamics():
     with pytest.raises(TypeError, match="learnable could not pick"):
         LQ.with_dynamics(GainModel(jnp.asarray(1.0)), learnable=lambda m: m.mass)
     with pytest.raises(TypeError, match="floating-point JAX array"):
         LQ.with_dynamics(GainModel(2), learnable=lambda m: m.gain)
-    with pytest.raises(ValueError, match="positive"):
-        LQ.with_dynamics(GainModel(jnp.asarray(-1.0)), learnable=lambda m: m.gain)
+    with pytest.raises(ValueError, match="must be finite"):
+        LQ.with_dynamics(GainModel(jnp.asarray(float("inf"))), learnable=lambda m: m.gain)
     with pytest.raises(TypeError, match="learnable must be a function"):
         LQ.with_dynamics(GainModel(jnp.asarray(1.0)), learnable="gain")
     assert LEARNABLE_LQ.with_initial_guess(jnp.ones((H, 1))).learnable is LEARNABLE_LQ.learnable

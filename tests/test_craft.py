@@ -49,6 +49,22 @@ def test_true_gravity_follows_mismatch_knob():
     assert float(e["mass_kg"]) == 1.0 and float(e["thrust_max_N"]) == 25.0
 
 
+def test_the_model_drags_as_the_true_physics_and_the_true_drag_follows_the_knob_from_the_models():
+    x = jnp.array([0.0, 5.0, 0.3, 2.0, -1.0, 0.5])
+    u = jnp.array([12.0, 0.1])
+    dragging = ApproxCraft(CraftParams(drag_N_s_m=0.2, rot_drag_N_m_s=0.05))
+    plain = ApproxCraft()
+    # one Euler step: the drag takes drag * v / m * dt off each velocity, rot_drag * omega / I * dt off omega
+    np.testing.assert_allclose(dragging(x, u) - plain(x, u), [0, 0, 0, -0.2 * 2.0 * 0.1, 0.2 * 1.0 * 0.1,
+                                                              -0.05 * 0.5 / 0.1 * 0.1], atol=1e-12)
+    half = TrueCraft(CraftParams(drag_N_s_m=0.1), TrueCraftParams(drag_N_s_m=0.3, mismatch=0.5)).effective()
+    assert float(half["drag_N_s_m"]) == pytest.approx(0.2)  # halfway from the model's drag to the true one
+    with pytest.raises(ValueError, match="drag_N_s_m"):
+        CraftParams(drag_N_s_m=-0.1)
+    with pytest.raises(ValueError, match="rot_drag_N_m_s"):
+        CraftParams(rot_drag_N_m_s=float("nan"))
+
+
 def test_hover_holds_altitude_in_the_model():
     params = CraftParams(mass_kg=1.3, gravity_m_s2=9.0)
     model = ApproxCraft(params)

@@ -112,6 +112,7 @@ def test_from_toml_and_json_files(tmp_path):
         ({"deck": {"landing_pad": {"x_m": 299.0, "half_width_m": 5.0}}}, "landing_pad .* off the terrain"),
         ({"deck": {"start_pad": {"x_m": 25.0, "half_width_m": 2.0}}}, "not on flat terrain"),
         ({"craft": {"mas_kg": 1.0}}, "unknown scenario key 'craft.mas_kg'"),
+        ({"craft": {"drag_N_s_m": -0.1}}, "craft.drag_N_s_m"),
         ({"craft": 3}, "must be a table"),
     ],
 )

@@ -225,7 +225,7 @@ def check_control_count(m: int, lower, upper, name: str = "us0") -> None:
 
 
 def learnable_leaves(where, model, check: bool = True) -> tuple:
-    """The leaves ``where(model)`` picks, as a tuple; with ``check``, each must be a positive float array."""
+    """The leaves ``where(model)`` picks, as a tuple; with ``check``, each must be a finite float array."""
     if not callable(where):
         raise TypeError(f"learnable must be a function model -> leaf or tuple of leaves, got {where!r}.")
     picked = where(model)
@@ -234,13 +234,14 @@ def learnable_leaves(where, model, check: bool = True) -> tuple:
         if not (eqx.is_array(leaf) and jnp.issubdtype(jnp.result_type(leaf), jnp.floating)):
             raise TypeError(f"learnable leaf {i} picked by `where` must be a floating-point JAX array, got "
                             f"{type(leaf).__name__} {leaf!r}; store the parameter as jnp.asarray(value, float).")
-        if is_concrete(leaf) and not bool(jnp.all(jnp.asarray(leaf) > 0)):
-            raise ValueError(f"learnable leaf {i} must be positive (it is fitted as a relative change), got {leaf}.")
+        if is_concrete(leaf) and not bool(jnp.all(jnp.isfinite(jnp.asarray(leaf)))):
+            raise ValueError(f"learnable leaf {i} must be finite (it is the fit's starting value and prior), got "
+                             f"{leaf}.")
     return leaves
 
 
 def check_learnable(where, model) -> None:
-    """Raise a clear error unless ``where(model)`` picks positive float arrays of ``model``."""
+    """Raise a clear error unless ``where(model)`` picks finite float arrays of ``model``."""
     try:
         learnable_leaves(where, model)
     except (AttributeError, IndexError, KeyError) as e:

@@ -13,8 +13,9 @@ Continuous-time rigid body (the approximate model's physics)::
     d omega/dt   = torque / I
 
 - :class:`ApproxCraft` is ``f_hat``: one explicit Euler step of length ``dt_s``
-  with the nominal mass and inertia and a deliberately wrong gravity; no drag,
-  no actuator effects.
+  with the nominal mass and inertia and a deliberately wrong gravity; no drag
+  (its drag terms are zero, so the learning loop can identify them), no
+  actuator effects.
 - :class:`TrueCraft` is ``f``: classical RK4 with ``substeps`` sub-steps per
   control step and the true physics, which differs from the model by
   named parameters (:class:`TrueCraftParams`): gravity, mass, inertia,
@@ -85,6 +86,9 @@ class CraftParams(eqx.Module):
         thrust_max_N: upper actuator limit on thrust (lower limit is 0 N).
         torque_max_N_m: symmetric actuator limit on torque.
         dt_s: control step.
+        drag_N_s_m: the model's linear translational drag (default 0: the crude model has none; it is
+            a learnable leaf, fitted from zero, see :func:`physical_parameters`).
+        rot_drag_N_m_s: the model's linear rotational drag (default 0; not learnable by default).
     """
 
     mass_kg: Array
@@ -93,6 +97,8 @@ class CraftParams(eqx.Module):
     thrust_max_N: Array
     torque_max_N_m: Array
     dt_s: Array
+    drag_N_s_m: Array
+    rot_drag_N_m_s: Array
 
     def __init__(
         self,
@@ -102,6 +108,8 @@ class CraftParams(eqx.Module):
         thrust_max_N=25.0,
         torque_max_N_m=1.0,
         dt_s=0.1,
+        drag_N_s_m=0.0,
+        rot_drag_N_m_s=0.0,
     ):
         for name, v in (
             ("mass_kg", mass_kg),
@@ -112,12 +120,16 @@ class CraftParams(eqx.Module):
             ("dt_s", dt_s),
         ):
             _check_positive(v, name)
+        for name, v in (("drag_N_s_m", drag_N_s_m), ("rot_drag_N_m_s", rot_drag_N_m_s)):
+            _check_nonnegative(v, name)
         self.mass_kg = _as_float(mass_kg, "mass_kg")
         self.inertia_kg_m2 = _as_float(inertia_kg_m2, "inertia_kg_m2")
         self.gravity_m_s2 = _as_float(gravity_m_s2, "gravity_m_s2")
         self.thrust_max_N = _as_float(thrust_max_N, "thrust_max_N")
         self.torque_max_N_m = _as_float(torque_max_N_m, "torque_max_N_m")
         self.dt_s = _as_float(dt_s, "dt_s")
+        self.drag_N_s_m = _as_float(drag_N_s_m, "drag_N_s_m")
+        self.rot_drag_N_m_s = _as_float(rot_drag_N_m_s, "rot_drag_N_m_s")
 
     @property
     def lower(self) -> Array:
@@ -221,12 +233,20 @@ class ApproxCraft(eqx.Module):
 
     def __call__(self, x: Array, u: Array, t=None) -> Array:
         p = self.params
-        return x + p.dt_s * rigid_body_rates(x, u[0], u[1], p.mass_kg, p.inertia_kg_m2, p.gravity_m_s2)
+        return x + p.dt_s * rigid_body_rates(x, u[0], u[1], p.mass_kg, p.inertia_kg_m2, p.gravity_m_s2,
+                                             p.drag_N_s_m, p.rot_drag_N_m_s)
 
 
-def physical_parameters(model: ApproxCraft) -> tuple[Array, Array, Array]:
-    """The approximate model's uncertain physics, learnable by the learning loop: gravity, mass, inertia."""
-    return model.params.gravity_m_s2, model.params.mass_kg, model.params.inertia_kg_m2
+def physical_parameters(model: ApproxCraft) -> tuple[Array, Array, Array, Array]:
+    """The approximate model's uncertain physics, learnable by the learning loop: gravity, mass, inertia
+    and the translational drag (zero in the crude model, so it is fitted as an absolute value).
+
+    The rotational drag is not among them: on the default scenario (true 0.02 N m s, with a thrust
+    misalignment whose torque it confounds) the fit put it at 0.89 and the inertia at 0.18 (true 0.12), and
+    the sequential run took 23 trials instead of 5. Mark it learnable yourself with
+    ``lambda m: (*physical_parameters(m), m.params.rot_drag_N_m_s)``."""
+    p = model.params
+    return p.gravity_m_s2, p.mass_kg, p.inertia_kg_m2, p.drag_N_s_m
 
 
 class TrueCraft(eqx.Module):
@@ -251,8 +271,8 @@ class TrueCraft(eqx.Module):
             gravity_m_s2=lerp(n.gravity_m_s2, p.gravity_m_s2),
             mass_kg=lerp(n.mass_kg, p.mass_kg),
             inertia_kg_m2=lerp(n.inertia_kg_m2, p.inertia_kg_m2),
-            drag_N_s_m=s * p.drag_N_s_m,
-            rot_drag_N_m_s=s * p.rot_drag_N_m_s,
+            drag_N_s_m=lerp(n.drag_N_s_m, p.drag_N_s_m),
+            rot_drag_N_m_s=lerp(n.rot_drag_N_m_s, p.rot_drag_N_m_s),
             misalignment_m=s * p.misalignment_m,
             thrust_max_N=n.thrust_max_N * lerp(1.0, p.saturation),
             torque_max_N_m=n.torque_max_N_m * lerp(1.0, p.saturation),

@@ -4,8 +4,10 @@ r"""Model corrections beyond the zero-order bias, fitted to the trials already f
   model marked learnable (``where(model) -> leaf or tuple of leaves``) are
   fitted to every recorded transition ``(s[t], a[t]) -> s[t+1]`` of every
   trial, by Gauss–Newton with Levenberg–Marquardt damping on the relative
-  change ``theta = theta_0 exp(phi)`` (so a positive parameter stays positive),
-  regularised toward the nominal values: minimise
+  change ``theta = theta_0 exp(phi)`` of a nonzero nominal value (so it keeps
+  its sign: a positive mass stays positive) and on the value itself,
+  ``theta = phi``, of a zero one (a term the crude model leaves out, such as
+  drag, fitted from nothing), regularised toward the nominal values: minimise
   ``mean_t sum_j rho(W_j (s[t+1] - f_theta(s[t], a[t], t))_j) + prior |phi|^2``
   with Huber's loss ``rho`` (quadratic within three robust spreads, linear
   beyond, so contacts and touchdowns cannot pull the fit far) and ``W_j`` the
@@ -81,8 +83,11 @@ def _fit(model, where, x, u, t, x_next, mask, prior, iterations):
     w = mask.astype(flat0.dtype)
     n_used = jnp.maximum(jnp.sum(w), 1.0)
 
+    def theta(phi):  # relative change of a nonzero nominal value (it keeps its sign), the value of a zero one
+        return jnp.where(flat0 != 0, flat0 * jnp.exp(phi), phi)
+
     def residuals(phi):
-        fitted = _with(where, model, unravel(flat0 * jnp.exp(phi)))
+        fitted = _with(where, model, unravel(theta(phi)))
         return (x_next - jax.vmap(fitted)(x, u, t)) * w[:, None]
 
     r0 = residuals(jnp.zeros_like(flat0))
@@ -113,19 +118,20 @@ def _fit(model, where, x, u, t, x_next, mask, prior, iterations):
 
     (phi, _), _ = jax.lax.scan(lm_step, (jnp.zeros_like(flat0), jnp.asarray(1e-3, flat0.dtype)), None,
                                length=iterations)
-    return unravel(flat0 * jnp.exp(phi))
+    return unravel(theta(phi))
 
 
 class ParameterFit(eqx.Module):
     """Parameter identification of the approximate model (see the module docstring).
 
     Attributes:
-        where: ``where(model)`` picks the learnable leaves (positive float arrays),
+        where: ``where(model)`` picks the learnable leaves (finite float arrays; a zero entry is
+            fitted as an absolute value, a nonzero one as a relative change that keeps its sign),
             e.g. ``lambda m: (m.params.gravity_m_s2, m.params.mass_kg)``; ``None``
             (default): the problem's :attr:`~jaxrl_approx.ControlProblem.learnable`
             leaves (nothing is fitted when it has none).
         prior: weight of the pull toward the nominal values, on the squared
-            relative change ``phi = log(theta / theta_0)``.
+            relative change ``phi = log(theta / theta_0)`` (on ``theta`` itself for a zero nominal value).
         iterations: Levenberg–Marquardt iterations per fit.
 
     Examples:

@@ -253,8 +253,10 @@ class Replan(eqx.Module):
     def due(self, values: tuple, last: tuple, failed: int = 0) -> bool:
         """Whether the fitted leaves ``values`` (flattened floats) differ by more than ``min_change`` (times
         ``backoff ** failed``) from ``last``, those the last re-plan was solved with (the model's own values
-        before any)."""
+        before any): relative to ``|last|``, and any change of a leaf that was zero."""
         if not self.enabled or not values or len(values) != len(last):
             return False
         now, then = np.asarray(values, float), np.asarray(last, float)
-        return bool(np.max(np.abs(now / then - 1.0)) > self.min_change * self.backoff**failed)
+        moved = np.abs(now - then)
+        change = np.where(then != 0, moved / np.where(then != 0, np.abs(then), 1.0), np.where(moved > 0, np.inf, 0.0))
+        return bool(np.max(change) > self.min_change * self.backoff**failed)

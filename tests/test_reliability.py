@@ -396,6 +396,31 @@ def test_functions_returning_the_wrong_shape_are_named():
         BlackBoxSystem(lambda: np.full(1, np.nan), lambda u: np.zeros(1), H).run([policy(0.0)])
 
 
+def test_a_float32_start_and_a_float64_model_solve_in_float64_and_a_narrowing_model_is_named():
+    # an observation from a Gymnasium environment is float32; a model whose parameters are float64 arrays
+    # returns float64 for it: the problem, the solve and learning run in float64 instead of failing in a scan
+    gain = jnp.array(0.5, jnp.float64)  # a float64 parameter (x64 is on in the tests)
+    f = lambda x, u, t: x + gain * u  # noqa: E731
+    l, lf = (lambda x, u, t: (x - 1.0) @ (x - 1.0) + 0.1 * u @ u), (lambda x: 10.0 * (x - 1.0) @ (x - 1.0))
+    x0, us0 = np.zeros(1, np.float32), np.zeros((8, 1), np.float32)
+    problem = ja.ControlProblem(f, l, lf, x0, us0, lower=np.full(1, -2.0, np.float32), upper=np.full(1, 2.0,
+                                                                                                      np.float32))
+    assert {a.dtype for a in (problem.x0, problem.us0, problem.lower, problem.upper)} == {jnp.dtype("float64")}
+    sol = ddp.solve(f, l, lf, jnp.asarray(x0), jnp.asarray(us0))
+    assert sol.xs.dtype == sol.us.dtype == jnp.float64 and bool(sol.success)
+    reference = ddp.solve(f, l, lf, jnp.zeros(1), jnp.zeros((8, 1)))
+    np.testing.assert_allclose(sol.us, reference.us, rtol=0, atol=1e-12)  # the same solve as from float64
+    real = lambda x, u, t: x + 0.7 * u  # noqa: E731
+    result = ja.learn(problem, JaxSystem(real, x0, 8), budget=4, progress=False)
+    assert result.trials_used >= 2 and result.cost < result.trials[0].cost  # it learned, in float64
+    assert result.policy.us.dtype == jnp.float64
+    narrowing = lambda x, u, t: (x + gain * u).astype(jnp.float32)  # noqa: E731
+    for call in (lambda: ddp.solve(narrowing, l, lf, jnp.zeros(1), jnp.zeros((8, 1))),
+                 lambda: ja.ControlProblem(narrowing, l, lf, jnp.zeros(1), jnp.zeros((8, 1)))):
+        with pytest.raises(ValueError, match=r"returns float32 for a state of float64 .* jnp.asarray\(x_next, x.dtype\)"):
+            call()
+
+
 # ---------------------------------------------------------------------- resources, up front
 def test_a_horizon_too_large_for_memory_is_refused_with_the_estimate():
     n, horizon = 200, 100_000  # ~580 GB of DDP arrays; the start state and controls are small

@@ -176,25 +176,48 @@ def _check_key(funs, n, m, dtype):
     return key
 
 
-def check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -> None:
+def check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -> np.dtype:
     """Check once, abstractly (``jax.eval_shape``), that ``f(x, u, t)`` returns a state ``(n,)`` and the
     costs return scalars, for a state ``(n,)`` and a control ``(m,)``; messages name the function. A model
-    with the static structure and array shapes of one already checked is not traced again."""
+    with the static structure and array shapes of one already checked is not traced again. Returns the
+    dtype ``f`` returns for a state of ``dtype``."""
     key = _check_key((dynamics, running_cost, terminal_cost), n, m, dtype)
     if key is not None:
         with _CHECKED_LOCK:
             if key in _CHECKED:
                 _CHECKED.move_to_end(key)
-                return
-    _check_model(dynamics, running_cost, terminal_cost, n, m, dtype)
+                return _CHECKED[key]
+    out = _check_model(dynamics, running_cost, terminal_cost, n, m, dtype)
     if key is not None:
         with _CHECKED_LOCK:
-            _CHECKED[key] = True
+            _CHECKED[key] = out
             while len(_CHECKED) > _CHECKED_MAX:
                 _CHECKED.popitem(last=False)
+    return out
 
 
-def _check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -> None:
+def compute_dtype(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -> np.dtype:
+    """The float dtype a problem computes in, after :func:`check_model`: ``dtype`` (that of ``x0`` and the
+    controls), promoted to the dynamics' output where that is a wider float. A float32 observation as
+    ``x0`` and a model with float64 parameters then solve in float64, instead of failing inside a ``scan``
+    whose carry changes dtype.
+
+    Raises:
+        ValueError: when the dynamics return a narrower or non-float dtype, naming both and the fix.
+    """
+    dtype = jnp.dtype(dtype)
+    out = jnp.dtype(check_model(dynamics, running_cost, terminal_cost, n, m, dtype))
+    if out == dtype:
+        return dtype
+    if jnp.issubdtype(out, jnp.floating) and jnp.promote_types(dtype, out) == out:
+        if jnp.dtype(check_model(dynamics, running_cost, terminal_cost, n, m, out)) == out:
+            return out
+    raise ValueError(f"dynamics(x, u, t) returns {out} for a state of {dtype} (the dtype of x0 and the controls); "
+                     f"a step must keep the state's dtype: return jnp.asarray(x_next, x.dtype) from the model, or "
+                     f"give x0 and the controls as {out}.")
+
+
+def _check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -> np.dtype:
     x = jax.ShapeDtypeStruct((n,), dtype)
     u = jax.ShapeDtypeStruct((m,), dtype)
     t = jax.ShapeDtypeStruct((), jnp.arange(1).dtype)
@@ -202,6 +225,7 @@ def _check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -
     if out.shape != (n,):
         raise ValueError(f"dynamics(x, u, t) returned shape {out.shape} for a state of shape ({n},) and a control "
                          f"of shape ({m},); it must return the next state, shape ({n},): is x0 the model's state?")
+    step_dtype = out.dtype
     if running_cost is not None:
         out = _abstract(running_cost, "running_cost", "(x, u, t)", x, u, t)
         if out.shape != ():
@@ -210,6 +234,7 @@ def _check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -
         out = _abstract(terminal_cost, "terminal_cost", "(x)", x)
         if out.shape != ():
             raise ValueError(f"terminal_cost(x) must return a scalar, got shape {out.shape}.")
+    return step_dtype
 
 
 def check_control_count(m: int, lower, upper, name: str = "us0") -> None:

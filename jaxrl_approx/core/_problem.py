@@ -23,11 +23,12 @@ from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._checks import check_control_count, check_controls, check_learnable, check_model, check_x0, float_dtype
+from ._checks import check_control_count, check_controls, check_learnable, check_x0, compute_dtype, float_dtype
 from ._objective import trajectory_cost
 from ._resources import check_ddp_memory
 from ._rollout import Policy, Trajectory
@@ -73,8 +74,14 @@ class ControlProblem(eqx.Module):
         self.upper = None if upper is None else jnp.asarray(upper)
         n, m = self.state_size, self.control_size
         check_control_count(m, self.lower, self.upper, "us0")
-        dtype = float_dtype(self.x0, getattr(self.us0, "us", self.us0))
-        check_model(dynamics, running_cost, terminal_cost, n, m, dtype)
+        dtype = compute_dtype(dynamics, running_cost, terminal_cost, n, m,
+                              float_dtype(self.x0, getattr(self.us0, "us", self.us0)))
+        # one dtype for the start, the guess and the box: that of the model's step (a float32 observation as
+        # x0 and a float64 model solve in float64)
+        cast = lambda a: None if a is None else jnp.asarray(a, dtype)  # noqa: E731
+        self.x0 = self.x0.astype(dtype)
+        self.us0 = jax.tree_util.tree_map(cast, self.us0)
+        self.lower, self.upper = cast(self.lower), cast(self.upper)
         check_ddp_memory(horizon, n, m)
         if learnable is not None:
             check_learnable(learnable, dynamics)

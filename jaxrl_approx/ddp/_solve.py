@@ -51,7 +51,7 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from ..core._checks import as_bounds, check_control_count, check_controls, check_model, check_x0, float_dtype
+from ..core._checks import as_bounds, check_control_count, check_controls, check_x0, compute_dtype, float_dtype
 from ..core._lockstep import batchable
 from ..core._objective import trajectory_cost
 from ..core._resources import check_ddp_memory
@@ -513,7 +513,10 @@ def solve(
     solver = as_solver(solver, options)
     horizon, m = init.us.shape
     check_control_count(m, lower, upper, "us0")
-    check_model(dynamics, running_cost, terminal_cost, x0.shape[0], m, x0.dtype)
+    dtype = compute_dtype(dynamics, running_cost, terminal_cost, x0.shape[0], m, x0.dtype)
+    if dtype != x0.dtype:  # a float32 start and a float64 model: solve in float64
+        x0, init = x0.astype(dtype), jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), init)
+        k0 = None if k0 is None else k0.astype(dtype)
     check_ddp_memory(horizon, x0.shape[0], m, _round_size(solver))
     problem = prepare(dynamics, running_cost, terminal_cost, solver, horizon, m, x0.dtype, lower, upper)
     k0 = jnp.zeros((horizon, m), x0.dtype) if k0 is None else k0

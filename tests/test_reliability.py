@@ -414,8 +414,15 @@ def test_a_float32_start_and_a_float64_model_solve_in_float64_and_a_narrowing_mo
     result = ja.learn(problem, JaxSystem(real, x0, 8), budget=4, progress=False)
     assert result.trials_used >= 2 and result.cost < result.trials[0].cost  # it learned, in float64
     assert result.policy.us.dtype == jnp.float64
+    warm = ja.ControlProblem(f, l, lf, x0, sol)  # a Solution as the guess: its counts and status stay integers
+    assert warm.us0.us.dtype == jnp.float64 and int(warm.us0.iterations) == int(sol.iterations)
+    assert bool(warm.us0.result == ddp.RESULTS.successful)
+    batch = ddp.solve_batch(f, l, lf, np.zeros((3, 1), np.float32), us0)
+    assert batch.us.dtype == jnp.float64 and bool(np.all(batch.success))
+    np.testing.assert_allclose(batch.us[0], reference.us, rtol=0, atol=1e-12)
     narrowing = lambda x, u, t: (x + gain * u).astype(jnp.float32)  # noqa: E731
     for call in (lambda: ddp.solve(narrowing, l, lf, jnp.zeros(1), jnp.zeros((8, 1))),
+                 lambda: ddp.solve_batch(narrowing, l, lf, jnp.zeros((2, 1)), jnp.zeros((8, 1))),
                  lambda: ja.ControlProblem(narrowing, l, lf, jnp.zeros(1), jnp.zeros((8, 1)))):
         with pytest.raises(ValueError, match=r"returns float32 for a state of float64 .* jnp.asarray\(x_next, x.dtype\)"):
             call()

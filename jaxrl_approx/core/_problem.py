@@ -78,11 +78,13 @@ class ControlProblem(eqx.Module):
         dtype = compute_dtype(dynamics, running_cost, terminal_cost, n, m,
                               float_dtype(self.x0, getattr(self.us0, "us", self.us0)))
         # one dtype for the start, the guess and the box: that of the model's step (a float32 observation as
-        # x0 and a float64 model solve in float64)
-        cast = lambda a: None if a is None else jnp.asarray(a, dtype)  # noqa: E731
+        # x0 and a float64 model solve in float64); a warm start's integer leaves (a Solution's iteration
+        # count and status) are not floats to cast
+        floats = lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a  # noqa: E731
         self.x0 = self.x0.astype(dtype)
-        self.us0 = jax.tree_util.tree_map(cast, self.us0)
-        self.lower, self.upper = cast(self.lower), cast(self.upper)
+        guess = self.us0
+        self.us0 = guess.astype(dtype) if isinstance(guess, jax.Array) else jax.tree_util.tree_map(floats, guess)
+        self.lower, self.upper = (None if b is None else b.astype(dtype) for b in (self.lower, self.upper))
         check_ddp_memory(horizon, n, m)
         if learnable is not None:
             check_learnable(learnable, dynamics)

@@ -21,7 +21,7 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from ..core import check_int
-from ..core._checks import check_controls, float_dtype
+from ..core._checks import check_controls, compute_dtype, float_dtype
 from ..core._rollout import Policy
 from . import _kernel
 from ._jit import filter_jit
@@ -172,5 +172,7 @@ def solve_batch(
     chunk = check_int(chunk, "chunk", 1)
     solver = as_solver(solver, options)
     horizon, m = us0.shape[1:]
-    problem = prepare(dynamics, running_cost, terminal_cost, solver, horizon, m, x0s.dtype, lower, upper)
+    dtype = compute_dtype(dynamics, running_cost, terminal_cost, x0s.shape[1], m, x0s.dtype)  # as in solve
+    x0s, us0 = x0s.astype(dtype), us0.astype(dtype)
+    problem = prepare(dynamics, running_cost, terminal_cost, solver, horizon, m, dtype, lower, upper)
     return _refilled(problem, x0s, us0, min(lanes, batch), chunk)

@@ -261,6 +261,6 @@ class Replan(eqx.Module):
         if not self.enabled or not values or len(values) != len(last):
             return False
         now, then = np.asarray(values, float), np.asarray(last, float)
-        moved = np.abs(now - then)
-        change = np.where(then != 0, moved / np.where(then != 0, np.abs(then), 1.0), np.where(moved > 0, np.inf, 0.0))
+        moved, scale = np.abs(now - then), np.abs(then)
+        change = np.divide(moved, scale, out=np.where(moved > 0, np.inf, 0.0), where=scale > 0)
         return bool(np.max(change) > self.min_change * self.backoff**failed)

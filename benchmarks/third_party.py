@@ -2,7 +2,7 @@
 
 Run from the repository root (needs ``pip install -e '.[box2d]'``)::
 
-    python benchmarks/third_party.py             # 20 seeds x (3 costs + 2 with vector=3), timing (~37 min)
+    python benchmarks/third_party.py             # 20 seeds x (5 runs + 2 with vector=3), timing (~50 min)
     python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
 
 Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).
@@ -49,6 +49,13 @@ acts through which flights the loop accepts. ``settle`` and ``settle_reward``
 (``AsyncVectorEnv``: the line search flies its three steps at once), and the
 vector part times a 3-step line search on the sequential ``GymnasiumSystem``
 against ``vector=3``.
+
+``settle_wind`` and ``settle_wind_reward`` fly ``settle`` and ``settle_reward``
+in the environment's own wind (:data:`WIND`, ``enable_wind=True`` at its
+documented defaults), which the model does not have: a disturbance that
+repeats in every episode of a seed, the setting of the thesis's time-varying
+bias, and the runs where the first flight (π0) fails on some seeds because of
+the model's error rather than the cost's design.
 """
 
 from __future__ import annotations
@@ -128,9 +135,16 @@ def learnable(model: Lander):
 # --- the costs: track to the pad, land softly, save fuel -----------------------------------------------
 AIMS = {"pad": 0.0, "settle": -0.05}  # target height in observation units (0: where the legs touch)
 LANDING_REWARD = 10.0  # cost units off the real cost of an episode that landed (the pad_reward cost)
-#: The benchmark's costs: the aim, and the event terms ``learn`` adds to the real cost (``event_costs``).
-RUNS = {"settle": ("settle", None), "pad": ("pad", None), "pad_reward": ("pad", {"success": -LANDING_REWARD}),
-        "settle_reward": ("settle", {"success": -LANDING_REWARD})}
+#: The environment's own wind option at its documented defaults (``wind_power`` 15, ``turbulence_power`` 1.5):
+#: a force and a torque while no leg touches, a fixed function of the step from an offset drawn at ``reset``,
+#: so the same seed blows the same way in every episode. The crude model has no wind.
+WIND = {"enable_wind": True, "wind_power": 15.0, "turbulence_power": 1.5}
+#: The benchmark's runs: the aim, the event terms ``learn`` adds to the real cost (``event_costs``), and the
+#: keyword arguments of ``gym.make`` (``None``: the environment as registered).
+RUNS = {"settle": ("settle", None, None), "pad": ("pad", None, None),
+        "pad_reward": ("pad", {"success": -LANDING_REWARD}, None),
+        "settle_reward": ("settle", {"success": -LANDING_REWARD}, None),
+        "settle_wind": ("settle", None, WIND), "settle_wind_reward": ("settle", {"success": -LANDING_REWARD}, WIND)}
 
 
 def costs(aim: float):
@@ -164,8 +178,9 @@ class LanderEvents(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_env():
-    return LanderEvents(gym.make(ENV_ID))
+def make_env(**env_kw):
+    """The environment with its events; ``env_kw`` go to ``gym.make`` (:data:`WIND`)."""
+    return LanderEvents(gym.make(ENV_ID, **env_kw))
 
 
 def to_state(obs):
@@ -176,13 +191,14 @@ def to_action(u):
     return np.array([2.0 * u[0] - 1.0, u[1]], dtype=np.float32)
 
 
-def lander_system(seed: int, **kw) -> GymnasiumSystem:
-    env = make_env if kw.get("vector") else make_env()
-    return GymnasiumSystem(env, to_state, to_action, HORIZON, seed=seed, lower=LOWER, upper=UPPER, **kw)
+def lander_system(seed: int, env: dict | None = None, **kw) -> GymnasiumSystem:
+    make = functools.partial(make_env, **(env or {}))
+    return GymnasiumSystem(make if kw.get("vector") else make(), to_state, to_action, HORIZON, seed=seed,
+                           lower=LOWER, upper=UPPER, **kw)
 
 
-def problem_for(seed: int, aim: float) -> ja.ControlProblem:
-    obs, _ = make_env().reset(seed=seed)
+def problem_for(seed: int, aim: float, env: dict | None = None) -> ja.ControlProblem:
+    obs, _ = make_env(**(env or {})).reset(seed=seed)
     running, terminal = costs(aim)
     us0 = jnp.tile(jnp.array([HOVER_POWER, 0.0]), (HORIZON, 1))
     return ja.ControlProblem(lander, running, terminal, jnp.asarray(to_state(obs)), us0, jnp.asarray(LOWER),
@@ -244,8 +260,8 @@ def plan_failure(seed: int, name: str, problem, vector, error: Exception) -> dic
     defaults = BiasCorrectedDDP()
     plan = plan_in_model(problem, solver=defaults.plan, fallbacks=defaults.plan_fallbacks)
     t0 = time.perf_counter()
-    flown = ja.learn(problem, lander_system(seed), budget=BUDGET, progress=False, allow_unconverged_plan=True,
-                     event_costs=RUNS[name][1])
+    flown = ja.learn(problem, lander_system(seed, RUNS[name][2]), budget=BUDGET, progress=False,
+                     allow_unconverged_plan=True, event_costs=RUNS[name][1])
     diagnosis = learn_record(seed, name, problem, flown, time.perf_counter() - t0, None)
     return {"seed": seed, "cost": name, "x0": np.asarray(problem.x0).round(4).tolist(), "vector": vector,
             "model_plan": {"converged": bool(plan.success), "error": str(error), "status": ja.ddp.RESULTS[plan.result],
@@ -258,9 +274,9 @@ def plan_failure(seed: int, name: str, problem, vector, error: Exception) -> dic
 
 
 def run_seed(seed: int, name: str, log, vector: int | None = None) -> tuple[dict, object]:
-    aim, events = RUNS[name]
-    problem = problem_for(seed, AIMS[aim])
-    system = lander_system(seed, vector=vector)
+    aim, events, env = RUNS[name]
+    problem = problem_for(seed, AIMS[aim], env)
+    system = lander_system(seed, env, vector=vector)
     t0 = time.perf_counter()
     try:
         result = ja.learn(problem, system, budget=BUDGET, progress=False, event_costs=events)
@@ -452,6 +468,8 @@ def markdown(result: dict) -> str:
                   f"Aim {block['aim']:+g} in observation height"
                   + (f", event costs {block['event_costs']} (`learn(..., event_costs=...)`)"
                      if block.get("event_costs") else ", no event costs")
+                  + (f", the environment made with {block['env']} (wind the model does not have)"
+                     if block.get("env") else "")
                   + f". π0 succeeds on {sm['pi0_success']} of {sm['seeds']} "
                   f"seeds, the learned policy on {sm['learned_success']}; some episode succeeds within the budget on "
                   f"{sm['any_success_within_budget']}. Reward ≥ 200: π0 {sm['pi0_solved_200']}, learned "
@@ -501,8 +519,10 @@ def diagnosis_summary(failed: list, runs: dict) -> list[str]:
     gave_up = sum(r["stop_reason"] == "line_search_failed" for r in failed)
     never = sum(r["cheapest_landing"] is None for r in failed)
     never_rewarded = sum(r["cheapest_landing"] is None and bool(RUNS[r["cost"]][1]) for r in failed)
+    crashed = sum(t["event"] == "crash" for t in inc)
     return head + [
-            f"{len(failed)} learned policies did not land. {hover} of them end on (or just over) the legs with an "
+            f"{len(failed)} learned policies did not land ({crashed} of them crashed). {hover} of them end on (or "
+            "just over) the legs with an "
             f"engine firing in most of their steps near the pad ({main} the main engine, the rest a side engine): "
             "an engine impulse wakes the Box2D body, so the "
             "episode cannot terminate at rest while an engine fires. The crude model has no ground, so cutting "
@@ -533,7 +553,8 @@ def main(argv=None) -> int:
         return 0
     log = lambda msg: print(msg, flush=True)  # noqa: E731
     seeds = range(2 if args.quick else args.seeds)
-    plan = [("settle", None)] if args.quick else [("settle", None), ("pad", None), ("pad_reward", None)]
+    plan = [("settle", None)] if args.quick else [("settle", None), ("pad", None), ("pad_reward", None),
+                                                  ("settle_wind", None), ("settle_wind_reward", None)]
     plan += [] if args.no_vector_learn or args.quick else [("settle", 3), ("settle_reward", 3)]
     t0 = time.perf_counter()
     commit = _git_commit()  # at start-up: the checkout may move on while the benchmark runs
@@ -551,7 +572,8 @@ def main(argv=None) -> int:
                 log(f"memory maps: {len(Path('/proc/self/maps').read_text().splitlines())}")
         rows = [p[0] for p in pairs]
         results[key] = [p[1] for p in pairs]
-        runs[key] = {"aim": AIMS[RUNS[name][0]], "event_costs": RUNS[name][1], "vector": vector,
+        runs[key] = {"aim": AIMS[RUNS[name][0]], "event_costs": RUNS[name][1], "env": RUNS[name][2],
+                     "vector": vector,
                      "summary": summary(rows), "rows": rows}
     k = next(i for i, r in enumerate(results["settle"]) if r is not None)  # a seed whose plan converged
     first, seed0 = results["settle"][k], runs["settle"]["rows"][k]["seed"]
@@ -563,7 +585,7 @@ def main(argv=None) -> int:
               "python": platform.python_version(), "cpu_count": os.cpu_count(),
               "solver": repr(BiasCorrectedDDP()), "seconds": time.perf_counter() - t0,
               "settings": {"quick": args.quick, "budget": BUDGET, "horizon": HORIZON, "seeds": list(seeds),
-                           "aims": AIMS, "runs": {k: {"aim": a, "event_costs": e} for k, (a, e) in RUNS.items()},
+                           "aims": AIMS, "runs": {k: {"aim": a, "event_costs": e, "env": w} for k, (a, e, w) in RUNS.items()},
                            "model": {"mass_kg": MASS_KG, "inertia_kg_m2": INERTIA_KG_M2,
                                                    "hover_power": HOVER_POWER}},
               "runs": runs, "vector_timing": timing}

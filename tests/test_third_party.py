@@ -113,3 +113,22 @@ def test_learn_with_the_defaults_lands_seed_0_and_counts_every_episode():
     assert row["learned"]["cost"] <= row["pi0"]["cost"] and row["learned"]["total_reward"] >= 200
     assert row["episodes_used"] == len(result.trials) <= tp.BUDGET
     assert [t["index"] for t in row["trials"]] == list(range(row["episodes_used"]))
+
+
+@pytest.mark.slow
+def test_the_wind_repeats_in_every_episode_of_a_seed():
+    # the premise of the wind runs: the environment's wind is a fixed function of the step from an offset drawn
+    # at reset(seed), so the time-varying bias of one episode describes the next; it is not in the model
+    pytest.importorskip("Box2D")
+    H = tp.HORIZON
+    hover = Policy.open_loop(jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]), (H, 1)), jnp.zeros((H + 1, 6)))
+    first, again = tp.lander_system(6, tp.WIND).run([hover, hover])
+    calm = tp.lander_system(6).run([hover])[0]
+    np.testing.assert_array_equal(first.xs, again.xs)
+    assert first.done_at == again.done_at and first.event == again.event
+    steps = min(first.done_at or H, calm.done_at or H)
+    drift = np.abs(first.xs[:steps, 2] - calm.xs[:steps, 2]).max()
+    assert drift > 0.5  # measured 1.08 (5.4 m/s) within 84 steps: the wind pushes sideways
+    # the problem starts where the windy environment's reset leaves the lander (reset takes one step, in wind)
+    windy, still = (np.asarray(tp.problem_for(6, tp.AIMS["settle"], w).x0) for w in (tp.WIND, None))
+    assert abs(windy[5] - still[5]) > 5e-3  # measured 0.0117 of angular velocity from one step of turbulence

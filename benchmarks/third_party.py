@@ -585,7 +585,8 @@ def main(argv=None) -> int:
               "python": platform.python_version(), "cpu_count": os.cpu_count(),
               "solver": repr(BiasCorrectedDDP()), "seconds": time.perf_counter() - t0,
               "settings": {"quick": args.quick, "budget": BUDGET, "horizon": HORIZON, "seeds": list(seeds),
-                           "aims": AIMS, "runs": {k: {"aim": a, "event_costs": e, "env": w} for k, (a, e, w) in RUNS.items()},
+                           "aims": AIMS,
+                           "runs": {k: {"aim": a, "event_costs": e, "env": w} for k, (a, e, w) in RUNS.items()},
                            "model": {"mass_kg": MASS_KG, "inertia_kg_m2": INERTIA_KG_M2,
                                                    "hover_power": HOVER_POWER}},
               "runs": runs, "vector_timing": timing}

@@ -139,3 +139,43 @@ def test_learn_charges_event_costs_to_every_trial_it_flies(tmp_path):
     with pytest.raises(ValueError, match="never reports"):
         ja.learn(problem, JaxSystem(falling, jnp.array([0.2, 0.0]), H), budget=2, progress=False,
                  event_costs={"crash": 1.0})
+
+
+def test_an_ended_trial_is_held_with_its_last_control_and_charged_only_for_it():
+    # a policy that asks for a large control after the end: the system applies none of it, so neither the
+    # recorded controls nor the real cost may show it (they are the last control flown, held)
+    def late(after):
+        us = jnp.concatenate([jnp.full((3, 1), 1.0), jnp.full((H - 3, 1), after)])
+        return Policy.open_loop(us, jnp.zeros((H + 1, 1)))
+
+    cost = lambda xs, us: float(np.sum(np.asarray(us) ** 2))  # noqa: E731
+    state = {}
+
+    def reset():
+        state["x"] = np.zeros(1)
+        return state["x"]
+
+    def step(u):
+        state["x"] = state["x"] + u
+        return state["x"], bool(state["x"][0] >= 3.0), {"event": "success"}
+
+    systems = {"gymnasium": gym_system(Walk()), "black box": BlackBoxSystem(reset, step, H),
+               "jax": JaxSystem(lambda x, u, t: x + u, jnp.zeros(1), H, crashed=lambda x: x[0] >= 3.0)}
+    for name, system in systems.items():
+        rec = TrialRecorder(system, cost, 2, progress=False)
+        quiet, loud = rec.run([late(0.0), late(50.0)])
+        for t in (quiet, loud):
+            assert t.done_at == 3, name
+            np.testing.assert_array_equal(t.us[:, 0], np.ones(H), err_msg=name)  # 1.0 flown three times, held
+            assert t.cost == pytest.approx(H * 1.0, rel=1e-12), name  # not 3 + 7 * 50**2
+        np.testing.assert_array_equal(quiet.xs, loud.xs, err_msg=name)
+
+
+def test_held_controls_leaves_a_full_flight_and_an_unflown_one_alone():
+    from jaxrl_approx.systems._systems import held_controls
+
+    us = np.arange(5.0)[:, None]
+    np.testing.assert_array_equal(held_controls(us, None), us)
+    np.testing.assert_array_equal(held_controls(us, 0), us)  # ended before any control: nothing to hold
+    np.testing.assert_array_equal(held_controls(us, 2)[:, 0], [0, 1, 1, 1, 1])
+    np.testing.assert_array_equal(us[:, 0], np.arange(5.0))  # the input is not changed in place

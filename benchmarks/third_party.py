@@ -206,10 +206,13 @@ def problem_for(seed: int, aim: float, env: dict | None = None) -> ja.ControlPro
 
 
 # --- one seed ----------------------------------------------------------------------------------------------
-def trial_record(t, event_costs=None) -> dict:
-    """One trial's summary; ``event_costs`` are the event terms ``learn`` added to ``t.cost``."""
+def trial_record(t, cost, event_costs=None) -> dict:
+    """One trial's summary; ``cost(xs, us)`` is the real cost without event terms, ``event_costs`` those
+    ``learn`` added to ``t.cost``."""
     us = np.asarray(t.us)
     end = t.done_at or HORIZON
+    idle = us.copy()
+    idle[end:] = 0.0  # the controls the policy would have given after the episode ended, not flown
     near = np.asarray(t.xs)[:end, 1] < 0.02  # within 0.02 (13 cm) of the legs' touchdown height
     reward = t.total_reward
     events = (event_costs or {}).get(t.event, 0.0)
@@ -220,7 +223,8 @@ def trial_record(t, event_costs=None) -> dict:
             "success": t.event == "success", "end_state": np.asarray(t.xs)[end].round(4).tolist(),
             "steps_near_pad": int(near.sum()),
             "main_on_near_pad": int(np.sum(near & (us[:end, 0] > 0.5))),
-            "side_on_near_pad": int(np.sum(near & (np.abs(us[:end, 1]) > 0.5)))}
+            "side_on_near_pad": int(np.sum(near & (np.abs(us[:end, 1]) > 0.5))),
+            "cost_of_unflown_controls": t.cost - events - float(cost(t.xs, idle))}
 
 
 def outcome(r: dict) -> dict:
@@ -231,7 +235,8 @@ def outcome(r: dict) -> dict:
 def learn_record(seed: int, name: str, problem, result, seconds: float, vector) -> dict:
     """The record of one seed's learning run: the outcomes, every episode, the history."""
     events = RUNS[name][1]
-    trials = [trial_record(t, events) for t in result.trials]
+    cost = real_cost_function(problem.running_cost, problem.terminal_cost)
+    trials = [trial_record(t, cost, events) for t in result.trials]
     first = next((r["index"] + 1 for r in trials if r["success"]), None)
     best = next(t for t in result.trials if t.policy is result.policy)
     landed = [r for r in trials if r["success"]]
@@ -426,7 +431,8 @@ def diagnose(r) -> str:
     improved = sum(1 for h in r["history"][1:] if h["improved"])
     landing = r["cheapest_landing"]
     ranked = ("" if landing is None else f"; the cheapest landing flown, trial {landing}, costs "
-              f"{r['trials'][landing]['cost']:.4g}, more than the incumbent: the cost ranks this non-landing first")
+              f"{r['trials'][landing]['cost']:.4g} (of which {r['trials'][landing]['cost_of_unflown_controls']:.3g} "
+              "for controls after it came to rest), more than the incumbent: the cost ranks this non-landing first")
     repeats = [(t["index"], t["repeats_trial"]) for t in r["trials"] if t["repeats_trial"] is not None]
     ranked += f"; episodes that repeated an earlier flight exactly (episode, repeated): {repeats}" if repeats else ""
     return (f"seed {r['seed']} ({_run(r)}): incumbent trial {best['index']} {what}; end state "
@@ -505,6 +511,11 @@ def diagnosis_summary(failed: list, runs: dict) -> list[str]:
     hover = sum(t["event"] is None and h for t, h in zip(inc, half))
     main = sum(t["event"] is None and t["main_on_near_pad"] > t["steps_near_pad"] / 2 for t in inc)
     ranked = sum(r["cheapest_landing"] is not None for r in failed)
+    flipped = sum(r["cheapest_landing"] is not None and (lambda t, b: t["cost"] - t["cost_of_unflown_controls"] <
+                  b["cost"] - b["cost_of_unflown_controls"])(r["trials"][r["cheapest_landing"]], b) for r, b in
+                  zip(failed, inc))
+    landings = [t for block in runs.values() for r in block["rows"] for t in r["trials"] if t["success"]]
+    charged = np.median([t["cost_of_unflown_controls"] for t in landings]) if landings else float("nan")
     gave_up = sum(r["stop_reason"] == "line_search_failed" for r in failed)
     never = sum(r["cheapest_landing"] is None for r in failed)
     never_rewarded = sum(r["cheapest_landing"] is None and bool(RUNS[r["cost"]][1]) for r in failed)
@@ -516,9 +527,12 @@ def diagnosis_summary(failed: list, runs: dict) -> list[str]:
             "an engine impulse wakes the Box2D body, so the "
             "episode cannot terminate at rest while an engine fires. The crude model has no ground, so cutting "
             "the engine there drops the model lander below its aim, and the corrected model keeps the crude "
-            "model's derivatives: the improvement direction keeps the engines on. In "
-            f"{ranked} of the {len(failed)} runs a landing was flown and costs more than the non-landing kept. "
-            f"In {never} of "
+            "model's derivatives: the improvement direction keeps the engines on. Without event terms the real "
+            "cost does not see the rest either: a trial that ended is held in its last state while its cost "
+            f"still counts the controls the policy would have given (median {charged:.3g} cost units per "
+            "landing, `cost_of_unflown_controls`). In "
+            f"{ranked} of the {len(failed)} runs a landing was flown and costs more than the non-landing kept; "
+            f"without the charge for unflown controls it would rank first in {flipped} of them. In {never} of "
             f"the {len(failed)} runs no episode landed at all ({never_rewarded} of them with a landing reward, "
             "which changes only which flown episodes are kept, so it acts only after a first landing). "
             f"{gave_up} stopped on `line_search_failed` before the budget.", ""]

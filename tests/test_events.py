@@ -141,9 +141,9 @@ def test_learn_charges_event_costs_to_every_trial_it_flies(tmp_path):
                  event_costs={"crash": 1.0})
 
 
-def test_an_ended_trial_records_no_control_after_its_end_and_is_charged_for_none():
+def test_an_ended_trial_is_held_with_its_last_control_and_charged_only_for_it():
     # a policy that asks for a large control after the end: the system applies none of it, so neither the
-    # recorded controls nor the real cost may show it (zeros: the actuators off)
+    # recorded controls nor the real cost may show it (they are the last control flown, held)
     def late(after):
         us = jnp.concatenate([jnp.full((3, 1), 1.0), jnp.full((H - 3, 1), after)])
         return Policy.open_loop(us, jnp.zeros((H + 1, 1)))
@@ -166,17 +166,16 @@ def test_an_ended_trial_records_no_control_after_its_end_and_is_charged_for_none
         quiet, loud = rec.run([late(0.0), late(50.0)])
         for t in (quiet, loud):
             assert t.done_at == 3, name
-            np.testing.assert_array_equal(t.us[:, 0], [1.0] * 3 + [0.0] * (H - 3), err_msg=name)
-            assert t.cost == pytest.approx(3.0, rel=1e-12), name  # the three controls flown, not 3 + 7 * 50**2
+            np.testing.assert_array_equal(t.us[:, 0], np.ones(H), err_msg=name)  # 1.0 flown three times, held
+            assert t.cost == pytest.approx(H * 1.0, rel=1e-12), name  # not 3 + 7 * 50**2
         np.testing.assert_array_equal(quiet.xs, loud.xs, err_msg=name)
 
 
-def test_idle_after_end_leaves_a_full_flight_alone_and_does_not_write_in_place():
-    from jaxrl_approx.systems._systems import idle_after_end
+def test_held_controls_leaves_a_full_flight_and_an_unflown_one_alone():
+    from jaxrl_approx.systems._systems import held_controls
 
-    us = np.arange(1.0, 6.0)[:, None]
-    np.testing.assert_array_equal(idle_after_end(us, None), us)
-    np.testing.assert_array_equal(idle_after_end(us, 5), us)  # ended with the horizon: nothing after it
-    np.testing.assert_array_equal(idle_after_end(us, 0)[:, 0], np.zeros(5))  # ended at the start: nothing flown
-    np.testing.assert_array_equal(idle_after_end(us, 2)[:, 0], [1, 2, 0, 0, 0])
-    np.testing.assert_array_equal(us[:, 0], np.arange(1.0, 6.0))  # the input is not changed in place
+    us = np.arange(5.0)[:, None]
+    np.testing.assert_array_equal(held_controls(us, None), us)
+    np.testing.assert_array_equal(held_controls(us, 0), us)  # ended before any control: nothing to hold
+    np.testing.assert_array_equal(held_controls(us, 2)[:, 0], [0, 1, 1, 1, 1])
+    np.testing.assert_array_equal(us[:, 0], np.arange(5.0))  # the input is not changed in place

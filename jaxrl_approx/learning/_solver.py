@@ -365,11 +365,9 @@ class BiasCorrectedDDP(eqx.Module):
     def _replan(self, problem, recorder, state: LearnState, incumbent: Trial, model, values, corrected,
                 traj) -> tuple:
         """The re-plan in the identified model, flown once (:class:`Replan`); ``(state, accepted)``.
-        ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its screen); the solve starts
-        from ``traj``'s controls, the incumbent's continued in the model after an early end (the trial itself
-        records none there)."""
+        ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its screen)."""
         state = state._replace(fitted_at=values, replans_failed=state.replans_failed + 1)
-        sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, jnp.asarray(traj.us),
+        sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, jnp.asarray(incumbent.us),
                         self.replan.solver, lower=problem.lower, upper=problem.upper, throw=False)
         if not all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.K)):
             return state, False

@@ -52,8 +52,7 @@ class Trial:
         iteration: the learning iteration that asked for it.
         alpha: the line-search step size (NaN where there is none).
         cost: real cost of the recorded trajectory.
-        xs, us: recorded states ``(H+1, n)`` and executed controls ``(H, m)``; after an early end
-            the last state and the last control flown, held (:class:`~jaxrl_approx.systems.Outcome`).
+        xs, us: recorded states ``(H+1, n)`` and executed controls ``(H, m)``.
         done_at: step at which the trial ended early, or ``None``.
         policy: what was flown: a :class:`~jaxrl_approx.Policy`, or a
             feedback controller ``u = c(x, t)``.

@@ -66,12 +66,7 @@ class Outcome:
 
     ``done_at`` is the step at which the trial ended early (a crash, a
     terminated episode), or ``None`` when it ran the full horizon. From
-    ``done_at`` on the trial is held: the state is frozen, and the controls
-    ``us[done_at:]`` are set here to the last one flown, ``us[done_at - 1]``:
-    the system applied none of them, so the real cost does not charge the
-    controls a policy would have given at the frozen state (a lander at rest
-    on its pad is not charged for the hover thrust its plan still asks
-    for). ``event`` says why it ended early (one
+    ``done_at`` on the state is frozen. ``event`` says why it ended early (one
     of :data:`EVENTS`; ``None`` with ``done_at``: ended, reason not given).
     ``rewards`` ``(H,)`` are an environment's rewards per step (NaN after the
     end), where it gives them; ``info`` its last info dictionary; ``key`` the
@@ -88,18 +83,6 @@ class Outcome:
 
     def __post_init__(self):
         check_event(self.event, "Outcome.event")
-        object.__setattr__(self, "us", held_controls(self.us, self.done_at))
-
-
-def held_controls(us, done_at: int | None) -> np.ndarray:
-    """``us`` with every control from ``done_at`` on replaced by the last one flown, ``us[done_at - 1]`` (a trial
-    that ended is held: nothing after its end was applied). Unchanged without an early end or before any
-    control was flown (``done_at`` ``None`` or 0)."""
-    if done_at is None or not 0 < done_at < np.shape(us)[0]:
-        return us
-    held = np.array(us, copy=True)
-    held[done_at:] = held[done_at - 1]
-    return held
 
 
 def stack_policies(policies: Sequence[Policy]) -> Policy:
@@ -223,7 +206,7 @@ class JaxSystem(AbstractRealSystem):
         horizon: number of control steps ``H``.
         lower, upper: actuator box applied to every control, ``(m,)`` or ``(H, m)``.
         crashed: optional ``crashed(x) -> bool``; the trial ends at the first
-            crashed state, which is then held (with the last control flown, :class:`Outcome`).
+            crashed state, which is then held.
         seed: on random dynamics (:class:`AbstractRandomDynamics`), the seed of the stream that a
             trial's key is drawn from when the caller gives none.
     """

@@ -139,3 +139,19 @@ def test_learn_charges_event_costs_to_every_trial_it_flies(tmp_path):
     with pytest.raises(ValueError, match="never reports"):
         ja.learn(problem, JaxSystem(falling, jnp.array([0.2, 0.0]), H), budget=2, progress=False,
                  event_costs={"crash": 1.0})
+
+
+def test_an_ended_trial_records_what_its_policy_gives_at_the_frozen_state():
+    # the documented convention of Outcome: after the end the state is held and the controls recorded (and
+    # charged by the real cost) are the policy's at that state; a feedback gain makes them differ from the plan
+    us = jnp.concatenate([jnp.full((3, 1), 1.0), jnp.full((H - 3, 1), 0.5)])
+    policy = Policy(us=us, xs=jnp.zeros((H + 1, 1)), K=jnp.full((H, 1, 1), -0.1))
+    cost = lambda xs, us: float(np.sum(np.asarray(us) ** 2))  # noqa: E731
+    rec = TrialRecorder(gym_system(Walk()), cost, 1, progress=False)
+    (t,) = rec.run([policy])
+    # u = u_bar + K x: x = 0, 1, 1.9, 2.71, 2.939, then 3.1451 >= 3 ends it after five steps
+    np.testing.assert_allclose(t.us[:5, 0], [1.0, 0.9, 0.81, 0.229, 0.2061], rtol=1e-12)
+    assert t.done_at == 5 and t.xs[5, 0] == pytest.approx(3.1451, rel=1e-12)
+    np.testing.assert_allclose(t.us[5:, 0], 0.5 - 0.31451, rtol=1e-12)  # the policy at the frozen x = 3.1451
+    np.testing.assert_allclose(t.xs[5:, 0], 3.1451, rtol=1e-12)
+    assert t.cost == pytest.approx(float(np.sum(t.us ** 2)), rel=1e-12)

@@ -67,9 +67,12 @@ class Outcome:
     ``done_at`` is the step at which the trial ended early (a crash, a
     terminated episode), or ``None`` when it ran the full horizon. From
     ``done_at`` on the state is frozen and ``us`` holds the controls the
-    policy gives at the frozen state (the real cost charges them: a crash
-    near the aim is not made cheap by ending, and a landing is made cheaper
-    than a hover by an event cost, ``event_costs={"success": -r}``). ``event`` says why it ended early (one
+    policy gives at the frozen state, which the real cost charges. Charging
+    zeros there instead made a wreck near the aim cheaper than a landing on
+    two lunar-lander seeds, and charging the last control flown ranked a
+    hover above every landing on one (``benchmarks/README.md``); a landing
+    is made cheaper than a hover by an event cost,
+    ``event_costs={"success": -r}``. ``event`` says why it ended early (one
     of :data:`EVENTS`; ``None`` with ``done_at``: ended, reason not given).
     ``rewards`` ``(H,)`` are an environment's rewards per step (NaN after the
     end), where it gives them; ``info`` its last info dictionary; ``key`` the

@@ -94,13 +94,14 @@ def test_parameter_fit_recovers_gravity_mass_and_inertia_from_three_trials():
     assert [float(v) for v in fit.values(problem.dynamics)] == [9.0, 1.0, 0.1]  # the model itself is untouched
 
 
-def test_parameter_fit_recovers_the_drag_the_crude_model_leaves_out_from_zero():
-    # the craft's default learnable leaves: gravity, mass, inertia and the translational drag, which the
-    # model has at zero (fitted as an absolute value); the real craft drags with 0.15 N s/m
+def test_parameter_fit_recovers_the_drag_and_misalignment_the_crude_model_leaves_out_from_zero():
+    # the craft's default learnable leaves: gravity, mass, inertia, the translational drag and the thrust
+    # misalignment, which the model has at zero (fitted as absolute values); the real craft drags with
+    # 0.15 N s/m and its thrust line is 8 mm off the centre of mass
     sc = ja.Scenario.default().variant(true_craft={"drag_N_s_m": 0.15, "rot_drag_N_m_s": 0.0,
-                                                   "misalignment_m": 0.0, "saturation": 1.0})
+                                                   "misalignment_m": 0.008, "saturation": 1.0})
     problem = sc.problem()
-    assert float(problem.dynamics.params.drag_N_s_m) == 0.0
+    assert float(problem.dynamics.params.drag_N_s_m) == 0.0 == float(problem.dynamics.params.misalignment_m)
     plan = plan_in_model(problem)
     rec = TrialRecorder(sc.real_system(), lambda xs, us: 0.0, 3, progress=False)
     p = plan.policy
@@ -109,8 +110,25 @@ def test_parameter_fit_recovers_the_drag_the_crude_model_leaves_out_from_zero():
     values = [float(v) for v in fit.values(fit.fit(problem.dynamics, rec.trials, learnable=problem.learnable),
                                            learnable=problem.learnable)]
     e = sc.true.effective()
-    truth = [float(e[k]) for k in ("gravity_m_s2", "mass_kg", "inertia_kg_m2", "drag_N_s_m")]
+    truth = [float(e[k]) for k in ("gravity_m_s2", "mass_kg", "inertia_kg_m2", "drag_N_s_m", "misalignment_m")]
     np.testing.assert_allclose(values, truth, rtol=0.01)
+
+
+def test_a_step_a_contact_ends_is_left_out_of_the_fit():
+    # x' = x + 2 u flying; a contact holds the state at exactly zero on the other half of the steps, where the
+    # model (gain 1) moves it. Those steps say nothing about the gain: the fit recovers 2 from the rest.
+    u = jnp.linspace(0.1, 1.0, 40)[:, None]
+    x, x_next = jnp.zeros((40, 1)), 2.0 * u
+    held = jnp.arange(40) % 2 == 0
+    x_next = jnp.where(held[:, None], 0.0, x_next)
+    fit = ParameterFit(where=lambda m: m.gain)
+    fitted = fit.fit_transitions(Gain(jnp.asarray(1.0)), x, u, jnp.zeros(40, int), x_next, jnp.ones(40, bool))
+    np.testing.assert_allclose(fitted.gain, 2.0, rtol=1e-4)  # the prior pulls it by 3e-5
+    # a component the model itself keeps at zero (an unactuated, resting one) is no contact: every step counts
+    u2 = jnp.concatenate([u, jnp.zeros_like(u)], axis=1)
+    kept = fit.fit_transitions(Gain(jnp.asarray(1.0)), jnp.zeros((40, 2)), u2, jnp.zeros(40, int), 2.0 * u2,
+                               jnp.ones(40, bool))
+    np.testing.assert_allclose(kept.gain, 2.0, rtol=1e-4)
 
 
 class Gain(eqx.Module):
@@ -206,6 +224,23 @@ def test_a_problem_with_learnable_leaves_is_identified_and_replanned_by_default(
     assert (res.pi0_cost - OPTIMUM) / OPTIMUM > 4e-3  # the crude plan was not
     # the fitted gain does not move again, so no second re-plan is flown
     assert [t.label for t in res.trials].count("replan") == 1
+
+
+class _NonFiniteFit(ParameterFit):
+    """A fit that leaves no usable model (a gain of 1e300: its Jacobians overflow, every backward pass fails)."""
+
+    def fit(self, model, trials, learnable=None):
+        return eqx.tree_at(lambda m: m.gain, model, jnp.asarray(1e300))
+
+
+def test_when_the_identified_model_gives_no_direction_the_problem_model_does():
+    solver = BiasCorrectedDDP(parameter_fit=_NonFiniteFit(), replan=Replan(enabled=False), stop=NEVER_STALL)
+    res = ja.learn(LEARNABLE_LQ, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, solver=solver)
+    assert res.stop_reason == "budget" and res.cost < res.pi0_cost
+    crude = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False,
+                     solver=BiasCorrectedDDP(stop=NEVER_STALL))
+    # the same steps as the crude model without learnable leaves, trial for trial
+    np.testing.assert_allclose([t.cost for t in res.trials], [t.cost for t in crude.trials], rtol=1e-9)
 
 
 def test_without_learnable_leaves_nothing_is_fitted_or_replanned():

@@ -89,6 +89,9 @@ class CraftParams(eqx.Module):
         drag_N_s_m: the model's linear translational drag (default 0: the crude model has none; it is
             a learnable leaf, fitted from zero, see :func:`physical_parameters`).
         rot_drag_N_m_s: the model's linear rotational drag (default 0; not learnable by default).
+        misalignment_m: the model's thrust-line offset from the centre of mass, a torque
+            ``misalignment_m * thrust`` (default 0: the crude model has none; a learnable leaf, fitted
+            from zero, see :func:`physical_parameters`).
     """
 
     mass_kg: Array
@@ -99,6 +102,7 @@ class CraftParams(eqx.Module):
     dt_s: Array
     drag_N_s_m: Array
     rot_drag_N_m_s: Array
+    misalignment_m: Array
 
     def __init__(
         self,
@@ -110,6 +114,7 @@ class CraftParams(eqx.Module):
         dt_s=0.1,
         drag_N_s_m=0.0,
         rot_drag_N_m_s=0.0,
+        misalignment_m=0.0,
     ):
         for name, v in (
             ("mass_kg", mass_kg),
@@ -130,6 +135,8 @@ class CraftParams(eqx.Module):
         self.dt_s = _as_float(dt_s, "dt_s")
         self.drag_N_s_m = _as_float(drag_N_s_m, "drag_N_s_m")
         self.rot_drag_N_m_s = _as_float(rot_drag_N_m_s, "rot_drag_N_m_s")
+        _check_value(misalignment_m, "misalignment_m", lambda v: True, "a finite number")
+        self.misalignment_m = _as_float(misalignment_m, "misalignment_m")
 
     @property
     def lower(self) -> Array:
@@ -233,20 +240,27 @@ class ApproxCraft(eqx.Module):
 
     def __call__(self, x: Array, u: Array, t=None) -> Array:
         p = self.params
-        return x + p.dt_s * rigid_body_rates(x, u[0], u[1], p.mass_kg, p.inertia_kg_m2, p.gravity_m_s2,
-                                             p.drag_N_s_m, p.rot_drag_N_m_s)
+        torque = u[1] + p.misalignment_m * u[0]
+        return x + p.dt_s * rigid_body_rates(x, u[0], torque, p.mass_kg, p.inertia_kg_m2, p.gravity_m_s2, p.drag_N_s_m,
+                                             p.rot_drag_N_m_s)
 
 
-def physical_parameters(model: ApproxCraft) -> tuple[Array, Array, Array, Array]:
-    """The approximate model's uncertain physics, learnable by the learning loop: gravity, mass, inertia
-    and the translational drag (zero in the crude model, so it is fitted as an absolute value).
+def physical_parameters(model: ApproxCraft) -> tuple[Array, Array, Array, Array, Array]:
+    """The approximate model's uncertain physics, learnable by the learning loop: gravity, mass, inertia,
+    the translational drag and the thrust misalignment (both zero in the crude model, so they are fitted as
+    absolute values).
 
-    The rotational drag is not among them: on the default scenario (true 0.02 N m s, with a thrust
-    misalignment whose torque it confounds) the fit put it at 0.89 and the inertia at 0.18 (true 0.12), and
-    the sequential run took 23 trials instead of 5. Mark it learnable yourself with
+    The misalignment's torque grows with the thrust, which a time-varying bias learned along one flight
+    does not follow when the next flight changes the thrust: over 24 crafts drawn from the wide intervals of
+    ``benchmarks/unseen_crafts.py --draw wide`` the loop without this leaf missed 1.02x the oracle on five,
+    all with misalignments of 1.2-1.9 cm (up to 1.21x).
+
+    The rotational drag is not among them: on the default scenario (true 0.02 N m s), before the
+    misalignment was a leaf, the fit put it at 0.89 and the inertia at 0.18 (true 0.12), and the sequential
+    run took 23 trials instead of 5. Mark it learnable yourself with
     ``lambda m: (*physical_parameters(m), m.params.rot_drag_N_m_s)``."""
     p = model.params
-    return p.gravity_m_s2, p.mass_kg, p.inertia_kg_m2, p.drag_N_s_m
+    return p.gravity_m_s2, p.mass_kg, p.inertia_kg_m2, p.drag_N_s_m, p.misalignment_m
 
 
 class TrueCraft(eqx.Module):
@@ -273,7 +287,7 @@ class TrueCraft(eqx.Module):
             inertia_kg_m2=lerp(n.inertia_kg_m2, p.inertia_kg_m2),
             drag_N_s_m=lerp(n.drag_N_s_m, p.drag_N_s_m),
             rot_drag_N_m_s=lerp(n.rot_drag_N_m_s, p.rot_drag_N_m_s),
-            misalignment_m=s * p.misalignment_m,
+            misalignment_m=lerp(n.misalignment_m, p.misalignment_m),
             thrust_max_N=n.thrust_max_N * lerp(1.0, p.saturation),
             torque_max_N_m=n.torque_max_N_m * lerp(1.0, p.saturation),
         )

@@ -109,7 +109,7 @@ _WEIGHTS = {"costs.tracking": ("w_pos", "w_vel", "w_theta"), "costs.smoothness":
 RULES: dict[str, dict[str, Any]] = {
     "craft": {k: _POSITIVE for k in ("mass_kg", "inertia_kg_m2", "gravity_m_s2", "thrust_max_N", "torque_max_N_m",
                                      "dt_s")}
-              | {"drag_N_s_m": _NONNEGATIVE, "rot_drag_N_m_s": _NONNEGATIVE},
+              | {"drag_N_s_m": _NONNEGATIVE, "rot_drag_N_m_s": _NONNEGATIVE, "misalignment_m": {}},
     "true_craft": {"gravity_m_s2": _POSITIVE, "mass_kg": _POSITIVE, "inertia_kg_m2": _POSITIVE,
                    "drag_N_s_m": _NONNEGATIVE, "rot_drag_N_m_s": _NONNEGATIVE, "misalignment_m": {},
                    "saturation": dict(low=0.0, low_open=True, high=1.0), "mismatch": _NONNEGATIVE,

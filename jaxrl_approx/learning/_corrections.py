@@ -16,7 +16,14 @@ r"""Model corrections beyond the zero-order bias, fitted to the trials already f
   refitted before every iteration; the time-varying bias then absorbs what is left.
 
 A transition is used only while the trial was flying: up to one step before
-it ended early (a crash, a touchdown), never in the frozen remainder.
+it ended early (a crash, a touchdown), never in the frozen remainder, and
+never a held step, one that ends with a state component exactly zero where the
+model moves it (the velocities a contact zeroes: a craft resting on a pad, a
+body asleep). On craft 3 of ``benchmarks/unseen_crafts.py``, whose first flight
+sat on the deck under too little thrust, those steps put gravity at 23.7 m/s²
+(true 10.1) and learning never lifted off; without them the fit put it at 15.1
+(with a mass that gives the true hover thrust) and at 10.06 after one more
+trial.
 """
 
 from __future__ import annotations
@@ -80,6 +87,10 @@ def transitions(trials: Sequence[Trial]):
 def _fit(model, where, x, u, t, x_next, mask, prior, iterations):
     theta0 = _leaves(where, model, check=False)
     flat0, unravel = jax.flatten_util.ravel_pytree(theta0)
+    # a step that ends with a component exactly zero where the model moves it (velocities zeroed by a contact:
+    # resting on a pad, a body asleep) was decided by the contact, not by the physics the leaves describe
+    held = jnp.any((x_next == 0.0) & (jax.vmap(model)(x, u, t) != 0.0), axis=-1)
+    mask = mask & ~held
     w = mask.astype(flat0.dtype)
     n_used = jnp.maximum(jnp.sum(w), 1.0)
 

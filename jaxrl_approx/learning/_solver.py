@@ -315,6 +315,11 @@ class BiasCorrectedDDP(eqx.Module):
             found = self._direction(problem, first, traj, state.mu, state.steps, threshold)
         if found is None:  # no first-order correction, or none that gives a usable direction: the bias alone
             found = self._direction(problem, zero_order, traj, state.mu, state.steps, threshold)
+        if found is None and values:  # the identified model gives none either: the problem's own model
+            traj = self.nominal(problem, problem.dynamics, incumbent)
+            bias = TimeVaryingBias.from_trajectory(problem.dynamics, traj)
+            found = self._direction(problem, CorrectedDynamics(problem.dynamics, bias), traj, state.mu, state.steps,
+                                    threshold)
         if found is None:
             return state._replace(result="regularisation_exhausted")
         if float(found.direction.expected_reduction(1.0)) <= threshold:

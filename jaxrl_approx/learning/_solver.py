@@ -214,7 +214,11 @@ class BiasCorrectedDDP(eqx.Module):
         stop: the stop rule (:class:`RelativeImprovement`).
         parameter_fit: refit the model's learnable leaves to every trial before each
             iteration (:class:`ParameterFit`; by default the problem's ``learnable`` leaves, nothing
-            when it has none); ``None``: the crude model as given.
+            when it has none); ``None``: the crude model as given. When the fitted model gives no
+            usable direction at any ``mu``, the iteration takes it in the problem's own model (on a wide
+            draw of crafts a fit from one crashed flight put the inertia at 1.0, true 0.19, and the run
+            stopped at pi0 with ``regularisation_exhausted``; from the crude model it ended at 0.993x the
+            three-start oracle).
         replan: after a refit that moved the leaves, fly the plan of the identified model
             once (:class:`Replan`).
         first_order: correct the model's Jacobians from the trials around the incumbent

@@ -10,7 +10,7 @@ optionally ``learnable``: ``where(dynamics) -> leaf or tuple of leaves``, the
 model's uncertain physical parameters (float arrays; a zero one is a term the
 model leaves out, fitted from zero), which the
 learning loop identifies from the trials by default. For the craft it is built
-by :meth:`jaxrl_approx.Scenario.problem` (gravity, mass, inertia and drag learnable).
+by :meth:`jaxrl_approx.Scenario.problem` (gravity, mass, inertia, drag and misalignment learnable).
 
 Construction checks the problem once, before anything is solved: the box has
 ``m`` controls like ``us0``, ``f`` returns a state ``(n,)`` and the costs scalars

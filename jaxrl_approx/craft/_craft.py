@@ -14,8 +14,8 @@ Continuous-time rigid body (the approximate model's physics)::
 
 - :class:`ApproxCraft` is ``f_hat``: one explicit Euler step of length ``dt_s``
   with the nominal mass and inertia and a deliberately wrong gravity; no drag
-  (its drag terms are zero, so the learning loop can identify them), no
-  actuator effects.
+  and no thrust misalignment (those terms are zero, so the learning loop can
+  identify them), no actuator saturation.
 - :class:`TrueCraft` is ``f``: classical RK4 with ``substeps`` sub-steps per
   control step and the true physics, which differs from the model by
   named parameters (:class:`TrueCraftParams`): gravity, mass, inertia,

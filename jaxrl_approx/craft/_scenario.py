@@ -390,8 +390,8 @@ class Scenario:
     def problem(self, dynamics=None) -> ControlProblem:
         """The control problem every pilot shares: the approximate model (or ``dynamics``, for example
         :attr:`true` for the oracle), the costs, the start state, :meth:`initial_controls` as the initial
-        guess, and the actuator box. The approximate model's gravity, mass, inertia and drag are marked
-        learnable (:func:`physical_parameters`), so the learning loop identifies them by default."""
+        guess, and the actuator box. The approximate model's gravity, mass, inertia, drag and misalignment are
+        marked learnable (:func:`physical_parameters`), so the learning loop identifies them by default."""
         return ControlProblem(self.approx if dynamics is None else dynamics, self.running_cost, self.terminal_cost,
                               self.x0, self.initial_controls(), self.lower, self.upper,
                               learnable=physical_parameters if dynamics is None else None)

@@ -459,6 +459,7 @@ def test_a_horizon_too_large_for_memory_is_refused_with_the_estimate():
         ({"true_craft": {"substeps": 0}}, "'true_craft.substeps' must be an integer >= 1"),
         ({"true_craft": {"mismatch": -1.0}}, "'true_craft.mismatch'"),
         ({"true_craft": {"misalignment_m": float("inf")}}, "'true_craft.misalignment_m'"),
+        ({"craft": {"misalignment_m": float("nan")}}, "'craft.misalignment_m' must be a finite number"),
         ({"craft": {"mass_kg": True}}, "'craft.mass_kg' must be a number"),
         ({"craft": {"thrust_max_N": 8.0}}, "'craft.thrust_max_N' = 8 N is not above the model's hover thrust"),
         ({"true_craft": {"mass_kg": 2.5}}, "the real craft cannot hover: its weight .* 24.5"),

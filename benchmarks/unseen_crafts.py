@@ -5,6 +5,7 @@ Run from the repository root::
     python benchmarks/unseen_crafts.py               # 24 crafts (~3 min on 2 cores)
     python benchmarks/unseen_crafts.py --draw wide   # 24 crafts from the wider intervals (~4 min)
     python benchmarks/unseen_crafts.py --quick       # 3 crafts, budget 5 (~1 min)
+    python benchmarks/unseen_crafts.py --draw wide --seed 2028   # 24 more from the wide intervals
 
 Writes ``unseen_crafts.json`` and ``unseen_crafts.md`` (``unseen_crafts_wide.*`` for ``--draw wide``) to
 ``--out`` (default ``benchmarks/results``).
@@ -169,9 +170,13 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="3 crafts, budget 5")
     parser.add_argument("--draw", choices=sorted(DRAWS), default="default", help="which intervals to draw from")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="draw other crafts from the same intervals (written as <name>_seed<N>.*)")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="output folder")
     args = parser.parse_args(argv)
     ranges, seed, stem = DRAWS[args.draw]
+    if args.seed is not None and args.seed != seed:
+        seed, stem = args.seed, f"{stem}_seed{args.seed}"
     cfg = {**(QUICK if args.quick else FULL), "seed": seed, "ranges": ranges}
     t0 = time.perf_counter()
 

@@ -11,6 +11,7 @@ from jaxrl_approx.learning import (
     BiasCorrectedDDP,
     CorrectedDynamics,
     FirstOrderCorrection,
+    NoiseAware,
     ParameterFit,
     RelativeImprovement,
     Replan,
@@ -241,6 +242,20 @@ def test_when_the_identified_model_gives_no_direction_the_problem_model_does():
                      solver=BiasCorrectedDDP(stop=NEVER_STALL))
     # the same steps as the crude model without learnable leaves, trial for trial
     np.testing.assert_allclose([t.cost for t in res.trials], [t.cost for t in crude.trials], rtol=1e-9)
+
+
+def test_noise_aware_learning_falls_back_to_the_problem_model_too():
+    # NoiseAware searches its direction through the same BiasCorrectedDDP.find: a fit it names (where=)
+    # that leaves no usable model gives the steps of the crude model, repeat for repeat.
+    noise = NoiseAware(repeats=2, start=None)
+    fit = _NonFiniteFit(where=lambda m: m.gain)
+    solver = BiasCorrectedDDP(parameter_fit=fit, replan=Replan(enabled=False), stop=NEVER_STALL, noise=noise)
+    res = ja.learn(LEARNABLE_LQ, JaxSystem(real, jnp.zeros(2), H), budget=10, progress=False, solver=solver)
+    assert res.stop_reason == "budget" and res.cost < res.pi0_cost
+    crude = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=10, progress=False,
+                     solver=BiasCorrectedDDP(stop=NEVER_STALL, noise=noise))
+    np.testing.assert_allclose([t.cost for t in res.trials], [t.cost for t in crude.trials], rtol=1e-9)
+    assert [t.label for t in res.trials] == [t.label for t in crude.trials]
 
 
 def test_without_learnable_leaves_nothing_is_fitted_or_replanned():

@@ -210,15 +210,21 @@ class NoiseAware(eqx.Module):
         return incumbent + extra
 
     def corrected(self, solver, problem, recorder: TrialRecorder, incumbent: list[Trial]):
-        """The model (refitted if the solver fits one), the average flight and the corrected model."""
+        """``(traj, corrected, linearise, values)``: the average flight in the model (refitted if the
+        solver's fit names its leaves), that model with the flight's bias, how to make the average flight
+        for another model, and the fitted leaves (``()`` when nothing was fitted)."""
         # Under noise only leaves named on the ParameterFit itself are identified: the problem's learnable
         # leaves (identified by default on a deterministic system) were not measured under noise yet.
         fit = solver.parameter_fit
-        model = problem.dynamics if fit is None or fit.where is None else fit.fit(problem.dynamics, recorder.trials)
-        flights = [solver.nominal(problem, model, t) for t in incumbent]
-        traj = self.average.trajectory(flights)
-        bias = TimeVaryingBias.from_trajectory(model, traj)
-        return traj, bias, CorrectedDynamics(model, bias)
+        identified = fit is not None and fit.where is not None
+        model = fit.fit(problem.dynamics, recorder.trials) if identified else problem.dynamics
+        values = tuple(float(v) for leaf in fit.values(model) for v in np.ravel(np.asarray(leaf))) if identified else ()
+
+        def linearise(m):
+            return self.average.trajectory([solver.nominal(problem, m, t) for t in incumbent])
+
+        traj = linearise(model)
+        return traj, CorrectedDynamics(model, TimeVaryingBias.from_trajectory(model, traj)), linearise, values
 
     # -- the solver's init and step under noise -----------------------------------------------------
     def init(self, solver, problem, recorder: TrialRecorder):
@@ -247,9 +253,12 @@ class NoiseAware(eqx.Module):
         cost = group_cost(incumbent)
         if not np.isfinite(cost):
             return state._replace(result="nonfinite_trial")
-        traj, bias, corrected = self.corrected(solver, problem, recorder, incumbent)
+        traj, corrected, linearise, values = self.corrected(solver, problem, recorder, incumbent)
         threshold = solver.stop.threshold(cost)
-        found = solver._direction(problem, corrected, traj, state.mu, state.steps, threshold)
+        # No first-order correction under noise: it regresses single flights' residuals on their deviations
+        # from the nominal, which are here the noise's (the repeats of one policy); it was not measured there.
+        found, traj, bias = solver.find(problem, recorder.trials, incumbent[0], linearise, values, traj, corrected,
+                                        state.mu, state.steps, threshold, first_order=False)
         if found is None:
             return state._replace(result="regularisation_exhausted")
         if float(found.direction.expected_reduction(1.0)) <= threshold:

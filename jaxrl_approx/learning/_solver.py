@@ -313,17 +313,9 @@ class BiasCorrectedDDP(eqx.Module):
             if recorder.remaining <= 0:
                 return state._replace(result="budget")
         threshold = self.stop.threshold(incumbent.cost)
-        found = None
-        if self.first_order is not None and (self.first_order.always or values):
-            first = self.first_order.correct(zero_order, traj, recorder.trials, incumbent)
-            found = self._direction(problem, first, traj, state.mu, state.steps, threshold)
-        if found is None:  # no first-order correction, or none that gives a usable direction: the bias alone
-            found = self._direction(problem, zero_order, traj, state.mu, state.steps, threshold)
-        if found is None and values:  # the identified model gives none either: the problem's own model
-            traj = self.nominal(problem, problem.dynamics, incumbent)
-            bias = TimeVaryingBias.from_trajectory(problem.dynamics, traj)
-            found = self._direction(problem, CorrectedDynamics(problem.dynamics, bias), traj, state.mu, state.steps,
-                                    threshold)
+        found, traj, bias = self.find(problem, recorder.trials, incumbent,
+                                      lambda m: self.nominal(problem, m, incumbent), values, traj, zero_order,
+                                      state.mu, state.steps, threshold)
         if found is None:
             return state._replace(result="regularisation_exhausted")
         if float(found.direction.expected_reduction(1.0)) <= threshold:
@@ -432,6 +424,31 @@ class BiasCorrectedDDP(eqx.Module):
         if model_cost <= self.continuation_limit * abs(incumbent.cost):
             return traj
         return Trajectory(xs=jnp.asarray(incumbent.xs), us=jnp.asarray(incumbent.us))
+
+    def find(self, problem: ControlProblem, trials, incumbent: Trial, linearise, values: tuple, traj,
+             zero_order: CorrectedDynamics, mu, steps, converged_below, first_order: bool = True) -> tuple:
+        """Step 5 with its fallbacks: ``(found, traj, bias)``; ``found`` is ``None`` when no model gives a direction.
+
+        ``zero_order`` is the (identified) model with the zero-order bias of ``traj``, the trajectory the
+        iteration linearises around; ``linearise(model)`` makes that trajectory for another model. Tried
+        in turn: the first-order correction of ``zero_order`` (when ``first_order`` and the model was
+        identified, ``values`` not empty, or with ``self.first_order.always``); ``zero_order`` itself;
+        and, when the identified model gives no usable direction at any ``mu``, the problem's own model
+        with its own bias (the returned ``traj`` and ``bias`` are then those). The main loop and
+        :class:`~jaxrl_approx.learning.NoiseAware` both
+        search here."""
+        found = None
+        if first_order and self.first_order is not None and (self.first_order.always or values):
+            first = self.first_order.correct(zero_order, traj, trials, incumbent)
+            found = self._direction(problem, first, traj, mu, steps, converged_below)
+        if found is None:  # no first-order correction, or none that gives a usable direction: the bias alone
+            found = self._direction(problem, zero_order, traj, mu, steps, converged_below)
+        if found is not None or not values:
+            return found, traj, zero_order.bias
+        traj = linearise(problem.dynamics)  # the identified model gives none either: the problem's own model
+        bias = TimeVaryingBias.from_trajectory(problem.dynamics, traj)
+        found = self._direction(problem, CorrectedDynamics(problem.dynamics, bias), traj, mu, steps, converged_below)
+        return found, traj, bias
 
     def _direction(self, problem, corrected, traj, mu, steps, converged_below) -> _Found | None:
         """Step 5: the backward pass in the corrected model, screened there (no real trials).

@@ -4,6 +4,8 @@ Run from the repository root (needs ``pip install -e '.[box2d]'``)::
 
     python benchmarks/third_party.py             # 20 seeds x (5 runs + 2 with vector=3), timing (~50 min)
     python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
+    python benchmarks/third_party.py --first-seed 20 --seeds 40 --runs settle,pad_reward,settle_wind_reward
+                                                 # held-out seeds 20-59 -> third_party_seeds20-59.*
 
 Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).
 
@@ -457,7 +459,8 @@ def markdown(result: dict) -> str:
              f"{result['seconds']:.0f} s. `learn` with the library's default options "
              f"(`{' '.join(result['solver'].split())}`), budget "
              f"{s['budget']} episodes per seed, horizon {s['horizon']} steps ({s['horizon'] / FPS:.0f} s); one "
-             "episode = one trial, counted at the environment's own `reset(seed=seed)`.", "",
+             "episode = one trial, counted at the environment's own `reset(seed=seed)`, reset seeds "
+             f"{s['seeds'][0]}-{s['seeds'][-1]}.", "",
              "Success: the episode terminates because the lander is at rest (`not lander.awake`) between the "
              "flags, without `game_over`; *reward* is the episode's total over the horizon (Gymnasium's 'solved' is "
              "200); *cost* is the real cost J of the recorded flight under the benchmark's cost, with the event term "
@@ -541,21 +544,34 @@ def diagnosis_summary(failed: list, runs: dict) -> list[str]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 seeds, the settle cost only, fewer timing rounds")
-    parser.add_argument("--seeds", type=int, default=20, help="reset seeds 0..N-1 (default 20)")
+    parser.add_argument("--seeds", type=int, default=20, help="how many reset seeds (default 20)")
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="the first reset seed (default 0); other than 0 (held-out seeds) or with --runs, "
+                        "the results go to third_party_seeds<first>-<last>.*")
+    parser.add_argument("--runs", type=lambda v: v.split(","), default=None, metavar="NAME,...",
+                        help=f"only these runs, without vector=3 and timing (of {', '.join(RUNS)})")
     parser.add_argument("--no-vector-learn", action="store_true", help="skip learn on vector=3 (parallel search)")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
     parser.add_argument("--markdown-only", action="store_true", help="rewrite the .md from the .json in --out")
     args = parser.parse_args(argv)
+    unknown = sorted(set(args.runs or ()) - set(RUNS))
+    if unknown:
+        parser.error(f"unknown run(s) {', '.join(unknown)}; the runs are {', '.join(RUNS)}")
+    if args.seeds < 1 or args.first_seed < 0:
+        parser.error("--seeds must be at least 1 and --first-seed at least 0")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    seeds = range(args.first_seed, args.first_seed + (2 if args.quick else args.seeds))
+    stem = "third_party" if args.first_seed == 0 and args.runs is None else f"third_party_seeds{seeds[0]}-{seeds[-1]}"
     if args.markdown_only:
-        (out / "third_party.md").write_text(markdown(json.loads((out / "third_party.json").read_text())))
+        (out / f"{stem}.md").write_text(markdown(json.loads((out / f"{stem}.json").read_text())))
         return 0
     log = lambda msg: print(msg, flush=True)  # noqa: E731
-    seeds = range(2 if args.quick else args.seeds)
     plan = [("settle", None)] if args.quick else [("settle", None), ("pad", None), ("pad_reward", None),
                                                   ("settle_wind", None), ("settle_wind_reward", None)]
-    plan += [] if args.no_vector_learn or args.quick else [("settle", 3), ("settle_reward", 3)]
+    if args.runs is not None:
+        plan = [(name, None) for name in args.runs]
+    plan += [] if args.no_vector_learn or args.quick or args.runs is not None else [("settle", 3), ("settle_reward", 3)]
     t0 = time.perf_counter()
     commit = _git_commit()  # at start-up: the checkout may move on while the benchmark runs
     runs, results = {}, {}
@@ -575,11 +591,13 @@ def main(argv=None) -> int:
         runs[key] = {"aim": AIMS[RUNS[name][0]], "event_costs": RUNS[name][1], "env": RUNS[name][2],
                      "vector": vector,
                      "summary": summary(rows), "rows": rows}
-    k = next(i for i, r in enumerate(results["settle"]) if r is not None)  # a seed whose plan converged
-    first, seed0 = results["settle"][k], runs["settle"]["rows"][k]["seed"]
-    cost = real_cost_function(*costs(AIMS["settle"]))
-    timing = [vector_timing(seed0, [t.policy for t in first.trials[1:4]], cost, 3 if args.quick else 10, lat, log)
-              for lat in (0.0, 0.002)] if len(first.trials) >= 4 else []
+    timing = []
+    k = next((i for i, r in enumerate(results.get("settle", ())) if r is not None), None)  # its plan converged
+    if args.runs is None and k is not None:
+        first, seed0 = results["settle"][k], runs["settle"]["rows"][k]["seed"]
+        cost = real_cost_function(*costs(AIMS["settle"]))
+        timing = [vector_timing(seed0, [t.policy for t in first.trials[1:4]], cost, 3 if args.quick else 10, lat,
+                                log) for lat in (0.0, 0.002)] if len(first.trials) >= 4 else []
     result = {"benchmark": "third_party", "env": ENV_ID, "date": datetime.date.today().isoformat(),
               "commit": commit, "jax": jax.__version__, "gymnasium": gym.__version__,
               "python": platform.python_version(), "cpu_count": os.cpu_count(),
@@ -590,11 +608,11 @@ def main(argv=None) -> int:
                            "model": {"mass_kg": MASS_KG, "inertia_kg_m2": INERTIA_KG_M2,
                                                    "hover_power": HOVER_POWER}},
               "runs": runs, "vector_timing": timing}
-    (out / "third_party.json").write_text(json.dumps(result, separators=(",", ":")) + "\n")  # ~1200 episodes
-    (out / "third_party.md").write_text(markdown(result))
+    (out / f"{stem}.json").write_text(json.dumps(result, separators=(",", ":")) + "\n")  # ~1200 episodes
+    (out / f"{stem}.md").write_text(markdown(result))
     for block in runs.values():
         log(json.dumps(block["summary"]))
-    print(f"wrote {out / 'third_party.json'} and .md")
+    print(f"wrote {out / f'{stem}.json'} and .md")
     return 0
 
 

@@ -204,9 +204,15 @@ class BiasCorrectedDDP(eqx.Module):
         plan: the DDP solver of the model plan (:class:`~jaxrl_approx.ddp.DDP`,
             full second order, the default, with ``max_iter`` 200; or
             :class:`~jaxrl_approx.ddp.ILQR`); the backward passes of the learning
-            iterations use the same method. Over 11 mismatch points around the
-            default scenario (budget 30, sequential line search) full DDP reached
-            1.02x the oracle at 6 points and iLQR at 3.
+            iterations use the same method. Both converge to the same plan; its
+            feedback gains, ``pi_0``'s, differ. With iLQR instead (everything else
+            the default) the 22-point sweep and 16-point grid still reach 1.02x the
+            oracle everywhere and the unseen crafts gain one (24/24 on the default
+            draw); the thesis's bias-only method falls from 10 to 5 of 22; on the
+            lunar lander of ``benchmarks/third_party.py`` (reset seeds 0-59 in wind
+            with the landing reward, 0-39 calm) the learned policy landed on 58 of
+            60 seeds in wind against 55 with DDP, but on 36 of 40 calm ``settle``
+            seeds against 39 and 28 of 40 ``pad_reward`` seeds against 32.
         alphas: the step sizes of a line search, largest first (each flown is one real trial).
         search: how they are flown (:class:`AutoSearch`, :class:`ParallelSearch`, :class:`SequentialSearch`).
         screen: the free screen in the corrected model (:class:`ModelScreen`).

@@ -215,10 +215,7 @@ class NoiseAware(eqx.Module):
         for another model, and the fitted leaves (``()`` when nothing was fitted)."""
         # Under noise only leaves named on the ParameterFit itself are identified: the problem's learnable
         # leaves (identified by default on a deterministic system) were not measured under noise yet.
-        fit = solver.parameter_fit
-        identified = fit is not None and fit.where is not None
-        model = fit.fit(problem.dynamics, recorder.trials) if identified else problem.dynamics
-        values = tuple(float(v) for leaf in fit.values(model) for v in np.ravel(np.asarray(leaf))) if identified else ()
+        model, values = solver._identified(problem, recorder.trials, learnable=None)
 
         def linearise(m):
             return self.average.trajectory([solver.nominal(problem, m, t) for t in incumbent])

@@ -297,7 +297,8 @@ class BiasCorrectedDDP(eqx.Module):
                    mu=float(self.regularisation.mu0), improved=True, replanned=False)
         return LearnState(iteration=0, incumbent=pi0.index, mu=float(self.regularisation.mu0), steps=self.alphas,
                           failures=0, stalled=0, result=None if _finite(pi0) else "nonfinite_trial", history=(row,),
-                          trials=recorder.used, plan=plan, fitted_at=self._identified(problem, None)[1])
+                          trials=recorder.used, plan=plan,
+                          fitted_at=self._identified(problem, None, problem.learnable)[1])
 
     def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
         """One iteration: bias, direction (screened in the model), real line search, safeguards."""
@@ -308,7 +309,7 @@ class BiasCorrectedDDP(eqx.Module):
         incumbent = recorder.trials[state.incumbent]
         if not _finite(incumbent):
             return state._replace(result="nonfinite_trial")
-        model, values = self._identified(problem, recorder.trials)
+        model, values = self._identified(problem, recorder.trials, problem.learnable)
         traj = self.nominal(problem, model, incumbent)
         bias = TimeVaryingBias.from_trajectory(model, traj)
         zero_order = CorrectedDynamics(model, bias)
@@ -358,15 +359,15 @@ class BiasCorrectedDDP(eqx.Module):
                               model_solution=state.plan, budget=recorder.budget)
 
     # -- the parts -----------------------------------------------------------
-    def _identified(self, problem: ControlProblem, trials) -> tuple:
-        """``(model, values)``: the model with its learnable leaves fitted to ``trials`` (the problem's own
-        model when ``trials`` is ``None``) and those leaves as a tuple of floats; ``(problem.dynamics, ())``
-        when nothing is learnable."""
+    def _identified(self, problem: ControlProblem, trials, learnable) -> tuple:
+        """``(model, values)``: the problem's model with the leaves ``learnable`` picks (the fit's own ``where``
+        first) fitted to ``trials`` (not fitted when ``trials`` is ``None``), and those leaves as a tuple of
+        floats; ``(problem.dynamics, ())`` when nothing is to be fitted."""
         fit = self.parameter_fit
-        if fit is None or fit.picker(problem.learnable) is None:
+        if fit is None or fit.picker(learnable) is None:
             return problem.dynamics, ()
-        model = problem.dynamics if trials is None else fit.fit(problem.dynamics, trials, learnable=problem.learnable)
-        leaves = fit.values(model, learnable=problem.learnable)
+        model = problem.dynamics if trials is None else fit.fit(problem.dynamics, trials, learnable=learnable)
+        leaves = fit.values(model, learnable=learnable)
         return model, tuple(float(v) for leaf in leaves for v in np.ravel(np.asarray(leaf)))
 
     def _replan(self, problem, recorder, state: LearnState, incumbent: Trial, model, values, corrected,
@@ -441,8 +442,7 @@ class BiasCorrectedDDP(eqx.Module):
         identified, ``values`` not empty, or with ``self.first_order.always``); ``zero_order`` itself;
         and, when the identified model gives no usable direction at any ``mu``, the problem's own model
         with its own bias (the returned ``traj`` and ``bias`` are then those). The main loop and
-        :class:`~jaxrl_approx.learning.NoiseAware` both
-        search here."""
+        :class:`~jaxrl_approx.learning.NoiseAware` both search here."""
         found = None
         if first_order and self.first_order is not None and (self.first_order.always or values):
             first = self.first_order.correct(zero_order, traj, trials, incumbent)

@@ -371,3 +371,44 @@ def test_with_resume_every_search_after_an_accepted_step_starts_where_the_last_o
         assert following[0].alpha == pytest.approx(expected[0], rel=1e-12), (it, following[0].alpha, expected)
         resumed += expected[0] < solver.alphas[0]
     assert resumed >= 1, "no search accepted a step below a failed larger one: the case tests nothing"
+
+
+def test_pi0_flies_the_plan_with_gauss_newton_gains_when_asked():
+    plan = ja.learning.plan_in_model(PEND)
+    gn = ddp.improvement(PEND.dynamics, PEND.running_cost, PEND.terminal_cost, (plan.xs, plan.us),
+                         solver=ddp.ILQR(), lower=PEND.lower, upper=PEND.upper, mu=0.0)
+    policy = ja.learning.plan_policy(PEND, plan, ddp.ILQR())
+    np.testing.assert_array_equal(policy.us, plan.us)  # the plan's controls and states, no step taken
+    np.testing.assert_array_equal(policy.xs, plan.xs)
+    np.testing.assert_allclose(policy.K, gn.K, rtol=1e-12, atol=1e-12)
+    # the pendulum's sin makes full DDP's gains (the plan's own) differ from Gauss-Newton's
+    assert float(jnp.max(jnp.abs(plan.K - gn.K))) > 1e-3
+    np.testing.assert_array_equal(ja.learning.plan_policy(PEND, plan, None).K, plan.K)
+    own = ja.learn(PEND, PEND_REAL, budget=1, progress=False)  # the default: the plan's own gains
+    np.testing.assert_allclose(own.trials[0].policy.K, plan.K, rtol=1e-12, atol=1e-12)
+    res = ja.learn(PEND, PEND_REAL, budget=1, progress=False, solver=BiasCorrectedDDP(pi0_feedback=ddp.ILQR()))
+    np.testing.assert_allclose(res.trials[0].policy.K, gn.K, rtol=1e-12, atol=1e-12)
+    assert res.trials[0].cost != own.trials[0].cost  # the gains are what was flown
+    pilot = ja.pilots.approximate_model(PEND, PEND_REAL, feedback=ddp.ILQR())  # the pi0 pilot flies the same
+    np.testing.assert_allclose(pilot.cost, res.trials[0].cost, rtol=1e-12)
+
+
+def test_pi0_feedback_is_checked():
+    with pytest.raises(TypeError, match="pi0_feedback must be ddp.ILQR"):
+        BiasCorrectedDDP(pi0_feedback="gauss-newton")
+    plan = ja.learning.plan_in_model(PEND)
+    with pytest.raises(TypeError, match="feedback must be ddp.ILQR"):
+        ja.learning.plan_policy(PEND, plan, "ilqr")
+
+
+def test_noise_aware_pi0_flies_the_same_gains():
+    from jaxrl_approx.learning import NoiseAware
+
+    plan = ja.learning.plan_in_model(PEND)
+    expected = ja.learning.plan_policy(PEND, plan, ddp.ILQR())
+    solver = BiasCorrectedDDP(search=SequentialSearch(), noise=NoiseAware(repeats=2, seed=0, start=None),
+                              pi0_feedback=ddp.ILQR())
+    res = ja.learn(PEND, PEND_REAL, budget=2, progress=False, solver=solver)
+    assert [t.label for t in res.trials] == ["pi0", "pi0"]
+    for t in res.trials:
+        np.testing.assert_allclose(t.policy.K, expected.K, rtol=1e-12, atol=1e-12)

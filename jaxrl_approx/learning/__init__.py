@@ -39,3 +39,4 @@ from ._solver import BiasCorrectedDDP as BiasCorrectedDDP
 from ._solver import LearnState as LearnState
 from ._solver import Restart as Restart
 from ._solver import plan_in_model as plan_in_model
+from ._solver import plan_policy as plan_policy

@@ -48,7 +48,7 @@ from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
 from ._parts import AutoSearch
 from ._results import LearningError
-from ._solver import LearnState, plan_in_model
+from ._solver import LearnState, plan_in_model, plan_policy
 
 ESTIMATES = ("mean", "median")
 
@@ -230,7 +230,8 @@ class NoiseAware(eqx.Module):
         if not bool(plan.success) and not solver.allow_unconverged_plan:
             raise LearningError(f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}); no real "
                                 "trial was spent. Pass allow_unconverged_plan=True to fly it anyway.")
-        (trials,) = self.evaluate(recorder, [plan.policy], [float("nan")], 0, "pi0", self.first)
+        (trials,) = self.evaluate(recorder, [plan_policy(problem, plan, solver.pi0_feedback)], [float("nan")], 0, "pi0",
+                                    self.first)
         for t in trials:
             recorder.mark_accepted(t)
         finite = all(np.isfinite(t.cost) and np.all(np.isfinite(t.xs)) for t in trials)

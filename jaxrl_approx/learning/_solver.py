@@ -184,6 +184,29 @@ def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver 
     return sol
 
 
+def plan_policy(problem: ControlProblem, plan: ddp.Solution, feedback: ddp.AbstractDDPSolver | None = None):
+    """The policy that flies a converged model plan: its controls and states, with the feedback gains of one
+    backward pass of ``feedback`` around it (``ddp.ILQR()``: Gauss–Newton's); ``None`` (the learning loop's
+    default for ``pi_0``), or a pass that fails, keeps the plan's own gains (``plan.policy``).
+
+    The feed-forward is the plan's either way (a pass at a converged plan steps by ``k ~ 0``, and none is
+    taken). Only the gains differ: full DDP's include the model's second derivatives weighted by the
+    value gradient, Gauss–Newton's are the time-varying LQR of the model linearised along the plan.
+
+    Examples:
+        >>> # pi0 = plan_policy(problem, plan_in_model(problem), ddp.ILQR())
+    """
+    if feedback is None:
+        return plan.policy
+    if not isinstance(feedback, ddp.AbstractDDPSolver):
+        raise TypeError(f"feedback must be ddp.ILQR(), ddp.DDP() or None, got {feedback!r}.")
+    d = ddp.improvement(problem.dynamics, problem.running_cost, problem.terminal_cost, (plan.xs, plan.us),
+                        solver=feedback, lower=problem.lower, upper=problem.upper, mu=0.0)
+    if not (bool(d.success) and bool(jnp.all(jnp.isfinite(d.K)))):
+        return plan.policy
+    return eqx.tree_at(lambda pol: pol.K, plan.policy, d.K)
+
+
 def _finite(trial: Trial) -> bool:
     """A trial the loop can fit a bias to: finite cost and states."""
     return bool(np.isfinite(trial.cost) and np.all(np.isfinite(trial.xs)))
@@ -244,6 +267,18 @@ class BiasCorrectedDDP(eqx.Module):
         allow_unconverged_plan: fly ``pi_0`` even when the model solve did not
             converge (after the fallbacks); by
             default that is a :class:`LearningError` before any trial.
+        pi0_feedback: whose feedback gains fly the converged plan as ``pi_0``
+            (:func:`plan_policy`): ``None`` (default), the plan's own full second-order
+            gains; ``ddp.ILQR()``, the Gauss–Newton gains of one backward pass around
+            the plan (the time-varying LQR of the model linearised along it). The plan
+            is the same either way; the gains decide how ``pi_0`` reacts when the real
+            flight leaves it. Gauss–Newton's landed the lunar lander in wind where the
+            plan's own saturated the side engine and tipped it over (learned landings,
+            reset seeds 0-59 with the landing reward: 58 against 55), but the default
+            scenario without learnable leaves ended at 1.0217x the oracle in 30 trials
+            (plan's gains: 1.0013x), calm landings without a reward fell (60 seeds: 55
+            against 58) and noise-aware learning in still air ended at 1.024x (1.001x);
+            ``benchmarks/README.md`` has the whole measurement.
         regularisation: the ``mu`` schedule of the corrected-model backward pass
             (a :class:`~jaxrl_approx.ddp.Regularisation`; default start 0, floor 1e-6,
             cap 1e8, factor 4, not accelerated).
@@ -271,12 +306,16 @@ class BiasCorrectedDDP(eqx.Module):
     continuation_limit: float = float("inf")
     plan_fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
     allow_unconverged_plan: bool = eqx.field(default=False, static=True)
+    pi0_feedback: ddp.AbstractDDPSolver | None = None
     noise: object = None  # a NoiseAware (learning/_noise.py), or None
 
     def __check_init__(self):
         check_real(self.continuation_limit, "continuation_limit", low=0.0, allow_inf=True)
         if not isinstance(self.plan, ddp.AbstractDDPSolver):
             raise TypeError(f"plan must be a ddp.DDP or ddp.ILQR solver, got {self.plan!r}.")
+        if self.pi0_feedback is not None and not isinstance(self.pi0_feedback, ddp.AbstractDDPSolver):
+            raise TypeError(f"pi0_feedback must be ddp.ILQR(), ddp.DDP() or None (the plan's own gains), got "
+                            f"{self.pi0_feedback!r}.")
 
     # -- the solver interface ------------------------------------------------
     def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
@@ -290,7 +329,7 @@ class BiasCorrectedDDP(eqx.Module):
                 f"{len(self.plan_fallbacks)} plan fallbacks; no real trial was spent. Check the model, the costs and "
                 f"the initial controls, or pass allow_unconverged_plan=True to fly it anyway (its status is kept "
                 f"in model_solution.result).")
-        (pi0,) = recorder.run([plan.policy], iteration=0, label="pi0")
+        (pi0,) = recorder.run([plan_policy(problem, plan, self.pi0_feedback)], iteration=0, label="pi0")
         recorder.mark_accepted(pi0)
         row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),
                    alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),

@@ -36,7 +36,7 @@ import optax
 
 from .. import ddp
 from ..core import ControlProblem, Policy, simulate
-from ..learning import plan_in_model
+from ..learning import plan_in_model, plan_policy
 from ..systems import AbstractRealSystem, TrialRecorder
 from ._result import PilotResult, from_trial
 
@@ -73,13 +73,16 @@ def _legacy_problem(dynamics, args, lower, upper) -> ControlProblem:
 
 
 def approximate_model(problem, real_system: AbstractRealSystem, *legacy, method="ddp", max_iter=200, run_dir=None,
-                      resume=False, lower=None, upper=None) -> PilotResult:
+                      resume=False, lower=None, upper=None, feedback=None) -> PilotResult:
     """``pi_0``: DDP in the problem's (crude) dynamics (the learning loop's own step 2), flown once.
 
     Args:
         problem: the :class:`~jaxrl_approx.ControlProblem` in the approximate model.
         real_system: where the trial runs.
         method, max_iter: of the model solve.
+        feedback: whose gains fly the plan (:func:`~jaxrl_approx.learning.plan_policy`): ``None`` (default)
+            the plan's own, as the learning loop's ``pi_0``; ``ddp.ILQR()`` Gauss–Newton's, as with
+            ``BiasCorrectedDDP(pi0_feedback=ddp.ILQR())``.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
         *legacy, lower, upper: the older form ``approximate_model(approx_dynamics,
             real_system, running_cost, terminal_cost, x0, us0, lower=, upper=)``.
@@ -90,7 +93,8 @@ def approximate_model(problem, real_system: AbstractRealSystem, *legacy, method=
     if not isinstance(problem, ControlProblem):
         problem = _legacy_problem(problem, legacy, lower, upper)
     sol = plan_in_model(problem, method=method, max_iter=max_iter)
-    return fly_once("approx_model", sol.policy, problem, real_system, run_dir=run_dir, resume=resume, solution=sol)
+    return fly_once("approx_model", plan_policy(problem, sol, feedback), problem, real_system, run_dir=run_dir,
+                    resume=resume, solution=sol)
 
 
 def warm_start(start, problem: ControlProblem):

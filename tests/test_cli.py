@@ -28,7 +28,8 @@ def check_report_shape(report):
         assert isinstance(m["metrics"]["collision"], bool)
     lr = report["learning"]
     assert set(lr) == {"trials_used", "iterations", "stop_reason", "history"}
-    assert lr["history"][0]["iteration"] == 0 and lr["history"][0]["trials"] == 1
+    # iteration 0 is pi0's trial, and a second flight of the plan when pi0 crashed (the hop's does)
+    assert lr["history"][0]["iteration"] == 0 and lr["history"][0]["trials"] == 2
     for h in lr["history"]:
         assert set(h) == {"iteration", "trials", "real_cost", "alpha"}
     costs = [h["real_cost"] for h in lr["history"]]

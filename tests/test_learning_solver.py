@@ -412,3 +412,43 @@ def test_noise_aware_pi0_flies_the_same_gains():
     assert [t.label for t in res.trials] == ["pi0", "pi0"]
     for t in res.trials:
         np.testing.assert_allclose(t.policy.K, expected.K, rtol=1e-12, atol=1e-12)
+
+
+def _crashing_pend(limit):
+    return JaxSystem(PEND_REAL.dynamics, jnp.zeros(2), 40, lower=[-6.0], upper=[6.0],
+                     crashed=lambda x: x[0] > limit)
+
+
+def test_a_crashed_pi0_is_flown_again_with_gauss_newton_gains_and_the_cheaper_kept():
+    plan = ja.learning.plan_in_model(PEND)
+    gains = ja.learning.plan_policy(PEND, plan, ddp.ILQR()).K
+    res = ja.learn(PEND, _crashing_pend(1.5), budget=2, progress=False)  # every swing-up passes 1.5 rad
+    first, again = res.trials
+    assert (first.label, again.label) == ("pi0", "pi0_gains") and first.event == again.event == "crash"
+    assert first.iteration == again.iteration == 0 and res.trials_used == 2
+    np.testing.assert_allclose(first.policy.K, plan.K, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(again.policy.K, gains, rtol=1e-12, atol=1e-12)
+    assert first.cost != again.cost
+    kept = again if again.cost < first.cost else first
+    assert kept.accepted and res.history[0]["real_cost"] == kept.cost and res.cost == kept.cost
+    # a pi0 that does not crash, no crash_feedback, or no budget left: no second flight of the plan
+    assert [t.label for t in ja.learn(PEND, _crashing_pend(10.0), budget=2, progress=False).trials] == [
+        "pi0", "line_search"]
+    off = BiasCorrectedDDP(crash_feedback=None)
+    assert [t.label for t in ja.learn(PEND, _crashing_pend(1.5), budget=2, progress=False, solver=off).trials][
+        :2] == ["pi0", "line_search"]
+    assert len(ja.learn(PEND, _crashing_pend(1.5), budget=1, progress=False).trials) == 1
+
+
+def test_a_crash_retry_resumes_without_flying_again(tmp_path):
+    system = _crashing_pend(1.5)
+    full = ja.learn(PEND, system, budget=4, progress=False, run_dir=tmp_path / "run")
+    again = ja.learn(PEND, system, budget=4, progress=False, run_dir=tmp_path / "run", resume=True)
+    assert [t.label for t in again.trials] == [t.label for t in full.trials]
+    np.testing.assert_allclose([t.cost for t in again.trials], [t.cost for t in full.trials], rtol=0)
+    assert again.cost == full.cost
+
+
+def test_crash_feedback_is_checked():
+    with pytest.raises(TypeError, match="crash_feedback must be ddp.ILQR"):
+        BiasCorrectedDDP(crash_feedback="ilqr")

@@ -279,6 +279,17 @@ class BiasCorrectedDDP(eqx.Module):
             (plan's gains: 1.0013x), calm landings without a reward fell (60 seeds: 55
             against 58) and noise-aware learning in still air ended at 1.024x (1.001x);
             ``benchmarks/README.md`` has the whole measurement.
+        crash_feedback: when ``pi_0``'s trial ends with the event ``"crash"``, fly the
+            same plan once more with the gains of this backward pass around it
+            (:func:`plan_policy`; default ``ddp.ILQR()``, Gauss–Newton's; a ``"pi0_gains"``
+            trial of iteration 0) and keep the cheaper flight as the incumbent (both are
+            fitted); ``None``: never. On the lunar lander in wind, where full DDP's gains
+            saturate the side engine and tip the lander over, the second flight landed
+            seeds 6, 27 and 44 (learned landings in wind with the landing reward, reset
+            seeds 0-59: 58 against 55 without it). On the craft, whose crashes come from
+            the model's error, it crashed too and was not kept; the sweep's learned costs
+            moved in the sixth digit (the second crash is fitted too) at one trial more
+            (median trials to 1.02x the oracle: 3 against 2). Not in :class:`NoiseAware`.
         regularisation: the ``mu`` schedule of the corrected-model backward pass
             (a :class:`~jaxrl_approx.ddp.Regularisation`; default start 0, floor 1e-6,
             cap 1e8, factor 4, not accelerated).
@@ -307,15 +318,17 @@ class BiasCorrectedDDP(eqx.Module):
     plan_fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
     allow_unconverged_plan: bool = eqx.field(default=False, static=True)
     pi0_feedback: ddp.AbstractDDPSolver | None = None
+    crash_feedback: ddp.AbstractDDPSolver | None = eqx.field(default_factory=ddp.ILQR)
     noise: object = None  # a NoiseAware (learning/_noise.py), or None
 
     def __check_init__(self):
         check_real(self.continuation_limit, "continuation_limit", low=0.0, allow_inf=True)
         if not isinstance(self.plan, ddp.AbstractDDPSolver):
             raise TypeError(f"plan must be a ddp.DDP or ddp.ILQR solver, got {self.plan!r}.")
-        if self.pi0_feedback is not None and not isinstance(self.pi0_feedback, ddp.AbstractDDPSolver):
-            raise TypeError(f"pi0_feedback must be ddp.ILQR(), ddp.DDP() or None (the plan's own gains), got "
-                            f"{self.pi0_feedback!r}.")
+        for name in ("pi0_feedback", "crash_feedback"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, ddp.AbstractDDPSolver):
+                raise TypeError(f"{name} must be ddp.ILQR(), ddp.DDP() or None, got {value!r}.")
 
     # -- the solver interface ------------------------------------------------
     def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
@@ -331,6 +344,11 @@ class BiasCorrectedDDP(eqx.Module):
                 f"in model_solution.result).")
         (pi0,) = recorder.run([plan_policy(problem, plan, self.pi0_feedback)], iteration=0, label="pi0")
         recorder.mark_accepted(pi0)
+        if pi0.event == "crash" and self.crash_feedback is not None and recorder.remaining > 0:
+            (other,) = recorder.run([plan_policy(problem, plan, self.crash_feedback)], iteration=0, label="pi0_gains")
+            if other.cost < pi0.cost:
+                recorder.mark_accepted(other)
+                pi0 = other
         row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),
                    alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
                    mu=float(self.regularisation.mu0), improved=True, replanned=False)

@@ -332,7 +332,8 @@ class BiasCorrectedDDP(eqx.Module):
 
     # -- the solver interface ------------------------------------------------
     def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
-        """Steps 1-3: plan in the model and fly ``pi_0`` (one real trial)."""
+        """Steps 1-3: plan in the model and fly ``pi_0`` (one real trial; a second after a crash,
+        :attr:`crash_feedback`)."""
         if self.noise is not None:  # noise-aware learning (learning/_noise.py)
             return self.noise.init(self, problem, recorder)
         plan = plan_in_model(problem, solver=self.plan, fallbacks=self.plan_fallbacks)

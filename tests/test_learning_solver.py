@@ -438,6 +438,9 @@ def test_a_crashed_pi0_is_flown_again_with_gauss_newton_gains_and_the_cheaper_ke
     assert [t.label for t in ja.learn(PEND, _crashing_pend(1.5), budget=2, progress=False, solver=off).trials][
         :2] == ["pi0", "line_search"]
     assert len(ja.learn(PEND, _crashing_pend(1.5), budget=1, progress=False).trials) == 1
+    same = BiasCorrectedDDP(pi0_feedback=ddp.ILQR())  # the second flight would repeat pi0: not flown
+    assert [t.label for t in ja.learn(PEND, _crashing_pend(1.5), budget=2, progress=False, solver=same).trials][
+        :2] == ["pi0", "line_search"]
 
 
 def test_a_crash_retry_resumes_without_flying_again(tmp_path):

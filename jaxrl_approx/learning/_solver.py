@@ -346,10 +346,13 @@ class BiasCorrectedDDP(eqx.Module):
         (pi0,) = recorder.run([plan_policy(problem, plan, self.pi0_feedback)], iteration=0, label="pi0")
         recorder.mark_accepted(pi0)
         if pi0.event == "crash" and self.crash_feedback is not None and recorder.remaining > 0:
-            (other,) = recorder.run([plan_policy(problem, plan, self.crash_feedback)], iteration=0, label="pi0_gains")
-            if other.cost < pi0.cost:
-                recorder.mark_accepted(other)
-                pi0 = other
+            # not when it would fly pi_0 again (the same gains, or a pass that fell back to the plan's own)
+            _, again = self.safeguard.unflown([1.0], [plan_policy(problem, plan, self.crash_feedback)], [pi0.policy])
+            if again:
+                (other,) = recorder.run(again, iteration=0, label="pi0_gains")
+                if other.cost < pi0.cost:
+                    recorder.mark_accepted(other)
+                    pi0 = other
         row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),
                    alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
                    mu=float(self.regularisation.mu0), improved=True, replanned=False)

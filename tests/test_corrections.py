@@ -309,3 +309,50 @@ def test_a_replan_the_corrected_model_predicts_worse_is_not_flown():
     assert "replan" not in [t.label for t in screened.trials[:3]]
     assert screened.trials[1].label == "line_search" and screened.trials[1].cost < screened.pi0_cost
     assert screened.cost <= blind.cost * (1 + 1e-3)
+
+
+class SwingUp(eqx.Module):
+    """Gymnasium's Pendulum-v1 (upright at ``theta = 0``) in its observation ``(cos, sin, omega)``, with its
+    gravity and mass as learnable leaves; the real one clips the speed at 8 rad/s as the environment does."""
+
+    g: jnp.ndarray = eqx.field(converter=jnp.asarray, default=10.0)
+    m: jnp.ndarray = eqx.field(converter=jnp.asarray, default=1.0)
+    max_speed: float = eqx.field(static=True, default=float("inf"))
+
+    def __call__(self, x, u, t):
+        theta = jnp.arctan2(x[1], x[0])
+        w = jnp.clip(x[2] + (1.5 * self.g * jnp.sin(theta) + 3.0 / self.m * u[0]) * 0.05, -self.max_speed,
+                     self.max_speed)
+        return jnp.stack([jnp.cos(theta + 0.05 * w), jnp.sin(theta + 0.05 * w), w])
+
+
+def _upright(x, u, t):
+    return (1 - x[0]) ** 2 + x[1] ** 2 + 0.1 * x[2] ** 2 + 1e-3 * u[0] ** 2
+
+
+def _upright_at_end(x):
+    return 10.0 * ((1 - x[0]) ** 2 + x[1] ** 2 + 0.1 * x[2] ** 2)
+
+
+def test_a_replan_that_predicts_no_gain_near_the_incumbent_is_solved_again_from_us0():
+    # The swing-up from Pendulum-v1's reset(seed=3), planned in a model 30 % too heavy with 2 % low gravity.
+    # After pi_0 the fit is close (g 9.78, m 1.05), but the fitted model solved from pi_0's flown controls
+    # ends in another basin, at a model cost of 566 against pi_0's real 322: flown, it costs 561. Solved from
+    # us0 (as pi_0 was) it predicts 242, flies 241, and learning ends on the true model's own plan.
+    H = 100
+    theta0, omega0 = -2.603443065020804, -0.5263789868078006
+    x0 = jnp.array([np.cos(theta0), np.sin(theta0), omega0])
+    lower, upper = jnp.array([-2.0]), jnp.array([2.0])
+    problem = ja.ControlProblem(SwingUp(g=9.81, m=1.3), _upright, _upright_at_end, x0, jnp.zeros((H, 1)), lower,
+                                upper, learnable=lambda m: (m.g, m.m))
+    real = SwingUp(max_speed=8.0)
+    system = JaxSystem(real, x0, H, lower=lower, upper=upper)
+    oracle = float(plan_in_model(problem.with_dynamics(real)).cost)
+    res = ja.learn(problem, system, budget=12, progress=False)
+    assert res.trials[1].label == "replan" and res.trials[1].accepted
+    assert res.trials[1].cost < 0.8 * res.pi0_cost
+    assert abs(res.cost - oracle) / oracle < 1e-3 and res.trials_used <= 12
+    warm_only = ja.learn(problem, system, budget=12, progress=False,
+                         solver=BiasCorrectedDDP(replan=Replan(restart=False)))
+    assert warm_only.trials[1].label == "replan" and warm_only.trials[1].cost > warm_only.pi0_cost
+    assert warm_only.cost > 2.0 * oracle

@@ -436,9 +436,20 @@ class BiasCorrectedDDP(eqx.Module):
         """The re-plan in the identified model, flown once (:class:`Replan`); ``(state, accepted)``.
         ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its screen)."""
         state = state._replace(fitted_at=values, replans_failed=state.replans_failed + 1)
-        sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, jnp.asarray(incumbent.us),
-                        self.replan.solver, lower=problem.lower, upper=problem.upper, throw=False)
-        if not all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.K)):
+        def solve(us0):
+            sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, us0, self.replan.solver,
+                            lower=problem.lower, upper=problem.upper, throw=False)
+            return sol if all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.K, sol.cost)) else None
+
+        sol = solve(jnp.asarray(incumbent.us))
+        if self.replan.restart and (sol is None or not float(sol.cost) < incumbent.cost):
+            # the fitted model's optimum near the incumbent predicts no gain: solve it as pi_0 was, from us0,
+            # and keep that plan if the fitted model rates it cheaper by more than the stop rule's threshold
+            other = solve(problem.us0)
+            if other is not None and (sol is None or float(other.cost) < float(sol.cost)
+                                      - self.stop.threshold(float(sol.cost))):
+                sol = other
+        if sol is None:
             return state, False
         flown = [t.policy for t in recorder.trials[incumbent.index + 1:]]
         _, policies = self.safeguard.unflown([1.0], [sol.policy], flown)

@@ -334,7 +334,7 @@ def _upright_at_end(x):
     return 10.0 * ((1 - x[0]) ** 2 + x[1] ** 2 + 0.1 * x[2] ** 2)
 
 
-def test_a_replan_that_predicts_no_gain_near_the_incumbent_is_solved_again_from_us0():
+def test_the_replan_is_solved_from_us0_too_and_the_cheaper_in_the_model_is_flown():
     # The swing-up from Pendulum-v1's reset(seed=3), planned in a model 30 % too heavy with 2 % low gravity.
     # After pi_0 the fit is close (g 9.78, m 1.05), but the fitted model solved from pi_0's flown controls
     # ends in another basin, at a model cost of 566 against pi_0's real 322: flown, it costs 561. Solved from

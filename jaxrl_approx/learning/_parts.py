@@ -221,11 +221,11 @@ class Replan(eqx.Module):
 
     A solve warm-started from the incumbent stays in the incumbent's basin of
     the fitted model, and on a problem with several local optima (a pendulum
-    swung up one way or the other) that basin's optimum may be no better than
-    the incumbent. So when the fitted model rates that plan no cheaper than the
-    incumbent's real cost (``restart``), the fitted model is also solved as
+    swung up one way or the other) that basin's optimum may be a poor one; on
+    an unstable system the incumbent's controls flown open-loop in the model may
+    even start far from any. So (``restart``) the fitted model is also solved as
     ``pi_0`` was, from the problem's initial controls ``us0``, and that plan is
-    flown instead if the fitted model rates it cheaper by more than the stop
+    the one flown if the fitted model rates it cheaper by more than the stop
     rule's threshold. Still one trial; the second solve is model-side work only.
 
     Attributes:
@@ -248,11 +248,9 @@ class Replan(eqx.Module):
             against 38, the miss being gravity error 30 % with 1.4 kg (2478x
             screened, 1.0018x unscreened); before (``1dfc8f8``) it was the
             1.6 kg craft (4398x against 1.0004x).
-        restart: when the re-plan near the incumbent predicts no gain, solve the
-            fitted model from ``us0`` too and fly the cheaper in the model
-            (default on; on Gymnasium's pendulum swing-up from a 30 % heavy
-            model it reached the true model's plan where the warm start alone
-            stayed 2.1x above it: ``tests/test_corrections.py``).
+        restart: solve the fitted model from ``us0`` too and fly the cheaper
+            in the model (default on; ``benchmarks/results/pendulum.md``
+            measures it on and off).
         enabled: ``False`` turns re-planning off.
     """
 

@@ -442,9 +442,10 @@ class BiasCorrectedDDP(eqx.Module):
             return sol if all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.K, sol.cost)) else None
 
         sol = solve(jnp.asarray(incumbent.us))
-        if self.replan.restart and (sol is None or not float(sol.cost) < incumbent.cost):
-            # the fitted model's optimum near the incumbent predicts no gain: solve it as pi_0 was, from us0,
-            # and keep that plan if the fitted model rates it cheaper by more than the stop rule's threshold
+        if self.replan.restart:
+            # the optimum near the incumbent may be a poor one of the fitted model's: solve it as pi_0 was,
+            # from us0, and keep that plan if the fitted model rates it cheaper by more than the stop rule's
+            # threshold (model-side work only; one plan is flown either way)
             other = solve(problem.us0)
             if other is not None and (sol is None or float(other.cost) < float(sol.cost)
                                       - self.stop.threshold(float(sol.cost))):

@@ -1,0 +1,184 @@
+"""A second third-party environment: Gymnasium's Pendulum-v1 swung up from a crude model.
+
+Run from the repository root (needs Gymnasium, in ``pip install -e '.[test]'``)::
+
+    python benchmarks/pendulum.py            # 10 seeds x 3 model errors x 2 re-plan rules (~5 min on 2 cores)
+    python benchmarks/pendulum.py --seeds 2  # a smoke run
+
+Writes ``pendulum.json`` and ``pendulum.md`` to ``--out`` (default ``benchmarks/results``).
+
+The environment (not written here) is the classic torque-limited pendulum:
+``theta = 0`` upright, ``|torque| <= 2``, the speed clipped at 8 rad/s, a
+random start at every ``reset(seed=seed)``, 100 steps (5 s) of its 200. The
+crude model is what a user writes from its documentation, in the
+observation ``(cos, sin, omega)``: the same equation of motion with a guessed
+gravity and mass (the two marked ``learnable``), and no speed clip. The cost
+asks for the pendulum upright and still, with a little torque. A swing-up has
+several local optima (swing one way or the other, once or twice), so the plan
+found depends on where a solve starts: this is the case for the re-plan's
+``restart`` (:class:`jaxrl_approx.learning.Replan`), measured here on and off.
+
+The reference is the plan of the environment's own equations (gravity 10,
+mass 1, the speed clip), solved by ``plan_in_model`` from the same initial
+controls (zeros) and flown once. It is a local optimum too, so a learned
+policy can end below it (ratio < 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import equinox as eqx  # noqa: E402
+import gymnasium as gym  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxrl_approx as ja  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, Replan, plan_in_model  # noqa: E402
+from jaxrl_approx.systems import GymnasiumSystem  # noqa: E402
+
+ENV_ID = "Pendulum-v1"
+HORIZON = 100
+BUDGET = 15
+DT = 0.05
+#: The crude models: (gravity, mass) a user guessed; the environment has (10, 1).
+MODELS = {"heavy": (9.81, 1.3), "light": (9.0, 0.8), "heavy_strong_gravity": (10.5, 1.15)}
+RULES = {"restart": Replan(), "warm_start_only": Replan(restart=False)}
+
+
+class Pendulum(eqx.Module):
+    """``(cos theta, sin theta, omega)``, torque ``u``: the environment's equation of motion, with gravity and
+    mass as leaves; ``max_speed`` is the environment's clip (the crude model has none)."""
+
+    g: jax.Array = eqx.field(converter=jnp.asarray, default=10.0)
+    m: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
+    max_speed: float = eqx.field(static=True, default=float("inf"))
+
+    def __call__(self, x, u, t):
+        theta = jnp.arctan2(x[1], x[0])
+        w = jnp.clip(x[2] + (1.5 * self.g * jnp.sin(theta) + 3.0 / self.m * u[0]) * DT, -self.max_speed,
+                     self.max_speed)
+        return jnp.stack([jnp.cos(theta + w * DT), jnp.sin(theta + w * DT), w])
+
+
+def running(x, u, t):
+    return (1 - x[0]) ** 2 + x[1] ** 2 + 0.1 * x[2] ** 2 + 1e-3 * u[0] ** 2
+
+
+def terminal(x):
+    return 10.0 * ((1 - x[0]) ** 2 + x[1] ** 2 + 0.1 * x[2] ** 2)
+
+
+LOWER, UPPER = np.array([-2.0]), np.array([2.0])
+
+
+def system(seed: int) -> GymnasiumSystem:
+    return GymnasiumSystem(gym.make(ENV_ID), lambda obs: np.asarray(obs, float),
+                           lambda u: np.asarray(u, np.float32), HORIZON, seed=seed, lower=LOWER, upper=UPPER)
+
+
+def problem(seed: int, g: float, m: float) -> ja.ControlProblem:
+    obs, _ = gym.make(ENV_ID).reset(seed=seed)
+    return ja.ControlProblem(Pendulum(g=g, m=m), running, terminal, jnp.asarray(obs, float),
+                             jnp.zeros((HORIZON, 1)), jnp.asarray(LOWER), jnp.asarray(UPPER),
+                             learnable=lambda p: (p.g, p.m))
+
+
+def upright(trial) -> bool:
+    """Upright at the end: cos theta above 0.95 over the last 20 steps."""
+    return bool(np.min(np.asarray(trial.xs)[-20:, 0]) > 0.95)
+
+
+def run(seeds: int, log) -> list[dict]:
+    rows = []
+    for seed in range(seeds):
+        true = problem(seed, 10.0, 1.0).with_dynamics(Pendulum(max_speed=8.0))
+        plan = plan_in_model(true)
+        (reference,) = ja.learn(true, system(seed), budget=1, progress=False).trials
+        for name, (g, m) in MODELS.items():
+            p = problem(seed, g, m)
+            row = {"seed": seed, "model": name, "g": g, "m": m, "reference_cost": reference.cost,
+                   "reference_plan_converged": bool(plan.success), "reference_upright": upright(reference)}
+            for rule, replan in RULES.items():
+                t0 = time.perf_counter()
+                res = ja.learn(p, system(seed), budget=BUDGET, progress=False,
+                               solver=BiasCorrectedDDP(replan=replan))
+                best = next(t for t in res.trials if t.policy is res.policy)
+                row[rule] = {"pi0_cost": res.pi0_cost, "cost": res.cost, "ratio": res.cost / reference.cost,
+                             "pi0_ratio": res.pi0_cost / reference.cost, "trials": res.trials_used,
+                             "kept_trial": best.index, "stop": res.stop_reason, "upright": upright(best),
+                             "pi0_upright": upright(res.trials[0]),
+                             "replans": [round(t.cost, 4) for t in res.trials if t.label == "replan"],
+                             "seconds": time.perf_counter() - t0}
+            log(f"seed {seed} {name:21s} reference {reference.cost:8.2f} | pi0 {row['restart']['pi0_ratio']:.3f}x"
+                + "".join(f" | {k} {row[k]['ratio']:.3f}x in {row[k]['trials']}" for k in RULES))
+            rows.append(row)
+    return rows
+
+
+def summary(rows) -> dict:
+    out = {}
+    for rule in RULES:
+        r = np.array([row[rule]["ratio"] for row in rows])
+        out[rule] = {"cases": len(rows), "median_ratio": float(np.median(r)), "worst_ratio": float(r.max()),
+                     "within_1.02": int(np.sum(r <= 1.02)), "upright": int(sum(row[rule]["upright"] for row in rows)),
+                     "pi0_upright": int(sum(row[rule]["pi0_upright"] for row in rows)),
+                     "median_trials": float(np.median([row[rule]["trials"] for row in rows]))}
+    return out
+
+
+def markdown(out: dict) -> str:
+    s = out["summary"]
+    lines = [f"# Second third-party environment: {ENV_ID} (swing-up)", "",
+             f"Generated by `benchmarks/pendulum.py` on {out['date']} (commit `{out['commit']}`, gymnasium "
+             f"{out['gymnasium']}, jax {out['jax']}, float64); runtime {out['seconds']:.0f} s. `learn` with its "
+             f"defaults, budget {BUDGET} episodes, horizon {HORIZON} steps; crude models (gravity, mass) "
+             + ", ".join(f"`{k}` {v}" for k, v in MODELS.items())
+             + " against the environment's (10, 1); `restart` is the default re-plan, `warm_start_only` is "
+             "`Replan(restart=False)`. Ratio: learned real cost / the reference (the environment's own equations "
+             "planned from the same start and flown; a local optimum, so below 1 is possible). Upright: cos theta "
+             "> 0.95 over the last 20 steps.", "",
+             "| re-plan rule | cases | median ratio | worst ratio | within 1.02x | upright (π0) | median episodes |",
+             "|---|---|---|---|---|---|---|"]
+    for rule, v in s.items():
+        lines.append(f"| `{rule}` | {v['cases']} | {v['median_ratio']:.4f} | {v['worst_ratio']:.3f} | "
+                     f"{v['within_1.02']} | {v['upright']} ({v['pi0_upright']}) | {v['median_trials']:g} |")
+    lines += ["", "| seed | model | reference | π0 ratio | " + " | ".join(f"{k} ratio (episodes)" for k in RULES) + " |",
+              "|---|---|---|---|" + "---|" * len(RULES)]
+    for row in out["rows"]:
+        lines.append(f"| {row['seed']} | {row['model']} | {row['reference_cost']:.2f} | "
+                     f"{row['restart']['pi0_ratio']:.3f} | "
+                     + " | ".join(f"{row[k]['ratio']:.4f} ({row[k]['trials']})" for k in RULES) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10, help="reset seeds 0..N-1 (default 10)")
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    args = parser.parse_args(argv)
+    t0 = time.perf_counter()
+    rows = run(args.seeds, lambda s: print(s, flush=True))
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    out = {"benchmark": "pendulum", "env": ENV_ID, "date": datetime.date.today().isoformat(), "commit": commit,
+           "jax": jax.__version__, "gymnasium": gym.__version__, "python": platform.python_version(),
+           "budget": BUDGET, "horizon": HORIZON, "models": MODELS, "seconds": time.perf_counter() - t0,
+           "summary": summary(rows), "rows": rows}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "pendulum.json").write_text(json.dumps(out, indent=2) + "\n")
+    (args.out / "pendulum.md").write_text(markdown(out))
+    print(markdown(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -249,8 +249,14 @@ class Replan(eqx.Module):
             screened, 1.0018x unscreened); before (``1dfc8f8``) it was the
             1.6 kg craft (4398x against 1.0004x).
         restart: solve the fitted model from ``us0`` too and fly the cheaper
-            in the model (default on; ``benchmarks/results/pendulum.md``
-            measures it on and off).
+            in the model (default on). Measured on and off on Gymnasium's
+            pendulum (``benchmarks/results/pendulum.md``: 21 of 30 cases
+            within 1.02x of the reference against 19). Against the code
+            before it: on the craft it brought unseen craft 23 from 11.67x to
+            1.0000x and saved 23 of 277 trials on the sweep and grid; on the
+            lunar lander's held-out seeds the calm cost without a landing
+            reward kept 5 more flights near rest that it rates below the
+            landings flown (33 of 40 land, against 38).
         enabled: ``False`` turns re-planning off.
     """
 

@@ -19,7 +19,7 @@ found depends on where a solve starts: this is the case for the re-plan's
 ``restart`` (:class:`jaxrl_approx.learning.Replan`), measured here on and off.
 
 The reference is the plan of the environment's own equations (gravity 10,
-mass 1, the speed clip), solved by ``plan_in_model`` from the same initial
+mass 1, the speed clip), planned by ``learn`` (budget one episode: its pi0) from the same initial
 controls (zeros) and flown once. It is a local optimum too, so a learned
 policy can end below it (ratio < 1).
 """
@@ -44,7 +44,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP, Replan, plan_in_model  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, Replan  # noqa: E402
 from jaxrl_approx.systems import GymnasiumSystem  # noqa: E402
 
 ENV_ID = "Pendulum-v1"
@@ -102,9 +102,9 @@ def upright(trial) -> bool:
 def run(seeds: int, log) -> list[dict]:
     rows = []
     for seed in range(seeds):
-        true = problem(seed, 10.0, 1.0).with_dynamics(Pendulum(max_speed=8.0))
-        plan = plan_in_model(true)
-        (reference,) = ja.learn(true, system(seed), budget=1, progress=False).trials
+        true = ja.learn(problem(seed, 10.0, 1.0).with_dynamics(Pendulum(max_speed=8.0)), system(seed), budget=1,
+                        progress=False)  # its pi_0 is the reference: the plan of the environment's own equations
+        (reference,), plan = true.trials, true.model_solution
         for name, (g, m) in MODELS.items():
             p = problem(seed, g, m)
             row = {"seed": seed, "model": name, "g": g, "m": m, "reference_cost": reference.cost,
@@ -153,7 +153,8 @@ def markdown(out: dict) -> str:
     for rule, v in s.items():
         lines.append(f"| `{rule}` | {v['cases']} | {v['median_ratio']:.4f} | {v['worst_ratio']:.3f} | "
                      f"{v['within_1.02']} | {v['upright']} ({v['pi0_upright']}) | {v['median_trials']:g} |")
-    lines += ["", "| seed | model | reference | π0 ratio | " + " | ".join(f"{k} ratio (episodes)" for k in RULES) + " |",
+    lines += ["", "| seed | model | reference | π0 ratio | "
+              + " | ".join(f"{k} ratio (episodes)" for k in RULES) + " |",
               "|---|---|---|---|" + "---|" * len(RULES)]
     for row in out["rows"]:
         lines.append(f"| {row['seed']} | {row['model']} | {row['reference_cost']:.2f} | "

@@ -223,8 +223,9 @@ class Replan(eqx.Module):
     the fitted model, and on a problem with several local optima (a pendulum
     swung up one way or the other) that basin's optimum may be a poor one; on
     an unstable system the incumbent's controls flown open-loop in the model may
-    even start far from any. So (``restart``) the fitted model is also solved as
-    ``pi_0`` was, from the problem's initial controls ``us0``, and that plan is
+    even start far from any. So (``restart``) the fitted model is also solved (with
+    ``solver``) from the problem's initial controls ``us0``, where ``pi_0``'s plan
+    started, and that plan is
     the one flown if the fitted model rates it cheaper by more than the stop
     rule's threshold. Still one trial; the second solve is model-side work only.
 

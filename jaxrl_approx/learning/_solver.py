@@ -443,9 +443,9 @@ class BiasCorrectedDDP(eqx.Module):
 
         sol = solve(jnp.asarray(incumbent.us))
         if self.replan.restart:
-            # the optimum near the incumbent may be a poor one of the fitted model's: solve it as pi_0 was,
-            # from us0, and keep that plan if the fitted model rates it cheaper by more than the stop rule's
-            # threshold (model-side work only; one plan is flown either way)
+            # the optimum near the incumbent may be a poor one of the fitted model's: solve it from us0,
+            # where pi_0's plan started (with the re-plan's solver), and keep that plan if the fitted model
+            # rates it cheaper by more than the stop rule's threshold (model-side work; one plan is flown)
             other = solve(problem.us0)
             if other is not None and (sol is None or float(other.cost) < float(sol.cost)
                                       - self.stop.threshold(float(sol.cost))):

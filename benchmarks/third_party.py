@@ -6,6 +6,9 @@ Run from the repository root (needs ``pip install -e '.[box2d]'``)::
     python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
     python benchmarks/third_party.py --first-seed 20 --seeds 40 --runs settle,pad_reward,settle_wind_reward
                                                  # held-out seeds 20-59 -> third_party_seeds20-59.*
+    python benchmarks/third_party.py --runs settle_reward --seeds 30 --stem third_party_settle_reward_seeds0-29
+    python benchmarks/third_party.py --runs settle_reward --first-seed 30 --seeds 30 \
+        --stem third_party_settle_reward_seeds30-59   # calm air with the landing reward, seeds 0-59 (two halves)
 
 Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).
 
@@ -552,6 +555,9 @@ def main(argv=None) -> int:
                         help=f"only these runs, without vector=3 and timing (of {', '.join(RUNS)})")
     parser.add_argument("--no-vector-learn", action="store_true", help="skip learn on vector=3 (parallel search)")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
+    parser.add_argument("--stem", default=None,
+                        help="the results' file name without .json/.md (default: third_party, or "
+                        "third_party_seeds<first>-<last> for held-out seeds or --runs)")
     parser.add_argument("--markdown-only", action="store_true", help="rewrite the .md from the .json in --out")
     args = parser.parse_args(argv)
     unknown = sorted(set(args.runs or ()) - set(RUNS))
@@ -562,7 +568,8 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = range(args.first_seed, args.first_seed + (2 if args.quick else args.seeds))
-    stem = "third_party" if args.first_seed == 0 and args.runs is None else f"third_party_seeds{seeds[0]}-{seeds[-1]}"
+    stem = args.stem or ("third_party" if args.first_seed == 0 and args.runs is None
+                         else f"third_party_seeds{seeds[0]}-{seeds[-1]}")
     if args.markdown_only:
         (out / f"{stem}.md").write_text(markdown(json.loads((out / f"{stem}.json").read_text())))
         return 0

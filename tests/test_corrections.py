@@ -140,6 +140,33 @@ class Gain(eqx.Module):
         return x + self.gain * u
 
 
+def test_the_fit_is_compiled_for_the_model_not_for_the_function_that_picks_its_leaves(caplog):
+    # a problem built anew (a new learnable= lambda, a new model of the same class) reuses the compiled fit:
+    # it used to compile again for every new lambda (1.8 s of a 2-episode learn on the pendulum benchmark)
+    import logging
+
+    import jax
+
+    x, u = jnp.zeros((8, 1)), jnp.linspace(0.1, 1.0, 8)[:, None]
+    args = (x, u, jnp.zeros(8, int), 2.0 * u, jnp.ones(8, bool))
+    first = ParameterFit().fit_transitions(Gain(jnp.asarray(1.0)), *args, learnable=lambda m: m.gain)
+    with jax.log_compiles(True), caplog.at_level(logging.DEBUG):
+        again = ParameterFit().fit_transitions(Gain(jnp.asarray(1.0)), *args, learnable=lambda m: m.gain)
+    assert not [r for r in caplog.records if "_fit" in r.getMessage()]
+    assert float(again.gain) == float(first.gain) and float(first.gain) == pytest.approx(2.0, rel=1e-3)
+
+    class Shared(eqx.Module):  # one array as two fields: the picked leaf is ambiguous, so where= itself is used
+        gain: object
+        other: object
+
+        def __call__(self, x, u, t):
+            return x + self.gain * u + 0.0 * self.other
+
+    g = jnp.asarray(1.0)
+    shared = ParameterFit(where=lambda m: m.gain).fit_transitions(Shared(g, g), *args)
+    assert float(shared.gain) == pytest.approx(2.0, rel=1e-3) and float(shared.other) == 1.0
+
+
 def test_learnable_leaves_must_be_finite_float_arrays():
     x, u = jnp.zeros((5, 1)), jnp.ones((5, 1))
     args = (x, u, jnp.zeros(5, int), 2 * u, jnp.ones(5, bool))

@@ -82,10 +82,46 @@ def transitions(trials: Sequence[Trial]):
     return flat(xs[:, :-1]), flat(us), flat(ts), flat(xs[:, 1:]), flat(mask)
 
 
+def _positions(where, model) -> tuple | None:
+    """Where the leaves ``where`` picks sit among ``jax.tree_util.tree_leaves(model)``, in ``where``'s order:
+    the fit is compiled for these positions, not for the function ``where`` (a new ``lambda`` per problem
+    would compile it again for every problem, and keep problems of one model class from batching together).
+    ``None`` when a picked leaf is not exactly one of the model's leaves (the fit then takes ``where``)."""
+    leaves = jax.tree_util.tree_leaves(model)
+    positions = []
+    for picked in _leaves(where, model):
+        at = [i for i, leaf in enumerate(leaves) if leaf is picked]
+        if len(at) != 1:
+            return None
+        positions.append(at[0])
+    return tuple(positions) if len(set(positions)) == len(positions) else None
+
+
+def _picker(positions: tuple):
+    """``where`` and ``replace`` for the leaves at ``positions`` (see :func:`_positions`)."""
+
+    def where(model):
+        leaves = jax.tree_util.tree_leaves(model)
+        return tuple(leaves[i] for i in positions)
+
+    def replace(model, values):
+        leaves, treedef = jax.tree_util.tree_flatten(model)
+        for i, v in zip(positions, values):
+            leaves[i] = v
+        return jax.tree_util.tree_unflatten(treedef, leaves)
+
+    return where, replace
+
+
 @batchable
 @eqx.filter_jit
 def _fit(model, where, x, u, t, x_next, mask, prior, iterations):
-    theta0 = _leaves(where, model, check=False)
+    # ``where``: a tuple of leaf positions (:func:`_positions`), or the picking function itself
+    if isinstance(where, tuple):
+        pick, put = _picker(where)
+    else:
+        pick, put = (lambda m: _leaves(where, m, check=False)), (lambda m, v: _with(where, m, v))
+    theta0 = pick(model)
     flat0, unravel = jax.flatten_util.ravel_pytree(theta0)
     # a step that ends with a component exactly zero where the model moves it (velocities zeroed by a contact:
     # resting on a pad, a body asleep) was decided by the contact, not by the physics the leaves describe
@@ -98,7 +134,7 @@ def _fit(model, where, x, u, t, x_next, mask, prior, iterations):
         return jnp.where(flat0 != 0, flat0 * jnp.exp(phi), phi)
 
     def residuals(phi):
-        fitted = _with(where, model, unravel(theta(phi)))
+        fitted = put(model, unravel(theta(phi)))
         return (x_next - jax.vmap(fitted)(x, u, t)) * w[:, None]
 
     r0 = residuals(jnp.zeros_like(flat0))
@@ -180,8 +216,9 @@ class ParameterFit(eqx.Module):
         where = self.picker(learnable)
         if where is None:
             raise ValueError("ParameterFit has no leaves to fit: give where=, or a problem with learnable=.")
-        _leaves(where, model)
-        theta = _fit(model, where, x, u, t, x_next, mask, jnp.asarray(self.prior), self.iterations)
+        positions = _positions(where, model)
+        theta = _fit(model, where if positions is None else positions, x, u, t, x_next, mask,
+                     jnp.asarray(self.prior), self.iterations)
         return _with(where, model, theta)
 
     def fit(self, model, trials: Sequence[Trial], learnable: Callable | None = None):

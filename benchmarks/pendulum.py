@@ -2,7 +2,7 @@
 
 Run from the repository root (needs Gymnasium, in ``pip install -e '.[test]'``)::
 
-    python benchmarks/pendulum.py            # 10 seeds x 3 model errors x 2 re-plan rules (~5 min on 2 cores)
+    python benchmarks/pendulum.py            # 10 seeds x 3 model errors x 2 re-plan rules (~30 s on 2 cores)
     python benchmarks/pendulum.py --seeds 2  # a smoke run
 
 Writes ``pendulum.json`` and ``pendulum.md`` to ``--out`` (default ``benchmarks/results``).
@@ -100,6 +100,9 @@ def upright(trial) -> bool:
 
 
 def run(seeds: int, log) -> list[dict]:
+    for replan in RULES.values():  # compile every kernel once, so that the times below are of the work alone
+        ja.learn(problem(0, *MODELS["heavy"]), system(0), budget=BUDGET, progress=False,
+                 solver=BiasCorrectedDDP(replan=replan))
     rows = []
     for seed in range(seeds):
         true = ja.learn(problem(seed, 10.0, 1.0).with_dynamics(Pendulum(max_speed=8.0)), system(seed), budget=1,
@@ -133,7 +136,12 @@ def summary(rows) -> dict:
         out[rule] = {"cases": len(rows), "median_ratio": float(np.median(r)), "worst_ratio": float(r.max()),
                      "within_1.02": int(np.sum(r <= 1.02)), "upright": int(sum(row[rule]["upright"] for row in rows)),
                      "pi0_upright": int(sum(row[rule]["pi0_upright"] for row in rows)),
-                     "median_trials": float(np.median([row[rule]["trials"] for row in rows]))}
+                     "median_trials": float(np.median([row[rule]["trials"] for row in rows])),
+                     # wall time of learn (model-side solves and episodes; compiled before the first case);
+                     # per episode too, so the rules' different episode counts do not decide it
+                     "median_seconds": float(np.median([row[rule]["seconds"] for row in rows])),
+                     "seconds_per_episode": float(sum(row[rule]["seconds"] for row in rows)
+                                                  / sum(row[rule]["trials"] for row in rows))}
     return out
 
 
@@ -147,12 +155,15 @@ def markdown(out: dict) -> str:
              + " against the environment's (10, 1); `restart` is the default re-plan, `warm_start_only` is "
              "`Replan(restart=False)`. Ratio: learned real cost / the reference (the environment's own equations "
              "planned from the same start and flown; a local optimum, so below 1 is possible). Upright: cos theta "
-             "> 0.95 over the last 20 steps.", "",
-             "| re-plan rule | cases | median ratio | worst ratio | within 1.02x | upright (π0) | median episodes |",
-             "|---|---|---|---|---|---|---|"]
+             "> 0.95 over the last 20 steps. Seconds: the wall time of one case's `learn` (model-side solves and "
+             "episodes; every kernel compiled before the first case), and summed over the cases per episode.", "",
+             "| re-plan rule | cases | median ratio | worst ratio | within 1.02x | upright (π0) | median episodes | "
+             "median seconds | seconds per episode |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for rule, v in s.items():
         lines.append(f"| `{rule}` | {v['cases']} | {v['median_ratio']:.4f} | {v['worst_ratio']:.3f} | "
-                     f"{v['within_1.02']} | {v['upright']} ({v['pi0_upright']}) | {v['median_trials']:g} |")
+                     f"{v['within_1.02']} | {v['upright']} ({v['pi0_upright']}) | {v['median_trials']:g} | "
+                     f"{v['median_seconds']:.2f} | {v['seconds_per_episode']:.3f} |")
     lines += ["", "| seed | model | reference | π0 ratio | "
               + " | ".join(f"{k} ratio (episodes)" for k in RULES) + " |",
               "|---|---|---|---|" + "---|" * len(RULES)]

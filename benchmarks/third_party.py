@@ -152,8 +152,10 @@ RUNS = {"settle": ("settle", None, None), "pad": ("pad", None, None),
         "settle_wind": ("settle", None, WIND), "settle_wind_reward": ("settle", {"success": -LANDING_REWARD}, WIND)}
 
 
+@functools.lru_cache(maxsize=None)
 def costs(aim: float):
-    """``running(x, u, t)`` and ``terminal(x)`` aiming at height ``aim`` over the pad."""
+    """``running(x, u, t)`` and ``terminal(x)`` aiming at height ``aim`` over the pad: the same two functions
+    for every seed (jitted code is keyed by the function, so new ones would compile every kernel again)."""
 
     def running(x, u, t):
         track = x[0] ** 2 + (x[1] - aim) ** 2 + x[2] ** 2 + x[3] ** 2 + x[4] ** 2 + 0.1 * x[5] ** 2
@@ -587,10 +589,10 @@ def main(argv=None) -> int:
         pairs = []
         for seed in seeds:
             pairs.append(run_seed(seed, name, log, vector))
-            # each seed compiles kernels for its own cost functions; a run that kept them all died after 88
-            # seed runs ("LLVM compilation error: Cannot allocate memory", then a segfault), as when the
-            # process's memory maps (vm.max_map_count 65530) run out; cleared, they stay at about 1170
-            jax.clear_caches()
+            # when each seed made its own cost functions, and so compiled its own kernels, a run that kept
+            # them all died after 88 seed runs ("LLVM compilation error: Cannot allocate memory", then a
+            # segfault), as when the process's memory maps (vm.max_map_count 65530) run out; the costs are
+            # now the same functions for every seed (costs is cached), so the kernels are compiled once
             if os.environ.get("THIRD_PARTY_MAPS"):
                 log(f"memory maps: {len(Path('/proc/self/maps').read_text().splitlines())}")
         rows = [p[0] for p in pairs]

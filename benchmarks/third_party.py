@@ -2,9 +2,9 @@
 
 Run from the repository root (needs ``pip install -e '.[box2d]'``)::
 
-    python benchmarks/third_party.py             # 20 seeds x (5 runs + 2 with vector=3), timing (~50 min)
+    python benchmarks/third_party.py             # 20 seeds x (5 runs + 2 with vector=3), timing (~9 min)
     python benchmarks/third_party.py --quick     # 2 seeds, one cost (~1 min)
-    python benchmarks/third_party.py --first-seed 20 --seeds 40 --runs settle,pad_reward,settle_wind_reward
+    python benchmarks/third_party.py --first-seed 20 --seeds 40 --runs settle_wind_reward,pad_reward,settle
                                                  # held-out seeds 20-59 -> third_party_seeds20-59.*
     python benchmarks/third_party.py --runs settle_reward --seeds 30 --stem third_party_settle_reward_seeds0-29
     python benchmarks/third_party.py --runs settle_reward --first-seed 30 --seeds 30 \

@@ -155,7 +155,7 @@ def test_the_fit_is_compiled_for_the_model_not_for_the_function_that_picks_its_l
     assert not [r for r in caplog.records if "_fit" in r.getMessage()]
     assert float(again.gain) == float(first.gain) and float(first.gain) == pytest.approx(2.0, rel=1e-3)
 
-    class Shared(eqx.Module):  # one array as two fields: the picked leaf is ambiguous, so where= itself is used
+    class Shared(eqx.Module):  # one array as two fields: the picked one is found by its path, not its identity
         gain: object
         other: object
 

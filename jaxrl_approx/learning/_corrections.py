@@ -82,19 +82,19 @@ def transitions(trials: Sequence[Trial]):
     return flat(xs[:, :-1]), flat(us), flat(ts), flat(xs[:, 1:]), flat(mask)
 
 
-def _positions(where, model) -> tuple | None:
+def _positions(where, model) -> tuple:
     """Where the leaves ``where`` picks sit among ``jax.tree_util.tree_leaves(model)``, in ``where``'s order:
     the fit is compiled for these positions, not for the function ``where`` (a new ``lambda`` per problem
     would compile it again for every problem, and keep problems of one model class from batching together).
-    ``None`` when a picked leaf is not exactly one of the model's leaves (the fit then takes ``where``)."""
-    leaves = jax.tree_util.tree_leaves(model)
-    positions = []
-    for picked in _leaves(where, model):
-        at = [i for i, leaf in enumerate(leaves) if leaf is picked]
-        if len(at) != 1:
-            return None
-        positions.append(at[0])
-    return tuple(positions) if len(set(positions)) == len(positions) else None
+    Found by path, as ``eqx.tree_at`` replaces them, so an array stored in two fields is told apart."""
+    marks = tuple(object() for _ in _leaves(where, model))
+    marked = eqx.tree_at(lambda m: _leaves(where, m, check=False), model, marks)
+    at = {id(mark): k for k, mark in enumerate(marks)}
+    positions = [0] * len(marks)
+    for i, leaf in enumerate(jax.tree_util.tree_leaves(marked)):
+        if id(leaf) in at:
+            positions[at[id(leaf)]] = i
+    return tuple(positions)
 
 
 def _picker(positions: tuple):
@@ -115,12 +115,8 @@ def _picker(positions: tuple):
 
 @batchable
 @eqx.filter_jit
-def _fit(model, where, x, u, t, x_next, mask, prior, iterations):
-    # ``where``: a tuple of leaf positions (:func:`_positions`), or the picking function itself
-    if isinstance(where, tuple):
-        pick, put = _picker(where)
-    else:
-        pick, put = (lambda m: _leaves(where, m, check=False)), (lambda m, v: _with(where, m, v))
+def _fit(model, positions, x, u, t, x_next, mask, prior, iterations):
+    pick, put = _picker(positions)  # the learnable leaves, by their positions (:func:`_positions`)
     theta0 = pick(model)
     flat0, unravel = jax.flatten_util.ravel_pytree(theta0)
     # a step that ends with a component exactly zero where the model moves it (velocities zeroed by a contact:
@@ -216,9 +212,8 @@ class ParameterFit(eqx.Module):
         where = self.picker(learnable)
         if where is None:
             raise ValueError("ParameterFit has no leaves to fit: give where=, or a problem with learnable=.")
-        positions = _positions(where, model)
-        theta = _fit(model, where if positions is None else positions, x, u, t, x_next, mask,
-                     jnp.asarray(self.prior), self.iterations)
+        theta = _fit(model, _positions(where, model), x, u, t, x_next, mask, jnp.asarray(self.prior),
+                     self.iterations)
         return _with(where, model, theta)
 
     def fit(self, model, trials: Sequence[Trial], learnable: Callable | None = None):

@@ -11,8 +11,8 @@ For each point of the one-factor sweep of ``learning_efficiency.py`` (same true 
 - ``bias``: the thesis's method (zero-order time-varying bias only; no identification of the problem's
   learnable leaves, which today's default adds: ``parameter_fit=None`` in every variant here);
 - ``first_order``: plus the Jacobian correction from the trials around the incumbent (``FirstOrderCorrection``);
-- ``first_order_ridge0.1``: the same with a hundred times the ridge (``ridge=0.1``: corrections shrunk harder
-  toward the crude model's Jacobians);
+- ``first_order_ridge0.001``: the same with a hundredth of the default ridge (``ridge=1e-3``, the default
+  before: corrections shrunk less toward the crude model's Jacobians);
 - ``continuation``: the bias, but a crashed incumbent's model continuation is not linearised around when it
   costs more than twice the real flight (``continuation_limit=2``);
 - ``first_order+continuation``: both.
@@ -44,7 +44,7 @@ _CRUDE = dict(parameter_fit=None, first_order=None)
 VARIANTS = {
     "bias": dict(_CRUDE),
     "first_order": dict(_CRUDE, first_order=FirstOrderCorrection(always=True)),
-    "first_order_ridge0.1": dict(_CRUDE, first_order=FirstOrderCorrection(ridge=0.1, always=True)),
+    "first_order_ridge0.001": dict(_CRUDE, first_order=FirstOrderCorrection(ridge=1e-3, always=True)),
     "continuation": dict(_CRUDE, continuation_limit=2.0),
     "first_order+continuation": dict(_CRUDE, first_order=FirstOrderCorrection(always=True), continuation_limit=2.0),
 }

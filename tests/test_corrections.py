@@ -53,9 +53,15 @@ def test_first_order_correction_reaches_the_true_optimum_where_the_bias_alone_do
                     solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=None))
     first = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
                      solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=FirstOrderCorrection(always=True)))
+    light = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
+                     solver=BiasCorrectedDDP(stop=NEVER_STALL,
+                                             first_order=FirstOrderCorrection(always=True, ridge=1e-3)))
     assert (zero.cost - optimum) / optimum > 1e-4  # a point of small model gradient, not the optimum
-    assert (first.cost - optimum) / optimum < 1e-6
-    assert first.trials_used <= 40
+    # the default ridge (0.1) shrinks the corrections toward the model's Jacobians, which leaves the fixed
+    # point a little off the optimum (measured 2.8e-6); a light ridge reaches it (measured 3.6e-10)
+    assert (first.cost - optimum) / optimum < 1e-5
+    assert (light.cost - optimum) / optimum < 1e-8
+    assert first.trials_used <= 40 and light.trials_used <= 40
 
 
 def test_the_first_order_model_reproduces_the_nominal_and_has_the_trials_jacobians():
@@ -67,14 +73,20 @@ def test_the_first_order_model_reproduces_the_nominal_and_has_the_trials_jacobia
                                for _ in range(3)])
     nominal = trials[0].trajectory
     corrected = CorrectedDynamics(model, TimeVaryingBias.from_trajectory(model, nominal))
-    fo = FirstOrderCorrection(window=3).correct(corrected, nominal, trials, trials[0])
+    fo = FirstOrderCorrection(window=3, ridge=1e-3).correct(corrected, nominal, trials, trials[0])
     ts = jnp.arange(H)
     import jax
 
     np.testing.assert_allclose(jax.vmap(fo)(nominal.xs[:-1], nominal.us, ts), nominal.xs[1:], atol=1e-12)
-    # the input Jacobian is the real one (to the ridge's shrinkage), the state Jacobian stays A
+    # the input Jacobian is the real one (to the light ridge's shrinkage), the state Jacobian stays A
     np.testing.assert_allclose(B_MODEL[None] + fo.dB, np.broadcast_to(B_TRUE, (H, 2, 1)), rtol=2e-3, atol=1e-5)
     np.testing.assert_allclose(fo.dA, 0.0, atol=5e-4)  # A (entries 0.1-1) was right: dA stays ~0
+    # the default ridge is a prior toward the model's Jacobians: the estimate lies between the model's gain and
+    # the real one, and closer to the real one
+    shrunk = FirstOrderCorrection(window=3).correct(corrected, nominal, trials, trials[0])
+    gain = np.asarray(B_MODEL[None] + shrunk.dB)[:, 1, 0]
+    assert np.all((gain > float(B_MODEL[1, 0])) & (gain < float(B_TRUE[1, 0])))
+    assert np.all(gain - float(B_MODEL[1, 0]) > 0.5 * float(B_TRUE[1, 0] - B_MODEL[1, 0]))
 
 
 def test_parameter_fit_recovers_gravity_mass_and_inertia_from_three_trials():

@@ -294,15 +294,31 @@ class FirstOrderCorrection(eqx.Module):
     default scenario's fixed point from 1.005x to 1.0004x. ``always=True``
     applies it to any model.
 
+    The ridge is a prior, not only a guard against a singular Gram matrix: a
+    correction fitted to a few trials of a system whose outcome jumps with
+    small changes (contact, touchdown) is mostly noise, and shrinking it
+    toward the crude model's Jacobians keeps the direction sane. The default
+    ``ridge=0.1`` was chosen on the benchmarks, every run of each otherwise
+    at the library's defaults, against the earlier ``1e-3``: the Gymnasium
+    lunar lander (``benchmarks/third_party.py``, reset seeds 0-259) landed on
+    232 against 201 seeds with ``pad_reward`` and 251 against 247 in wind,
+    and on 260 of 260 either way in calm air; the craft's 38 mismatch points
+    stayed within 1.02x of the oracle with fewer trials at five of them; on a
+    linear-quadratic problem with a 40 % wrong input gain the learned cost
+    is within 3e-6 of the optimum instead of 4e-10 (the shrinkage biases the
+    fixed point slightly; the zero-order bias alone stops 1e-4 away). A
+    smaller ridge suits a smooth, repeatable system.
+
     Attributes:
         window: steps pooled on each side of ``t``.
-        ridge: ridge weight relative to the mean eigenvalue of the data's Gram matrix.
+        ridge: ridge weight relative to the mean eigenvalue of the data's Gram matrix: the pull toward
+            the crude model's Jacobians (see above; ``1e-3`` was the default before).
         iterations: how many of the latest iterations' trials to use.
         always: correct a model that was not identified too.
     """
 
     window: int = eqx.field(default=5, static=True)
-    ridge: float = 1e-3
+    ridge: float = 0.1
     iterations: int = eqx.field(default=2, static=True)
     always: bool = eqx.field(default=False, static=True)
 

@@ -289,7 +289,8 @@ class FirstOrderCorrection(eqx.Module):
     there the remaining Jacobian errors are small and the few trials around
     the incumbent estimate them well. Corrections of a crude model's Jacobians
     from those few trials are large and noisy; on the 22-point mismatch sweep
-    they reached 1.02x the oracle at 5 points against 10 for the bias alone,
+    they reached 1.02x the oracle at 8 points against 10 for the bias alone
+    (``benchmarks/learning_variants.py``),
     while with identification they raised it from 20 to 21 and moved the
     default scenario's fixed point from 1.005x to 1.0004x. ``always=True``
     applies it to any model.
@@ -298,16 +299,17 @@ class FirstOrderCorrection(eqx.Module):
     correction fitted to a few trials of a system whose outcome jumps with
     small changes (contact, touchdown) is mostly noise, and shrinking it
     toward the crude model's Jacobians keeps the direction sane. The default
-    ``ridge=0.1`` was chosen on the benchmarks, every run of each otherwise
-    at the library's defaults, against the earlier ``1e-3``: the Gymnasium
-    lunar lander (``benchmarks/third_party.py``, reset seeds 0-259) landed on
-    232 against 201 seeds with ``pad_reward`` and 251 against 247 in wind,
-    and on 260 of 260 either way in calm air; the craft's 38 mismatch points
-    stayed within 1.02x of the oracle with fewer trials at five of them; on a
-    linear-quadratic problem with a 40 % wrong input gain the learned cost
-    is within 3e-6 of the optimum instead of 4e-10 (the shrinkage biases the
-    fixed point slightly; the zero-order bias alone stops 1e-4 away). A
-    smaller ridge suits a smooth, repeatable system.
+    ``ridge=0.1`` was chosen on the benchmarks against the earlier ``1e-3``
+    (``benchmarks/README.md``). On the Gymnasium lunar lander
+    (``benchmarks/third_party.py``, reset seeds 0-259) it landed on 232
+    seeds against 201 with ``pad_reward`` (4 without the correction) and on
+    251 against 247 in wind, and on all 260 either way in calm air. The
+    craft's 38 mismatch points stayed within 1.02x of the oracle, with 194
+    trials in all instead of 254. On a linear-quadratic problem with a 40 %
+    wrong input gain, the learned cost ends 2.8e-6 above the optimum
+    instead of 3.6e-10: the shrinkage biases the fixed point slightly (the
+    zero-order bias alone stops 1e-4 away). A smaller ridge suits a smooth,
+    repeatable system.
 
     Attributes:
         window: steps pooled on each side of ``t``.

@@ -292,8 +292,9 @@ class FirstOrderCorrection(eqx.Module):
     they reached 1.02x the oracle at 8 points against 10 for the bias alone
     (``benchmarks/learning_variants.py``),
     while with identification they raised it from 20 to 21 and moved the
-    default scenario's fixed point from 1.005x to 1.0004x. ``always=True``
-    applies it to any model.
+    default scenario's fixed point from 1.005x to 1.0004x (both measured
+    when the default ridge was ``1e-3``, before the re-plan and the other
+    defaults of today). ``always=True`` applies it to any model.
 
     The ridge is a prior, not only a guard against a singular Gram matrix: a
     correction fitted to a few trials of a system whose outcome jumps with

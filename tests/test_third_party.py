@@ -1,6 +1,7 @@
 """The crude lunar-lander model and costs of ``benchmarks/third_party.py``: what they claim to be (default
 suite, no Box2D), and against Gymnasium's LunarLanderContinuous-v3 itself (slow, needs Box2D)."""
 
+import dataclasses
 import importlib.util
 from pathlib import Path
 
@@ -132,3 +133,21 @@ def test_the_wind_repeats_in_every_episode_of_a_seed():
     # the problem starts where the windy environment's reset leaves the lander (reset takes one step, in wind)
     windy, still = (np.asarray(tp.problem_for(6, tp.AIMS["settle"], w).x0) for w in (tp.WIND, None))
     assert abs(windy[5] - still[5]) > 5e-3  # measured 0.0117 of angular velocity from one step of turbulence
+
+
+def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(capsys):
+    from jaxrl_approx.learning import BiasCorrectedDDP
+
+    with pytest.raises(SystemExit) as exit_:
+        tp.main(["--variant", "no_replan"])
+    assert exit_.value.code == 2 and "--variant needs --runs" in capsys.readouterr().err
+    default = BiasCorrectedDDP()
+    assert repr(tp.VARIANTS["default"]()) == repr(default)
+    changed = {"ridge1": ("first_order", "ridge", 1.0), "first_order_iterations3": ("first_order", "iterations", 3),
+               "replan_backoff16": ("replan", "backoff", 16.0), "no_replan": ("replan", "enabled", False)}
+    assert set(changed) == set(tp.VARIANTS) - {"default"}
+    for name, (part, field, value) in changed.items():
+        solver = tp.VARIANTS[name]()
+        assert getattr(getattr(solver, part), field) == value != getattr(getattr(default, part), field)
+        assert repr(dataclasses.replace(solver, **{part: getattr(default, part)})) == repr(default)  # nothing else
+    assert tp.RUNS["settle_wind_events"] == ("settle", {"success": -10.0, "crash": 10.0}, tp.WIND)

@@ -10,7 +10,7 @@ Run from the repository root (needs ``pip install -e '.[box2d]'``)::
     python benchmarks/third_party.py --runs settle_reward --first-seed 30 --seeds 30 \
         --stem third_party_settle_reward_seeds30-59   # calm air with the landing reward, seeds 0-59 (two halves)
     python benchmarks/third_party.py --runs pad_reward --seeds 130 --variant no_replan
-                                                 # a solver variant (VARIANTS) -> third_party_no_replan_seeds0-129.*
+                            # a solver variant (VARIANTS) -> third_party_no_replan_pad_reward_seeds0-129.*
 
 Writes ``third_party.json`` and ``third_party.md`` to ``--out`` (default ``benchmarks/results``).
 
@@ -579,7 +579,7 @@ def main(argv=None) -> int:
     parser.add_argument("--no-vector-learn", action="store_true", help="skip learn on vector=3 (parallel search)")
     parser.add_argument("--variant", default="default", choices=sorted(VARIANTS),
                         help="fly this solver variant instead of the defaults (with --runs; results go to "
-                        "third_party_<variant>_seeds<first>-<last>.* unless --stem is given)")
+                        "third_party_<variant>_<run>+..._seeds<first>-<last>.* unless --stem is given)")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
     parser.add_argument("--stem", default=None,
                         help="the results' file name without .json/.md (default: third_party, or "
@@ -598,7 +598,7 @@ def main(argv=None) -> int:
     seeds = range(args.first_seed, args.first_seed + (2 if args.quick else args.seeds))
     stem = args.stem or ("third_party" if args.first_seed == 0 and args.runs is None
                          else f"third_party_seeds{seeds[0]}-{seeds[-1]}" if args.variant == "default"
-                         else f"third_party_{args.variant}_seeds{seeds[0]}-{seeds[-1]}")
+                         else f"third_party_{args.variant}_{'+'.join(args.runs)}_seeds{seeds[0]}-{seeds[-1]}")
     solver = VARIANTS[args.variant]()
     if args.markdown_only:
         (out / f"{stem}.md").write_text(markdown(json.loads((out / f"{stem}.json").read_text())))

@@ -68,6 +68,7 @@ the model's error rather than the cost's design.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import functools
 import json
@@ -279,14 +280,16 @@ def learn_record(seed: int, name: str, problem, result, seconds: float, vector) 
                         for h in result.history]}
 
 
-def plan_failure(seed: int, name: str, problem, vector, error: Exception) -> dict:
+def plan_failure(seed: int, name: str, problem, vector, error: Exception,
+                 solver: BiasCorrectedDDP | None = None) -> dict:
     """The record of a seed whose model plan did not converge (``learn`` refuses it before any episode): how
-    the default solve ended, and, as a diagnosis only, what that plan and learning from it do when flown."""
-    defaults = BiasCorrectedDDP()
-    plan = plan_in_model(problem, solver=defaults.plan, fallbacks=defaults.plan_fallbacks)
+    the solve of ``solver`` (default: the library's) ended, and, as a diagnosis only, what that plan and
+    learning from it with the same solver do when flown."""
+    solver = solver if solver is not None else BiasCorrectedDDP()
+    plan = plan_in_model(problem, solver=solver.plan, fallbacks=solver.plan_fallbacks)
     t0 = time.perf_counter()
     flown = ja.learn(problem, lander_system(seed, RUNS[name][2]), budget=BUDGET, progress=False,
-                     allow_unconverged_plan=True, event_costs=RUNS[name][1])
+                     solver=dataclasses.replace(solver, allow_unconverged_plan=True), event_costs=RUNS[name][1])
     diagnosis = learn_record(seed, name, problem, flown, time.perf_counter() - t0, None)
     return {"seed": seed, "cost": name, "x0": np.asarray(problem.x0).round(4).tolist(), "vector": vector,
             "model_plan": {"converged": bool(plan.success), "error": str(error), "status": ja.ddp.RESULTS[plan.result],
@@ -308,7 +311,7 @@ def run_seed(seed: int, name: str, log, vector: int | None = None, solver: BiasC
         result = ja.learn(problem, system, budget=BUDGET, progress=False, event_costs=events, solver=solver)
     except LearningError as e:  # the default refuses an unconverged plan before any episode
         result = None
-        row = plan_failure(seed, name, problem, vector, e)
+        row = plan_failure(seed, name, problem, vector, e, solver)
     else:
         row = learn_record(seed, name, problem, result, time.perf_counter() - t0, vector)
     finally:

@@ -5,6 +5,7 @@ import dataclasses
 import importlib.util
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -135,7 +136,7 @@ def test_the_wind_repeats_in_every_episode_of_a_seed():
     assert abs(windy[5] - still[5]) > 5e-3  # measured 0.0117 of angular velocity from one step of turbulence
 
 
-def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(capsys):
+def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(capsys, monkeypatch):
     from jaxrl_approx.learning import BiasCorrectedDDP
 
     with pytest.raises(SystemExit) as exit_:
@@ -143,6 +144,7 @@ def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(c
     assert exit_.value.code == 2 and "--variant needs --runs" in capsys.readouterr().err
     default = BiasCorrectedDDP()
     assert repr(tp.VARIANTS["default"]()) == repr(default)
+    assert eqx.tree_equal(default, BiasCorrectedDDP.from_options())  # what learn flies without solver=
     changed = {"ridge1": ("first_order", "ridge", 1.0), "first_order_iterations3": ("first_order", "iterations", 3),
                "replan_backoff16": ("replan", "backoff", 16.0), "no_replan": ("replan", "enabled", False)}
     assert set(changed) == set(tp.VARIANTS) - {"default"}
@@ -151,3 +153,18 @@ def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(c
         assert getattr(getattr(solver, part), field) == value != getattr(getattr(default, part), field)
         assert repr(dataclasses.replace(solver, **{part: getattr(default, part)})) == repr(default)  # nothing else
     assert tp.RUNS["settle_wind_events"] == ("settle", {"success": -10.0, "crash": 10.0}, tp.WIND)
+    # a seed whose plan is refused is diagnosed with the variant's solver, only its plan allowed unconverged
+    flown = {}
+
+    def learn(problem, system, **kw):
+        flown.update(kw)
+        raise KeyboardInterrupt  # stop there: nothing is flown
+
+    monkeypatch.setattr(tp.ja, "learn", learn)
+    monkeypatch.setattr(tp, "lander_system", lambda seed, env=None, **kw: None)
+    running, terminal = tp.costs(tp.AIMS["pad"])  # the problem from a lander state, no Box2D reset
+    problem = ja.ControlProblem(tp.lander, running, terminal, REST, jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]),
+                                (tp.HORIZON, 1)), jnp.asarray(tp.LOWER), jnp.asarray(tp.UPPER))
+    with pytest.raises(KeyboardInterrupt):
+        tp.plan_failure(0, "pad", problem, None, RuntimeError("refused"), tp.VARIANTS["no_replan"]())
+    assert flown["solver"].allow_unconverged_plan and not flown["solver"].replan.enabled

@@ -23,6 +23,7 @@ from ._nominal import ReplayThenModel as ReplayThenModel
 from ._nominal import nominal_trajectory as nominal_trajectory
 from ._parts import AbstractRealSearch as AbstractRealSearch
 from ._parts import AutoSearch as AutoSearch
+from ._parts import EventProbe as EventProbe
 from ._parts import ModelScreen as ModelScreen
 from ._parts import ParallelSearch as ParallelSearch
 from ._parts import RelativeImprovement as RelativeImprovement

@@ -82,7 +82,7 @@ def restore_state(recorder: TrialRecorder, setup: str = "") -> LearnState | None
                            steps=tuple(float(a) for a in f["steps"]), failures=int(f["failures"]),
                            stalled=int(f["stalled"]), result=f["result"], history=history, trials=int(f["trials"]),
                            plan=plan, fitted_at=tuple(float(v) for v in f["fitted_at"]),
-                           replans_failed=int(f["replans_failed"]))
+                           replans_failed=int(f["replans_failed"]), probed=bool(f.get("probed", False)))
         if state.result is not None:
             status(state.result)  # a known status name
     except (KeyError, TypeError, ValueError) as e:

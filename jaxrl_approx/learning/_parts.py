@@ -11,10 +11,13 @@ import abc
 from collections.abc import Sequence
 
 import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import check_int, check_real
+from ..core import Policy, check_int, check_real
+from ..core._checks import as_bounds
 from ..systems import Trial, TrialRecorder
 
 
@@ -284,3 +287,76 @@ class Replan(eqx.Module):
         moved, scale = np.abs(now - then), np.abs(then)
         change = np.divide(moved, scale, out=np.where(moved > 0, np.inf, 0.0), where=scale > 0)
         return bool(np.max(change) > self.min_change * self.backoff**failed)
+
+
+@eqx.filter_jit
+def _cheapest_control(running_cost, x, u, t, lower, upper):
+    """The controls in the box that minimise ``running_cost(x, ., t)`` (one box QP of its second-order expansion
+    at ``u``: exact for a cost quadratic in the controls), and whether that QP was solved."""
+    g = jax.grad(running_cost, argnums=1)(x, u, t)
+    h = jax.hessian(running_cost, argnums=1)(x, u, t)
+    qp = ddp.boxqp(0.5 * (h + h.T), g, lower - u, upper - u)
+    return u + qp.x, qp.status != ddp.BoxQPStatus.indefinite
+
+
+class EventProbe(eqx.Module):
+    """One trial for an event the cost rewards but no trial has reached (a negative entry of ``event_costs``,
+    for example a landing reward ``{"success": -10}``), before a run ends without it.
+
+    An improvement direction does not see such an event (the model has none): the reward only changes which
+    flown trials the loop keeps. A run in which no trial happens to reach the event ends as if there were no
+    reward: on the lunar lander of ``benchmarks/third_party.py`` every miss with the landing reward is a run in
+    which no episode came to rest, the lander sliding on the pad or holding itself there with an engine firing
+    (an engine that fires keeps the body awake).
+
+    So when the run is about to end without the event (one trial left, or a stop status with trials left) and
+    the incumbent flew its whole horizon, the loop flies the incumbent once more with its controls held, from
+    the step at which it had arrived, at the running cost's cheapest controls in the box (for a cost of ``u²``,
+    zero: the engines off), open loop: the trial a goal reached by stopping (landed at rest, parked, holding a
+    pose) is missing. It replaces the incumbent if its real cost, event terms included, is lower, and the run
+    then goes on while trials are left. Once per run; never without a rewarded event (the craft's runs are
+    unchanged), and not in :class:`~jaxrl_approx.learning.NoiseAware`.
+
+    Attributes:
+        arrived: the incumbent has arrived at the first step from which every state component stays within
+            this fraction of its range over the flight of its final value (in ``(0, 1]``).
+        enabled: ``False`` turns the probe off.
+    """
+
+    arrived: float = 0.2
+    enabled: bool = eqx.field(default=True, static=True)
+
+    def __check_init__(self):
+        check_real(self.arrived, "EventProbe.arrived", low=0.0, high=1.0, low_open=True)
+
+    def due(self, recorder: TrialRecorder, incumbent: Trial) -> bool:
+        """Whether a trial is left, the incumbent flew its whole horizon, and some event that ``recorder``'s
+        event costs reward has ended no recorded trial."""
+        rewarded = {event for event, cost in recorder.event_costs.items() if cost < 0}
+        reached = {t.event for t in recorder.trials}
+        return bool(self.enabled and recorder.remaining > 0 and incumbent.done_at is None and rewarded - reached)
+
+    def arrival(self, xs) -> int:
+        """The step at which the flight ``xs (H+1, n)`` had arrived (:attr:`arrived`)."""
+        xs = np.asarray(xs, float)
+        span = np.ptp(xs, axis=0)
+        off = np.abs(xs - xs[-1]) > self.arrived * span
+        outside = np.nonzero(off.any(axis=1))[0]
+        return int(outside[-1] + 1) if len(outside) else 0
+
+    def policy(self, problem, incumbent: Trial):
+        """The incumbent's policy held at the cheapest controls from its arrival on (``None`` when it arrives
+        only at the end, or the cheapest controls are not defined there)."""
+        pol = incumbent.policy
+        horizon = int(np.asarray(incumbent.us).shape[0])
+        k = self.arrival(incumbent.xs)
+        if k >= horizon or not isinstance(pol, Policy):
+            return None
+        lo, hi = as_bounds(problem.lower, problem.upper, horizon, pol.us.shape[-1], pol.us.dtype)
+        lo, hi = (jnp.full(pol.us.shape[-1], fill, pol.us.dtype) if b is None else b[k]
+                  for b, fill in ((lo, -jnp.inf), (hi, jnp.inf)))
+        u, ok = _cheapest_control(problem.running_cost, jnp.asarray(incumbent.xs[k]), jnp.asarray(incumbent.us[k]),
+                                  jnp.asarray(k), lo, hi)
+        if not (bool(ok) and bool(jnp.all(jnp.isfinite(u)))):
+            return None
+        return Policy(us=pol.us.at[k:].set(u), xs=pol.xs, K=pol.K.at[k:].set(0.0))

@@ -16,7 +16,9 @@ r"""Learning with an inaccurate model as an iterative solver (Abbeel, Quigley & 
    the policy ``u = a[t] + alpha k[t] + K[t] (x - s[t])``, one real trial per
    ``alpha``.
 7. Stop (:class:`RelativeImprovement`), or after a failed search move the steps
-   below every step already flown and raise ``mu`` (:class:`Safeguard`).
+   below every step already flown and raise ``mu`` (:class:`Safeguard`). Before a
+   run whose cost rewards an event that no trial has reached ends, one trial holds
+   the incumbent at the cost's cheapest controls once it has arrived (:class:`EventProbe`).
 
 :class:`BiasCorrectedDDP` holds the options as objects and runs the loop as
 ``init`` (steps 1-3), ``step`` (one iteration of 4-7), ``terminate`` and
@@ -45,6 +47,7 @@ from ._nominal import nominal_trajectory
 from ._parts import (
     AbstractRealSearch,
     AutoSearch,
+    EventProbe,
     ModelScreen,
     RelativeImprovement,
     Replan,
@@ -72,6 +75,7 @@ class LearnState(NamedTuple):
         fitted_at: the learnable leaves (flattened floats) the last re-plan was solved with, the model's
             own values before any; ``()`` when nothing is learnable.
         replans_failed: re-plans in a row that did not improve the real cost.
+        probed: whether the :class:`EventProbe` has flown its trial (once per run).
     """
 
     iteration: int
@@ -86,6 +90,11 @@ class LearnState(NamedTuple):
     plan: ddp.Solution
     fitted_at: tuple = ()
     replans_failed: int = 0
+    probed: bool = False
+
+
+#: The stops with trials left at which the :class:`EventProbe` flies its trial first.
+PROBED_STOPS = ("converged", "line_search_failed", "regularisation_exhausted")
 
 
 class _Found(NamedTuple):
@@ -290,6 +299,10 @@ class BiasCorrectedDDP(eqx.Module):
             the model's error, it crashed too and was not kept; the sweep's learned costs
             moved in the sixth digit (the second crash is fitted too) at one trial more
             (median trials to 1.02x the oracle: 3 against 2). Not in :class:`NoiseAware`.
+        probe: before a run with a rewarded event (``event_costs`` with a negative entry) ends without
+            any trial reaching it, fly the incumbent once more with its controls held at the running cost's
+            cheapest from the step it had arrived (:class:`EventProbe`); ``None``: never. Never due on the
+            craft (no rewarded event). Not in :class:`NoiseAware`.
         regularisation: the ``mu`` schedule of the corrected-model backward pass
             (a :class:`~jaxrl_approx.ddp.Regularisation`; default start 0, floor 1e-6,
             cap 1e8, factor 4, not accelerated).
@@ -319,6 +332,7 @@ class BiasCorrectedDDP(eqx.Module):
     allow_unconverged_plan: bool = eqx.field(default=False, static=True)
     pi0_feedback: ddp.AbstractDDPSolver | None = None
     crash_feedback: ddp.AbstractDDPSolver | None = eqx.field(default_factory=ddp.ILQR)
+    probe: EventProbe | None = EventProbe()
     noise: object = None  # a NoiseAware (learning/_noise.py), or None
 
     def __check_init__(self):
@@ -370,6 +384,18 @@ class BiasCorrectedDDP(eqx.Module):
         incumbent = recorder.trials[state.incumbent]
         if not _finite(incumbent):
             return state._replace(result="nonfinite_trial")
+        reserve = int(self._probe_due(recorder, state))  # the event probe keeps the last trial
+        if reserve and recorder.remaining == 1:
+            return self._probe(problem, recorder, state, result=None)
+        new = self._iterate(problem, recorder, state, incumbent, reserve)
+        if self._probe_due(recorder, new) and (new.result in PROBED_STOPS or recorder.remaining == 1):
+            return self._probe(problem, recorder, new, result=new.result)  # about to stop without the event
+        return new
+
+    def _iterate(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState, incumbent: Trial,
+                 reserve: int = 0) -> LearnState:
+        """Steps 4-7 once: re-plan or bias-corrected direction, line search, safeguards, stop rule; the line
+        search leaves ``reserve`` trials of the budget unflown."""
         model, values = self._identified(problem, recorder.trials, problem.learnable)
         traj = self.nominal(problem, model, incumbent)
         bias = TimeVaryingBias.from_trajectory(model, traj)
@@ -378,8 +404,8 @@ class BiasCorrectedDDP(eqx.Module):
             state, accepted = self._replan(problem, recorder, state, incumbent, model, values, zero_order, traj)
             if accepted:
                 return state
-            if recorder.remaining <= 0:
-                return state._replace(result="budget")
+            if recorder.remaining <= reserve:  # none left for the line search (the probe's, when reserved)
+                return state if recorder.remaining > 0 else state._replace(result="budget")
         threshold = self.stop.threshold(incumbent.cost)
         found, traj, bias = self.find(problem, recorder.trials, incumbent,
                                       lambda m: self.nominal(problem, m, incumbent), values, traj, zero_order,
@@ -392,7 +418,7 @@ class BiasCorrectedDDP(eqx.Module):
         flown = [t.policy for t in recorder.trials[incumbent.index + 1:]]
         candidates, policies = self.safeguard.unflown(
             found.candidates, [found.direction.policy(traj, a) for a in found.candidates], flown)
-        candidates, policies = candidates[: recorder.remaining], policies[: recorder.remaining]
+        candidates, policies = candidates[: recorder.remaining - reserve], policies[: recorder.remaining - reserve]
         trials: list[Trial] = []
         if candidates:
             trials = self.search.fly(recorder, policies, candidates, incumbent.cost, iteration)
@@ -476,6 +502,32 @@ class BiasCorrectedDDP(eqx.Module):
         return state._replace(iteration=iteration, incumbent=trial.index, steps=self.alphas, failures=0,
                               replans_failed=state.replans_failed if small else 0,
                               history=state.history + (row,), trials=recorder.used), True
+
+    def _probe_due(self, recorder: TrialRecorder, state: LearnState) -> bool:
+        return self.probe is not None and not state.probed and self.probe.due(recorder,
+                                                                              recorder.trials[state.incumbent])
+
+    def _probe(self, problem, recorder: TrialRecorder, state: LearnState, result: str | None) -> LearnState:
+        """The :class:`EventProbe`'s trial; it becomes the incumbent if cheaper, and the run goes on (else it ends
+        with ``result``, the status it was stopping with, or ``None`` to go on to the budget)."""
+        state = state._replace(probed=True, result=result)
+        incumbent = recorder.trials[state.incumbent]
+        policy = self.probe.policy(problem, incumbent)
+        flown = [t.policy for t in recorder.trials[incumbent.index + 1:]] + [incumbent.policy]
+        _, policies = self.safeguard.unflown([1.0], [] if policy is None else [policy], flown)
+        if not policies:
+            return state
+        iteration = state.iteration + 1
+        (trial,) = recorder.run(policies, iteration=iteration, label="probe")
+        better = trial.cost < incumbent.cost
+        row = dict(iteration=iteration, real_cost=min(trial.cost, incumbent.cost), predicted_cost=float("nan"),
+                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
+                   mu=state.mu, improved=bool(better), replanned=False)
+        state = state._replace(iteration=iteration, history=state.history + (row,), trials=recorder.used)
+        if not better:
+            return state
+        recorder.mark_accepted(trial)
+        return state._replace(incumbent=trial.index, steps=self.alphas, failures=0, stalled=0, result=None)
 
     def _update(self, recorder: TrialRecorder, state: LearnState, incumbent: Trial, trials: list) -> LearnState:
         """Acceptance and the safeguards after a line search."""

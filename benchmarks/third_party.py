@@ -51,7 +51,11 @@ landing is lowered by 10 cost units (about half of a typical flight's cost,
 15-30; the reward only reorders flights, and a landing and a hover differ by
 1-2 units: rewards of 3, 10 and 100 flew the same episodes on seeds 0, 2 and
 5). The model and its improvement direction do not see the reward: it
-acts through which flights the loop accepts. ``settle`` and ``settle_reward``
+acts through which flights the loop accepts, and through ``learn``'s event
+probe (``EventProbe``): before a run ends with no episode landed, one episode
+flies the incumbent with the engines off from the step where it had arrived,
+the episode a landing needs (a firing engine keeps the body awake, so it never
+rests). ``settle`` and ``settle_reward``
 (``settle`` with the same landing reward) are also learned with ``vector=3``
 (``AsyncVectorEnv``: the line search flies its three steps at once), and the
 vector part times a 3-step line search on the sequential ``GymnasiumSystem``
@@ -168,7 +172,8 @@ VARIANTS = {"default": BiasCorrectedDDP,
             "ridge1": lambda: BiasCorrectedDDP(first_order=FirstOrderCorrection(ridge=1.0)),
             "first_order_iterations3": lambda: BiasCorrectedDDP(first_order=FirstOrderCorrection(iterations=3)),
             "replan_backoff16": lambda: BiasCorrectedDDP(replan=Replan(backoff=16.0)),
-            "no_replan": lambda: BiasCorrectedDDP(replan=Replan(enabled=False))}
+            "no_replan": lambda: BiasCorrectedDDP(replan=Replan(enabled=False)),
+            "no_probe": lambda: BiasCorrectedDDP(probe=None)}
 
 
 @functools.lru_cache(maxsize=None)
@@ -251,6 +256,17 @@ def trial_record(t, cost, event_costs=None) -> dict:
             "main_on_near_pad": int(np.sum(near & (us[:end, 0] > 0.5))),
             "side_on_near_pad": int(np.sum(near & (np.abs(us[:end, 1]) > 0.5))),
             "cost_of_unflown_controls": t.cost - events - float(cost(t.xs, idle))}
+
+
+def probe_sentence(rows) -> str:
+    """Where the event probe (``EventProbe``: the incumbent with its engines off from its arrival) flew, and
+    where its episode landed; empty when it flew nowhere."""
+    probes = {r["seed"]: t for r in rows for t in r["trials"] if t["label"] == "probe"}
+    if not probes:
+        return ""
+    landed = [s for s, t in probes.items() if t["success"]]
+    return (f" The event probe flew on {len(probes)} seeds ({', '.join(map(str, probes))}); its episode landed on "
+            f"{len(landed)}" + (f" ({', '.join(map(str, landed))})." if landed else "."))
 
 
 def outcome(r: dict) -> dict:
@@ -506,7 +522,8 @@ def markdown(result: dict) -> str:
                   f"seeds, the learned policy on {sm['learned_success']}; some episode succeeds within the budget on "
                   f"{sm['any_success_within_budget']}. Reward ≥ 200: π0 {sm['pi0_solved_200']}, learned "
                   f"{sm['learned_solved_200']}. Episodes that flew exactly as an earlier one of the same seed: "
-                  f"{sm['repeated_flights']}.", "", md_table(*seed_rows(block["rows"])), ""]
+                  f"{sm['repeated_flights']}." + probe_sentence(block["rows"]), "", md_table(*seed_rows(block["rows"])),
+                  ""]
     if result["vector_timing"]:
         v0 = result["vector_timing"][0]
         lines += ["## Parallel trials: a 3-step line search", "",

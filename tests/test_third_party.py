@@ -147,7 +147,10 @@ def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(c
     assert eqx.tree_equal(default, BiasCorrectedDDP.from_options())  # what learn flies without solver=
     changed = {"ridge1": ("first_order", "ridge", 1.0), "first_order_iterations3": ("first_order", "iterations", 3),
                "replan_backoff16": ("replan", "backoff", 16.0), "no_replan": ("replan", "enabled", False)}
-    assert set(changed) == set(tp.VARIANTS) - {"default"}
+    assert set(changed) | {"no_probe"} == set(tp.VARIANTS) - {"default"}
+    no_probe = tp.VARIANTS["no_probe"]()
+    assert no_probe.probe is None and default.probe is not None
+    assert repr(dataclasses.replace(no_probe, probe=default.probe)) == repr(default)
     for name, (part, field, value) in changed.items():
         solver = tp.VARIANTS[name]()
         assert getattr(getattr(solver, part), field) == value != getattr(getattr(default, part), field)
@@ -168,3 +171,12 @@ def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(c
     with pytest.raises(KeyboardInterrupt):
         tp.plan_failure(0, "pad", problem, None, RuntimeError("refused"), tp.VARIANTS["no_replan"]())
     assert flown["solver"].allow_unconverged_plan and not flown["solver"].replan.enabled
+
+
+def test_the_report_says_where_the_event_probe_flew_and_landed():
+    def row(seed, *labels_events):
+        return {"seed": seed, "trials": [{"label": lab, "success": ev == "success"} for lab, ev in labels_events]}
+
+    rows = [row(3, ("pi0", None), ("probe", "success")), row(5, ("pi0", None)), row(8, ("probe", None))]
+    assert tp.probe_sentence(rows) == " The event probe flew on 2 seeds (3, 8); its episode landed on 1 (3)."
+    assert tp.probe_sentence([row(5, ("pi0", None))]) == ""

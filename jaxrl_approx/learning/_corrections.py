@@ -302,8 +302,8 @@ class FirstOrderCorrection(eqx.Module):
     toward the crude model's Jacobians keeps the direction sane. The default
     ``ridge=0.1`` was chosen on the benchmarks against the earlier ``1e-3``
     (``benchmarks/README.md``). On the Gymnasium lunar lander
-    (``benchmarks/third_party.py``, reset seeds 0-259) it landed on 232
-    seeds against 201 with ``pad_reward`` (4 without the correction) and on
+    (``benchmarks/third_party.py``, reset seeds 0-259, before the event
+    probe) it landed on 232 seeds against 201 with ``pad_reward`` (4 without the correction) and on
     251 against 247 in wind, and on all 260 either way in calm air. The
     craft's 38 mismatch points stayed within 1.02x of the oracle, with 194
     trials in all instead of 254. On a linear-quadratic problem with a 40 %

@@ -317,6 +317,11 @@ class EventProbe(eqx.Module):
     then goes on while trials are left. Once per run; never without a rewarded event (the craft's runs are
     unchanged), and not in :class:`~jaxrl_approx.learning.NoiseAware`.
 
+    On the lander (``benchmarks/README.md``, "The event probe", reset seeds 0-259) it flew on 31 seeds with the
+    landing reward at the pad's height and was the first landing on 27: 255 of 260 land, against 231 without
+    it; in wind with the reward it flew on 5 and landed 1 (252 against 251). A probe that does not rest costs
+    one trial.
+
     Attributes:
         arrived: the incumbent has arrived at the first step from which every state component stays within
             this fraction of its range over the flight of its final value (in ``(0, 1]``).

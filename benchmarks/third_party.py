@@ -265,7 +265,8 @@ def probe_sentence(rows) -> str:
     if not probes:
         return ""
     landed = [s for s, t in probes.items() if t["success"]]
-    return (f" The event probe flew on {len(probes)} seeds ({', '.join(map(str, probes))}); its episode landed on "
+    seeds = "seed" if len(probes) == 1 else "seeds"
+    return (f" The event probe flew on {len(probes)} {seeds} ({', '.join(map(str, probes))}); its episode landed on "
             f"{len(landed)}" + (f" ({', '.join(map(str, landed))})." if landed else "."))
 
 

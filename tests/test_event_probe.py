@@ -44,9 +44,10 @@ PROBLEM = ja.ControlProblem(cart, lambda x, u, t: (x[0] - 1) ** 2 + 0.1 * x[1] *
                             lambda x: 10 * ((x[0] - 1) ** 2 + x[1] ** 2), jnp.zeros(2), jnp.zeros((H, 1)),
                             lower=-jnp.ones(1), upper=jnp.ones(1))
 REWARD = {"success": -5.0}
+DEFAULT = EventProbe()
 
 
-def fly(budget=8, event_costs=REWARD, probe=EventProbe(), **kw):
+def fly(budget=8, event_costs=REWARD, probe=DEFAULT, **kw):
     park = Park()
     system = BlackBoxSystem(park.reset, park.step, H, lower=-np.ones(1), upper=np.ones(1))
     res = ja.learn(PROBLEM, system, budget=budget, progress=False, event_costs=event_costs,

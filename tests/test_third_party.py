@@ -180,4 +180,5 @@ def test_the_report_says_where_the_event_probe_flew_and_landed():
     rows = [row(3, ("pi0", None), ("probe", "success")), row(5, ("pi0", None)), row(8, ("probe", None))]
     assert tp.probe_sentence(rows) == " The event probe flew on 2 seeds (3, 8); its episode landed on 1 (3)."
     assert tp.probe_sentence([row(5, ("pi0", None))]) == ""
-    assert tp.probe_sentence([row(8, ("probe", None))]) == " The event probe flew on 1 seed (8); its episode landed on 0."
+    one = " The event probe flew on 1 seed (8); its episode landed on 0."
+    assert tp.probe_sentence([row(8, ("probe", None))]) == one

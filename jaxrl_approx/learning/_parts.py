@@ -319,8 +319,9 @@ class EventProbe(eqx.Module):
 
     On the lander (``benchmarks/README.md``, "The event probe", reset seeds 0-259) it flew on 31 seeds with the
     landing reward at the pad's height and was the first landing on 27: 255 of 260 land, against 231 without
-    it; in wind with the reward it flew on 5 and landed 1 (252 against 251). A probe that does not rest costs
-    one trial.
+    it; in wind with the reward it flew on 5 and landed 1 (252 against 251). On held-out seeds 260-319: 59 of
+    60 against 55, and 58 against 57. A probe that does not rest costs one trial, which can be the landing the
+    last line-search step would have flown (one of the 47 seeds probed).
 
     Attributes:
         arrived: the incumbent has arrived at the first step from which every state component stays within

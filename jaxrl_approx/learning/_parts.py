@@ -11,13 +11,13 @@ import abc
 from collections.abc import Sequence
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
 from ..core import Policy, check_int, check_real
 from ..core._checks import as_bounds
+from ..ddp._derivatives import grad_and_hessian
 from ..systems import Trial, TrialRecorder
 
 
@@ -293,9 +293,8 @@ class Replan(eqx.Module):
 def _cheapest_control(running_cost, x, u, t, lower, upper):
     """The controls in the box that minimise ``running_cost(x, ., t)`` (one box QP of its second-order expansion
     at ``u``: exact for a cost quadratic in the controls), and whether that QP was solved."""
-    g = jax.grad(running_cost, argnums=1)(x, u, t)
-    h = jax.hessian(running_cost, argnums=1)(x, u, t)
-    qp = ddp.boxqp(0.5 * (h + h.T), g, lower - u, upper - u)
+    g, h = grad_and_hessian(lambda v: running_cost(x, v, t), u)  # DDP's own l_u, l_uu
+    qp = ddp.boxqp(h, g, lower - u, upper - u)
     return u + qp.x, qp.status != ddp.BoxQPStatus.indefinite
 
 
@@ -358,9 +357,9 @@ class EventProbe(eqx.Module):
         k = self.arrival(incumbent.xs)
         if k >= horizon or not isinstance(pol, Policy):
             return None
-        lo, hi = as_bounds(problem.lower, problem.upper, horizon, pol.us.shape[-1], pol.us.dtype)
-        lo, hi = (jnp.full(pol.us.shape[-1], fill, pol.us.dtype) if b is None else b[k]
-                  for b, fill in ((lo, -jnp.inf), (hi, jnp.inf)))
+        m = pol.us.shape[-1]
+        lo, hi = as_bounds(problem.lower, problem.upper, horizon, m, pol.us.dtype)  # both None, or both (H, m)
+        lo, hi = (jnp.full(m, -jnp.inf), jnp.full(m, jnp.inf)) if lo is None else (lo[k], hi[k])
         u, ok = _cheapest_control(problem.running_cost, jnp.asarray(incumbent.xs[k]), jnp.asarray(incumbent.us[k]),
                                   jnp.asarray(k), lo, hi)
         if not (bool(ok) and bool(jnp.all(jnp.isfinite(u)))):

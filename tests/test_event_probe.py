@@ -66,8 +66,8 @@ def test_the_probe_reaches_a_rewarded_event_the_line_search_never_flies():
     # the reward is what makes it the incumbent: its cost without the reward is within 0.1 of the flight it holds
     assert probe.cost == pytest.approx(float(PROBLEM.cost(probe.xs, probe.us)) - 5.0, rel=1e-12)
     assert abs(float(PROBLEM.cost(probe.xs, probe.us)) - before.cost) < 0.1
-    # held from the arrival on: the incumbent's controls before it, exactly zero (the cost's cheapest) after
-    k = EventProbe().arrival(before.xs)
+    # held from halfway between the arrival and the horizon: the incumbent's controls before, exactly 0 after
+    k = EventProbe().held_from(before.xs)
     assert 0 < k < probe.done_at
     np.testing.assert_array_equal(np.asarray(probe.policy.us[:k]), np.asarray(before.policy.us[:k]))
     np.testing.assert_allclose(np.asarray(probe.policy.us[k:]), 0.0, atol=1e-12)
@@ -99,19 +99,27 @@ def test_a_run_with_its_probe_resumes_without_flying_again(tmp_path):
     assert again.cost == first.cost
 
 
-def test_arrival_is_where_every_component_stays_near_its_final_value():
+def test_arrival_is_the_first_step_near_the_final_state_and_the_hold_waits_half_the_rest():
     t = np.arange(11.0)
     xs = np.stack([np.minimum(t, 5.0), np.where(t < 5, 1.0, 0.0)], axis=1)  # moves 5 steps, then still
-    assert EventProbe().arrival(xs) == 5
-    assert EventProbe(arrived=1.0).arrival(xs) == 0
-    xs[9, 1] = 0.5  # a late excursion beyond 20 % of the component's range
-    assert EventProbe().arrival(xs) == 10
-    assert EventProbe().arrival(np.ones((4, 2))) == 0  # nothing moves
+    # RMS of the relative distances at step 4: sqrt((0.2² + 1²) / 2) = 0.72; at step 5: 0
+    assert EventProbe().arrival(xs) == 5 and EventProbe().held_from(xs) == 5 + 5 // 2
+    assert EventProbe(arrived=1.0).arrival(xs) == 0  # sqrt((1 + 1) / 2) = 1 at the start
+    assert EventProbe(wait=0.0).held_from(xs) == 5 and EventProbe(wait=0.9).held_from(xs) == 5 + 4
+    late = xs.copy()
+    late[9, 1] = 0.5  # a late excursion (RMS 0.35) does not move the first arrival
+    assert EventProbe().arrival(late) == 5
+    # components that never move do not dilute the distance (with ten of them step 4 would read 0.29)
+    still = np.concatenate([xs, np.ones((11, 10))], axis=1)
+    assert EventProbe().arrival(still) == 5
+    assert EventProbe().arrival(np.ones((4, 2))) == 0 and EventProbe().held_from(np.ones((4, 2))) == 1
+    going = np.stack([t, t], axis=1)  # still moving at the end: it arrives only there
+    assert EventProbe().arrival(going) == 7 and EventProbe(arrived=0.05).arrival(going) == 10
 
 
 def _trial(m=2):
     t = np.arange(11.0)
-    xs = np.stack([np.minimum(t, 5.0)], axis=1)  # within 20 % of its range (1.0) of the end from step 4
+    xs = np.stack([np.minimum(t, 5.0)], axis=1)  # within 30 % of its range (1.5) of the end from step 4
     policy = ja.Policy(us=jnp.full((10, m), 0.3), xs=jnp.asarray(xs), K=jnp.ones((10, m, 1)))
     return Trial(index=0, iteration=0, alpha=float("nan"), cost=1.0, xs=xs, us=np.full((10, m), 0.3), done_at=None,
                  policy=policy)
@@ -125,13 +133,14 @@ def _problem(running_cost, m=2):
 def test_the_held_control_is_the_box_minimiser_of_the_running_cost():
     cost = lambda x, u, t: (u[0] - 2.0) ** 2 + (u[1] + 0.5) ** 2 + x[0] * u[1]  # noqa: E731
     trial = _trial()
-    assert EventProbe().arrival(trial.xs) == 4
-    pol = EventProbe().policy(_problem(cost), trial)  # at x = 4: u1 = -0.5 - 4 / 2, clipped
-    np.testing.assert_allclose(np.asarray(pol.us[4:]), [[1.0, -1.0]] * 6, atol=1e-10)  # 2 clipped to 1
-    np.testing.assert_array_equal(np.asarray(pol.us[:4]), 0.3)  # the incumbent's until it arrived
-    np.testing.assert_array_equal(np.asarray(pol.K[4:]), 0.0)
-    np.testing.assert_array_equal(np.asarray(pol.K[:4]), 1.0)
-    loose = EventProbe(arrived=0.5).policy(_problem(lambda x, u, t: (u[0] - 0.5) ** 2 + u[1] ** 2), trial)
+    assert EventProbe().arrival(trial.xs) == 4 and EventProbe().held_from(trial.xs) == 7
+    pol = EventProbe().policy(_problem(cost), trial)  # at x = 5: u1 = -0.5 - 5 / 2, clipped
+    np.testing.assert_allclose(np.asarray(pol.us[7:]), [[1.0, -1.0]] * 3, atol=1e-10)  # 2 clipped to 1
+    np.testing.assert_array_equal(np.asarray(pol.us[:7]), 0.3)  # the incumbent's until the hold
+    np.testing.assert_array_equal(np.asarray(pol.K[7:]), 0.0)
+    np.testing.assert_array_equal(np.asarray(pol.K[:7]), 1.0)
+    loose = EventProbe(arrived=0.5, wait=0.0).policy(_problem(lambda x, u, t: (u[0] - 0.5) ** 2 + u[1] ** 2),
+                                                     trial)
     np.testing.assert_allclose(np.asarray(loose.us[3:]), [[0.5, 0.0]] * 7, atol=1e-10)  # inside the box: exact
     concave = lambda x, u, t: -(u[0] ** 2)  # noqa: E731  (no cheapest control: no probe)
     assert EventProbe().policy(_problem(concave, 1), _trial(1)) is None
@@ -144,3 +153,6 @@ def test_bad_probe_options_are_clear_errors():
     for bad in (0.0, -0.1, 1.5, float("nan")):
         with pytest.raises(ValueError, match="EventProbe.arrived"):
             EventProbe(arrived=bad)
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="EventProbe.wait"):
+            EventProbe(wait=bad)

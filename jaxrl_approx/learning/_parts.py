@@ -309,30 +309,38 @@ class EventProbe(eqx.Module):
     (an engine that fires keeps the body awake).
 
     So when the run is about to end without the event (one trial left, or a stop status with trials left) and
-    the incumbent flew its whole horizon, the loop flies the incumbent once more with its controls held, from
-    the step at which it had arrived, at the running cost's cheapest controls in the box (for a cost of ``u²``,
-    zero: the engines off), open loop: the trial a goal reached by stopping (landed at rest, parked, holding a
-    pose) is missing. It replaces the incumbent if its real cost, event terms included, is lower, and the run
-    then goes on while trials are left. Once per run; never without a rewarded event (the craft's runs are
+    the incumbent flew its whole horizon, the loop flies the incumbent once more with its controls held at the
+    running cost's cheapest in the box (for a cost of ``u²``, zero: the engines off), open loop, from a step
+    after the flight had arrived: the trial a goal reached by stopping (landed at rest, parked, holding a pose)
+    is missing. It replaces the incumbent if its real cost, event terms included, is lower, and the run then
+    goes on while trials are left. Once per run; never without a rewarded event (the craft's runs are
     unchanged), and not in :class:`~jaxrl_approx.learning.NoiseAware`.
 
-    On the lander (``benchmarks/README.md``, "The event probe", reset seeds 0-259) it flew on 31 seeds with the
-    landing reward at the pad's height and was the first landing on 27: 255 of 260 land, against 231 without
-    it; in wind with the reward it flew on 5 and landed 1 (252 against 251). On held-out seeds 260-319: 59 of
-    60 against 55, and 58 against 57. A probe that does not rest costs one trial, which can be the landing the
-    last line-search step would have flown (one of the 47 seeds probed).
+    Where to hold is a trade: held before the flight has arrived, the craft falls short (the lander crashes);
+    held late, the event has no time left to happen (a body must lie still for a while before it rests). So
+    the hold starts :attr:`wait` of the way from the arrival (the first step at which the flight is near its
+    final state) to the horizon. On the lander (``benchmarks/README.md``, "The event probe"), holding the
+    engines off lands from any step between touchdown and 30 to 110 steps before the horizon. Of 48 seeds
+    where the probe was due, 45 have such a window; the first rule (hold where every component stays within
+    20 % of its range of its final value) held too late on 8 of them (a late wobble of one component) and too
+    early on 1, this one inside the window on all 45.
 
     Attributes:
-        arrived: the incumbent has arrived at the first step from which every state component stays within
-            this fraction of its range over the flight of its final value (in ``(0, 1]``).
+        arrived: the flight has arrived at the first step at which the root mean square over its moving state
+            components of their distance to their final values, each relative to its range over the flight,
+            is at most this (in ``(0, 1]``).
+        wait: the controls are held from this fraction of the way from the arrival to the horizon (in
+            ``[0, 1)``; 0 holds at the arrival).
         enabled: ``False`` turns the probe off.
     """
 
-    arrived: float = 0.2
+    arrived: float = 0.3
+    wait: float = 0.5
     enabled: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):
         check_real(self.arrived, "EventProbe.arrived", low=0.0, high=1.0, low_open=True)
+        check_real(self.wait, "EventProbe.wait", low=0.0, high=1.0, high_open=True)
 
     def due(self, recorder: TrialRecorder, incumbent: Trial) -> bool:
         """Whether a trial is left, the incumbent flew its whole horizon, and some event that ``recorder``'s
@@ -342,19 +350,28 @@ class EventProbe(eqx.Module):
         return bool(self.enabled and recorder.remaining > 0 and incumbent.done_at is None and rewarded - reached)
 
     def arrival(self, xs) -> int:
-        """The step at which the flight ``xs (H+1, n)`` had arrived (:attr:`arrived`)."""
+        """The step at which the flight ``xs (H+1, n)`` had arrived (:attr:`arrived`); ``H`` if only at the
+        end."""
         xs = np.asarray(xs, float)
         span = np.ptp(xs, axis=0)
-        off = np.abs(xs - xs[-1]) > self.arrived * span
-        outside = np.nonzero(off.any(axis=1))[0]
-        return int(outside[-1] + 1) if len(outside) else 0
+        moving = span > 0
+        if not moving.any():
+            return 0
+        off = np.abs(xs[:, moving] - xs[-1, moving]) / span[moving]
+        near = np.nonzero(np.sqrt(np.mean(off**2, axis=1)) <= self.arrived)[0]
+        return int(near[0])  # the last step is always near: off is 0 there
+
+    def held_from(self, xs) -> int:
+        """The step from which the probe holds the controls of the flight ``xs (H+1, n)`` (:attr:`wait`)."""
+        k, horizon = self.arrival(xs), len(xs) - 1
+        return k + int(self.wait * (horizon - k))
 
     def policy(self, problem, incumbent: Trial):
-        """The incumbent's policy held at the cheapest controls from its arrival on (``None`` when it arrives
-        only at the end, or the cheapest controls are not defined there)."""
+        """The incumbent's policy held at the cheapest controls from :meth:`held_from` on (``None`` when that is
+        the horizon, or the cheapest controls are not defined there)."""
         pol = incumbent.policy
         horizon = int(np.asarray(incumbent.us).shape[0])
-        k = self.arrival(incumbent.xs)
+        k = self.held_from(incumbent.xs)
         if k >= horizon or not isinstance(pol, Policy):
             return None
         m = pol.us.shape[-1]

@@ -53,8 +53,8 @@ landing is lowered by 10 cost units (about half of a typical flight's cost,
 5). The model and its improvement direction do not see the reward: it
 acts through which flights the loop accepts, and through ``learn``'s event
 probe (``EventProbe``): before a run ends with no episode landed, one episode
-flies the incumbent with the engines off from the step where it had arrived,
-the episode a landing needs (a firing engine keeps the body awake, so it never
+flies the incumbent with the engines off from halfway between its arrival and
+the horizon, the episode a landing needs (a firing engine keeps the body awake, so it never
 rests). ``settle`` and ``settle_reward``
 (``settle`` with the same landing reward) are also learned with ``vector=3``
 (``AsyncVectorEnv``: the line search flies its three steps at once), and the
@@ -259,7 +259,7 @@ def trial_record(t, cost, event_costs=None) -> dict:
 
 
 def probe_sentence(rows) -> str:
-    """Where the event probe (``EventProbe``: the incumbent with its engines off from its arrival) flew, and
+    """Where the event probe (``EventProbe``: the incumbent with its engines off after its arrival) flew, and
     where its episode landed; empty when it flew nowhere."""
     probes = {r["seed"]: t for r in rows for t in r["trials"] if t["label"] == "probe"}
     if not probes:

@@ -320,10 +320,13 @@ class EventProbe(eqx.Module):
     held late, the event has no time left to happen (a body must lie still for a while before it rests). So
     the hold starts :attr:`wait` of the way from the arrival (the first step at which the flight is near its
     final state) to the horizon. On the lander (``benchmarks/README.md``, "The event probe"), holding the
-    engines off lands from any step between touchdown and 30 to 110 steps before the horizon. Of 48 seeds
+    engines off lands from any step between touchdown and 10 to 110 steps before the horizon. Of 48 seeds
     where the probe was due, 45 have such a window; the first rule (hold where every component stays within
     20 % of its range of its final value) held too late on 8 of them (a late wobble of one component) and too
-    early on 1, this one inside the window on all 45.
+    early on 1, this one inside the window on all 45 (the arrival comes in the descent, at steps 54-159 of
+    400, the hold at 227-279). Over reset seeds 0-319 with the landing reward at the pad's height it flew on
+    40 and its episode landed on all 40: 320 of 320 land, 286 without it. In wind with the reward it flew on
+    8 and landed 5: 314 of 320, 308 without it.
 
     Attributes:
         arrived: the flight has arrived at the first step at which the root mean square over its moving state

@@ -18,7 +18,8 @@ r"""Learning with an inaccurate model as an iterative solver (Abbeel, Quigley & 
 7. Stop (:class:`RelativeImprovement`), or after a failed search move the steps
    below every step already flown and raise ``mu`` (:class:`Safeguard`). Before a
    run whose cost rewards an event that no trial has reached ends, one trial holds
-   the incumbent at the cost's cheapest controls once it has arrived (:class:`EventProbe`).
+   the incumbent at the cost's cheapest controls from halfway between its arrival
+   and the horizon (:class:`EventProbe`).
 
 :class:`BiasCorrectedDDP` holds the options as objects and runs the loop as
 ``init`` (steps 1-3), ``step`` (one iteration of 4-7), ``terminate`` and
@@ -301,7 +302,7 @@ class BiasCorrectedDDP(eqx.Module):
             (median trials to 1.02x the oracle: 3 against 2). Not in :class:`NoiseAware`.
         probe: before a run with a rewarded event (``event_costs`` with a negative entry) ends without
             any trial reaching it, fly the incumbent once more with its controls held at the running cost's
-            cheapest from the step it had arrived (:class:`EventProbe`); ``None``: never. Never due on the
+            cheapest after it had arrived (:meth:`EventProbe.held_from`); ``None``: never. Never due on the
             craft (no rewarded event). Not in :class:`NoiseAware`.
         regularisation: the ``mu`` schedule of the corrected-model backward pass
             (a :class:`~jaxrl_approx.ddp.Regularisation`; default start 0, floor 1e-6,

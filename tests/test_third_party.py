@@ -182,3 +182,21 @@ def test_the_report_says_where_the_event_probe_flew_and_landed():
     assert tp.probe_sentence([row(5, ("pi0", None))]) == ""
     one = " The event probe flew on 1 seed (8); its episode landed on 0."
     assert tp.probe_sentence([row(8, ("probe", None))]) == one
+
+
+def test_the_model_crash_test_is_the_hull_at_the_pad_height():
+    # Upright the hull's bottom (10 px below the centre) meets the pad when the centre is LEG_DOWN - 10 = 8 px
+    # above the legs' touchdown height: observation y = -8/30 / (20/3) = -0.04. Tilted, a corner reaches it
+    # sooner; off the screen is a crash too. The legs are not in the model.
+    touches = jax.jit(tp.hull_touches)
+    y_flat = -(18 - 10) / 30 / (20 / 3)
+    assert not bool(touches(jnp.array([0.0, y_flat + 1e-6, 0, 0, 0.0, 0])))
+    assert bool(touches(jnp.array([0.0, y_flat - 1e-6, 0, 0, 0.0, 0])))
+    assert bool(touches(jnp.array([0.0, y_flat + 0.01, 0, 0, 0.5, 0])))  # tilted: the corner (-17, -10) is lower
+    assert bool(touches(jnp.array([1.0, 0.5, 0, 0, 0.0, 0]))) and not bool(touches(REST))
+    us0 = jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]), (tp.HORIZON, 1))
+    problem = ja.ControlProblem(tp.lander, *tp.costs(tp.AIMS["settle"]), REST, us0,
+                                events=tp.MODEL_EVENTS["settle_wind_crash_test"])  # what problem_for builds
+    assert [e for e, _ in problem.events] == ["crash"]
+    assert tp.RUNS["settle_wind_crash_test"] == tp.RUNS["settle_wind_events"]  # the same costs, the model's test
+    assert set(tp.MODEL_EVENTS) <= set(tp.RUNS)

@@ -9,8 +9,15 @@ accepted by :func:`jaxrl_approx.ddp.solve`), and the control box
 optionally ``learnable``: ``where(dynamics) -> leaf or tuple of leaves``, the
 model's uncertain physical parameters (float arrays; a zero one is a term the
 model leaves out, fitted from zero), which the
-learning loop identifies from the trials by default. For the craft it is built
-by :meth:`jaxrl_approx.Scenario.problem` (gravity, mass, inertia, drag and misalignment learnable).
+learning loop identifies from the trials by default, and optionally ``events``:
+the model's tests ``{event: test(x) -> bool}`` for the events the real system
+reports (``{"crash": deck.collides}``). The learning loop's model-side costs
+(its free screen of step sizes and of a re-plan) stop a model rollout at the
+first state where a test holds, as a real system ends the trial there, and
+charge the event's term of ``learn(..., event_costs=...)``, as the real cost
+does. For the craft it is built by :meth:`jaxrl_approx.Scenario.problem`
+(gravity, mass, inertia, drag and misalignment learnable; ``events=True`` adds
+the deck's crash test).
 
 Construction checks the problem once, before anything is solved: the box has
 ``m`` controls like ``us0``, ``f`` returns a state ``(n,)`` and the costs scalars
@@ -30,6 +37,7 @@ import numpy as np
 from jax import Array
 
 from ._checks import check_control_count, check_controls, check_learnable, check_x0, compute_dtype, float_dtype
+from ._events import check_event_tests
 from ._objective import trajectory_cost
 from ._resources import check_ddp_memory
 from ._rollout import Policy, Trajectory
@@ -62,8 +70,10 @@ class ControlProblem(eqx.Module):
     lower: Array | None
     upper: Array | None
     learnable: Callable | None = eqx.field(static=True)
+    events: tuple  # ((event, test), ...): a pytree (a test may be a Module's bound method, with arrays)
 
-    def __init__(self, dynamics, running_cost, terminal_cost, x0, us0, lower=None, upper=None, learnable=None):
+    def __init__(self, dynamics, running_cost, terminal_cost, x0, us0, lower=None, upper=None, learnable=None,
+                 events=None):
         for name, fn in (("dynamics", dynamics), ("running_cost", running_cost), ("terminal_cost", terminal_cost)):
             if not callable(fn):
                 raise TypeError(f"{name} must be callable, got {type(fn).__name__}.")
@@ -89,6 +99,7 @@ class ControlProblem(eqx.Module):
         if learnable is not None:
             check_learnable(learnable, dynamics)
         self.learnable = learnable
+        self.events = check_event_tests(events, self.x0)
 
     @property
     def horizon(self) -> int:
@@ -111,9 +122,15 @@ class ControlProblem(eqx.Module):
         """The same problem in other dynamics (for example the true simulator, for the oracle); the
         learnable leaves are the other dynamics' own (``learnable``, none by default)."""
         return ControlProblem(dynamics, self.running_cost, self.terminal_cost, self.x0, self.us0, self.lower,
-                              self.upper, learnable)
+                              self.upper, learnable, self.events)
 
     def with_initial_guess(self, us0) -> "ControlProblem":
         """The same problem with another initial guess (controls or a warm start)."""
         return ControlProblem(self.dynamics, self.running_cost, self.terminal_cost, self.x0, us0, self.lower,
-                              self.upper, self.learnable)
+                              self.upper, self.learnable, self.events)
+
+    def with_events(self, events) -> "ControlProblem":
+        """The same problem with the model's event tests ``events`` (``{event: test(x) -> bool}``; ``None``:
+        none)."""
+        return ControlProblem(self.dynamics, self.running_cost, self.terminal_cost, self.x0, self.us0, self.lower,
+                              self.upper, self.learnable, events)

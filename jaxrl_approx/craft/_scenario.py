@@ -387,14 +387,18 @@ class Scenario:
         """
         return fly_autopilot(self, self.approx).us
 
-    def problem(self, dynamics=None) -> ControlProblem:
+    def problem(self, dynamics=None, events: bool = False) -> ControlProblem:
         """The control problem every pilot shares: the approximate model (or ``dynamics``, for example
         :attr:`true` for the oracle), the costs, the start state, :meth:`initial_controls` as the initial
         guess, and the actuator box. The approximate model's gravity, mass, inertia, drag and misalignment are
-        marked learnable (:func:`physical_parameters`), so the learning loop identifies them by default."""
+        marked learnable (:func:`physical_parameters`), so the learning loop identifies them by default.
+        With ``events`` the model carries the real system's crash test, ``{"crash": deck.collides}``
+        (:class:`~jaxrl_approx.ControlProblem`: the learning loop's model-side costs then end a rollout
+        where it enters the deck and charge ``event_costs["crash"]``)."""
         return ControlProblem(self.approx if dynamics is None else dynamics, self.running_cost, self.terminal_cost,
                               self.x0, self.initial_controls(), self.lower, self.upper,
-                              learnable=physical_parameters if dynamics is None else None)
+                              learnable=physical_parameters if dynamics is None else None,
+                              events={"crash": self.deck.collides} if events else None)
 
     @property
     def windy(self) -> bool:

@@ -10,6 +10,7 @@ from ._corrections import FirstOrderCorrection as FirstOrderCorrection
 from ._corrections import ParameterFit as ParameterFit
 from ._corrections import stacked_trials as stacked_trials
 from ._corrections import transitions as transitions
+from ._events import ModelEvents as ModelEvents
 from ._learn import learn as learn
 from ._learn import real_cost_function as real_cost_function
 from ._learn import restore_state as restore_state

@@ -46,6 +46,7 @@ from .. import ddp
 from ..core import Trajectory, check_int, check_real
 from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
+from ._events import ModelEvents
 from ._parts import AutoSearch
 from ._results import LearningError
 from ._solver import LearnState, plan_in_model, plan_policy
@@ -256,7 +257,8 @@ class NoiseAware(eqx.Module):
         # No first-order correction under noise: it regresses single flights' residuals on their deviations
         # from the nominal, which are here the noise's (the repeats of one policy); it was not measured there.
         found, traj, bias = solver.find(problem, recorder.trials, incumbent[0], linearise, values, traj, corrected,
-                                        state.mu, state.steps, threshold, first_order=False)
+                                        state.mu, state.steps, threshold, first_order=False,
+                                        events=ModelEvents.of(problem, recorder.event_costs))
         if found is None:
             return state._replace(result="regularisation_exhausted")
         if float(found.direction.expected_reduction(1.0)) <= threshold:

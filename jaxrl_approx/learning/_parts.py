@@ -86,6 +86,14 @@ class ModelScreen(eqx.Module):
     improves there and passes the ratio test
     ``(J(0) - J(alpha)) / Delta J(alpha) > min_ratio``. ``enabled=False`` flies
     the candidate steps unscreened.
+
+    With the problem's event tests (``ControlProblem(events=...)``) each step is
+    also rolled out as the real system would fly it, stopped where a test holds
+    and charged that event's cost, and must improve on the incumbent's rollout
+    stopped and charged alike. The ratio test stays on the rollouts that fly on:
+    ``Delta J`` is the backward pass's prediction of those, which knows nothing
+    of the events (on a crashed incumbent of the lunar lander, ``Delta J`` of a
+    full step was 1853 where the charged costs differed by 1).
     """
 
     min_ratio: float = 0.1
@@ -101,10 +109,14 @@ class ModelScreen(eqx.Module):
             return tuple(steps)
         return tuple(steps) + tuple(min(steps) * 0.5**k for k in range(1, self.halvings + 1))
 
-    def passing(self, grid, model_now: float, predicted: np.ndarray, expected: np.ndarray, count: int) -> list:
-        """The largest ``count`` steps of ``grid`` that improve in the model and pass the ratio test."""
+    def passing(self, grid, model_now: float, predicted: np.ndarray, expected: np.ndarray, count: int,
+                charged: tuple | None = None) -> list:
+        """The largest ``count`` steps of ``grid`` that improve in the model and pass the ratio test; with
+        ``charged = (now, predicted)``, the costs with the event terms, each must improve on those too."""
         ratio = (model_now - predicted) / np.where(expected > 0, expected, np.inf)
-        ok = [a for a, r, p in zip(grid, ratio, predicted) if p < model_now and r > self.min_ratio]
+        now_c, predicted_c = (model_now, predicted) if charged is None else charged
+        ok = [a for a, r, p, c in zip(grid, ratio, predicted, predicted_c)
+              if p < model_now and r > self.min_ratio and c < now_c]
         return ok[:count]
 
 

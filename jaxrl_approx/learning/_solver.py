@@ -11,7 +11,10 @@ r"""Learning with an inaccurate model as an iterative solver (Abbeel, Quigley & 
 5. One DDP backward pass in ``f_hat^(i+1)`` around the real trajectory: the
    improvement direction ``(k, K)`` (:func:`jaxrl_approx.ddp.improvement`),
    screened in the corrected model for free (:class:`ModelScreen`); ``mu``
-   rises (in the model) until the pass succeeds and some step passes.
+   rises (in the model) until the pass succeeds and some step passes. With the
+   problem's event tests (``ControlProblem(events=...)``, :class:`ModelEvents`)
+   a screened rollout stops where a test holds and is charged that event's
+   ``event_costs`` term, as the real trial and its real cost are.
 6. Line search over ``alpha`` on the real system (:class:`AbstractRealSearch`):
    the policy ``u = a[t] + alpha k[t] + K[t] (x - s[t])``, one real trial per
    ``alpha``.
@@ -39,11 +42,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, Trajectory, check_real, rollout_policy, trajectory_cost
+from ..core import ControlProblem, Policy, Trajectory, check_real, rollout_policy, trajectory_cost
 from ..core._lockstep import batchable
 from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
 from ._corrections import FirstOrderCorrection, ParameterFit
+from ._events import ModelEvents, check_model_events
 from ._nominal import nominal_trajectory
 from ._parts import (
     AbstractRealSearch,
@@ -112,25 +116,33 @@ def _objective(running_cost, terminal_cost, xs, us):
     return trajectory_cost(running_cost, terminal_cost, xs, us)
 
 
-def _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper):
-    """Cost of a policy's closed-loop rollout in ``dynamics`` (no real trial; traced code)."""
+def _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events=None):
+    """``(smooth, charged)``: the cost of a policy's closed-loop rollout in ``dynamics`` (no real trial; traced
+    code), and that of the rollout that stops where one of ``events``' tests holds (:class:`ModelEvents`),
+    charged its penalty, as the real trial and its cost would be (the same as ``smooth`` without events)."""
     rolled = rollout_policy(dynamics, x0, policy, lower, upper)
-    return trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
+    smooth = trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
+    if events is None:
+        return smooth, smooth
+    stopped = rollout_policy(events.dynamics(dynamics), x0, policy, lower, upper)
+    return smooth, events.cost(stopped, trajectory_cost(running_cost, terminal_cost, stopped.xs, stopped.us))
 
 
 @batchable
 @eqx.filter_jit
-def _policy_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper):
-    return _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper)
+def _policy_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events=None):
+    """The charged cost of :func:`_rolled_cost` (what the real cost of the policy is predicted to be)."""
+    return _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events)[1]
 
 
 @batchable
 @eqx.filter_jit
-def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas, lower, upper):
-    """Corrected-model cost of each step size's policy (no real trials)."""
+def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas, lower, upper, events=None):
+    """Corrected-model costs of each step size's policy, ``(smooth (k,), charged (k,))`` (no real trials)."""
 
     def one(alpha):
-        return _rolled_cost(corrected, running_cost, terminal_cost, x0, direction.policy(traj, alpha), lower, upper)
+        return _rolled_cost(corrected, running_cost, terminal_cost, x0, direction.policy(traj, alpha), lower, upper,
+                            events)
 
     return jax.vmap(one)(alphas)
 
@@ -248,7 +260,8 @@ class BiasCorrectedDDP(eqx.Module):
             seeds against 39 and 28 of 40 ``pad_reward`` seeds against 32.
         alphas: the step sizes of a line search, largest first (each flown is one real trial).
         search: how they are flown (:class:`AutoSearch`, :class:`ParallelSearch`, :class:`SequentialSearch`).
-        screen: the free screen in the corrected model (:class:`ModelScreen`).
+        screen: the free screen in the corrected model (:class:`ModelScreen`); its rollouts stop and are
+            charged at the problem's event tests (``ControlProblem(events=...)``, :class:`ModelEvents`).
         safeguard: acceptance and what follows a failed search (:class:`Safeguard`).
         stop: the stop rule (:class:`RelativeImprovement`).
         parameter_fit: refit the model's learnable leaves to every trial before each
@@ -349,6 +362,7 @@ class BiasCorrectedDDP(eqx.Module):
     def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
         """Steps 1-3: plan in the model and fly ``pi_0`` (one real trial; a second after a crash,
         :attr:`crash_feedback`)."""
+        check_model_events(problem, recorder.system)
         if self.noise is not None:  # noise-aware learning (learning/_noise.py)
             return self.noise.init(self, problem, recorder)
         plan = plan_in_model(problem, solver=self.plan, fallbacks=self.plan_fallbacks)
@@ -401,8 +415,10 @@ class BiasCorrectedDDP(eqx.Module):
         traj = self.nominal(problem, model, incumbent)
         bias = TimeVaryingBias.from_trajectory(model, traj)
         zero_order = CorrectedDynamics(model, bias)
+        events = ModelEvents.of(problem, recorder.event_costs)
         if self.replan.due(values, state.fitted_at, state.replans_failed):
-            state, accepted = self._replan(problem, recorder, state, incumbent, model, values, zero_order, traj)
+            state, accepted = self._replan(problem, recorder, state, incumbent, model, values, zero_order, traj,
+                                           events)
             if accepted:
                 return state
             if recorder.remaining <= reserve:  # none left for the line search (the probe's, when reserved)
@@ -410,7 +426,7 @@ class BiasCorrectedDDP(eqx.Module):
         threshold = self.stop.threshold(incumbent.cost)
         found, traj, bias = self.find(problem, recorder.trials, incumbent,
                                       lambda m: self.nominal(problem, m, incumbent), values, traj, zero_order,
-                                      state.mu, state.steps, threshold)
+                                      state.mu, state.steps, threshold, events=events)
         if found is None:
             return state._replace(result="regularisation_exhausted")
         if float(found.direction.expected_reduction(1.0)) <= threshold:
@@ -459,9 +475,12 @@ class BiasCorrectedDDP(eqx.Module):
         return model, tuple(float(v) for leaf in leaves for v in np.ravel(np.asarray(leaf)))
 
     def _replan(self, problem, recorder, state: LearnState, incumbent: Trial, model, values, corrected,
-                traj) -> tuple:
+                traj, events=None) -> tuple:
         """The re-plan in the identified model, flown once (:class:`Replan`); ``(state, accepted)``.
-        ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its screen)."""
+        ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its screen); with the
+        model's ``events`` (:class:`ModelEvents`) both costs of the screen stop and are charged where a test
+        holds, and an incumbent that ended with a tested event is screened too (its replay in ``corrected``
+        ends where the real trial did)."""
         state = state._replace(fitted_at=values, replans_failed=state.replans_failed + 1)
         def solve(us0):
             sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, us0, self.replan.solver,
@@ -483,10 +502,15 @@ class BiasCorrectedDDP(eqx.Module):
         _, policies = self.safeguard.unflown([1.0], [sol.policy], flown)
         if not policies:
             return state, False
-        if self.replan.screen and incumbent.done_at is None:  # free: the fitted model with the incumbent's bias
-            now = float(_objective(problem.running_cost, problem.terminal_cost, traj.xs, traj.us))
+        tested = events is not None and incumbent.event in {e for e, _ in events.tests}
+        if self.replan.screen and (incumbent.done_at is None or tested):  # free: the incumbent's bias
+            if events is None:
+                now = float(_objective(problem.running_cost, problem.terminal_cost, traj.xs, traj.us))
+            else:  # the incumbent's flight replayed in the corrected model: it stops where its test holds
+                now = float(_policy_cost(corrected, problem.running_cost, problem.terminal_cost, problem.x0,
+                                         Policy.open_loop(traj.us, traj.xs), problem.lower, problem.upper, events))
             predicted = float(_policy_cost(corrected, problem.running_cost, problem.terminal_cost, problem.x0,
-                                           sol.policy, problem.lower, problem.upper))
+                                           sol.policy, problem.lower, problem.upper, events))
             if not predicted < now:
                 return state, False
         iteration = state.iteration + 1
@@ -559,7 +583,8 @@ class BiasCorrectedDDP(eqx.Module):
         return Trajectory(xs=jnp.asarray(incumbent.xs), us=jnp.asarray(incumbent.us))
 
     def find(self, problem: ControlProblem, trials, incumbent: Trial, linearise, values: tuple, traj,
-             zero_order: CorrectedDynamics, mu, steps, converged_below, first_order: bool = True) -> tuple:
+             zero_order: CorrectedDynamics, mu, steps, converged_below, first_order: bool = True,
+             events: ModelEvents | None = None) -> tuple:
         """Step 5 with its fallbacks: ``(found, traj, bias)``; ``found`` is ``None`` when no model gives a direction.
 
         ``zero_order`` is the (identified) model with the zero-order bias of ``traj``, the trajectory the
@@ -568,21 +593,23 @@ class BiasCorrectedDDP(eqx.Module):
         identified, ``values`` not empty, or with ``self.first_order.always``); ``zero_order`` itself;
         and, when the identified model gives no usable direction at any ``mu``, the problem's own model
         with its own bias (the returned ``traj`` and ``bias`` are then those). The main loop and
-        :class:`~jaxrl_approx.learning.NoiseAware` both search here."""
+        :class:`~jaxrl_approx.learning.NoiseAware` both search here. ``events`` (:class:`ModelEvents`, the
+        problem's event tests priced by the event costs) stop and charge the screen's rollouts."""
         found = None
         if first_order and self.first_order is not None and (self.first_order.always or values):
             first = self.first_order.correct(zero_order, traj, trials, incumbent)
-            found = self._direction(problem, first, traj, mu, steps, converged_below)
+            found = self._direction(problem, first, traj, mu, steps, converged_below, events)
         if found is None:  # no first-order correction, or none that gives a usable direction: the bias alone
-            found = self._direction(problem, zero_order, traj, mu, steps, converged_below)
+            found = self._direction(problem, zero_order, traj, mu, steps, converged_below, events)
         if found is not None or not values:
             return found, traj, zero_order.bias
         traj = linearise(problem.dynamics)  # the identified model gives none either: the problem's own model
         bias = TimeVaryingBias.from_trajectory(problem.dynamics, traj)
-        found = self._direction(problem, CorrectedDynamics(problem.dynamics, bias), traj, mu, steps, converged_below)
+        found = self._direction(problem, CorrectedDynamics(problem.dynamics, bias), traj, mu, steps, converged_below,
+                                events)
         return found, traj, bias
 
-    def _direction(self, problem, corrected, traj, mu, steps, converged_below) -> _Found | None:
+    def _direction(self, problem, corrected, traj, mu, steps, converged_below, events=None) -> _Found | None:
         """Step 5: the backward pass in the corrected model, screened there (no real trials).
 
         ``mu`` rises until the backward pass succeeds and some step passes the
@@ -599,14 +626,16 @@ class BiasCorrectedDDP(eqx.Module):
             direction = ddp.improvement(corrected, problem.running_cost, problem.terminal_cost, traj,
                                         solver=self.plan, lower=problem.lower, upper=problem.upper, mu=mu)
             if bool(direction.success):
-                costs = np.asarray(_predict(corrected, problem.running_cost, problem.terminal_cost, problem.x0,
-                                            direction, traj, alphas, problem.lower, problem.upper))
-                model_now, predicted = float(costs[0]), costs[1:]
+                smooth, charged = (np.asarray(a) for a in _predict(
+                    corrected, problem.running_cost, problem.terminal_cost, problem.x0, direction, traj, alphas,
+                    problem.lower, problem.upper, events))
+                model_now, predicted = float(charged[0]), charged[1:]
                 predicted_of = dict(zip(grid, predicted.tolist()))
                 if not self.screen.enabled:
                     return _Found(direction, mu, model_now, predicted_of, list(steps))
                 expected = np.asarray(direction.expected_reduction(alphas[1:]))
-                passing = self.screen.passing(grid, model_now, predicted, expected, len(steps))
+                passing = self.screen.passing(grid, float(smooth[0]), smooth[1:], expected, len(steps),
+                                              charged=(model_now, predicted))
                 if passing or not float(direction.expected_reduction(1.0)) > converged_below:
                     return _Found(direction, mu, model_now, predicted_of, passing)
             mu = reg.increase(mu, 1.0)[0]

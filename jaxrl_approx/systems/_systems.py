@@ -45,19 +45,10 @@ import numpy as np
 
 from ..core import check_int, check_keys
 from ..core._checks import check_model
+from ..core._events import EVENTS, check_event
 from ..core._lockstep import batchable
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate
 from ._vector import batch, make_vector_env, sub_info, unbatch
-
-#: Why a trial can end early: a crash, a task success (an environment's own criterion), the system
-#: coming to rest, an environment's termination, its time limit, or an exception the system was told to catch.
-EVENTS = ("crash", "success", "at_rest", "terminated", "truncated", "raised")
-
-
-def check_event(event, name: str = "event"):
-    if event is not None and event not in EVENTS:
-        raise ValueError(f"{name} must be one of {', '.join(EVENTS)} (or None), got {event!r}.")
-    return event
 
 
 @dataclasses.dataclass(frozen=True)

@@ -66,7 +66,11 @@ in the environment's own wind (:data:`WIND`, ``enable_wind=True`` at its
 documented defaults), which the model does not have: a disturbance that
 repeats in every episode of a seed, the setting of the thesis's time-varying
 bias, and the runs where the first flight (π0) fails on some seeds because of
-the model's error rather than the cost's design.
+the model's error rather than the cost's design. ``settle_wind_events`` adds a
+crash penalty of 10 to the landing reward; ``settle_wind_crash_test`` flies the
+same costs with the model's own crash test (:func:`hull_touches`,
+``ControlProblem(events=...)``), so the learning loop's screen stops and charges
+a model rollout where the hull would meet the pad.
 """
 
 from __future__ import annotations
@@ -146,6 +150,23 @@ class Lander(eqx.Module):
 lander = Lander()
 
 
+_HULL = np.array([(-14, 17), (-17, 0), (-17, -10), (17, -10), (17, 0), (14, 17)], float) / SCALE  # LANDER_POLY
+LEG_DOWN_M = 18 / SCALE  # the observation's zero height is the pad's plus LEG_DOWN
+
+
+def hull_touches(x):
+    """The crash test a user derives from the source, for the model (``ControlProblem(events=...)``): a
+    corner of the hull at or below the pad's height (the ground is flat there), or the lander off the screen
+    (``|x| >= 1``). Upright, the hull touches at ``y = -0.04``; the legs are not modelled."""
+    s, c = jnp.sin(x[4]), jnp.cos(x[4])
+    lowest = jnp.min(jnp.asarray(_HULL[:, 0]) * s + jnp.asarray(_HULL[:, 1]) * c)  # Box2D: y' = x sin + y cos
+    return (Y_M * x[1] + LEG_DOWN_M + lowest <= 0.0) | (jnp.abs(x[0]) >= 1.0)
+
+
+#: The model's event tests of a run (``ControlProblem(events=...)``; none for a run not named here).
+MODEL_EVENTS = {"settle_wind_crash_test": {"crash": hull_touches}}
+
+
 def learnable(model: Lander):
     """The leaves the learning loop identifies: gravity and the engines' impulses."""
     return model.gravity_m_s2, model.main_impulse_n_s, model.side_impulse_n_s
@@ -165,7 +186,8 @@ RUNS = {"settle": ("settle", None, None), "pad": ("pad", None, None),
         "pad_reward": ("pad", {"success": -LANDING_REWARD}, None),
         "settle_reward": ("settle", {"success": -LANDING_REWARD}, None),
         "settle_wind": ("settle", None, WIND), "settle_wind_reward": ("settle", {"success": -LANDING_REWARD}, WIND),
-        "settle_wind_events": ("settle", {"success": -LANDING_REWARD, "crash": CRASH_PENALTY}, WIND)}
+        "settle_wind_events": ("settle", {"success": -LANDING_REWARD, "crash": CRASH_PENALTY}, WIND),
+        "settle_wind_crash_test": ("settle", {"success": -LANDING_REWARD, "crash": CRASH_PENALTY}, WIND)}
 #: Solver variants ``--variant`` flies instead of the defaults (``learn(..., solver=VARIANTS[name]())``): the
 #: measurements of ``benchmarks/README.md`` ("Lander variants measured and not adopted").
 VARIANTS = {"default": BiasCorrectedDDP,
@@ -228,12 +250,12 @@ def lander_system(seed: int, env: dict | None = None, **kw) -> GymnasiumSystem:
                            lower=LOWER, upper=UPPER, **kw)
 
 
-def problem_for(seed: int, aim: float, env: dict | None = None) -> ja.ControlProblem:
+def problem_for(seed: int, aim: float, env: dict | None = None, events: dict | None = None) -> ja.ControlProblem:
     obs, _ = make_env(**(env or {})).reset(seed=seed)
     running, terminal = costs(aim)
     us0 = jnp.tile(jnp.array([HOVER_POWER, 0.0]), (HORIZON, 1))
     return ja.ControlProblem(lander, running, terminal, jnp.asarray(to_state(obs)), us0, jnp.asarray(LOWER),
-                             jnp.asarray(UPPER), learnable=learnable)
+                             jnp.asarray(UPPER), learnable=learnable, events=events)
 
 
 # --- one seed ----------------------------------------------------------------------------------------------
@@ -321,7 +343,7 @@ def plan_failure(seed: int, name: str, problem, vector, error: Exception,
 def run_seed(seed: int, name: str, log, vector: int | None = None, solver: BiasCorrectedDDP | None = None
              ) -> tuple[dict, object]:
     aim, events, env = RUNS[name]
-    problem = problem_for(seed, AIMS[aim], env)
+    problem = problem_for(seed, AIMS[aim], env, MODEL_EVENTS.get(name))
     system = lander_system(seed, env, vector=vector)
     t0 = time.perf_counter()
     try:
@@ -519,6 +541,9 @@ def markdown(result: dict) -> str:
                      if block.get("event_costs") else ", no event costs")
                   + (f", the environment made with {block['env']} (wind the model does not have)"
                      if block.get("env") else "")
+                  + (", the model's crash test `hull_touches` (`ControlProblem(events=...)`: the screened model "
+                     "rollouts stop and are charged where the hull meets the pad's height)"
+                     if name.split(" ")[0] in MODEL_EVENTS else "")
                   + f". π0 succeeds on {sm['pi0_success']} of {sm['seeds']} "
                   f"seeds, the learned policy on {sm['learned_success']}; some episode succeeds within the budget on "
                   f"{sm['any_success_within_budget']}. Reward ≥ 200: π0 {sm['pi0_solved_200']}, learned "

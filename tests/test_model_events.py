@@ -1,12 +1,14 @@
 """Event terms on the model's side (learning/_events.py): a problem's event tests stop a model rollout where the
 real system would end the trial, and charge the same event cost, so the free screen sees a predicted crash."""
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxrl_approx as ja
-from jaxrl_approx.learning import BiasCorrectedDDP, ModelEvents, SequentialSearch, real_cost_function
+from jaxrl_approx.learning import BiasCorrectedDDP, ModelEvents, Replan, SequentialSearch, real_cost_function
 from jaxrl_approx.systems import JaxSystem, TrialRecorder
 
 H, DT, WALL = 40, 0.1, 1.03
@@ -152,3 +154,30 @@ def test_model_events_batch_in_lockstep_and_resume(tmp_path):
     assert again.cost == first.cost and again.trials_used == first.trials_used
     with pytest.raises(ja.systems.RunDirectoryError, match="another problem or other solver settings"):
         ja.learn(problem(), system(), budget=6, progress=False, solver=solver, run_dir=tmp_path, resume=True)
+
+
+class DriftCart(eqx.Module):
+    """The cart with a learnable motor gain; the real one is pushed toward the wall by a drift the model lacks."""
+
+    gain: jax.Array
+    drift: float = 0.0
+
+    def __call__(self, x, u, t):
+        return jnp.stack([x[0] + DT * x[1], x[1] + DT * (self.gain * u[0] + self.drift)])
+
+
+def test_the_replan_screen_sees_a_crashed_incumbent_through_the_model_events():
+    # pi0 drifts into the wall. Without the model's test a re-plan after a crash is never screened (the
+    # continuation's model cost is not the real cost) and both re-plans fly and crash; with it the incumbent's
+    # replay stops at the wall, as the real trial did, so the screen compares real-like costs and flies none.
+    def run(events):
+        p = ja.ControlProblem(DriftCart(jnp.asarray(1.0)), running, terminal, jnp.zeros(2), jnp.zeros((H, 1)), LOW,
+                              HIGH, learnable=lambda m: m.gain, events=events)
+        s = JaxSystem(DriftCart(jnp.asarray(1.0), 0.6), jnp.zeros(2), H, LOW, HIGH, crashed=wall)
+        solver = BiasCorrectedDDP(search=SequentialSearch(), replan=Replan(screen=True))
+        return ja.learn(p, s, budget=10, progress=False, event_costs={"crash": 5.0}, solver=solver)
+
+    blind, seeing = run(None), run({"crash": wall})
+    assert [t.label for t in blind.trials].count("replan") == 2 and blind.trials[0].event == "crash"
+    assert [t.label for t in seeing.trials].count("replan") == 0
+    assert seeing.cost <= blind.cost and seeing.trials_used < blind.trials_used

@@ -181,3 +181,13 @@ def test_the_replan_screen_sees_a_crashed_incumbent_through_the_model_events():
     assert [t.label for t in blind.trials].count("replan") == 2 and blind.trials[0].event == "crash"
     assert [t.label for t in seeing.trials].count("replan") == 0
     assert seeing.cost <= blind.cost and seeing.trials_used < blind.trials_used
+
+
+def test_a_second_run_with_other_penalties_compiles_nothing(caplog):
+    import logging
+
+    _learned({"crash": wall}, {"crash": 5.0})
+    with caplog.at_level(logging.WARNING, logger="jax"), jax.log_compiles():
+        again = _learned({"crash": wall}, {"crash": 7.0})  # the penalties are traced, the tests the same functions
+    compiled = [r.getMessage() for r in caplog.records if r.getMessage().startswith("Compiling")]
+    assert again.trials_used == 12 and compiled == [], compiled

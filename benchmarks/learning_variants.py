@@ -87,7 +87,7 @@ def run_point(point: dict, budget: int) -> dict:
         r = ja.learn(sc.problem(events=events), sc.real_system(), budget=budget, progress=False, solver=solver,
                      event_costs=event_costs)
         m = ja.evaluate(r.trajectory, sc)
-        crashed = sum(t.event == "crash" for t in r.trials)
+        crashed = sum(trial.event == "crash" for trial in r.trials)
         out[name] = {"ratio": smooth(r.trajectory.xs, r.trajectory.us) / oracle, "trials": r.trials_used,
                      "stop": r.stop_reason, "collision": bool(m["collision"]), "crashed_trials": crashed,
                      "seconds": round(time.perf_counter() - t, 1)}

@@ -543,7 +543,7 @@ def markdown(result: dict) -> str:
                      if block.get("env") else "")
                   + (", the model's crash test `hull_touches` (`ControlProblem(events=...)`: the screened model "
                      "rollouts stop and are charged where the hull meets the pad's height)"
-                     if name.split(" ")[0] in MODEL_EVENTS else "")
+                     if name.removesuffix("_vector3") in MODEL_EVENTS else "")
                   + f". π0 succeeds on {sm['pi0_success']} of {sm['seeds']} "
                   f"seeds, the learned policy on {sm['learned_success']}; some episode succeeds within the budget on "
                   f"{sm['any_success_within_budget']}. Reward ≥ 200: π0 {sm['pi0_solved_200']}, learned "

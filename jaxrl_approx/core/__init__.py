@@ -28,9 +28,9 @@ from ._resources import ResourceError as ResourceError
 from ._resources import check_ddp_memory as check_ddp_memory
 from ._resources import ddp_bytes as ddp_bytes
 from ._rollout import Dynamics as Dynamics
-from ._rollout import Policy as Policy
-from ._rollout import Trajectory as Trajectory
 from ._rollout import clip_control as clip_control
 from ._rollout import rollout as rollout
 from ._rollout import rollout_policy as rollout_policy
 from ._rollout import simulate as simulate
+from ._trajectory import Policy as Policy
+from ._trajectory import Trajectory as Trajectory

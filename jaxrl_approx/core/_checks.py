@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._rollout import Policy, Trajectory
+from ._trajectory import Policy, Trajectory
 
 METHODS = ("ddp", "ilqr")
 

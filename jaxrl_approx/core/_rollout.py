@@ -4,7 +4,7 @@ Notation, used throughout the package: discrete time ``t = 0..H-1``, state ``x``
 ``n``, control ``u`` of size ``m``, dynamics ``x[t+1] = f(x[t], u[t], t)``.
 
 - :class:`Trajectory` holds ``xs`` of shape ``(H+1, n)`` and ``us`` of shape
-  ``(H, m)``.
+  ``(H, m)`` (both types live in :mod:`._trajectory`, which the checks import too).
 - :class:`Policy` is the time-varying affine feedback that DDP produces,
   ``u[t] = u_bar[t] + K[t] @ (x[t] - x_bar[t])``, with fields ``us`` (``u_bar``,
   ``(H, m)``), ``xs`` (``x_bar``, ``(H+1, n)``) and ``K`` (``(H, m, n)``).
@@ -18,55 +18,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
+from ._checks import check_control_count, check_model, float_dtype
+from ._trajectory import Policy, Trajectory
+
+__all__ = ["Dynamics", "Policy", "Trajectory", "clip_control", "rollout", "rollout_policy", "simulate"]
+
 Dynamics = Callable[[Array, Array, Array], Array]
-
-
-class Trajectory(eqx.Module):
-    """A state and control sequence: ``xs (H+1, n)``, ``us (H, m)`` (``None`` for a state-only log)."""
-
-    xs: Array
-    us: Array | None
-
-    @property
-    def horizon(self) -> int:
-        return self.xs.shape[-2] - 1
-
-
-class Policy(eqx.Module):
-    """Time-varying affine feedback ``u[t] = us[t] + K[t] @ (x - xs[t])``.
-
-    Fields: ``us (H, m)`` nominal controls, ``xs (H+1, n)`` nominal states (the
-    last one is unused by the policy but kept so a policy is also a
-    trajectory), ``K (H, m, n)`` feedback gains.
-    """
-
-    us: Array
-    xs: Array
-    K: Array
-
-    def __call__(self, x: Array, t: Array) -> Array:
-        return self.us[t] + self.K[t] @ (x - self.xs[t])
-
-    @classmethod
-    def open_loop(cls, us: ArrayLike, xs: ArrayLike) -> "Policy":
-        """A policy with zero gains: it replays ``us`` whatever the state."""
-        us = jnp.asarray(us)
-        xs = jnp.asarray(xs)
-        return cls(us=us, xs=xs, K=jnp.zeros(us.shape + xs.shape[-1:], us.dtype))
-
-    @property
-    def horizon(self) -> int:
-        return self.us.shape[-2]
-
-    @property
-    def trajectory(self) -> Trajectory:
-        return Trajectory(xs=self.xs, us=self.us)
 
 
 def _check_x0_us(x0: Array, us: Array, name_us: str = "us") -> None:
@@ -149,8 +111,6 @@ def rollout_policy(
                          f"({horizon + 1}, {n}), got {policy.K.shape} and {policy.xs.shape}.")
     lower = None if lower is None else jnp.asarray(lower)
     upper = None if upper is None else jnp.asarray(upper)
-    from ._checks import check_control_count, check_model, float_dtype  # _checks imports this module
-
     check_control_count(m, lower, upper, "policy.us")
     check_model(dynamics, None, None, n, m, float_dtype(x0, policy.us))
     return simulate(dynamics, x0, policy, horizon, lower, upper)

@@ -26,8 +26,9 @@ from ..core._rollout import Policy
 from . import _kernel
 from ._jit import filter_jit
 from ._options import AbstractDDPSolver, as_solver
+from ._problem import Problem, prepare
 from ._solution import Solution
-from ._solve import Problem, State, final, init_state, prepare, step
+from ._solve import State, final, init_state, step
 
 
 @filter_jit

@@ -22,9 +22,10 @@ spun out. The phase stops there and the ordinary solve continues from it.
   reference. Directions the cost does not shape keep ``x0``'s value.
 - Backward pass: iLQR's (no dynamics curvature, whose ``V_x`` means little across gaps).
 - Line search: every step of the solver's ``alphas`` at once; the largest is
-  taken that gains at least ``min_ratio`` of a predicted gain, or, where closing
+  taken that gains more than ``min_ratio`` of a predicted gain, or, where closing
   the gaps is predicted to cost something, costs at most twice the prediction
-  (Crocoddyl's rule). The prediction is the linear model's,
+  (Crocoddyl's rule; the acceptance and ``μ`` update are the solve's,
+  :mod:`._acceptance`). The prediction is the linear model's,
   ``α d₁ + ½ α² d₂``, from one linear rollout of ``δz`` with the gaps.
 - ``μ`` follows the solver's :class:`~jaxrl_approx.ddp.Regularisation`; the
   phase ends after ``max_iter`` iterations or when ``μ`` passes ``μ_max``.
@@ -44,10 +45,12 @@ from jax.typing import ArrayLike
 from ..core._lockstep import batchable
 from ..core._objective import trajectory_cost
 from ..core._rollout import Policy
+from ._acceptance import judge_steps, update_mu
 from ._backward import Direction, backward_pass
 from ._derivatives import Derivatives, linearise
 from ._jit import filter_jit
 from ._options import AbstractDDPSolver, as_solver
+from ._problem import as_initial_guess, prepare
 from .linalg import eigh, mv, vv
 
 #: Iterations of the feasibility phase before it gives up (a start it cannot make feasible).
@@ -160,15 +163,11 @@ def _phase_step(problem, x0: Array, c: _Phase, max_iter) -> _Phase:
     alphas = jnp.asarray(p.alphas, c.cost.dtype)
     xs_a, us_a, cost_a = _try_steps(problem, x0, c, d, alphas)
     expected = -(alphas * d1 + 0.5 * alphas**2 * d2)
-    actual = c.cost - cost_a
-    finite = jnp.isfinite(cost_a) & jnp.all(jnp.isfinite(xs_a), axis=(1, 2))
-    gains = jnp.where(expected > 0, actual >= p.min_ratio * expected, actual >= 2 * expected)
-    acceptable = d.success & finite & gains
+    acceptable = d.success & judge_steps(c.cost, cost_a, xs_a, expected, p.min_ratio, rise=2).acceptable
     best = jnp.argmax(acceptable)  # the largest acceptable step: alphas come largest first
     found = jnp.any(acceptable)
     alpha = alphas[best]
-    mu_up, delta_up = reg.increase(c.mu, c.delta)
-    mu_down, delta_down = reg.decrease(c.mu, c.delta)
+    mu, delta, exhausted = update_mu(reg, c.mu, c.delta, found, ~found)
     feasible = found & (alpha == 1)
     it = c.it + 1
     return _Phase(
@@ -177,11 +176,11 @@ def _phase_step(problem, x0: Array, c: _Phase, max_iter) -> _Phase:
         gaps=jnp.where(found, (1 - alpha) * c.gaps, c.gaps),
         cost=jnp.where(found, cost_a[best], c.cost),
         K=jnp.where(d.success, d.K, c.K),
-        mu=jnp.where(found, mu_down, mu_up),
-        delta=jnp.where(found, delta_down, delta_up),
+        mu=mu,
+        delta=delta,
         it=it,
         feasible=feasible,
-        done=feasible | (~found & reg.exhausted(mu_up)) | (it >= max_iter),
+        done=feasible | exhausted | (it >= max_iter),
     )
 
 
@@ -201,7 +200,7 @@ def _phase(problem, x0: Array, xs: Array | None, us: Array, max_iter) -> Feasibl
 
 
 def run_phase(problem, x0: Array, us: Array, xs: Array | None = None, max_iter: int = PHASE_MAX_ITER):
-    """The phase on a prepared problem (``ddp.solve``'s :class:`~jaxrl_approx.ddp._solve.Problem`)."""
+    """The phase on a prepared problem (:class:`~jaxrl_approx.ddp._problem.Problem`)."""
     return _phase(problem, x0, xs, us, jnp.asarray(max_iter))
 
 
@@ -235,8 +234,6 @@ def feasible_start(
     Returns:
         A :class:`FeasibleStart`; pass its ``policy`` to ``solve`` as ``us0``.
     """
-    from ._solve import as_initial_guess, prepare
-
     x0, init, _ = as_initial_guess(x0, us0)
     horizon, m = init.us.shape
     problem = prepare(dynamics, running_cost, terminal_cost, as_solver(solver, {}), horizon, m, x0.dtype, lower,

@@ -44,24 +44,25 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from ..core._checks import as_bounds, check_control_count, check_controls, check_x0, compute_dtype, float_dtype
+from ..core._checks import check_control_count, compute_dtype
 from ..core._lockstep import batchable
 from ..core._objective import trajectory_cost
 from ..core._resources import check_ddp_memory
 from ..core._rollout import Policy, Trajectory, clip_control, rollout_policy, simulate
 from . import _kernel
+from ._acceptance import judge_steps, update_mu
 from ._backward import backward_pass
 from ._derivatives import linearise
 from ._feasibility import run_phase
 from ._jit import filter_jit
 from ._options import AbstractDDPSolver, as_solver
+from ._problem import Problem, as_initial_guess, prepare
 from ._solution import _FIELDS, RESULTS, History, Solution
 
 #: Failed backward passes in a row after which the regularisation counts as exhausted, whatever ``μ``
@@ -72,23 +73,6 @@ MAX_FAILED_PASSES = 1024
 def total_cost(running_cost: Callable, terminal_cost: Callable, trajectory: Trajectory) -> Array:
     """``J = Σ_t l(x[t], u[t], t) + l_f(x[H])`` of a trajectory (:func:`jaxrl_approx.trajectory_cost`)."""
     return trajectory_cost(running_cost, terminal_cost, trajectory.xs, trajectory.us)
-
-
-class Problem(eqx.Module):
-    """A checked DDP problem: everything but the start state and the initial guess.
-
-    Built by :func:`prepare`. ``solver`` is the caller's :class:`DDP` /
-    :class:`ILQR` with its numbers as 0-d arrays of the problem's dtype
-    (``rtol`` and ``gtol`` floored at ``16 eps``): traced, while its static
-    fields set the shapes and the loop.
-    """
-
-    dynamics: Callable
-    running_cost: Callable
-    terminal_cost: Callable
-    lower: Array | None
-    upper: Array | None
-    solver: AbstractDDPSolver
 
 
 class State(NamedTuple):
@@ -222,11 +206,9 @@ def _line_search(problem: Problem, c: State) -> _Search:
         xs_a, us_a = rollouts(alpha_row)
         cost_a = jax.vmap(cost_of)(xs_a, us_a)
         expected = -(alpha_row * c.kQu + 0.5 * alpha_row**2 * c.kQuuk)
-        actual = c.cost - cost_a
-        safe = jnp.where(expected > 0, expected, 1)
-        ratio = jnp.where(expected > 0, actual / safe, jnp.sign(actual))
-        finite = valid_row & jnp.isfinite(cost_a) & jnp.all(jnp.isfinite(xs_a), axis=(1, 2))
-        acceptable = finite & (c.first | (ratio > p.min_ratio))
+        trials = judge_steps(c.cost, cost_a, xs_a, expected, p.min_ratio, valid=valid_row)
+        actual, finite = trials.actual, trials.finite
+        acceptable = trials.acceptable | (finite & c.first)
         best = jnp.argmin(jnp.where(acceptable, cost_a, jnp.inf))
         best_any = jnp.argmin(jnp.where(finite, cost_a, jnp.inf))
         found = jnp.any(acceptable)
@@ -270,11 +252,7 @@ def step(problem: Problem, c: State) -> State:
     accepted = searched & s.found
     rejected = searched & ~s.found
     start_bad = c.first & ~s.found
-    mu_up, delta_up = reg.increase(c.mu, c.delta)
-    mu_down, delta_down = reg.decrease(c.mu, c.delta)
-    mu = jnp.where(accepted, mu_down, jnp.where(rejected, mu_up, c.mu))
-    delta = jnp.where(accepted, delta_down, jnp.where(rejected, delta_up, c.delta))
-    search_failed = rejected & reg.exhausted(mu_up)
+    mu, delta, search_failed = update_mu(reg, c.mu, c.delta, accepted, rejected)
     moved = accepted | c.first
     cost = jnp.where(moved, s.cost, c.cost)
     xs = jnp.where(moved, s.xs, c.xs)
@@ -363,57 +341,6 @@ def _solve(problem: Problem, x0, init, k0) -> Solution:
     c = init_state(problem, x0, init, k0)
     c = jax.lax.while_loop(lambda c: ~c.done, lambda c: step(problem, c), c)
     return final(c)
-
-
-def as_initial_guess(x0, us0) -> tuple[Array, Policy, Array | None]:
-    """Checked ``x0`` and the initial policy (and box-QP warm start) for ``us0``."""
-    x0 = check_x0(x0)
-    k0 = None
-    if isinstance(us0, Solution):
-        k0 = us0.k
-        init = us0.policy
-    elif isinstance(us0, Policy):
-        init = us0
-    elif isinstance(us0, Trajectory):
-        init = None
-        us0 = us0.us
-    else:
-        init = None
-    if init is None:
-        us = check_controls(us0)
-        dtype = float_dtype(x0, us)
-        init = Policy(
-            us=us.astype(dtype),
-            xs=jnp.zeros((us.shape[0] + 1, x0.shape[0]), dtype),
-            K=jnp.zeros(us.shape + x0.shape, dtype),
-        )
-    else:
-        check_controls(init.us, "us0.us")
-        if init.xs.shape != (init.us.shape[0] + 1, x0.shape[0]):
-            raise ValueError(
-                f"us0 is a policy for state size {init.xs.shape[-1]} but x0 has size "
-                f"{x0.shape[0]}; warm-start from a solution of the same problem."
-            )
-        dtype = float_dtype(x0, init.us)
-        init = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), init)
-    return x0.astype(dtype), init, (None if k0 is None else jnp.asarray(k0, dtype))
-
-
-def traced_solver(solver: AbstractDDPSolver, dtype) -> AbstractDDPSolver:
-    """``solver`` with its numbers as 0-d arrays of ``dtype`` (traced under ``jit``: changing them
-    does not recompile), ``rtol`` and ``gtol`` floored at ``16 eps``."""
-    floor = 16 * float(jnp.finfo(dtype).eps)
-    solver = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), solver)
-    floored = (jnp.maximum(solver.rtol, floor), jnp.maximum(solver.gtol, floor))  # works on tracers too
-    return eqx.tree_at(lambda s: (s.rtol, s.gtol), solver, floored)
-
-
-def prepare(dynamics, running_cost, terminal_cost, solver: AbstractDDPSolver, horizon: int, m: int, dtype,
-            lower, upper) -> Problem:  # fmt: skip
-    """The :class:`Problem` of a checked solver object, with the control box checked and broadcast."""
-    lower, upper = as_bounds(lower, upper, horizon, m, dtype)
-    return Problem(dynamics=dynamics, running_cost=running_cost, terminal_cost=terminal_cost, lower=lower,
-                   upper=upper, solver=traced_solver(solver, dtype))  # fmt: skip
 
 
 def _stuck_at_start(sol: Solution) -> bool:

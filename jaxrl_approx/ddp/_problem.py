@@ -1,0 +1,84 @@
+"""A checked DDP problem and a checked initial guess: what :func:`~jaxrl_approx.ddp.solve` and the
+feasibility phase (:func:`~jaxrl_approx.ddp.feasible_start`) both start from."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from ..core._checks import as_bounds, check_controls, check_x0, float_dtype
+from ..core._rollout import Policy, Trajectory
+from ._options import AbstractDDPSolver
+from ._solution import Solution
+
+
+class Problem(eqx.Module):
+    """A checked DDP problem: everything but the start state and the initial guess.
+
+    Built by :func:`prepare`. ``solver`` is the caller's :class:`DDP` /
+    :class:`ILQR` with its numbers as 0-d arrays of the problem's dtype
+    (``rtol`` and ``gtol`` floored at ``16 eps``): traced, while its static
+    fields set the shapes and the loop.
+    """
+
+    dynamics: Callable
+    running_cost: Callable
+    terminal_cost: Callable
+    lower: Array | None
+    upper: Array | None
+    solver: AbstractDDPSolver
+
+
+def as_initial_guess(x0, us0) -> tuple[Array, Policy, Array | None]:
+    """Checked ``x0`` and the initial policy (and box-QP warm start) for ``us0``."""
+    x0 = check_x0(x0)
+    k0 = None
+    if isinstance(us0, Solution):
+        k0 = us0.k
+        init = us0.policy
+    elif isinstance(us0, Policy):
+        init = us0
+    elif isinstance(us0, Trajectory):
+        init = None
+        us0 = us0.us
+    else:
+        init = None
+    if init is None:
+        us = check_controls(us0)
+        dtype = float_dtype(x0, us)
+        init = Policy(
+            us=us.astype(dtype),
+            xs=jnp.zeros((us.shape[0] + 1, x0.shape[0]), dtype),
+            K=jnp.zeros(us.shape + x0.shape, dtype),
+        )
+    else:
+        check_controls(init.us, "us0.us")
+        if init.xs.shape != (init.us.shape[0] + 1, x0.shape[0]):
+            raise ValueError(
+                f"us0 is a policy for state size {init.xs.shape[-1]} but x0 has size "
+                f"{x0.shape[0]}; warm-start from a solution of the same problem."
+            )
+        dtype = float_dtype(x0, init.us)
+        init = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), init)
+    return x0.astype(dtype), init, (None if k0 is None else jnp.asarray(k0, dtype))
+
+
+def traced_solver(solver: AbstractDDPSolver, dtype) -> AbstractDDPSolver:
+    """``solver`` with its numbers as 0-d arrays of ``dtype`` (traced under ``jit``: changing them
+    does not recompile), ``rtol`` and ``gtol`` floored at ``16 eps``."""
+    floor = 16 * float(jnp.finfo(dtype).eps)
+    solver = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), solver)
+    floored = (jnp.maximum(solver.rtol, floor), jnp.maximum(solver.gtol, floor))  # works on tracers too
+    return eqx.tree_at(lambda s: (s.rtol, s.gtol), solver, floored)
+
+
+def prepare(dynamics, running_cost, terminal_cost, solver: AbstractDDPSolver, horizon: int, m: int, dtype,
+            lower, upper) -> Problem:  # fmt: skip
+    """The :class:`Problem` of a checked solver object, with the control box checked and broadcast."""
+    lower, upper = as_bounds(lower, upper, horizon, m, dtype)
+    return Problem(dynamics=dynamics, running_cost=running_cost, terminal_cost=terminal_cost, lower=lower,
+                   upper=upper, solver=traced_solver(solver, dtype))  # fmt: skip

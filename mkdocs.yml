@@ -19,6 +19,7 @@ nav:
       - ddp: api/ddp.md
       - systems: api/systems.md
       - learning: api/learning.md
+      - envs: api/envs.md
       - craft: api/craft.md
       - pilots: api/pilots.md
       - report: api/report.md

@@ -6,6 +6,7 @@ The package is a set of rooms, data flowing one way (a test enforces it):
 - :mod:`jaxrl_approx.ddp`: DDP / iLQR with control limits;
 - :mod:`jaxrl_approx.systems`: real systems, the trial recorder, run directories, progress meters;
 - :mod:`jaxrl_approx.learning`: the bias-corrected DDP learning solver;
+- :mod:`jaxrl_approx.envs`: models of third-party environments (the lunar lander, the pendulum);
 - :mod:`jaxrl_approx.craft`: the 2D craft test bed, its scenario and the thesis's criteria;
 - :mod:`jaxrl_approx.pilots`: every pilot and the comparison;
 - :mod:`jaxrl_approx.report`: figures and reports; ``jaxrl_approx.cli``: the command.

@@ -1,7 +1,9 @@
-"""The package's shape: rooms import only rooms below them, tests and benchmarks use public names,
-and functions stay short enough to read (numeric kernels excepted, by name)."""
+"""The package's shape: rooms import only rooms below them, no module imports itself through others,
+tests and benchmarks use public names, functions stay short enough to read (numeric kernels excepted,
+by name), docstrings hold no commit hashes and the top level exports a bounded number of names."""
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -16,10 +18,11 @@ ALLOWED = {
     "ddp": {"core"},
     "systems": {"core"},
     "learning": {"core", "ddp", "systems"},
+    "envs": {"core", "ddp", "systems", "learning"},
     "craft": {"core", "ddp", "systems", "learning"},
-    "pilots": {"core", "ddp", "systems", "learning", "craft"},
-    "report": {"core", "ddp", "systems", "learning", "craft", "pilots"},
-    "cli": {"core", "ddp", "systems", "learning", "craft", "pilots", "report"},
+    "pilots": {"core", "ddp", "systems", "learning", "craft", "envs"},
+    "report": {"core", "ddp", "systems", "learning", "craft", "pilots", "envs"},
+    "cli": {"core", "ddp", "systems", "learning", "craft", "pilots", "report", "envs"},
     "__main__": {"cli"},
 }
 
@@ -137,3 +140,134 @@ def _imports_text(text: str, path: Path):
         yield from list(_imports(tmp))
     finally:
         tmp.unlink()
+
+
+# --------------------------------------------------------------------------- import circles
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the package's modules it imports, relative or absolute, at the top or inside a function
+    (an import moved into a function hides a circle, it does not remove it). ``from .x import y`` is an
+    edge to ``.x``; ``from . import y`` to the module ``y`` if there is one, else to the package."""
+    modules = {_module_name(p): p for p in _package_files()}
+
+    def resolve(target: str) -> str | None:
+        while target and target not in modules:
+            target = target.rpartition(".")[0]
+        return target or None
+
+    graph = {}
+    for name, path in modules.items():
+        targets = {resolve(t) for _, t in _imports(path) if t.startswith("jaxrl_approx")}
+        graph[name] = {t for t in targets if t is not None and t != name}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan), each sorted."""
+    index, low, stack, on_stack, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(found)
+
+
+def test_no_import_circles():
+    circles = _cycles(_import_graph())
+    assert not circles, f"modules that import each other (move the shared piece into a module both import): {circles}"
+
+
+def test_the_circle_check_sees_a_circle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert _cycles(graph) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+    # and the graph is built from relative imports: the ddp solve imports its feasibility phase
+    assert "jaxrl_approx.ddp._feasibility" in _import_graph()["jaxrl_approx.ddp._solve"]
+
+
+# --------------------------------------------------------------------------- commit hashes in docstrings
+# A commit hash: 7-40 hex digits in backticks (not a decimal number: at least one letter), or a bare word of
+# 7-40 lowercase hex digits with at least one letter and one digit (not a 0x constant, not part of a longer
+# word or identifier).
+_TICKED_HEX = re.compile(r"`([0-9a-fA-F]{7,40})`")
+_BARE_HEX = re.compile(r"(?<![0-9A-Za-z_.#])(?<!0x)([0-9a-f]{7,40})(?![0-9A-Za-z_])")
+
+
+def _commit_hashes(text: str) -> list[str]:
+    ticked = [t for t in _TICKED_HEX.findall(text) if re.search("[a-fA-F]", t)]
+    bare = [t for t in _BARE_HEX.findall(text) if re.search("[a-f]", t) and re.search("[0-9]", t)]
+    return sorted(set(ticked) | set(bare))
+
+
+def _docstrings(path: Path):
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            doc = ast.get_docstring(node, clean=False)
+            if doc:
+                yield getattr(node, "name", "<module>"), doc
+
+
+def test_docstrings_hold_no_commit_hashes():
+    found = [f"{path.relative_to(PKG)} {name}: {hashes}" for path in _package_files()
+             for name, doc in _docstrings(path) if (hashes := _commit_hashes(doc))]
+    assert not found, f"measurement history belongs in benchmarks/README.md, not in docstrings: {found}"
+
+
+def test_the_hash_check_sees_a_hash_and_spares_constants():
+    assert _commit_hashes("with drag identified (`4a0e5c3`) 37 of 38 points") == ["4a0e5c3"]
+    assert _commit_hashes("measured at 1dfc8f8, then at `DEADBEEF`") == ["1dfc8f8", "DEADBEEF"]
+    assert _commit_hashes("a 40-digit one 5df6e04d1c1c2a9b8e7f6a5b4c3d2e1f00112233 too") == [
+        "5df6e04d1c1c2a9b8e7f6a5b4c3d2e1f00112233"]
+    for clean in ("mask 0xdeadbeef1", "1234567 trials", "the word deadbeefcafe", "mu_max=1e10 and 1e-12",
+                  "sha256 " + "ab12" * 16, "an_id_ab12cd3 or ab12cd3_x", "`1234`", "a cap of ``1000000`` trials"):
+        assert _commit_hashes(clean) == [], clean
+
+
+# --------------------------------------------------------------------------- the top level's size
+# Today's count of the names the top level re-exports; the target is 40 (the deprecation of names is later
+# work: lower this as names go, never raise it).
+MAX_TOP_LEVEL_NAMES = 63
+
+
+def _top_level_names() -> list[str]:
+    """The names ``jaxrl_approx/__init__.py`` re-exports (``from x import name as name``, ``__all__``)."""
+    names = set()
+    for node in ast.parse((PKG / "__init__.py").read_text()).body:
+        if isinstance(node, ast.ImportFrom):
+            names |= {a.asname for a in node.names if a.asname and a.asname == a.name}
+        elif isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "__all__" for t in node.targets):
+            names |= set(ast.literal_eval(node.value))
+    return sorted(n for n in names if not n.startswith("_"))
+
+
+def test_the_top_level_exports_a_bounded_number_of_names():
+    import jaxrl_approx
+
+    names = _top_level_names()
+    assert all(hasattr(jaxrl_approx, n) for n in names)
+    assert len(names) <= MAX_TOP_LEVEL_NAMES, f"{len(names)} top-level names (at most {MAX_TOP_LEVEL_NAMES})"

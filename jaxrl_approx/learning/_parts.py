@@ -141,14 +141,10 @@ class Safeguard(eqx.Module):
             parallel search, which flies every step anyway, brackets it from
             above (its largest step twice the accepted one). ``False`` (the
             default): every search after an accepted step flies ``alphas``
-            again. On the craft it saved trials when it was measured, before
-            the model's drag was identified (``1dfc8f8``; default scenario,
-            sequential: within 1.001x of the oracle at trial 13 instead of 14,
-            converged after 18 trials instead of 21; the mismatch sweep and grid
-            reached 1.02x at as many points), but on the lunar lander's pad cost
-            (``benchmarks/third_party.py``), where the real cost is not smooth
-            in the step, small steps kept the loop hovering and it landed on 6
-            of 20 seeds instead of 12. The noise-aware loop
+            again. It saved a few trials on the craft but kept the loop
+            hovering on the lunar lander's pad cost, where the real cost is not
+            smooth in the step (measured in ``benchmarks/README.md``, "Learning
+            options measured"). The noise-aware loop
             (:class:`~jaxrl_approx.learning.NoiseAware`) always starts at
             ``alphas``.
     """
@@ -259,11 +255,9 @@ class Replan(eqx.Module):
             from being flown, but on the craft's mismatch sweep and grid it
             screens out the re-plans that lift a craft too heavy for the model
             off the deck, because a bias fitted to a flight held by deck
-            contact predicts nothing of a flight that leaves it: with drag
-            identified (``4a0e5c3``) 37 of 38 points reach 1.02x screened
-            against 38, the miss being gravity error 30 % with 1.4 kg (2478x
-            screened, 1.0018x unscreened); before (``1dfc8f8``) it was the
-            1.6 kg craft (4398x against 1.0004x).
+            contact predicts nothing of a flight that leaves it (one point of
+            the 38 misses 1.02x screened; ``benchmarks/README.md``, "Learning
+            options measured").
         restart: solve the fitted model from ``us0`` too and fly the cheaper
             in the model (default on). Measured on and off on Gymnasium's
             pendulum (``benchmarks/results/pendulum.md``: 21 of 30 cases

@@ -39,6 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import git_commit, md_table, write_json
 
 FLIGHT_S = 60.0
 ROOT = Path(__file__).resolve().parents[1]
@@ -198,7 +199,7 @@ def batch(horizon, n_starts, method, repeats, log) -> dict:
     rec["refill"] = []
     for lanes, chunk in ((16, 5), (32, 5), (16, 10)):
 
-        def refill():
+        def refill(lanes=lanes, chunk=chunk):  # bound now: called in this iteration only
             return ddp.solve_batch(f, l, lf, x0s, us0, lanes=lanes, chunk=chunk, **opts)
 
         first, steady, sols_r = timed(refill, repeats)
@@ -334,7 +335,7 @@ def reference_comparison(horizons, repeats, log, skip_h=()) -> list[dict]:
                 row = dict(horizon=horizon, start=start, limits=limits)
                 for method in ("ddp", "ilqr"):
 
-                    def run():
+                    def run(sc=sc, us0=us0, method=method, box=box):  # bound now: called in this iteration
                         return ddp.solve(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, us0, method=method,
                                          max_iter=500, throw=False, **box)  # fmt: skip
 
@@ -656,12 +657,6 @@ def batched_report(data) -> list[str]:
     return parts
 
 
-def md_table(header, rows) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
 def report(data) -> str:
     parts = [f"# DDP throughput ({data['meta']['machine']})", ""]
     rows = [[c["problem"], c["horizon"], c["method"], c["dtype"], "yes" if c["limits"] else "no",
@@ -690,7 +685,7 @@ def report(data) -> str:
             ip = r["ipopt"]
             ipc = f"{ip['cost_single_shooting']:.6f}" if "cost" in ip else "skipped"
             ips = f"{ip['seconds']:.2f}" if "cost" in ip else ""
-            gap = lambda m: f"{100 * r[m]['gap_to_ipopt']:+.4f}%" if "gap_to_ipopt" in r[m] else ""  # noqa: E731
+            gap = lambda m, r=r: f"{100 * r[m]['gap_to_ipopt']:+.4f}%" if "gap_to_ipopt" in r[m] else ""  # noqa: E731
             rows.append([r["horizon"], r["start"], "yes" if r["limits"] else "no",
                          f"{r['ddp']['cost']:.6f}", gap("ddp"), f"{r['ddp']['seconds']:.2f}", r["ddp"]["iterations"],
                          f"{r['ilqr']['cost']:.6f}", gap("ilqr"), f"{r['ilqr']['seconds']:.2f}",
@@ -754,14 +749,6 @@ def planar_report(data) -> list[str]:
     return parts
 
 
-def _git_commit():
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=ROOT).stdout.strip()  # fmt: skip
-    except Exception:  # noqa: BLE001
-        return None
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small smoke run (H=200, approx model)")
@@ -799,7 +786,7 @@ def main(argv=None) -> int:
     floor = kernel_floor(600, repeats, log)
     if args.only == "planar":
         data = dict(meta=dict(machine=f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)",
-                              jax=jax.__version__, commit=_git_commit(), load_average=list(os.getloadavg()),
+                              jax=jax.__version__, commit=git_commit(), load_average=list(os.getloadavg()),
                               quick=quick, repeats=repeats, notes=[]), planar=planar, floor=floor)  # fmt: skip
         log("\n".join(planar_report(data)))
         return 0
@@ -845,7 +832,7 @@ def main(argv=None) -> int:
     data = dict(
         meta=dict(machine=f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)", platform=platform.platform(),
                   python=platform.python_version(), jax=jax.__version__, casadi=casadi_version,
-                  commit=_git_commit(), load_average=list(os.getloadavg()), quick=quick, repeats=repeats,
+                  commit=git_commit(), load_average=list(os.getloadavg()), quick=quick, repeats=repeats,
                   flight_s=FLIGHT_S, wall_s=None, notes=notes),  # fmt: skip
         planar=planar,
         floor=floor,
@@ -860,7 +847,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     name = "ddp_throughput_quick" if quick else "ddp_throughput"
-    (out / f"{name}.json").write_text(json.dumps(data, indent=1))
+    write_json(out / f"{name}.json", data)
     text = report(data)
     (out / f"{name}.md").write_text(text)
     log("")
@@ -879,11 +866,11 @@ def batched_main(args, quick: bool, log) -> int:
     data["batched_learning"] = batched_learning(quick, log)
     log("persistent compilation cache")
     data["cache"] = cache_effect(log)
-    data["meta"]["batched_commit"] = _git_commit()
+    data["meta"]["batched_commit"] = git_commit()
     data["meta"]["batched_load_average"] = list(os.getloadavg())
     data["meta"].setdefault("machine", f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)")
     out.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=1))
+    write_json(path, data)
     text = report(data)
     (out / f"{name}.md").write_text(text)
     log(text)

@@ -48,10 +48,8 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -61,6 +59,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+from _common import dirty_library, git_commit, md_table, write_json  # noqa: E402
+from _common import fmt as _n  # noqa: E402
+from _common import json_float as _f  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
@@ -122,31 +123,6 @@ AXES = {
 
 
 # --------------------------------------------------------------------------- helpers
-def _git_commit() -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-
-
-def _dirty_library() -> list[str]:
-    """Library files with uncommitted changes when the benchmark ran (the checkout is shared)."""
-    try:
-        return subprocess.run(["git", "status", "--porcelain", "--", "jaxrl_approx"], capture_output=True, text=True,
-                              check=True, cwd=Path(__file__).resolve().parent.parent).stdout.split("\n")[:-1]
-    except (OSError, subprocess.CalledProcessError):
-        return []
-
-
-def _f(v):
-    """JSON-safe float (inf/NaN -> None)."""
-    if v is None:
-        return None
-    v = float(v)
-    return v if np.isfinite(v) else None
-
-
 def best_so_far(costs) -> np.ndarray:
     return np.minimum.accumulate(np.asarray(costs, dtype=float))
 
@@ -309,7 +285,8 @@ def thesis_pilot(budget) -> LearnedPilot:
     return LearnedPilot(budget, {"solver": solver}, name="thesis")
 
 
-def _method_record(x, J_or, sc) -> dict:
+def method_record(x, J_or, sc) -> dict:
+    """One method's record at one point: its cost, trials, ratio to the oracle ``J_or`` and flight."""
     return {"cost": _f(x.cost), "trials_used": x.trials_used, "stop_reason": getattr(x, "stop_reason", None),
             "ratio_to_oracle": _f(x.cost / J_or),
             "trials_to_1.02x_oracle": trials_to_reach([t.cost for t in x.trials], 1.02 * J_or),
@@ -336,10 +313,10 @@ def sweep_point(sc, cfg, mf_options, learned: dict) -> tuple[dict, dict, str]:
     pi0 = flown["approx_model"]
     records = {"pi0": {"cost": _f(pi0.cost), "done_at": pi0.trials[0].done_at, "ratio_to_oracle": _f(pi0.cost / J_or),
                        **flight(pi0.trajectory, sc)},
-               "learned": _method_record(flown["learned_sequential"].learning, J_or, sc),
-               "learned_parallel": _method_record(flown["learned_parallel"].learning, J_or, sc),
-               "thesis": _method_record(flown["thesis"].learning, J_or, sc),
-               "model_free": {**_method_record(flown["model_free"], J_or, sc), "budget": cfg["sweep_mf_budget"]}}
+               "learned": method_record(flown["learned_sequential"].learning, J_or, sc),
+               "learned_parallel": method_record(flown["learned_parallel"].learning, J_or, sc),
+               "thesis": method_record(flown["thesis"].learning, J_or, sc),
+               "model_free": {**method_record(flown["model_free"], J_or, sc), "budget": cfg["sweep_mf_budget"]}}
     return records, oracle_record(best, results, sc), best
 
 
@@ -421,18 +398,8 @@ def sweep_summary(rows) -> dict:
 
 
 # --------------------------------------------------------------------------- reporting
-def _n(v, fmt="{:.4g}"):
-    return "—" if v is None else fmt.format(v)
-
-
 def _yn(b):
     return "yes" if b else "no"
-
-
-def md_table(header, rows) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
 
 
 def text_table(header, rows) -> str:
@@ -448,7 +415,8 @@ def default_rows(d) -> tuple[list, list]:
               "to 1.005x", "collision", "landing err m"]
     rows = [["approx_model (pi0)", 1, _n(d["approx_model"]["cost"]), _n(d["approx_model"]["ratio_to_oracle"]),
              *(("1" if d["approx_model"]["cost"] <= f * J_or else "—") for f in ORACLE_FACTORS),
-             _yn(d["approx_model"]["flight"]["collision"]), _n(d["approx_model"]["flight"]["landing_error_m"], "{:.2f}")]]
+             _yn(d["approx_model"]["flight"]["collision"]),
+             _n(d["approx_model"]["flight"]["landing_error_m"], "{:.2f}")]]
     for ls in ("sequential", "parallel"):
         r = d[f"learned_{ls}"]
         rows.append([f"learned ({ls})", r["trials_used"], _n(r["cost"], "{:.5g}"), _n(r["ratio_to_oracle"], "{:.4f}"),
@@ -498,7 +466,8 @@ def summary_rows(summary) -> tuple[list, list]:
 
 
 def tuning_rows(mf) -> tuple[list, list]:
-    header = ["n_knots", "perturbation (thrust N, torque N m)", "learning rate", f"best J after {mf['tuning']['budget']}"]
+    header = ["n_knots", "perturbation (thrust N, torque N m)", "learning rate",
+              f"best J after {mf['tuning']['budget']}"]
     rows = [[g["n_knots"], tuple(g["perturbation"]), g["learning_rate"], _n(g["best_cost"], "{:.5g}")]
             for g in mf["tuning"]["grid"]]
     return header, rows
@@ -546,68 +515,22 @@ def figure(d, path: Path) -> None:
     save_figure(fig, path, dpi=100)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="smoke run with tiny budgets")
-    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="output folder")
-    args = parser.parse_args(argv)
-    cfg = QUICK if args.quick else FULL
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    dirty = _dirty_library()  # at start-up, just after the library was imported: what this run used
-    commit = _git_commit()  # likewise (the checkout may move on while the benchmark runs)
-
-    def log(msg):
-        print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
-
-    d = default_comparison(cfg, log)
-    t1 = time.perf_counter()
-    rows, learn_s = sweep(cfg, log, d["model_free"]["chosen"])
-    summary = sweep_summary(rows)
-    t2 = time.perf_counter()
-    result = {
-        "benchmark": "learning_efficiency",
-        "quick": args.quick,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "commit": commit,
-        "uncommitted_library_changes": dirty,
-        "jax": jax.__version__, "python": platform.python_version(), "platform": platform.platform(),
-        "device": str(jax.devices()[0]), "cpu_count": os.cpu_count(), "float64": True,
-        "settings": {"budget": cfg["budget"], "alphas": [1.0, 0.5, 0.25], "method": "ddp",
-                     "sweep_line_search": ["sequential", "parallel"], "oracle": "ddp, max_iter %d" % cfg["oracle_iter"],
-                     "oracle_factors": list(ORACLE_FACTORS),
-                     "sweep": "one factor at a time around the default; gravity: g_true = 9.0 / (1 - error), "
-                              "model g = 9.0; mass, inertia, drag: the true craft's value",
-                     "ok": "no collision and landing error <= 5 m"},
-        "runtime_s": {"default": round(t1 - t0, 1), "sweep": round(t2 - t1, 1),
-                      "sweep_learning_batched": round(learn_s, 1), "total": round(t2 - t0, 1)},
-        "default": d,
-        "sweep_summary": summary,
-        "sweep": rows,
-    }
-    (out / "learning_efficiency.json").write_text(json.dumps(result, indent=1) + "\n")
-    figure(d, out / "learning_efficiency.png")
-
+def markdown(result: dict) -> str:
+    """``learning_efficiency.md`` of a result (the JSON the benchmark writes)."""
+    cfg = QUICK if result["quick"] else FULL
+    d = result["default"]
     h1, r1 = default_rows(d)
-    h2, r2 = sweep_rows(rows)
+    h2, r2 = sweep_rows(result["sweep"])
     h3, r3 = tuning_rows(d["model_free"])
-    print("\nDefault scenario (budget %d for learning, %d for model-free)" % (cfg["budget"], cfg["mf_budget"]))
-    print(text_table(h1, r1))
-    print("\nModel-free tuning (seed 0)")
-    print(text_table(h3, r3))
-    print("\nMismatch sweep (learned: DDP, budget %d; seq / par = sequential / parallel line search)" % cfg["budget"])
-    print(text_table(h2, r2))
-    print(f"\nruntime {t2 - t0:.0f} s (default {t1 - t0:.0f} s, sweep {t2 - t1:.0f} s)")
-
     mf = d["model_free"]
     md = [
-        "# Learning efficiency" + (" (quick smoke run)" if args.quick else ""),
+        "# Learning efficiency" + (" (quick smoke run)" if result["quick"] else ""),
         "",
-        f"Generated by `benchmarks/learning_efficiency.py` on {result['date']} (commit `{(result['commit'] or '?')[:10]}`, "
-        f"jax {result['jax']}, {result['device']}, {result['cpu_count']} cores, float64); runtime "
-        f"{t2 - t0:.0f} s. Every number is a real cost on the true craft (deck contact, crash test); "
-        "trials are counted by the library's `TrialRecorder`.",
+        f"Generated by `benchmarks/learning_efficiency.py` on {result['date']} "
+        f"(commit `{(result['commit'] or '?')[:10]}`, jax {result['jax']}, {result['device']}, "
+        f"{result['cpu_count']} cores, float64); runtime {result['runtime_s']['total']:.0f} s. Every number is a "
+        "real cost on the true craft (deck contact, crash test); trials are counted by the library's "
+        "`TrialRecorder`.",
         "",
         f"## Default scenario (learning budget {cfg['budget']}, model-free budget {cfg['mf_budget']})",
         "",
@@ -640,12 +563,69 @@ def main(argv=None) -> int:
         "(both learned policies, the thesis's and the autopilot's), the lowest; † = that solve did not end with "
         "success or its flight collides. Collisions: which flights touch the deck anywhere but the pads.",
         "",
-        md_table(*summary_rows(summary)),
+        md_table(*summary_rows(result["sweep_summary"])),
         "",
         md_table(h2, r2),
         "",
     ]
-    (out / "learning_efficiency.md").write_text("\n".join(md))
+    return "\n".join(md)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="smoke run with tiny budgets")
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="output folder")
+    args = parser.parse_args(argv)
+    cfg = QUICK if args.quick else FULL
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    dirty = dirty_library()  # at start-up, just after the library was imported: what this run used
+    commit = git_commit()  # likewise (the checkout may move on while the benchmark runs)
+
+    def log(msg):
+        print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
+
+    d = default_comparison(cfg, log)
+    t1 = time.perf_counter()
+    rows, learn_s = sweep(cfg, log, d["model_free"]["chosen"])
+    summary = sweep_summary(rows)
+    t2 = time.perf_counter()
+    result = {
+        "benchmark": "learning_efficiency",
+        "quick": args.quick,
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "commit": commit,
+        "uncommitted_library_changes": dirty,
+        "jax": jax.__version__, "python": platform.python_version(), "platform": platform.platform(),
+        "device": str(jax.devices()[0]), "cpu_count": os.cpu_count(), "float64": True,
+        "settings": {"budget": cfg["budget"], "alphas": [1.0, 0.5, 0.25], "method": "ddp",
+                     "sweep_line_search": ["sequential", "parallel"], "oracle": "ddp, max_iter %d" % cfg["oracle_iter"],
+                     "oracle_factors": list(ORACLE_FACTORS),
+                     "sweep": "one factor at a time around the default; gravity: g_true = 9.0 / (1 - error), "
+                              "model g = 9.0; mass, inertia, drag: the true craft's value",
+                     "ok": "no collision and landing error <= 5 m"},
+        "runtime_s": {"default": round(t1 - t0, 1), "sweep": round(t2 - t1, 1),
+                      "sweep_learning_batched": round(learn_s, 1), "total": round(t2 - t0, 1)},
+        "default": d,
+        "sweep_summary": summary,
+        "sweep": rows,
+    }
+    write_json(out / "learning_efficiency.json", result)
+    figure(d, out / "learning_efficiency.png")
+
+    h1, r1 = default_rows(d)
+    h2, r2 = sweep_rows(rows)
+    h3, r3 = tuning_rows(d["model_free"])
+    print("\nDefault scenario (budget %d for learning, %d for model-free)" % (cfg["budget"], cfg["mf_budget"]))
+    print(text_table(h1, r1))
+    print("\nModel-free tuning (seed 0)")
+    print(text_table(h3, r3))
+    print("\nMismatch sweep (learned: DDP, budget %d; seq / par = sequential / parallel line search)" % cfg["budget"])
+    print(text_table(h2, r2))
+    print(f"\nruntime {t2 - t0:.0f} s (default {t1 - t0:.0f} s, sweep {t2 - t1:.0f} s)")
+
+    (out / "learning_efficiency.md").write_text(markdown(result))
     print(f"wrote {out / 'learning_efficiency.json'}, .md, .png")
     return 0
 

@@ -43,6 +43,8 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+from _common import write_json  # noqa: E402
+
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.learning import (  # noqa: E402
     BiasCorrectedDDP,
@@ -135,7 +137,7 @@ def main(argv=None) -> int:
             "budget": args.budget, "runtime_s": time.perf_counter() - t0, "quick": args.quick}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "learning_variants.json").write_text(json.dumps({**meta, "rows": rows}, indent=1) + "\n")
+    write_json(out / "learning_variants.json", {**meta, "rows": rows})
     (out / "learning_variants.md").write_text(markdown(rows, meta))
     print(markdown(rows, meta))
     return 0

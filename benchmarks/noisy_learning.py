@@ -28,9 +28,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -39,6 +37,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+from _common import git_commit, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, NoiseAware  # noqa: E402
@@ -195,16 +194,13 @@ def main(argv=None) -> int:
     result = {"date": datetime.date.today().isoformat(), "jax": jax.__version__, "python": platform.python_version(),
               "cpu_count": __import__("os").cpu_count(), "budget": args.budget, "repeats": args.repeats,
               "held_out": held, "oracle_keys": args.oracle_keys, "levels": []}
-    try:
-        result["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        result["commit"] = "?"
+    result["commit"] = git_commit() or "?"
     args.out.mkdir(parents=True, exist_ok=True)
     stem = "noisy_learning_quick" if args.quick else "noisy_learning"
     for level in levels:
         result["levels"].append(run_level(level, args, keys, lambda m: print(m, flush=True)))
         result["seconds"] = time.perf_counter() - t0
-        (args.out / f"{stem}.json").write_text(json.dumps(result, indent=1, default=float))
+        write_json(args.out / f"{stem}.json", result, default=float)
         (args.out / f"{stem}.md").write_text(markdown(result))
     return 0
 

@@ -12,7 +12,8 @@ The environment (not written here) is the classic torque-limited pendulum:
 random start at every ``reset(seed=seed)``, 100 steps (5 s) of its 200. The
 crude model is what a user writes from its documentation, in the
 observation ``(cos, sin, omega)``: the same equation of motion with a guessed
-gravity and mass (the two marked ``learnable``), and no speed clip. The cost
+gravity and mass (the two marked ``learnable``), and no speed clip
+(``jaxrl_approx.envs.Pendulum``). The cost
 asks for the pendulum upright and still, with a little torque. A swing-up has
 several local optima (swing one way or the other, once or twice), so the plan
 found depends on where a solve starts: this is the case for the re-plan's
@@ -28,9 +29,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -38,37 +37,22 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import equinox as eqx  # noqa: E402
 import gymnasium as gym  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from _common import git_commit, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
+from jaxrl_approx.envs import Pendulum, pendulum_system  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, Replan  # noqa: E402
 from jaxrl_approx.systems import GymnasiumSystem  # noqa: E402
 
-ENV_ID = "Pendulum-v1"
+ENV_ID = Pendulum.ENV_ID
 HORIZON = 100
 BUDGET = 15
-DT = 0.05
 #: The crude models: (gravity, mass) a user guessed; the environment has (10, 1).
 MODELS = {"heavy": (9.81, 1.3), "light": (9.0, 0.8), "heavy_strong_gravity": (10.5, 1.15)}
 RULES = {"restart": Replan(), "warm_start_only": Replan(restart=False)}
-
-
-class Pendulum(eqx.Module):
-    """``(cos theta, sin theta, omega)``, torque ``u``: the environment's equation of motion, with gravity and
-    mass as leaves; ``max_speed`` is the environment's clip (the crude model has none)."""
-
-    g: jax.Array = eqx.field(converter=jnp.asarray, default=10.0)
-    m: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
-    max_speed: float = eqx.field(static=True, default=float("inf"))
-
-    def __call__(self, x, u, t):
-        theta = jnp.arctan2(x[1], x[0])
-        w = jnp.clip(x[2] + (1.5 * self.g * jnp.sin(theta) + 3.0 / self.m * u[0]) * DT, -self.max_speed,
-                     self.max_speed)
-        return jnp.stack([jnp.cos(theta + w * DT), jnp.sin(theta + w * DT), w])
 
 
 def running(x, u, t):
@@ -79,12 +63,11 @@ def terminal(x):
     return 10.0 * ((1 - x[0]) ** 2 + x[1] ** 2 + 0.1 * x[2] ** 2)
 
 
-LOWER, UPPER = np.array([-2.0]), np.array([2.0])
+LOWER, UPPER = Pendulum.LOWER, Pendulum.UPPER
 
 
 def system(seed: int) -> GymnasiumSystem:
-    return GymnasiumSystem(gym.make(ENV_ID), lambda obs: np.asarray(obs, float),
-                           lambda u: np.asarray(u, np.float32), HORIZON, seed=seed, lower=LOWER, upper=UPPER)
+    return pendulum_system(seed, HORIZON)
 
 
 def problem(seed: int, g: float, m: float) -> ja.ControlProblem:
@@ -181,13 +164,13 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     rows = run(args.seeds, lambda s: print(s, flush=True))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = git_commit(short=True) or ""
     out = {"benchmark": "pendulum", "env": ENV_ID, "date": datetime.date.today().isoformat(), "commit": commit,
            "jax": jax.__version__, "gymnasium": gym.__version__, "python": platform.python_version(),
            "budget": BUDGET, "horizon": HORIZON, "models": MODELS, "seconds": time.perf_counter() - t0,
            "summary": summary(rows), "rows": rows}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "pendulum.json").write_text(json.dumps(out, indent=2) + "\n")
+    write_json(args.out / "pendulum.json", out, indent=2)
     (args.out / "pendulum.md").write_text(markdown(out))
     print(markdown(out))
 

@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -34,6 +32,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
+from _common import git_commit, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx import ddp  # noqa: E402
@@ -89,14 +88,6 @@ def table(rows: list[dict], seeds: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
@@ -113,10 +104,10 @@ def main(argv=None) -> None:
     worst = max((r["relative_difference"] for r in rows if r["converged"] and r["feasibility_phase"]), default=None)
     out = dict(clean_cost=reference, clean_iterations=int(clean.iterations), rtol=RTOL, seeds=args.seeds,
                converged_with_phase=summary, worst_relative_difference=worst, rows=rows,
-               wall_s=time.perf_counter() - t0, commit=_commit(), machine=platform.platform(),
+               wall_s=time.perf_counter() - t0, commit=git_commit(short=True) or "unknown", machine=platform.platform(),
                date=datetime.date.today().isoformat())
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "robust_start.json").write_text(json.dumps(out, indent=2) + "\n")
+    write_json(args.out / "robust_start.json", out, indent=2)
     md = (f"# Robust start\n\n`python benchmarks/robust_start.py --seeds {args.seeds}` (commit {out['commit']}, "
           f"{out['date']}, {out['wall_s']:.0f} s). Clean warm start: cost {reference:.12g} in "
           f"{out['clean_iterations']} iterations. Converged = status successful and cost within {RTOL:g} "

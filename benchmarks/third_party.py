@@ -19,7 +19,7 @@ legs, with contact, a random initial push at every ``reset``, a main engine
 that only fires above 50 % throttle (``action[0] > 0`` gives 50-100 % power)
 and side engines that only fire above 50 % (``|action[1]| > 0.5``), with a
 random dispersion of every impulse. The crude model is what a user writes in a
-few lines from the Gymnasium docs and source (:func:`lander`): a rigid body in
+few lines from the Gymnasium docs and source (``jaxrl_approx.envs.Lander``): a rigid body in
 the environment's observation units, thrust along the body axis, gravity, a
 side thrust that also turns the body, no legs, no ground, no dead zones, no
 dispersion; mass and inertia from the polygon in the source, nothing fitted.
@@ -68,7 +68,7 @@ repeats in every episode of a seed, the setting of the thesis's time-varying
 bias, and the runs where the first flight (π0) fails on some seeds because of
 the model's error rather than the cost's design. ``settle_wind_events`` adds a
 crash penalty of 10 to the landing reward; ``settle_wind_crash_test`` flies the
-same costs with the model's own crash test (:func:`hull_touches`,
+same costs with the model's own crash test (``jaxrl_approx.envs.hull_touches``,
 ``ControlProblem(events=...)``), so the learning loop's screen stops and charges
 a model rollout where the hull would meet the pad.
 """
@@ -82,7 +82,6 @@ import functools
 import json
 import os
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -90,12 +89,15 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import equinox as eqx  # noqa: E402
 import gymnasium as gym  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from _common import fmt as _f  # noqa: E402
+from _common import git_commit, md_table, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
+from jaxrl_approx import envs  # noqa: E402
+from jaxrl_approx.envs import Lander, hull_touches, lander_learnable, make_lander_env  # noqa: E402
 from jaxrl_approx.learning import (  # noqa: E402
     BiasCorrectedDDP,
     FirstOrderCorrection,
@@ -110,66 +112,15 @@ ENV_ID = "LunarLanderContinuous-v3"
 HORIZON = 400  # 8 s at 50 steps/s; the environment's limit is 1000
 BUDGET = 20
 
-# --- the crude model, from the constants of gymnasium/envs/box2d/lunar_lander.py -------------------
-SCALE, FPS = 30.0, 50.0
-GRAVITY_M_S2 = 10.0
-_POLY = np.array([(-14, 17), (-17, 0), (-17, -10), (17, -10), (17, 0), (14, 17)], float) / SCALE
-_AREA_M2 = 0.5 * abs(_POLY[:, 0] @ np.roll(_POLY[:, 1], -1) - _POLY[:, 1] @ np.roll(_POLY[:, 0], -1))
-MASS_KG = 5.0 * _AREA_M2  # density 5 (the legs are left out)
-INERTIA_KG_M2 = MASS_KG * ((34 / SCALE) ** 2 + (27 / SCALE) ** 2) / 12  # as a 34 x 27 px box
-MAIN_IMPULSE_N_S = 13.0 * 4 / SCALE  # MAIN_ENGINE_POWER x the engine's offset, per step at full power
-SIDE_IMPULSE_N_S = 0.6 * 12 / SCALE  # SIDE_ENGINE_POWER x SIDE_ENGINE_AWAY
-SIDE_LEVER_M = 14 / SCALE  # SIDE_ENGINE_HEIGHT
-# observation units: x / 10 m, y / (20/3) m, vx / 5 m/s, vy / 7.5 m/s, theta in rad, omega / 2.5 rad/s
-X_M, Y_M, VX_M_S, VY_M_S, OMEGA_RAD_S = 10.0, 20.0 / 3.0, 5.0, 7.5, 2.5
-HOVER_POWER = GRAVITY_M_S2 / FPS * MASS_KG / MAIN_IMPULSE_N_S
-LOWER, UPPER = np.array([0.0, -1.0]), np.array([1.0, 1.0])
-
-
-class Lander(eqx.Module):
-    """The crude model: state ``(x, y, vx, vy, theta, omega)`` in observation units, ``u = (p, s)``.
-
-    Its gravity and the two engines' impulses per step are leaves, which the problem marks learnable (a user
-    who guessed constants from the docs knows these are the uncertain ones); the shapes are fixed."""
-
-    gravity_m_s2: jax.Array = eqx.field(converter=jnp.asarray, default=GRAVITY_M_S2)
-    main_impulse_n_s: jax.Array = eqx.field(converter=jnp.asarray, default=MAIN_IMPULSE_N_S)
-    side_impulse_n_s: jax.Array = eqx.field(converter=jnp.asarray, default=SIDE_IMPULSE_N_S)
-
-    def __call__(self, x, u, t):
-        s, c = jnp.sin(x[4]), jnp.cos(x[4])
-        main, side = self.main_impulse_n_s * u[0], self.side_impulse_n_s * u[1]
-        vx = VX_M_S * x[2] + (-s * main + c * side) / MASS_KG  # impulses change the velocity, then Euler
-        vy = VY_M_S * x[3] + (c * main + s * side) / MASS_KG - self.gravity_m_s2 / FPS
-        omega = OMEGA_RAD_S * x[5] - side * SIDE_LEVER_M / INERTIA_KG_M2
-        dt = 1.0 / FPS
-        return jnp.stack([x[0] + vx * dt / X_M, x[1] + vy * dt / Y_M, vx / VX_M_S, vy / VY_M_S, x[4] + omega * dt,
-                          omega / OMEGA_RAD_S])
-
-
+# --- the crude model and the environment: jaxrl_approx.envs --------------------------------------------------
+ENV_ID, FPS = Lander.ENV_ID, Lander.FPS
+MASS_KG, INERTIA_KG_M2, HOVER_POWER = Lander.MASS_KG, Lander.INERTIA_KG_M2, Lander.HOVER_POWER
+LOWER, UPPER = Lander.LOWER, Lander.UPPER
 lander = Lander()
-
-
-_HULL = np.array([(-14, 17), (-17, 0), (-17, -10), (17, -10), (17, 0), (14, 17)], float) / SCALE  # LANDER_POLY
-LEG_DOWN_M = 18 / SCALE  # the observation's zero height is the pad's plus LEG_DOWN
-
-
-def hull_touches(x):
-    """The crash test a user derives from the source, for the model (``ControlProblem(events=...)``): a
-    corner of the hull at or below the pad's height (the ground is flat there), or the lander off the screen
-    (``|x| >= 1``). Upright, the hull touches at ``y = -0.04``; the legs are not modelled."""
-    s, c = jnp.sin(x[4]), jnp.cos(x[4])
-    lowest = jnp.min(jnp.asarray(_HULL[:, 0]) * s + jnp.asarray(_HULL[:, 1]) * c)  # Box2D: y' = x sin + y cos
-    return (Y_M * x[1] + LEG_DOWN_M + lowest <= 0.0) | (jnp.abs(x[0]) >= 1.0)
-
+to_state, to_action, make_env = Lander.to_state, Lander.to_action, make_lander_env
 
 #: The model's event tests of a run (``ControlProblem(events=...)``; none for a run not named here).
 MODEL_EVENTS = {"settle_wind_crash_test": {"crash": hull_touches}}
-
-
-def learnable(model: Lander):
-    """The leaves the learning loop identifies: gravity and the engines' impulses."""
-    return model.gravity_m_s2, model.main_impulse_n_s, model.side_impulse_n_s
 
 
 # --- the costs: track to the pad, land softly, save fuel -----------------------------------------------
@@ -213,41 +164,9 @@ def costs(aim: float):
     return running, terminal
 
 
-# --- the environment, with the reason an episode ended ---------------------------------------------------
-class LanderEvents(gym.Wrapper):
-    """Names why an episode terminated, from the environment's own state: ``crash`` (``game_over`` or off
-    the screen), ``success`` (at rest between the flags), ``at_rest`` (at rest elsewhere)."""
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        if terminated:
-            env = self.env.unwrapped
-            pad = [(h - X_M) / X_M for h in (env.helipad_x1, env.helipad_x2)]
-            if env.game_over or abs(obs[0]) >= 1.0 or env.lander.awake:
-                event = "crash"
-            else:
-                event = "success" if pad[0] <= obs[0] <= pad[1] else "at_rest"
-            info = {**info, "event": event}
-        return obs, reward, terminated, truncated, info
-
-
-def make_env(**env_kw):
-    """The environment with its events; ``env_kw`` go to ``gym.make`` (:data:`WIND`)."""
-    return LanderEvents(gym.make(ENV_ID, **env_kw))
-
-
-def to_state(obs):
-    return np.asarray(obs[:6], dtype=float)  # the leg contacts are left out: the model has no legs
-
-
-def to_action(u):
-    return np.array([2.0 * u[0] - 1.0, u[1]], dtype=np.float32)
-
-
 def lander_system(seed: int, env: dict | None = None, **kw) -> GymnasiumSystem:
-    make = functools.partial(make_env, **(env or {}))
-    return GymnasiumSystem(make if kw.get("vector") else make(), to_state, to_action, HORIZON, seed=seed,
-                           lower=LOWER, upper=UPPER, **kw)
+    """The lander at reset seed ``seed`` for the benchmark's horizon; ``env`` goes to ``gym.make``."""
+    return envs.lander_system(seed, HORIZON, env, **kw)
 
 
 def problem_for(seed: int, aim: float, env: dict | None = None, events: dict | None = None) -> ja.ControlProblem:
@@ -255,7 +174,7 @@ def problem_for(seed: int, aim: float, env: dict | None = None, events: dict | N
     running, terminal = costs(aim)
     us0 = jnp.tile(jnp.array([HOVER_POWER, 0.0]), (HORIZON, 1))
     return ja.ControlProblem(lander, running, terminal, jnp.asarray(to_state(obs)), us0, jnp.asarray(LOWER),
-                             jnp.asarray(UPPER), learnable=learnable, events=events)
+                             jnp.asarray(UPPER), learnable=lander_learnable, events=events)
 
 
 # --- one seed ----------------------------------------------------------------------------------------------
@@ -424,10 +343,6 @@ def vector_timing(seed: int, policies: list, cost, repeats: int, latency_s: floa
 
 
 # --- tables --------------------------------------------------------------------------------------------------
-def _f(v, fmt="{:.4g}"):
-    return "—" if v is None else fmt.format(v)
-
-
 def _oc(o) -> str:
     return f"{o['event'] or 'none (hovering at the horizon)'}"
 
@@ -436,11 +351,6 @@ def _cost(o) -> str:
     """The real cost, with the flight's cost and the event term apart when there is one."""
     e = o.get("event_cost") or 0.0
     return _f(o["cost"]) + (f" ({_f(o['cost'] - e)} {e:+g})" if e else "")
-
-
-def md_table(header, rows) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return "\n".join(lines + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
 
 
 def seed_rows(rows) -> tuple[list, list]:
@@ -507,13 +417,6 @@ def diagnose(r) -> str:
             f"{best['end_state']}; events over {r['episodes_used']} episodes {events}; {improved} of "
             f"{len(r['history']) - 1} iterations improved the real cost ({r['pi0']['cost']:.4g} -> "
             f"{r['learned']['cost']:.4g}); stop: {r['stop_reason']}{ranked}")
-
-
-def _git_commit() -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def markdown(result: dict) -> str:
@@ -656,7 +559,7 @@ def main(argv=None) -> int:
         plan = [(name, None) for name in args.runs]
     plan += [] if args.no_vector_learn or args.quick or args.runs is not None else [("settle", 3), ("settle_reward", 3)]
     t0 = time.perf_counter()
-    commit = _git_commit()  # at start-up: the checkout may move on while the benchmark runs
+    commit = git_commit()  # at start-up: the checkout may move on while the benchmark runs
     runs, results = {}, {}
     for name, vector in plan:
         key = name + ("_vector3" if vector else "")
@@ -691,7 +594,7 @@ def main(argv=None) -> int:
                            "model": {"mass_kg": MASS_KG, "inertia_kg_m2": INERTIA_KG_M2,
                                                    "hover_power": HOVER_POWER}},
               "runs": runs, "vector_timing": timing}
-    (out / f"{stem}.json").write_text(json.dumps(result, separators=(",", ":")) + "\n")  # ~1200 episodes
+    write_json(out / f"{stem}.json", result, compact=True)  # ~1200 episodes
     (out / f"{stem}.md").write_text(markdown(result))
     for block in runs.values():
         log(json.dumps(block["summary"]))

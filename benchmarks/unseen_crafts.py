@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
 import time
@@ -41,6 +40,7 @@ jax.config.update("jax_enable_x64", True)
 
 import learning_efficiency as le  # noqa: E402  (benchmarks/ is the script's folder)
 import numpy as np  # noqa: E402
+from _common import dirty_library, fmt, git_commit, json_float, write_json  # noqa: E402
 
 from jaxrl_approx import ApproxModelPilot, AutopilotPilot, PilotResult, Scenario, ScenarioError  # noqa: E402
 from jaxrl_approx import sweep as batch_sweep  # noqa: E402
@@ -102,9 +102,9 @@ def run(cfg, log) -> dict:
         J = results[best].cost
         pi0 = flown["approx_model"]
         row = {"index": i, "true_craft": tc, "oracle": oracle,
-               "pi0": {"cost": le._f(pi0.cost), "ratio_to_oracle": le._f(pi0.cost / J),
+               "pi0": {"cost": json_float(pi0.cost), "ratio_to_oracle": json_float(pi0.cost / J),
                        **le.flight(pi0.trajectory, sc)},
-               **{name: le._method_record(runs[name], J, sc) for name in METHODS}}
+               **{name: le.method_record(runs[name], J, sc) for name in METHODS}}
         rows.append(row)
         log(f"craft {i:2d}: pi0 {row['pi0']['ratio_to_oracle']:.4g} | "
             + ", ".join(f"{k} {row[k]['ratio_to_oracle']:.4f} ({row[k]['trials_used']}, {row[k]['stop_reason']})"
@@ -146,7 +146,7 @@ def report(d) -> str:
         "| method | within 1.02x | within 1.1x | worse than pi0 | collides (oracle does not) | median trials to 1.02x "
         "| worst J / oracle |", "|---|---|---|---|---|---|---|",
         *[f"| {name} ({METHODS[name]}) | {v['within_1.02x']} / {v['n']} | {v['within_1.1x']} | {v['worse_than_pi0']} | "
-          f"{v['collides_where_oracle_does_not']} | {le._n(v['median_trials_to_1.02x'], '{:g}')} | "
+          f"{v['collides_where_oracle_does_not']} | {fmt(v['median_trials_to_1.02x'], '{:g}')} | "
           f"{v['worst_ratio']:.4f} |" for name, v in s.items()], "",
         "| craft | g | mass | inertia | drag | rot drag | misalign | saturation | pi0 / oracle "
         "| learned (seq) J/oracle (trials, stop) | 1.02x at | learned (par) | oracle J [warm start] | collisions |",
@@ -160,7 +160,7 @@ def report(d) -> str:
             f"| {row['index']} | " + " | ".join(f"{tc[k]:g}" for k in d["settings"]["ranges"])
             + f" | {row['pi0']['ratio_to_oracle']:.4g} | {row['learned']['ratio_to_oracle']:.4f} "
             f"({row['learned']['trials_used']}, {row['learned']['stop_reason']}) | "
-            f"{le._n(row['learned']['trials_to_1.02x_oracle'], '{:g}')} | "
+            f"{fmt(row['learned']['trials_to_1.02x_oracle'], '{:g}')} | "
             f"{row['learned_parallel']['ratio_to_oracle']:.4f} ({row['learned_parallel']['trials_used']}) | "
             f"{o['cost']:.5g}{dagger} [{o['warm_start']}] | {', '.join(coll) or 'none'} |")
     return "\n".join(lines) + "\n"
@@ -185,7 +185,7 @@ def main(argv=None) -> int:
 
     d = {"benchmark": "unseen_crafts", "quick": args.quick,
          "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-         "commit": le._git_commit(), "uncommitted_library_changes": le._dirty_library(), "jax": jax.__version__,
+         "commit": git_commit(), "uncommitted_library_changes": dirty_library(), "jax": jax.__version__,
          "python": platform.python_version(), "cpu_count": os.cpu_count(), "settings": {**cfg, "draw": args.draw}}
     d.update(run(cfg, log))
     d["summary"] = summary(d["crafts"])
@@ -193,7 +193,7 @@ def main(argv=None) -> int:
     d["load_average"] = list(os.getloadavg())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{stem}.json").write_text(json.dumps(d, indent=1))
+    write_json(out / f"{stem}.json", d)
     (out / f"{stem}.md").write_text(report(d))
     print(report(d))
     print(f"wrote {out / stem}.json, .md")

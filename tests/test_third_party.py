@@ -1,8 +1,10 @@
-"""The crude lunar-lander model and costs of ``benchmarks/third_party.py``: what they claim to be (default
-suite, no Box2D), and against Gymnasium's LunarLanderContinuous-v3 itself (slow, needs Box2D)."""
+"""The crude lunar-lander model (``jaxrl_approx.envs.Lander``) and the costs and runs of
+``benchmarks/third_party.py``: what they claim to be (default suite, no Box2D), and against Gymnasium's
+LunarLanderContinuous-v3 itself (slow, needs Box2D)."""
 
 import dataclasses
 import importlib.util
+import sys
 from pathlib import Path
 
 import equinox as eqx
@@ -13,35 +15,38 @@ import pytest
 
 import jaxrl_approx as ja
 from jaxrl_approx import Policy
+from jaxrl_approx.envs import Lander, hull_touches, make_lander_env
 
-_SPEC = importlib.util.spec_from_file_location(
-    "third_party", Path(__file__).resolve().parents[1] / "benchmarks" / "third_party.py")
+_BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(_BENCH))  # as `python benchmarks/third_party.py` has it: the script imports _common
+_SPEC = importlib.util.spec_from_file_location("third_party", _BENCH / "third_party.py")
 tp = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(tp)
 
 REST = jnp.array([0.05, 0.3, 0.0, 0.0, 0.0, 0.0])
+lander = Lander()
 
 
 def test_model_constants_come_from_the_source_polygon():
     # LANDER_POLY's area is 867 px^2 at 30 px/m, density 5; the engine gives 13 * 4/30 N s per step
-    assert tp.MASS_KG == pytest.approx(5.0 * 867 / 900, rel=1e-12)
-    assert tp.HOVER_POWER == pytest.approx(0.2 * tp.MASS_KG / (13 * 4 / 30), rel=1e-12)
-    assert 0.5 < tp.HOVER_POWER < 0.6  # the real engine can hold the lander: hover is above its 50 % cut-off
+    assert Lander.MASS_KG == pytest.approx(5.0 * 867 / 900, rel=1e-12)
+    assert Lander.HOVER_POWER == pytest.approx(0.2 * Lander.MASS_KG / (13 * 4 / 30), rel=1e-12)
+    assert 0.5 < Lander.HOVER_POWER < 0.6  # the real engine can hold the lander: hover is above its 50 % cut-off
 
 
 def test_hover_power_balances_gravity_and_engine_off_falls_at_g():
-    hover = tp.lander(REST, jnp.array([tp.HOVER_POWER, 0.0]), 0)
+    hover = lander(REST, jnp.array([Lander.HOVER_POWER, 0.0]), 0)
     np.testing.assert_allclose(hover, REST, atol=1e-15)  # at rest, held exactly
-    fall = tp.lander(REST, jnp.zeros(2), 0)
+    fall = lander(REST, jnp.zeros(2), 0)
     np.testing.assert_allclose(fall[3], -10.0 / 50 / 7.5, rtol=1e-12)  # one step of g, in observation units
     np.testing.assert_allclose(fall[1], REST[1] + fall[3] * 7.5 / 50 / (20 / 3), rtol=1e-12)  # then moves
 
 
 def test_side_thrust_pushes_along_the_body_and_turns_it_clockwise():
-    nxt = tp.lander(REST, jnp.array([tp.HOVER_POWER, 1.0]), 0)
+    nxt = lander(REST, jnp.array([Lander.HOVER_POWER, 1.0]), 0)
     assert nxt[2] > 0 and nxt[5] < 0  # +x push, negative angular velocity (the source's signs)
     tilted = REST.at[4].set(0.3)
-    up = tp.lander(tilted, jnp.array([1.0, 0.0]), 0)
+    up = lander(tilted, jnp.array([1.0, 0.0]), 0)
     assert up[2] < 0  # thrust along a body tilted counter-clockwise pushes to -x
 
 
@@ -52,8 +57,8 @@ def test_costs_are_smallest_at_the_aim_with_the_engines_off(aim):
     assert float(running(target, jnp.zeros(2), 0)) == 0.0 and float(terminal(target)) == 0.0
     np.testing.assert_allclose(jax.grad(terminal)(target), 0.0, atol=1e-15)
     assert float(terminal(target.at[1].add(0.1))) == pytest.approx(100 * 0.01, rel=1e-12)
-    assert float(running(target, jnp.array([tp.HOVER_POWER, 0.0]), 0)) == pytest.approx(
-        0.1 * 0.3 * tp.HOVER_POWER**2, rel=1e-12)
+    assert float(running(target, jnp.array([Lander.HOVER_POWER, 0.0]), 0)) == pytest.approx(
+        0.1 * 0.3 * Lander.HOVER_POWER**2, rel=1e-12)
 
 
 @pytest.mark.slow
@@ -66,8 +71,9 @@ def test_a_plan_stuck_after_the_continuations_converges_when_restarted():
 
     x0 = jnp.array([0.00650425, 1.41972423, 0.65879679, 0.39127856, -0.00753003, -0.14922732])
     running, terminal = tp.costs(tp.AIMS["settle"])
-    us0 = jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]), (tp.HORIZON, 1))
-    problem = ja.ControlProblem(tp.lander, running, terminal, x0, us0, jnp.asarray(tp.LOWER), jnp.asarray(tp.UPPER))
+    us0 = jnp.tile(jnp.array([Lander.HOVER_POWER, 0.0]), (tp.HORIZON, 1))
+    problem = ja.ControlProblem(lander, running, terminal, x0, us0, jnp.asarray(Lander.LOWER),
+                                jnp.asarray(Lander.UPPER))
     first = ddp.DDP(max_iter=200)  # the learning solver's default plan
     old = plan_in_model(problem, solver=first, fallbacks=PLAN_FALLBACKS[:2])
     assert old.result == ddp.RESULTS.max_iterations and float(old.cost) > 300  # measured 326.3
@@ -81,13 +87,13 @@ def test_a_plan_stuck_after_the_continuations_converges_when_restarted():
 @pytest.mark.slow
 def test_model_against_the_box2d_lander():
     pytest.importorskip("Box2D")
-    env = tp.make_env()
+    env = make_lander_env()
     env.reset(seed=0)
-    assert env.unwrapped.lander.mass == pytest.approx(tp.MASS_KG, rel=1e-6)
+    assert env.unwrapped.lander.mass == pytest.approx(Lander.MASS_KG, rel=1e-6)
     obs, *_ = env.step(np.array([-1.0, 0.0], np.float32))
     steps = [env.step(np.array([-1.0, 0.0], np.float32))[0] for _ in range(3)]
     np.testing.assert_allclose(steps[-1][3] - steps[-2][3], -10.0 / 50 / 7.5, rtol=0.02)  # free fall at g
-    vy = [env.step(tp.to_action(np.array([tp.HOVER_POWER, 0.0])))[0][3] for _ in range(20)]
+    vy = [env.step(Lander.to_action(np.array([Lander.HOVER_POWER, 0.0])))[0][3] for _ in range(20)]
     assert abs(np.mean(np.diff(vy))) < 0.1 * 10.0 / 50 / 7.5  # the model's hover power nearly holds it
 
 
@@ -97,7 +103,7 @@ def test_lander_events_and_the_vector_system_on_box2d():
     H = tp.HORIZON
     off = Policy.open_loop(jnp.zeros((H, 2)), jnp.zeros((H + 1, 6)))
     full = Policy.open_loop(jnp.tile(jnp.array([0.7, 0.0]), (H, 1)), jnp.zeros((H + 1, 6)))
-    hover = Policy.open_loop(jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]), (H, 1)), jnp.zeros((H + 1, 6)))
+    hover = Policy.open_loop(jnp.tile(jnp.array([Lander.HOVER_POWER, 0.0]), (H, 1)), jnp.zeros((H + 1, 6)))
     sequential = tp.lander_system(3).run([off, full, hover])
     assert sequential[0].event == "crash" and sequential[0].rewards[sequential[0].done_at - 1] == -100
     vec = tp.lander_system(3, vector=3, asynchronous=False)
@@ -123,7 +129,7 @@ def test_the_wind_repeats_in_every_episode_of_a_seed():
     # at reset(seed), so the time-varying bias of one episode describes the next; it is not in the model
     pytest.importorskip("Box2D")
     H = tp.HORIZON
-    hover = Policy.open_loop(jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]), (H, 1)), jnp.zeros((H + 1, 6)))
+    hover = Policy.open_loop(jnp.tile(jnp.array([Lander.HOVER_POWER, 0.0]), (H, 1)), jnp.zeros((H + 1, 6)))
     first, again = tp.lander_system(6, tp.WIND).run([hover, hover])
     calm = tp.lander_system(6).run([hover])[0]
     np.testing.assert_array_equal(first.xs, again.xs)
@@ -166,8 +172,8 @@ def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(c
     monkeypatch.setattr(tp.ja, "learn", learn)
     monkeypatch.setattr(tp, "lander_system", lambda seed, env=None, **kw: None)
     running, terminal = tp.costs(tp.AIMS["pad"])  # the problem from a lander state, no Box2D reset
-    problem = ja.ControlProblem(tp.lander, running, terminal, REST, jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]),
-                                (tp.HORIZON, 1)), jnp.asarray(tp.LOWER), jnp.asarray(tp.UPPER))
+    problem = ja.ControlProblem(lander, running, terminal, REST, jnp.tile(jnp.array([Lander.HOVER_POWER, 0.0]),
+                                (tp.HORIZON, 1)), jnp.asarray(Lander.LOWER), jnp.asarray(Lander.UPPER))
     with pytest.raises(KeyboardInterrupt):
         tp.plan_failure(0, "pad", problem, None, RuntimeError("refused"), tp.VARIANTS["no_replan"]())
     assert flown["solver"].allow_unconverged_plan and not flown["solver"].replan.enabled
@@ -188,14 +194,14 @@ def test_the_model_crash_test_is_the_hull_at_the_pad_height():
     # Upright the hull's bottom (10 px below the centre) meets the pad when the centre is LEG_DOWN - 10 = 8 px
     # above the legs' touchdown height: observation y = -8/30 / (20/3) = -0.04. Tilted, a corner reaches it
     # sooner; off the screen is a crash too. The legs are not in the model.
-    touches = jax.jit(tp.hull_touches)
+    touches = jax.jit(hull_touches)
     y_flat = -(18 - 10) / 30 / (20 / 3)
     assert not bool(touches(jnp.array([0.0, y_flat + 1e-6, 0, 0, 0.0, 0])))
     assert bool(touches(jnp.array([0.0, y_flat - 1e-6, 0, 0, 0.0, 0])))
     assert bool(touches(jnp.array([0.0, y_flat + 0.01, 0, 0, 0.5, 0])))  # tilted: the corner (-17, -10) is lower
     assert bool(touches(jnp.array([1.0, 0.5, 0, 0, 0.0, 0]))) and not bool(touches(REST))
-    us0 = jnp.tile(jnp.array([tp.HOVER_POWER, 0.0]), (tp.HORIZON, 1))
-    problem = ja.ControlProblem(tp.lander, *tp.costs(tp.AIMS["settle"]), REST, us0,
+    us0 = jnp.tile(jnp.array([Lander.HOVER_POWER, 0.0]), (tp.HORIZON, 1))
+    problem = ja.ControlProblem(lander, *tp.costs(tp.AIMS["settle"]), REST, us0,
                                 events=tp.MODEL_EVENTS["settle_wind_crash_test"])  # what problem_for builds
     assert [e for e, _ in problem.events] == ["crash"]
     assert tp.RUNS["settle_wind_crash_test"] == tp.RUNS["settle_wind_events"]  # the same costs, the model's test

@@ -43,7 +43,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from _common import write_json  # noqa: E402
+from _common import Stopwatch, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.learning import (  # noqa: E402
@@ -127,14 +127,14 @@ def main(argv=None) -> int:
     sweep = [point for point in sweep if point["axis"] in AXES]  # the one-factor sweep, not the two-factor grid
     if args.quick:
         sweep = sweep[:1] + sweep[8:10]
-    t0 = time.perf_counter()
+    clock = Stopwatch()
     rows = []
     for point in sweep:
         rows.append(run_point(point, args.budget))
         r = rows[-1]
         print(f"{r['axis']:8s} {r['value']:<5g} " + "  ".join(f"{v} {r[v]['ratio']:.4g}" for v in VARIANTS), flush=True)
     meta = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "jax": jax.__version__,
-            "budget": args.budget, "runtime_s": time.perf_counter() - t0, "quick": args.quick}
+            "budget": args.budget, "runtime_s": clock(), "quick": args.quick}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "learning_variants.json", {**meta, "rows": rows})

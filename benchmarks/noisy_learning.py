@@ -37,7 +37,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
-from _common import git_commit, write_json  # noqa: E402
+from _common import Stopwatch, git_commit, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, NoiseAware  # noqa: E402
@@ -190,7 +190,7 @@ def main(argv=None) -> int:
     levels = args.levels or (("moderate",) if args.quick else LEVELS)
     held = 50 if args.quick else args.held_out
     keys = jax.random.split(jax.random.PRNGKey(HELD_OUT_SEED), held)
-    t0 = time.perf_counter()
+    clock = Stopwatch()
     result = {"date": datetime.date.today().isoformat(), "jax": jax.__version__, "python": platform.python_version(),
               "cpu_count": __import__("os").cpu_count(), "budget": args.budget, "repeats": args.repeats,
               "held_out": held, "oracle_keys": args.oracle_keys, "levels": []}
@@ -199,7 +199,7 @@ def main(argv=None) -> int:
     stem = "noisy_learning_quick" if args.quick else "noisy_learning"
     for level in levels:
         result["levels"].append(run_level(level, args, keys, lambda m: print(m, flush=True)))
-        result["seconds"] = time.perf_counter() - t0
+        result["seconds"] = clock()
         write_json(args.out / f"{stem}.json", result, default=float)
         (args.out / f"{stem}.md").write_text(markdown(result))
     return 0

@@ -40,7 +40,7 @@ jax.config.update("jax_enable_x64", True)
 import gymnasium as gym  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import git_commit, write_json  # noqa: E402
+from _common import Stopwatch, git_commit, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.envs import Pendulum, pendulum_system  # noqa: E402
@@ -162,12 +162,12 @@ def main(argv=None) -> None:
     parser.add_argument("--seeds", type=int, default=10, help="reset seeds 0..N-1 (default 10)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     args = parser.parse_args(argv)
-    t0 = time.perf_counter()
+    clock = Stopwatch()
     rows = run(args.seeds, lambda s: print(s, flush=True))
     commit = git_commit(short=True) or ""
     out = {"benchmark": "pendulum", "env": ENV_ID, "date": datetime.date.today().isoformat(), "commit": commit,
            "jax": jax.__version__, "gymnasium": gym.__version__, "python": platform.python_version(),
-           "budget": BUDGET, "horizon": HORIZON, "models": MODELS, "seconds": time.perf_counter() - t0,
+           "budget": BUDGET, "horizon": HORIZON, "models": MODELS, "seconds": clock(),
            "summary": summary(rows), "rows": rows}
     args.out.mkdir(parents=True, exist_ok=True)
     write_json(args.out / "pendulum.json", out, indent=2)

@@ -32,7 +32,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
-from _common import git_commit, write_json  # noqa: E402
+from _common import Stopwatch, git_commit, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx import ddp  # noqa: E402
@@ -94,7 +94,7 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args(argv)
     scenario = ja.Scenario.default()
-    t0 = time.perf_counter()
+    clock = Stopwatch()
     clean = solve(scenario, scenario.initial_controls())
     reference = float(clean.cost)
     rows = [run_one(scenario, reference, s, seed, phase) for phase in (True, False) for s in LEVELS
@@ -104,7 +104,7 @@ def main(argv=None) -> None:
     worst = max((r["relative_difference"] for r in rows if r["converged"] and r["feasibility_phase"]), default=None)
     out = dict(clean_cost=reference, clean_iterations=int(clean.iterations), rtol=RTOL, seeds=args.seeds,
                converged_with_phase=summary, worst_relative_difference=worst, rows=rows,
-               wall_s=time.perf_counter() - t0, commit=git_commit(short=True) or "unknown", machine=platform.platform(),
+               wall_s=clock(), commit=git_commit(short=True) or "unknown", machine=platform.platform(),
                date=datetime.date.today().isoformat())
     args.out.mkdir(parents=True, exist_ok=True)
     write_json(args.out / "robust_start.json", out, indent=2)

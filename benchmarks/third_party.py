@@ -92,8 +92,8 @@ jax.config.update("jax_enable_x64", True)
 import gymnasium as gym  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from _common import Stopwatch, git_commit, md_table, write_json  # noqa: E402
 from _common import fmt as _f  # noqa: E402
-from _common import git_commit, md_table, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx import envs  # noqa: E402
@@ -558,7 +558,7 @@ def main(argv=None) -> int:
     if args.runs is not None:
         plan = [(name, None) for name in args.runs]
     plan += [] if args.no_vector_learn or args.quick or args.runs is not None else [("settle", 3), ("settle_reward", 3)]
-    t0 = time.perf_counter()
+    clock = Stopwatch()
     commit = git_commit()  # at start-up: the checkout may move on while the benchmark runs
     runs, results = {}, {}
     for name, vector in plan:
@@ -587,7 +587,7 @@ def main(argv=None) -> int:
     result = {"benchmark": "third_party", "env": ENV_ID, "date": datetime.date.today().isoformat(),
               "commit": commit, "jax": jax.__version__, "gymnasium": gym.__version__,
               "python": platform.python_version(), "cpu_count": os.cpu_count(),
-              "solver": repr(solver), "variant": args.variant, "seconds": time.perf_counter() - t0,
+              "solver": repr(solver), "variant": args.variant, "seconds": clock(),
               "settings": {"quick": args.quick, "budget": BUDGET, "horizon": HORIZON, "seeds": list(seeds),
                            "aims": AIMS,
                            "runs": {k: {"aim": a, "event_costs": e, "env": w} for k, (a, e, w) in RUNS.items()},

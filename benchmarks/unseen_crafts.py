@@ -40,7 +40,7 @@ jax.config.update("jax_enable_x64", True)
 
 import learning_efficiency as le  # noqa: E402  (benchmarks/ is the script's folder)
 import numpy as np  # noqa: E402
-from _common import dirty_library, fmt, git_commit, json_float, write_json  # noqa: E402
+from _common import Stopwatch, dirty_library, fmt, git_commit, json_float, write_json  # noqa: E402
 
 from jaxrl_approx import ApproxModelPilot, AutopilotPilot, PilotResult, Scenario, ScenarioError  # noqa: E402
 from jaxrl_approx import sweep as batch_sweep  # noqa: E402
@@ -178,10 +178,10 @@ def main(argv=None) -> int:
     if args.seed is not None and args.seed != seed:
         seed, stem = args.seed, f"{stem}_seed{args.seed}"
     cfg = {**(QUICK if args.quick else FULL), "seed": seed, "ranges": ranges}
-    t0 = time.perf_counter()
+    clock = Stopwatch()
 
     def log(msg):
-        print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
+        print(f"[{clock():7.1f} s] {msg}", flush=True)
 
     d = {"benchmark": "unseen_crafts", "quick": args.quick,
          "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -189,7 +189,7 @@ def main(argv=None) -> int:
          "python": platform.python_version(), "cpu_count": os.cpu_count(), "settings": {**cfg, "draw": args.draw}}
     d.update(run(cfg, log))
     d["summary"] = summary(d["crafts"])
-    d["runtime_s"] = round(time.perf_counter() - t0, 1)
+    d["runtime_s"] = round(clock(), 1)
     d["load_average"] = list(os.getloadavg())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

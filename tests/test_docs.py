@@ -1,10 +1,16 @@
 """The documentation site builds with strict warnings (mkdocs, mkdocstrings, mkdocs-jupyter), with the
-notebook shown with its outputs and every room's public names documented."""
+notebook shown with its outputs and every room's public names documented; every code block of README.md and
+docs/*.md runs (the blocks of a file in order, in one namespace), or says above it why it cannot:
+``<!-- docs-test: skip (the reason) -->``."""
 
 import importlib.util
+import json
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import nbformat
 import pytest
@@ -38,3 +44,85 @@ def test_the_site_builds_strictly(tmp_path):
         assert f'id="jaxrl_approx.pilots.{name}"' in pilots, name
     assert 'id="jaxrl_approx.learning.learn"' in (site / "api" / "learning" / "index.html").read_text()
     assert "Examples" in (site / "api" / "learning" / "index.html").read_text()
+
+
+# --------------------------------------------------------------------------- the code blocks run
+DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+SKIP = re.compile(r"^<!-- docs-test: skip \((?P<reason>[^)]*\S[^)]*)\) -->$")
+FENCE = re.compile(r"^```(?P<lang>\S*)\s*$")
+# The README learns on the craft (budgets 30 and 60, a sweep of four crafts): minutes, so it runs with -m slow.
+SLOW = {"README.md"}
+
+
+class Block(NamedTuple):
+    line: int  # of the opening fence, 1-based
+    lang: str
+    code: str
+    skip: str | None  # the stated reason, for a block marked to skip
+
+
+def _blocks(path: Path) -> list[Block]:
+    lines, blocks, i = path.read_text().split("\n"), [], 0
+    while i < len(lines):
+        fence = FENCE.match(lines[i])
+        if not fence:
+            i += 1
+            continue
+        end = next(j for j in range(i + 1, len(lines)) if lines[j].startswith("```"))
+        marker = SKIP.match(lines[i - 1]) if i else None
+        blocks.append(Block(i + 1, fence["lang"], "\n".join(lines[i + 1:end]), marker["reason"] if marker else None))
+        i = end + 1
+    return blocks
+
+
+def test_every_code_block_runs_or_says_why_not():
+    wrong = [f"{p.relative_to(ROOT)}:{b.line} ({b.lang or 'no language'})" for p in DOC_FILES for b in _blocks(p)
+             if b.skip is None and b.lang != "python"]
+    assert not wrong, ("a block that is not Python must say why it does not run, on the line above it: "
+                       f"<!-- docs-test: skip (the reason) -->: {wrong}")
+    assert {p.name for p in RUNNABLE} >= {"README.md", "gymnasium.md"}
+    assert sum(len(_runnable(p)) for p in RUNNABLE) >= 8
+
+
+def test_the_block_reader_sees_blocks_and_reasons(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text("text\n<!-- docs-test: skip (needs a robot) -->\n```bash\nfly\n```\n\n```python\nx = 1\n"
+                    "y = x\n```\n<!-- docs-test: skip () -->\n```python\nz\n```\n")
+    assert _blocks(page) == [Block(3, "bash", "fly", "needs a robot"), Block(7, "python", "x = 1\ny = x", None),
+                             Block(12, "python", "z", None)]  # an empty reason is no reason
+
+
+_RUNNER = """
+import json, sys
+blocks = json.loads(sys.argv[1])
+namespace = {"__name__": "__main__"}
+for name, code in blocks:
+    exec(compile(code, name, "exec"), namespace)
+"""
+
+
+def _runnable(path: Path) -> list[tuple[str, str]]:
+    return [(f"{path.relative_to(ROOT)}:{b.line}", b.code) for b in _blocks(path)
+            if b.lang == "python" and b.skip is None]
+
+
+RUNNABLE = [p for p in DOC_FILES if _runnable(p)]
+
+
+def _run_blocks(path: Path, tmp_path):
+    blocks = _runnable(path)
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", _RUNNER, json.dumps(blocks)], cwd=tmp_path, capture_output=True,
+                          text=True, env=env, timeout=3600)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-8000:]
+
+
+@pytest.mark.parametrize("path", [p for p in RUNNABLE if p.name not in SLOW], ids=lambda p: p.name)
+def test_the_code_blocks_run(path, tmp_path):
+    _run_blocks(path, tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", [p for p in RUNNABLE if p.name in SLOW], ids=lambda p: p.name)
+def test_the_code_blocks_run_slow(path, tmp_path):
+    _run_blocks(path, tmp_path)

@@ -184,7 +184,8 @@ def learn(
         raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")
     solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
     recorder = TrialRecorder(real_system, real_cost_function(problem.running_cost, problem.terminal_cost), budget,
-                             run_dir=run_dir, resume=resume, name="learn", progress=progress, event_costs=event_costs)
+                             run_dir=run_dir, resume=resume, name="learn", progress=progress, event_costs=event_costs,
+                             x0=problem.x0)
     try:
         setup = setup_fingerprint(problem, solver, recorder.event_costs)
         state = restore_state(recorder, setup) if resume else None

@@ -105,6 +105,12 @@ class LearningResult:
     def pi0_cost(self) -> float:
         return self.trials[0].cost
 
+    @property
+    def drifted_trials(self) -> list[int]:
+        """The indices of the trials that started away from the problem's ``x0`` (:attr:`Trial.drifted
+        <jaxrl_approx.systems.Trial>`, beyond the real system's ``start_tolerance``); empty when all started there."""
+        return [t.index for t in self.trials if t.drifted]
+
     def curve(self) -> tuple[np.ndarray, np.ndarray]:
         """Best real cost so far against real trials used: ``(trials (T,), cost (T,))``."""
         return trial_curve(self.trials)

@@ -47,8 +47,17 @@ def format_value(v) -> str:
 def _learning_json(lr) -> dict[str, Any]:
     hist = [{"iteration": int(h["iteration"]), "trials": int(h["trials"]), "real_cost": json_value(h["real_cost"]),
              "alpha": json_value(h["alpha"])} for h in lr.history]
-    return {"trials_used": lr.trials_used, "iterations": lr.iterations, "stop_reason": lr.stop_reason,
-            "history": hist}
+    out = {"trials_used": lr.trials_used, "iterations": lr.iterations, "stop_reason": lr.stop_reason,
+           "history": hist}
+    drifted = _drifted(lr)
+    if drifted:  # only then: a run whose trials all started at x0 writes the report it always wrote
+        out["start_drift"] = {"trials": drifted, "largest": json_value(max(lr.trials[i].start_drift for i in drifted))}
+    return out
+
+
+def _drifted(lr) -> list[int]:
+    """The learning run's trials that started away from the problem's ``x0`` (``LearningResult.drifted_trials``)."""
+    return list(getattr(lr, "drifted_trials", None) or [])
 
 
 def as_json(comparison: Comparison) -> dict[str, Any]:
@@ -110,6 +119,12 @@ def table(comparison: Comparison) -> str:
 def _markdown_learning(lr) -> list[str]:
     lines = ["", "## Learning", "", f"{lr.trials_used} real trials, {lr.iterations} iterations, stopped: "
              f"{lr.stop_reason}.", "", "| iteration | trials | real cost | alpha |", "|---:|---:|---:|---:|"]
+    drifted = _drifted(lr)
+    if drifted:
+        largest = max(lr.trials[i].start_drift for i in drifted)
+        lines[5:5] = [f"**Start drift:** {len(drifted)} of {lr.trials_used} trials started away from the problem's "
+                      f"x0 (trials {', '.join(map(str, drifted))}; largest difference {format_value(largest)}): the "
+                      "model planned from another start than the real system flew.", ""]
     for h in lr.history:
         lines.append(f"| {h['iteration']} | {h['trials']} | {format_value(h['real_cost'])} | "
                      f"{format_value(h['alpha'])} |")

@@ -1,12 +1,17 @@
-"""Real systems and trial accounting: the protocol (JAX, black box, Gymnasium), the one trial
-recorder that runs, counts and stores every real trial, run directories and progress meters."""
+"""Real systems and trial accounting: the protocol (JAX, black box, Gymnasium, dm_control, MuJoCo), the
+one trial recorder that runs, counts and stores every real trial, run directories and progress meters.
+The MuJoCo adapters import MuJoCo and dm_control only when one is built (``jaxrl_approx[mujoco]``)."""
 
+from ._mujoco import DmControlSystem as DmControlSystem
+from ._mujoco import MujocoSystem as MujocoSystem
+from ._mujoco import qpos_qvel as qpos_qvel
 from ._progress import AbstractProgressMeter as AbstractProgressMeter
 from ._progress import NoProgressMeter as NoProgressMeter
 from ._progress import TextProgressMeter as TextProgressMeter
 from ._progress import TqdmProgressMeter as TqdmProgressMeter
 from ._progress import progress_meter as progress_meter
 from ._recorder import BudgetExhausted as BudgetExhausted
+from ._recorder import StartDriftError as StartDriftError
 from ._recorder import Trial as Trial
 from ._recorder import TrialRecorder as TrialRecorder
 from ._recorder import controller_digest as controller_digest

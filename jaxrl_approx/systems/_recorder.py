@@ -16,12 +16,20 @@ recorded outcomes back, and continues from where the run stopped; a policy
 that does not match the record is an error. A caller that saved its own state
 (the learning solver) skips the replay of finished iterations with
 :meth:`TrialRecorder.restore`.
+
+Given the problem's start state (``x0=``, as :func:`~jaxrl_approx.learn` gives it), the recorder checks
+where each trial started: a first state farther from ``x0`` than the system's ``start_tolerance`` is
+flagged (:attr:`Trial.drifted`, :attr:`Trial.start_drift`, in the trial's record), warned about once, and
+with the system's ``strict`` an error (:class:`StartDriftError`), raised once the batch is recorded. A
+real system that starts elsewhere than the model plans from (a dm_control task drawing a new start every
+reset) makes the model's plan and its correction answer another question.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -43,6 +51,10 @@ class BudgetExhausted(RuntimeError):
     """Raised when a caller asks for a trial beyond the budget."""
 
 
+class StartDriftError(ValueError):
+    """A trial started away from the problem's ``x0`` on a system with ``strict = True`` (the message says where)."""
+
+
 @dataclasses.dataclass
 class Trial:
     """One real trial.
@@ -62,6 +74,10 @@ class Trial:
         rewards: the environment's reward per step ``(H,)`` where it gives them, else ``None``.
         key: the ``jax.random`` key data ``(k0, k1)`` of the trial's noise on a system that takes keys
             (``jax.numpy.asarray(key, "uint32")`` flies it again), else ``None``.
+        start_drift: the largest difference ``max |xs[0] - x0|`` between the trial's first state and the
+            problem's start state, when the recorder was given ``x0`` (else ``None``).
+        drifted: whether that difference is beyond the system's ``start_tolerance``: the trial did not start
+            where the model plans from.
     """
 
     index: int
@@ -77,6 +93,8 @@ class Trial:
     event: str | None = None
     rewards: np.ndarray | None = None
     key: tuple[int, int] | None = None
+    start_drift: float | None = None
+    drifted: bool = False
 
     @property
     def total_reward(self) -> float | None:
@@ -95,6 +113,8 @@ class Trial:
             out["total_reward"] = json_float(self.total_reward)
         if self.key is not None:
             out["key"] = [int(k) for k in self.key]
+        if self.start_drift is not None:
+            out["start_drift"], out["drifted"] = json_float(self.start_drift), bool(self.drifted)
         if not isinstance(self.policy, Policy):
             out["controller"] = controller_digest(self.policy)
         return out
@@ -123,6 +143,28 @@ def trial_curve(trials: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
     """Best real cost so far against real trials used: ``(trials (T,), cost (T,))``."""
     costs = np.minimum.accumulate(np.array([t.cost for t in trials], dtype=float))
     return np.arange(1, len(costs) + 1), costs
+
+
+def _start_drift(x, x0, tolerance: float) -> tuple[float, bool]:
+    """``(max |x - x0|, drifted)``: how far a first state ``x`` lies from ``x0``, and whether beyond
+    ``|x - x0| <= tolerance * (1 + |x0|)`` in some component (a state of another shape, or not finite, drifted)."""
+    x, x0 = np.asarray(x, dtype=float), np.asarray(x0, dtype=float)
+    if x.shape != x0.shape:
+        return float("inf"), True
+    gap = np.abs(x - x0)
+    drift = float(np.max(gap, initial=0.0)) if np.all(np.isfinite(gap)) else float("inf")
+    return drift, bool(not np.all(gap <= tolerance * (1.0 + np.abs(x0))))
+
+
+def _drift_message(trials: Sequence[Trial], x0: np.ndarray, tolerance: float) -> str:
+    first = trials[0]
+    gap = np.abs(np.asarray(first.xs[0], dtype=float) - x0) if first.xs[0].shape == x0.shape else None
+    where = "" if gap is None else f" (largest difference {first.start_drift:.3g}, in state {int(np.argmax(gap))})"
+    return (f"{len(trials)} trial(s) started away from the problem's x0, first trial {first.index}: it started at "
+            f"{np.round(first.xs[0], 6).tolist()}, x0 is {np.round(x0, 6).tolist()}{where}, beyond start_tolerance "
+            f"{tolerance:g}. The model plans from x0, so its plan and its correction answer another start. Start the "
+            "real system at x0 (for a dm_control task: DmControlSystem(env, H, seed=...) re-seeds every start, and "
+            "system.start_state() is the x0 to plan from), or raise the system's start_tolerance.")
 
 
 def _arrays(trial: Trial) -> dict:
@@ -157,11 +199,16 @@ class TrialRecorder:
         event_costs: ``{event: penalty}`` added to the real cost of a trial
             that ended with that event (for example ``{"crash": 1e4}``); the
             system must be able to report each event named.
+        x0: the problem's start state ``(n,)``: each trial's first state is compared with it (flagged
+            beyond the system's ``start_tolerance``, an error when the system is ``strict``); ``None``:
+            not checked.
     """
 
     def __init__(self, system: AbstractRealSystem, cost: Callable[[np.ndarray, np.ndarray], float], budget: int,
                  run_dir: str | os.PathLike | None = None, resume: bool = False, name: str = "run",
-                 progress=None, event_costs=None):
+                 progress=None, event_costs=None, x0=None):
+        self.x0 = None if x0 is None else np.asarray(x0, dtype=float)
+        self._warned = False
         self.budget = check_int(budget, "budget", what="real trials")
         self.event_costs = check_event_costs(event_costs, system)
         if resume and run_dir is None:
@@ -273,6 +320,7 @@ class TrialRecorder:
         for chunk in chunks if policies else []:
             outcomes = self._outcomes([policies[i] for i in chunk], None if keys is None else [keys[i] for i in chunk])
             out += [self._make_trial(oc, policies[i], iteration, alphas[i], label) for i, oc in zip(chunk, outcomes)]
+            self._check_starts(out[-len(chunk):])
             if stop_when is not None and stop_when(out[-1]):
                 break
         return out
@@ -287,6 +335,24 @@ class TrialRecorder:
         if keys is None:  # a system of the protocol before keys need not take them
             return replayed + self.system.run(rest)
         return replayed + self.system.run(rest, keys=jnp.stack([jnp.asarray(k, jnp.uint32) for k in keys[n_rec:]]))
+
+    def _check_starts(self, trials: list[Trial]) -> None:
+        """Warn once (or, on a ``strict`` system, raise) when recorded trials started away from ``x0``."""
+        drifted = [t for t in trials if t.drifted]
+        if not drifted:
+            return
+        message = _drift_message(drifted, self.x0, self._tolerance)
+        if getattr(self.system, "strict", False):
+            raise StartDriftError(f"{message} (The trials are recorded; the system is strict: set strict=False to "
+                                  "flag the drift and go on.)")
+        if not self._warned:
+            self._warned = True
+            warnings.warn(f"{message} Flagged in Trial.drifted and the run's records; strict=True makes it an "
+                          "error.", UserWarning, stacklevel=4)
+
+    @property
+    def _tolerance(self) -> float:
+        return float(getattr(self.system, "start_tolerance", 1e-6))
 
     def _make_trial(self, oc, policy, iteration: int, alpha: float, label: str) -> Trial:
         index = len(self.trials)
@@ -304,8 +370,10 @@ class TrialRecorder:
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost,
                           xs=oc.xs, us=oc.us, done_at=oc.done_at, policy=policy, label=label, event=oc.event,
                           rewards=oc.rewards, key=oc.key)
-            if self.directory is not None:
-                self.directory.write_trial(index, _arrays(trial), trial.summary())
+        if self.x0 is not None:  # a replayed trial's too, from its stored first state
+            trial.start_drift, trial.drifted = _start_drift(trial.xs[0], self.x0, self._tolerance)
+        if not isinstance(oc, tuple) and self.directory is not None:
+            self.directory.write_trial(index, _arrays(trial), trial.summary())
         self.trials.append(trial)
         self._meter.update(self._handle, min(t.cost for t in self.trials), trial.cost)
         return trial

@@ -120,6 +120,13 @@ class AbstractRealSystem(abc.ABC):
     seedable: bool = False
     #: The events this system can report (a cost that penalises another event is refused).
     events: tuple[str, ...] = ()
+    #: How far a trial's first state may lie from the problem's ``x0`` before the trial is flagged
+    #: (:attr:`Trial.drifted <jaxrl_approx.systems.Trial>`): ``|x - x0| <= start_tolerance * (1 + |x0|)`` in every
+    #: component. Set it on the system (``system.start_tolerance = 1e-3``) or pass it to an adapter that takes it.
+    start_tolerance: float = 1e-6
+    #: Whether a trial that starts away from the problem's ``x0`` is an error (:class:`StartDriftError
+    #: <jaxrl_approx.systems.StartDriftError>`) instead of a flag and a warning.
+    strict: bool = False
 
     @abc.abstractmethod
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
@@ -292,16 +299,43 @@ def _policy_controls(policies, xs, t, lower, upper):
     return jax.vmap(lambda p, x: clip_control(p(x, t), t, lower, upper))(policies, xs)
 
 
+def _is_timestep(value) -> bool:
+    """Whether ``value`` is a dm_control / dm_env ``TimeStep`` (told by its fields: dm_env need not be installed)."""
+    return all(hasattr(value, f) for f in ("step_type", "reward", "discount", "observation"))
+
+
+#: What a dm_control ``TimeStep`` given to :class:`BlackBoxSystem` is told to use instead.
+_TIMESTEP_HINT = ("That is a dm_control environment: wrap it in DmControlSystem(env, horizon), which reads the state "
+                  "from env.physics (qpos, qvel), re-seeds every start and records the rewards and TimeStep.last().")
+
+
+def _check_done(done, t: int):
+    """``done`` as a bool; a non-boolean (a reward, a string, an integer) is refused rather than cast."""
+    if isinstance(done, (bool, np.bool_)):
+        return bool(done)
+    if getattr(done, "shape", None) == () and np.dtype(getattr(done, "dtype", object)) == np.bool_:  # a 0-d array
+        return bool(done)
+    raise ValueError(f"step(u) returned done = {done!r} (of type {type(done).__name__}) at step {t}; done must be a bool "
+                     "(True ends the trial), for example bool(x[0] < 0). If that item is a reward, return (x_next, "
+                     "done, {'reward': r}) instead.")
+
+
 def _parse_step(result, t: int) -> tuple[Any, bool, dict]:
     """``step(u)``'s answer as ``(x_next, done, info)``."""
+    if _is_timestep(result):
+        raise ValueError(f"step(u) returned a dm_control TimeStep at step {t}, not a state. {_TIMESTEP_HINT}")
     if not isinstance(result, tuple):
         return result, False, {}
     if len(result) == 2:
-        return result[0], bool(result[1]), {}
+        return result[0], _check_done(result[1], t), {}
     if len(result) == 3 and (result[2] is None or isinstance(result[2], dict)):
-        return result[0], bool(result[1]), dict(result[2] or {})
-    hint = (" That is a raw Gymnasium step (obs, reward, terminated, truncated, info): wrap the environment in "
-            "GymnasiumSystem instead." if len(result) == 5 else "")
+        return result[0], _check_done(result[1], t), dict(result[2] or {})
+    hint = {5: " That is a raw Gymnasium step (obs, reward, terminated, truncated, info): wrap the environment in "
+               "GymnasiumSystem instead.",
+            4: " That looks like the old Gym API (obs, reward, done, info): move the environment to Gymnasium (its "
+               "step returns (obs, reward, terminated, truncated, info); gymnasium.make, or shimmy's compatibility "
+               "wrapper for an old gym environment) and wrap it in GymnasiumSystem, or return (x_next, done, "
+               "{'reward': reward})."}.get(len(result), "")
     raise ValueError(f"step(u) must return x_next, (x_next, done) or (x_next, done, info) with info a dict; at "
                      f"step {t} it returned a tuple of {len(result)}.{hint}")
 
@@ -348,6 +382,8 @@ class BlackBoxSystem(AbstractRealSystem):
     @staticmethod
     def _start_state(x0, policy) -> np.ndarray:
         """``reset()``'s answer checked as the start state of ``policy``'s trial."""
+        if _is_timestep(x0):
+            raise ValueError(f"reset() returned a dm_control TimeStep, not a state. {_TIMESTEP_HINT}")
         if isinstance(x0, tuple):
             raise ValueError("reset() returned a tuple; it must return the state alone (a raw Gymnasium reset "
                              "returns (obs, info): wrap the environment in GymnasiumSystem instead).")
@@ -417,14 +453,29 @@ def _gym_step(observation_to_state, obs, reward, terminated, truncated, info) ->
     return observation_to_state(obs), bool(terminated or truncated), {**info, "event": event, "reward": float(reward)}
 
 
-def _check_time_limit(spec, horizon: int, allow_truncation: bool) -> int:
+def _check_time_limit(spec, horizon: int, allow_truncation: bool, where: str = "env.spec.max_episode_steps") -> int:
+    """``horizon`` checked against the time limit ``spec.max_episode_steps`` (``where`` says where it comes from)."""
     limit = getattr(spec, "max_episode_steps", None)
     horizon = check_int(horizon, "horizon", what="control steps")
     if limit is not None and horizon > limit and not allow_truncation:
         raise ValueError(f"horizon {horizon} is beyond the environment's time limit of {limit} steps "
-                         f"(env.spec.max_episode_steps), so every trial would be cut at step {limit}; pass "
+                         f"({where}), so every trial would be cut at step {limit}; pass "
                          f"horizon <= {limit}, or allow_truncation=True to accept the cut.")
     return horizon
+
+
+def _run_seeded(system: BlackBoxSystem, policies: Sequence, keys) -> list[Outcome]:
+    """Fly ``policies`` one at a time, trial ``i`` reset with the seed ``keys[i]`` gives (its last 31 bits), through
+    the system's ``_episode_seed``; each outcome keeps its key."""
+    keys = np.asarray(check_keys(keys, len(policies), "keys"))
+    out = []
+    for p, k in zip(policies, keys):
+        system._episode_seed = int(k[1] & 0x7FFFFFFF)
+        try:
+            out.append(dataclasses.replace(system._run_one(p), key=_key_tuple(k)))
+        finally:
+            system._episode_seed = None
+    return out
 
 
 class GymnasiumSystem(BlackBoxSystem):
@@ -568,12 +619,4 @@ class GymnasiumSystem(BlackBoxSystem):
         if self.vector is not None:
             raise ValueError("keys= are not supported with vector=: the sub-environments are reset with the one "
                              "seed; use the sequential GymnasiumSystem (vector=None) to seed each episode.")
-        keys = np.asarray(check_keys(keys, len(policies), "keys"))
-        out = []
-        for p, k in zip(policies, keys):
-            self._episode_seed = int(k[1] & 0x7FFFFFFF)
-            try:
-                out.append(dataclasses.replace(self._run_one(p), key=_key_tuple(k)))
-            finally:
-                self._episode_seed = None
-        return out
+        return _run_seeded(self, policies, keys)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -154,6 +155,15 @@ def _start_drift(x, x0, tolerance: float) -> tuple[float, bool]:
     gap = np.abs(x - x0)
     drift = float(np.max(gap, initial=0.0)) if np.all(np.isfinite(gap)) else float("inf")
     return drift, bool(not np.all(gap <= tolerance * (1.0 + np.abs(x0))))
+
+
+def _caller_level() -> int:
+    """The ``stacklevel`` of the first frame outside this package and equinox (the user's call to ``learn``)."""
+    level, frame = 2, sys._getframe(2)
+    inside = (f"{os.sep}jaxrl_approx{os.sep}", f"{os.sep}equinox{os.sep}")
+    while frame is not None and any(part in frame.f_code.co_filename for part in inside):
+        level, frame = level + 1, frame.f_back
+    return level
 
 
 def _drift_message(trials: Sequence[Trial], x0: np.ndarray, tolerance: float) -> str:
@@ -282,6 +292,7 @@ class TrialRecorder:
             alpha = float("nan") if info.get("alpha") is None else float(info["alpha"])
             trial = self._make_trial(("recorded", info, arrays), policy, int(info.get("iteration", 0)), alpha, "")
             trial.accepted = bool(info.get("accepted", False))
+        self._check_starts(self.trials)
         return list(self.trials)
 
     def _checked(self, index: int, controller) -> tuple[dict, dict]:
@@ -348,7 +359,7 @@ class TrialRecorder:
         if not self._warned:
             self._warned = True
             warnings.warn(f"{message} Flagged in Trial.drifted and the run's records; strict=True makes it an "
-                          "error.", UserWarning, stacklevel=4)
+                          "error.", UserWarning, stacklevel=_caller_level())
 
     @property
     def _tolerance(self) -> float:

@@ -315,9 +315,9 @@ def _check_done(done, t: int):
         return bool(done)
     if getattr(done, "shape", None) == () and np.dtype(getattr(done, "dtype", object)) == np.bool_:  # a 0-d array
         return bool(done)
-    raise ValueError(f"step(u) returned done = {done!r} (of type {type(done).__name__}) at step {t}; done must be a bool "
-                     "(True ends the trial), for example bool(x[0] < 0). If that item is a reward, return (x_next, "
-                     "done, {'reward': r}) instead.")
+    raise ValueError(f"step(u) returned done = {done!r} (of type {type(done).__name__}) at step {t}; done must be a "
+                     "bool (True ends the trial), for example bool(x[0] < 0). If that item is a reward, return "
+                     "(x_next, done, {'reward': r}) instead.")
 
 
 def _parse_step(result, t: int) -> tuple[Any, bool, dict]:

@@ -288,6 +288,27 @@ def test_a_trial_that_starts_away_from_x0_is_flagged_warned_once_and_strict_is_a
     assert rec.trials[0].start_drift == pytest.approx(1e-3, rel=1e-6)
 
 
+def test_any_system_is_checked_against_x0_and_can_be_made_strict():
+    box = BlackBoxSystem(lambda: np.ones(2), lambda u: np.ones(2), 3)
+    (t,) = TrialRecorder(box, cost, 1, progress=False, x0=np.ones(2) + 1.5e-6).run([hold(0.0, 3)])
+    assert not t.drifted and t.start_drift == pytest.approx(1.5e-6, rel=1e-6)  # within 1e-6 * (1 + |x0|)
+    with pytest.warns(UserWarning, match="largest difference 3e-06, in state 0"):
+        (t,) = TrialRecorder(box, cost, 1, progress=False, x0=np.ones(2) + 3e-6).run([hold(0.0, 3)])
+    assert t.drifted and t.start_drift == pytest.approx(3e-6, rel=1e-6)
+    box.strict = True
+    with pytest.raises(StartDriftError, match="started at \\[1.0, 1.0\\], x0 is \\[0.0, 0.0\\]"):
+        TrialRecorder(box, cost, 1, progress=False, x0=np.zeros(2)).run([hold(0.0, 3)])
+    box.start_tolerance = 1.0  # |1 - 0| <= 1 * (1 + 0)
+    (t,) = TrialRecorder(box, cost, 1, progress=False, x0=np.zeros(2)).run([hold(0.0, 3)])
+    assert not t.drifted and t.start_drift == 1.0
+    jax_system = ja.JaxSystem(lambda x, u, t: x + u, jnp.array([0.5]), 3)  # a JAX system started elsewhere
+    with pytest.warns(UserWarning, match="started away"):
+        (t,) = TrialRecorder(jax_system, cost, 1, progress=False, x0=np.zeros(1)).run([hold(0.0, 3, n=1)])
+    assert t.drifted and t.start_drift == 0.5
+    (t,) = TrialRecorder(jax_system, cost, 1, progress=False).run([hold(0.0, 3, n=1)])  # no x0: not checked
+    assert t.start_drift is None and not t.drifted and "drifted" not in t.summary()
+
+
 def _pendulum_model(x, u, t):
     """A crude pendulum (dm_control's: angle from upright, 0.02 s steps)."""
     th, w = x[0], x[1]

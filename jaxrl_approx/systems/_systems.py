@@ -26,6 +26,8 @@ that improves.
   early when the environment terminates. With ``vector=n`` it flies ``n``
   trials at once on a Gymnasium vector environment (``parallel``);
   ``run(policies, keys=...)`` seeds each episode's ``env.reset`` from its key.
+- :class:`~jaxrl_approx.systems.DmControlSystem` and :class:`~jaxrl_approx.systems.MujocoSystem`
+  (``systems/_mujoco.py``): a dm_control task and a plain MuJoCo model, as black boxes.
 
 A trial that ends early keeps its last state for the remaining steps (the
 craft lies where it crashed), so its cost counts the rest of the horizon.
@@ -346,8 +348,8 @@ class BlackBoxSystem(AbstractRealSystem):
     Args:
         reset: ``reset() -> x0``, called at the start of every trial.
         step: ``step(u) -> x_next``, ``(x_next, done)`` or ``(x_next, done,
-            info)``, with ``u`` a NumPy array of shape ``(m,)``; ``done`` ends
-            the trial early; ``info`` may say why (``info["event"]``, one of
+            info)``, with ``u`` a NumPy array of shape ``(m,)``; ``done`` (a
+            bool; anything else is refused) ends the trial early; ``info`` may say why (``info["event"]``, one of
             :data:`EVENTS`, default ``"terminated"``) and give the step's
             reward (``info["reward"]``).
         horizon: number of control steps ``H``.

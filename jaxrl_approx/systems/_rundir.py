@@ -5,8 +5,10 @@ Layout of ``run_dir``::
     run.lock                 who holds the folder (pid, host, since), under an flock
     run.json                 what the run is (name, horizon, budget), with its checksum
     trials/000000.npz        xs, us and the policy's arrays (policy_us, policy_xs, policy_K)
-    trials/000000.json       index, iteration, alpha, cost, done_at, label, accepted, event; the
-                             SHA-256 of the .npz and the record's own checksum
+    trials/000000.json       index, iteration, alpha, cost, done_at, label, accepted, event (and, when
+                             the problem's x0 was given, start_drift and drifted: optional, recomputed
+                             from the stored xs on resume); the SHA-256 of the .npz and the record's
+                             own checksum
     state/state.json         the learning solver's loop state after its last finished iteration,
                              the names and SHA-256 of its arrays, and its checksum
     state/<name>.<sha>.npz   arrays a solver keeps beside its state (the model plan behind pi_0)

@@ -97,7 +97,8 @@ def test_frame_skip_equals_manual_stepping():
     assert np.abs(out.xs[-1] - out.xs[0]).max() > 0.05  # it moved
 
 
-def test_mujoco_crash_test_and_an_unstable_simulation_end_the_trial():
+def test_mujoco_crash_test_and_an_unstable_simulation_end_the_trial(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # without dm_control's log handler MuJoCo writes its warning to ./MUJOCO_LOG.TXT
     system = MujocoSystem(PENDULUM_XML, 40, crashed=lambda x: x[0] > 0.3)
     assert system.events == ("crash", "raised")
     (out,) = system.run([hold(2.0, 40)])

@@ -33,10 +33,13 @@ import json
 import os
 import platform
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "disable")
+# run as a script, this file's folder is first on the path and its name would shadow the mujoco package
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import jax  # noqa: E402
 
@@ -47,7 +50,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, plan_in_model  # noqa: E402
 
 DT = 0.01
 HORIZON = 400
@@ -91,6 +94,13 @@ def terminal(x):
 def dm_control_system(seed: int, horizon: int = HORIZON) -> ja.BlackBoxSystem:
     """The thin glue (to be replaced by the library's dm_control adapter): dm_control's cartpole/swingup as a
     :class:`~jaxrl_approx.BlackBoxSystem`, every trial started from reset seed ``seed``."""
+    step, reset = _dm_control_glue(seed)
+    return ja.BlackBoxSystem(reset, step, horizon, lower=LOWER, upper=UPPER)
+
+
+def _dm_control_glue(seed: int):
+    """``(step, reset)`` of dm_control's cartpole/swingup: ``reset`` re-seeds the task's random state and
+    returns ``(qpos, qvel)``; ``step(u)`` returns ``(x_next, done, {"reward": r})``."""
     from dm_control import suite
 
     env = suite.load("cartpole", "swingup", task_kwargs={"random": seed})
@@ -108,11 +118,11 @@ def dm_control_system(seed: int, horizon: int = HORIZON) -> ja.BlackBoxSystem:
         ts = env.step(np.asarray(u, float))
         return state(), bool(ts.last()), {"reward": float(ts.reward)}
 
-    return ja.BlackBoxSystem(reset, step, horizon, lower=LOWER, upper=UPPER)
+    return step, reset
 
 
 def start_state(seed: int) -> np.ndarray:
-    return dm_control_system(seed, 1)._reset()
+    return _dm_control_glue(seed)[1]()
 
 
 def problem(seed: int, params, us0=None) -> ja.ControlProblem:
@@ -156,7 +166,80 @@ def run_case(seed: int, model: str, variant: str) -> dict:
             "costs": [round(float(t.cost), 3) for t in res.trials], "labels": [t.label for t in res.trials]}
 
 
-VARIANTS = {"default": "learn with its defaults"}
+#: The receding-horizon pilot: a window of WINDOW steps re-planned every EVERY steps from the measured state
+#: with MPC_ITERS iLQR iterations warm-started from the last window's shifted plan, its TV-LQR gains in between.
+WINDOW, EVERY, MPC_ITERS = 150, 5, 10
+
+
+def _window_solve(model, x, start):
+    return ja.ddp.solve(model, running, terminal, jnp.asarray(x), start, ja.ddp.ILQR(max_iter=MPC_ITERS),
+                        lower=jnp.asarray(LOWER), upper=jnp.asarray(UPPER), throw=False)
+
+
+def mpc_episode(seed: int, model, warm_us) -> dict:
+    """One real episode flown by receding-horizon re-planning in ``model`` (``warm_us``: the first window's
+    initial controls); the states, controls and dm_control rewards."""
+    env_step, reset = _dm_control_glue(seed)
+    x = reset()
+    xs, us, rewards, sol = [x], [], [], None
+    for t in range(HORIZON):
+        if t % EVERY == 0:
+            start = (jnp.asarray(warm_us[:WINDOW]) if sol is None
+                     else jnp.concatenate([sol.us[EVERY:], jnp.repeat(sol.us[-1:], EVERY, 0)]))
+            sol, k0 = _window_solve(model, x, start), t
+        i = t - k0
+        u = np.clip(np.asarray(sol.us[i] + sol.K[i] @ (jnp.asarray(x) - sol.xs[i])), LOWER, UPPER)
+        x, _, info = env_step(u)
+        xs.append(x), us.append(u), rewards.append(info["reward"])
+    return {"xs": np.array(xs), "us": np.array(us), "rewards": np.array(rewards), "done_at": None}
+
+
+class _Flight:
+    def __init__(self, xs, us, rewards, done_at=None):
+        self.xs, self.us, self.rewards, self.done_at = xs, us, rewards, done_at
+
+
+def _fit(model, flights):
+    x = np.concatenate([f.xs[:-1] for f in flights])
+    u = np.concatenate([f.us for f in flights])
+    x_next = np.concatenate([f.xs[1:] for f in flights])
+    t = np.concatenate([np.arange(len(f.us)) for f in flights])
+    return ParameterFit().fit_transitions(model, jnp.asarray(x), jnp.asarray(u), jnp.asarray(t),
+                                          jnp.asarray(x_next), jnp.ones(len(t), bool),
+                                          learnable=lambda m: (m.mc, m.mp, m.l, m.gain))
+
+
+def run_mpc_case(seed: int, model: str, variant: str) -> dict:
+    """pi_0 (the model plan with its gains, as ``learn`` flies it), then receding-horizon episodes in the model
+    fitted to every flight so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success or the
+    budget."""
+    t0 = time.perf_counter()
+    p = problem(seed, MODELS[model])
+    plan = plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
+    (pi0,) = dm_control_system(seed).run([plan.policy])
+    flights = [_Flight(np.asarray(pi0.xs), np.asarray(pi0.us), np.asarray(pi0.rewards), pi0.done_at)]
+    fitted = p.dynamics
+    while len(flights) < BUDGET and not success(flights[-1]):
+        fitted = _fit(p.dynamics, flights) if variant == "mpc_fitted" else p.dynamics
+        f = mpc_episode(seed, fitted, plan.us)
+        flights.append(_Flight(f["xs"], f["us"], f["rewards"]))
+    seconds = time.perf_counter() - t0
+    costs = [float(p.cost(jnp.asarray(f.xs), jnp.asarray(f.us))) for f in flights]
+    wins = [i for i, f in enumerate(flights) if success(f)]
+    best = wins[0] if wins else len(flights) - 1
+    return {"seed": seed, "model": model, "variant": variant, "pi0_success": success(flights[0]),
+            "success": bool(wins), "first_success_episode": (wins[0] + 1) if wins else None,
+            "pi0_cost": costs[0], "cost": costs[best], "pi0_reward": mean_reward(flights[0]),
+            "reward": mean_reward(flights[best]), "episodes": len(flights), "stop": "success" if wins else "budget",
+            "plan_cost": float(plan.cost), "seconds": seconds, "seconds_per_episode": seconds / len(flights),
+            "fitted": [float(v) for v in ParameterFit().values(fitted, learnable=lambda m: (m.mc, m.mp, m.l, m.gain))],
+            "costs": [round(c, 3) for c in costs], "labels": ["pi0"] + ["mpc"] * (len(flights) - 1)}
+
+
+VARIANTS = {"default": "learn with its defaults",
+            "mpc_fitted": f"pi_0, then receding-horizon iLQR ({WINDOW}-step window, re-planned every {EVERY} steps, "
+                          f"{MPC_ITERS} iterations) in the model fitted to every flight so far (ParameterFit)",
+            "mpc_crude": "the same receding-horizon pilot in the crude model (no fit)"}
 
 
 def summary(rows) -> list[dict]:
@@ -213,7 +296,7 @@ def main(argv=None) -> None:
     for variant in variants:
         for seed in seeds:
             for model in MODELS:
-                row = run_case(seed, model, variant)
+                row = (run_mpc_case if variant.startswith("mpc") else run_case)(seed, model, variant)
                 print(f"{variant:12s} seed {seed} {model}: pi0 {row['pi0_success']} learned {row['success']} "
                       f"first {row['first_success_episode']} cost {row['pi0_cost']:.1f} -> {row['cost']:.1f} "
                       f"reward {row['pi0_reward']:.3f} -> {row['reward']:.3f} in {row['episodes']} "

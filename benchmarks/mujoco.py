@@ -219,7 +219,9 @@ def run_mpc_case(seed: int, model: str, variant: str) -> dict:
     (pi0,) = dm_control_system(seed).run([plan.policy])
     flights = [_Flight(np.asarray(pi0.xs), np.asarray(pi0.us), np.asarray(pi0.rewards), pi0.done_at)]
     fitted = p.dynamics
-    while len(flights) < BUDGET and not success(flights[-1]):
+    # in the crude model every pilot episode of a seed is the same flight (deterministic physics): fly it once
+    limit = BUDGET if variant == "mpc_fitted" else 2
+    while len(flights) < limit and not success(flights[-1]):
         fitted = _fit(p.dynamics, flights) if variant == "mpc_fitted" else p.dynamics
         f = mpc_episode(seed, fitted, plan.us)
         flights.append(_Flight(f["xs"], f["us"], f["rewards"]))

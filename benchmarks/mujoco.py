@@ -1,28 +1,33 @@
-"""Swing-ups on MuJoCo through dm_control, learned from a crude textbook model.
+"""Swing-ups on MuJoCo through dm_control, learned from crude textbook models.
 
 Run from the repository root (needs ``dm_control``; headless: ``MUJOCO_GL=disable`` is set here)::
 
     python benchmarks/mujoco.py                      # cartpole/swingup, seeds 0-9, every variant
-    python benchmarks/mujoco.py --quick              # seeds 0-1, the default variant only (a smoke run)
-    python benchmarks/mujoco.py --variants default multistart --seeds 0 1 2 3 4
+    python benchmarks/mujoco.py --quick              # cartpole, seeds 0-1, learn's defaults (a smoke run)
+    python benchmarks/mujoco.py --tasks pendulum acrobot --variants default mpc_fitted --seeds 0 1 2 3 4
 
-Writes ``mujoco.json`` and ``mujoco.md`` to ``--out`` (default ``benchmarks/results``).
+Writes ``<name>.json`` and ``<name>.md`` to ``--out`` (default ``benchmarks/results``, name ``mujoco``).
 
-The real system is dm_control's ``cartpole``/``swingup`` (MuJoCo, RK4 at 0.01 s, one physics step per
-control step, force ``10 u`` with ``|u| <= 1``, the pole a capsule of 0.1 kg and length 1 on a 1 kg cart,
-angle 0 upright; the start is the pole hanging, angle pi plus 0.01 rad noise). Each trial re-seeds the task's
+The real systems are dm_control suite tasks (MuJoCo): ``cartpole``/``swingup`` (RK4 at 0.01 s, force
+``10 u``, the pole a 0.1 kg capsule of length 1 on a 1 kg cart, hanging at the start: angle pi plus 0.01 rad
+noise), ``pendulum``/``swingup`` (Euler at 0.02 s, torque ``u``, a 1 kg ball at 0.5 m, a random start angle)
+and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of length 1,
+random start angles); ``|u| <= 1`` everywhere, angle 0 upright. Each trial re-seeds the task's
 ``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed starts from the same state;
-the state is ``(qpos, qvel) = (x, theta, x_dot, theta_dot)``. Only the first ``HORIZON`` control steps of
-dm_control's 1000 are flown. dm_control's own reward (in [0, 1] per step) is recorded and reported as its
-mean over the flown steps; the learning loop minimises the cost below.
+the state is ``(qpos, qvel)``. Only the first ``horizon`` control steps are flown. dm_control's own reward
+(in [0, 1] per step) is recorded and reported as its mean over the flown steps; the learning loop minimises
+the task's cost below (``1 - cos`` of the angles, small speed and effort terms, 100 times at the end).
 
-The crude model is the textbook cart-pole (Barto, Sutton & Anderson 1983; the form of Florian 2007 with
-frictionless cart and pole): a uniform rod of half-length ``l`` on a cart, explicit Euler at the control step,
-no damping, with the cart mass, the pole mass and the half-length 20-30 % off and the force gain as given,
-all four ``learnable``.
+The crude models are textbook equations (cart-pole: Barto, Sutton & Anderson 1983; pendulum: a point mass;
+acrobot: two uniform rods, the manipulator equations), explicit Euler at the control step, no damping, with the
+masses and lengths 20-30 % off, all parameters ``learnable``.
 
-Success (stated here, measured on every flight): the pole upright (cos theta > 0.95) and the cart centred
-(|x| < 0.25 m) at every step of the last second (100 steps) of the flight.
+Success (stated per task, measured on every flight): the task's upright test at every step of the last
+second of the flight (cart-pole: also the cart within 0.25 m of the centre).
+
+Variants: ``default`` is ``learn`` with its defaults; ``mpc_fitted`` flies ``pi_0`` and then a
+receding-horizon pilot (iLQR windows re-planned from the measured state) in the model fitted to every flight
+so far; ``mpc_crude`` is that pilot in the crude model, as a control.
 """
 
 from __future__ import annotations
@@ -35,7 +40,9 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 # run as a script, this file's folder is first on the path and its name would shadow the mujoco package
@@ -52,58 +59,170 @@ import numpy as np  # noqa: E402
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, plan_in_model  # noqa: E402
 
-DT = 0.01
-HORIZON = 400
 BUDGET = 20
-LAST = 100  # steps of the last second
 G = 9.81
-LOWER, UPPER = np.array([-1.0]), np.array([1.0])
-#: The crude textbook models: (cart mass, pole mass, pole half-length, force per unit control); the truth is
-#: about (1.0, 0.1, 0.5, 10.0) (the capsule's centre of mass at 0.5 m, its length 1.09 m with the caps).
-MODELS = {"textbook_off": (1.25, 0.07, 0.6, 10.0)}
+#: The receding-horizon pilot, one setting for every task: a window of WINDOW steps re-planned every EVERY
+#: steps from the measured state with MPC_ITERS iLQR iterations warm-started from the last window's shifted
+#: plan (the first window from pi_0's plan), its time-varying LQR gains in between.
+WINDOW, EVERY, MPC_ITERS = 150, 5, 10
+
+
+def _leaf():
+    return eqx.field(converter=jnp.asarray)
 
 
 class CartPole(eqx.Module):
-    """The textbook cart-pole, state ``(x, theta, x_dot, theta_dot)`` (theta 0 upright, positive towards +x),
-    control ``u`` (force ``gain * u``), explicit Euler at ``DT``; the four parameters are leaves."""
+    """The textbook cart-pole (Barto, Sutton & Anderson 1983; Florian 2007, frictionless), state
+    ``(x, theta, x_dot, theta_dot)`` (theta 0 upright, positive towards +x as MuJoCo's hinge about +y), control
+    ``u`` (force ``gain * u``), explicit Euler at ``dt``; the four parameters are leaves."""
 
-    mc: jax.Array = eqx.field(converter=jnp.asarray)
-    mp: jax.Array = eqx.field(converter=jnp.asarray)
-    l: jax.Array = eqx.field(converter=jnp.asarray)  # noqa: E741 - the textbook's half-length
-    gain: jax.Array = eqx.field(converter=jnp.asarray)
+    mc: jax.Array = _leaf()
+    mp: jax.Array = _leaf()
+    l: jax.Array = _leaf()  # noqa: E741 - the textbook's half-length
+    gain: jax.Array = _leaf()
+    dt: float = eqx.field(static=True, default=0.01)
 
     def __call__(self, x, u, t):
         _, th, xd, thd = x
         total = self.mc + self.mp
         s, c = jnp.sin(th), jnp.cos(th)
-        f = self.gain * u[0]
-        tmp = (f + self.mp * self.l * thd ** 2 * s) / total
+        tmp = (self.gain * u[0] + self.mp * self.l * thd ** 2 * s) / total
         thdd = (G * s - c * tmp) / (self.l * (4.0 / 3.0 - self.mp * c ** 2 / total))
         xdd = tmp - self.mp * self.l * thdd * c / total
-        return x + DT * jnp.stack([xd, thd, xdd, thdd])
+        return x + self.dt * jnp.stack([xd, thd, xdd, thdd])
 
 
-def running(x, u, t):
-    return (1.0 - jnp.cos(x[1])) + 0.1 * x[0] ** 2 + 1e-3 * (x[2] ** 2 + x[3] ** 2) + 1e-2 * u[0] ** 2
+class Pendulum(eqx.Module):
+    """The textbook pendulum, a point mass ``m`` on a massless rod ``l``, state ``(theta, theta_dot)`` (0
+    upright), torque ``gain * u``, explicit Euler at ``dt``; ``damping`` (N m s/rad) is 0 in the crude model
+    (a term it leaves out, which a fit of that leaf finds from zero); the parameters are leaves."""
+
+    m: jax.Array = _leaf()
+    l: jax.Array = _leaf()  # noqa: E741
+    gain: jax.Array = _leaf()
+    damping: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    dt: float = eqx.field(static=True, default=0.02)
+
+    def __call__(self, x, u, t):
+        torque = self.gain * u[0] - self.damping * x[1]
+        thdd = G / self.l * jnp.sin(x[0]) + torque / (self.m * self.l ** 2)
+        return x + self.dt * jnp.stack([x[1], thdd])
 
 
-def terminal(x):
+class Acrobot(eqx.Module):
+    """The textbook acrobot: two uniform rods (masses ``m1, m2``, lengths ``l1, l2``), the shoulder free and the
+    torque ``gain * u`` at the elbow, state ``(q1, q2, q1_dot, q2_dot)`` (q1 the upper link from upright, q2 the
+    elbow's relative angle), the manipulator equations ``M(q) q'' + C(q, q') + dV/dq = (0, gain u)``, explicit Euler at
+    ``dt``, no damping; the five parameters are leaves."""
+
+    m1: jax.Array = _leaf()
+    m2: jax.Array = _leaf()
+    l1: jax.Array = _leaf()
+    l2: jax.Array = _leaf()
+    gain: jax.Array = _leaf()
+    dt: float = eqx.field(static=True, default=0.01)
+
+    def __call__(self, x, u, t):
+        q1, q2, w1, w2 = x
+        c1, c2 = 0.5 * self.l1, 0.5 * self.l2
+        i1, i2 = self.m1 * self.l1 ** 2 / 12, self.m2 * self.l2 ** 2 / 12
+        cos2, h = jnp.cos(q2), self.m2 * self.l1 * c2 * jnp.sin(q2)
+        m11 = i1 + i2 + self.m1 * c1 ** 2 + self.m2 * (self.l1 ** 2 + c2 ** 2 + 2 * self.l1 * c2 * cos2)
+        m12 = i2 + self.m2 * (c2 ** 2 + self.l1 * c2 * cos2)
+        m22 = i2 + self.m2 * c2 ** 2
+        g2 = -G * self.m2 * c2 * jnp.sin(q1 + q2)  # dV/dq (V the potential, z up)
+        g1 = -G * (self.m1 * c1 + self.m2 * self.l1) * jnp.sin(q1) + g2
+        r1 = -(-h * (2 * w1 * w2 + w2 ** 2)) - g1
+        r2 = self.gain * u[0] - h * w1 ** 2 - g2
+        det = m11 * m22 - m12 ** 2
+        qdd = jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+        return x + self.dt * jnp.concatenate([x[2:], qdd])
+
+
+def _upright_cost(angles, speeds, u, extra=0.0):
+    return jnp.sum(1.0 - jnp.cos(angles)) + 1e-3 * jnp.sum(speeds ** 2) + 1e-2 * jnp.sum(u ** 2) + extra
+
+
+class Task(NamedTuple):
+    """One dm_control swing-up: its crude models, cost, success test and horizon."""
+
+    domain: str
+    task: str
+    dt: float
+    horizon: int
+    models: dict  # name -> the crude model
+    learnable: Callable
+    truth: str  # the real system's values of the leaves, in words
+    running: Callable
+    terminal: Callable
+    upright: Callable  # states (k, n) -> bool (k,): the success test of one step
+    test: str  # the success test, in words
+
+    @property
+    def last(self) -> int:
+        return int(round(1.0 / self.dt))  # the steps of the last second
+
+
+def _cartpole_running(x, u, t):
+    return _upright_cost(x[1:2], x[2:], u, 0.1 * x[0] ** 2)
+
+
+def _cartpole_terminal(x):
     return 100.0 * ((1.0 - jnp.cos(x[1])) + 0.1 * x[0] ** 2 + 0.01 * (x[2] ** 2 + x[3] ** 2))
 
 
-def dm_control_system(seed: int, horizon: int = HORIZON) -> ja.BlackBoxSystem:
-    """The thin glue (to be replaced by the library's dm_control adapter): dm_control's cartpole/swingup as a
+def _pendulum_running(x, u, t):
+    return _upright_cost(x[:1], x[1:], u)
+
+
+def _pendulum_terminal(x):
+    return 100.0 * ((1.0 - jnp.cos(x[0])) + 0.01 * x[1] ** 2)
+
+
+def _acrobot_running(x, u, t):
+    return _upright_cost(jnp.stack([x[0], x[0] + x[1]]), x[2:], u)
+
+
+def _acrobot_terminal(x):
+    return 100.0 * ((1.0 - jnp.cos(x[0])) + (1.0 - jnp.cos(x[0] + x[1])) + 0.01 * (x[2] ** 2 + x[3] ** 2))
+
+
+TASKS = {
+    "cartpole": Task(
+        "cartpole", "swingup", 0.01, 400, {"textbook_off": CartPole(1.25, 0.07, 0.6, 10.0)},
+        lambda m: (m.mc, m.mp, m.l, m.gain),
+        "cart 1 kg, pole 0.1 kg with its centre of mass at 0.5 m (a capsule 1.09 m long with its caps), gain 10",
+        _cartpole_running, _cartpole_terminal,
+        lambda xs: (np.cos(xs[:, 1]) > 0.95) & (np.abs(xs[:, 0]) < 0.25),
+        "cos theta > 0.95 and |x| < 0.25 m"),
+    "pendulum": Task(
+        "pendulum", "swingup", 0.02, 400, {"textbook_off": Pendulum(1.25, 0.4, 1.0, dt=0.02)},
+        lambda m: (m.m, m.l, m.gain), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
+        _pendulum_running, _pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
+    "acrobot": Task(
+        "acrobot", "swingup", 0.01, 500, {"textbook_off": Acrobot(1.25, 0.75, 1.2, 0.8, 2.0)},
+        lambda m: (m.m1, m.m2, m.l1, m.l2, m.gain),
+        "two 1 kg capsules 1 m long (radius 0.05), gain 2, joint damping 0.05",
+        _acrobot_running, _acrobot_terminal,
+        lambda xs: (np.cos(xs[:, 0]) > 0.95) & (np.cos(xs[:, 0] + xs[:, 1]) > 0.95),
+        "cos q1 > 0.95 and cos(q1 + q2) > 0.95 (both links upright)"),
+}
+LOWER, UPPER = np.array([-1.0]), np.array([1.0])
+
+
+def dm_control_system(task: Task, seed: int, horizon: int | None = None) -> ja.BlackBoxSystem:
+    """The thin glue (to be replaced by the library's dm_control adapter): a dm_control task as a
     :class:`~jaxrl_approx.BlackBoxSystem`, every trial started from reset seed ``seed``."""
-    step, reset = _dm_control_glue(seed)
-    return ja.BlackBoxSystem(reset, step, horizon, lower=LOWER, upper=UPPER)
+    step, reset = _dm_control_glue(task, seed)
+    return ja.BlackBoxSystem(reset, step, task.horizon if horizon is None else horizon, lower=LOWER, upper=UPPER)
 
 
-def _dm_control_glue(seed: int):
-    """``(step, reset)`` of dm_control's cartpole/swingup: ``reset`` re-seeds the task's random state and
-    returns ``(qpos, qvel)``; ``step(u)`` returns ``(x_next, done, {"reward": r})``."""
+def _dm_control_glue(task: Task, seed: int):
+    """``(step, reset)`` of a dm_control suite task: ``reset`` re-seeds the task's random state and returns
+    ``(qpos, qvel)``; ``step(u)`` returns ``(x_next, done, {"reward": r})``."""
     from dm_control import suite
 
-    env = suite.load("cartpole", "swingup", task_kwargs={"random": seed})
+    env = suite.load(task.domain, task.task, task_kwargs={"random": seed})
     physics = env.physics
 
     def state():
@@ -121,24 +240,21 @@ def _dm_control_glue(seed: int):
     return step, reset
 
 
-def start_state(seed: int) -> np.ndarray:
-    return _dm_control_glue(seed)[1]()
+def start_state(task: Task, seed: int) -> np.ndarray:
+    return _dm_control_glue(task, seed)[1]()
 
 
-def problem(seed: int, params, us0=None) -> ja.ControlProblem:
-    us0 = jnp.zeros((HORIZON, 1)) if us0 is None else us0
-    return ja.ControlProblem(CartPole(*params), running, terminal, jnp.asarray(start_state(seed)), us0,
-                             jnp.asarray(LOWER), jnp.asarray(UPPER),
-                             learnable=lambda m: (m.mc, m.mp, m.l, m.gain))
+def problem(task: Task, seed: int, model: str) -> ja.ControlProblem:
+    return ja.ControlProblem(task.models[model], task.running, task.terminal, jnp.asarray(start_state(task, seed)),
+                             jnp.zeros((task.horizon, 1)), jnp.asarray(LOWER), jnp.asarray(UPPER),
+                             learnable=task.learnable)
 
 
-def success(trial) -> bool:
-    """Upright (cos theta > 0.95) and centred (|x| < 0.25) at every step of the last second."""
-    xs = np.asarray(trial.xs)
-    if trial.done_at is not None and trial.done_at < HORIZON:
+def success(task: Task, trial) -> bool:
+    """The task's test at every step of the last second of a flight that flew its whole horizon."""
+    if trial.done_at is not None and trial.done_at < task.horizon:
         return False
-    last = xs[-LAST:]
-    return bool(np.all(np.cos(last[:, 1]) > 0.95) and np.all(np.abs(last[:, 0]) < 0.25))
+    return bool(np.all(task.upright(np.asarray(trial.xs)[-task.last:])))
 
 
 def mean_reward(trial) -> float:
@@ -146,47 +262,40 @@ def mean_reward(trial) -> float:
     return float(np.mean(r)) if r is not None and len(r) else float("nan")
 
 
-def _solver(variant: str) -> BiasCorrectedDDP:
-    return BiasCorrectedDDP()
-
-
-def run_case(seed: int, model: str, variant: str) -> dict:
+def run_case(task: Task, seed: int, model: str, variant: str) -> dict:
     t0 = time.perf_counter()
-    res = ja.learn(problem(seed, MODELS[model]), dm_control_system(seed), budget=BUDGET, progress=False,
-                   solver=_solver(variant))
+    res = ja.learn(problem(task, seed, model), dm_control_system(task, seed), budget=BUDGET, progress=False,
+                   solver=BiasCorrectedDDP())
     seconds = time.perf_counter() - t0
     best = next(t for t in res.trials if t.policy is res.policy)
-    wins = [t.index for t in res.trials if success(t)]
-    return {"seed": seed, "model": model, "variant": variant, "pi0_success": success(res.trials[0]),
-            "success": success(best), "first_success_episode": (wins[0] + 1) if wins else None,
+    wins = [t.index for t in res.trials if success(task, t)]
+    return {"task": task.domain, "seed": seed, "model": model, "variant": variant,
+            "pi0_success": success(task, res.trials[0]), "success": success(task, best),
+            "first_success_episode": (wins[0] + 1) if wins else None,
             "pi0_cost": res.pi0_cost, "cost": res.cost, "pi0_reward": mean_reward(res.trials[0]),
             "reward": mean_reward(best), "episodes": res.trials_used, "stop": res.stop_reason,
             "plan_cost": float(res.model_solution.cost), "seconds": seconds,
-            "seconds_per_episode": seconds / res.trials_used,
+            "seconds_per_episode": seconds / res.trials_used, **_saturation(res.model_solution),
             "costs": [round(float(t.cost), 3) for t in res.trials], "labels": [t.label for t in res.trials]}
 
 
-#: The receding-horizon pilot: a window of WINDOW steps re-planned every EVERY steps from the measured state
-#: with MPC_ITERS iLQR iterations warm-started from the last window's shifted plan, its TV-LQR gains in between.
-WINDOW, EVERY, MPC_ITERS = 150, 5, 10
+def _window_solve(task: Task, model, x, start):
+    return ja.ddp.solve(model, task.running, task.terminal, jnp.asarray(x), start,
+                        ja.ddp.ILQR(max_iter=MPC_ITERS), lower=jnp.asarray(LOWER), upper=jnp.asarray(UPPER),
+                        throw=False)
 
 
-def _window_solve(model, x, start):
-    return ja.ddp.solve(model, running, terminal, jnp.asarray(x), start, ja.ddp.ILQR(max_iter=MPC_ITERS),
-                        lower=jnp.asarray(LOWER), upper=jnp.asarray(UPPER), throw=False)
-
-
-def mpc_episode(seed: int, model, warm_us) -> dict:
+def mpc_episode(task: Task, seed: int, model, warm_us) -> dict:
     """One real episode flown by receding-horizon re-planning in ``model`` (``warm_us``: the first window's
     initial controls); the states, controls and dm_control rewards."""
-    env_step, reset = _dm_control_glue(seed)
+    env_step, reset = _dm_control_glue(task, seed)
     x = reset()
     xs, us, rewards, sol = [x], [], [], None
-    for t in range(HORIZON):
+    for t in range(task.horizon):
         if t % EVERY == 0:
-            start = (jnp.asarray(warm_us[:WINDOW]) if sol is None
+            start = (jnp.asarray(np.concatenate([warm_us, np.zeros((WINDOW, 1))])[:WINDOW]) if sol is None
                      else jnp.concatenate([sol.us[EVERY:], jnp.repeat(sol.us[-1:], EVERY, 0)]))
-            sol, k0 = _window_solve(model, x, start), t
+            sol, k0 = _window_solve(task, model, x, start), t
         i = t - k0
         u = np.clip(np.asarray(sol.us[i] + sol.K[i] @ (jnp.asarray(x) - sol.xs[i])), LOWER, UPPER)
         x, _, info = env_step(u)
@@ -199,59 +308,71 @@ class _Flight:
         self.xs, self.us, self.rewards, self.done_at = xs, us, rewards, done_at
 
 
-def _fit(model, flights):
+def _fit(task: Task, model, flights):
+    """``model`` with its learnable leaves fitted (:class:`~jaxrl_approx.learning.ParameterFit`, its defaults) to
+    every transition of ``flights``."""
     x = np.concatenate([f.xs[:-1] for f in flights])
     u = np.concatenate([f.us for f in flights])
     x_next = np.concatenate([f.xs[1:] for f in flights])
     t = np.concatenate([np.arange(len(f.us)) for f in flights])
     return ParameterFit().fit_transitions(model, jnp.asarray(x), jnp.asarray(u), jnp.asarray(t),
-                                          jnp.asarray(x_next), jnp.ones(len(t), bool),
-                                          learnable=lambda m: (m.mc, m.mp, m.l, m.gain))
+                                          jnp.asarray(x_next), jnp.ones(len(t), bool), learnable=task.learnable)
 
 
-def run_mpc_case(seed: int, model: str, variant: str) -> dict:
-    """pi_0 (the model plan with its gains, as ``learn`` flies it), then receding-horizon episodes in the model
-    fitted to every flight so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success or the
-    budget."""
+def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
+    """pi_0 (the model plan with its own gains, as ``learn`` flies it), then receding-horizon episodes in the
+    model fitted to every flight so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success
+    or the budget."""
     t0 = time.perf_counter()
-    p = problem(seed, MODELS[model])
+    p = problem(task, seed, model)
     plan = plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
-    (pi0,) = dm_control_system(seed).run([plan.policy])
+    (pi0,) = dm_control_system(task, seed).run([plan.policy])
     flights = [_Flight(np.asarray(pi0.xs), np.asarray(pi0.us), np.asarray(pi0.rewards), pi0.done_at)]
     fitted = p.dynamics
     # in the crude model every pilot episode of a seed is the same flight (deterministic physics): fly it once
     limit = BUDGET if variant == "mpc_fitted" else 2
-    while len(flights) < limit and not success(flights[-1]):
-        fitted = _fit(p.dynamics, flights) if variant == "mpc_fitted" else p.dynamics
-        f = mpc_episode(seed, fitted, plan.us)
+    while len(flights) < limit and not success(task, flights[-1]):
+        fitted = _fit(task, p.dynamics, flights) if variant == "mpc_fitted" else p.dynamics
+        f = mpc_episode(task, seed, fitted, np.asarray(plan.us))
         flights.append(_Flight(f["xs"], f["us"], f["rewards"]))
     seconds = time.perf_counter() - t0
     costs = [float(p.cost(jnp.asarray(f.xs), jnp.asarray(f.us))) for f in flights]
-    wins = [i for i, f in enumerate(flights) if success(f)]
+    wins = [i for i, f in enumerate(flights) if success(task, f)]
     best = wins[0] if wins else len(flights) - 1
-    return {"seed": seed, "model": model, "variant": variant, "pi0_success": success(flights[0]),
-            "success": bool(wins), "first_success_episode": (wins[0] + 1) if wins else None,
+    return {"task": task.domain, "seed": seed, "model": model, "variant": variant,
+            "pi0_success": success(task, flights[0]), "success": bool(wins),
+            "first_success_episode": (wins[0] + 1) if wins else None,
             "pi0_cost": costs[0], "cost": costs[best], "pi0_reward": mean_reward(flights[0]),
             "reward": mean_reward(flights[best]), "episodes": len(flights), "stop": "success" if wins else "budget",
             "plan_cost": float(plan.cost), "seconds": seconds, "seconds_per_episode": seconds / len(flights),
-            "fitted": [float(v) for v in ParameterFit().values(fitted, learnable=lambda m: (m.mc, m.mp, m.l, m.gain))],
+            "fitted": [float(v) for leaf in ParameterFit().values(fitted, learnable=task.learnable)
+                       for v in np.ravel(leaf)],
             "costs": [round(c, 3) for c in costs], "labels": ["pi0"] + ["mpc"] * (len(flights) - 1)}
+
+
+def _saturation(plan) -> dict:
+    """How much of pi_0's plan rides the box, and on how many steps its feedback gains are zero (the box QP
+    zeroes the gain rows of clamped controls: there the flight has no feedback at all)."""
+    us, K = np.asarray(plan.us), np.asarray(plan.K)
+    return {"pi0_saturated": float(np.mean(np.any((us <= LOWER + 1e-6) | (us >= UPPER - 1e-6), axis=1))),
+            "pi0_zero_gains": float(np.mean(np.all(np.abs(K) < 1e-12, axis=(1, 2))))}
 
 
 VARIANTS = {"default": "learn with its defaults",
             "mpc_fitted": f"pi_0, then receding-horizon iLQR ({WINDOW}-step window, re-planned every {EVERY} steps, "
                           f"{MPC_ITERS} iterations) in the model fitted to every flight so far (ParameterFit)",
-            "mpc_crude": "the same receding-horizon pilot in the crude model (no fit)"}
+            "mpc_crude": "the same receding-horizon pilot in the crude model (no fit), flown once"}
 
 
 def summary(rows) -> list[dict]:
     out = []
-    for (model, variant) in dict.fromkeys((r["model"], r["variant"]) for r in rows):
-        rs = [r for r in rows if r["model"] == model and r["variant"] == variant]
+    for key in dict.fromkeys((r["task"], r["model"], r["variant"]) for r in rows):
+        rs = [r for r in rows if (r["task"], r["model"], r["variant"]) == key]
         firsts = [r["first_success_episode"] for r in rs if r["first_success_episode"] is not None]
-        out.append({"model": model, "variant": variant, "seeds": [r["seed"] for r in rs],
+        out.append({"task": key[0], "model": key[1], "variant": key[2], "seeds": [r["seed"] for r in rs],
                     "pi0_success": sum(r["pi0_success"] for r in rs), "success": sum(r["success"] for r in rs),
                     "median_first_success": float(np.median(firsts)) if firsts else None,
+                    "worst_first_success": max(firsts) if len(firsts) == len(rs) else None,
                     "pi0_reward": float(np.mean([r["pi0_reward"] for r in rs])),
                     "reward": float(np.mean([r["reward"] for r in rs])),
                     "seconds_per_episode": float(sum(r["seconds"] for r in rs) / sum(r["episodes"] for r in rs))})
@@ -259,25 +380,28 @@ def summary(rows) -> list[dict]:
 
 
 def markdown(out: dict) -> str:
+    tasks = "; ".join(f"{k}/{t.task} ({t.horizon} steps of {t.dt} s, success: {t.test} over the last {t.last} "
+                      f"steps; truth {t.truth})" for k, t in TASKS.items() if k in out["tasks"])
     lines = ["# Swing-ups on MuJoCo (dm_control) from a crude textbook model", "",
              f"Generated by `benchmarks/mujoco.py` on {out['date']} (commit `{out['commit']}`, jax {out['jax']}, "
-             f"float64, 2 shared CPU cores under load); runtime {out['seconds']:.0f} s. cartpole/swingup, "
-             f"horizon {HORIZON} steps (4 s), budget {BUDGET} episodes. Success: cos theta > 0.95 and |x| < 0.25 m "
-             f"at every step of the last {LAST} steps. Reward: dm_control's mean per-step reward (in [0, 1]) over "
-             "the flown steps. Seconds per episode: wall time of `learn` (model solves and trials, compile "
-             "included) over the episodes flown.", "",
-             "| model | variant | seeds | π0 success | learned success | median first success | π0 reward | "
-             "learned reward | s/episode |", "|---|---|---|---|---|---|---|---|---|"]
+             f"float64, 2 shared CPU cores under load); runtime {out['seconds']:.0f} s; budget {BUDGET} episodes. "
+             f"Tasks: {tasks}. Reward: dm_control's mean per-step reward (in [0, 1]) over the flown steps of the "
+             "kept flight (`default`: the incumbent; the pilots: the first success, else the last flight). "
+             "Seconds per episode: wall time of a case (model solves and trials, the first case's compiles "
+             "included) over its episodes.", "",
+             "| task | model | variant | seeds | π0 success | learned success | median (worst) first success | "
+             "π0 reward | learned reward | s/episode |", "|---|---|---|---|---|---|---|---|---|---|"]
     for s in out["summary"]:
-        seeds = f"{min(s['seeds'])}-{max(s['seeds'])}"
+        seeds = ",".join(str(v) for v in s["seeds"])
         first = "-" if s["median_first_success"] is None else f"{s['median_first_success']:g}"
-        lines.append(f"| {s['model']} | `{s['variant']}` | {seeds} | {s['pi0_success']}/{len(s['seeds'])} | "
-                     f"{s['success']}/{len(s['seeds'])} | {first} | {s['pi0_reward']:.3f} | {s['reward']:.3f} | "
-                     f"{s['seconds_per_episode']:.2f} |")
-    lines += ["", "| variant | seed | π0 ok | learned ok | first success | π0 cost | cost | π0 reward | reward | "
-              "episodes | stop |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        first += "" if s["worst_first_success"] is None else f" ({s['worst_first_success']})"
+        lines.append(f"| {s['task']} | {s['model']} | `{s['variant']}` | {seeds} | {s['pi0_success']}/"
+                     f"{len(s['seeds'])} | {s['success']}/{len(s['seeds'])} | {first} | {s['pi0_reward']:.3f} | "
+                     f"{s['reward']:.3f} | {s['seconds_per_episode']:.2f} |")
+    lines += ["", "| task | variant | seed | π0 ok | learned ok | first success | π0 cost | cost | π0 reward | "
+              "reward | episodes | stop |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in out["rows"]:
-        lines.append(f"| `{r['variant']}` | {r['seed']} | {'yes' if r['pi0_success'] else 'no'} | "
+        lines.append(f"| {r['task']} | `{r['variant']}` | {r['seed']} | {'yes' if r['pi0_success'] else 'no'} | "
                      f"{'yes' if r['success'] else 'no'} | {r['first_success_episode'] or '-'} | "
                      f"{r['pi0_cost']:.1f} | {r['cost']:.1f} | {r['pi0_reward']:.3f} | {r['reward']:.3f} | "
                      f"{r['episodes']} | {r['stop']} |")
@@ -286,28 +410,34 @@ def markdown(out: dict) -> str:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=["cartpole"], choices=list(TASKS))
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)), help="reset seeds (default 0-9)")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    parser.add_argument("--quick", action="store_true", help="seeds 0-1, the default variant")
+    parser.add_argument("--quick", action="store_true", help="seeds 0-1, cartpole, the default variant")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     parser.add_argument("--name", default="mujoco", help="file stem of the results (default mujoco)")
     args = parser.parse_args(argv)
-    seeds, variants = ([0, 1], ["default"]) if args.quick else (args.seeds, args.variants)
+    seeds, variants, tasks = (([0, 1], ["default"], ["cartpole"]) if args.quick
+                              else (args.seeds, args.variants, args.tasks))
     t0 = time.perf_counter()
     rows = []
-    for variant in variants:
-        for seed in seeds:
-            for model in MODELS:
-                row = (run_mpc_case if variant.startswith("mpc") else run_case)(seed, model, variant)
-                print(f"{variant:12s} seed {seed} {model}: pi0 {row['pi0_success']} learned {row['success']} "
-                      f"first {row['first_success_episode']} cost {row['pi0_cost']:.1f} -> {row['cost']:.1f} "
-                      f"reward {row['pi0_reward']:.3f} -> {row['reward']:.3f} in {row['episodes']} "
-                      f"({row['seconds']:.0f} s) {row['labels']} {row['costs']}", flush=True)
-                rows.append(row)
+    for name in tasks:
+        task = TASKS[name]
+        for variant in variants:
+            for seed in seeds:
+                for model in task.models:
+                    row = (run_mpc_case if variant.startswith("mpc") else run_case)(task, seed, model, variant)
+                    print(f"{name} {variant:12s} seed {seed} {model}: pi0 {row['pi0_success']} learned "
+                          f"{row['success']} first {row['first_success_episode']} cost {row['pi0_cost']:.1f} -> "
+                          f"{row['cost']:.1f} reward {row['pi0_reward']:.3f} -> {row['reward']:.3f} in "
+                          f"{row['episodes']} ({row['seconds']:.0f} s) {row['labels']} {row['costs']}", flush=True)
+                    rows.append(row)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     out = {"benchmark": "mujoco", "date": datetime.date.today().isoformat(), "commit": commit,
-           "jax": jax.__version__, "python": platform.python_version(), "budget": BUDGET, "horizon": HORIZON,
-           "models": MODELS, "variants": {v: VARIANTS[v] for v in variants}, "seconds": time.perf_counter() - t0,
+           "jax": jax.__version__, "python": platform.python_version(), "budget": BUDGET, "tasks": tasks,
+           "window": WINDOW, "every": EVERY, "mpc_iterations": MPC_ITERS,
+           "models": {k: {m: repr(v) for m, v in TASKS[k].models.items()} for k in tasks},
+           "variants": {v: VARIANTS[v] for v in variants}, "seconds": time.perf_counter() - t0,
            "summary": summary(rows), "rows": rows}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.name}.json").write_text(json.dumps(out, indent=2) + "\n")

@@ -197,7 +197,7 @@ TASKS = {
         "cos theta > 0.95 and |x| < 0.25 m"),
     "pendulum": Task(
         "pendulum", "swingup", 0.02, 400, {"textbook_off": Pendulum(1.25, 0.4, 1.0, dt=0.02)},
-        lambda m: (m.m, m.l, m.gain), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
+        lambda m: (m.m, m.l, m.gain, m.damping), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
         _pendulum_running, _pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
     "acrobot": Task(
         "acrobot", "swingup", 0.01, 500, {"textbook_off": Acrobot(1.25, 0.75, 1.2, 0.8, 2.0)},
@@ -303,12 +303,14 @@ def mpc_episode(task: Task, seed: int, model, warm_us) -> dict:
     return {"xs": np.array(xs), "us": np.array(us), "rewards": np.array(rewards), "done_at": None}
 
 
-class _Flight:
+class Flight:
+    """A flight flown outside a recorder: its states, controls, dm_control rewards and early end (or None)."""
+
     def __init__(self, xs, us, rewards, done_at=None):
         self.xs, self.us, self.rewards, self.done_at = xs, us, rewards, done_at
 
 
-def _fit(task: Task, model, flights):
+def fit_model(task: Task, model, flights):
     """``model`` with its learnable leaves fitted (:class:`~jaxrl_approx.learning.ParameterFit`, its defaults) to
     every transition of ``flights``."""
     x = np.concatenate([f.xs[:-1] for f in flights])
@@ -327,14 +329,14 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
     p = problem(task, seed, model)
     plan = plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
     (pi0,) = dm_control_system(task, seed).run([plan.policy])
-    flights = [_Flight(np.asarray(pi0.xs), np.asarray(pi0.us), np.asarray(pi0.rewards), pi0.done_at)]
+    flights = [Flight(np.asarray(pi0.xs), np.asarray(pi0.us), np.asarray(pi0.rewards), pi0.done_at)]
     fitted = p.dynamics
     # in the crude model every pilot episode of a seed is the same flight (deterministic physics): fly it once
     limit = BUDGET if variant == "mpc_fitted" else 2
     while len(flights) < limit and not success(task, flights[-1]):
-        fitted = _fit(task, p.dynamics, flights) if variant == "mpc_fitted" else p.dynamics
+        fitted = fit_model(task, p.dynamics, flights) if variant == "mpc_fitted" else p.dynamics
         f = mpc_episode(task, seed, fitted, np.asarray(plan.us))
-        flights.append(_Flight(f["xs"], f["us"], f["rewards"]))
+        flights.append(Flight(f["xs"], f["us"], f["rewards"]))
     seconds = time.perf_counter() - t0
     costs = [float(p.cost(jnp.asarray(f.xs), jnp.asarray(f.us))) for f in flights]
     wins = [i for i, f in enumerate(flights) if success(task, f)]

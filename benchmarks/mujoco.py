@@ -189,7 +189,8 @@ def _acrobot_terminal(x):
 
 TASKS = {
     "cartpole": Task(
-        "cartpole", "swingup", 0.01, 400, {"textbook_off": CartPole(1.25, 0.07, 0.6, 10.0)},
+        "cartpole", "swingup", 0.01, 400, {"textbook_off": CartPole(1.25, 0.07, 0.6, 10.0),
+                                           "textbook_off_other_way": CartPole(0.75, 0.13, 0.4, 10.0)},
         lambda m: (m.mc, m.mp, m.l, m.gain),
         "cart 1 kg, pole 0.1 kg with its centre of mass at 0.5 m (a capsule 1.09 m long with its caps), gain 10",
         _cartpole_running, _cartpole_terminal,
@@ -415,6 +416,8 @@ def main(argv=None) -> None:
     parser.add_argument("--tasks", nargs="+", default=["cartpole"], choices=list(TASKS))
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)), help="reset seeds (default 0-9)")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--models", nargs="+", default=["textbook_off"],
+                        help="crude models by name (default textbook_off; cartpole also has textbook_off_other_way)")
     parser.add_argument("--quick", action="store_true", help="seeds 0-1, cartpole, the default variant")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     parser.add_argument("--name", default="mujoco", help="file stem of the results (default mujoco)")
@@ -427,7 +430,7 @@ def main(argv=None) -> None:
         task = TASKS[name]
         for variant in variants:
             for seed in seeds:
-                for model in task.models:
+                for model in [m for m in task.models if m in args.models]:
                     row = (run_mpc_case if variant.startswith("mpc") else run_case)(task, seed, model, variant)
                     print(f"{name} {variant:12s} seed {seed} {model}: pi0 {row['pi0_success']} learned "
                           f"{row['success']} first {row['first_success_episode']} cost {row['pi0_cost']:.1f} -> "

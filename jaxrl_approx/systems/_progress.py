@@ -3,7 +3,9 @@
 A meter is a small object with ``start(total, desc) -> handle``,
 ``update(handle, best, last)`` once per recorded trial and ``close(handle)``;
 the :class:`~jaxrl_approx.TrialRecorder` drives it, so every pilot shows the
-same progress. :func:`progress_meter` turns the convenience values
+same progress. :func:`~jaxrl_approx.sweep` drives one over scenarios (the
+built-in meters take ``unit="scenario"``; ``best`` and ``last`` are learned costs).
+:func:`progress_meter` turns the convenience values
 ``True`` / ``False`` / ``None`` (default: a bar only when interactive) into a
 meter.
 """
@@ -50,10 +52,11 @@ class TqdmProgressMeter(AbstractProgressMeter):
     def __init__(self, leave: bool = True):
         self.leave = leave
 
-    def start(self, total, desc):
+    def start(self, total, desc, unit: str = "trial"):
         from tqdm.auto import tqdm
 
-        return tqdm(total=total, desc=f"{desc}: real trials", unit="trial", leave=self.leave)
+        what = "real trials" if unit == "trial" else f"{unit}s"
+        return tqdm(total=total, desc=f"{desc}: {what}", unit=unit, leave=self.leave)
 
     def update(self, handle, best, last):
         handle.update(1)
@@ -73,12 +76,13 @@ class TextProgressMeter(AbstractProgressMeter):
     def __init__(self, file=None):
         self.file = file
 
-    def start(self, total, desc):
-        return {"desc": desc, "total": total, "n": 0}
+    def start(self, total, desc, unit: str = "trial"):
+        return {"desc": desc, "total": total, "n": 0, "unit": unit}
 
     def update(self, handle, best, last):
         handle["n"] += 1
-        print(f"{handle['desc']}: trial {handle['n']}/{handle['total']}  last {last:.6g}  best {best:.6g}",
+        print(f"{handle['desc']}: {handle.get('unit', 'trial')} {handle['n']}/{handle['total']}  last {last:.6g}  "
+              f"best {best:.6g}",
               file=self.file or sys.stderr, flush=True)
 
     def close(self, handle):

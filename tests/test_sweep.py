@@ -1,0 +1,164 @@
+"""Sweeps on a task engine (issue 35): ``ja.sweep(..., executor=...)`` on a process pool and on a real Dask
+``LocalCluster`` equals the single runs; a sweep killed part-way and run again loses no finished scenario
+and flies no recorded trial again; the default mode on a CPU is the loop."""
+
+import collections
+import concurrent.futures
+import json
+import multiprocessing
+from concurrent.futures.process import BrokenProcessPool
+
+import numpy as np
+import pytest
+
+import jaxrl_approx as ja
+from jaxrl_approx.pilots import _sweep
+
+BUDGET = 4
+MASSES = (1.1, 1.3, 1.2)
+
+
+def scenarios(n=2):
+    base = ja.Scenario.default()
+    return [base.variant(true_craft={"mass_kg": m}, name=f"mass {m}") for m in MASSES[:n]]
+
+
+@pytest.fixture(scope="module")
+def singles():
+    """The single runs (this process compiles them: a worker process loads them from the test run's cache)."""
+    return [ja.learn(sc.problem(), sc.real_system(), budget=BUDGET, progress=False) for sc in scenarios(3)]
+
+
+def assert_equals_singles(table, singles):
+    for i, single in enumerate(singles):
+        assert table["error"][i] is None, table["error"][i]
+        assert table["trials"][i] == single.trials_used
+        assert table["learned_cost"][i] == pytest.approx(single.cost, rel=1e-9)
+        assert table["pi0_cost"][i] == pytest.approx(single.pi0_cost, rel=1e-9)
+        assert table["stop_reason"][i] == single.stop_reason
+
+
+class Refusing(concurrent.futures.Executor):
+    """An executor that must not be asked for anything (every scenario is finished already)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        raise AssertionError(f"the sweep submitted work for {args[0]['config']['name']!r}, which was finished")
+
+
+@pytest.mark.slow
+def test_process_pool_of_spawned_workers_equals_single_runs_and_a_rerun_skips_every_scenario(singles, tmp_path):
+    out = tmp_path / "sweep"
+    with concurrent.futures.ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        table = ja.sweep(scenarios(), budget=BUDGET, executor=pool, out=out, progress=False)
+    assert_equals_singles(table, singles[:2])
+    for i, single in enumerate(singles[:2]):  # the result came back from the worker whole
+        np.testing.assert_allclose([t.cost for t in table["result"][i].trials], [t.cost for t in single.trials],
+                                   rtol=1e-9)
+        assert (out / f"00{i}-mass_{MASSES[i]}" / "row.json").is_file()
+        assert len(list((out / f"00{i}-mass_{MASSES[i]}" / "trials").glob("*.json"))) == single.trials_used
+    again = ja.sweep(scenarios(), budget=BUDGET, executor=Refusing(), out=out, progress=False)
+    assert_equals_singles(again, singles[:2])
+    assert again["result"] == [None, None] and again["run_dir"] == table["run_dir"]
+
+
+def test_dask_local_cluster_of_two_worker_processes_equals_single_runs(singles, tmp_path):
+    from dask.distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        table = ja.sweep(scenarios(), budget=BUDGET, executor=client.get_executor(), out=tmp_path / "sweep",
+                         progress=False)
+        pids = client.run(lambda: __import__("os").getpid())
+    assert len(set(pids.values())) == 2  # two worker processes, none of them this one
+    assert_equals_singles(table, singles[:2])
+
+
+class Flights:
+    """Counts the trials each scenario's real system flies; ``fail_after`` makes one scenario's system raise
+    once it has flown that many (a sweep killed part-way)."""
+
+    def __init__(self, monkeypatch):
+        self.flown, self.names, self.fail = collections.Counter(), {}, None
+        real_system, run = ja.Scenario.real_system, ja.JaxSystem.run
+
+        def make(scenario, *args, **kwargs):
+            system = real_system(scenario, *args, **kwargs)
+            self.names[id(system)] = scenario.name
+            return system
+
+        def counted(system, policies, keys=None):
+            name = self.names.get(id(system))
+            if self.fail is not None and name == self.fail[0] and self.flown[name] >= self.fail[1]:
+                raise RuntimeError(f"killed after {self.flown[name]} trials")
+            self.flown[name] += len(policies)
+            return run(system, policies, keys)
+
+        monkeypatch.setattr(ja.Scenario, "real_system", make)
+        monkeypatch.setattr(ja.JaxSystem, "run", counted)
+
+
+@pytest.mark.parametrize("make_executor", [None, lambda: concurrent.futures.ThreadPoolExecutor(1)],
+                         ids=["loop", "executor"])
+def test_a_killed_sweep_rerun_loses_no_finished_scenario_and_flies_no_recorded_trial_again(
+        singles, tmp_path, monkeypatch, make_executor):
+    flights, out = Flights(monkeypatch), tmp_path / "sweep"
+
+    def run():
+        executor = None if make_executor is None else make_executor()
+        try:
+            return ja.sweep(scenarios(3), budget=BUDGET, executor=executor, out=out, progress=False)
+        finally:
+            if executor is not None:
+                executor.shutdown()
+
+    flights.fail = ("mass 1.3", 2)
+    first = run()
+    assert first["error"][1] == "RuntimeError: killed after 2 trials" and first["stop_reason"][1] == "error"
+    assert np.isnan(first["learned_cost"][1]) and first["result"][1] is None
+    assert not (out / "001-mass_1.3" / "row.json").exists()  # not finished: learned again next time
+    recorded = len(list((out / "001-mass_1.3" / "trials").glob("*.json")))
+    assert recorded == flights.flown["mass 1.3"] == 2
+    assert_equals_singles({c: [v[0], v[2]] for c, v in first.items()}, [singles[0], singles[2]])  # the others finished
+    flown_first = dict(flights.flown)
+    flights.fail = None
+    second = run()
+    assert_equals_singles(second, singles)
+    new = {name: flights.flown[name] - flown_first[name] for name in flown_first}
+    assert new == {"mass 1.1": 0, "mass 1.3": singles[1].trials_used - recorded, "mass 1.2": 0}
+    assert second["result"][1].trials_used == singles[1].trials_used and second["result"][0] is None
+
+
+def test_a_broken_or_foreign_row_is_learned_again_and_a_lost_task_is_a_row(tmp_path):
+    sc = scenarios(1)[0]
+    solver = ja.learning.BiasCorrectedDDP()
+    setup = _sweep._setup(sc.to_config(), BUDGET, solver)
+    row = {c: None for c in _sweep._ROW_COLUMNS}
+    _sweep._write_row(tmp_path, {**row, "error": None, "name": sc.name, "trials": 3}, setup)
+    assert _sweep._read_row(tmp_path, setup)["trials"] == 3
+    assert _sweep._read_row(tmp_path, _sweep._setup(sc.to_config(), BUDGET + 1, solver)) is None  # other budget
+    rec = json.loads((tmp_path / "row.json").read_text())
+    rec["row"]["trials"] = 2
+    (tmp_path / "row.json").write_text(json.dumps(rec))
+    assert _sweep._read_row(tmp_path, setup) is None  # edited: its checksum fails
+
+    class Lost(concurrent.futures.Executor):
+        def submit(self, fn, /, *args, **kwargs):
+            future = concurrent.futures.Future()
+            future.set_exception(BrokenProcessPool("a worker died"))
+            return future
+
+    table = ja.sweep([sc], budget=BUDGET, executor=Lost(), progress=False)
+    assert table["error"] == ["BrokenProcessPool: a worker died"] and table["stop_reason"] == ["error"]
+
+
+def test_the_default_mode_is_the_loop_on_a_cpu_and_bad_modes_are_refused():
+    assert _sweep.default_mode() == "serial" and _sweep.default_mode(Refusing()) == "executor"
+    sc = scenarios(1)
+    with pytest.raises(ValueError, match="mode must be one of"):
+        ja.sweep(sc, mode="vmap")
+    with pytest.raises(ValueError, match="needs executor="):
+        ja.sweep(sc, mode="executor")
+    with pytest.raises(TypeError, match="concurrent.futures.Executor"):
+        ja.sweep(sc, executor=4)
+    with pytest.raises(ValueError, match="leave it out"):
+        ja.sweep(sc, executor=Refusing(), mode="lockstep")

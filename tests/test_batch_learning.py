@@ -182,6 +182,28 @@ def test_workers_with_host_work_between_calls_meet_in_every_round():
     assert lock.batched_calls == 3 + 2 and lock.single_calls == 1  # round 3: the k=3 worker alone
 
 
+def test_groups_keep_the_batch_bucket_as_workers_finish_so_each_function_compiles_once_per_bucket():
+    # five workers with 5, 4, 3, 2, 1 calls: the rounds have 5, 4, 3 and 2 callers (the last a single call);
+    # every vmapped group runs in the batch's bucket of 8 lanes, so one vmapped program serves them all
+    @_lockstep.batchable
+    @jax.jit
+    def cube(x):
+        return jnp.sum(x**3)
+
+    def task(k):
+        return lambda: [float(cube(jnp.full(2, float(k + s)))) for s in range(k)]
+
+    inner = _lockstep.vmapped(cube.__wrapped_batchable__)
+    results, lock = _lockstep.run_workers([task(k) for k in (5, 4, 3, 2, 1)])
+    assert results == [[2.0 * (k + s) ** 3 for s in range(k)] for k in (5, 4, 3, 2, 1)]
+    assert lock.lane_counts == {8} and inner._cache_size() == 1
+    assert lock.batched_calls == 5 + 4 + 3 + 2 and lock.single_calls == 1
+    _lockstep.run_workers([task(k) for k in (3, 2, 2, 1, 1, 1)])  # another batch of the bucket: nothing compiles
+    assert inner._cache_size() == 1
+    _, stats = learn_batch([PROBLEM] * 3, systems()[:3], budget=5, mode="lockstep", return_stats=True)
+    assert stats["lane_counts"] == [4]
+
+
 def test_a_second_lockstep_batch_with_new_values_does_not_compile_again():
     inner = _lockstep.vmapped(_square_sum.__wrapped_batchable__)
     for scale in (1.0, 2.0):

@@ -9,8 +9,11 @@ coroutine with its own stack), and every jitted function marked
 :func:`batchable` is a rendezvous (:class:`Lockstep`): the worker hands its
 call over and is suspended. When every live worker waits at one, the calls that
 share a function, static arguments and array shapes run as **one**
-``jax.vmap`` of it (jitted once per group size, optionally sharded over a
-device mesh), and each worker resumes with its own slice. A worker's results are
+``jax.vmap`` of it (optionally sharded over a device mesh), and each worker
+resumes with its own slice. Every group of two or more is padded to one lane
+count per batch, the power of two at or above the number of workers, so each
+function compiles once per batch-size bucket (not again for every smaller
+group as workers finish), and a later batch of that bucket compiles nothing. A worker's results are
 those of its own single run up to floating-point rounding (a batched ``dot``
 may sum in another order); calls of different shapes or functions run in
 separate groups of the same round.
@@ -112,6 +115,8 @@ class Lockstep:
 
     def __init__(self, devices: Sequence | None = None):
         self._unbatchable: set = set()
+        self._pad = 1  # the lane count of this batch's groups (set by run)
+        self.lane_counts: set = set()  #: the lane counts the groups ran with (one per batch bucket)
         devices = list(devices) if devices is not None else []
         self.devices = devices
         if len(devices) > 1:
@@ -135,6 +140,7 @@ class Lockstep:
     def run(self, tasks: Sequence[Callable[[], object]]) -> list:
         """Run every task as a worker to the end; each task's return value, or its exception as a ``_Done``."""
         done: list = [None] * len(tasks)
+        self._pad = _lanes(len(tasks), max(len(self.devices), 1))
 
         def body(task):
             try:
@@ -195,7 +201,8 @@ class Lockstep:
         if len(members) == 1 or len(gkey) == 1 or gkey in self._unbatchable:
             return self._run_alone(members)
         fn, key = members[0][0].fn, members[0][2]
-        lanes = _lanes(len(members), max(len(self.devices), 1))
+        lanes = max(_lanes(len(members), max(len(self.devices), 1)), self._pad)
+        self.lane_counts.add(lanes)
         dynamics = [d for _, d, _ in members]
         dynamics += [dynamics[-1]] * (lanes - len(dynamics))  # padding lanes repeat the last call
         try:

@@ -94,7 +94,8 @@ def learn_batch(
             instead of raising the first one after all have finished.
         return_stats: also return a dict of how the batch ran (``mode``, ``devices``; in lockstep
             ``rounds``, ``batched_calls`` (calls that ran vmapped with others), ``single_calls`` and
-            ``sharded_calls`` (batched calls sharded over several devices)).
+            ``sharded_calls`` (batched calls sharded over several devices), ``lane_counts`` (the padded
+            group sizes the vmapped programs ran with: one, the batch's bucket)).
         **options: the flat options of ``learn`` (instead of ``solver``).
 
     Returns:
@@ -160,5 +161,5 @@ def learn_batch(
     stats = {"mode": mode, "devices": len(devices) if devices else 1}
     if lock is not None:
         stats.update(rounds=lock.rounds, batched_calls=lock.batched_calls, single_calls=lock.single_calls,
-                     sharded_calls=lock.sharded_calls)
+                     sharded_calls=lock.sharded_calls, lane_counts=sorted(lock.lane_counts))
     return results, stats

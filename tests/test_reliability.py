@@ -173,6 +173,15 @@ CORRUPTIONS = {
                                          "000000.npz has no array 'xs'"),
     "npz of another horizon": (lambda d: _replace_npz(d, 0, lambda a: a.update(xs=a["xs"][:5])),
                                "000000.npz holds arrays of the wrong shape"),
+    "shared array changed": (lambda d: _first_blob(d).write_bytes(_first_blob(d).read_bytes()[:-8] + b"\x01" * 8),
+                             "shared/[0-9a-f]{64}.npy does not match its name"),
+    "shared array missing": (lambda d: _first_blob(d).unlink(), r"shared/[0-9a-f]{64}.npy \(named by .*000000.json\) "
+                             "is unreadable"),
+    "shared array named wrongly, checksum redone": (
+        lambda d: _rewrite(d / "trials/000000.json", lambda r: r["shared"].update(policy_K="../../run")),
+        "000000.json names a shared array '../../run', which is not a SHA-256"),
+    "shared array of another horizon, names redone": (lambda d: _shared_of_another_horizon(d),
+                                                      "000000.npz holds arrays of the wrong shape"),
     "record without a key": (lambda d: _rewrite(d / "trials/000000.json", lambda r: r.pop("done_at")),
                              "000000.json has no 'done_at'"),
     "record of the wrong type": (lambda d: _rewrite(d / "trials/000000.json", lambda r: r.update(label=3)),
@@ -187,6 +196,39 @@ CORRUPTIONS = {
     "run.json is a list": (lambda d: (d / "run.json").write_text("[]"), "run.json holds a JSON list"),
     "run.json edited": (lambda d: _rewrite(d / "run.json", lambda r: r.update(horizon=21)), "horizon 21"),
 }
+
+
+def _first_blob(d):
+    return sorted((d / "trials/shared").glob("*.npy"))[0]
+
+
+def _shared_of_another_horizon(d):
+    from jaxrl_approx.systems._rundir import npy_bytes
+
+    data = npy_bytes(np.zeros((H - 1, 1, 1)))
+    (d / "trials/shared" / f"{sha256_hex(data)}.npy").write_bytes(data)
+    _rewrite(d / "trials/000000.json", lambda r: r["shared"].update(policy_K=sha256_hex(data)))
+
+
+def test_arrays_that_repeat_between_trials_are_stored_once_and_read_back_whole(tmp_path):
+    levels = (0.5, 1.0, 0.7, 0.2)
+    flown = record(tmp_path, levels=levels)  # open-loop policies: the same nominal states and (zero) gains
+    shared = sorted((tmp_path / "trials/shared").glob("*.npy"))
+    assert len(shared) == 2  # policy_xs and policy_K, once each for the four trials
+    for i in range(len(levels)):
+        rec = json.loads((tmp_path / f"trials/{i:06d}.json").read_text())
+        assert sorted(rec["shared"]) == ["policy_K", "policy_xs"]
+        with np.load(tmp_path / f"trials/{i:06d}.npz") as z:
+            assert sorted(z.files) == ["policy_us", "us", "xs"]
+    rec = TrialRecorder(JaxSystem(real, X0, H), cost, 4, run_dir=tmp_path, resume=True, progress=False)
+    try:
+        back = rec.restore(len(levels))  # policies rebuilt from the stored arrays, shared ones included
+    finally:
+        rec.close()
+    for a, b in zip(flown, back):
+        assert a.cost == b.cost
+        for name in ("us", "xs", "K"):
+            np.testing.assert_array_equal(np.asarray(getattr(a.policy, name)), np.asarray(getattr(b.policy, name)))
 
 
 def _garbage_npz(d):

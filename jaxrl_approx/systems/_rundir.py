@@ -4,9 +4,13 @@ Layout of ``run_dir``::
 
     run.lock                 who holds the folder (pid, host, since), under an flock
     run.json                 what the run is (name, horizon, budget), with its checksum
-    trials/000000.npz        xs, us and the policy's arrays (policy_us, policy_xs, policy_K)
+    trials/000000.npz        xs, us and the policy's own arrays (policy_us)
+    trials/shared/<sha>.npy  arrays that repeat between trials (SHARED_ARRAYS: a line search's nominal
+                             states and gains, the one policy a model-free search perturbs), stored once,
+                             named by the SHA-256 of the file
     trials/000000.json       index, iteration, alpha, cost, done_at, label, accepted, event; the
-                             SHA-256 of the .npz and the record's own checksum
+                             SHA-256 of the .npz, the names of its shared arrays ("shared") and the
+                             record's own checksum
     state/state.json         the learning solver's loop state after its last finished iteration,
                              the names and SHA-256 of its arrays, and its checksum
     state/<name>.<sha>.npz   arrays a solver keeps beside its state (the model plan behind pi_0)
@@ -25,7 +29,7 @@ Rules:
   written after them, so a kill between the two leaves the old pair intact.
   Temporary files a killed writer left behind are removed on opening.
 - Opening checks that ``trials/`` and ``state/`` can be written, before anything is flown.
-- Reading verifies: a record's checksum, the SHA-256 of its arrays, the keys
+- Reading verifies: a record's checksum, the SHA-256 of its arrays (a shared array against its name), the keys
   and types of the record, the shapes of the arrays against the horizon. Any
   fault is a :class:`RunDirectoryError` that names the file (never a raw
   ``BadZipFile``, ``EOFError`` or ``KeyError``). The recorder then recomputes
@@ -56,6 +60,9 @@ except ImportError:  # pragma: no cover - not POSIX
     fcntl = None
 
 LOCK_NAME = "run.lock"
+#: The trial arrays stored once per content under ``trials/shared/`` (module docstring).
+SHARED_ARRAYS = ("policy_xs", "policy_K")
+_SHA = frozenset("0123456789abcdef")
 _UNREADABLE = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile)
 
 
@@ -66,6 +73,13 @@ class RunDirectoryError(ValueError):
 def npz_bytes(**arrays) -> bytes:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)  # trials are mostly smooth float64 series: about 4x smaller
+    return buf.getvalue()
+
+
+def npy_bytes(array) -> bytes:
+    """One array as ``.npy`` bytes: the same bytes for the same dtype, shape and values (its content address)."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
     return buf.getvalue()
 
 
@@ -271,6 +285,8 @@ class RunDirectory:
         self._lock = _Lock(self.path, name)
         self._arrays: dict[str, dict] = {}
         self._sums: dict[int, str] = {}
+        self._shared: dict[int, dict[str, str]] = {}  # trial -> {array name: SHA-256 of its shared file}
+        self._blobs: dict[str, np.ndarray] = {}  # shared arrays written or read (verified), by SHA-256
         try:
             self._open(int(budget), resume)
         except BaseException:
@@ -291,7 +307,7 @@ class RunDirectory:
         return self._lock.held
 
     def _open(self, budget: int, resume: bool) -> None:
-        for folder in (self.path, self.trial_dir, self.state_dir):
+        for folder in (self.path, self.trial_dir, self.shared_dir, self.state_dir):
             remove_orphans(folder)
         meta = {"name": self.name, "horizon": self.horizon}
         meta_path = self.path / "run.json"
@@ -341,25 +357,66 @@ class RunDirectory:
             raise RunDirectoryError(f"{self.trial_dir} is missing trial {i:06d}; the run cannot be resumed.")
         info = _read_record(jpath, "a trial record")
         _check_record(info, i, jpath)
-        sha = info.pop("npz_sha256", None)
+        sha, shared = info.pop("npz_sha256", None), info.pop("shared", None) or {}
         arrays = _load_npz(jpath.with_suffix(".npz"), sha, jpath)
+        if not isinstance(shared, dict) or any(k not in SHARED_ARRAYS or k in arrays for k in shared):
+            raise RunDirectoryError(f"trial record {jpath} names shared arrays {shared!r} wrongly; it was edited.")
+        arrays.update({k: self._read_blob(v, jpath) for k, v in shared.items()})
         _check_arrays(arrays, self.horizon, jpath.with_suffix(".npz"))
-        self._sums[i] = sha
+        self._sums[i], self._shared[i] = sha, shared
         return info, arrays
+
+    @property
+    def shared_dir(self) -> Path:
+        return self.trial_dir / "shared"
+
+    def _read_blob(self, sha, named_by: Path) -> np.ndarray:
+        """A shared array, after checking the SHA-256 of its file against its name (once per process)."""
+        if not isinstance(sha, str) or len(sha) != 64 or not set(sha) <= _SHA:
+            raise RunDirectoryError(f"trial record {named_by} names a shared array {sha!r}, which is not a SHA-256; "
+                                    "the file was edited.")
+        if sha not in self._blobs:
+            path = self.shared_dir / f"{sha}.npy"
+            try:
+                data = path.read_bytes()
+            except OSError as e:
+                raise RunDirectoryError(f"{path} (named by {named_by}) is unreadable: {e.strerror or e}.") from e
+            if sha256_hex(data) != sha:
+                raise RunDirectoryError(f"{path} does not match its name (the SHA-256 of its content): it was "
+                                        "truncated, changed or replaced. Remove the folder or pick another.")
+            try:
+                self._blobs[sha] = np.load(io.BytesIO(data), allow_pickle=False)
+            except _UNREADABLE as e:
+                raise RunDirectoryError(f"{path} is unreadable: {type(e).__name__}: {e}") from e
+        return self._blobs[sha]
+
+    def _write_blob(self, array) -> str:
+        """Store a shared array once (skipped when a verified copy is there); its SHA-256."""
+        data = npy_bytes(array)
+        sha = sha256_hex(data)
+        if sha not in self._blobs:
+            path = self.shared_dir / f"{sha}.npy"
+            if not (path.is_file() and sha256_hex(path.read_bytes()) == sha):
+                atomic_write_bytes(path, data)
+            self._blobs[sha] = np.asarray(array)
+        return sha
 
     def trial_record_path(self, index: int) -> Path:
         return self.trial_dir / f"{index:06d}.json"
 
     def write_trial(self, index: int, arrays: dict, summary: dict) -> None:
-        """Write a trial: its arrays, then its record (with the arrays' SHA-256), which marks it recorded."""
-        data = npz_bytes(**arrays)
+        """Write a trial: its shared arrays (once per content), its own arrays, then its record (with their
+        SHA-256), which marks it recorded."""
+        shared = {k: self._write_blob(arrays[k]) for k in SHARED_ARRAYS if k in arrays}
+        data = npz_bytes(**{k: v for k, v in arrays.items() if k not in shared})
         atomic_write_bytes(self.trial_dir / f"{index:06d}.npz", data)
-        self._sums[index] = sha256_hex(data)
+        self._sums[index], self._shared[index] = sha256_hex(data), shared
         self.write_summary(index, summary)
 
     def write_summary(self, index: int, summary: dict) -> None:
         """Rewrite a written trial's record (for example after it was accepted)."""
-        _write_record(self.trial_record_path(index), {**summary, "npz_sha256": self._sums[index]})
+        shared = {"shared": self._shared[index]} if self._shared.get(index) else {}
+        _write_record(self.trial_record_path(index), {**summary, "npz_sha256": self._sums[index], **shared})
 
     # -- a solver's state ----------------------------------------------------
     @property

@@ -13,6 +13,7 @@ nav:
   - Reading the report: report.md
   - Flying it yourself: fly.md
   - Gymnasium environments: gymnasium.md
+  - Many learning problems: many.md
   - API:
       - Overview: api/index.md
       - core: api/core.md

@@ -16,11 +16,10 @@ worker. How the workers share the machine is the ``mode``:
   counts how often).
 - ``"serial"``: one after another, each exactly a single run.
 
-Several hosts: the learning problems are independent, so no collective is
-needed. Start every process with :func:`jax.distributed.initialize`, give each
-its own share (``problems[jax.process_index()::jax.process_count()]``) with
-``devices="all"`` (that process's local devices), and gather the tables
-afterwards (README, "Batched learning").
+Several processes or hosts: the learning problems are independent, so no
+collective is needed: :func:`~jaxrl_approx.sweep` with ``executor=`` (a process
+pool, a Dask client's executor) runs each as a task, with its own run folder
+and resume (``docs/many.md``).
 """
 
 from __future__ import annotations

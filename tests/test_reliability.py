@@ -203,9 +203,9 @@ def _first_blob(d):
 
 
 def _shared_of_another_horizon(d):
-    from jaxrl_approx.systems._rundir import npy_bytes
-
-    data = npy_bytes(np.zeros((H - 1, 1, 1)))
+    buf = io.BytesIO()
+    np.save(buf, np.zeros((H - 1, 1, 1)))
+    data = buf.getvalue()
     (d / "trials/shared" / f"{sha256_hex(data)}.npy").write_bytes(data)
     _rewrite(d / "trials/000000.json", lambda r: r["shared"].update(policy_K=sha256_hex(data)))
 

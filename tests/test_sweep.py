@@ -4,7 +4,6 @@ and flies no recorded trial again; the default mode on a CPU is the loop."""
 
 import collections
 import concurrent.futures
-import json
 import multiprocessing
 from concurrent.futures.process import BrokenProcessPool
 
@@ -12,7 +11,6 @@ import numpy as np
 import pytest
 
 import jaxrl_approx as ja
-from jaxrl_approx.pilots import _sweep
 
 BUDGET = 4
 MASSES = (1.1, 1.3, 1.2)
@@ -119,6 +117,8 @@ def test_a_killed_sweep_rerun_loses_no_finished_scenario_and_flies_no_recorded_t
     recorded = len(list((out / "001-mass_1.3" / "trials").glob("*.json")))
     assert recorded == flights.flown["mass 1.3"] == 2
     assert_equals_singles({c: [v[0], v[2]] for c, v in first.items()}, [singles[0], singles[2]])  # the others finished
+    row = out / "002-mass_1.2" / "row.json"  # an edited row (its checksum fails): learned again from its trials
+    row.write_text(row.read_text().replace('"trials": 4', '"trials": 3'))
     flown_first = dict(flights.flown)
     flights.fail = None
     second = run()
@@ -126,20 +126,11 @@ def test_a_killed_sweep_rerun_loses_no_finished_scenario_and_flies_no_recorded_t
     new = {name: flights.flown[name] - flown_first[name] for name in flown_first}
     assert new == {"mass 1.1": 0, "mass 1.3": singles[1].trials_used - recorded, "mass 1.2": 0}
     assert second["result"][1].trials_used == singles[1].trials_used and second["result"][0] is None
+    assert second["result"][2].trials_used == singles[2].trials_used == 4  # resumed: every trial replayed
 
 
-def test_a_broken_or_foreign_row_is_learned_again_and_a_lost_task_is_a_row(tmp_path):
+def test_a_lost_task_is_a_row_with_its_error():
     sc = scenarios(1)[0]
-    solver = ja.learning.BiasCorrectedDDP()
-    setup = _sweep._setup(sc.to_config(), BUDGET, solver)
-    row = {c: None for c in _sweep._ROW_COLUMNS}
-    _sweep._write_row(tmp_path, {**row, "error": None, "name": sc.name, "trials": 3}, setup)
-    assert _sweep._read_row(tmp_path, setup)["trials"] == 3
-    assert _sweep._read_row(tmp_path, _sweep._setup(sc.to_config(), BUDGET + 1, solver)) is None  # other budget
-    rec = json.loads((tmp_path / "row.json").read_text())
-    rec["row"]["trials"] = 2
-    (tmp_path / "row.json").write_text(json.dumps(rec))
-    assert _sweep._read_row(tmp_path, setup) is None  # edited: its checksum fails
 
     class Lost(concurrent.futures.Executor):
         def submit(self, fn, /, *args, **kwargs):
@@ -152,7 +143,7 @@ def test_a_broken_or_foreign_row_is_learned_again_and_a_lost_task_is_a_row(tmp_p
 
 
 def test_the_default_mode_is_the_loop_on_a_cpu_and_bad_modes_are_refused():
-    assert _sweep.default_mode() == "serial" and _sweep.default_mode(Refusing()) == "executor"
+    assert ja.pilots.default_sweep_mode() == "serial" and ja.pilots.default_sweep_mode(Refusing()) == "executor"
     sc = scenarios(1)
     with pytest.raises(ValueError, match="mode must be one of"):
         ja.sweep(sc, mode="vmap")

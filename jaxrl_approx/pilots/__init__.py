@@ -31,4 +31,7 @@ from ._stochastic import HeldOut as HeldOut
 from ._stochastic import held_out as held_out
 from ._stochastic import sample_average_oracle as sample_average_oracle
 from ._sweep import SWEEP_COLUMNS as SWEEP_COLUMNS
+from ._sweep import SWEEP_MODES as SWEEP_MODES
+from ._sweep import default_sweep_mode as default_sweep_mode
+from ._sweep import learn_scenario as learn_scenario
 from ._sweep import sweep as sweep

@@ -55,7 +55,7 @@ ROW_FILE = "row.json"
 _ROW_COLUMNS = tuple(c for c in SWEEP_COLUMNS if c not in ("run_dir", "result"))
 
 
-def default_mode(executor=None) -> str:
+def default_sweep_mode(executor=None) -> str:
     """The mode ``"auto"`` picks: ``"executor"`` with an executor, ``"lockstep"`` on an accelerator, else
     ``"serial"``."""
     if executor is not None:
@@ -261,7 +261,7 @@ def sweep(scenarios: Sequence[Scenario], *, budget: int = 30, solver=None, mode:
     if solver is not None and options:
         raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")
     solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
-    mode = default_mode(executor) if mode == "auto" else mode
+    mode = default_sweep_mode(executor) if mode == "auto" else mode
     devices = resolve_devices(devices)
     rows, tasks = {}, {}
     meter = _Meter(progress, len(scenarios))

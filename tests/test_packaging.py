@@ -62,6 +62,11 @@ def test_the_docs_extra_is_in_the_test_extra():
     assert {r.split(">=")[0] for r in extras["docs"]} >= {"mkdocs", "mkdocstrings-python", "mkdocs-jupyter"}
 
 
+def test_the_dask_extra_is_in_the_test_extra():  # tests/test_sweep.py starts a real LocalCluster
+    extras = PYPROJECT["project"]["optional-dependencies"]
+    assert "jaxrl_approx[dask]" in extras["test"] and extras["dask"][0].startswith("dask[distributed]>=")
+
+
 def test_the_package_is_ruff_clean():
     import subprocess
     import sys

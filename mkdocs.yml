@@ -13,6 +13,7 @@ nav:
   - Reading the report: report.md
   - Flying it yourself: fly.md
   - Gymnasium environments: gymnasium.md
+  - MuJoCo and dm_control: mujoco.md
   - Many learning problems: many.md
   - API:
       - Overview: api/index.md
@@ -20,6 +21,7 @@ nav:
       - ddp: api/ddp.md
       - systems: api/systems.md
       - learning: api/learning.md
+      - envs: api/envs.md
       - craft: api/craft.md
       - pilots: api/pilots.md
       - report: api/report.md

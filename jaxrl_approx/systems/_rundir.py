@@ -8,9 +8,10 @@ Layout of ``run_dir``::
     trials/shared/<sha>.npy  arrays that repeat between trials (SHARED_ARRAYS: a line search's nominal
                              states and gains, the one policy a model-free search perturbs), stored once,
                              named by the SHA-256 of the file
-    trials/000000.json       index, iteration, alpha, cost, done_at, label, accepted, event; the
-                             SHA-256 of the .npz, the names of its shared arrays ("shared") and the
-                             record's own checksum
+    trials/000000.json       index, iteration, alpha, cost, done_at, label, accepted, event (and, when
+                             the problem's x0 was given, start_drift and drifted: optional, recomputed
+                             from the stored xs on resume); the SHA-256 of the .npz, the names of its
+                             shared arrays ("shared") and the record's own checksum
     state/state.json         the learning solver's loop state after its last finished iteration,
                              the names and SHA-256 of its arrays, and its checksum
     state/<name>.<sha>.npz   arrays a solver keeps beside its state (the model plan behind pi_0)

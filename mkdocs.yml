@@ -14,6 +14,7 @@ nav:
   - Flying it yourself: fly.md
   - Gymnasium environments: gymnasium.md
   - MuJoCo and dm_control: mujoco.md
+  - Many learning problems: many.md
   - API:
       - Overview: api/index.md
       - core: api/core.md

@@ -424,7 +424,8 @@ def test_a_float32_start_and_a_float64_model_solve_in_float64_and_a_narrowing_mo
     for call in (lambda: ddp.solve(narrowing, l, lf, jnp.zeros(1), jnp.zeros((8, 1))),
                  lambda: ddp.solve_batch(narrowing, l, lf, jnp.zeros((2, 1)), jnp.zeros((8, 1))),
                  lambda: ja.ControlProblem(narrowing, l, lf, jnp.zeros(1), jnp.zeros((8, 1)))):
-        with pytest.raises(ValueError, match=r"returns float32 for a state of float64 .* jnp.asarray\(x_next, x.dtype\)"):
+        match = r"returns float32 for a state of float64 .* jnp.asarray\(x_next, x.dtype\)"
+        with pytest.raises(ValueError, match=match):
             call()
 
 
@@ -515,3 +516,60 @@ def test_control_files_take_plain_numbers_only(tmp_path, field, hint):
     p.write_text("# dt_s = 1_0\n0 9 0\n")
     with pytest.raises(DataFileError, match="line 1: header dt_s"):
         read_controls(p)
+
+
+# ------------------------------------------------- a resumed run reports every trial it recorded
+def _lq():
+    """A small linear problem whose input gain is learnable and whose real system has a push the gain cannot
+    explain: pi0, then a re-plan of the fitted model that flies worse and is rejected, then line searches."""
+    import equinox as eqx
+
+    a, b_model, b_true = jnp.array([[1.0, 0.1], [0.0, 1.0]]), jnp.array([[0.005], [0.1]]), jnp.array([[0.008], [0.16]])
+    goal = jnp.array([1.0, 0.0])
+
+    class GainModel(eqx.Module):
+        gain: object
+
+        def __call__(self, x, u, t):
+            return a @ x + self.gain * b_model @ u
+
+    def pushed(x, u, t):
+        return a @ x + b_true @ u + jnp.array([0.0, 0.05]) * jnp.sin(0.3 * t)
+
+    problem = ja.ControlProblem(GainModel(jnp.asarray(1.0)), lambda x, u, t: (x - goal) @ (x - goal) + 0.1 * u @ u,
+                                lambda x: 10.0 * (x - goal) @ (x - goal), jnp.zeros(2), jnp.zeros((30, 1)),
+                                learnable=lambda m: m.gain)
+    return problem, JaxSystem(pushed, jnp.zeros(2), 30)
+
+
+def _counts(res) -> tuple:
+    return (res.trials_used, len(res.trials), res.stop_reason, [t.label for t in res.trials],
+            [t.accepted for t in res.trials], [row["trials"] for row in res.history], res.cost)
+
+
+@pytest.mark.parametrize("budget", [2, 4])
+def test_a_resumed_run_reports_every_trial_it_recorded(tmp_path, budget, monkeypatch):
+    # budget 2: pi0, then a rejected re-plan with nothing left for the line search; the saved state counted 1
+    # trial of 2, so a resume reported 1 while trial 000001 stayed on disk (issue 36, item 1)
+    problem, system = _lq()
+    whole = ja.learn(problem, system, budget=budget, progress=False, run_dir=tmp_path / "whole")
+    assert whole.trials[1].label == "replan" and not whole.trials[1].accepted
+    again = ja.learn(problem, system, budget=budget, progress=False, run_dir=tmp_path / "whole", resume=True)
+    assert _counts(again) == _counts(whole)
+    saved = json.loads((tmp_path / "whole" / "state" / "state.json").read_text())["state"]["learn_state"]
+    assert saved["trials"] == whole.trials_used == len(list((tmp_path / "whole" / "trials").glob("*.json")))
+    write = RunDirectory.write_trial
+    for killed_at in range(whole.trials_used):  # killed just after each recorded trial, then resumed
+        run_dir = tmp_path / f"killed{killed_at}"
+
+        def dying(self, index, arrays, summary, at=killed_at):
+            write(self, index, arrays, summary)
+            if index == at:
+                raise KeyboardInterrupt
+
+        monkeypatch.setattr(RunDirectory, "write_trial", dying)
+        with pytest.raises(KeyboardInterrupt):
+            ja.learn(problem, system, budget=budget, progress=False, run_dir=run_dir)
+        monkeypatch.setattr(RunDirectory, "write_trial", write)
+        resumed = ja.learn(problem, system, budget=budget, progress=False, run_dir=run_dir, resume=True)
+        assert _counts(resumed) == _counts(whole), f"killed after trial {killed_at}"

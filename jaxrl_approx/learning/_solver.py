@@ -391,9 +391,18 @@ class BiasCorrectedDDP(eqx.Module):
                           fitted_at=self._identified(problem, None, problem.learnable)[1])
 
     def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
-        """One iteration: bias, direction (screened in the model), real line search, safeguards."""
+        """One iteration: bias, direction (screened in the model), real line search, safeguards.
+
+        The returned state counts every trial recorded so far (:attr:`LearnState.trials`), whichever way the
+        iteration ended: a resume restores exactly that many (a re-plan flown and rejected with no budget left
+        for the line search is one of them)."""
         if self.noise is not None:  # noise-aware learning (learning/_noise.py)
-            return self.noise.step(self, problem, recorder, state)
+            new = self.noise.step(self, problem, recorder, state)
+        else:
+            new = self._step(problem, recorder, state)
+        return new._replace(trials=recorder.used)
+
+    def _step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
         if recorder.remaining <= 0:
             return state._replace(result="budget")
         incumbent = recorder.trials[state.incumbent]

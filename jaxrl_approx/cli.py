@@ -15,7 +15,8 @@
   keyboard in a window, in real time, and record the controls as a control file.
 
 Options are checked, and the files named read, before the scenario is built. Bad input is a
-one-line error and exit status 2; an interrupted run says how to resume (exit status 130).
+one-line error and exit status 2. SIGINT (Ctrl-C) and SIGTERM always stop a run, even where JAX would swallow
+the interrupt (checked again after every real trial); it says how to resume and exits with 130 or 143.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import sys
 from pathlib import Path
 
 EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # SIGINT (Ctrl-C); SIGTERM exits with 143, 128 + its number, as a shell reports it
 
 #: Python names in library messages, and what the command calls them.
 _CLI_TERMS = {"resume=True": "--resume", "line_search=": "--line-search ", "budget=": "--budget "}
@@ -244,6 +245,7 @@ def _run(args) -> int:
     resume = _check_run(args)
     _x64()
     from . import report
+    from .core import check_interrupt
     from .craft import io as craft_io
     from .pilots import compare_pilots
 
@@ -263,7 +265,9 @@ def _run(args) -> int:
                                 progress=progress, demonstration=args.demonstration,
                                 model_free_budget=args.model_free_budget, learn_options=learn_options,
                                 held_out_keys=args.held_out_keys, noise=_noise(args, scenario))
+    check_interrupt()
     written = report.write(comparison, out)
+    check_interrupt()
     if not args.quiet:
         _summary(comparison, written, out, report)
     return 0
@@ -369,22 +373,43 @@ def _in_cli_terms(message: str) -> str:
     return message
 
 
+def _interrupted(args, argv, signal_name: str) -> str:
+    """What an interrupted command says: the signal, and for ``run`` where its trials are and how to go on."""
+    if args.command != "run":
+        return f"jaxrl-approx: interrupted ({signal_name})"
+    import shlex
+
+    words = list(sys.argv[1:] if argv is None else argv)
+    again = shlex.join(["jaxrl-approx", *words, *([] if "--resume" in words else ["--resume"])])
+    return (f"jaxrl-approx: interrupted ({signal_name}); every finished trial is in {args.out}/trials. "
+            f"Continue the run with --resume:\n  {again}")
+
+
 def main(argv=None) -> int:
+    """Run the command; SIGINT and SIGTERM stop it at once (exit status 130 and 143) and say how to resume."""
     args = _parser().parse_args(argv)
+    from .core import hold_signals, pending_interrupt, stop_on_signals
     from .craft import ScenarioError
     from .craft.io import DataFileError
     from .systems import RunDirectoryError
 
-    try:
-        return _COMMANDS[args.command](args)
-    except (UsageError, ScenarioError, DataFileError, RunDirectoryError, ValueError, OSError) as e:
-        print(f"jaxrl-approx: error: {_in_cli_terms(str(e))}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        where = getattr(args, "out", None) if args.command == "run" else None
-        hint = f"; every finished trial is in {where}/trials — continue with --resume" if where else ""
-        print(f"\njaxrl-approx: interrupted{hint}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    with stop_on_signals():
+        try:
+            code = _COMMANDS[args.command](args)
+            if pending_interrupt() is None:
+                return code
+            raise pending_interrupt()  # a signal whose KeyboardInterrupt was swallowed: never exit 0 after it
+        except (UsageError, ScenarioError, DataFileError, RunDirectoryError, ValueError, OSError) as e:
+            if pending_interrupt() is None:
+                print(f"jaxrl-approx: error: {_in_cli_terms(str(e))}", file=sys.stderr)
+                return EXIT_USAGE
+            interrupt = pending_interrupt()
+        except KeyboardInterrupt as e:
+            interrupt = pending_interrupt() or e
+        hold_signals()
+        name = getattr(interrupt, "signal_name", "SIGINT")
+        print(f"\n{_interrupted(args, argv, name)}", file=sys.stderr)
+        return getattr(interrupt, "exit_status", EXIT_INTERRUPTED)
 
 
 if __name__ == "__main__":

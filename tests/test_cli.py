@@ -517,3 +517,117 @@ def test_a_second_run_loads_compiled_programs_from_the_cache(tmp_path):
     second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert second.returncode == 0 and second.stdout == first.stdout
     assert sorted(p.name for p in (tmp_path / "xla").iterdir()) == entries  # nothing new to compile
+
+
+# -------------------------------------------------------------- signals stop a real run (issue 36, item 5)
+def _learned_trials(out: Path) -> int:
+    return len(list((out / "trials" / "learned" / "trials").glob("*.json")))
+
+
+def _all_trials(out: Path) -> int:
+    return len(list((out / "trials").glob("*/trials/*.json")))
+
+
+#: Moments of a real run to signal it at: once the first trial is recorded, a few trials on, while the later
+#: pilots fly, and while the report is written.
+MOMENTS = {
+    "first_trial": lambda out: _learned_trials(out) >= 1,
+    "third_trial": lambda out: _all_trials(out) >= 3,
+    "later_pilots": lambda out: (out / "trials" / "model_free").is_dir(),
+    "report": lambda out: (out / "figures").is_dir(),
+}
+
+
+def signalled_run(out: Path, signum: int, moment: str, extra=()):
+    """Start ``R`` (the hop, budget 4, --quiet) as a subprocess, send ``signum`` at ``moment``; ``(rc, stderr)``,
+    or ``None`` when the run ended before the moment came."""
+    import os
+    import signal as sig
+    import subprocess
+    import sys
+    import time
+
+    argv = ["run", "--scenario", HOP, "--budget", "4", "--quiet", "--out", str(out), *extra]
+    child = subprocess.Popen([sys.executable, "-m", "jaxrl_approx", *argv], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, env={**os.environ})
+    try:
+        deadline = time.monotonic() + 600
+        while child.poll() is None and not MOMENTS[moment](out) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if child.poll() is not None:
+            return None
+        child.send_signal(signum)
+        _, err = child.communicate(timeout=300)
+        return child.returncode, err, sig.Signals(signum).name
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+
+
+def check_signalled(result, out: Path) -> None:
+    assert result is not None, "the run ended before the moment came"
+    rc, err, name = result
+    assert rc == {"SIGINT": 130, "SIGTERM": 143}[name], err
+    assert f"interrupted ({name})" in err and f"{out}/trials" in err and "--resume" in err, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+
+
+def test_sigint_stops_a_real_run_and_says_how_to_resume(tmp_path):
+    import signal
+
+    out = tmp_path / "run"
+    check_signalled(signalled_run(out, signal.SIGINT, "first_trial"), out)
+    assert 1 <= _learned_trials(out) <= 4 and not (out / "report.json").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("moment", sorted(MOMENTS))
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_a_signal_at_any_moment_stops_a_real_run_and_the_resume_finishes_it(tmp_path, moment, signame, finished_run):
+    import signal
+
+    out = tmp_path / "run"
+    check_signalled(signalled_run(out, getattr(signal, signame), moment), out)
+    assert cli.main(["run", "--scenario", HOP, "--budget", "4", "--quiet", "--out", str(out), "--resume"]) == 0
+    resumed, full = (json.loads((d / "report.json").read_text()) for d in (out, finished_run))
+    assert resumed["learning"]["trials_used"] == full["learning"]["trials_used"]
+    assert {k: m["trials"] for k, m in resumed["methods"].items()} == {k: m["trials"] for k, m in
+                                                                       full["methods"].items()}
+
+
+def _swallowed_sigint():
+    """SIGINT delivered inside a garbage-collection callback, as XLA's is: Python prints 'Exception ignored in'
+    and drops the KeyboardInterrupt."""
+    import gc
+    import os
+    import signal
+
+    def callback(phase, info):
+        if phase == "start":
+            gc.callbacks.remove(callback)
+            os.kill(os.getpid(), signal.SIGINT)  # the handler runs here, inside the callback
+
+    gc.callbacks.append(callback)
+    gc.collect()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the swallowed interrupt itself
+def test_a_sigint_swallowed_by_a_gc_callback_still_stops_the_run(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    original = JaxSystem.run
+    calls = {"n": 0}
+
+    def interrupted_once(self, policies, *args, **kwargs):
+        calls["n"] += len(policies)
+        if calls["n"] == 2:
+            _swallowed_sigint()  # the run goes on from here unless something checks
+        return original(self, policies, *args, **kwargs)
+
+    monkeypatch.setattr(JaxSystem, "run", interrupted_once)
+    code = cli.main(["run", "--scenario", HOP, "--budget", "4", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 130 and "interrupted (SIGINT)" in err and "--resume" in err
+    assert calls["n"] == 2 and _learned_trials(out) == 2  # stopped at the trial it was flying
+    assert not (out / "report.json").exists()
+

@@ -34,3 +34,8 @@ from ._rollout import clip_control as clip_control
 from ._rollout import rollout as rollout
 from ._rollout import rollout_policy as rollout_policy
 from ._rollout import simulate as simulate
+from ._signals import Interrupted as Interrupted
+from ._signals import check_interrupt as check_interrupt
+from ._signals import hold_signals as hold_signals
+from ._signals import pending_interrupt as pending_interrupt
+from ._signals import stop_on_signals as stop_on_signals

@@ -29,7 +29,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import Policy, Trajectory, check_int, check_real
+from ..core import Policy, Trajectory, check_int, check_interrupt, check_real
 from ..core._files import fingerprint, json_float
 from ._progress import progress_meter
 from ._rundir import RunDirectory, RunDirectoryError
@@ -308,6 +308,7 @@ class TrialRecorder:
                 self.directory.write_trial(index, _arrays(trial), trial.summary())
         self.trials.append(trial)
         self._meter.update(self._handle, min(t.cost for t in self.trials), trial.cost)
+        check_interrupt()  # a safe point: a signal whose first KeyboardInterrupt was swallowed stops the run here
         return trial
 
     def close(self) -> None:

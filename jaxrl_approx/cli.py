@@ -22,6 +22,7 @@ the interrupt (checked again after every real trial); it says how to resume and 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -96,9 +97,13 @@ def _run_parser(sub) -> None:
     run.add_argument("--model-free-budget", type=_positive_int, metavar="N",
                      help="real trials for model-free search (default: --budget)")
     run.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the model-free search (default: 0)")
-    run.add_argument("--resume", action="store_true",
-                     help="continue the run in --out without flying its recorded trials again (a folder with "
-                     "no recorded trial starts a new run)")
+    again = run.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue the run in --out, with its options, without flying its recorded trials "
+                       "again (a folder with no recorded trial starts a new run)")
+    again.add_argument("--overwrite", action="store_true",
+                       help="remove the run --out holds, finished or not, and start a new one (without it, a "
+                       "finished run with the same options is replaced and any other run is refused)")
     _add_scenario(run)
     run.add_argument("--wind", choices=("none", "light", "moderate", "strong"), metavar="LEVEL",
                      help="fly in wind: none, light, moderate or strong (default: the scenario's own, none for the "
@@ -180,21 +185,107 @@ def _recorded_trials(out: Path) -> int:
     return len(list((out / "trials").glob("*/trials/*.json"))) if (out / "trials").is_dir() else 0
 
 
+#: What the command writes in its ``--out`` folder: the files a new run replaces (nothing else is touched).
+RUN_FILES = ("trials", "figures", "report.json", "report.md", "learned_controls.dat", "command.json")
+#: The options a run's trials depend on: a resume must give the same ones (they are kept in command.json).
+RUN_OPTIONS = ("budget", "model_free_budget", "seed", "wind", "held_out_keys", "repeats", "line_search", "method",
+               "alphas", "min_improvement", "patience", "max_failures")
+
+
+def _file_digest(path) -> str | None:
+    import hashlib
+
+    return None if path is None else hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _settings(args) -> dict:
+    """The run's options and the SHA-256 of the files it reads (``--scenario``, ``--demonstration``)."""
+    out = {k: getattr(args, k) for k in RUN_OPTIONS}
+    out["alphas"] = list(out["alphas"])
+    out["scenario"], out["demonstration"] = _file_digest(args.scenario), _file_digest(args.demonstration)
+    return out
+
+
+def _read_command(out: Path) -> dict | None:
+    """The ``command.json`` an earlier run left in ``out`` (``None``: none, or one this version cannot read)."""
+    try:
+        rec = json.loads((out / "command.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) and isinstance(rec.get("settings"), dict) else None
+
+
+def _differences(old: dict, new: dict) -> str:
+    """The options of ``new`` that differ from the recorded ``old``, in command-line terms."""
+    out = []
+    for k in sorted(set(old) | set(new)):
+        if old.get(k) == new.get(k):
+            continue
+        if k in ("scenario", "demonstration"):
+            out.append(f"--{k} (another file, or the file changed since)")
+        else:
+            out.append(f"--{k.replace('_', '-')} {new.get(k)} (the run's: {old.get(k)})")
+    return "; ".join(out)
+
+
+def _clear_run(out: Path) -> None:
+    """Remove the files of the run ``out`` holds (:data:`RUN_FILES`), under the folder's lock."""
+    import shutil
+
+    for name in RUN_FILES:
+        p = out / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+
+
 def _check_run(args) -> bool:
-    """Check the run's files and folder before anything is built; return whether to resume."""
+    """Check the run's files and folder before anything is built, hold the folder (``args.lock``) and
+    return whether to resume; a plain rerun of a finished run with the same options replaces it."""
     _check_file(args.scenario, "--scenario", (".toml", ".json"))
     _check_file(args.demonstration, "--demonstration")
+    if not str(args.out).strip():
+        raise UsageError("--out '': give a folder name (the default is ./jaxrl-approx-run).")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: it is a file, not a folder.")
-    recorded = _recorded_trials(out)
-    if recorded and not args.resume:
-        raise UsageError(f"{out} already holds a run ({recorded} recorded trials): continue it with --resume, "
-                         "or pick another --out.")
+    from .systems import lock_folder
+
+    args.lock = lock_folder(out, "jaxrl-approx run")
+    recorded, command, settings = _recorded_trials(out), _read_command(out), _settings(args)
+    if recorded and args.overwrite:
+        print(f"jaxrl-approx: --overwrite: removing the run in {out} ({recorded} recorded trials).", file=sys.stderr)
+        _clear_run(out)
+        recorded = 0
+    elif recorded and not args.resume:
+        same = command is not None and command["settings"] == settings
+        if not (same and command.get("finished")):
+            what = "an unfinished run" if same or command is None else "a run with other options"
+            raise UsageError(f"{out} already holds {what} ({recorded} recorded trials): continue it with --resume, "
+                             "replace it with --overwrite, or pick another --out.")
+        print(f"jaxrl-approx: {out} holds a finished run with these options: replacing it with a new run "
+              "(--resume reuses its trials instead; another --out keeps it).", file=sys.stderr)
+        _clear_run(out)
+        recorded = 0
+    elif recorded and command is not None and command["settings"] != settings:
+        raise UsageError(f"--resume: {out} holds a run with other options: "
+                         f"{_differences(command['settings'], settings)}. Resume with the run's options, replace "
+                         "it with --overwrite, or pick another --out.")
     if args.resume and not recorded:
         print(f"jaxrl-approx: {out} holds no recorded trial to resume: starting a new run.", file=sys.stderr)
-        return False
-    return args.resume
+    elif args.resume:
+        print(f"jaxrl-approx: resuming the run in {out}: {recorded} recorded trials are reused, not flown again.",
+              file=sys.stderr)
+    if not recorded:
+        _write_command(out, settings, finished=False)
+    return bool(args.resume and recorded)
+
+
+def _write_command(out: Path, settings: dict, finished: bool) -> None:
+    from .core import atomic_write_json
+
+    atomic_write_json(out / "command.json", {"settings": settings, "finished": finished})
 
 
 def _learn_options(args) -> dict:
@@ -268,6 +359,7 @@ def _run(args) -> int:
     check_interrupt()
     written = report.write(comparison, out)
     check_interrupt()
+    _write_command(out, _settings(args), finished=True)  # a plain rerun with these options may now replace it
     if not args.quiet:
         _summary(comparison, written, out, report)
     return 0
@@ -393,7 +485,8 @@ def main(argv=None) -> int:
     from .craft.io import DataFileError
     from .systems import RunDirectoryError
 
-    with stop_on_signals():
+    with stop_on_signals(), contextlib.ExitStack() as held:
+        held.callback(lambda: getattr(args, "lock", None) and args.lock.release())  # the --out folder's lock
         try:
             code = _COMMANDS[args.command](args)
             if pending_interrupt() is None:

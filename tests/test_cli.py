@@ -113,8 +113,8 @@ def test_interrupted_run_resumes_without_repeating_trials(tmp_path, monkeypatch,
                                    rtol=1e-10)
     learned_total = full["learning"]["trials_used"]
     # every pilot that flies goes through a trial recorder (the autopilot too); approx_model is learned's trial 0
-    assert ran["n"] == (learned_total - recorded) + full["methods"]["oracle"]["trials"] + full["methods"]["model_free"]["trials"] \
-        + full["methods"]["autopilot"]["trials"]
+    assert ran["n"] == (learned_total - recorded) + full["methods"]["oracle"]["trials"] \
+        + full["methods"]["model_free"]["trials"] + full["methods"]["autopilot"]["trials"]
 
 
 @pytest.mark.parametrize(
@@ -213,8 +213,16 @@ def test_the_autopilot_flight_is_recorded_and_resumes_without_flying_again(finis
 
 
 def test_a_pilot_added_to_the_list_is_flown_after_those_it_uses_and_reported(tmp_path):
-    from jaxrl_approx import ApproxModelPilot, LearnedPilot, Pilot, PilotResult, Policy, Scenario, compare_pilots
-    from jaxrl_approx import report
+    from jaxrl_approx import (
+        ApproxModelPilot,
+        LearnedPilot,
+        Pilot,
+        PilotResult,
+        Policy,
+        Scenario,
+        compare_pilots,
+        report,
+    )
     from jaxrl_approx.pilots import fly_once
 
     class ReplayLearned(Pilot):
@@ -244,7 +252,7 @@ def test_a_pilot_added_to_the_list_is_flown_after_those_it_uses_and_reported(tmp
 
 NAN, INF = float("nan"), float("inf")
 SPEC = {  # name: (real cost, trials, metrics); the metrics mix NumPy and Python scalars, NaN and inf
-    "approx_model": (1.4217e5, 1, {"stop_error": np.bool_(True), "collision": True, "deviation_mean_m": np.float64(10.123456),
+    "approx_model": (1.4217e5, 1, {"stop_error": np.bool_(True), "collision": True, "deviation_mean_m": np.float64(10.123456),  # noqa: E501
                                    "deviation_max_m": 22.53, "mean_jerk_m_s3": np.float32(2.328), "work_thrust_J": INF,
                                    "work_torque_J": 123456.789, "duration_s": np.int64(12), "length_m": 60.0,
                                    "theta_std_rad": NAN, "omega_std_rad_s": 1e-7, "landing_error_m": 21.75}),
@@ -309,15 +317,15 @@ TABLE = [  # at most 100 columns (issue 13); no "/ oracle" column without an ora
     "autopilot               —      1        no          10           2           3          6",
 ]
 MARKDOWN = [
-    "# jaxrl_approx report: scenario `hop`", "", "Horizon 120 steps of 0.1 s; reference 50.1 m; model mismatch scale 1.",
+    "# jaxrl_approx report: scenario `hop`", "", "Horizon 120 steps of 0.1 s; reference 50.1 m; model mismatch scale 1.",  # noqa: E501
     "", "## Pilots", "", "| pilot | real cost | real trials |", "|---|---:|---:|", "| approx_model | 1.422e+05 | 1 |",
     "| learned | 262.1 | 4 |", "| autopilot | — | 1 |", "", "## Criteria (thesis, chapter 5)", "",
     "| criterion | approx_model | learned | autopilot |", "|---|---:|---:|---:|", "| stop_error | yes | no | no |",
-    "| collision | yes | no | no |", "| deviation_mean_m | 10.12 | 0.3 | 1 |", "| deviation_max_m | 22.53 | 1.113 | 2 |",
-    "| mean_jerk_m_s3 | 2.328 | 0.3006 | 3 |", "| work_thrust_J | — | 1e+05 | 4 |", "| work_torque_J | 1.235e+05 | 0 | 5 |",
+    "| collision | yes | no | no |", "| deviation_mean_m | 10.12 | 0.3 | 1 |", "| deviation_max_m | 22.53 | 1.113 | 2 |",  # noqa: E501
+    "| mean_jerk_m_s3 | 2.328 | 0.3006 | 3 |", "| work_thrust_J | — | 1e+05 | 4 |", "| work_torque_J | 1.235e+05 | 0 | 5 |",  # noqa: E501
     "| duration_s | 12 | 12 | 6 |", "| length_m | 60 | 59.9 | 7 |", "| theta_std_rad | — | 0.01 | 8 |",
     "| omega_std_rad_s | 1e-07 | 0.02 | 9 |", "| landing_error_m | 21.75 | 0.1205 | 10 |", "", "## Learning", "",
-    "4 real trials, 2 iterations, stopped: budget.", "", "| iteration | trials | real cost | alpha |", "|---:|---:|---:|---:|",
+    "4 real trials, 2 iterations, stopped: budget.", "", "| iteration | trials | real cost | alpha |", "|---:|---:|---:|---:|",  # noqa: E501
     "| 0 | 1 | 1.422e+05 | — |", "| 1 | 3 | 300.5 | 0.5 |", "| 2 | 4 | 262.1 | 1 |",
 ]
 FIGURES_MD = ["", "## Figures", "", "![deck](figures/deck.png)", "![learning_curves](figures/learning_curves.png)",
@@ -383,7 +391,7 @@ def test_learning_options_and_progress_reach_the_pilots(no_flying, tmp_path):
 
 @pytest.mark.parametrize("argv, needle", [
     (["--line-search", "zigzag"], "invalid choice"), (["--method", "newton"], "invalid choice"),
-    (["--alphas", "1,0"], "(0, 1]"), (["--patience", "0"], "positive integer"), (["--progress", "--quiet"], "not allowed"),
+    (["--alphas", "1,0"], "(0, 1]"), (["--patience", "0"], "positive integer"), (["--progress", "--quiet"], "not allowed"),  # noqa: E501
 ])
 def test_bad_learning_options_exit_2_before_anything_is_built(argv, needle, capsys):
     with pytest.raises(SystemExit) as e:
@@ -436,7 +444,7 @@ def test_the_report_gives_the_ratio_to_the_oracle_and_the_table_fits_100_columns
     assert "| pilot | real cost | cost / oracle | real trials |" in md
     from jaxrl_approx import report as rep
 
-    assert f"| learned | {rep.format_value(report['methods']['learned']['real_cost'])} | {rep.format_value(ratio)} |" in md
+    assert f"| learned | {rep.format_value(report['methods']['learned']['real_cost'])} | {rep.format_value(ratio)} |" in md  # noqa: E501
     table = rep.table(synthetic_comparison())
     assert max(len(line) for line in table.splitlines()) <= 100
 
@@ -631,3 +639,69 @@ def test_a_sigint_swallowed_by_a_gc_callback_still_stops_the_run(tmp_path, monke
     assert calls["n"] == 2 and _learned_trials(out) == 2  # stopped at the trial it was flying
     assert not (out / "report.json").exists()
 
+
+# ----------------------------------------------- a second run in the same folder (issue 36, items 10 and 4)
+def _copy(finished_run, tmp_path) -> Path:
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    return out
+
+
+def test_the_readme_s_second_run_in_the_same_folder_replaces_the_finished_one(finished_run, tmp_path, capsys):
+    # the README runs `jaxrl-approx run` twice in one folder (the second loads the compiled solvers): the
+    # second was refused because the folder held a run
+    out = _copy(finished_run, tmp_path)
+    (out / "figures" / "deck.png").unlink()  # gone from the old run: the new run writes its own
+    (out / "notes.txt").write_text("mine")  # a file the command did not write is left alone
+    argv = ["run", "--scenario", HOP, "--budget", "4", "--out", str(out), "--quiet"]
+    assert cli.main(argv) == 0
+    err = capsys.readouterr().err
+    assert "holds a finished run with these options: replacing it" in err
+    again, first = (json.loads((d / "report.json").read_text()) for d in (out, finished_run))
+    assert {k: (m["real_cost"], m["trials"]) for k, m in again["methods"].items()} == \
+        {k: (m["real_cost"], m["trials"]) for k, m in first["methods"].items()}
+    assert _learned_trials(out) == first["learning"]["trials_used"] and (out / "figures" / "deck.png").is_file()
+    assert (out / "notes.txt").read_text() == "mine"
+    assert json.loads((out / "command.json").read_text())["finished"] is True
+
+
+def test_a_resume_with_other_options_is_refused_naming_them(finished_run, tmp_path, capsys):
+    out = _copy(finished_run, tmp_path)
+    before = sorted(p.name for p in (out / "trials" / "learned" / "trials").iterdir())
+    argv = ["run", "--scenario", HOP, "--budget", "6", "--seed", "1", "--out", str(out), "--quiet", "--resume"]
+    assert cli.main(argv) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "--budget 6 (the run's: 4)" in err and "--seed 1 (the run's: 0)" in err and "--overwrite" in err
+    other = tmp_path / "other.toml"
+    other.write_text(Path(HOP).read_text().replace('name = "hop"', 'name = "hop2"'))
+    assert cli.main(["run", "--scenario", str(other), "--budget", "4", "--out", str(out), "--resume"]) == 2
+    assert "--scenario (another file, or the file changed since)" in capsys.readouterr().err
+    # a plain run with other options does not replace the finished run either
+    assert cli.main(["run", "--scenario", HOP, "--budget", "6", "--out", str(out), "--quiet"]) == cli.EXIT_USAGE
+    assert "a run with other options" in capsys.readouterr().err
+    assert sorted(p.name for p in (out / "trials" / "learned" / "trials").iterdir()) == before
+
+
+def test_overwrite_removes_the_run_and_the_out_folder_is_held_by_one_command(no_flying, finished_run, tmp_path,
+                                                                              capsys):
+    from jaxrl_approx.systems import lock_folder
+
+    out = _copy(finished_run, tmp_path)
+    held = lock_folder(out, "another command")
+    assert cli.main(["run", "--scenario", HOP, "--out", str(out), "--resume"]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "in use by another run" in err and "(another command)" in err
+    held.release()
+    # no_flying stops the command where the pilots would fly: the old run is gone, a new one is recorded
+    assert cli.main(["run", "--scenario", HOP, "--out", str(out), "--overwrite"]) == cli.EXIT_INTERRUPTED
+    assert "--overwrite: removing the run" in capsys.readouterr().err
+    assert not (out / "trials").exists() and not (out / "report.json").exists()
+    assert json.loads((out / "command.json").read_text())["finished"] is False
+    assert no_flying["resume"] is False
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--out", str(out), "--overwrite", "--resume"])
+    assert "not allowed" in capsys.readouterr().err
+    assert cli.main(["run", "--out", "", "--quiet"]) == cli.EXIT_USAGE
+    assert "--out '': give a folder name" in capsys.readouterr().err

@@ -573,3 +573,28 @@ def test_a_resumed_run_reports_every_trial_it_recorded(tmp_path, budget, monkeyp
         monkeypatch.setattr(RunDirectory, "write_trial", write)
         resumed = ja.learn(problem, system, budget=budget, progress=False, run_dir=run_dir, resume=True)
         assert _counts(resumed) == _counts(whole), f"killed after trial {killed_at}"
+
+
+# ------------------------------------------- a resume checks what it resumes against (issue 36, item 4)
+def test_a_resume_on_other_real_dynamics_another_x0_or_a_smaller_budget_is_refused(tmp_path):
+    record(tmp_path)
+    other = (JaxSystem(lambda x, u, t: x + 0.1 * u + 0.06, X0, H), r"its step 0 went to \[0.1\], these dynamics give "
+             r"\[0.11\] \(other real dynamics\)")
+    moved = (JaxSystem(real, X0 + 0.5, H), r"it starts at \[0.0\], this system at \[0.5\] \(another x0\)")
+    for system, match in (other, moved):
+        rec = TrialRecorder(system, cost, 4, run_dir=tmp_path, resume=True, progress=False)
+        with pytest.raises(RunDirectoryError, match="000000.json was not flown on this real system: " + match):
+            rec.run([policy(0.5)])
+        rec.close()
+    with pytest.raises(RunDirectoryError, match="holds 2 recorded trials, more than the budget of 1"):
+        TrialRecorder(JaxSystem(real, X0, H), cost, 1, run_dir=tmp_path, resume=True, progress=False)
+    assert [t.cost for t in resume(tmp_path)] == [t.cost for t in record(tmp_path / "again")]  # the same: resumed
+
+
+def test_learn_resumed_on_other_real_dynamics_is_refused_not_the_old_result(tmp_path):
+    problem, system = _lq()
+    ja.learn(problem, system, budget=3, progress=False, run_dir=tmp_path)
+    other = JaxSystem(lambda x, u, t: system.dynamics(x, u, t) + 1e-3, jnp.zeros(2), 30)
+    with pytest.raises(RunDirectoryError, match="not flown on this real system: its step 0"):
+        ja.learn(problem, other, budget=3, progress=False, run_dir=tmp_path, resume=True)
+

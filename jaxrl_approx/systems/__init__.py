@@ -13,6 +13,7 @@ from ._recorder import controller_digest as controller_digest
 from ._recorder import trial_curve as trial_curve
 from ._rundir import RunDirectory as RunDirectory
 from ._rundir import RunDirectoryError as RunDirectoryError
+from ._rundir import lock_folder as lock_folder
 from ._systems import EVENTS as EVENTS
 from ._systems import AbstractRandomDynamics as AbstractRandomDynamics
 from ._systems import AbstractRealSystem as AbstractRealSystem

@@ -190,6 +190,11 @@ class TrialRecorder:
                 f"trajectory costs {now!r} under the current objective: the run was made with another cost "
                 "(or event costs), or the files were edited. Resume with that run's settings, or pick another "
                 "folder.")
+        other = self.system.check_recorded(arrays["xs"], arrays["us"], info["done_at"], info.get("key"))
+        if other is not None:
+            raise RunDirectoryError(
+                f"trial record {self.directory.trial_record_path(index)} was not flown on this real system: "
+                f"{other}. Resume with that run's system, or pick another folder.")
         return info, arrays
 
     @property

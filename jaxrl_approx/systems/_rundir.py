@@ -207,6 +207,21 @@ class _Lock:
         return self._finalizer.alive
 
 
+def lock_folder(folder, name: str):
+    """Hold ``folder`` exclusively (its ``run.lock``, as a :class:`RunDirectory` does) until the returned lock's
+    ``release()``, garbage collection or the end of the process; the command holds its ``--out`` folder so.
+
+    Raises:
+        RunDirectoryError: another process holds it (the message names the holder: pid, host, since, name).
+    """
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RunDirectoryError(f"cannot create the folder {folder}: {e.strerror or e}.") from e
+    return _Lock(folder, name)
+
+
 # -- trial records ---------------------------------------------------------------------------------
 _NUMBER = (int, float)
 _TRIAL_TYPES = {"index": (int,), "iteration": (int,), "alpha": _NUMBER + (type(None),),
@@ -308,6 +323,10 @@ class RunDirectory:
                 raise RunDirectoryError(
                     f"{self.path} holds a run of {old.get('name')!r} with horizon {old.get('horizon')}, "
                     f"not {self.name!r} with horizon {self.horizon}; pick another folder.")
+        if resume and len(existing) > budget:
+            raise RunDirectoryError(
+                f"{self.path} holds {len(existing)} recorded trials, more than the budget of {budget}: it was run "
+                "with a larger budget. Resume with that budget (or more), or pick another folder.")
         self._check_writable()
         self.recorded: list[tuple[dict, dict]] = [self._read_trial(i, p) for i, p in enumerate(existing)]
         if not resume:

@@ -126,6 +126,11 @@ class AbstractRealSystem(abc.ABC):
         """Run each policy (or feedback controller ``u = c(x, t)``) once from the system's start state;
         ``keys`` (one ``jax.random`` key per policy) on a :attr:`seedable` system."""
 
+    def check_recorded(self, xs: np.ndarray, us: np.ndarray, done_at: int | None, key=None) -> str | None:
+        """Whether a trial recorded earlier (a resumed run's) could have come from this system: ``None`` when
+        it could (or when the system cannot tell without flying, as a black box), else what differs."""
+        return None
+
     def check_policy(self, policy) -> None:
         if isinstance(policy, Policy) and policy.horizon != self.horizon:
             raise ValueError(
@@ -179,6 +184,17 @@ def _run_batch(dynamics, x0, policies, lower, upper, crashed, keys=None):
 
     traj = jax.vmap(one)(policies, keys)
     return traj.xs, traj.us, _done(crashed, traj.xs)
+
+
+#: Relative (and absolute) tolerance of :meth:`JaxSystem.check_recorded` between a recorded step and the dynamics.
+RECORD_RTOL = 1e-6
+
+
+@eqx.filter_jit
+def _transitions(dynamics, xs, us, key=None):
+    """``f(xs[t], us[t], t)`` for every recorded step ``t`` (the recorded states' successors), in one call."""
+    f = _realised(dynamics, key)
+    return jax.vmap(f)(xs[:-1], us, jnp.arange(us.shape[0]))
 
 
 @eqx.filter_jit
@@ -268,6 +284,25 @@ class JaxSystem(AbstractRealSystem):
                                                           keys))
         return [_outcome(xs[i], us[i], done[i], None if keys is None else keys[i]) for i in range(len(policies))]
 
+    def check_recorded(self, xs: np.ndarray, us: np.ndarray, done_at: int | None, key=None) -> str | None:
+        """A recorded trial against this system, without flying it: its start state is :attr:`x0`, and every
+        recorded step before it ended is ``f(x, u, t)`` of these dynamics (in the draw of its ``key``), within
+        ``RECORD_RTOL``."""
+        if xs.shape[-1] != self.x0.shape[0] or not np.allclose(xs[0], np.asarray(self.x0), rtol=RECORD_RTOL,
+                                                                atol=RECORD_RTOL):
+            return f"it starts at {xs[0].tolist()}, this system at {np.asarray(self.x0).tolist()} (another x0)"
+        if self.seedable and key is None:
+            return "it has no noise key, but this system's dynamics are random"
+        key = None if not self.seedable else jnp.asarray(key, jnp.uint32)
+        steps = self.horizon if done_at is None else int(done_at)
+        predicted = np.asarray(_transitions(self.dynamics, jnp.asarray(xs), jnp.asarray(us), key))[:steps]
+        off = np.flatnonzero(~np.all(np.isclose(predicted, xs[1:steps + 1], rtol=RECORD_RTOL, atol=RECORD_RTOL),
+                                     axis=-1))
+        if off.size:
+            return (f"its step {int(off[0])} went to {xs[off[0] + 1].tolist()}, these dynamics give "
+                    f"{predicted[off[0]].tolist()} (other real dynamics)")
+        return None
+
     def fly(self, controller, key=None) -> Outcome:
         """Fly any feedback controller ``u = controller(x, t)`` (an equinox Module, e.g. the
         autopilot) once, with the same box, crash test and freezing as :meth:`run` (and, on random
@@ -329,10 +364,10 @@ class BlackBoxSystem(AbstractRealSystem):
                  lower=None, upper=None, catch: tuple = ()):
         if not callable(reset) or not callable(step):
             raise TypeError("reset and step must be callables: reset() -> x0 and step(u) -> x_next.")
-        self._reset, self._step = reset, step
         self.horizon = check_int(horizon, "horizon", what="control steps")
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
         self.catch = tuple(catch)
+        self._reset, self._step = reset, step
 
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
         if keys is not None:

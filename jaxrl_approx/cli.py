@@ -346,6 +346,7 @@ def _run(args) -> int:
     scenario = _scenario(args.scenario)
     if args.wind is not None:
         scenario = scenario.variant(wind={"level": args.wind})
+    _check_sizes(args, scenario)
     out = Path(args.out)
     if not args.quiet:
         wind = f"; wind {scenario.wind_level}" if scenario.windy else ""
@@ -363,6 +364,18 @@ def _run(args) -> int:
     if not args.quiet:
         _summary(comparison, written, out, report)
     return 0
+
+
+def _check_sizes(args, scenario) -> None:
+    """Every pilot's trials (and, in wind, its held-out flights) against memory, before anything flies."""
+    from .core import check_trials_memory
+
+    n, m = len(scenario.x0), 2
+    check_trials_memory(args.budget, scenario.horizon, n, m, "--budget")
+    if args.model_free_budget is not None:
+        check_trials_memory(args.model_free_budget, scenario.horizon, n, m, "--model-free-budget")
+    if scenario.windy:
+        check_trials_memory(args.held_out_keys, scenario.horizon, n, m, "--held-out-keys")
 
 
 def _noise(args, scenario):

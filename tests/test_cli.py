@@ -705,3 +705,14 @@ def test_overwrite_removes_the_run_and_the_out_folder_is_held_by_one_command(no_
     assert "not allowed" in capsys.readouterr().err
     assert cli.main(["run", "--out", "", "--quiet"]) == cli.EXIT_USAGE
     assert "--out '': give a folder name" in capsys.readouterr().err
+
+
+def test_sizes_beyond_memory_are_refused_before_anything_flies(no_flying, tmp_path, capsys):
+    # --budget 99999999999999999999 flew model-free for ever; --held-out-keys had no bound (issue 36, item 6)
+    for argv, needle in ((["--budget", "99999999999999999999"], "--budget = 99,999,999,999,999,999,999 real trials"),
+                         (["--model-free-budget", "10000000000"], "--model-free-budget = 10,000,000,000"),
+                         (["--wind", "light", "--held-out-keys", "10000000000"], "--held-out-keys = 10,000,000,000")):
+        assert cli.main(["run", "--scenario", HOP, "--out", str(tmp_path / "o"), "--quiet", *argv]) == cli.EXIT_USAGE
+        err = capsys.readouterr().err
+        assert needle in err and "of memory" in err, err
+    assert not no_flying  # compare_pilots was never called

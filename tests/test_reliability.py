@@ -598,3 +598,60 @@ def test_learn_resumed_on_other_real_dynamics_is_refused_not_the_old_result(tmp_
     with pytest.raises(RunDirectoryError, match="not flown on this real system: its step 0"):
         ja.learn(problem, other, budget=3, progress=False, run_dir=tmp_path, resume=True)
 
+
+# ------------------------------------------------------ every size checked up front (issue 36, item 6)
+def test_sizes_that_cannot_fit_in_memory_are_refused_up_front():
+    from jaxrl_approx.core import ResourceError
+
+    with pytest.raises(ResourceError, match="max_iter = 1,000,000,000,000 .* lower max_iter"):
+        ddp.DDP(max_iter=10**12)  # hung at 0 % CPU
+    with pytest.raises(ResourceError, match="max_iter = 1,000,000,000 "):
+        ddp.ILQR(max_iter=10**9)  # a raw 48 GB RESOURCE_EXHAUSTED
+    assert ddp.DDP(max_iter=10**5).max_iter == 10**5
+    with pytest.raises(ResourceError, match="budget = 99,999,999,999,999,999,999 real trials .* lower budget"):
+        TrialRecorder(JaxSystem(real, X0, H), cost, 99999999999999999999, progress=False)
+    sc = ja.Scenario.from_file("tests/data/hop.toml")
+    with pytest.raises(ja.ScenarioError, match=r"substeps must be an integer .* in \[1, 256\], got 1000000000"):
+        sc.variant(true_craft={"substeps": 10**9})
+    assert sc.variant(true_craft={"substeps": 256}).true.true.substeps == 256
+    keys = np.broadcast_to(np.zeros(2, np.uint32), (10**8, 2))  # no memory of its own
+    with pytest.raises(ResourceError, match="budget = 100,000,000 real trials"):
+        ja.pilots.held_out(policy(0.5), ja.ControlProblem(real, lambda x, u, t: x @ x, lambda x: x @ x, X0,
+                                                          jnp.zeros((H, 1))), JaxSystem(real, X0, H), keys)
+    with pytest.raises(ValueError, match="held_out needs at least one key"):
+        ja.pilots.held_out(policy(0.5), None, JaxSystem(real, X0, H), np.zeros((0, 2), np.uint32))
+
+
+def test_a_black_box_step_that_never_returns_times_out():
+    import threading
+
+    from jaxrl_approx.systems import StepTimeout
+
+    never = threading.Event()
+    state = {}
+
+    def reset():
+        state["t"] = 0
+        return np.zeros(1)
+
+    def step(u):
+        state["t"] += 1
+        if state["t"] == 3:
+            never.wait()  # hangs for ever
+        return np.full(1, 0.1 * state["t"])
+
+    box = BlackBoxSystem(reset, step, H, step_timeout=0.2)
+    t = time.perf_counter()
+    with pytest.raises(StepTimeout, match=r"step\(u\) did not return within step_timeout=0.2 s"):
+        box.run([policy(0.5)])
+    assert time.perf_counter() - t < 30
+    with pytest.raises(StepTimeout, match="unusable"):
+        box.run([policy(0.5)])
+    never.set()
+    timed, plain = Counting(), Counting()
+    timed = BlackBoxSystem(timed._reset, timed._step, H, step_timeout=5.0)
+    (a,), (b,) = timed.run([policy(0.5)]), plain.run([policy(0.5)])
+    np.testing.assert_array_equal(a.xs, b.xs)
+    with pytest.raises(ValueError, match="step_timeout"):
+        BlackBoxSystem(reset, step, H, step_timeout=0.0)
+

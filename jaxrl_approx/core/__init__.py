@@ -26,6 +26,8 @@ from ._objective import trajectory_cost as trajectory_cost
 from ._problem import ControlProblem as ControlProblem
 from ._resources import ResourceError as ResourceError
 from ._resources import check_ddp_memory as check_ddp_memory
+from ._resources import check_memory as check_memory
+from ._resources import check_trials_memory as check_trials_memory
 from ._resources import ddp_bytes as ddp_bytes
 from ._rollout import Dynamics as Dynamics
 from ._rollout import Policy as Policy

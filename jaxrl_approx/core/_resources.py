@@ -80,3 +80,18 @@ def check_ddp_memory(horizon: int, n: int, m: int, batch: int = 3, name: str = "
     check_memory(need, f"a DDP solve with {name} {horizon:,} (n = {n} states, m = {m} controls; estimate "
                        f"8 B x 2 x H x {need // (16 * max(int(horizon), 1)):,} numbers per step)",
                  f"shorten the {name} or use a machine with more memory.")
+
+
+def trial_bytes(horizon: int, n: int = 1, m: int = 1) -> int:
+    """Estimated bytes one recorded real trial keeps in memory: its states ``(H+1, n)``, controls and rewards,
+    and the policy's arrays (controls, states, gains ``(H, m, n)``), in float64, doubled for copies."""
+    h = int(horizon)
+    return int(8 * _SAFETY * ((h + 1) * n * 2 + h * m * 2 + h * m * n + h + 64))
+
+
+def check_trials_memory(count: int, horizon: int, n: int = 1, m: int = 1, name: str = "budget") -> None:
+    """:func:`check_memory` of ``count`` recorded trials of :func:`trial_bytes` (``name`` is the argument)."""
+    each = trial_bytes(horizon, n, m)
+    check_memory(int(count) * each, f"{name} = {int(count):,} real trials (each kept in memory: about "
+                 f"{each / 1024:.3g} kB for horizon {int(horizon):,}, n = {n}, m = {m})",
+                 f"lower {name}.")

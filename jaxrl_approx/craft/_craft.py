@@ -43,6 +43,9 @@ N_STATE = 6
 N_CONTROL = 2
 STATE_NAMES = ("x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "omega_rad_s")
 CONTROL_NAMES = ("thrust_N", "torque_N_m")
+#: The most RK4 sub-steps per control step of the true craft (the default is 4; the loop is unrolled when traced,
+#: and 10**7 of them never finished tracing).
+MAX_SUBSTEPS = 256
 
 
 def _as_float(value, name: str) -> Array:
@@ -204,7 +207,8 @@ class TrueCraftParams(eqx.Module):
             _check_nonnegative(v, name)
         _check_positive(saturation, "saturation")
         _check_at_most_one(saturation, "saturation")
-        check_int(substeps, "substeps")
+        check_int(substeps, "substeps", maximum=MAX_SUBSTEPS, what="RK4 sub-steps per control step (each is "
+                  "unrolled into the traced step, so compile time grows with it; shorten dt_s instead)")
         self.gravity_m_s2 = _as_float(gravity_m_s2, "gravity_m_s2")
         self.mass_kg = _as_float(mass_kg, "mass_kg")
         self.inertia_kg_m2 = _as_float(inertia_kg_m2, "inertia_kg_m2")

@@ -19,7 +19,7 @@ from typing import ClassVar, final
 
 import equinox as eqx
 
-from ..core import check_int, check_real
+from ..core import check_int, check_memory, check_real
 from ..core._checks import check_method
 from ._regularisation import Regularisation
 
@@ -73,6 +73,9 @@ class AbstractDDPSolver(eqx.Module):
 
     def __check_init__(self):
         check_int(self.max_iter, "max_iter", 1)
+        # the history keeps one row of eight float64 numbers per iteration: refused before it is allocated
+        check_memory(16 * 8 * self.max_iter, f"max_iter = {self.max_iter:,} (the history has one row per iteration)",
+                     "lower max_iter.")
         check_real(self.rtol, "rtol", low=0.0)
         check_real(self.gtol, "gtol", low=0.0)
         check_real(self.min_ratio, "min_ratio")

@@ -180,10 +180,13 @@ def held_out(flown, problem: ControlProblem, system: AbstractRealSystem, keys, n
 
     A system that cannot be seeded (a black box, a deterministic simulator) is flown as many times,
     each trial on its own fresh noise (the keys then only say how many)."""
-    keys = check_keys(keys, int(np.shape(keys)[0]), "keys")
-    rec = TrialRecorder(system, trial_cost(problem), int(keys.shape[0]), name=name, progress=False)
+    if not np.shape(keys) or int(np.shape(keys)[0]) < 1:
+        raise ValueError(f"held_out needs at least one key to fly {name} on, got keys of shape {np.shape(keys)}.")
+    count = int(np.shape(keys)[0])
+    rec = TrialRecorder(system, trial_cost(problem), count, name=name, progress=False)  # checks the memory first
     seeded = getattr(system, "seedable", False)
     try:
+        keys = check_keys(keys, count, "keys")
         trials = rec.run([flown] * int(keys.shape[0]), keys=keys if seeded else None, label="held_out")
     finally:
         rec.close()

@@ -21,5 +21,6 @@ from ._systems import BlackBoxSystem as BlackBoxSystem
 from ._systems import GymnasiumSystem as GymnasiumSystem
 from ._systems import JaxSystem as JaxSystem
 from ._systems import Outcome as Outcome
+from ._systems import StepTimeout as StepTimeout
 from ._systems import StopOnCrash as StopOnCrash
 from ._systems import stack_policies as stack_policies

@@ -29,7 +29,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import Policy, Trajectory, check_int, check_interrupt, check_real
+from ..core import Policy, Trajectory, check_int, check_interrupt, check_real, check_trials_memory
 from ..core._files import fingerprint, json_float
 from ._progress import progress_meter
 from ._rundir import RunDirectory, RunDirectoryError
@@ -119,6 +119,14 @@ def check_event_costs(event_costs, system) -> dict[str, float]:
     return out
 
 
+def _sizes(system) -> tuple[int, int]:
+    """``(n, m)`` as far as the system says (its start state, its box); 1 where it does not."""
+    x0 = getattr(system, "x0", None)
+    n = int(np.shape(x0)[-1]) if x0 is not None and np.ndim(x0) == 1 else 1
+    box = next((b for b in (getattr(system, "lower", None), getattr(system, "upper", None)) if b is not None), None)
+    return n, int(np.shape(box)[-1]) if box is not None and np.ndim(box) >= 1 else 1
+
+
 def trial_curve(trials: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
     """Best real cost so far against real trials used: ``(trials (T,), cost (T,))``."""
     costs = np.minimum.accumulate(np.array([t.cost for t in trials], dtype=float))
@@ -163,6 +171,7 @@ class TrialRecorder:
                  run_dir: str | os.PathLike | None = None, resume: bool = False, name: str = "run",
                  progress=None, event_costs=None):
         self.budget = check_int(budget, "budget", what="real trials")
+        check_trials_memory(self.budget, system.horizon, *_sizes(system))  # every trial is kept: refused up front
         self.event_costs = check_event_costs(event_costs, system)
         if resume and run_dir is None:
             raise ValueError("resume=True needs run_dir: the folder of the run to continue.")

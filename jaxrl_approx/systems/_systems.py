@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import check_int, check_keys
+from ..core import check_int, check_keys, check_real
 from ..core._checks import check_model
 from ..core._events import EVENTS, check_event
 from ..core._lockstep import batchable
@@ -355,19 +355,30 @@ class BlackBoxSystem(AbstractRealSystem):
         lower, upper: actuator box, ``(m,)`` or ``(H, m)``.
         catch: exception types from ``step`` that end the trial (event
             ``"raised"``) instead of propagating.
+        step_timeout: seconds one ``reset()`` or ``step(u)`` may take; one that has not returned by then
+            raises :class:`StepTimeout` (the run stops with the step named; the system cannot be used
+            again, as the call is still running). ``None`` (default): wait for ever. With a timeout the
+            calls run in one worker thread of their own (always the same thread).
     """
 
     parallel = False
     events = EVENTS
 
     def __init__(self, reset: Callable[[], Any], step: Callable[[np.ndarray], Any], horizon: int,
-                 lower=None, upper=None, catch: tuple = ()):
+                 lower=None, upper=None, catch: tuple = (), step_timeout: float | None = None):
         if not callable(reset) or not callable(step):
             raise TypeError("reset and step must be callables: reset() -> x0 and step(u) -> x_next.")
         self.horizon = check_int(horizon, "horizon", what="control steps")
         self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
         self.catch = tuple(catch)
-        self._reset, self._step = reset, step
+        self.step_timeout = None if step_timeout is None else check_real(step_timeout, "step_timeout", low=0.0,
+                                                                         low_open=True)
+        if self.step_timeout is None:
+            self._reset, self._step = reset, step
+        else:
+            worker = _TimedCalls(self.step_timeout)
+            self._reset = lambda: worker.call(reset, (), "reset()")
+            self._step = lambda u: worker.call(step, (u,), "step(u)")
 
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
         if keys is not None:
@@ -418,6 +429,46 @@ class BlackBoxSystem(AbstractRealSystem):
                 episode.advance(t, *self._advance(u, t, episode.x.shape))
             episode.record(u)
         return episode.outcome()
+
+
+class StepTimeout(TimeoutError):
+    """A black box's ``reset()`` or ``step(u)`` did not return within its ``step_timeout``."""
+
+
+class _TimedCalls:
+    """Calls run one at a time in a daemon worker thread, each waited for at most ``timeout`` seconds."""
+
+    def __init__(self, timeout: float):
+        import queue
+        import threading
+
+        self.timeout, self.stuck = timeout, None
+        self._jobs: queue.Queue = queue.Queue()
+        threading.Thread(target=self._serve, name="BlackBoxSystem-step", daemon=True).start()
+
+    def _serve(self) -> None:
+        while True:
+            fn, args, box, done = self._jobs.get()
+            try:
+                box["value"] = fn(*args)
+            except BaseException as e:  # handed back to the caller's thread
+                box["error"] = e
+            done.set()
+
+    def call(self, fn, args: tuple, what: str):
+        import threading
+
+        if self.stuck is not None:
+            raise StepTimeout(f"this BlackBoxSystem is unusable: its {self.stuck} never returned; make a new one.")
+        box, done = {}, threading.Event()
+        self._jobs.put((fn, args, box, done))
+        if not done.wait(self.timeout):
+            self.stuck = what
+            raise StepTimeout(f"{what} did not return within step_timeout={self.timeout:g} s; the system seems "
+                              "stuck (check it, or give a longer step_timeout).")
+        if "error" in box:
+            raise box["error"]
+        return box["value"]
 
 
 class _Episode:

@@ -655,3 +655,94 @@ def test_a_black_box_step_that_never_returns_times_out():
     with pytest.raises(ValueError, match="step_timeout"):
         BlackBoxSystem(reset, step, H, step_timeout=0.0)
 
+
+# -------------------------------------- silent wrong results and raw tracebacks (issue 36, items 7 and 8)
+@pytest.mark.parametrize("make", ["jax", "black_box"])
+def test_an_empty_or_nan_box_and_complex_numbers_are_refused(make):
+    def build(**box):
+        if make == "jax":
+            return JaxSystem(real, X0, H, **box)
+        return BlackBoxSystem(lambda: np.zeros(1), lambda u: np.zeros(1), H, **box)
+
+    with pytest.raises(ValueError, match=r"lower > upper at index \[0\] \(1 > -1\): the box is empty there"):
+        build(lower=jnp.ones(1), upper=-jnp.ones(1))  # learned to 38.7 against 2.96
+    with pytest.raises(ValueError, match=r"lower > upper at index \[3, 0\]"):
+        build(lower=jnp.zeros(1), upper=jnp.ones((H, 1)).at[3].set(-1.0))
+    with pytest.raises(ValueError, match=r"lower holds NaN at \[0\]; give a number \(-inf for no bound\)"):
+        build(lower=jnp.full(1, jnp.nan), upper=jnp.ones(1))  # stopped as nonfinite_trial, naming nothing
+    with pytest.raises(ValueError, match="upper must be real numbers"):
+        build(upper=np.ones(1) + 1j)
+    assert build(lower=-jnp.ones(1), upper=jnp.ones(1)).lower.tolist() == [-1.0]
+
+
+def test_a_float_crash_test_a_complex_start_and_a_complex_step_are_refused():
+    with pytest.raises(ValueError, match="crashed\\(x\\) must return a boolean .* got float64"):
+        JaxSystem(real, X0, H, crashed=lambda x: x[0] - 0.3)  # every trial 'crashed' at step 0
+    with pytest.raises(ValueError, match="x0 must be real numbers, got complex"):
+        JaxSystem(real, X0 + 1j, H)
+    box = BlackBoxSystem(lambda: np.zeros(1), lambda u: np.zeros(1) + 1j, H)
+    with pytest.raises(ValueError, match="step\\(u\\) returned a complex state at step 0"):
+        box.run([policy(0.5)])
+    with pytest.raises(TypeError, match="BlackBoxSystem.run takes a list of policies .* got an item of type ndarray"):
+        box.run([np.zeros((H, 1))])
+
+
+def test_costs_that_are_complex_or_integer_are_refused_by_name():
+    f, lf = (lambda x, u, t: x + u), (lambda x: x @ x)
+    with pytest.raises(ValueError, match="running_cost\\(x, u, t\\) returns complex128; it must return a real cost"):
+        ja.ControlProblem(f, lambda x, u, t: (x @ x + u @ u) * (1 + 1j), lf, X0, jnp.zeros((H, 1)))
+    with pytest.raises(ValueError, match="terminal_cost\\(x\\) returns int"):
+        ja.ControlProblem(f, lambda x, u, t: x @ x, lambda x: jnp.sum(x > 0), X0, jnp.zeros((H, 1)))
+    with pytest.raises(ValueError, match="dynamics\\(x, u, t\\) returns complex128"):
+        ja.ControlProblem(lambda x, u, t: x + u * 1j, lambda x, u, t: x @ x, lf, X0, jnp.zeros((H, 1)))
+
+
+def test_learn_with_something_else_than_a_system_or_a_learning_solver_is_a_clear_type_error():
+    problem = ja.ControlProblem(real, lambda x, u, t: (x[0] - 1) ** 2 + 0.1 * u @ u, lambda x: (x[0] - 1) ** 2, X0,
+                                jnp.zeros((H, 1)))
+    with pytest.raises(TypeError, match="real system must be a JaxSystem, BlackBoxSystem or GymnasiumSystem .* got "
+                                        "object"):
+        ja.learn(problem, object(), budget=2, progress=False)
+    with pytest.raises(TypeError, match=r"solver must be a jaxrl_approx.learning.BiasCorrectedDDP, got DDP \(a DDP "
+                                        r"solver is the plan's: BiasCorrectedDDP\(plan=DDP\(...\)\)\)"):
+        ja.learn(problem, JaxSystem(real, X0, H), budget=2, progress=False, solver=ddp.DDP())
+
+
+def test_a_discrete_gymnasium_environment_is_refused():
+    gym = pytest.importorskip("gymnasium")
+    env = gym.make("CartPole-v1")
+    with pytest.raises(ValueError, match="action space is Discrete\\(2\\): DDP needs continuous actions"):
+        ja.GymnasiumSystem(env, lambda o: o, lambda u: int(u[0] > 0), 100)
+    env.close()
+
+
+@pytest.mark.parametrize("text, match", [
+    ('{"name": "a", "name": "b"}', "the key 'name' appears twice in one object"),
+    ("[" * 100000 + "]" * 100000, "nested too deeply"),
+    ('{"name": "hop\\n# injected heading"}', "'name' must be one printable line"),
+])
+def test_json_scenarios_that_json_reads_wrongly_are_refused(tmp_path, text, match):
+    path = tmp_path / "s.json"
+    path.write_text(text)
+    with pytest.raises(ja.ScenarioError, match=match):
+        ja.Scenario.from_file(path)
+
+
+def test_a_scenario_file_that_is_not_utf8_is_named(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_bytes(b'name = "caf\xe9"\n')
+    with pytest.raises(ja.ScenarioError, match=f"scenario file '{path}' is not UTF-8 text \\(byte 11"):
+        ja.Scenario.from_file(path)
+
+
+def test_report_json_of_one_held_out_key_has_no_infinity():
+    from jaxrl_approx import report
+    from jaxrl_approx.pilots import HeldOut
+
+    sc = ja.Scenario.from_file("tests/data/hop.toml").variant(wind={"level": "light"})
+    traj = ja.Trajectory(xs=np.zeros((121, 6)), us=np.zeros((120, 2)))
+    pilot = ja.PilotResult("oracle", None, 1.0, traj, [])
+    one = HeldOut(costs=np.array([2.0]), crashed=np.array([False]), flights=[traj.xs], keys=np.zeros((1, 2)))
+    doc = report.as_json(ja.Comparison(sc, {"oracle": pilot}, {"oracle": {}}, {"oracle": one}))
+    text = json.dumps(doc, allow_nan=False)  # raised: Infinity is not JSON
+    assert json.loads(text)["methods"]["oracle"]["expected_cost_ci95"] == [None, None]

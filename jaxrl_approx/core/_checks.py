@@ -226,15 +226,29 @@ def _check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -
         raise ValueError(f"dynamics(x, u, t) returned shape {out.shape} for a state of shape ({n},) and a control "
                          f"of shape ({m},); it must return the next state, shape ({n},): is x0 the model's state?")
     step_dtype = out.dtype
+    _real_float(out.dtype, "dynamics(x, u, t)", "the next state")
     if running_cost is not None:
         out = _abstract(running_cost, "running_cost", "(x, u, t)", x, u, t)
         if out.shape != ():
             raise ValueError(f"running_cost(x, u, t) must return a scalar, got shape {out.shape}.")
+        _real_float(out.dtype, "running_cost(x, u, t)", "a real cost")
     if terminal_cost is not None:
         out = _abstract(terminal_cost, "terminal_cost", "(x)", x)
         if out.shape != ():
             raise ValueError(f"terminal_cost(x) must return a scalar, got shape {out.shape}.")
+        _real_float(out.dtype, "terminal_cost(x)", "a real cost")
     return step_dtype
+
+
+def _real_float(dtype, call: str, what: str) -> None:
+    """A model's output must be real floating point: a complex one has no order (and no cost), an integer one
+    no gradient."""
+    if jnp.issubdtype(dtype, jnp.complexfloating):
+        raise ValueError(f"{call} returns {dtype}; it must return {what} in real numbers (take the real part, "
+                         "or the squared magnitude, e.g. jnp.abs(z) ** 2).")
+    if not jnp.issubdtype(dtype, jnp.floating):
+        raise ValueError(f"{call} returns {dtype}; it must return {what} as floating point (DDP differentiates "
+                         "it): write its numbers as floats (1.0, not 1) or cast with jnp.asarray(v, x.dtype).")
 
 
 def check_control_count(m: int, lower, upper, name: str = "us0") -> None:

@@ -146,11 +146,28 @@ def _check_value(value, path: str, rule) -> None:
         _number(value, path, **rule)
 
 
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs) -> dict:
+    """A JSON object's pairs as a dict, refusing a key given twice (``json`` would keep the last)."""
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
 def check_config(cfg: dict) -> None:
     """Every number of the craft, the true craft and the costs (:data:`RULES`), the name and the horizon;
     a :class:`ScenarioError` names the key."""
     if not isinstance(cfg["name"], str):
         raise ScenarioError(f"scenario key 'name' must be a string, got {cfg['name']!r}.")
+    if not cfg["name"].strip() or len(cfg["name"]) > 200 or not cfg["name"].isprintable():
+        raise ScenarioError(f"scenario key 'name' must be one printable line of at most 200 characters (it heads "
+                            f"the report), got {cfg['name']!r}.")
     for section, rules in RULES.items():
         table = cfg
         for part in section.split("."):
@@ -283,18 +300,28 @@ class Scenario:
         path = Path(path)
         if not path.is_file():
             raise ScenarioError(f"scenario file '{path}' does not exist or is not a file.")
-        text = path.read_text(encoding="utf-8")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:
+            raise ScenarioError(f"scenario file '{path}' is not UTF-8 text (byte {e.start}: {e.reason}); save it "
+                                "as UTF-8.") from None
         try:
             if path.suffix.lower() == ".toml":
                 data = tomllib.loads(text)
             elif path.suffix.lower() == ".json":
-                data = json.loads(text)
+                data = json.loads(text, object_pairs_hook=_unique_keys)
             else:
                 raise ScenarioError(f"scenario file '{path}' must end in .toml or .json.")
         except tomllib.TOMLDecodeError as e:
             raise ScenarioError(f"scenario file '{path}' is not valid TOML: {e}") from e
         except json.JSONDecodeError as e:
             raise ScenarioError(f"scenario file '{path}' is not valid JSON: line {e.lineno}: {e.msg}") from e
+        except RecursionError:
+            raise ScenarioError(f"scenario file '{path}' is nested too deeply to be a scenario (a scenario has "
+                                "at most three levels of tables).") from None
+        except _DuplicateKey as e:
+            raise ScenarioError(f"scenario file '{path}': the key {e.args[0]!r} appears twice in one object; "
+                                "keep one.") from None
         return cls.from_config(data)
 
     def variant(self, **overrides) -> "Scenario":

@@ -182,6 +182,11 @@ def learn(
     problem = _as_problem(problem, running_cost, terminal_cost, x0, us0, lower, upper)
     if solver is not None and options:
         raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")
+    if solver is not None and not isinstance(solver, BiasCorrectedDDP):
+        hint = (f" (a DDP solver is the plan's: BiasCorrectedDDP(plan={type(solver).__name__}(...)))"
+                if isinstance(solver, ddp.AbstractDDPSolver) else "")
+        raise TypeError(f"solver must be a jaxrl_approx.learning.BiasCorrectedDDP, got {type(solver).__name__}"
+                        f"{hint}.")
     solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
     recorder = TrialRecorder(real_system, real_cost_function(problem.running_cost, problem.terminal_cost), budget,
                              run_dir=run_dir, resume=resume, name="learn", progress=progress, event_costs=event_costs)

@@ -68,7 +68,9 @@ def as_json(comparison: Comparison) -> dict[str, Any]:
     if comparison.held_out:
         out["scenario"]["wind"] = sc.wind_level
         for name, measured in comparison.held_out.items():
-            out["methods"][name].update({k: json_value(v) for k, v in measured.summary().items()})
+            # a list too (the interval of one held-out key is infinite): JSON has no Infinity, so null
+            out["methods"][name].update({k: [json_value(x) for x in v] if isinstance(v, (list, tuple))
+                                         else json_value(v) for k, v in measured.summary().items()})
     if comparison.learning is not None:
         out["learning"] = _learning_json(comparison.learning)
     return out

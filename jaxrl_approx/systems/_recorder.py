@@ -170,6 +170,9 @@ class TrialRecorder:
     def __init__(self, system: AbstractRealSystem, cost: Callable[[np.ndarray, np.ndarray], float], budget: int,
                  run_dir: str | os.PathLike | None = None, resume: bool = False, name: str = "run",
                  progress=None, event_costs=None):
+        if not isinstance(system, AbstractRealSystem):
+            raise TypeError(f"the real system must be a JaxSystem, BlackBoxSystem or GymnasiumSystem (an "
+                            f"AbstractRealSystem), got {type(system).__name__}.")
         self.budget = check_int(budget, "budget", what="real trials")
         check_trials_memory(self.budget, system.horizon, *_sizes(system))  # every trial is kept: refused up front
         self.event_costs = check_event_costs(event_costs, system)

@@ -105,10 +105,32 @@ def _check_controls(system, policy) -> None:
 def _bounds(value, name):
     if value is None:
         return None
+    if np.iscomplexobj(value):
+        raise ValueError(f"{name} must be real numbers, got complex values.")
     arr = np.asarray(value, dtype=float)
     if arr.ndim not in (1, 2):
         raise ValueError(f"{name} must have shape (m,) or (H, m), got {arr.shape}.")
+    if np.any(np.isnan(arr)):
+        raise ValueError(f"{name} holds NaN at {np.argwhere(np.isnan(arr))[0].tolist()}; give a number "
+                         f"({'-inf' if name == 'lower' else 'inf'} for no bound).")
     return arr
+
+
+def _box_of(lower, upper) -> tuple:
+    """``(lower, upper)`` checked (:func:`_bounds`), and ``lower <= upper`` wherever both are given."""
+    lo, hi = _bounds(lower, "lower"), _bounds(upper, "upper")
+    if lo is not None and hi is not None:
+        try:
+            lo_b, hi_b = np.broadcast_arrays(lo, hi)
+        except ValueError:
+            raise ValueError(f"lower {lo.shape} and upper {hi.shape} do not fit together; give both (m,) or "
+                             "(H, m).") from None
+        wrong = np.argwhere(lo_b > hi_b)
+        if wrong.size:
+            at = tuple(wrong[0].tolist())
+            raise ValueError(f"lower > upper at index {list(at)} ({lo_b[at]:g} > {hi_b[at]:g}): the box is empty "
+                             "there; swap them.")
+    return lo, hi
 
 
 class AbstractRealSystem(abc.ABC):
@@ -228,6 +250,8 @@ class JaxSystem(AbstractRealSystem):
 
     def __init__(self, dynamics, x0, horizon: int, lower=None, upper=None, crashed: Callable | None = None,
                  seed: int = 0):
+        if np.iscomplexobj(x0):
+            raise ValueError("x0 must be real numbers, got complex values (the imaginary part would be dropped).")
         x0 = np.asarray(x0, dtype=float)
         if x0.ndim != 1:
             raise ValueError(f"x0 must have shape (n,), got {x0.shape}.")
@@ -236,7 +260,7 @@ class JaxSystem(AbstractRealSystem):
         self.dynamics = dynamics
         self.x0 = jnp.asarray(x0)
         self.horizon = check_int(horizon, "horizon", what="control steps")
-        self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
+        self.lower, self.upper = _box_of(lower, upper)
         self.crashed = crashed
         self.seedable = isinstance(dynamics, AbstractRandomDynamics)
         self.seed = int(seed)
@@ -246,10 +270,13 @@ class JaxSystem(AbstractRealSystem):
             one = dynamics.realise(jax.random.PRNGKey(0)) if self.seedable else dynamics
             check_model(one, None, None, x0.shape[0], m, self.x0.dtype)
         if crashed is not None:
-            shape = jax.eval_shape(crashed, jax.ShapeDtypeStruct(x0.shape, self.x0.dtype)).shape
-            if shape != ():
+            out = jax.eval_shape(crashed, jax.ShapeDtypeStruct(x0.shape, self.x0.dtype))
+            if out.shape != ():
                 raise ValueError(f"crashed(x) must return one boolean for a state of shape {x0.shape}, got shape "
-                                 f"{shape}.")
+                                 f"{out.shape}.")
+            if out.dtype != jnp.bool_:  # a float is 'crashed' wherever it is not 0: every trial at step 0
+                raise ValueError(f"crashed(x) must return a boolean (a comparison, e.g. x[1] < 0.0), got "
+                                 f"{out.dtype}.")
         self.events = () if crashed is None else ("crash",)
 
     def draw_keys(self, count: int):
@@ -369,7 +396,7 @@ class BlackBoxSystem(AbstractRealSystem):
         if not callable(reset) or not callable(step):
             raise TypeError("reset and step must be callables: reset() -> x0 and step(u) -> x_next.")
         self.horizon = check_int(horizon, "horizon", what="control steps")
-        self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
+        self.lower, self.upper = _box_of(lower, upper)
         self.catch = tuple(catch)
         self.step_timeout = None if step_timeout is None else check_real(step_timeout, "step_timeout", low=0.0,
                                                                          low_open=True)
@@ -381,6 +408,11 @@ class BlackBoxSystem(AbstractRealSystem):
             self._step = lambda u: worker.call(step, (u,), "step(u)")
 
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
+        for p in policies:
+            if not (isinstance(p, Policy) or callable(p)):
+                raise TypeError(f"{type(self).__name__}.run takes a list of policies (jaxrl_approx.Policy, or "
+                                f"feedback controllers u = c(x, t)), got an item of type {type(p).__name__}; for "
+                                "controls alone use Policy.open_loop(us, xs).")
         if keys is not None:
             raise ValueError(f"{type(self).__name__} cannot be seeded: it draws its own noise afresh every trial; "
                              "pass keys=None (compare its trials with a statistical acceptance rule instead).")
@@ -410,6 +442,8 @@ class BlackBoxSystem(AbstractRealSystem):
             x_next, done, info = _parse_step(self._step(u.copy()), t)
         except self.catch as e:  # noqa: B030 - a tuple of exception types
             return None, True, {"event": "raised", "error": f"{type(e).__name__}: {e}"}
+        if np.iscomplexobj(x_next):
+            raise ValueError(f"step(u) returned a complex state at step {t}; it must return real numbers.")
         x_next = np.asarray(x_next, dtype=float)
         if x_next.shape != shape:
             raise ValueError(f"step(u) returned a state of shape {x_next.shape}, expected {shape}.")
@@ -560,6 +594,10 @@ class GymnasiumSystem(BlackBoxSystem):
                  seed: int | None = 0, reset_options: dict | None = None, lower=None, upper=None,
                  allow_truncation: bool = False, *, vector: int | None = None, asynchronous: bool = True,
                  context: str | None = None):
+        space = getattr(env, "action_space", None)
+        if type(space).__name__ in ("Discrete", "MultiDiscrete", "MultiBinary"):
+            raise ValueError(f"the environment's action space is {space}: DDP needs continuous actions (a Box); "
+                             "use the environment's continuous variant (for LunarLander, continuous=True).")
         self.vector = None if vector is None else check_int(vector, "vector", what="sub-environments")
         if self.vector is not None and not isinstance(seed, (int, np.integer)):
             raise ValueError(f"vector={vector} needs seed= an integer, got {seed!r}: every sub-environment is reset "

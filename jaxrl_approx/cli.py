@@ -387,8 +387,13 @@ def _noise(args, scenario):
 def _summary(comparison, written, out: Path, report) -> None:
     print()
     print(report.table(comparison))
-    print("real cost: the objective J minimised (tracking, effort, smoothness, clearance, landing) on the real "
-          "flight;\n/ oracle: over the oracle's (DDP on the true simulator, a bound).")
+    if comparison.held_out:
+        print("exp. cost: the mean real cost J (tracking, effort, smoothness, clearance, landing) of each policy on "
+              "the held-out wind draws;\n/ oracle: over the sample-average oracle's; the criteria are of each "
+              "pilot's best noisy flight.")
+    else:
+        print("real cost: the objective J minimised (tracking, effort, smoothness, clearance, landing) on the real "
+              "flight;\n/ oracle: over the oracle's (DDP on the true simulator, a bound).")
     for name, h in comparison.held_out.items():
         low, high = h.ci95
         print(f"{name:<14} expected cost {h.expected_cost:.5g} [{low:.5g}, {high:.5g}], crash rate "

@@ -716,3 +716,32 @@ def test_sizes_beyond_memory_are_refused_before_anything_flies(no_flying, tmp_pa
         err = capsys.readouterr().err
         assert needle in err and "of memory" in err, err
     assert not no_flying  # compare_pilots was never called
+
+
+# ---------------------------------------------------- the wind report's headline (issue 36, item 2)
+def test_in_wind_the_headline_is_the_held_out_expected_cost_with_its_interval():
+    from jaxrl_approx import Comparison, PilotResult, Scenario, Trajectory, report
+    from jaxrl_approx.pilots import HeldOut
+
+    sc = Scenario.from_file(HOP).variant(wind={"level": "moderate"})
+    traj = Trajectory(xs=np.zeros((121, 6)), us=np.zeros((120, 2)))
+    # the learned pilot's best of 30 noisy flights is as cheap as the oracle's one flight (1.023x in the
+    # issue's run); on the held-out draws its policy costs 1.076x the oracle's
+    pilots = {"learned": PilotResult("learned", None, 102.3, traj, []), "oracle": PilotResult("oracle", None, 100.0,
+                                                                                             traj, [])}
+    rng = np.random.default_rng(0)
+    noise = rng.standard_normal(40)
+    noise = (noise - noise.mean()) / noise.std(ddof=1)
+    held = {n: HeldOut(costs=mean + 5.0 * noise, crashed=np.zeros(40, bool), flights=[traj.xs] * 40,
+                       keys=np.zeros((40, 2))) for n, mean in (("learned", 107.6), ("oracle", 100.0))}
+    comparison = Comparison(sc, pilots, {"learned": {}, "oracle": {}}, held)
+    assert report.oracle_ratios(comparison)["learned"] == pytest.approx(1.076, rel=1e-12)
+    table = report.table(comparison).splitlines()
+    assert table[0].split()[:3] == ["pilot", "exp.", "cost"]
+    assert table[2].split()[:3] == ["learned", "107.6", "1.076"]
+    md = report.markdown(comparison)
+    half = 1.96 * 5.0 / np.sqrt(40)
+    low, high = report.format_value(107.6 - half), report.format_value(107.6 + half)
+    assert f"| learned | 107.6 | [{low}, {high}] | 1.076 | 0.0 % | 0 | 102.3 |" in md
+    assert "| pilot | expected cost (held out) | 95 % interval | expected / oracle's |" in md
+    assert "Best trial's cost: the cheapest of the pilot's own noisy flights" in md

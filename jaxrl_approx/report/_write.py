@@ -84,7 +84,17 @@ TABLE_COLUMNS = (("real cost", 11, "real_cost"), ("/ oracle", 10, "ratio"), ("tr
 
 
 def oracle_ratios(comparison: Comparison) -> dict[str, float] | None:
-    """``{pilot: real cost / the oracle's}``, or ``None`` without a pilot called ``oracle`` of finite cost."""
+    """``{pilot: real cost / the oracle's}``, or ``None`` without a pilot called ``oracle`` of finite cost.
+
+    In wind (``comparison.held_out``) the ratio is of the held-out expected costs: a pilot's real cost is then
+    its best trial, the least of its noisy flights (the learned pilot's of many, the oracle's of one), which
+    flatters whoever flew most."""
+    if comparison.held_out:
+        expected = {n: float(h.expected_cost) for n, h in comparison.held_out.items()}
+        base = expected.get("oracle")
+        if base is None or not np.isfinite(base) or base <= 0:
+            return None
+        return {n: expected.get(n, float("nan")) / base for n in comparison.pilots}
     oracle = comparison.pilots.get("oracle")
     if oracle is None or not np.isfinite(oracle.cost) or oracle.cost <= 0:
         return None
@@ -100,10 +110,14 @@ def table(comparison: Comparison) -> str:
     """
     ratios = oracle_ratios(comparison)
     cols = [c for c in TABLE_COLUMNS if c[2] != "ratio" or ratios is not None]
+    if comparison.held_out:  # in wind the headline is the held-out expected cost, not the best noisy flight
+        cols = [("exp. cost", w, k) if k == "real_cost" else (h, w, k) for h, w, k in cols]
     head = f"{'pilot':<14}" + "".join(f"{h:>{w}}" for h, w, _ in cols)
     rows = [head, "-" * len(head)]
     for name, p in comparison.pilots.items():
-        vals = {"real_cost": p.cost, "trials": p.trials_used, "ratio": (ratios or {}).get(name),
+        held = comparison.held_out.get(name)
+        cost = p.cost if not comparison.held_out else (None if held is None else held.expected_cost)
+        vals = {"real_cost": cost, "trials": p.trials_used, "ratio": (ratios or {}).get(name),
                 **comparison.metrics[name]}
         rows.append(f"{name[:13]:<14}" + "".join(f"{format_value(vals.get(k)):>{w}}" for _, w, k in cols))
     return "\n".join(rows)
@@ -118,8 +132,29 @@ def _markdown_learning(lr) -> list[str]:
     return lines
 
 
+def _markdown_wind_pilots(comparison: Comparison, ratios) -> list[str]:
+    """In wind: the held-out expected cost with its interval is the headline; the best trial is said to be one."""
+    rows = []
+    for n, p in comparison.pilots.items():
+        h = comparison.held_out.get(n)
+        low, high = (None, None) if h is None else h.ci95
+        rows.append(f"| {n} | {format_value(None if h is None else h.expected_cost)} | [{format_value(low)}, "
+                    f"{format_value(high)}] | {format_value((ratios or {}).get(n))} | "
+                    f"{'—' if h is None else f'{100 * h.crash_rate:.1f} %'} | {p.trials_used} | "
+                    f"{format_value(p.cost)} |")
+    return ["| pilot | expected cost (held out) | 95 % interval | expected / oracle's | crash rate | real trials "
+            "| best trial's cost |", "|---|---:|---|---:|---:|---:|---:|", *rows, "",
+            "Expected cost: the mean real cost J of the pilot's policy flown once on each held-out wind draw (draws "
+            "no pilot learned or planned on), with the normal 95 % interval of that mean; expected / oracle's: "
+            "over the sample-average oracle's. Best trial's cost: the cheapest of the pilot's own noisy flights "
+            "(the learned pilot flew many, the oracle one), not a measure of the policy; the criteria below are "
+            "of that flight."]
+
+
 def _markdown_pilots(comparison: Comparison) -> list[str]:
     ratios = oracle_ratios(comparison)
+    if comparison.held_out:
+        return _markdown_wind_pilots(comparison, ratios)
     if ratios is None:
         return ["| pilot | real cost | real trials |", "|---|---:|---:|"] + [
             f"| {n} | {format_value(p.cost)} | {p.trials_used} |" for n, p in comparison.pilots.items()]
@@ -158,6 +193,10 @@ def markdown(comparison: Comparison, written: dict[str, Path] | None = None) -> 
         lines += _markdown_held_out(comparison)
     if comparison.learning is not None:
         lines += _markdown_learning(comparison.learning)
+        if comparison.held_out:
+            lines += ["", "In wind the learning table's real cost is the incumbent's mean over the flights of that "
+                      "iteration's common wind draws (new draws each iteration, more of them as the steps gain "
+                      "less), so it can rise; the learning curve is the best single trial so far."]
     if written:
         stems = FIGURE_STEMS + WIND_FIGURE_STEMS
         lines += ["", "## Figures", ""] + [f"![{stem}](figures/{stem}.png)" for stem in stems if stem in written]

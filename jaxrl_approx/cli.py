@@ -483,6 +483,17 @@ def _in_cli_terms(message: str) -> str:
     return message
 
 
+def _os_error_text(e: Exception, args) -> str:
+    """An error's message; a failed write (a full disk) also names the file and, in ``run``, how to go on."""
+    if not isinstance(e, OSError):
+        return str(e)
+    text = f"{e.strerror} ({e.filename})" if e.strerror and e.filename else str(e)
+    if args.command == "run":
+        text += (f"; every trial recorded so far is in {args.out}/trials: fix the cause, then continue with "
+                 "--resume")
+    return text
+
+
 def _interrupted(args, argv, signal_name: str) -> str:
     """What an interrupted command says: the signal, and for ``run`` where its trials are and how to go on."""
     if args.command != "run":
@@ -512,7 +523,7 @@ def main(argv=None) -> int:
             raise pending_interrupt()  # a signal whose KeyboardInterrupt was swallowed: never exit 0 after it
         except (UsageError, ScenarioError, DataFileError, RunDirectoryError, ValueError, OSError) as e:
             if pending_interrupt() is None:
-                print(f"jaxrl-approx: error: {_in_cli_terms(str(e))}", file=sys.stderr)
+                print(f"jaxrl-approx: error: {_in_cli_terms(_os_error_text(e, args))}", file=sys.stderr)
                 return EXIT_USAGE
             interrupt = pending_interrupt()
         except KeyboardInterrupt as e:

@@ -745,3 +745,28 @@ def test_in_wind_the_headline_is_the_held_out_expected_cost_with_its_interval():
     assert f"| learned | 107.6 | [{low}, {high}] | 1.076 | 0.0 % | 0 | 102.3 |" in md
     assert "| pilot | expected cost (held out) | 95 % interval | expected / oracle's |" in md
     assert "Best trial's cost: the cheapest of the pilot's own noisy flights" in md
+
+
+def test_a_full_disk_names_the_file_and_how_to_resume(monkeypatch, tmp_path, capsys):
+    import errno
+
+    import jaxrl_approx.pilots
+
+    out = tmp_path / "run"
+
+    def full(scenario, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(out / "trials" / "learned" / "trials" / "x.npz"))
+
+    monkeypatch.setattr(jaxrl_approx.pilots, "compare_pilots", full)
+    assert cli.main(["run", "--scenario", HOP, "--out", str(out), "--quiet"]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"No space left on device ({out}/trials/learned/trials/x.npz)" in err  # it said [Errno 28] alone
+    assert f"every trial recorded so far is in {out}/trials" in err and "--resume" in err
+
+
+def test_run_dir_of_the_wrong_type_is_named():
+    from jaxrl_approx.systems import TrialRecorder
+
+    system = JaxSystem(lambda x, u, t: x + u, np.zeros(1), 5)
+    with pytest.raises(TypeError, match="run_dir must be a folder path .* got int 5"):
+        TrialRecorder(system, lambda xs, us: 0.0, 2, run_dir=5, progress=False)

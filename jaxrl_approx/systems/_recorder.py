@@ -176,6 +176,9 @@ class TrialRecorder:
         self.budget = check_int(budget, "budget", what="real trials")
         check_trials_memory(self.budget, system.horizon, *_sizes(system))  # every trial is kept: refused up front
         self.event_costs = check_event_costs(event_costs, system)
+        if run_dir is not None and not isinstance(run_dir, (str, os.PathLike)):
+            raise TypeError(f"run_dir must be a folder path (a str or pathlib.Path), got {type(run_dir).__name__} "
+                            f"{run_dir!r}.")
         if resume and run_dir is None:
             raise ValueError("resume=True needs run_dir: the folder of the run to continue.")
         self.system, self.cost, self.name = system, cost, name

@@ -453,8 +453,8 @@ def _fly(args) -> int:
         window = FlightWindow.open(seat)
     except RuntimeError as e:
         raise UsageError(f"fly: {e}") from None
-    print("fly: up/down thrust, left/right tilt, w/s trim, q stop; the clock starts at the first key.",
-          file=sys.stderr)
+    print("fly: up/down thrust, left/right tilt, w/s trim, q stop; the clock starts at the first key. The control "
+          "file is written when the window is closed.", file=sys.stderr)
     window.show(speed=args.speed)
     return _flown(seat, args.out, evaluate_file)
 

@@ -130,3 +130,19 @@ def test_fly_without_a_screen_is_a_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "no window" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "f.dat").exists()
+
+
+def test_after_q_the_window_says_to_close_it_to_save(hop):
+    # nothing is written until the window is closed: the window says so once the flight is over (issue 36, item 12)
+    window = FlightWindow(KeyboardPilot(hop))
+    window.on_press(type("Key", (), {"key": "up"})())
+    window.step()
+    assert "close this window" not in window.ax_all.get_title()
+    window.on_press(type("Key", (), {"key": "q"})())
+    assert window.ax_all.get_title() == "flight over: close this window to write the control file"
+
+
+def test_a_window_backend_that_could_not_load_is_named(monkeypatch):
+    monkeypatch.setenv("MPLBACKEND", "QtAgg")  # the tests run on Agg: as if Qt had failed to load
+    with pytest.raises(RuntimeError, match="MPLBACKEND=QtAgg could not be used .* fell back to 'agg'"):
+        FlightWindow.check_screen()

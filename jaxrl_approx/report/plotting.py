@@ -566,6 +566,8 @@ class FlightWindow:
     def stop(self) -> None:
         if self.timer is not None:
             self.timer.stop()
+        if not self.seat.running:  # nothing is written until the window closes: say so where the pilot looks
+            self.ax_all.set_title("flight over: close this window to write the control file", fontsize="medium")
         self.update()
 
     # -- drawing ------------------------------------------------------------
@@ -592,6 +594,24 @@ class FlightWindow:
             self.fig.canvas.draw_idle()
 
     # -- on screen ----------------------------------------------------------
+    @staticmethod
+    def check_screen() -> None:
+        """Raise ``RuntimeError`` when matplotlib has no interactive backend here (no display), naming the backend
+        asked for with ``MPLBACKEND`` when matplotlib fell back from it; quick (before anything else is built)."""
+        import os
+
+        import matplotlib
+        import matplotlib.pyplot  # noqa: F401 - resolves the backend (and falls back when it cannot load)
+
+        backend = str(matplotlib.get_backend()).lower()
+        if backend in ("agg", "pdf", "ps", "svg", "cairo", "template") or "inline" in backend:
+            asked = os.environ.get("MPLBACKEND", "")
+            why = (f"MPLBACKEND={asked} could not be used (is its toolkit installed, and is there a display?), so "
+                   f"matplotlib fell back to {backend!r}" if asked and asked.lower() != backend
+                   else f"matplotlib's backend is {backend!r}")
+            raise RuntimeError(f"no window can open here ({why}); run it on a desktop, or choose a window backend "
+                               "with MPLBACKEND=TkAgg (or QtAgg).")
+
     @classmethod
     def open(cls, seat, view_m: float = 60.0) -> "FlightWindow":
         """A window on screen (``pyplot``), with matplotlib's own keys (``s`` saves, ``q`` quits...) turned off.
@@ -599,13 +619,9 @@ class FlightWindow:
         Raises:
             RuntimeError: when matplotlib has no interactive backend here (no display).
         """
-        import matplotlib
         import matplotlib.pyplot as plt
 
-        backend = str(matplotlib.get_backend()).lower()
-        if backend in ("agg", "pdf", "ps", "svg", "cairo", "template") or "inline" in backend:
-            raise RuntimeError(f"no window can open here (matplotlib's backend is {backend!r}); run it on a desktop, "
-                               "or choose a window backend with MPLBACKEND=TkAgg (or QtAgg).")
+        cls.check_screen()
         fig = plt.figure(figsize=(12.0, 7.0), layout="constrained", num="jaxrl-approx fly")
         manager = fig.canvas.manager
         if getattr(manager, "key_press_handler_id", None) is not None:

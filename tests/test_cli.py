@@ -770,3 +770,16 @@ def test_run_dir_of_the_wrong_type_is_named():
     system = JaxSystem(lambda x, u, t: x + u, np.zeros(1), 5)
     with pytest.raises(TypeError, match="run_dir must be a folder path .* got int 5"):
         TrialRecorder(system, lambda xs, us: 0.0, 2, run_dir=5, progress=False)
+
+
+def test_the_criteria_figure_shows_the_real_cost_first():
+    # metrics_table.png left out the real cost (issue 36, item 14)
+    from jaxrl_approx import report
+    from jaxrl_approx.report import plotting
+
+    comparison = synthetic_comparison()
+    rows = report.table_metrics(comparison)
+    assert list(rows["learned"])[0] == "real_cost" and rows["learned"]["real_cost"] == SPEC["learned"][0]
+    fig = plotting.plot_metrics_table(rows)
+    labels = {cell.get_text().get_text() for (_, col), cell in fig.axes[0].tables[0].get_celld().items() if col == -1}
+    assert "real cost J" in labels

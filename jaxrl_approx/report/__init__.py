@@ -14,4 +14,5 @@ from ._write import format_value as format_value
 from ._write import markdown as markdown
 from ._write import oracle_ratios as oracle_ratios
 from ._write import table as table
+from ._write import table_metrics as table_metrics
 from ._write import write as write

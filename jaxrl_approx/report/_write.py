@@ -205,6 +205,17 @@ def markdown(comparison: Comparison, written: dict[str, Path] | None = None) -> 
     return "\n".join(lines) + "\n"
 
 
+def table_metrics(comparison: Comparison) -> dict[str, dict[str, Any]]:
+    """What the criteria figure shows: each pilot's real cost first (in wind, its held-out expected cost), then
+    its criteria."""
+    def cost(name, p):
+        held = comparison.held_out.get(name)
+        return p.cost if not comparison.held_out else (None if held is None else held.expected_cost)
+
+    key = "expected_cost" if comparison.held_out else "real_cost"
+    return {n: {key: cost(n, p), **comparison.metrics[n]} for n, p in comparison.pilots.items()}
+
+
 def figures(comparison: Comparison) -> dict[str, Any]:
     """The report's figures: ``{file stem: matplotlib Figure}``; learning curves of the pilots that search."""
     from . import plotting
@@ -223,7 +234,7 @@ def figures(comparison: Comparison) -> dict[str, Any]:
     }
     if curves:
         out["learning_curves"] = plotting.plot_learning_curves(curves, oracle_cost=oracle and oracle.cost)
-    out["metrics_table"] = plotting.plot_metrics_table(dict(comparison.metrics))
+    out["metrics_table"] = plotting.plot_metrics_table(table_metrics(comparison))
     if comparison.held_out:
         out["fan"] = plotting.plot_fan(sc, {n: h.flights for n, h in comparison.held_out.items()},
                                        {n: list(h.crashed) for n, h in comparison.held_out.items()})

@@ -52,6 +52,8 @@ _CAPTION_FONTSIZE = 8.5
 _END_CAPTION = "A cross marks a crash: the flight ends there."
 
 METRIC_LABELS = {
+    "real_cost": "real cost J",
+    "expected_cost": "expected cost J (held out)",
     "stop_error": "stop error",
     "collision": "collision",
     "deviation_mean_m": "mean deviation (m)",
@@ -436,7 +438,8 @@ def plot_metrics_table(metrics: Mapping, title: str = "Evaluation criteria") -> 
     if not isinstance(metrics, Mapping) or not metrics:
         raise ValueError("metrics must be a non-empty dict {pilot name: metrics dict}.")
     names = list(metrics)
-    keys = [k for k in METRIC_KEYS if any(k in metrics[n] for n in names)]
+    first = [k for k in ("real_cost", "expected_cost") if any(k in metrics[n] for n in names)]  # the cost on top
+    keys = first + [k for k in METRIC_KEYS if any(k in metrics[n] for n in names)]
     keys += [k for n in names for k in metrics[n] if k not in keys]
     colors = pilot_colors(names)
     cells = [[_cell(metrics[n].get(k)) for n in names] for k in keys]

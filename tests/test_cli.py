@@ -783,3 +783,13 @@ def test_the_criteria_figure_shows_the_real_cost_first():
     fig = plotting.plot_metrics_table(rows)
     labels = {cell.get_text().get_text() for (_, col), cell in fig.axes[0].tables[0].get_celld().items() if col == -1}
     assert "real cost J" in labels
+
+
+def test_scenario_prints_the_true_craft(tmp_path, capsys):
+    # `scenario --scenario FILE` printed nothing of the true craft (issue 36, item 14)
+    path = tmp_path / "heavy.toml"
+    path.write_text(Path(HOP).read_text() + "\n[true_craft]\nmass_kg = 1.3\n")
+    assert cli.main(["scenario", "--scenario", str(path)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["true_craft"]["mass_kg"] == 1.3 and summary["name"] == "hop"
+    assert {"gravity_m_s2", "inertia_kg_m2", "substeps", "mismatch"} <= set(summary["true_craft"])

@@ -457,4 +457,5 @@ class Scenario:
     def summary(self) -> dict:
         return {"name": self.name, "horizon": self.horizon, "dt_s": self.dt_s,
                 "duration_s": self.horizon * self.dt_s, "reference_length_m": float(self.reference.length_m),
-                "mismatch": float(self.true.true.mismatch), "wind": self.wind_level}
+                "mismatch": float(self.true.true.mismatch), "wind": self.wind_level,
+                "true_craft": dict(self.config["true_craft"])}

@@ -746,3 +746,14 @@ def test_report_json_of_one_held_out_key_has_no_infinity():
     doc = report.as_json(ja.Comparison(sc, {"oracle": pilot}, {"oracle": {}}, {"oracle": one}))
     text = json.dumps(doc, allow_nan=False)  # raised: Infinity is not JSON
     assert json.loads(text)["methods"]["oracle"]["expected_cost_ci95"] == [None, None]
+
+
+# --------------------------------------------------------------- unclear messages (issue 36, item 9)
+@pytest.mark.parametrize("override, match", [
+    ({"deck": {"vertices": [[-20.0, 0.0], [12.0], [60.0, 0.0]]}},
+     r"'deck.vertices' must be a list of \[x_m, y_m\] pairs; item 1 is \[12.0\]"),  # NumPy's 'inhomogeneous'
+    ({"true_craft": {"mass_kg": 1e-300}}, r"'true_craft.mass_kg' = 1e-300 with .* raise true_craft.mass_kg"),
+])
+def test_scenario_errors_name_the_key_at_fault(override, match):
+    with pytest.raises(ja.ScenarioError, match=match):
+        ja.Scenario.from_file("tests/data/hop.toml").variant(**override)

@@ -181,6 +181,16 @@ def check_config(cfg: dict) -> None:
             raise ScenarioError(str(e)) from None
 
 
+def _check_vertices(vertices) -> None:
+    """``deck.vertices`` is a list of ``[x_m, y_m]`` pairs (NumPy's message for a ragged list names no key)."""
+    if not isinstance(vertices, (list, tuple)):
+        raise ScenarioError(f"scenario key 'deck.vertices' must be a list of [x_m, y_m] pairs, got {vertices!r}.")
+    for i, v in enumerate(vertices):
+        if not (isinstance(v, (list, tuple)) and len(v) == 2):
+            raise ScenarioError(f"scenario key 'deck.vertices' must be a list of [x_m, y_m] pairs; item {i} is "
+                                f"{v!r}.")
+
+
 def _check_thrust(nominal: CraftParams, true: TrueCraft) -> None:
     """Both crafts can hover within their thrust limit (the real one at its mismatch and saturation)."""
     hover = float(nominal.hover_thrust_N)
@@ -192,8 +202,11 @@ def _check_thrust(nominal: CraftParams, true: TrueCraft) -> None:
     mismatch = float(true.true.mismatch)
     for key in ("mass_kg", "inertia_kg_m2", "gravity_m_s2", "thrust_max_N", "torque_max_N_m"):
         if not e[key] > 0:
-            raise ScenarioError(f"scenario key 'true_craft.mismatch' = {mismatch:g} makes the real craft's {key} "
-                                f"{e[key]:g}; it must stay positive.")
+            own = getattr(true.true, key, None)
+            given = "" if own is None else f"scenario key 'true_craft.{key}' = {float(own):g} with "
+            raise ScenarioError(f"{given}scenario key 'true_craft.mismatch' = {mismatch:g} makes the real craft's "
+                                f"{key} {e[key]:g}; it must stay positive (raise "
+                                f"{'true_craft.' + key if own is not None else 'it'} or lower the mismatch).")
     weight = e["mass_kg"] * e["gravity_m_s2"]
     if not weight < e["thrust_max_N"]:
         raise ScenarioError(f"the real craft cannot hover: its weight (true_craft.mass_kg x true_craft.gravity_m_s2 at "
@@ -345,6 +358,7 @@ class Scenario:
         true_params = TrueCraftParams(**cfg["true_craft"])
         _check_thrust(nominal, TrueCraft(nominal, true_params))
         d = cfg["deck"]
+        _check_vertices(d["vertices"])
         deck = Deck(d["vertices"], Pad(**d["start_pad"]), Pad(**d["landing_pad"]), d["hull"])
         wp = Waypoints(cfg["waypoints"]["t_s"], cfg["waypoints"]["xy_m"])
         dt = float(cfg["craft"]["dt_s"])

@@ -752,7 +752,7 @@ def test_report_json_of_one_held_out_key_has_no_infinity():
 @pytest.mark.parametrize("override, match", [
     ({"deck": {"vertices": [[-20.0, 0.0], [12.0], [60.0, 0.0]]}},
      r"'deck.vertices' must be a list of \[x_m, y_m\] pairs; item 1 is \[12.0\]"),  # NumPy's 'inhomogeneous'
-    ({"true_craft": {"mass_kg": 1e-300}}, r"'true_craft.mass_kg' = 1e-300 with .* raise true_craft.mass_kg"),
+    ({"true_craft": {"mass_kg": 1e-300}}, r"'true_craft.mass_kg' = 1e-300 with .*\(raise true_craft.mass_kg"),
 ])
 def test_scenario_errors_name_the_key_at_fault(override, match):
     with pytest.raises(ja.ScenarioError, match=match):

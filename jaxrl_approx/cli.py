@@ -1,12 +1,14 @@
 """The ``jaxrl-approx`` command (also ``python -m jaxrl_approx``).
 
-- ``jaxrl-approx run [--out DIR] [--budget N] [--scenario FILE] [--demonstration FILE] [--resume]
+- ``jaxrl-approx run [--out DIR] [--budget N] [--scenario FILE] [--demonstration FILE] [--resume | --overwrite]
   [--wind {none,light,moderate,strong}] [--held-out-keys N]
   [--line-search {auto,parallel,sequential}] [--method {ddp,ilqr}] [...]``: every pilot on the
   scenario (the built-in default unless ``--scenario``), a summary table, and in DIR
   ``report.json``, ``report.md``, ``figures/*.png``, ``learned_controls.dat`` and ``trials/``.
   With wind the learned pilot learns noise-aware, the oracle is the sample-average oracle, and
-  every pilot is also measured on held-out wind keys.
+  every pilot is also measured on held-out wind keys. DIR is held by one command at a time and keeps
+  the run's options (``command.json``): the same command again replaces a finished run, ``--resume``
+  continues an interrupted one (with its options), ``--overwrite`` replaces any.
 - ``jaxrl-approx evaluate FILE [--scenario FILE]``: the real cost and the criteria of a control
   file (replayed on the real craft) or a state log, as JSON.
 - ``jaxrl-approx scenario [--scenario FILE] [--dump [FILE]]``: a scenario's summary, or the whole

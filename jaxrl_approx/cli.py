@@ -263,7 +263,8 @@ def _check_run(args) -> bool:
     elif recorded and not args.resume:
         same = command is not None and command["settings"] == settings
         if not (same and command.get("finished")):
-            what = "an unfinished run" if same or command is None else "a run with other options"
+            what = ("a run (of an earlier version, which kept no options)" if command is None else
+                    "an unfinished run" if same else "a run with other options")
             raise UsageError(f"{out} already holds {what} ({recorded} recorded trials): continue it with --resume, "
                              "replace it with --overwrite, or pick another --out.")
         print(f"jaxrl-approx: {out} holds a finished run with these options: replacing it with a new run "

@@ -1,12 +1,14 @@
 """The ``jaxrl-approx`` command (also ``python -m jaxrl_approx``).
 
-- ``jaxrl-approx run [--out DIR] [--budget N] [--scenario FILE] [--demonstration FILE] [--resume]
+- ``jaxrl-approx run [--out DIR] [--budget N] [--scenario FILE] [--demonstration FILE] [--resume | --overwrite]
   [--wind {none,light,moderate,strong}] [--held-out-keys N]
   [--line-search {auto,parallel,sequential}] [--method {ddp,ilqr}] [...]``: every pilot on the
   scenario (the built-in default unless ``--scenario``), a summary table, and in DIR
   ``report.json``, ``report.md``, ``figures/*.png``, ``learned_controls.dat`` and ``trials/``.
   With wind the learned pilot learns noise-aware, the oracle is the sample-average oracle, and
-  every pilot is also measured on held-out wind keys.
+  every pilot is also measured on held-out wind keys. DIR is held by one command at a time and keeps
+  the run's options (``command.json``): the same command again replaces a finished run, ``--resume``
+  continues an interrupted one (with its options), ``--overwrite`` replaces any.
 - ``jaxrl-approx evaluate FILE [--scenario FILE]``: the real cost and the criteria of a control
   file (replayed on the real craft) or a state log, as JSON.
 - ``jaxrl-approx scenario [--scenario FILE] [--dump [FILE]]``: a scenario's summary, or the whole
@@ -15,19 +17,21 @@
   keyboard in a window, in real time, and record the controls as a control file.
 
 Options are checked, and the files named read, before the scenario is built. Bad input is a
-one-line error and exit status 2; an interrupted run says how to resume (exit status 130).
+one-line error and exit status 2. SIGINT (Ctrl-C) and SIGTERM always stop a run, even where JAX would swallow
+the interrupt (checked again after every real trial); it says how to resume and exits with 130 or 143.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 from pathlib import Path
 
 EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # SIGINT (Ctrl-C); SIGTERM exits with 143, 128 + its number, as a shell reports it
 
 #: Python names in library messages, and what the command calls them.
 _CLI_TERMS = {"resume=True": "--resume", "line_search=": "--line-search ", "budget=": "--budget "}
@@ -95,9 +99,13 @@ def _run_parser(sub) -> None:
     run.add_argument("--model-free-budget", type=_positive_int, metavar="N",
                      help="real trials for model-free search (default: --budget)")
     run.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the model-free search (default: 0)")
-    run.add_argument("--resume", action="store_true",
-                     help="continue the run in --out without flying its recorded trials again (a folder with "
-                     "no recorded trial starts a new run)")
+    again = run.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue the run in --out, with its options, without flying its recorded trials "
+                       "again (a folder with no recorded trial starts a new run)")
+    again.add_argument("--overwrite", action="store_true",
+                       help="remove the run --out holds, finished or not, and start a new one (without it, a "
+                       "finished run with the same options is replaced and any other run is refused)")
     _add_scenario(run)
     run.add_argument("--wind", choices=("none", "light", "moderate", "strong"), metavar="LEVEL",
                      help="fly in wind: none, light, moderate or strong (default: the scenario's own, none for the "
@@ -179,21 +187,108 @@ def _recorded_trials(out: Path) -> int:
     return len(list((out / "trials").glob("*/trials/*.json"))) if (out / "trials").is_dir() else 0
 
 
+#: What the command writes in its ``--out`` folder: the files a new run replaces (nothing else is touched).
+RUN_FILES = ("trials", "figures", "report.json", "report.md", "learned_controls.dat", "command.json")
+#: The options a run's trials depend on: a resume must give the same ones (they are kept in command.json).
+RUN_OPTIONS = ("budget", "model_free_budget", "seed", "wind", "held_out_keys", "repeats", "line_search", "method",
+               "alphas", "min_improvement", "patience", "max_failures")
+
+
+def _file_digest(path) -> str | None:
+    import hashlib
+
+    return None if path is None else hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _settings(args) -> dict:
+    """The run's options and the SHA-256 of the files it reads (``--scenario``, ``--demonstration``)."""
+    out = {k: getattr(args, k) for k in RUN_OPTIONS}
+    out["alphas"] = list(out["alphas"])
+    out["scenario"], out["demonstration"] = _file_digest(args.scenario), _file_digest(args.demonstration)
+    return out
+
+
+def _read_command(out: Path) -> dict | None:
+    """The ``command.json`` an earlier run left in ``out`` (``None``: none, or one this version cannot read)."""
+    try:
+        rec = json.loads((out / "command.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) and isinstance(rec.get("settings"), dict) else None
+
+
+def _differences(old: dict, new: dict) -> str:
+    """The options of ``new`` that differ from the recorded ``old``, in command-line terms."""
+    out = []
+    for k in sorted(set(old) | set(new)):
+        if old.get(k) == new.get(k):
+            continue
+        if k in ("scenario", "demonstration"):
+            out.append(f"--{k} (another file, or the file changed since)")
+        else:
+            out.append(f"--{k.replace('_', '-')} {new.get(k)} (the run's: {old.get(k)})")
+    return "; ".join(out)
+
+
+def _clear_run(out: Path) -> None:
+    """Remove the files of the run ``out`` holds (:data:`RUN_FILES`), under the folder's lock."""
+    import shutil
+
+    for name in RUN_FILES:
+        p = out / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+
+
 def _check_run(args) -> bool:
-    """Check the run's files and folder before anything is built; return whether to resume."""
+    """Check the run's files and folder before anything is built, hold the folder (``args.lock``) and
+    return whether to resume; a plain rerun of a finished run with the same options replaces it."""
     _check_file(args.scenario, "--scenario", (".toml", ".json"))
     _check_file(args.demonstration, "--demonstration")
+    if not str(args.out).strip():
+        raise UsageError("--out '': give a folder name (the default is ./jaxrl-approx-run).")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: it is a file, not a folder.")
-    recorded = _recorded_trials(out)
-    if recorded and not args.resume:
-        raise UsageError(f"{out} already holds a run ({recorded} recorded trials): continue it with --resume, "
-                         "or pick another --out.")
+    from .systems import lock_folder
+
+    args.lock = lock_folder(out, "jaxrl-approx run")
+    recorded, command, settings = _recorded_trials(out), _read_command(out), _settings(args)
+    if recorded and args.overwrite:
+        print(f"jaxrl-approx: --overwrite: removing the run in {out} ({recorded} recorded trials).", file=sys.stderr)
+        _clear_run(out)
+        recorded = 0
+    elif recorded and not args.resume:
+        same = command is not None and command["settings"] == settings
+        if not (same and command.get("finished")):
+            what = ("a run (of an earlier version, which kept no options)" if command is None else
+                    "an unfinished run" if same else "a run with other options")
+            raise UsageError(f"{out} already holds {what} ({recorded} recorded trials): continue it with --resume, "
+                             "replace it with --overwrite, or pick another --out.")
+        print(f"jaxrl-approx: {out} holds a finished run with these options: replacing it with a new run "
+              "(--resume reuses its trials instead; another --out keeps it).", file=sys.stderr)
+        _clear_run(out)
+        recorded = 0
+    elif recorded and command is not None and command["settings"] != settings:
+        raise UsageError(f"--resume: {out} holds a run with other options: "
+                         f"{_differences(command['settings'], settings)}. Resume with the run's options, replace "
+                         "it with --overwrite, or pick another --out.")
     if args.resume and not recorded:
         print(f"jaxrl-approx: {out} holds no recorded trial to resume: starting a new run.", file=sys.stderr)
-        return False
-    return args.resume
+    elif args.resume:
+        print(f"jaxrl-approx: resuming the run in {out}: {recorded} recorded trials are reused, not flown again.",
+              file=sys.stderr)
+    if not recorded:
+        _write_command(out, settings, finished=False)
+    return bool(args.resume and recorded)
+
+
+def _write_command(out: Path, settings: dict, finished: bool) -> None:
+    from .core import atomic_write_json
+
+    atomic_write_json(out / "command.json", {"settings": settings, "finished": finished})
 
 
 def _learn_options(args) -> dict:
@@ -244,6 +339,7 @@ def _run(args) -> int:
     resume = _check_run(args)
     _x64()
     from . import report
+    from .core import check_interrupt
     from .craft import io as craft_io
     from .pilots import compare_pilots
 
@@ -253,6 +349,7 @@ def _run(args) -> int:
     scenario = _scenario(args.scenario)
     if args.wind is not None:
         scenario = scenario.variant(wind={"level": args.wind})
+    _check_sizes(args, scenario)
     out = Path(args.out)
     if not args.quiet:
         wind = f"; wind {scenario.wind_level}" if scenario.windy else ""
@@ -263,10 +360,25 @@ def _run(args) -> int:
                                 progress=progress, demonstration=args.demonstration,
                                 model_free_budget=args.model_free_budget, learn_options=learn_options,
                                 held_out_keys=args.held_out_keys, noise=_noise(args, scenario))
+    check_interrupt()
     written = report.write(comparison, out)
+    check_interrupt()
+    _write_command(out, _settings(args), finished=True)  # a plain rerun with these options may now replace it
     if not args.quiet:
         _summary(comparison, written, out, report)
     return 0
+
+
+def _check_sizes(args, scenario) -> None:
+    """Every pilot's trials (and, in wind, its held-out flights) against memory, before anything flies."""
+    from .core import check_trials_memory
+
+    n, m = len(scenario.x0), 2
+    check_trials_memory(args.budget, scenario.horizon, n, m, "--budget")
+    if args.model_free_budget is not None:
+        check_trials_memory(args.model_free_budget, scenario.horizon, n, m, "--model-free-budget")
+    if scenario.windy:
+        check_trials_memory(args.held_out_keys, scenario.horizon, n, m, "--held-out-keys")
 
 
 def _noise(args, scenario):
@@ -278,8 +390,13 @@ def _noise(args, scenario):
 def _summary(comparison, written, out: Path, report) -> None:
     print()
     print(report.table(comparison))
-    print("real cost: the objective J minimised (tracking, effort, smoothness, clearance, landing) on the real "
-          "flight;\n/ oracle: over the oracle's (DDP on the true simulator, a bound).")
+    if comparison.held_out:
+        print("exp. cost: the mean real cost J (tracking, effort, smoothness, clearance, landing) of each policy on "
+              "the held-out wind draws;\n/ oracle: over the sample-average oracle's; the criteria are of each "
+              "pilot's best noisy flight.")
+    else:
+        print("real cost: the objective J minimised (tracking, effort, smoothness, clearance, landing) on the real "
+              "flight;\n/ oracle: over the oracle's (DDP on the true simulator, a bound).")
     for name, h in comparison.held_out.items():
         low, high = h.ci95
         print(f"{name:<14} expected cost {h.expected_cost:.5g} [{low:.5g}, {high:.5g}], crash rate "
@@ -339,8 +456,8 @@ def _fly(args) -> int:
         window = FlightWindow.open(seat)
     except RuntimeError as e:
         raise UsageError(f"fly: {e}") from None
-    print("fly: up/down thrust, left/right tilt, w/s trim, q stop; the clock starts at the first key.",
-          file=sys.stderr)
+    print("fly: up/down thrust, left/right tilt, w/s trim, q stop; the clock starts at the first key. The control "
+          "file is written when the window is closed.", file=sys.stderr)
     window.show(speed=args.speed)
     return _flown(seat, args.out, evaluate_file)
 
@@ -369,22 +486,55 @@ def _in_cli_terms(message: str) -> str:
     return message
 
 
+def _os_error_text(e: Exception, args) -> str:
+    """An error's message; a failed write (a full disk) also names the file and, in ``run``, how to go on."""
+    if not isinstance(e, OSError):
+        return str(e)
+    text = f"{e.strerror} ({e.filename})" if e.strerror and e.filename else str(e)
+    if args.command == "run":
+        text += (f"; every trial recorded so far is in {args.out}/trials: fix the cause, then continue with "
+                 "--resume")
+    return text
+
+
+def _interrupted(args, argv, signal_name: str) -> str:
+    """What an interrupted command says: the signal, and for ``run`` where its trials are and how to go on."""
+    if args.command != "run":
+        return f"jaxrl-approx: interrupted ({signal_name})"
+    import shlex
+
+    words = list(sys.argv[1:] if argv is None else argv)
+    again = shlex.join(["jaxrl-approx", *words, *([] if "--resume" in words else ["--resume"])])
+    return (f"jaxrl-approx: interrupted ({signal_name}); every finished trial is in {args.out}/trials. "
+            f"Continue the run with --resume:\n  {again}")
+
+
 def main(argv=None) -> int:
+    """Run the command; SIGINT and SIGTERM stop it at once (exit status 130 and 143) and say how to resume."""
     args = _parser().parse_args(argv)
+    from .core import hold_signals, pending_interrupt, stop_on_signals
     from .craft import ScenarioError
     from .craft.io import DataFileError
     from .systems import RunDirectoryError
 
-    try:
-        return _COMMANDS[args.command](args)
-    except (UsageError, ScenarioError, DataFileError, RunDirectoryError, ValueError, OSError) as e:
-        print(f"jaxrl-approx: error: {_in_cli_terms(str(e))}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        where = getattr(args, "out", None) if args.command == "run" else None
-        hint = f"; every finished trial is in {where}/trials — continue with --resume" if where else ""
-        print(f"\njaxrl-approx: interrupted{hint}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    with stop_on_signals(), contextlib.ExitStack() as held:
+        held.callback(lambda: getattr(args, "lock", None) and args.lock.release())  # the --out folder's lock
+        try:
+            code = _COMMANDS[args.command](args)
+            if pending_interrupt() is None:
+                return code
+            raise pending_interrupt()  # a signal whose KeyboardInterrupt was swallowed: never exit 0 after it
+        except (UsageError, ScenarioError, DataFileError, RunDirectoryError, ValueError, OSError) as e:
+            if pending_interrupt() is None:
+                print(f"jaxrl-approx: error: {_in_cli_terms(_os_error_text(e, args))}", file=sys.stderr)
+                return EXIT_USAGE
+            interrupt = pending_interrupt()
+        except KeyboardInterrupt as e:
+            interrupt = pending_interrupt() or e
+        hold_signals()
+        name = getattr(interrupt, "signal_name", "SIGINT")
+        print(f"\n{_interrupted(args, argv, name)}", file=sys.stderr)
+        return getattr(interrupt, "exit_status", EXIT_INTERRUPTED)
 
 
 if __name__ == "__main__":

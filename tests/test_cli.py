@@ -113,8 +113,8 @@ def test_interrupted_run_resumes_without_repeating_trials(tmp_path, monkeypatch,
                                    rtol=1e-10)
     learned_total = full["learning"]["trials_used"]
     # every pilot that flies goes through a trial recorder (the autopilot too); approx_model is learned's trial 0
-    assert ran["n"] == (learned_total - recorded) + full["methods"]["oracle"]["trials"] + full["methods"]["model_free"]["trials"] \
-        + full["methods"]["autopilot"]["trials"]
+    assert ran["n"] == (learned_total - recorded) + full["methods"]["oracle"]["trials"] \
+        + full["methods"]["model_free"]["trials"] + full["methods"]["autopilot"]["trials"]
 
 
 @pytest.mark.parametrize(
@@ -213,8 +213,16 @@ def test_the_autopilot_flight_is_recorded_and_resumes_without_flying_again(finis
 
 
 def test_a_pilot_added_to_the_list_is_flown_after_those_it_uses_and_reported(tmp_path):
-    from jaxrl_approx import ApproxModelPilot, LearnedPilot, Pilot, PilotResult, Policy, Scenario, compare_pilots
-    from jaxrl_approx import report
+    from jaxrl_approx import (
+        ApproxModelPilot,
+        LearnedPilot,
+        Pilot,
+        PilotResult,
+        Policy,
+        Scenario,
+        compare_pilots,
+        report,
+    )
     from jaxrl_approx.pilots import fly_once
 
     class ReplayLearned(Pilot):
@@ -244,7 +252,7 @@ def test_a_pilot_added_to_the_list_is_flown_after_those_it_uses_and_reported(tmp
 
 NAN, INF = float("nan"), float("inf")
 SPEC = {  # name: (real cost, trials, metrics); the metrics mix NumPy and Python scalars, NaN and inf
-    "approx_model": (1.4217e5, 1, {"stop_error": np.bool_(True), "collision": True, "deviation_mean_m": np.float64(10.123456),
+    "approx_model": (1.4217e5, 1, {"stop_error": np.bool_(True), "collision": True, "deviation_mean_m": np.float64(10.123456),  # noqa: E501
                                    "deviation_max_m": 22.53, "mean_jerk_m_s3": np.float32(2.328), "work_thrust_J": INF,
                                    "work_torque_J": 123456.789, "duration_s": np.int64(12), "length_m": 60.0,
                                    "theta_std_rad": NAN, "omega_std_rad_s": 1e-7, "landing_error_m": 21.75}),
@@ -309,15 +317,15 @@ TABLE = [  # at most 100 columns (issue 13); no "/ oracle" column without an ora
     "autopilot               —      1        no          10           2           3          6",
 ]
 MARKDOWN = [
-    "# jaxrl_approx report: scenario `hop`", "", "Horizon 120 steps of 0.1 s; reference 50.1 m; model mismatch scale 1.",
+    "# jaxrl_approx report: scenario `hop`", "", "Horizon 120 steps of 0.1 s; reference 50.1 m; model mismatch scale 1.",  # noqa: E501
     "", "## Pilots", "", "| pilot | real cost | real trials |", "|---|---:|---:|", "| approx_model | 1.422e+05 | 1 |",
     "| learned | 262.1 | 4 |", "| autopilot | — | 1 |", "", "## Criteria (thesis, chapter 5)", "",
     "| criterion | approx_model | learned | autopilot |", "|---|---:|---:|---:|", "| stop_error | yes | no | no |",
-    "| collision | yes | no | no |", "| deviation_mean_m | 10.12 | 0.3 | 1 |", "| deviation_max_m | 22.53 | 1.113 | 2 |",
-    "| mean_jerk_m_s3 | 2.328 | 0.3006 | 3 |", "| work_thrust_J | — | 1e+05 | 4 |", "| work_torque_J | 1.235e+05 | 0 | 5 |",
+    "| collision | yes | no | no |", "| deviation_mean_m | 10.12 | 0.3 | 1 |", "| deviation_max_m | 22.53 | 1.113 | 2 |",  # noqa: E501
+    "| mean_jerk_m_s3 | 2.328 | 0.3006 | 3 |", "| work_thrust_J | — | 1e+05 | 4 |", "| work_torque_J | 1.235e+05 | 0 | 5 |",  # noqa: E501
     "| duration_s | 12 | 12 | 6 |", "| length_m | 60 | 59.9 | 7 |", "| theta_std_rad | — | 0.01 | 8 |",
     "| omega_std_rad_s | 1e-07 | 0.02 | 9 |", "| landing_error_m | 21.75 | 0.1205 | 10 |", "", "## Learning", "",
-    "4 real trials, 2 iterations, stopped: budget.", "", "| iteration | trials | real cost | alpha |", "|---:|---:|---:|---:|",
+    "4 real trials, 2 iterations, stopped: budget.", "", "| iteration | trials | real cost | alpha |", "|---:|---:|---:|---:|",  # noqa: E501
     "| 0 | 1 | 1.422e+05 | — |", "| 1 | 3 | 300.5 | 0.5 |", "| 2 | 4 | 262.1 | 1 |",
 ]
 FIGURES_MD = ["", "## Figures", "", "![deck](figures/deck.png)", "![learning_curves](figures/learning_curves.png)",
@@ -383,7 +391,7 @@ def test_learning_options_and_progress_reach_the_pilots(no_flying, tmp_path):
 
 @pytest.mark.parametrize("argv, needle", [
     (["--line-search", "zigzag"], "invalid choice"), (["--method", "newton"], "invalid choice"),
-    (["--alphas", "1,0"], "(0, 1]"), (["--patience", "0"], "positive integer"), (["--progress", "--quiet"], "not allowed"),
+    (["--alphas", "1,0"], "(0, 1]"), (["--patience", "0"], "positive integer"), (["--progress", "--quiet"], "not allowed"),  # noqa: E501
 ])
 def test_bad_learning_options_exit_2_before_anything_is_built(argv, needle, capsys):
     with pytest.raises(SystemExit) as e:
@@ -436,7 +444,7 @@ def test_the_report_gives_the_ratio_to_the_oracle_and_the_table_fits_100_columns
     assert "| pilot | real cost | cost / oracle | real trials |" in md
     from jaxrl_approx import report as rep
 
-    assert f"| learned | {rep.format_value(report['methods']['learned']['real_cost'])} | {rep.format_value(ratio)} |" in md
+    assert f"| learned | {rep.format_value(report['methods']['learned']['real_cost'])} | {rep.format_value(ratio)} |" in md  # noqa: E501
     table = rep.table(synthetic_comparison())
     assert max(len(line) for line in table.splitlines()) <= 100
 
@@ -517,3 +525,271 @@ def test_a_second_run_loads_compiled_programs_from_the_cache(tmp_path):
     second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert second.returncode == 0 and second.stdout == first.stdout
     assert sorted(p.name for p in (tmp_path / "xla").iterdir()) == entries  # nothing new to compile
+
+
+# -------------------------------------------------------------- signals stop a real run (issue 36, item 5)
+def _learned_trials(out: Path) -> int:
+    return len(list((out / "trials" / "learned" / "trials").glob("*.json")))
+
+
+def _all_trials(out: Path) -> int:
+    return len(list((out / "trials").glob("*/trials/*.json")))
+
+
+#: Moments of a real run to signal it at: once the first trial is recorded, a few trials on, while the later
+#: pilots fly, and while the report is written.
+MOMENTS = {
+    "first_trial": lambda out: _learned_trials(out) >= 1,
+    "third_trial": lambda out: _all_trials(out) >= 3,
+    "later_pilots": lambda out: (out / "trials" / "model_free").is_dir(),
+    "report": lambda out: (out / "figures").is_dir(),
+}
+
+
+def signalled_run(out: Path, signum: int, moment: str, extra=()):
+    """Start ``R`` (the hop, budget 4, --quiet) as a subprocess, send ``signum`` at ``moment``; ``(rc, stderr)``,
+    or ``None`` when the run ended before the moment came."""
+    import os
+    import signal as sig
+    import subprocess
+    import sys
+    import time
+
+    argv = ["run", "--scenario", HOP, "--budget", "4", "--quiet", "--out", str(out), *extra]
+    child = subprocess.Popen([sys.executable, "-m", "jaxrl_approx", *argv], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, env={**os.environ})
+    try:
+        deadline = time.monotonic() + 600
+        while child.poll() is None and not MOMENTS[moment](out) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if child.poll() is not None:
+            return None
+        child.send_signal(signum)
+        _, err = child.communicate(timeout=300)
+        return child.returncode, err, sig.Signals(signum).name
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+
+
+def check_signalled(result, out: Path) -> None:
+    assert result is not None, "the run ended before the moment came"
+    rc, err, name = result
+    assert rc == {"SIGINT": 130, "SIGTERM": 143}[name], err
+    assert f"interrupted ({name})" in err and f"{out}/trials" in err and "--resume" in err, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+
+
+def test_sigint_stops_a_real_run_and_says_how_to_resume(tmp_path):
+    import signal
+
+    out = tmp_path / "run"
+    check_signalled(signalled_run(out, signal.SIGINT, "first_trial"), out)
+    assert 1 <= _learned_trials(out) <= 4 and not (out / "report.json").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("moment", sorted(MOMENTS))
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_a_signal_at_any_moment_stops_a_real_run_and_the_resume_finishes_it(tmp_path, moment, signame, finished_run):
+    import signal
+
+    out = tmp_path / "run"
+    check_signalled(signalled_run(out, getattr(signal, signame), moment), out)
+    assert cli.main(["run", "--scenario", HOP, "--budget", "4", "--quiet", "--out", str(out), "--resume"]) == 0
+    resumed, full = (json.loads((d / "report.json").read_text()) for d in (out, finished_run))
+    assert resumed["learning"]["trials_used"] == full["learning"]["trials_used"]
+    assert {k: m["trials"] for k, m in resumed["methods"].items()} == {k: m["trials"] for k, m in
+                                                                       full["methods"].items()}
+
+
+def _swallowed_sigint():
+    """SIGINT delivered inside a garbage-collection callback, as XLA's is: Python prints 'Exception ignored in'
+    and drops the KeyboardInterrupt."""
+    import gc
+    import os
+    import signal
+
+    def callback(phase, info):
+        if phase == "start":
+            gc.callbacks.remove(callback)
+            os.kill(os.getpid(), signal.SIGINT)  # the handler runs here, inside the callback
+
+    gc.callbacks.append(callback)
+    gc.collect()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the swallowed interrupt itself
+def test_a_sigint_swallowed_by_a_gc_callback_still_stops_the_run(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    original = JaxSystem.run
+    calls = {"n": 0}
+
+    def interrupted_once(self, policies, *args, **kwargs):
+        calls["n"] += len(policies)
+        if calls["n"] == 2:
+            _swallowed_sigint()  # the run goes on from here unless something checks
+        return original(self, policies, *args, **kwargs)
+
+    monkeypatch.setattr(JaxSystem, "run", interrupted_once)
+    code = cli.main(["run", "--scenario", HOP, "--budget", "4", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 130 and "interrupted (SIGINT)" in err and "--resume" in err
+    assert calls["n"] == 2 and _learned_trials(out) == 2  # stopped at the trial it was flying
+    assert not (out / "report.json").exists()
+
+
+# ----------------------------------------------- a second run in the same folder (issue 36, items 10 and 4)
+def _copy(finished_run, tmp_path) -> Path:
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    return out
+
+
+def test_the_readme_s_second_run_in_the_same_folder_replaces_the_finished_one(finished_run, tmp_path, capsys):
+    # the README runs `jaxrl-approx run` twice in one folder (the second loads the compiled solvers): the
+    # second was refused because the folder held a run
+    out = _copy(finished_run, tmp_path)
+    (out / "figures" / "deck.png").unlink()  # gone from the old run: the new run writes its own
+    (out / "notes.txt").write_text("mine")  # a file the command did not write is left alone
+    argv = ["run", "--scenario", HOP, "--budget", "4", "--out", str(out), "--quiet"]
+    assert cli.main(argv) == 0
+    err = capsys.readouterr().err
+    assert "holds a finished run with these options: replacing it" in err
+    again, first = (json.loads((d / "report.json").read_text()) for d in (out, finished_run))
+    assert {k: (m["real_cost"], m["trials"]) for k, m in again["methods"].items()} == \
+        {k: (m["real_cost"], m["trials"]) for k, m in first["methods"].items()}
+    assert _learned_trials(out) == first["learning"]["trials_used"] and (out / "figures" / "deck.png").is_file()
+    assert (out / "notes.txt").read_text() == "mine"
+    assert json.loads((out / "command.json").read_text())["finished"] is True
+
+
+def test_a_resume_with_other_options_is_refused_naming_them(finished_run, tmp_path, capsys):
+    out = _copy(finished_run, tmp_path)
+    before = sorted(p.name for p in (out / "trials" / "learned" / "trials").iterdir())
+    argv = ["run", "--scenario", HOP, "--budget", "6", "--seed", "1", "--out", str(out), "--quiet", "--resume"]
+    assert cli.main(argv) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "--budget 6 (the run's: 4)" in err and "--seed 1 (the run's: 0)" in err and "--overwrite" in err
+    other = tmp_path / "other.toml"
+    other.write_text(Path(HOP).read_text().replace('name = "hop"', 'name = "hop2"'))
+    assert cli.main(["run", "--scenario", str(other), "--budget", "4", "--out", str(out), "--resume"]) == 2
+    assert "--scenario (another file, or the file changed since)" in capsys.readouterr().err
+    # a plain run with other options does not replace the finished run either
+    assert cli.main(["run", "--scenario", HOP, "--budget", "6", "--out", str(out), "--quiet"]) == cli.EXIT_USAGE
+    assert "a run with other options" in capsys.readouterr().err
+    assert sorted(p.name for p in (out / "trials" / "learned" / "trials").iterdir()) == before
+
+
+def test_overwrite_removes_the_run_and_the_out_folder_is_held_by_one_command(no_flying, finished_run, tmp_path,
+                                                                              capsys):
+    from jaxrl_approx.systems import lock_folder
+
+    out = _copy(finished_run, tmp_path)
+    held = lock_folder(out, "another command")
+    assert cli.main(["run", "--scenario", HOP, "--out", str(out), "--resume"]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "in use by another run" in err and "(another command)" in err
+    held.release()
+    # no_flying stops the command where the pilots would fly: the old run is gone, a new one is recorded
+    assert cli.main(["run", "--scenario", HOP, "--out", str(out), "--overwrite"]) == cli.EXIT_INTERRUPTED
+    assert "--overwrite: removing the run" in capsys.readouterr().err
+    assert not (out / "trials").exists() and not (out / "report.json").exists()
+    assert json.loads((out / "command.json").read_text())["finished"] is False
+    assert no_flying["resume"] is False
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--out", str(out), "--overwrite", "--resume"])
+    assert "not allowed" in capsys.readouterr().err
+    assert cli.main(["run", "--out", "", "--quiet"]) == cli.EXIT_USAGE
+    assert "--out '': give a folder name" in capsys.readouterr().err
+
+
+def test_sizes_beyond_memory_are_refused_before_anything_flies(no_flying, tmp_path, capsys):
+    # --budget 99999999999999999999 flew model-free for ever; --held-out-keys had no bound (issue 36, item 6)
+    for argv, needle in ((["--budget", "99999999999999999999"], "--budget = 99,999,999,999,999,999,999 real trials"),
+                         (["--model-free-budget", "10000000000"], "--model-free-budget = 10,000,000,000"),
+                         (["--wind", "light", "--held-out-keys", "10000000000"], "--held-out-keys = 10,000,000,000")):
+        assert cli.main(["run", "--scenario", HOP, "--out", str(tmp_path / "o"), "--quiet", *argv]) == cli.EXIT_USAGE
+        err = capsys.readouterr().err
+        assert needle in err and "of memory" in err, err
+    assert not no_flying  # compare_pilots was never called
+
+
+# ---------------------------------------------------- the wind report's headline (issue 36, item 2)
+def test_in_wind_the_headline_is_the_held_out_expected_cost_with_its_interval():
+    from jaxrl_approx import Comparison, PilotResult, Scenario, Trajectory, report
+    from jaxrl_approx.pilots import HeldOut
+
+    sc = Scenario.from_file(HOP).variant(wind={"level": "moderate"})
+    traj = Trajectory(xs=np.zeros((121, 6)), us=np.zeros((120, 2)))
+    # the learned pilot's best of 30 noisy flights is as cheap as the oracle's one flight (1.023x in the
+    # issue's run); on the held-out draws its policy costs 1.076x the oracle's
+    pilots = {"learned": PilotResult("learned", None, 102.3, traj, []), "oracle": PilotResult("oracle", None, 100.0,
+                                                                                             traj, [])}
+    rng = np.random.default_rng(0)
+    noise = rng.standard_normal(40)
+    noise = (noise - noise.mean()) / noise.std(ddof=1)
+    held = {n: HeldOut(costs=mean + 5.0 * noise, crashed=np.zeros(40, bool), flights=[traj.xs] * 40,
+                       keys=np.zeros((40, 2))) for n, mean in (("learned", 107.6), ("oracle", 100.0))}
+    comparison = Comparison(sc, pilots, {"learned": {}, "oracle": {}}, held)
+    assert report.oracle_ratios(comparison)["learned"] == pytest.approx(1.076, rel=1e-12)
+    table = report.table(comparison).splitlines()
+    assert table[0].split()[:3] == ["pilot", "exp.", "cost"]
+    assert table[2].split()[:3] == ["learned", "107.6", "1.076"]
+    md = report.markdown(comparison)
+    half = 1.96 * 5.0 / np.sqrt(40)
+    low, high = report.format_value(107.6 - half), report.format_value(107.6 + half)
+    assert f"| learned | 107.6 | [{low}, {high}] | 1.076 | 0.0 % | 0 | 102.3 |" in md
+    assert "| pilot | expected cost (held out) | 95 % interval | expected / oracle's |" in md
+    assert "Best trial's cost: the cheapest of the pilot's own noisy flights" in md
+
+
+def test_a_full_disk_names_the_file_and_how_to_resume(monkeypatch, tmp_path, capsys):
+    import errno
+
+    import jaxrl_approx.pilots
+
+    out = tmp_path / "run"
+
+    def full(scenario, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(out / "trials" / "learned" / "trials" / "x.npz"))
+
+    monkeypatch.setattr(jaxrl_approx.pilots, "compare_pilots", full)
+    assert cli.main(["run", "--scenario", HOP, "--out", str(out), "--quiet"]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"No space left on device ({out}/trials/learned/trials/x.npz)" in err  # it said [Errno 28] alone
+    assert f"every trial recorded so far is in {out}/trials" in err and "--resume" in err
+
+
+def test_run_dir_of_the_wrong_type_is_named():
+    from jaxrl_approx.systems import TrialRecorder
+
+    system = JaxSystem(lambda x, u, t: x + u, np.zeros(1), 5)
+    with pytest.raises(TypeError, match="run_dir must be a folder path .* got int 5"):
+        TrialRecorder(system, lambda xs, us: 0.0, 2, run_dir=5, progress=False)
+
+
+def test_the_criteria_figure_shows_the_real_cost_first():
+    # metrics_table.png left out the real cost (issue 36, item 14)
+    from jaxrl_approx import report
+    from jaxrl_approx.report import plotting
+
+    comparison = synthetic_comparison()
+    rows = report.table_metrics(comparison)
+    assert list(rows["learned"])[0] == "real_cost" and rows["learned"]["real_cost"] == SPEC["learned"][0]
+    fig = plotting.plot_metrics_table(rows)
+    labels = {cell.get_text().get_text() for (_, col), cell in fig.axes[0].tables[0].get_celld().items() if col == -1}
+    assert "real cost J" in labels
+
+
+def test_scenario_prints_the_true_craft(tmp_path, capsys):
+    # `scenario --scenario FILE` printed nothing of the true craft (issue 36, item 14)
+    path = tmp_path / "heavy.toml"
+    path.write_text(Path(HOP).read_text() + "\n[true_craft]\nmass_kg = 1.3\n")
+    assert cli.main(["scenario", "--scenario", str(path)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["true_craft"]["mass_kg"] == 1.3 and summary["name"] == "hop"
+    assert {"gravity_m_s2", "inertia_kg_m2", "substeps", "mismatch"} <= set(summary["true_craft"])

@@ -466,7 +466,8 @@ def test_a_float32_start_and_a_float64_model_solve_in_float64_and_a_narrowing_mo
     for call in (lambda: ddp.solve(narrowing, l, lf, jnp.zeros(1), jnp.zeros((8, 1))),
                  lambda: ddp.solve_batch(narrowing, l, lf, jnp.zeros((2, 1)), jnp.zeros((8, 1))),
                  lambda: ja.ControlProblem(narrowing, l, lf, jnp.zeros(1), jnp.zeros((8, 1)))):
-        with pytest.raises(ValueError, match=r"returns float32 for a state of float64 .* jnp.asarray\(x_next, x.dtype\)"):
+        match = r"returns float32 for a state of float64 .* jnp.asarray\(x_next, x.dtype\)"
+        with pytest.raises(ValueError, match=match):
             call()
 
 
@@ -557,3 +558,244 @@ def test_control_files_take_plain_numbers_only(tmp_path, field, hint):
     p.write_text("# dt_s = 1_0\n0 9 0\n")
     with pytest.raises(DataFileError, match="line 1: header dt_s"):
         read_controls(p)
+
+
+# ------------------------------------------------- a resumed run reports every trial it recorded
+def _lq():
+    """A small linear problem whose input gain is learnable and whose real system has a push the gain cannot
+    explain: pi0, then a re-plan of the fitted model that flies worse and is rejected, then line searches."""
+    import equinox as eqx
+
+    a, b_model, b_true = jnp.array([[1.0, 0.1], [0.0, 1.0]]), jnp.array([[0.005], [0.1]]), jnp.array([[0.008], [0.16]])
+    goal = jnp.array([1.0, 0.0])
+
+    class GainModel(eqx.Module):
+        gain: object
+
+        def __call__(self, x, u, t):
+            return a @ x + self.gain * b_model @ u
+
+    def pushed(x, u, t):
+        return a @ x + b_true @ u + jnp.array([0.0, 0.05]) * jnp.sin(0.3 * t)
+
+    problem = ja.ControlProblem(GainModel(jnp.asarray(1.0)), lambda x, u, t: (x - goal) @ (x - goal) + 0.1 * u @ u,
+                                lambda x: 10.0 * (x - goal) @ (x - goal), jnp.zeros(2), jnp.zeros((30, 1)),
+                                learnable=lambda m: m.gain)
+    return problem, JaxSystem(pushed, jnp.zeros(2), 30)
+
+
+def _counts(res) -> tuple:
+    return (res.trials_used, len(res.trials), res.stop_reason, [t.label for t in res.trials],
+            [t.accepted for t in res.trials], [row["trials"] for row in res.history], res.cost)
+
+
+@pytest.mark.parametrize("budget", [2, 4])
+def test_a_resumed_run_reports_every_trial_it_recorded(tmp_path, budget, monkeypatch):
+    # budget 2: pi0, then a rejected re-plan with nothing left for the line search; the saved state counted 1
+    # trial of 2, so a resume reported 1 while trial 000001 stayed on disk (issue 36, item 1)
+    problem, system = _lq()
+    whole = ja.learn(problem, system, budget=budget, progress=False, run_dir=tmp_path / "whole")
+    assert whole.trials[1].label == "replan" and not whole.trials[1].accepted
+    again = ja.learn(problem, system, budget=budget, progress=False, run_dir=tmp_path / "whole", resume=True)
+    assert _counts(again) == _counts(whole)
+    saved = json.loads((tmp_path / "whole" / "state" / "state.json").read_text())["state"]["learn_state"]
+    assert saved["trials"] == whole.trials_used == len(list((tmp_path / "whole" / "trials").glob("*.json")))
+    write = RunDirectory.write_trial
+    for killed_at in range(whole.trials_used):  # killed just after each recorded trial, then resumed
+        run_dir = tmp_path / f"killed{killed_at}"
+
+        def dying(self, index, arrays, summary, at=killed_at):
+            write(self, index, arrays, summary)
+            if index == at:
+                raise KeyboardInterrupt
+
+        monkeypatch.setattr(RunDirectory, "write_trial", dying)
+        with pytest.raises(KeyboardInterrupt):
+            ja.learn(problem, system, budget=budget, progress=False, run_dir=run_dir)
+        monkeypatch.setattr(RunDirectory, "write_trial", write)
+        resumed = ja.learn(problem, system, budget=budget, progress=False, run_dir=run_dir, resume=True)
+        assert _counts(resumed) == _counts(whole), f"killed after trial {killed_at}"
+
+
+# ------------------------------------------- a resume checks what it resumes against (issue 36, item 4)
+def test_a_resume_on_other_real_dynamics_another_x0_or_a_smaller_budget_is_refused(tmp_path):
+    record(tmp_path)
+    other = (JaxSystem(lambda x, u, t: x + 0.1 * u + 0.06, X0, H), r"its step 0 went to \[0.1\], these dynamics give "
+             r"\[0.11\] \(other real dynamics\)")
+    moved = (JaxSystem(real, X0 + 0.5, H), r"it starts at \[0.0\], this system at \[0.5\] \(another x0\)")
+    for system, match in (other, moved):
+        rec = TrialRecorder(system, cost, 4, run_dir=tmp_path, resume=True, progress=False)
+        with pytest.raises(RunDirectoryError, match="000000.json was not flown on this real system: " + match):
+            rec.run([policy(0.5)])
+        rec.close()
+    with pytest.raises(RunDirectoryError, match="holds 2 recorded trials, more than the budget of 1"):
+        TrialRecorder(JaxSystem(real, X0, H), cost, 1, run_dir=tmp_path, resume=True, progress=False)
+    assert [t.cost for t in resume(tmp_path)] == [t.cost for t in record(tmp_path / "again")]  # the same: resumed
+
+
+def test_learn_resumed_on_other_real_dynamics_is_refused_not_the_old_result(tmp_path):
+    problem, system = _lq()
+    ja.learn(problem, system, budget=3, progress=False, run_dir=tmp_path)
+    other = JaxSystem(lambda x, u, t: system.dynamics(x, u, t) + 1e-3, jnp.zeros(2), 30)
+    with pytest.raises(RunDirectoryError, match="not flown on this real system: its step 0"):
+        ja.learn(problem, other, budget=3, progress=False, run_dir=tmp_path, resume=True)
+
+
+# ------------------------------------------------------ every size checked up front (issue 36, item 6)
+def test_sizes_that_cannot_fit_in_memory_are_refused_up_front():
+    from jaxrl_approx.core import ResourceError
+
+    with pytest.raises(ResourceError, match="max_iter = 1,000,000,000,000 .* lower max_iter"):
+        ddp.DDP(max_iter=10**12)  # hung at 0 % CPU
+    with pytest.raises(ResourceError, match="max_iter = 1,000,000,000 "):
+        ddp.ILQR(max_iter=10**9)  # a raw 48 GB RESOURCE_EXHAUSTED
+    assert ddp.DDP(max_iter=10**5).max_iter == 10**5
+    with pytest.raises(ResourceError, match="budget = 99,999,999,999,999,999,999 real trials .* lower budget"):
+        TrialRecorder(JaxSystem(real, X0, H), cost, 99999999999999999999, progress=False)
+    sc = ja.Scenario.from_file("tests/data/hop.toml")
+    with pytest.raises(ja.ScenarioError, match=r"substeps must be an integer .* in \[1, 256\], got 1000000000"):
+        sc.variant(true_craft={"substeps": 10**9})
+    assert sc.variant(true_craft={"substeps": 256}).true.true.substeps == 256
+    keys = np.broadcast_to(np.zeros(2, np.uint32), (10**8, 2))  # no memory of its own
+    with pytest.raises(ResourceError, match="budget = 100,000,000 real trials"):
+        ja.pilots.held_out(policy(0.5), ja.ControlProblem(real, lambda x, u, t: x @ x, lambda x: x @ x, X0,
+                                                          jnp.zeros((H, 1))), JaxSystem(real, X0, H), keys)
+    with pytest.raises(ValueError, match="held_out needs at least one key"):
+        ja.pilots.held_out(policy(0.5), None, JaxSystem(real, X0, H), np.zeros((0, 2), np.uint32))
+
+
+def test_a_black_box_step_that_never_returns_times_out():
+    import threading
+
+    from jaxrl_approx.systems import StepTimeout
+
+    never = threading.Event()
+    state = {}
+
+    def reset():
+        state["t"] = 0
+        return np.zeros(1)
+
+    def step(u):
+        state["t"] += 1
+        if state["t"] == 3:
+            never.wait()  # hangs for ever
+        return np.full(1, 0.1 * state["t"])
+
+    box = BlackBoxSystem(reset, step, H, step_timeout=0.2)
+    t = time.perf_counter()
+    with pytest.raises(StepTimeout, match=r"step\(u\) did not return within step_timeout=0.2 s"):
+        box.run([policy(0.5)])
+    assert time.perf_counter() - t < 30
+    with pytest.raises(StepTimeout, match="unusable"):
+        box.run([policy(0.5)])
+    never.set()
+    timed, plain = Counting(), Counting()
+    timed = BlackBoxSystem(timed._reset, timed._step, H, step_timeout=5.0)
+    (a,), (b,) = timed.run([policy(0.5)]), plain.run([policy(0.5)])
+    np.testing.assert_array_equal(a.xs, b.xs)
+    with pytest.raises(ValueError, match="step_timeout"):
+        BlackBoxSystem(reset, step, H, step_timeout=0.0)
+
+
+# -------------------------------------- silent wrong results and raw tracebacks (issue 36, items 7 and 8)
+@pytest.mark.parametrize("make", ["jax", "black_box"])
+def test_an_empty_or_nan_box_and_complex_numbers_are_refused(make):
+    def build(**box):
+        if make == "jax":
+            return JaxSystem(real, X0, H, **box)
+        return BlackBoxSystem(lambda: np.zeros(1), lambda u: np.zeros(1), H, **box)
+
+    with pytest.raises(ValueError, match=r"lower > upper at index \[0\] \(1 > -1\): the box is empty there"):
+        build(lower=jnp.ones(1), upper=-jnp.ones(1))  # learned to 38.7 against 2.96
+    with pytest.raises(ValueError, match=r"lower > upper at index \[3, 0\]"):
+        build(lower=jnp.zeros(1), upper=jnp.ones((H, 1)).at[3].set(-1.0))
+    with pytest.raises(ValueError, match=r"lower holds NaN at \[0\]; give a number \(-inf for no bound\)"):
+        build(lower=jnp.full(1, jnp.nan), upper=jnp.ones(1))  # stopped as nonfinite_trial, naming nothing
+    with pytest.raises(ValueError, match="upper must be real numbers"):
+        build(upper=np.ones(1) + 1j)
+    assert build(lower=-jnp.ones(1), upper=jnp.ones(1)).lower.tolist() == [-1.0]
+
+
+def test_a_float_crash_test_a_complex_start_and_a_complex_step_are_refused():
+    with pytest.raises(ValueError, match="crashed\\(x\\) must return a boolean .* got float64"):
+        JaxSystem(real, X0, H, crashed=lambda x: x[0] - 0.3)  # every trial 'crashed' at step 0
+    with pytest.raises(ValueError, match="x0 must be real numbers, got complex"):
+        JaxSystem(real, X0 + 1j, H)
+    box = BlackBoxSystem(lambda: np.zeros(1), lambda u: np.zeros(1) + 1j, H)
+    with pytest.raises(ValueError, match="step\\(u\\) returned a complex state at step 0"):
+        box.run([policy(0.5)])
+    with pytest.raises(TypeError, match="BlackBoxSystem.run takes a list of policies .* got an item of type ndarray"):
+        box.run([np.zeros((H, 1))])
+
+
+def test_costs_that_are_complex_or_integer_are_refused_by_name():
+    f, lf = (lambda x, u, t: x + u), (lambda x: x @ x)
+    with pytest.raises(ValueError, match="running_cost\\(x, u, t\\) returns complex128; it must return a real cost"):
+        ja.ControlProblem(f, lambda x, u, t: (x @ x + u @ u) * (1 + 1j), lf, X0, jnp.zeros((H, 1)))
+    with pytest.raises(ValueError, match="terminal_cost\\(x\\) returns int"):
+        ja.ControlProblem(f, lambda x, u, t: x @ x, lambda x: jnp.sum(x > 0), X0, jnp.zeros((H, 1)))
+    with pytest.raises(ValueError, match="dynamics\\(x, u, t\\) returns complex128"):
+        ja.ControlProblem(lambda x, u, t: x + u * 1j, lambda x, u, t: x @ x, lf, X0, jnp.zeros((H, 1)))
+
+
+def test_learn_with_something_else_than_a_system_or_a_learning_solver_is_a_clear_type_error():
+    problem = ja.ControlProblem(real, lambda x, u, t: (x[0] - 1) ** 2 + 0.1 * u @ u, lambda x: (x[0] - 1) ** 2, X0,
+                                jnp.zeros((H, 1)))
+    with pytest.raises(TypeError, match="real system must be a JaxSystem, BlackBoxSystem or GymnasiumSystem .* got "
+                                        "object"):
+        ja.learn(problem, object(), budget=2, progress=False)
+    with pytest.raises(TypeError, match=r"solver must be a jaxrl_approx.learning.BiasCorrectedDDP, got DDP \(a DDP "
+                                        r"solver is the plan's: BiasCorrectedDDP\(plan=DDP\(...\)\)\)"):
+        ja.learn(problem, JaxSystem(real, X0, H), budget=2, progress=False, solver=ddp.DDP())
+
+
+def test_a_discrete_gymnasium_environment_is_refused():
+    gym = pytest.importorskip("gymnasium")
+    env = gym.make("CartPole-v1")
+    with pytest.raises(ValueError, match="action space is Discrete\\(2\\): DDP needs continuous actions"):
+        ja.GymnasiumSystem(env, lambda o: o, lambda u: int(u[0] > 0), 100)
+    env.close()
+
+
+@pytest.mark.parametrize("text, match", [
+    ('{"name": "a", "name": "b"}', "the key 'name' appears twice in one object"),
+    ("[" * 100000 + "]" * 100000, "nested too deeply"),
+    ('{"name": "hop\\n# injected heading"}', "'name' must be one printable line"),
+])
+def test_json_scenarios_that_json_reads_wrongly_are_refused(tmp_path, text, match):
+    path = tmp_path / "s.json"
+    path.write_text(text)
+    with pytest.raises(ja.ScenarioError, match=match):
+        ja.Scenario.from_file(path)
+
+
+def test_a_scenario_file_that_is_not_utf8_is_named(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_bytes(b'name = "caf\xe9"\n')
+    with pytest.raises(ja.ScenarioError, match=f"scenario file '{path}' is not UTF-8 text \\(byte 11"):
+        ja.Scenario.from_file(path)
+
+
+def test_report_json_of_one_held_out_key_has_no_infinity():
+    from jaxrl_approx import report
+    from jaxrl_approx.pilots import HeldOut
+
+    sc = ja.Scenario.from_file("tests/data/hop.toml").variant(wind={"level": "light"})
+    traj = ja.Trajectory(xs=np.zeros((121, 6)), us=np.zeros((120, 2)))
+    pilot = ja.PilotResult("oracle", None, 1.0, traj, [])
+    one = HeldOut(costs=np.array([2.0]), crashed=np.array([False]), flights=[traj.xs], keys=np.zeros((1, 2)))
+    doc = report.as_json(ja.Comparison(sc, {"oracle": pilot}, {"oracle": {}}, {"oracle": one}))
+    text = json.dumps(doc, allow_nan=False)  # raised: Infinity is not JSON
+    assert json.loads(text)["methods"]["oracle"]["expected_cost_ci95"] == [None, None]
+
+
+# --------------------------------------------------------------- unclear messages (issue 36, item 9)
+@pytest.mark.parametrize("override, match", [
+    ({"deck": {"vertices": [[-20.0, 0.0], [12.0], [60.0, 0.0]]}},
+     r"'deck.vertices' must be a list of \[x_m, y_m\] pairs; item 1 is \[12.0\]"),  # NumPy's 'inhomogeneous'
+    ({"true_craft": {"mass_kg": 1e-300}}, r"'true_craft.mass_kg' = 1e-300 with .*\(raise true_craft.mass_kg"),
+])
+def test_scenario_errors_name_the_key_at_fault(override, match):
+    with pytest.raises(ja.ScenarioError, match=match):
+        ja.Scenario.from_file("tests/data/hop.toml").variant(**override)

@@ -146,11 +146,28 @@ def _check_value(value, path: str, rule) -> None:
         _number(value, path, **rule)
 
 
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs) -> dict:
+    """A JSON object's pairs as a dict, refusing a key given twice (``json`` would keep the last)."""
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
 def check_config(cfg: dict) -> None:
     """Every number of the craft, the true craft and the costs (:data:`RULES`), the name and the horizon;
     a :class:`ScenarioError` names the key."""
     if not isinstance(cfg["name"], str):
         raise ScenarioError(f"scenario key 'name' must be a string, got {cfg['name']!r}.")
+    if not cfg["name"].strip() or len(cfg["name"]) > 200 or not cfg["name"].isprintable():
+        raise ScenarioError(f"scenario key 'name' must be one printable line of at most 200 characters (it heads "
+                            f"the report), got {cfg['name']!r}.")
     for section, rules in RULES.items():
         table = cfg
         for part in section.split("."):
@@ -164,6 +181,16 @@ def check_config(cfg: dict) -> None:
             raise ScenarioError(str(e)) from None
 
 
+def _check_vertices(vertices) -> None:
+    """``deck.vertices`` is a list of ``[x_m, y_m]`` pairs (NumPy's message for a ragged list names no key)."""
+    if not isinstance(vertices, (list, tuple)):
+        raise ScenarioError(f"scenario key 'deck.vertices' must be a list of [x_m, y_m] pairs, got {vertices!r}.")
+    for i, v in enumerate(vertices):
+        if not (isinstance(v, (list, tuple)) and len(v) == 2):
+            raise ScenarioError(f"scenario key 'deck.vertices' must be a list of [x_m, y_m] pairs; item {i} is "
+                                f"{v!r}.")
+
+
 def _check_thrust(nominal: CraftParams, true: TrueCraft) -> None:
     """Both crafts can hover within their thrust limit (the real one at its mismatch and saturation)."""
     hover = float(nominal.hover_thrust_N)
@@ -175,8 +202,11 @@ def _check_thrust(nominal: CraftParams, true: TrueCraft) -> None:
     mismatch = float(true.true.mismatch)
     for key in ("mass_kg", "inertia_kg_m2", "gravity_m_s2", "thrust_max_N", "torque_max_N_m"):
         if not e[key] > 0:
-            raise ScenarioError(f"scenario key 'true_craft.mismatch' = {mismatch:g} makes the real craft's {key} "
-                                f"{e[key]:g}; it must stay positive.")
+            own = getattr(true.true, key, None)
+            given = "" if own is None else f"scenario key 'true_craft.{key}' = {float(own):g} with "
+            raise ScenarioError(f"{given}scenario key 'true_craft.mismatch' = {mismatch:g} makes the real craft's "
+                                f"{key} {e[key]:g}; it must stay positive (raise "
+                                f"{'true_craft.' + key if own is not None else 'it'} or lower the mismatch).")
     weight = e["mass_kg"] * e["gravity_m_s2"]
     if not weight < e["thrust_max_N"]:
         raise ScenarioError(f"the real craft cannot hover: its weight (true_craft.mass_kg x true_craft.gravity_m_s2 at "
@@ -283,18 +313,28 @@ class Scenario:
         path = Path(path)
         if not path.is_file():
             raise ScenarioError(f"scenario file '{path}' does not exist or is not a file.")
-        text = path.read_text(encoding="utf-8")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:
+            raise ScenarioError(f"scenario file '{path}' is not UTF-8 text (byte {e.start}: {e.reason}); save it "
+                                "as UTF-8.") from None
         try:
             if path.suffix.lower() == ".toml":
                 data = tomllib.loads(text)
             elif path.suffix.lower() == ".json":
-                data = json.loads(text)
+                data = json.loads(text, object_pairs_hook=_unique_keys)
             else:
                 raise ScenarioError(f"scenario file '{path}' must end in .toml or .json.")
         except tomllib.TOMLDecodeError as e:
             raise ScenarioError(f"scenario file '{path}' is not valid TOML: {e}") from e
         except json.JSONDecodeError as e:
             raise ScenarioError(f"scenario file '{path}' is not valid JSON: line {e.lineno}: {e.msg}") from e
+        except RecursionError:
+            raise ScenarioError(f"scenario file '{path}' is nested too deeply to be a scenario (a scenario has "
+                                "at most three levels of tables).") from None
+        except _DuplicateKey as e:
+            raise ScenarioError(f"scenario file '{path}': the key {e.args[0]!r} appears twice in one object; "
+                                "keep one.") from None
         return cls.from_config(data)
 
     def variant(self, **overrides) -> "Scenario":
@@ -318,6 +358,7 @@ class Scenario:
         true_params = TrueCraftParams(**cfg["true_craft"])
         _check_thrust(nominal, TrueCraft(nominal, true_params))
         d = cfg["deck"]
+        _check_vertices(d["vertices"])
         deck = Deck(d["vertices"], Pad(**d["start_pad"]), Pad(**d["landing_pad"]), d["hull"])
         wp = Waypoints(cfg["waypoints"]["t_s"], cfg["waypoints"]["xy_m"])
         dt = float(cfg["craft"]["dt_s"])
@@ -430,4 +471,5 @@ class Scenario:
     def summary(self) -> dict:
         return {"name": self.name, "horizon": self.horizon, "dt_s": self.dt_s,
                 "duration_s": self.horizon * self.dt_s, "reference_length_m": float(self.reference.length_m),
-                "mismatch": float(self.true.true.mismatch), "wind": self.wind_level}
+                "mismatch": float(self.true.true.mismatch), "wind": self.wind_level,
+                "true_craft": dict(self.config["true_craft"])}

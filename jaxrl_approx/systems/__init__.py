@@ -18,6 +18,7 @@ from ._recorder import controller_digest as controller_digest
 from ._recorder import trial_curve as trial_curve
 from ._rundir import RunDirectory as RunDirectory
 from ._rundir import RunDirectoryError as RunDirectoryError
+from ._rundir import lock_folder as lock_folder
 from ._systems import EVENTS as EVENTS
 from ._systems import AbstractRandomDynamics as AbstractRandomDynamics
 from ._systems import AbstractRealSystem as AbstractRealSystem
@@ -25,5 +26,6 @@ from ._systems import BlackBoxSystem as BlackBoxSystem
 from ._systems import GymnasiumSystem as GymnasiumSystem
 from ._systems import JaxSystem as JaxSystem
 from ._systems import Outcome as Outcome
+from ._systems import StepTimeout as StepTimeout
 from ._systems import StopOnCrash as StopOnCrash
 from ._systems import stack_policies as stack_policies

@@ -38,7 +38,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import Policy, Trajectory, check_int, check_real
+from ..core import Policy, Trajectory, check_int, check_interrupt, check_real, check_trials_memory
 from ..core._files import fingerprint, json_float
 from ._progress import progress_meter
 from ._rundir import RunDirectory, RunDirectoryError
@@ -140,6 +140,14 @@ def check_event_costs(event_costs, system) -> dict[str, float]:
     return out
 
 
+def _sizes(system) -> tuple[int, int]:
+    """``(n, m)`` as far as the system says (its start state, its box); 1 where it does not."""
+    x0 = getattr(system, "x0", None)
+    n = int(np.shape(x0)[-1]) if x0 is not None and np.ndim(x0) == 1 else 1
+    box = next((b for b in (getattr(system, "lower", None), getattr(system, "upper", None)) if b is not None), None)
+    return n, int(np.shape(box)[-1]) if box is not None and np.ndim(box) >= 1 else 1
+
+
 def trial_curve(trials: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
     """Best real cost so far against real trials used: ``(trials (T,), cost (T,))``."""
     costs = np.minimum.accumulate(np.array([t.cost for t in trials], dtype=float))
@@ -217,10 +225,17 @@ class TrialRecorder:
     def __init__(self, system: AbstractRealSystem, cost: Callable[[np.ndarray, np.ndarray], float], budget: int,
                  run_dir: str | os.PathLike | None = None, resume: bool = False, name: str = "run",
                  progress=None, event_costs=None, x0=None):
+        if not isinstance(system, AbstractRealSystem):
+            raise TypeError(f"the real system must be a JaxSystem, BlackBoxSystem or GymnasiumSystem (an "
+                            f"AbstractRealSystem), got {type(system).__name__}.")
         self.x0 = None if x0 is None else np.asarray(x0, dtype=float)
         self._warned = False
         self.budget = check_int(budget, "budget", what="real trials")
+        check_trials_memory(self.budget, system.horizon, *_sizes(system))  # every trial is kept: refused up front
         self.event_costs = check_event_costs(event_costs, system)
+        if run_dir is not None and not isinstance(run_dir, (str, os.PathLike)):
+            raise TypeError(f"run_dir must be a folder path (a str or pathlib.Path), got {type(run_dir).__name__} "
+                            f"{run_dir!r}.")
         if resume and run_dir is None:
             raise ValueError("resume=True needs run_dir: the folder of the run to continue.")
         self.system, self.cost, self.name = system, cost, name
@@ -247,6 +262,11 @@ class TrialRecorder:
                 f"trajectory costs {now!r} under the current objective: the run was made with another cost "
                 "(or event costs), or the files were edited. Resume with that run's settings, or pick another "
                 "folder.")
+        other = self.system.check_recorded(arrays["xs"], arrays["us"], info["done_at"], info.get("key"))
+        if other is not None:
+            raise RunDirectoryError(
+                f"trial record {self.directory.trial_record_path(index)} was not flown on this real system: "
+                f"{other}. Resume with that run's system, or pick another folder.")
         return info, arrays
 
     @property
@@ -387,6 +407,7 @@ class TrialRecorder:
             self.directory.write_trial(index, _arrays(trial), trial.summary())
         self.trials.append(trial)
         self._meter.update(self._handle, min(t.cost for t in self.trials), trial.cost)
+        check_interrupt()  # a safe point: a signal whose first KeyboardInterrupt was swallowed stops the run here
         return trial
 
     def close(self) -> None:

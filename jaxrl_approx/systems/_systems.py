@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import check_int, check_keys
+from ..core import check_int, check_keys, check_real
 from ..core._checks import check_model
 from ..core._events import EVENTS, check_event
 from ..core._lockstep import batchable
@@ -107,10 +107,32 @@ def _check_controls(system, policy) -> None:
 def _bounds(value, name):
     if value is None:
         return None
+    if np.iscomplexobj(value):
+        raise ValueError(f"{name} must be real numbers, got complex values.")
     arr = np.asarray(value, dtype=float)
     if arr.ndim not in (1, 2):
         raise ValueError(f"{name} must have shape (m,) or (H, m), got {arr.shape}.")
+    if np.any(np.isnan(arr)):
+        raise ValueError(f"{name} holds NaN at {np.argwhere(np.isnan(arr))[0].tolist()}; give a number "
+                         f"({'-inf' if name == 'lower' else 'inf'} for no bound).")
     return arr
+
+
+def _box_of(lower, upper) -> tuple:
+    """``(lower, upper)`` checked (:func:`_bounds`), and ``lower <= upper`` wherever both are given."""
+    lo, hi = _bounds(lower, "lower"), _bounds(upper, "upper")
+    if lo is not None and hi is not None:
+        try:
+            lo_b, hi_b = np.broadcast_arrays(lo, hi)
+        except ValueError:
+            raise ValueError(f"lower {lo.shape} and upper {hi.shape} do not fit together; give both (m,) or "
+                             "(H, m).") from None
+        wrong = np.argwhere(lo_b > hi_b)
+        if wrong.size:
+            at = tuple(wrong[0].tolist())
+            raise ValueError(f"lower > upper at index {list(at)} ({lo_b[at]:g} > {hi_b[at]:g}): the box is empty "
+                             "there; swap them.")
+    return lo, hi
 
 
 class AbstractRealSystem(abc.ABC):
@@ -134,6 +156,11 @@ class AbstractRealSystem(abc.ABC):
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
         """Run each policy (or feedback controller ``u = c(x, t)``) once from the system's start state;
         ``keys`` (one ``jax.random`` key per policy) on a :attr:`seedable` system."""
+
+    def check_recorded(self, xs: np.ndarray, us: np.ndarray, done_at: int | None, key=None) -> str | None:
+        """Whether a trial recorded earlier (a resumed run's) could have come from this system: ``None`` when
+        it could (or when the system cannot tell without flying, as a black box), else what differs."""
+        return None
 
     def check_policy(self, policy) -> None:
         if isinstance(policy, Policy) and policy.horizon != self.horizon:
@@ -190,6 +217,17 @@ def _run_batch(dynamics, x0, policies, lower, upper, crashed, keys=None):
     return traj.xs, traj.us, _done(crashed, traj.xs)
 
 
+#: Relative (and absolute) tolerance of :meth:`JaxSystem.check_recorded` between a recorded step and the dynamics.
+RECORD_RTOL = 1e-6
+
+
+@eqx.filter_jit
+def _transitions(dynamics, xs, us, key=None):
+    """``f(xs[t], us[t], t)`` for every recorded step ``t`` (the recorded states' successors), in one call."""
+    f = _realised(dynamics, key)
+    return jax.vmap(f)(xs[:-1], us, jnp.arange(us.shape[0]))
+
+
 @eqx.filter_jit
 def _fly(dynamics, x0, controller, horizon, lower, upper, crashed, key=None):
     traj = simulate(_with_crash(_realised(dynamics, key), crashed), x0, controller, horizon, lower, upper)
@@ -221,6 +259,8 @@ class JaxSystem(AbstractRealSystem):
 
     def __init__(self, dynamics, x0, horizon: int, lower=None, upper=None, crashed: Callable | None = None,
                  seed: int = 0):
+        if np.iscomplexobj(x0):
+            raise ValueError("x0 must be real numbers, got complex values (the imaginary part would be dropped).")
         x0 = np.asarray(x0, dtype=float)
         if x0.ndim != 1:
             raise ValueError(f"x0 must have shape (n,), got {x0.shape}.")
@@ -229,7 +269,7 @@ class JaxSystem(AbstractRealSystem):
         self.dynamics = dynamics
         self.x0 = jnp.asarray(x0)
         self.horizon = check_int(horizon, "horizon", what="control steps")
-        self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
+        self.lower, self.upper = _box_of(lower, upper)
         self.crashed = crashed
         self.seedable = isinstance(dynamics, AbstractRandomDynamics)
         self.seed = int(seed)
@@ -239,10 +279,13 @@ class JaxSystem(AbstractRealSystem):
             one = dynamics.realise(jax.random.PRNGKey(0)) if self.seedable else dynamics
             check_model(one, None, None, x0.shape[0], m, self.x0.dtype)
         if crashed is not None:
-            shape = jax.eval_shape(crashed, jax.ShapeDtypeStruct(x0.shape, self.x0.dtype)).shape
-            if shape != ():
+            out = jax.eval_shape(crashed, jax.ShapeDtypeStruct(x0.shape, self.x0.dtype))
+            if out.shape != ():
                 raise ValueError(f"crashed(x) must return one boolean for a state of shape {x0.shape}, got shape "
-                                 f"{shape}.")
+                                 f"{out.shape}.")
+            if out.dtype != jnp.bool_:  # a float is 'crashed' wherever it is not 0: every trial at step 0
+                raise ValueError(f"crashed(x) must return a boolean (a comparison, e.g. x[1] < 0.0), got "
+                                 f"{out.dtype}.")
         self.events = () if crashed is None else ("crash",)
 
     def draw_keys(self, count: int):
@@ -276,6 +319,25 @@ class JaxSystem(AbstractRealSystem):
         xs, us, done = (np.asarray(a) for a in _run_batch(self.dynamics, self.x0, batch, lo, hi, self.crashed,
                                                           keys))
         return [_outcome(xs[i], us[i], done[i], None if keys is None else keys[i]) for i in range(len(policies))]
+
+    def check_recorded(self, xs: np.ndarray, us: np.ndarray, done_at: int | None, key=None) -> str | None:
+        """A recorded trial against this system, without flying it: its start state is :attr:`x0`, and every
+        recorded step before it ended is ``f(x, u, t)`` of these dynamics (in the draw of its ``key``), within
+        ``RECORD_RTOL``."""
+        if xs.shape[-1] != self.x0.shape[0] or not np.allclose(xs[0], np.asarray(self.x0), rtol=RECORD_RTOL,
+                                                                atol=RECORD_RTOL):
+            return f"it starts at {xs[0].tolist()}, this system at {np.asarray(self.x0).tolist()} (another x0)"
+        if self.seedable and key is None:
+            return "it has no noise key, but this system's dynamics are random"
+        key = None if not self.seedable else jnp.asarray(key, jnp.uint32)
+        steps = self.horizon if done_at is None else int(done_at)
+        predicted = np.asarray(_transitions(self.dynamics, jnp.asarray(xs), jnp.asarray(us), key))[:steps]
+        off = np.flatnonzero(~np.all(np.isclose(predicted, xs[1:steps + 1], rtol=RECORD_RTOL, atol=RECORD_RTOL),
+                                     axis=-1))
+        if off.size:
+            return (f"its step {int(off[0])} went to {xs[off[0] + 1].tolist()}, these dynamics give "
+                    f"{predicted[off[0]].tolist()} (other real dynamics)")
+        return None
 
     def fly(self, controller, key=None) -> Outcome:
         """Fly any feedback controller ``u = controller(x, t)`` (an equinox Module, e.g. the
@@ -356,21 +418,37 @@ class BlackBoxSystem(AbstractRealSystem):
         lower, upper: actuator box, ``(m,)`` or ``(H, m)``.
         catch: exception types from ``step`` that end the trial (event
             ``"raised"``) instead of propagating.
+        step_timeout: seconds one ``reset()`` or ``step(u)`` may take; one that has not returned by then
+            raises :class:`StepTimeout` (the run stops with the step named; the system cannot be used
+            again, as the call is still running). ``None`` (default): wait for ever. With a timeout the
+            calls run in one worker thread of their own (always the same thread).
     """
 
     parallel = False
     events = EVENTS
 
     def __init__(self, reset: Callable[[], Any], step: Callable[[np.ndarray], Any], horizon: int,
-                 lower=None, upper=None, catch: tuple = ()):
+                 lower=None, upper=None, catch: tuple = (), step_timeout: float | None = None):
         if not callable(reset) or not callable(step):
             raise TypeError("reset and step must be callables: reset() -> x0 and step(u) -> x_next.")
-        self._reset, self._step = reset, step
         self.horizon = check_int(horizon, "horizon", what="control steps")
-        self.lower, self.upper = _bounds(lower, "lower"), _bounds(upper, "upper")
+        self.lower, self.upper = _box_of(lower, upper)
         self.catch = tuple(catch)
+        self.step_timeout = None if step_timeout is None else check_real(step_timeout, "step_timeout", low=0.0,
+                                                                         low_open=True)
+        if self.step_timeout is None:
+            self._reset, self._step = reset, step
+        else:
+            worker = _TimedCalls(self.step_timeout)
+            self._reset = lambda: worker.call(reset, (), "reset()")
+            self._step = lambda u: worker.call(step, (u,), "step(u)")
 
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
+        for p in policies:
+            if not (isinstance(p, Policy) or callable(p)):
+                raise TypeError(f"{type(self).__name__}.run takes a list of policies (jaxrl_approx.Policy, or "
+                                f"feedback controllers u = c(x, t)), got an item of type {type(p).__name__}; for "
+                                "controls alone use Policy.open_loop(us, xs).")
         if keys is not None:
             raise ValueError(f"{type(self).__name__} cannot be seeded: it draws its own noise afresh every trial; "
                              "pass keys=None (compare its trials with a statistical acceptance rule instead).")
@@ -402,6 +480,8 @@ class BlackBoxSystem(AbstractRealSystem):
             x_next, done, info = _parse_step(self._step(u.copy()), t)
         except self.catch as e:  # noqa: B030 - a tuple of exception types
             return None, True, {"event": "raised", "error": f"{type(e).__name__}: {e}"}
+        if np.iscomplexobj(x_next):
+            raise ValueError(f"step(u) returned a complex state at step {t}; it must return real numbers.")
         x_next = np.asarray(x_next, dtype=float)
         if x_next.shape != shape:
             raise ValueError(f"step(u) returned a state of shape {x_next.shape}, expected {shape}.")
@@ -421,6 +501,46 @@ class BlackBoxSystem(AbstractRealSystem):
                 episode.advance(t, *self._advance(u, t, episode.x.shape))
             episode.record(u)
         return episode.outcome()
+
+
+class StepTimeout(TimeoutError):
+    """A black box's ``reset()`` or ``step(u)`` did not return within its ``step_timeout``."""
+
+
+class _TimedCalls:
+    """Calls run one at a time in a daemon worker thread, each waited for at most ``timeout`` seconds."""
+
+    def __init__(self, timeout: float):
+        import queue
+        import threading
+
+        self.timeout, self.stuck = timeout, None
+        self._jobs: queue.Queue = queue.Queue()
+        threading.Thread(target=self._serve, name="BlackBoxSystem-step", daemon=True).start()
+
+    def _serve(self) -> None:
+        while True:
+            fn, args, box, done = self._jobs.get()
+            try:
+                box["value"] = fn(*args)
+            except BaseException as e:  # handed back to the caller's thread
+                box["error"] = e
+            done.set()
+
+    def call(self, fn, args: tuple, what: str):
+        import threading
+
+        if self.stuck is not None:
+            raise StepTimeout(f"this BlackBoxSystem is unusable: its {self.stuck} never returned; make a new one.")
+        box, done = {}, threading.Event()
+        self._jobs.put((fn, args, box, done))
+        if not done.wait(self.timeout):
+            self.stuck = what
+            raise StepTimeout(f"{what} did not return within step_timeout={self.timeout:g} s; the system seems "
+                              "stuck (check it, or give a longer step_timeout).")
+        if "error" in box:
+            raise box["error"]
+        return box["value"]
 
 
 class _Episode:
@@ -527,6 +647,10 @@ class GymnasiumSystem(BlackBoxSystem):
                  seed: int | None = 0, reset_options: dict | None = None, lower=None, upper=None,
                  allow_truncation: bool = False, *, vector: int | None = None, asynchronous: bool = True,
                  context: str | None = None):
+        space = getattr(env, "action_space", None)
+        if type(space).__name__ in ("Discrete", "MultiDiscrete", "MultiBinary"):
+            raise ValueError(f"the environment's action space is {space}: DDP needs continuous actions (a Box); "
+                             "use the environment's continuous variant (for LunarLander, continuous=True).")
         self.vector = None if vector is None else check_int(vector, "vector", what="sub-environments")
         if self.vector is not None and not isinstance(seed, (int, np.integer)):
             raise ValueError(f"vector={vector} needs seed= an integer, got {seed!r}: every sub-environment is reset "

@@ -31,6 +31,10 @@ from ._parts import RelativeImprovement as RelativeImprovement
 from ._parts import Replan as Replan
 from ._parts import Safeguard as Safeguard
 from ._parts import SequentialSearch as SequentialSearch
+from ._receding import EpisodeState as EpisodeState
+from ._receding import RecedingHorizon as RecedingHorizon
+from ._receding import RecedingResult as RecedingResult
+from ._receding import learn_receding as learn_receding
 from ._results import RESULTS as RESULTS
 from ._results import STOP_REASONS as STOP_REASONS
 from ._results import LearningError as LearningError

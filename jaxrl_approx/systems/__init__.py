@@ -19,6 +19,7 @@ from ._recorder import trial_curve as trial_curve
 from ._rundir import RunDirectory as RunDirectory
 from ._rundir import RunDirectoryError as RunDirectoryError
 from ._systems import EVENTS as EVENTS
+from ._systems import AbstractEpisodeController as AbstractEpisodeController
 from ._systems import AbstractRandomDynamics as AbstractRandomDynamics
 from ._systems import AbstractRealSystem as AbstractRealSystem
 from ._systems import BlackBoxSystem as BlackBoxSystem

@@ -262,6 +262,7 @@ class JaxSystem(AbstractRealSystem):
         """Fly each item once: :class:`~jaxrl_approx.Policy` objects as one vmapped batch, any other
         feedback controller ``u = c(x, t)`` through :meth:`fly`; on random dynamics item ``i`` in the
         draw of ``keys[i]`` (default: fresh keys from the system's stream)."""
+        _refuse_episode_controllers(policies, "JaxSystem")
         for p in policies:
             self.check_policy(p)
             _check_controls(self, p)
@@ -299,6 +300,48 @@ def _policy_control(policy, x, t, lower, upper):
 def _policy_controls(policies, xs, t, lower, upper):
     """:func:`_policy_control` of a stack of policies at their states ``xs`` ``(k, n)``: one call per step."""
     return jax.vmap(lambda p, x: clip_control(p(x, t), t, lower, upper))(policies, xs)
+
+
+class AbstractEpisodeController(abc.ABC):
+    """A controller with per-episode state, flown step by step in Python on a sequential system.
+
+    :class:`BlackBoxSystem` (and :class:`GymnasiumSystem` one trial at a time,
+    :class:`~jaxrl_approx.systems.DmControlSystem`, :class:`~jaxrl_approx.systems.MujocoSystem`) flies it:
+    ``state = start(x0)`` at the trial's measured first state, then at every step ``u, state =
+    control(state, x, t)`` with ``x`` the measured state; ``u`` is clipped to the system's box. At the end
+    ``finish(state)`` may summarise the episode (a dict, stored as ``Outcome.info["controller"]``).
+    :class:`JaxSystem` refuses it: it flies traced controllers only. Subclass it as an equinox Module whose
+    array fields say what it flies (a run directory tells two controllers apart by those arrays).
+    """
+
+    @abc.abstractmethod
+    def start(self, x0: np.ndarray) -> Any:
+        """The episode's state before its first step, given the measured first state ``x0 (n,)``."""
+
+    @abc.abstractmethod
+    def control(self, state: Any, x: np.ndarray, t: int) -> tuple[np.ndarray, Any]:
+        """``(u (m,), state)``: the control at step ``t`` from the measured state ``x`` and the new state."""
+
+    def finish(self, state: Any) -> dict | None:
+        """A summary of the episode (``None``: nothing to say)."""
+        return None
+
+
+def _clip_numpy(u: np.ndarray, t: int, lower, upper) -> np.ndarray:
+    """:func:`~jaxrl_approx.core._rollout.clip_control` in NumPy (bounds ``None``, ``(m,)`` or ``(H, m)``)."""
+    if lower is not None:
+        u = np.maximum(u, lower[t] if lower.ndim == 2 else lower)
+    if upper is not None:
+        u = np.minimum(u, upper[t] if upper.ndim == 2 else upper)
+    return u
+
+
+def _refuse_episode_controllers(policies, where: str) -> None:
+    if any(isinstance(p, AbstractEpisodeController) for p in policies):
+        raise TypeError(f"{where} cannot fly an AbstractEpisodeController (a Python controller with per-episode "
+                        "state, such as RecedingHorizon): it flies Policy objects and traced controllers u = c(x, t) "
+                        "only. Fly it on a sequential system (BlackBoxSystem, GymnasiumSystem without vector=, "
+                        "DmControlSystem, MujocoSystem).")
 
 
 def _is_timestep(value) -> bool:
@@ -415,11 +458,19 @@ class BlackBoxSystem(AbstractRealSystem):
     def _run_one(self, policy) -> Outcome:
         episode = _Episode(self._start(policy), self.horizon)
         lo, hi = self._box()
+        stateful = isinstance(policy, AbstractEpisodeController)
+        state = policy.start(episode.x.copy()) if stateful else None
         for t in range(self.horizon):
-            u = np.asarray(_policy_control(policy, episode.x, np.asarray(t), lo, hi))  # NumPy in: no copies
+            if stateful:  # the controller is Python: only the box is applied here
+                u, state = policy.control(state, episode.x.copy(), t)
+                u = _clip_numpy(np.asarray(u, dtype=float), t, self.lower, self.upper)
+            else:
+                u = np.asarray(_policy_control(policy, episode.x, np.asarray(t), lo, hi))  # NumPy in: no copies
             if episode.done_at is None:
                 episode.advance(t, *self._advance(u, t, episode.x.shape))
             episode.record(u)
+        if stateful and (summary := policy.finish(state)) is not None:
+            episode.info = {**episode.info, "controller": summary}
         return episode.outcome()
 
 
@@ -600,6 +651,7 @@ class GymnasiumSystem(BlackBoxSystem):
             episodes[i].advance(t, x_next, done, info)
 
     def _run_together(self, policies: list) -> list[Outcome]:
+        _refuse_episode_controllers(policies, "GymnasiumSystem(vector=...)")
         for p in policies:
             self.check_policy(p)
             _check_controls(self, p)

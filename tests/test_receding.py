@@ -1,0 +1,192 @@
+"""The receding-horizon controller on a sequential system, and learn_receding with the one trial recorder.
+
+The toy: a pendulum near upright, ``theta'' = a sin(theta) + b u`` by explicit Euler; the real system has
+``a = 10`` (NumPy, a BlackBoxSystem), the model ``a = 6``, only ``a`` learnable."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxrl_approx as ja
+from jaxrl_approx import ddp
+from jaxrl_approx.learning import ParameterFit, RecedingHorizon, learn_receding
+
+DT, H, TRUE_A, MODEL_A = 0.05, 20, 10.0, 6.0
+TRACES = [0]
+
+
+class Pend(eqx.Module):
+    a: jax.Array = eqx.field(converter=jnp.asarray)
+    b: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
+
+    def __call__(self, x, u, t):
+        TRACES[0] += 1  # Python runs here only while JAX traces
+        return x + DT * jnp.stack([x[1], self.a * jnp.sin(x[0]) + self.b * u[0]])
+
+
+def running(x, u, t):
+    return x[0] ** 2 + 0.1 * x[1] ** 2 + 0.01 * u @ u
+
+
+def terminal(x):
+    return 10.0 * (x[0] ** 2 + 0.1 * x[1] ** 2)
+
+
+X0 = np.array([0.4, 0.0])
+LO, HI = np.array([-8.0]), np.array([8.0])
+
+
+def real_step(x, u):
+    return x + DT * np.array([x[1], TRUE_A * np.sin(x[0]) + u[0]])
+
+
+class Real:
+    """A NumPy pendulum as a BlackBoxSystem; counts the steps it flies (and may break at a trial)."""
+
+    def __init__(self, break_at=None):
+        self.steps, self.resets, self.break_at = 0, 0, break_at
+        self.system = ja.BlackBoxSystem(self.reset, self.step, H, lower=LO, upper=HI)
+
+    def reset(self):
+        if self.break_at is not None and self.resets == self.break_at:
+            raise RuntimeError("the rig broke")
+        self.resets += 1
+        self.x = X0.copy()
+        return self.x.copy()
+
+    def step(self, u):
+        self.steps += 1
+        self.x = real_step(self.x, u)
+        return self.x.copy()
+
+
+def problem(a=MODEL_A, learnable=lambda m: (m.a,)):
+    return ja.ControlProblem(Pend(a), running, terminal, jnp.asarray(X0), jnp.zeros((H, 1)), jnp.asarray(LO),
+                             jnp.asarray(HI), learnable=learnable)
+
+
+def hand_rolled(model, window, every, iterations, warm):
+    """The benchmark's pilot loop, written out: re-plan from the measured state, fly the plan with its gains."""
+    x, sol, k0, xs = X0.copy(), None, 0, [X0.copy()]
+    for t in range(H):
+        if t % every == 0:
+            start = (jnp.asarray(np.concatenate([warm, np.zeros((window, 1))])[:window]) if sol is None
+                     else jnp.concatenate([sol.us[every:], jnp.repeat(sol.us[-1:], every, 0)]))
+            sol, k0 = ddp.solve(model, running, terminal, jnp.asarray(x), start, ddp.ILQR(max_iter=iterations),
+                                lower=jnp.asarray(LO), upper=jnp.asarray(HI), throw=False), t
+        i = t - k0
+        u = np.clip(np.asarray(sol.us[i] + sol.K[i] @ (jnp.asarray(x) - sol.xs[i])), LO, HI)
+        x = real_step(x, u)
+        xs.append(x)
+    return np.array(xs)
+
+
+def test_replans_every_steps_from_the_measured_state_and_equals_the_hand_rolled_loop(monkeypatch):
+    warm = np.full((H, 1), 0.1)
+    controller = RecedingHorizon(problem(), window=8, every=3, iterations=4, warm_us=warm)
+    seen, solve = [], ddp.solve
+    monkeypatch.setattr(ddp, "solve", lambda f, l, lf, x, *a, **k: (seen.append(np.asarray(x)), solve(f, l, lf, x, *a,
+                                                                                                       **k))[1])
+    (out,) = Real().system.run([controller])
+    assert out.info["controller"] == {"solves": 7, "kept": 0}  # steps 0, 3, ..., 18 of 20
+    assert len(seen) == 7
+    np.testing.assert_array_equal(np.stack(seen), out.xs[0:H:3])  # each window from the state flown there
+    monkeypatch.setattr(ddp, "solve", solve)
+    np.testing.assert_allclose(out.xs, hand_rolled(Pend(MODEL_A), 8, 3, 4, warm), rtol=0, atol=1e-12)
+    assert abs(out.xs[-1, 0]) < 0.25  # it holds the pendulum up on the real system (the model 40 % off)
+
+
+def test_one_compile_for_every_window_and_every_fitted_model():
+    state = (c := RecedingHorizon(problem(), window=8, every=2, iterations=3)).start(X0)
+    state = c.replan(state, X0, 0)
+    traced = TRACES[0]
+    for t in (2, 4, 6):  # windows from other states, with other warm starts
+        state = c.replan(state, X0 + 0.01 * t, t)
+    Real().system.run([RecedingHorizon(problem(7.5), window=8, every=2, iterations=3)])  # another model's values
+    assert TRACES[0] == traced
+
+
+def test_a_window_with_a_non_finite_plan_keeps_flying_the_previous_plan():
+    good = RecedingHorizon(problem(), window=8, every=2, iterations=3)
+    bad = RecedingHorizon(problem(), Pend(jnp.nan), window=8, every=2, iterations=3)
+    state = good.replan(good.start(X0), X0, 0)
+    kept = bad.replan(state, X0, 2)
+    assert (kept.solves, kept.kept, kept.k0) == (2, 1, 0) and kept.plan is state.plan
+    u, _ = bad.control(kept, X0, 3)
+    p = state.plan
+    np.testing.assert_allclose(u, p.us[3] + p.K[3] @ (X0 - p.xs[3]), rtol=0, atol=1e-15)
+    first = bad.replan(bad.start(X0), X0, 0)  # no plan yet: the warm start, open loop
+    assert first.kept == 1 and np.all(np.isfinite(first.plan.us))
+    (out,) = Real().system.run([bad])
+    assert np.all(np.isfinite(out.xs)) and out.info["controller"] == {"solves": 10, "kept": 10}
+
+
+def test_learn_receding_records_counts_and_fits_the_wrong_parameter(tmp_path):
+    real = Real()
+    res = learn_receding(problem(), real.system, budget=4, window=8, every=3, iterations=4, patience=None,
+                         run_dir=tmp_path / "run", progress=False)
+    assert [t.label for t in res.trials] == ["pi0", "receding", "receding", "receding"]
+    assert res.trials_used == 4 and res.stop_reason == "budget" and real.steps == 4 * H
+    np.testing.assert_allclose(res.leaves[0], TRUE_A, rtol=1e-4)  # from 40 % off, noiseless transitions
+    assert float(res.nominal[0]) == MODEL_A
+    assert res.cost == min(t.cost for t in res.trials) and res.cost < res.pi0_cost
+    assert isinstance(res.controller, RecedingHorizon)
+    np.testing.assert_allclose(float(res.controller.dynamics.a), TRUE_A, rtol=1e-3)  # flown in the fitted model
+    again = Real()
+    back = learn_receding(problem(), again.system, budget=4, window=8, every=3, iterations=4, patience=None,
+                          run_dir=tmp_path / "run", resume=True, progress=False)
+    assert again.steps == 0 and [t.cost for t in back.trials] == [t.cost for t in res.trials]
+
+
+def test_an_interrupted_run_resumes_without_repeating_a_trial(tmp_path):
+    broken = Real(break_at=2)
+    with pytest.raises(RuntimeError, match="the rig broke"):
+        learn_receding(problem(), broken.system, budget=4, window=8, every=3, iterations=4, patience=None,
+                       run_dir=tmp_path / "run", progress=False)
+    assert broken.steps == 2 * H
+    healthy = Real()
+    res = learn_receding(problem(), healthy.system, budget=4, window=8, every=3, iterations=4, patience=None,
+                         run_dir=tmp_path / "run", resume=True, progress=False)
+    assert healthy.resets == 2 and res.trials_used == 4  # trials 0 and 1 replayed, 2 and 3 flown
+    whole = learn_receding(problem(), Real().system, budget=4, window=8, every=3, iterations=4, patience=None,
+                           progress=False)
+    np.testing.assert_allclose([t.cost for t in res.trials], [t.cost for t in whole.trials], rtol=1e-12)
+    with pytest.raises(ja.systems.RunDirectoryError, match="other settings"):
+        learn_receding(problem(), Real().system, budget=4, window=8, every=2, iterations=4, patience=None,
+                       run_dir=tmp_path / "run", resume=True, progress=False)
+
+
+def test_the_stop_rules_success_and_patience():
+    res = learn_receding(problem(), Real().system, budget=10, window=8, every=3, iterations=4,
+                         success=lambda t: t.label == "receding" and abs(t.xs[-1, 0]) < 0.25, progress=False)
+    assert res.stop_reason == "success" and res.trials_used == 2
+    real = Real()  # no fit: every episode flies the same model on a deterministic system, so none improves
+    res = learn_receding(problem(), real.system, budget=10, window=8, every=3, iterations=4, patience=2, fit=None,
+                         progress=False)
+    costs = [t.cost for t in res.trials]
+    assert res.stop_reason == "converged" and res.leaves == () and len(costs) <= 1 + 1 + 2
+    assert min(costs[-2:]) >= min(costs[:-2])
+
+
+def test_bad_input_is_refused_with_the_fix():
+    p = problem()
+    with pytest.raises(ValueError, match="every must be"):
+        RecedingHorizon(p, window=8, every=0)
+    with pytest.raises(ValueError, match="every <= window"):
+        RecedingHorizon(p, window=8, every=9)
+    with pytest.raises(ValueError, match=f"window <= {H}"):
+        RecedingHorizon(p, window=H + 1)
+    with pytest.raises(ValueError, match=r"warm_us must have shape \(k, 1\)"):
+        RecedingHorizon(p, window=8, warm_us=np.zeros(5))
+    jax_system = ja.JaxSystem(Pend(TRUE_A), X0, H, lower=LO, upper=HI)
+    with pytest.raises(TypeError, match="JaxSystem cannot fly an AbstractEpisodeController"):
+        jax_system.run([RecedingHorizon(p, window=8)])
+    with pytest.raises(TypeError, match="sequential system"):
+        learn_receding(p, jax_system, window=8)
+    with pytest.raises(ValueError, match="learnable="):
+        learn_receding(problem(learnable=None), Real().system, window=8)
+    with pytest.raises(ValueError, match="patience must be"):
+        learn_receding(p, Real().system, window=8, patience=0)
+    assert ParameterFit().values(Pend(1.0), learnable=lambda m: (m.a,))[0] == 1.0

@@ -25,9 +25,10 @@ masses and lengths 20-30 % off, all parameters ``learnable``.
 Success (stated per task, measured on every flight): the task's upright test at every step of the last
 second of the flight (cart-pole: also the cart within 0.25 m of the centre).
 
-Variants: ``default`` is ``learn`` with its defaults; ``mpc_fitted`` flies ``pi_0`` and then a
-receding-horizon pilot (iLQR windows re-planned from the measured state) in the model fitted to every flight
-so far; ``mpc_crude`` is that pilot in the crude model, as a control.
+Variants: ``default`` is ``learn`` with its defaults; ``mpc_fitted`` is ``learn_receding``: ``pi_0``, then a
+receding-horizon pilot (:class:`~jaxrl_approx.learning.RecedingHorizon`, iLQR windows re-planned from the
+measured state) in the model fitted to every trial so far, flown on the task's ``DmControlSystem`` through the
+trial recorder; ``mpc_crude`` is that pilot in the crude model, as a control.
 """
 
 from __future__ import annotations
@@ -57,7 +58,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, plan_in_model  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, learn_receding  # noqa: E402
+from jaxrl_approx.systems import DmControlSystem  # noqa: E402
 
 BUDGET = 20
 G = 9.81
@@ -280,30 +282,6 @@ def run_case(task: Task, seed: int, model: str, variant: str) -> dict:
             "costs": [round(float(t.cost), 3) for t in res.trials], "labels": [t.label for t in res.trials]}
 
 
-def _window_solve(task: Task, model, x, start):
-    return ja.ddp.solve(model, task.running, task.terminal, jnp.asarray(x), start,
-                        ja.ddp.ILQR(max_iter=MPC_ITERS), lower=jnp.asarray(LOWER), upper=jnp.asarray(UPPER),
-                        throw=False)
-
-
-def mpc_episode(task: Task, seed: int, model, warm_us) -> dict:
-    """One real episode flown by receding-horizon re-planning in ``model`` (``warm_us``: the first window's
-    initial controls); the states, controls and dm_control rewards."""
-    env_step, reset = _dm_control_glue(task, seed)
-    x = reset()
-    xs, us, rewards, sol = [x], [], [], None
-    for t in range(task.horizon):
-        if t % EVERY == 0:
-            start = (jnp.asarray(np.concatenate([warm_us, np.zeros((WINDOW, 1))])[:WINDOW]) if sol is None
-                     else jnp.concatenate([sol.us[EVERY:], jnp.repeat(sol.us[-1:], EVERY, 0)]))
-            sol, k0 = _window_solve(task, model, x, start), t
-        i = t - k0
-        u = np.clip(np.asarray(sol.us[i] + sol.K[i] @ (jnp.asarray(x) - sol.xs[i])), LOWER, UPPER)
-        x, _, info = env_step(u)
-        xs.append(x), us.append(u), rewards.append(info["reward"])
-    return {"xs": np.array(xs), "us": np.array(us), "rewards": np.array(rewards), "done_at": None}
-
-
 class Flight:
     """A flight flown outside a recorder: its states, controls, dm_control rewards and early end (or None)."""
 
@@ -313,44 +291,38 @@ class Flight:
 
 def fit_model(task: Task, model, flights):
     """``model`` with its learnable leaves fitted (:class:`~jaxrl_approx.learning.ParameterFit`, its defaults) to
-    every transition of ``flights``."""
-    x = np.concatenate([f.xs[:-1] for f in flights])
-    u = np.concatenate([f.us for f in flights])
-    x_next = np.concatenate([f.xs[1:] for f in flights])
-    t = np.concatenate([np.arange(len(f.us)) for f in flights])
-    return ParameterFit().fit_transitions(model, jnp.asarray(x), jnp.asarray(u), jnp.asarray(t),
-                                          jnp.asarray(x_next), jnp.ones(len(t), bool), learnable=task.learnable)
+    every flying transition of ``flights`` (trials, or :class:`Flight` s), as ``learn_receding`` fits them."""
+    return ParameterFit().fit(model, flights, learnable=task.learnable)
 
 
 def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
-    """pi_0 (the model plan with its own gains, as ``learn`` flies it), then receding-horizon episodes in the
-    model fitted to every flight so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success
-    or the budget."""
+    """:func:`~jaxrl_approx.learning.learn_receding` on the task's :class:`~jaxrl_approx.systems.DmControlSystem`:
+    pi_0 (the model plan with its own gains), then receding-horizon episodes in the model fitted to every trial
+    so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success or the budget."""
     t0 = time.perf_counter()
     p = problem(task, seed, model)
-    plan = plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
-    (pi0,) = dm_control_system(task, seed).run([plan.policy])
-    flights = [Flight(np.asarray(pi0.xs), np.asarray(pi0.us), np.asarray(pi0.rewards), pi0.done_at)]
-    fitted = p.dynamics
+    system = DmControlSystem(f"{task.domain}/{task.task}", task.horizon, seed=seed)
+    fitted = variant == "mpc_fitted"
     # in the crude model every pilot episode of a seed is the same flight (deterministic physics): fly it once
-    limit = BUDGET if variant == "mpc_fitted" else 2
-    while len(flights) < limit and not success(task, flights[-1]):
-        fitted = fit_model(task, p.dynamics, flights) if variant == "mpc_fitted" else p.dynamics
-        f = mpc_episode(task, seed, fitted, np.asarray(plan.us))
-        flights.append(Flight(f["xs"], f["us"], f["rewards"]))
+    res = learn_receding(p, system, budget=BUDGET if fitted else 2, window=WINDOW, every=EVERY, iterations=MPC_ITERS,
+                         patience=None, success=lambda t: success(task, t), fit=ParameterFit() if fitted else None,
+                         progress=False)
     seconds = time.perf_counter() - t0
-    costs = [float(p.cost(jnp.asarray(f.xs), jnp.asarray(f.us))) for f in flights]
-    wins = [i for i, f in enumerate(flights) if success(task, f)]
+    flights = res.trials
+    costs = [float(t.cost) for t in flights]
+    wins = [t.index for t in flights if success(task, t)]
     best = wins[0] if wins else len(flights) - 1
     return {"task": task.domain, "seed": seed, "model": model, "variant": variant,
             "pi0_success": success(task, flights[0]), "success": bool(wins),
             "first_success_episode": (wins[0] + 1) if wins else None,
             "pi0_cost": costs[0], "cost": costs[best], "pi0_reward": mean_reward(flights[0]),
-            "reward": mean_reward(flights[best]), "episodes": len(flights), "stop": "success" if wins else "budget",
-            "plan_cost": float(plan.cost), "seconds": seconds, "seconds_per_episode": seconds / len(flights),
-            "fitted": [float(v) for leaf in ParameterFit().values(fitted, learnable=task.learnable)
+            "reward": mean_reward(flights[best]), "episodes": len(flights), "stop": res.stop_reason,
+            "plan_cost": float(res.model_solution.cost), "seconds": seconds,
+            "seconds_per_episode": seconds / len(flights),
+            "fitted": [float(v) for leaf in ParameterFit().values(res.model, learnable=task.learnable)
                        for v in np.ravel(leaf)],
-            "costs": [round(c, 3) for c in costs], "labels": ["pi0"] + ["mpc"] * (len(flights) - 1)}
+            "drifted": [t.index for t in flights if t.drifted],
+            "costs": [round(c, 3) for c in costs], "labels": [t.label for t in flights]}
 
 
 def _saturation(plan) -> dict:

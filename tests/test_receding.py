@@ -190,3 +190,29 @@ def test_bad_input_is_refused_with_the_fix():
     with pytest.raises(ValueError, match="patience must be"):
         learn_receding(p, Real().system, window=8, patience=0)
     assert ParameterFit().values(Pend(1.0), learnable=lambda m: (m.a,))[0] == 1.0
+
+
+def test_a_time_varying_box_is_sliced_per_window_and_held_past_the_horizon(monkeypatch):
+    lower = -np.linspace(8.0, 4.0, H)[:, None]
+    p = ja.ControlProblem(Pend(MODEL_A), running, terminal, jnp.asarray(X0), jnp.zeros((H, 1)), jnp.asarray(lower),
+                          -jnp.asarray(lower))
+    boxes, solve = [], ddp.solve
+    monkeypatch.setattr(ddp, "solve", lambda *a, **k: (boxes.append(np.asarray(k["lower"])), solve(*a, **k))[1])
+    c = RecedingHorizon(p, window=8, every=6, iterations=3)
+    state = c.start(X0)
+    for t in (0, 6, 12, 18):
+        state = c.replan(state, X0, t)
+    expected = [lower[np.minimum(np.arange(t, t + 8), H - 1)] for t in (0, 6, 12, 18)]
+    np.testing.assert_array_equal(np.stack(boxes), np.stack(expected))
+
+
+def test_a_vector_gymnasium_system_refuses_the_pilot():
+    gym = pytest.importorskip("gymnasium")
+    system = ja.GymnasiumSystem(lambda: gym.make("Pendulum-v1"), lambda obs: np.asarray(obs, float),
+                                lambda u: np.asarray(u, np.float32), 5, seed=0, vector=2, asynchronous=False)
+    p = ja.ControlProblem(lambda x, u, t: x, lambda x, u, t: u @ u, lambda x: x @ x, jnp.zeros(3), jnp.zeros((5, 1)))
+    try:
+        with pytest.raises(TypeError, match=r"GymnasiumSystem\(vector=...\) cannot fly"):
+            system.run([RecedingHorizon(p, window=3, every=1, iterations=1)])
+    finally:
+        system.close()

@@ -20,6 +20,7 @@ from ._rundir import RunDirectory as RunDirectory
 from ._rundir import RunDirectoryError as RunDirectoryError
 from ._rundir import lock_folder as lock_folder
 from ._systems import EVENTS as EVENTS
+from ._systems import AbstractEpisodeController as AbstractEpisodeController
 from ._systems import AbstractRandomDynamics as AbstractRandomDynamics
 from ._systems import AbstractRealSystem as AbstractRealSystem
 from ._systems import BlackBoxSystem as BlackBoxSystem

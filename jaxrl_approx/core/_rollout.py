@@ -9,13 +9,14 @@ Notation, used throughout the package: discrete time ``t = 0..H-1``, state ``x``
   ``u[t] = u_bar[t] + K[t] @ (x[t] - x_bar[t])``, with fields ``us`` (``u_bar``,
   ``(H, m)``), ``xs`` (``x_bar``, ``(H+1, n)``) and ``K`` (``(H, m, n)``).
 - :func:`rollout` runs open-loop controls and :func:`rollout_policy` runs a
-  policy (clipped to the actuator box). Both are the same ``lax.scan``
+  policy (clipped to the actuator box); :func:`rollout_policies` runs several
+  policies from one start, side by side. All are the same ``lax.scan``
   (:func:`simulate`); nothing else in the package simulates a trajectory.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -26,7 +27,8 @@ from jax.typing import ArrayLike
 from ._checks import check_control_count, check_model, float_dtype
 from ._trajectory import Policy, Trajectory
 
-__all__ = ["Dynamics", "Policy", "Trajectory", "clip_control", "rollout", "rollout_policy", "simulate"]
+__all__ = ["Dynamics", "Policy", "Trajectory", "clip_control", "rollout", "rollout_policies", "rollout_policy",
+           "simulate"]
 
 Dynamics = Callable[[Array, Array, Array], Array]
 
@@ -83,21 +85,9 @@ def rollout(dynamics: Dynamics, x0: ArrayLike, us: ArrayLike) -> Trajectory:
     return simulate(dynamics, x0, lambda x, t: us[t], us.shape[0])
 
 
-def rollout_policy(
-    dynamics: Dynamics,
-    x0: ArrayLike,
-    policy: Policy,
-    lower: ArrayLike | None = None,
-    upper: ArrayLike | None = None,
-) -> Trajectory:
-    """Roll a feedback :class:`Policy` through ``dynamics`` from ``x0``.
-
-    Controls are clipped to ``[lower, upper]`` (``(m,)`` or ``(H, m)``; ``None``
-    for unbounded) before they are applied and recorded. The policy's shapes,
-    the box's control count and the shape ``f`` returns are checked first
-    (``ValueError`` naming what does not fit).
-    """
-    x0 = jnp.asarray(x0)
+def _checked_policy(dynamics: Dynamics, x0: Array, policy: Policy, lower, upper) -> tuple:
+    """``(lower, upper)`` as arrays, after checking the policy's shapes, the box's control count and the
+    shape ``f`` returns against ``x0`` (``ValueError`` naming what does not fit)."""
     _check_x0_us(x0, policy.us, "policy.us")
     if policy.xs.shape[-1] != x0.shape[0]:
         raise ValueError(
@@ -113,4 +103,64 @@ def rollout_policy(
     upper = None if upper is None else jnp.asarray(upper)
     check_control_count(m, lower, upper, "policy.us")
     check_model(dynamics, None, None, n, m, float_dtype(x0, policy.us))
-    return simulate(dynamics, x0, policy, horizon, lower, upper)
+    return lower, upper
+
+
+def rollout_policy(
+    dynamics: Dynamics,
+    x0: ArrayLike,
+    policy: Policy,
+    lower: ArrayLike | None = None,
+    upper: ArrayLike | None = None,
+) -> Trajectory:
+    """Roll a feedback :class:`Policy` through ``dynamics`` from ``x0``.
+
+    Controls are clipped to ``[lower, upper]`` (``(m,)`` or ``(H, m)``; ``None``
+    for unbounded) before they are applied and recorded. The policy's shapes,
+    the box's control count and the shape ``f`` returns are checked first
+    (``ValueError`` naming what does not fit).
+    """
+    x0 = jnp.asarray(x0)
+    lower, upper = _checked_policy(dynamics, x0, policy, lower, upper)
+    return simulate(dynamics, x0, policy, policy.us.shape[0], lower, upper)
+
+
+def rollout_policies(
+    dynamics: Dynamics,
+    x0: ArrayLike,
+    policies: Sequence[Policy],
+    lower: ArrayLike | None = None,
+    upper: ArrayLike | None = None,
+) -> Trajectory:
+    """Roll several feedback policies from one start ``x0``: :func:`rollout_policy` of each, as one
+    :func:`simulate` whose state holds every lane side by side (``(B, n)``), so that the loop body
+    has no batch axis.
+
+    That is the form XLA:CPU can compile as one kernel (``jaxrl_approx.ddp``'s line search rolls out
+    its step sizes so); for many lanes ``jax.vmap`` of :func:`rollout_policy` is the better choice.
+    Each lane's feedback ``K[t] (x - xs[t])`` is a product and a sum, not a dot (that kernel has no
+    dots), so a lane equals its :func:`rollout_policy` to rounding. Same arguments and checks as
+    :func:`rollout_policy` (the policies must share their shapes).
+
+    Returns:
+        a :class:`Trajectory` with ``xs (B, H+1, n)`` and ``us (B, H, m)`` (clipped), lane ``i``
+        that of ``policies[i]``.
+    """
+    x0 = jnp.asarray(x0)
+    if not policies:
+        raise ValueError("policies is empty; pass at least one Policy.")
+    shapes = {tuple(a.shape for a in (p.us, p.xs, p.K)) for p in policies}
+    if len(shapes) != 1:
+        raise ValueError(f"policies must share their shapes (us, xs, K), got {sorted(shapes)}.")
+    lower, upper = _checked_policy(dynamics, x0, policies[0], lower, upper)
+
+    def controller(x, t):
+        return jnp.stack([p.us[t] + jnp.sum(p.K[t] * (x[i] - p.xs[t])[None, :], axis=-1)
+                          for i, p in enumerate(policies)])  # fmt: skip
+
+    def lanes(x, u, t):
+        return jnp.stack([dynamics(x[i], u[i], t) for i in range(len(policies))])
+
+    x0s = jnp.broadcast_to(x0, (len(policies), *x0.shape))
+    traj = simulate(lanes, x0s, controller, policies[0].us.shape[0], lower, upper)
+    return Trajectory(xs=jnp.swapaxes(traj.xs, 0, 1), us=jnp.swapaxes(traj.us, 0, 1))

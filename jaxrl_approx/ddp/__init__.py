@@ -10,6 +10,9 @@ The options are objects: the solvers :class:`DDP` (full second order) and
 :class:`ILQR` (Gauss–Newton), both :class:`AbstractDDPSolver`, with a
 :class:`Regularisation` schedule; :func:`options` builds one from the flat
 keywords (``method="ilqr", max_iter=200, ...``) that ``solve`` also accepts.
+
+:func:`fast_path` says whether solves use the CPU fast path (single-kernel
+scans, which rest on XLA:CPU internals tested on a stated jax range) and why.
 """
 
 from . import linalg as linalg
@@ -35,3 +38,5 @@ from ._solution import History as History
 from ._solution import Solution as Solution
 from ._solve import solve as solve
 from ._solve import total_cost as total_cost
+from ._xla import FastPath as FastPath
+from ._xla import fast_path as fast_path

@@ -9,7 +9,9 @@ compile options only on an outermost ``jit``, so a call with traced arguments
 
 The top-level path also lets the package's scans run as single kernels
 (:mod:`._kernel`); should XLA fail to compile one, that call is compiled again
-without them, and so are later calls with the same static arguments.
+without them, and so are later calls with the same static arguments. The
+options are :func:`._xla.cpu_compiler_options` (none outside the jax versions
+they were tested on, or where XLA rejects them), read at each call.
 """
 
 from __future__ import annotations
@@ -19,24 +21,22 @@ import functools
 import equinox as eqx
 import jax
 
-from . import _kernel
-
-CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+from . import _kernel, _xla
 
 
 def filter_jit(fun):
     """Like ``eqx.filter_jit(fun)`` (positional arguments only, array outputs)."""
     plain = eqx.filter_jit(fun)
 
-    def traced(single_kernel):
+    @functools.cache
+    def traced(single_kernel: bool, options: tuple):
         def combined(dynamic, static):
             leaves, treedef = static
             with _kernel.allowing(single_kernel):
                 return fun(*eqx.combine(dynamic, jax.tree_util.tree_unflatten(treedef, leaves)))
 
-        return jax.jit(combined, static_argnums=1, compiler_options=CPU_COMPILER_OPTIONS)
+        return jax.jit(combined, static_argnums=1, compiler_options=dict(options))
 
-    tuned, tuned_plain = traced(True), traced(False)
     failed = set()  # static arguments whose single-kernel compile failed
 
     @functools.wraps(fun)
@@ -46,13 +46,14 @@ def filter_jit(fun):
             return plain(*args)
         dynamic, static = eqx.partition(args, eqx.is_array)
         key = (tuple(jax.tree_util.tree_leaves(static)), jax.tree_util.tree_structure(static))  # as eqx.filter_jit
+        options = tuple(sorted(_xla.cpu_compiler_options().items()))
         if key not in failed:
             try:
-                return tuned(dynamic, key)
+                return traced(True, options)(dynamic, key)
             except jax.errors.JaxRuntimeError as err:
-                if not _kernel.emitter_failure(err):
+                if not _xla.emitter_failure(err):
                     raise
                 failed.add(key)
-        return tuned_plain(dynamic, key)
+        return traced(False, options)(dynamic, key)
 
     return call

@@ -6,9 +6,10 @@ about 0.1 µs whatever it computes. A DDP backward step is 10–20 such kernels
 on ``n, m ≤ 12`` matrices, so dispatch, not arithmetic, set its speed
 (``benchmarks/ddp_throughput.py``, section "per-kernel floor"). XLA:CPU can
 instead emit a whole loop as one native function: it does so for loops that
-read and write under a kilobyte, and for any ``call`` carrying the frontend
-attribute ``xla_cpu_small_call``. :func:`scan` wraps the scan in such a call
-(a ``jax.jit(..., inline=False)`` under :func:`jax.experimental.xla_metadata.set_xla_metadata`).
+read and write under a kilobyte, and for a ``call`` marked as a small call
+(:func:`._xla.small_call`; that module holds every undocumented XLA attribute
+and option the package relies on, the jax versions they were tested on, and
+what happens without them). :func:`scan` wraps the scan in such a call.
 
 That emitter does not support every operation (custom calls such as LAPACK
 and callbacks, scatter, sort, FFT, collectives, dots, and the fusions XLA
@@ -20,11 +21,13 @@ forms for batched bodies), so a scan is one kernel only
   the package's own ``vmap`` (:mod:`._batch` traces its lanes with
   ``allowing(False)``);
 - when the body's jaxpr holds only primitives of a list of plain array
-  operations (nested calls and loops included);
-- unless ``JAXRL_APPROX_SINGLE_KERNEL=0`` is in the environment.
+  operations (:data:`._xla.SUPPORTED_PRIMITIVES`, nested calls and loops included);
+- with jax and jaxlib in the range the fast path was tested on, unless
+  ``JAXRL_APPROX_SINGLE_KERNEL=0`` is in the environment (``=1`` forces it
+  on outside that range; :func:`._xla.single_kernels`).
 
 Otherwise it is the plain ``lax.scan``; and a compile that still fails in the
-single-kernel emitter is redone without it (:func:`emitter_failure`). Both
+single-kernel emitter is redone without it (:func:`._xla.emitter_failure`). Both
 paths run the same operations; the results agree to rounding.
 """
 
@@ -32,32 +35,13 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import os
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from jax.experimental.xla_metadata import set_xla_metadata
 from jax.extend.core import ClosedJaxpr, Jaxpr
 
-#: Environment variable that turns the single-kernel scans off ("0").
-ENV_SWITCH = "JAXRL_APPROX_SINGLE_KERNEL"
-
-# Primitives that XLA:CPU's whole-computation emitter handles (elementwise, shape, reductions,
-# small dots, control flow). Anything else keeps the scan on the thunk runtime.
-_PLAIN = frozenset(
-    """abs acos acosh add and argmax argmin asin asinh atan atan2 atanh bitcast_convert_type
-    broadcast_in_dim cbrt ceil clamp concatenate cond convert_element_type copy copy_p cos cosh
-    cumlogsumexp cummax cummin cumprod cumsum div dynamic_slice dynamic_update_slice eq
-    erf erf_inv erfc exp exp2 expm1 expand_dims floor ge gt imag integer_pow iota is_finite le lgamma
-    log log1p logistic lt max min mul ne neg nextafter not or pad pow real reduce_and reduce_max
-    reduce_min reduce_or reduce_precision reduce_prod reduce_sum reduce_xor rem reshape rev round
-    rsqrt scan select_n shift_left shift_right_arithmetic shift_right_logical sign sin sinh slice
-    sqrt square squeeze stop_gradient sub tan tanh transpose while xor optimization_barrier
-    pjit jit closed_call core_call remat checkpoint custom_jvp_call custom_vjp_call
-    custom_vjp_call_jaxpr custom_lin split add_any gather stack unstack platform_index""".split()
-)
-
+from . import _xla
 
 _ALLOWED = contextvars.ContextVar("jaxrl_approx_single_kernel", default=False)
 
@@ -73,14 +57,9 @@ def allowing(flag: bool):
 
 
 def enabled() -> bool:
-    """Whether a scan traced now may be one kernel: :func:`allowing`, CPU, and the environment switch."""
-    return _ALLOWED.get() and os.environ.get(ENV_SWITCH, "1") != "0" and jax.default_backend() == "cpu"
-
-
-def emitter_failure(err: Exception) -> bool:
-    """Whether a compile error comes from XLA:CPU's single-kernel emitter (then compile without it)."""
-    text = str(err)
-    return "not implemented on CPU" in text or "Failed to materialize symbols" in text
+    """Whether a scan traced now may be one kernel: :func:`allowing`, CPU, and :func:`._xla.single_kernels`
+    (a tested jax, the environment switch)."""
+    return _ALLOWED.get() and jax.default_backend() == "cpu" and _xla.single_kernels()
 
 
 def _sub_jaxprs(eqn):
@@ -95,7 +74,7 @@ def _sub_jaxprs(eqn):
 def plain(jaxpr) -> bool:
     """Whether every primitive of ``jaxpr`` (nested ones included) is in the supported list."""
     for eqn in jaxpr.eqns:
-        if eqn.primitive.name not in _PLAIN:
+        if eqn.primitive.name not in _xla.SUPPORTED_PRIMITIVES:
             return False
         if not all(plain(sub) for sub in _sub_jaxprs(eqn)):
             return False
@@ -177,7 +156,6 @@ def single_kernel(fun: Callable, otherwise: Callable | None = None) -> Callable:
         def kernel(consts_, *leaves_):
             return jax.tree_util.tree_unflatten(out_tree, jax.core.eval_jaxpr(closed.jaxpr, consts_, *leaves_))
 
-        with set_xla_metadata(xla_cpu_small_call="true", inlineable="false"):
-            return jax.jit(kernel, inline=False)(consts, *leaves)
+        return _xla.small_call(kernel)(consts, *leaves)
 
     return call

@@ -15,7 +15,8 @@ One iteration around the current ``(x_bar, u_bar)`` (the backward pass is stated
    clipped to the box, rolled through the model by the one simulation loop
    (:func:`jaxrl_approx.core.simulate`; ``jax.vmap`` of
    :func:`jaxrl_approx.rollout_policy`, or on CPU one kernel that carries
-   the round's lanes side by side, :mod:`._kernel`);
+   the round's lanes side by side, ``core._rollout.rollout_policies`` under
+   :mod:`._kernel`);
 4. accept, in the first round that has one, the lowest-cost ``α`` whose
    ratio of actual to expected reduction ``(J - J(α)) / ΔJ(α)``, with
    ``ΔJ(α) = -(α Σ kᵀQ_u + ½ α² Σ kᵀQ_uu k)``, exceeds ``min_ratio``
@@ -54,7 +55,7 @@ from ..core._checks import check_control_count, compute_dtype
 from ..core._lockstep import batchable
 from ..core._objective import trajectory_cost
 from ..core._resources import check_ddp_memory
-from ..core._rollout import Policy, Trajectory, clip_control, rollout_policy, simulate
+from ..core._rollout import Policy, Trajectory, rollout_policies, rollout_policy
 from . import _kernel
 from ._acceptance import judge_steps, update_mu
 from ._backward import backward_pass
@@ -166,32 +167,22 @@ def _line_search(problem: Problem, c: State) -> _Search:
     direction = jnp.where(c.first, 0, c.k)
 
     def trial(alpha):
-        policy = Policy(us=c.us + alpha * direction, xs=c.xs, K=c.K)
-        traj = rollout_policy(problem.dynamics, c.x0, policy, problem.lower, problem.upper)
-        return traj.xs, traj.us
+        return Policy(us=c.us + alpha * direction, xs=c.xs, K=c.K)
 
     def vmapped(alpha_row):
+        def one(alpha):
+            traj = rollout_policy(problem.dynamics, c.x0, trial(alpha), problem.lower, problem.upper)
+            return traj.xs, traj.us
+
         if batch == 1:
-            return jax.tree_util.tree_map(lambda a: a[None], trial(alpha_row[0]))
-        return jax.vmap(trial)(alpha_row)
+            return jax.tree_util.tree_map(lambda a: a[None], one(alpha_row[0]))
+        return jax.vmap(one)(alpha_row)
 
     def side_by_side(alpha_row):
-        # The round's rollouts as one simulation whose state holds every lane, each lane written out (a
-        # vmapped body cannot be one XLA:CPU kernel; this one can, ``_kernel``). ``K δx`` is a product
-        # and a sum, not a dot (the kernel has no dots).
-        def controller(x, t):
-            return jnp.stack([
-                clip_control(c.us[t] + a * direction[t] + jnp.sum(c.K[t] * (x[i] - c.xs[t])[None, :], axis=-1), t,
-                             problem.lower, problem.upper)
-                for i, a in enumerate(alpha_row)
-            ])  # fmt: skip
-
-        def dynamics(x, u, t):
-            return jnp.stack([problem.dynamics(x[i], u[i], t) for i in range(batch)])
-
-        x0s = jnp.broadcast_to(c.x0, (batch, *c.x0.shape))
-        traj = simulate(dynamics, x0s, controller, c.us.shape[0])  # clipped lane by lane
-        return jnp.swapaxes(traj.xs, 0, 1), jnp.swapaxes(traj.us, 0, 1)
+        # The round's lanes carried side by side in one loop: a vmapped body cannot be one XLA:CPU kernel
+        # (``_kernel``); this one can.
+        traj = rollout_policies(problem.dynamics, c.x0, [trial(a) for a in alpha_row], problem.lower, problem.upper)
+        return traj.xs, traj.us
 
     rollouts = _kernel.single_kernel(side_by_side, otherwise=vmapped)
 

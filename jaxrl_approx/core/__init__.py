@@ -30,6 +30,7 @@ from ._resources import ddp_bytes as ddp_bytes
 from ._rollout import Dynamics as Dynamics
 from ._rollout import clip_control as clip_control
 from ._rollout import rollout as rollout
+from ._rollout import rollout_policies as rollout_policies
 from ._rollout import rollout_policy as rollout_policy
 from ._rollout import simulate as simulate
 from ._trajectory import Policy as Policy

@@ -154,13 +154,13 @@ def rollout_policies(
         raise ValueError(f"policies must share their shapes (us, xs, K), got {sorted(shapes)}.")
     lower, upper = _checked_policy(dynamics, x0, policies[0], lower, upper)
 
-    def controller(x, t):
-        return jnp.stack([p.us[t] + jnp.sum(p.K[t] * (x[i] - p.xs[t])[None, :], axis=-1)
+    def controller(x, t):  # clipped lane by lane (the box is per lane; no broadcasting across ranks)
+        return jnp.stack([clip_control(p.us[t] + jnp.sum(p.K[t] * (x[i] - p.xs[t])[None, :], axis=-1), t, lower, upper)
                           for i, p in enumerate(policies)])  # fmt: skip
 
     def lanes(x, u, t):
         return jnp.stack([dynamics(x[i], u[i], t) for i in range(len(policies))])
 
     x0s = jnp.broadcast_to(x0, (len(policies), *x0.shape))
-    traj = simulate(lanes, x0s, controller, policies[0].us.shape[0], lower, upper)
+    traj = simulate(lanes, x0s, controller, policies[0].us.shape[0])
     return Trajectory(xs=jnp.swapaxes(traj.xs, 0, 1), us=jnp.swapaxes(traj.us, 0, 1))

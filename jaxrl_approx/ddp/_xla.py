@@ -1,6 +1,6 @@
 r"""Every reliance of :mod:`jaxrl_approx.ddp` on undocumented XLA behaviour, in one place.
 
-The DDP fast path on CPU (``benchmarks/ddp_throughput.py``, section "Planar craft": about 3× fewer µs
+The DDP fast path on CPU (``benchmarks/ddp_throughput.py``, section "Planar craft": 2–3× fewer µs
 per knot than XLA's usual path) rests on XLA:CPU internals that neither JAX nor XLA document as an
 API. Nothing else in the package names them; :mod:`._kernel` and :mod:`._jit` ask this module.
 
@@ -152,7 +152,8 @@ class FastPath(NamedTuple):
     compiler_options: dict  # XLA:CPU options of top-level CPU solves
     jax: str  # installed versions
     jaxlib: str
-    tested: str  # the versions the fast path was tested on (pip specifier)
+    tested: bool  # both lie in the range the fast path was tested on
+    tested_range: str  # that range (pip specifier)
     reason: str  # why it is on or off
 
 
@@ -160,7 +161,7 @@ def fast_path() -> FastPath:
     """Whether a DDP solve traced now uses the fast path's XLA:CPU internals, and why.
 
     Read where a solve is slower than ``benchmarks/README.md`` says: outside the tested jax range the
-    fast path is off (the plain path: the same results, about 3× the time per knot on CPU).
+    fast path is off (the plain path: the same results, 2–3× the time per knot on CPU).
     """
     jax_v, jaxlib_v = installed()
     switch = os.environ.get(ENV_SWITCH)
@@ -179,4 +180,4 @@ def fast_path() -> FastPath:
         reason += f"; backend {jax.default_backend()}: XLA's usual path (the fast path is CPU only)"
     cpu = jax.default_backend() == "cpu"
     return FastPath(single_kernels=cpu and single_kernels(), compiler_options=cpu_compiler_options() if cpu else {},
-                    jax=jax_v, jaxlib=jaxlib_v, tested=tested_range(), reason=reason)
+                    jax=jax_v, jaxlib=jaxlib_v, tested=tested(), tested_range=tested_range(), reason=reason)

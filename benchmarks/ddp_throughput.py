@@ -410,6 +410,20 @@ def planar_check(horizon: int) -> dict:
     return dict(checked=True, jax_cost=ours, numpy_cost=theirs, rel_diff=abs(ours / theirs - 1))
 
 
+def fast_path_meta() -> dict:
+    """``jaxrl_approx.ddp.fast_path()`` with the environment switch unset: whether the installed jax is the
+    range the DDP fast path was tested on (the planar cases force it on and off with the switch)."""
+    from jaxrl_approx import ddp
+
+    saved = os.environ.pop(SINGLE_KERNEL_ENV, None)
+    try:
+        info = ddp.fast_path()._asdict()
+    finally:
+        if saved is not None:
+            os.environ[SINGLE_KERNEL_ENV] = saved
+    return info
+
+
 def planar_cases(horizons, repeats, log) -> list[dict]:
     """µs per knot per iteration on the planar craft, with single-kernel scans on (default) and off."""
     import jax
@@ -787,7 +801,8 @@ def main(argv=None) -> int:
     if args.only == "planar":
         data = dict(meta=dict(machine=f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)",
                               jax=jax.__version__, commit=git_commit(), load_average=list(os.getloadavg()),
-                              quick=quick, repeats=repeats, notes=[]), planar=planar, floor=floor)  # fmt: skip
+                              quick=quick, repeats=repeats, notes=[], fast_path=fast_path_meta()),
+                    planar=planar, floor=floor)  # fmt: skip
         log("\n".join(planar_report(data)))
         return 0
     log("float64 single solves")
@@ -817,8 +832,9 @@ def main(argv=None) -> int:
     notes = [
         "single-kernel scans (jaxrl_approx.ddp): on CPU the DDP backward scan is compiled as one XLA kernel "
         "(xla_cpu_small_call) in top-level calls; 'off (thunks)' = JAXRL_APPROX_SINGLE_KERNEL=0, every fusion of a "
-        "scan step its own thunk (~0.1 us each, see the per-kernel floor). The line-search rollout "
-        "(core.rollout_policy, K @ dx as a dot) stays on the thunk runtime.",
+        "scan step its own thunk (~0.1 us each, see the per-kernel floor). The line search's rollouts (a round's "
+        "step sizes side by side, core.rollout_policies) are a kernel of their own. The XLA internals this rests on, "
+        "and the jax range they were tested on, are in jaxrl_approx/ddp/_xla.py (meta.fast_path).",
         "planar craft: us/knot/iter = fastest steady solve / (iterations * H); failed backward passes (mu raised) "
         "and line-search rounds are inside that time, not counted as iterations.",
         "compile s = first call minus the fastest steady call (tracing, lowering, XLA compile); ms/iter = fastest "
@@ -833,7 +849,7 @@ def main(argv=None) -> int:
         meta=dict(machine=f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)", platform=platform.platform(),
                   python=platform.python_version(), jax=jax.__version__, casadi=casadi_version,
                   commit=git_commit(), load_average=list(os.getloadavg()), quick=quick, repeats=repeats,
-                  flight_s=FLIGHT_S, wall_s=None, notes=notes),  # fmt: skip
+                  flight_s=FLIGHT_S, wall_s=None, notes=notes, fast_path=fast_path_meta()),  # fmt: skip
         planar=planar,
         floor=floor,
         true_ratio=true_ratio(cases),

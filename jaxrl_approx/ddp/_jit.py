@@ -35,7 +35,8 @@ def filter_jit(fun):
             with _kernel.allowing(single_kernel):
                 return fun(*eqx.combine(dynamic, jax.tree_util.tree_unflatten(treedef, leaves)))
 
-        return jax.jit(combined, static_argnums=1, compiler_options=dict(options))
+        extra = {"compiler_options": dict(options)} if options else {}  # none: jax's plain jit
+        return jax.jit(combined, static_argnums=1, **extra)
 
     failed = set()  # static arguments whose single-kernel compile failed
 

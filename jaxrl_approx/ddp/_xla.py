@@ -89,7 +89,7 @@ def tested_range() -> str:
 
 def installed() -> tuple[str, str]:
     """The installed ``(jax, jaxlib)`` versions (read at each call)."""
-    return jax.__version__, jaxlib.__version__
+    return jax.__version__, getattr(jaxlib, "__version__", "0")  # no version: untested
 
 
 def tested(versions: tuple[str, ...] | None = None) -> bool:

@@ -10,16 +10,18 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "jaxrl_approx"
 
 # What each room may import (besides itself). Data flows core -> ddp, systems -> learning -> craft
-# -> pilots -> report -> cli; ddp and systems are side by side and do not import each other.
+# -> pilots -> report -> cli; ddp and systems are side by side and do not import each other, and so are
+# craft and envs (ready-made models and problems, optional extras such as MuJoCo's).
 ALLOWED = {
     "core": set(),
     "ddp": {"core"},
     "systems": {"core"},
     "learning": {"core", "ddp", "systems"},
     "craft": {"core", "ddp", "systems", "learning"},
-    "pilots": {"core", "ddp", "systems", "learning", "craft"},
-    "report": {"core", "ddp", "systems", "learning", "craft", "pilots"},
-    "cli": {"core", "ddp", "systems", "learning", "craft", "pilots", "report"},
+    "envs": {"core", "ddp", "systems", "learning"},
+    "pilots": {"core", "ddp", "systems", "learning", "craft", "envs"},
+    "report": {"core", "ddp", "systems", "learning", "craft", "pilots", "envs"},
+    "cli": {"core", "ddp", "systems", "learning", "craft", "pilots", "report", "envs"},
     "__main__": {"cli"},
 }
 

@@ -15,7 +15,11 @@ All ``H`` steps are differentiated in one ``jax.vmap`` over time. The
 second-order dynamics terms of full DDP, ``(V_x · f)_zz``, depend on the next
 step's value gradient ``V_x`` and are computed by :func:`dynamics_curvature`
 inside the backward scan, as the Hessian of the scalar ``V_x · f(x, u, t)``:
-the ``n × n × p`` tensor ``f_zz`` is never built.
+the ``n × n × p`` tensor ``f_zz`` is never built. That Hessian is forward over
+reverse (``jax.hessian``) unless reverse mode cannot pass through ``f``: a
+``lax.while_loop`` with a dynamic trip count (MuJoCo MJX's constraint solver
+in ``mjx.step``) cannot be transposed, and there it is taken forward over
+forward (:func:`hessian`), decided once per trace.
 
 Working in ``z`` keeps the traced graph small (one Jacobian, one Hessian
 instead of separate ``x`` and ``u`` blocks), which is most of DDP's compile
@@ -152,7 +156,28 @@ def dynamics_curvature_z(dynamics: Callable, vx: Array, z: Array, t: Array) -> A
     def contracted(z_):
         return jnp.sum(vx * dynamics(z_[:n], z_[n:], t))
 
-    return _sym(jax.hessian(contracted)(z))
+    return _sym(hessian(contracted, z))
+
+
+#: The start of JAX's message when reverse mode meets a ``lax.while_loop`` it cannot transpose.
+_NO_REVERSE = "Reverse-mode differentiation does not work"
+
+
+def hessian(fun: Callable, z: Array) -> Array:
+    """``∇²fun(z)`` of a scalar function: ``jax.hessian`` (forward over reverse), or forward over forward
+    (``jax.jacfwd(jax.jacfwd(fun))``) when reverse mode cannot pass through ``fun``.
+
+    Reverse mode fails, when the function is traced, through a ``lax.while_loop`` with a dynamic trip count,
+    such as the constraint solver inside MuJoCo MJX's ``mjx.step``; the choice is made there, once per trace,
+    so a model that reverse mode passes (the craft) keeps the forward-over-reverse program it always had.
+    Forward over forward costs ``p`` times more tangents (``p = z.size``; small for DDP's ``z = (x, u)``).
+    """
+    try:
+        return jax.hessian(fun)(z)
+    except ValueError as e:
+        if _NO_REVERSE not in str(e):
+            raise
+    return jax.jacfwd(jax.jacfwd(fun))(z)
 
 
 def _sym(a: Array) -> Array:

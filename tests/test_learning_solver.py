@@ -1,5 +1,6 @@
 """The learning loop as a solver: init/step/terminate/postprocess, saved state, statuses, options."""
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -302,6 +303,7 @@ def test_float32_gets_a_clear_warning_from_learn():
 
     code = """
 import warnings
+import equinox as eqx
 import jax.numpy as jnp
 import jaxrl_approx as ja
 f = lambda x, u, t: x + 0.1 * u
@@ -455,3 +457,35 @@ def test_a_crash_retry_resumes_without_flying_again(tmp_path):
 def test_crash_feedback_is_checked():
     with pytest.raises(TypeError, match="crash_feedback must be ddp.ILQR"):
         BiasCorrectedDDP(crash_feedback="ilqr")
+
+
+class _GainModel(eqx.Module):
+    gain: jnp.ndarray
+
+    def __call__(self, x, u, t):
+        return A @ x + self.gain * (B @ u)
+
+
+def test_the_result_says_what_was_learned_and_a_replan_row_has_its_bias():
+    # the real actuator is 1.3 times stronger than the model's: the fit finds the gain from pi_0's flight, the
+    # loop re-plans in the identified model, and the result names the leaf with its nominal and fitted values
+    problem = ja.ControlProblem(_GainModel(jnp.asarray(1.0)), running, terminal, jnp.zeros(2), jnp.zeros((H, 1)),
+                                learnable=lambda m: m.gain)
+    real_gain = lambda x, u, t: A @ x + 1.3 * (B @ u)  # noqa: E731
+    result = ja.learn(problem, JaxSystem(real_gain, jnp.zeros(2), H), budget=4, progress=False, **OPTS)
+    assert list(result.learned) == ["gain"]
+    assert float(result.learned["gain"]["nominal"]) == 1.0
+    np.testing.assert_allclose(result.learned["gain"]["fitted"], 1.3, rtol=1e-3)
+    assert isinstance(result.model, _GainModel) and float(result.model.gain) == float(result.learned["gain"]["fitted"])
+    replans = [h for h in result.history if h["replanned"]]
+    assert replans, result.history
+    # the re-plan row's bias is that of the incumbent's flight in the identified model: finite, and near zero
+    # here (the identified model explains the linear system exactly)
+    assert all(np.isfinite(h["bias_norm"]) and h["bias_norm"] < 1e-6 for h in replans)
+    assert result.history[0]["bias_norm"] == 0.0  # pi_0 was planned in the model uncorrected
+    assert all(np.isfinite(h["bias_norm"]) for h in result.history)
+
+
+def test_nothing_learnable_is_an_empty_learned_and_the_problems_model():
+    result = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=False, **OPTS)
+    assert result.learned == {} and result.model is model

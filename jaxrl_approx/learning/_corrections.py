@@ -97,6 +97,26 @@ def _positions(where, model) -> tuple:
     return tuple(positions)
 
 
+def _label(path) -> str:
+    """A leaf's path as a dotted name: ``params.mass_kg``, ``values.body_mass[pole]``."""
+    parts = []
+    for key in path:
+        if isinstance(key, jax.tree_util.GetAttrKey):
+            parts.append(("." if parts else "") + key.name)
+        elif isinstance(key, jax.tree_util.DictKey):
+            parts.append(("." if parts else "") + str(key.key))
+        else:
+            parts.append(f"[{getattr(key, 'idx', key)}]")
+    return "".join(parts) or "leaf"
+
+
+def leaf_labels(where, model) -> tuple:
+    """A name per leaf ``where(model)`` picks: its path in ``model`` (``params.gravity_m_s2``), in ``where``'s
+    order."""
+    paths = [path for path, _ in jax.tree_util.tree_flatten_with_path(model)[0]]
+    return tuple(_label(paths[i]) for i in _positions(where, model))
+
+
 def _picker(positions: tuple):
     """``where`` and ``replace`` for the leaves at ``positions`` (see :func:`_positions`)."""
 
@@ -223,6 +243,15 @@ class ParameterFit(eqx.Module):
     def values(self, model, learnable: Callable | None = None) -> tuple:
         """The learnable leaves of ``model`` (for reports and tests)."""
         return _leaves(self.picker(learnable), model)
+
+    def learned(self, nominal, fitted, learnable: Callable | None = None) -> dict:
+        """``{name: {"nominal": array, "fitted": array}}`` of the learnable leaves of the ``nominal`` model and
+        the ``fitted`` one (names from :func:`leaf_labels`); ``{}`` when nothing is fitted."""
+        where = self.picker(learnable)
+        if where is None:
+            return {}
+        pairs = zip(leaf_labels(where, nominal), _leaves(where, nominal), _leaves(where, fitted))
+        return {name: {"nominal": np.asarray(a), "fitted": np.asarray(b)} for name, a, b in pairs}
 
 
 class FirstOrderCorrected(eqx.Module):

@@ -238,7 +238,7 @@ class NoiseAware(eqx.Module):
         finite = all(np.isfinite(t.cost) and np.all(np.isfinite(t.xs)) for t in trials)
         mu = float(solver.regularisation.mu0)
         row = dict(iteration=0, real_cost=group_cost(trials), predicted_cost=float(plan.cost),
-                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
+                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used, bias_norm=0.0,
                    mu=mu, improved=True, replanned=False)
         return LearnState(iteration=0, incumbent=trials[0].index, mu=mu, steps=solver.alphas, failures=0, stalled=0,
                           result=None if finite else "nonfinite_trial", history=(row,), trials=recorder.used,

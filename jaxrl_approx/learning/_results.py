@@ -73,10 +73,18 @@ class LearningResult:
             cost of the accepted step, or of the largest step when none),
             ``expected_reduction`` (DDP's ``Delta J(1)``), ``alpha`` (accepted
             step, NaN if none), ``trials`` (used so far), ``bias_norm`` (RMS bias
-            of the corrected model), ``mu``, ``improved``.
+            of the corrected model: for a re-plan, the bias of the incumbent's flight in the
+            identified model it was screened in; 0 at ``pi_0``, planned in the model uncorrected),
+            ``mu``, ``improved``, ``replanned``.
         result: a :class:`RESULTS` item, why the run stopped.
         model_solution: the DDP solution in the approximate model (``pi_0``).
         budget: the trial budget.
+        model: the identified model: the problem's model with its learnable leaves fitted to every
+            trial (:class:`~jaxrl_approx.learning.ParameterFit`); the problem's model itself when
+            nothing is learnable.
+        learned: what the fit learned, ``{leaf name: {"nominal": value, "fitted": value}}`` (NumPy
+            arrays; names are the leaves' paths in the model, e.g. ``params.mass_kg``); ``{}`` when
+            nothing is learnable.
     """
 
     policy: Policy
@@ -87,6 +95,8 @@ class LearningResult:
     result: RESULTS
     model_solution: ddp.Solution
     budget: int
+    model: object = None
+    learned: dict = dataclasses.field(default_factory=dict)
 
     @property
     def stop_reason(self) -> str:

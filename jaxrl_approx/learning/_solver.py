@@ -383,7 +383,7 @@ class BiasCorrectedDDP(eqx.Module):
                     recorder.mark_accepted(other)
                     pi0 = other
         row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),
-                   alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
+                   alpha=float("nan"), trials=recorder.used, bias_norm=0.0,
                    mu=float(self.regularisation.mu0), improved=True, replanned=False)
         return LearnState(iteration=0, incumbent=pi0.index, mu=float(self.regularisation.mu0), steps=self.alphas,
                           failures=0, stalled=0, result=None if _finite(pi0) else "nonfinite_trial", history=(row,),
@@ -458,9 +458,13 @@ class BiasCorrectedDDP(eqx.Module):
     def postprocess(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearningResult:
         """The :class:`LearningResult` of a stopped (or interrupted) run."""
         best = recorder.trials[state.incumbent]
+        # under noise only the ParameterFit's own leaves are identified (NoiseAware), else the problem's
+        learnable = None if self.noise is not None else problem.learnable
+        model, _ = self._identified(problem, recorder.trials, learnable)
+        learned = {} if self.parameter_fit is None else self.parameter_fit.learned(problem.dynamics, model, learnable)
         return LearningResult(policy=best.policy, cost=best.cost, trajectory=best.trajectory, trials=recorder.trials,
                               history=list(state.history), result=status(state.result or "budget"),
-                              model_solution=state.plan, budget=recorder.budget)
+                              model_solution=state.plan, budget=recorder.budget, model=model, learned=learned)
 
     # -- the parts -----------------------------------------------------------
     def _identified(self, problem: ControlProblem, trials, learnable) -> tuple:
@@ -522,8 +526,8 @@ class BiasCorrectedDDP(eqx.Module):
         # off as after a failure (the stop rule itself counts the bias-corrected steps only)
         small = incumbent.cost - trial.cost < self.stop.threshold(trial.cost)
         row = dict(iteration=iteration, real_cost=trial.cost, predicted_cost=float(sol.cost),
-                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
-                   mu=state.mu, improved=True, replanned=True)
+                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used,
+                   bias_norm=float(corrected.bias.norm()), mu=state.mu, improved=True, replanned=True)
         return state._replace(iteration=iteration, incumbent=trial.index, steps=self.alphas, failures=0,
                               replans_failed=state.replans_failed if small else 0,
                               history=state.history + (row,), trials=recorder.used), True

@@ -13,6 +13,7 @@ nav:
   - Reading the report: report.md
   - Flying it yourself: fly.md
   - Gymnasium environments: gymnasium.md
+  - MuJoCo and dm_control: mujoco.md
   - API:
       - Overview: api/index.md
       - core: api/core.md
@@ -20,6 +21,7 @@ nav:
       - systems: api/systems.md
       - learning: api/learning.md
       - craft: api/craft.md
+      - envs: api/envs.md
       - pilots: api/pilots.md
       - report: api/report.md
 hooks:

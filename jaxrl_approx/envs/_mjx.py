@@ -149,7 +149,8 @@ def _spec(mj_model, mjx_model, entry, which: int) -> tuple:
                         "structural field); only floating-point fields (masses, inertias, damping, friction loss, "
                         "gears, sizes) can be learned.")
     rows = _index_of(mj_model, field, index, which)
-    label = field if index is None else f"{field}[{index if not isinstance(index, str) else repr(index)}]"
+    shown = ",".join(str(i) for i in index) if isinstance(index, (list, tuple)) else index
+    label = field if index is None else f"{field}[{shown}]"
     nominal = value if rows is None else value[jnp.asarray(rows)]
     # through NumPy: an array MJX put on a device is "committed", and jit compiles again for a committed
     # argument where it had an uncommitted one (a fitted value, a replaced one)
@@ -164,19 +165,20 @@ class MjxModel(eqx.Module):
     ``t`` is unused (the XML's physics do not depend on the step index).
 
     Attributes:
-        values: the learnable fields' current values, one array per ``learnable`` entry (the leaves
-            :class:`~jaxrl_approx.learning.ParameterFit` fits; :func:`mjx_parameters` picks them).
-        labels: one name per value, e.g. ``"body_mass['pole']"``.
+        values: the learnable fields' current values, ``{label: array}``, one per ``learnable`` entry
+            (the leaves :class:`~jaxrl_approx.learning.ParameterFit` fits; :func:`mjx_parameters` picks them).
+        labels: the labels, in ``learnable``'s order: the field's name, with the index as given
+            (``"body_mass[pole]"``, ``"dof_damping[0]"``).
         frame_skip: MJX physics steps per control step.
 
     Examples:
-        >>> # model = MjxModel.from_xml("pendulum.xml", learnable=[("body_mass", "pole")])
+        >>> # model = MjxModel.from_xml("pendulum.xml", learnable=[("body_mass", "pole"), "dof_damping"])
         >>> # problem = model.problem(running_cost, terminal_cost, x0, jnp.zeros((100, model.nu)))
     """
 
-    values: tuple
+    values: dict
     labels: tuple = eqx.field(static=True)
-    fields: tuple = eqx.field(static=True)  # (field, rows) per value
+    fields: tuple = eqx.field(static=True)  # (field, rows) per label
     frame_skip: int = eqx.field(static=True)
     engine: _Engine = eqx.field(static=True)
 
@@ -211,14 +213,19 @@ class MjxModel(eqx.Module):
         mj_model = copy.copy(mj_model)
         # MJX does not implement the energy flag (dm_control's suite sets it); it only fills data.energy
         mj_model.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_ENERGY)
-        mjx_model = mjx.put_model(mj_model)
+        # MJX clamps a limited actuator's ctrl with jnp.clip, whose derivative is 1/2 at the bound itself, where
+        # DDP's box puts the controls that saturate: f_u would be halved there and the line search fails. The
+        # MJX copy has no ctrl limits; __call__ clamps with a derivative of 1 on the bound (the same values).
+        free = copy.copy(mj_model)
+        free.actuator_ctrllimited[:] = 0
+        mjx_model = mjx.put_model(free)
         if isinstance(learnable, (str, bytes)) or not isinstance(learnable, (list, tuple)):
             raise TypeError(f"learnable must be a list of field names or (field, index) pairs, got {learnable!r}.")
         specs = [_spec(mj_model, mjx_model, entry, i) for i, entry in enumerate(learnable)]
         if len({s[0] for s in specs}) != len(specs):
             raise ValueError(f"learnable names a field twice: {[s[0] for s in specs]}.")
         engine = _Engine(mj_model, mjx_model, mjx.make_data(mjx_model))
-        return cls(values=tuple(s[3] for s in specs), labels=tuple(s[0] for s in specs),
+        return cls(values={s[0]: s[3] for s in specs}, labels=tuple(s[0] for s in specs),
                    fields=tuple((s[1], s[2]) for s in specs),
                    frame_skip=int(frame_skip), engine=engine)
 
@@ -255,7 +262,8 @@ class MjxModel(eqx.Module):
         """The MJX model with the learnable fields at :attr:`values` (traceable)."""
         mx = self.engine.mjx_model
         changed = {}
-        for (field, rows), value in zip(self.fields, self.values):
+        for (field, rows), label in zip(self.fields, self.labels):
+            value = self.values[label]
             base = changed.get(field, getattr(mx, field))
             changed[field] = value if rows is None else base.at[jnp.asarray(rows)].set(value)
         return mx.replace(**changed) if changed else mx
@@ -274,8 +282,11 @@ class MjxModel(eqx.Module):
     def _steps(self, x, u):
         _, mjx = import_mujoco()
         mx = self.mjx_model()
+        lower, upper = self.bounds()
+        u = jnp.where(u > upper, upper, jnp.where(u < lower, lower, u))  # MuJoCo's ctrlrange clamp (see from_mjmodel)
         d = self.engine.data.replace(qpos=x[: self.nq], qvel=x[self.nq :], ctrl=u)
-        d = jax.lax.fori_loop(0, self.frame_skip, lambda _, d_: mjx.step(mx, d_), d)
+        with jax.numpy_rank_promotion("allow"):  # MJX broadcasts across ranks (a user's "raise" would stop it)
+            d = jax.lax.fori_loop(0, self.frame_skip, lambda _, d_: mjx.step(mx, d_), d)
         return jnp.concatenate([d.qpos, d.qvel]).astype(jnp.result_type(x))
 
     # -- helpers ---------------------------------------------------------------
@@ -299,16 +310,16 @@ class MjxModel(eqx.Module):
 
     def parameters(self) -> dict:
         """The learnable fields' current values, ``{label: array}``."""
-        return {label: np.asarray(v) for label, v in zip(self.labels, self.values)}
+        return {label: np.asarray(self.values[label]) for label in self.labels}
 
     def replace(self, **values) -> "MjxModel":
-        """The model with some learnable fields set: ``model.replace(**{"body_mass['pole']": 0.12})``."""
+        """The model with some learnable fields set: ``model.replace(**{"body_mass[pole]": 0.12})``."""
         unknown = sorted(set(values) - set(self.labels))
         if unknown:
             raise ValueError(f"{unknown[0]!r} is not a learnable field of this model; its fields: "
                              f"{', '.join(self.labels) or 'none (give learnable= when building it)'}.")
-        new = tuple(jnp.asarray(values[k], v.dtype).reshape(v.shape) if k in values else v
-                    for k, v in zip(self.labels, self.values))
+        new = {k: jnp.asarray(values[k], v.dtype).reshape(v.shape) if k in values else v
+               for k, v in self.values.items()}
         return eqx.tree_at(lambda mm: mm.values, self, new)
 
     def problem(self, running_cost: Callable, terminal_cost: Callable, x0, us0, lower=None, upper=None,
@@ -328,4 +339,4 @@ class MjxModel(eqx.Module):
 
 def mjx_parameters(model: MjxModel) -> tuple:
     """The learnable leaves of an :class:`MjxModel`, for ``ControlProblem(..., learnable=mjx_parameters)``."""
-    return tuple(model.values)
+    return tuple(model.values[label] for label in model.labels)

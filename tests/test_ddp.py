@@ -683,3 +683,29 @@ def test_a_solver_is_a_pytree_that_jit_can_trace():
     direct = solve(ddp.ILQR(rtol=1e-10, regularisation=ddp.Regularisation(mu0=0.1)))
     assert int(traced.iterations) == int(direct.iterations)
     np.testing.assert_allclose(traced.us, direct.us, rtol=1e-12, atol=1e-14)
+
+
+def _loop_dynamics(x, u, t):
+    """x + 0.1 * (sin(x) + u) after a while_loop with a dynamic trip count (as MJX's constraint solver):
+    reverse mode cannot pass it."""
+    def body(carry):
+        i, y = carry
+        return i + 1, y + 0.1 / 3 * (jnp.sin(x) + u)
+
+    return jax.lax.while_loop(lambda c: c[0] < 3, body, (0, x))[1]
+
+
+def test_dynamics_curvature_falls_back_to_forward_over_forward_where_reverse_mode_fails():
+    x, u, vx = jnp.array([0.3, -0.7]), jnp.array([0.5, 0.2]), jnp.array([2.0, -1.0])
+    with pytest.raises(ValueError, match="Reverse-mode differentiation"):
+        jax.hessian(lambda z: vx @ _loop_dynamics(z[:2], z[2:], 0))(jnp.concatenate([x, u]))
+    hxx, huu, hux = ddp.dynamics_curvature(_loop_dynamics, vx, x, u, 0)
+    np.testing.assert_allclose(hxx, jnp.diag(-0.1 * vx * jnp.sin(x)), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(huu, jnp.zeros((2, 2)), atol=1e-15)
+    np.testing.assert_allclose(hux, jnp.zeros((2, 2)), atol=1e-15)
+    # full DDP through it solves (the backward pass takes the same path inside the scan)
+    sol = ddp.solve(_loop_dynamics, lambda x, u, t: x @ x + u @ u, lambda x: 10 * x @ x, x, jnp.zeros((10, 2)),
+                    ddp.DDP(max_iter=50))
+    ref = ddp.solve(lambda x, u, t: x + 0.1 * (jnp.sin(x) + u), lambda x, u, t: x @ x + u @ u,
+                    lambda x: 10 * x @ x, x, jnp.zeros((10, 2)), ddp.DDP(max_iter=50))
+    np.testing.assert_allclose(sol.us, ref.us, rtol=1e-10, atol=1e-12)

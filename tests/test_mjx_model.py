@@ -104,13 +104,12 @@ def test_derivatives_agree_with_central_differences_of_native_mujoco():
     x, u = jnp.array([0.7, 1.3]), jnp.array([0.4])
 
     @eqx.filter_jit
-    def jacobians(model, x, u):
-        jz = jax.jacfwd(lambda z: model(z[:2], z[2:], 0))(jnp.concatenate([x, u]))
-        jp = jax.jacfwd(lambda v: model.replace(**{"body_mass[pole]": v[0], "dof_damping[hinge]": v[1]})(x, u, 0))(
-            jnp.array([model.values["body_mass[pole]"], model.values["dof_damping[hinge]"]]))
-        return jz, jp
+    def jacobian(model, w):  # w = (x, u, mass, damping): one program, five tangents
+        return jax.jacfwd(lambda w: model.replace(**{"body_mass[pole]": w[3], "dof_damping[hinge]": w[4]})(
+            w[:2], w[2:3], 0))(w)
 
-    jz, jp = jacobians(model, x, u)
+    jw = jacobian(model, jnp.concatenate([x, u, jnp.array([1.0, 0.05])]))
+    jz, jp = jw[:, :3], jw[:, 3:]
     native = mujoco.MjModel.from_xml_path(str(XML))
     eps, z = 1e-6, np.concatenate([x, u])
     fd_z = np.stack([(_native_step(native, (z + eps * e)[:2], (z + eps * e)[2:], 2)
@@ -146,8 +145,10 @@ def test_a_learnable_field_is_recovered_to_two_percent_from_three_trials():
     assert model.nominal() == {"body_mass[pole]": 1.0, "dof_damping[hinge]": 0.05}
 
 
+@pytest.mark.slow
 def test_ilqr_through_mjx_equals_the_hand_written_pendulum():
-    # the same solver, the same problem: the state trajectory to 1e-8 and the cost to 1e-9 (relative)
+    # (about 150 s of compile on a loaded 2-core machine) the same solver, the same problem: the state trajectory
+    # to 1e-8 and the cost to 1e-9 (relative)
     model = MjxModel.from_xml(XML)
     lower, upper = model.bounds()
     solver = ddp.ILQR(max_iter=100)

@@ -163,7 +163,8 @@ def test_ilqr_through_mjx_equals_the_hand_written_pendulum():
 @pytest.mark.slow
 def test_full_ddp_through_mjx_with_its_constraint_solver_equals_the_hand_written_pendulum():
     # a slack joint limit makes mjx.step run its constraint solver (a while_loop): reverse mode fails there,
-    # and DDP's second derivatives of the dynamics are taken forward over forward (compiles for minutes)
+    # and DDP's second derivatives of the dynamics are taken forward over forward (875 s on a loaded 2-core machine,
+    # almost all of it compiling)
     model = MjxModel.from_xml(LIMITED)
     lower, upper = model.bounds()
     x, u, vx = jnp.array([0.7, 1.3]), jnp.array([0.4]), jnp.array([0.3, -2.0])

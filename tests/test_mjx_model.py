@@ -147,7 +147,7 @@ def test_a_learnable_field_is_recovered_to_two_percent_from_three_trials():
 
 @pytest.mark.slow
 def test_ilqr_through_mjx_equals_the_hand_written_pendulum():
-    # (about 150 s of compile on a loaded 2-core machine) the same solver, the same problem: the state trajectory
+    # (53-150 s, mostly compile, on the shared 2-core machine) the same solver, the same problem: the state trajectory
     # to 1e-8 and the cost to 1e-9 (relative)
     model = MjxModel.from_xml(XML)
     lower, upper = model.bounds()

@@ -1,6 +1,9 @@
-"""Models and real systems users start from: crude models of third-party environments, written from their
-documentation and source, with the environments themselves as real systems.
+"""Models, problems and real systems users start from (optional extras).
 
+- :class:`MjxModel`: an approximate model from the user's own MJCF XML, stepped by MuJoCo's JAX port
+  (MJX), its learnable fields fitted by the learning loop (``pip install 'jaxrl_approx[mujoco]'``);
+  :func:`mjx_oracle`: DDP in the true XML's MJX model, and :func:`time_solve`: a solve's compile time and
+  microseconds per knot and iteration (for benchmarks). MuJoCo is imported when a model is built.
 - :class:`Lander`: Gymnasium's ``LunarLanderContinuous-v3`` (Box2D), with its crash test :func:`hull_touches`,
   :func:`lander_learnable`, the environment that names why an episode ended (:func:`make_lander_env`,
   :class:`LanderEvents`) and :func:`lander_system`;
@@ -14,6 +17,11 @@ from ._lander import hull_touches as hull_touches
 from ._lander import lander_learnable as lander_learnable
 from ._lander import lander_system as lander_system
 from ._lander import make_lander_env as make_lander_env
+from ._mjx import MjxModel as MjxModel
+from ._mjx import import_mujoco as import_mujoco
+from ._mjx import mjx_parameters as mjx_parameters
+from ._oracle import mjx_oracle as mjx_oracle
+from ._oracle import time_solve as time_solve
 from ._pendulum import Pendulum as Pendulum
 from ._pendulum import pendulum_system as pendulum_system
 

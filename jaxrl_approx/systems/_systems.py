@@ -488,10 +488,11 @@ class BlackBoxSystem(AbstractRealSystem):
 
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
         for p in policies:
-            if not (isinstance(p, Policy) or callable(p)):
-                raise TypeError(f"{type(self).__name__}.run takes a list of policies (jaxrl_approx.Policy, or "
-                                f"feedback controllers u = c(x, t)), got an item of type {type(p).__name__}; for "
-                                "controls alone use Policy.open_loop(us, xs).")
+            if not (isinstance(p, (Policy, AbstractEpisodeController)) or callable(p)):
+                raise TypeError(f"{type(self).__name__}.run takes a list of policies (jaxrl_approx.Policy, "
+                                f"feedback controllers u = c(x, t), or episode controllers such as RecedingHorizon), "
+                                f"got an item of type {type(p).__name__}; for controls alone use "
+                                "Policy.open_loop(us, xs).")
         if keys is not None:
             raise ValueError(f"{type(self).__name__} cannot be seeded: it draws its own noise afresh every trial; "
                              "pass keys=None (compare its trials with a statistical acceptance rule instead).")

@@ -163,7 +163,9 @@ def test_gentle_landing_on_the_pad(sc):
 def test_crash_into_the_pad(sc):
     e = evaluate_flight(_descent(-3.0, K=40), sc)
     assert e.collision
-    assert e.series.touchdown_index is None and e.duration_s == pytest.approx(4.0)
+    # The flight ends at the first sample below the pad (clearance < 0: y = 23.73 - 3 t < 18.7 at t = 1.7 s),
+    # where the real system's crash test ends the trial, not at the end of the record (4 s).
+    assert e.series.touchdown_index is None and e.duration_s == pytest.approx(1.7)
 
 
 def test_crash_into_the_block(sc):

@@ -799,3 +799,29 @@ def test_report_json_of_one_held_out_key_has_no_infinity():
 def test_scenario_errors_name_the_key_at_fault(override, match):
     with pytest.raises(ja.ScenarioError, match=match):
         ja.Scenario.from_file("tests/data/hop.toml").variant(**override)
+
+
+def test_one_function_gives_a_pilots_criteria_notebook_and_report_alike():
+    """Issue 36, item 3: ``evaluate(fly_autopilot(sc), sc)`` flew the true craft without a ground (jerk 0.4746,
+    omega std 0.06192) while the report flew the real system (0.5126, 0.06411); and a crashed trial's full
+    record (the state held after the crash) was judged over 60 s where the report cut it at the crash."""
+    from jaxrl_approx.pilots import AutopilotPilot
+    from jaxrl_approx.pilots._compare import flight_metrics, fly_pilots
+
+    sc = ja.Scenario.default()
+    notebook = ja.evaluate(ja.fly_autopilot(sc), sc)
+    report = flight_metrics(fly_pilots(sc, [AutopilotPilot()])["autopilot"], sc)
+    for k, v in report.items():
+        assert notebook[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
+    assert report["mean_jerk_m_s3"] == pytest.approx(0.5126, abs=1e-4)  # measured 0.51265
+    # A flight sent 40 m below the reference after 15 s hits the terrain: its criteria stop at the crash,
+    # whether the record is cut there (as the report's PilotResult.flight) or not (a trial's trajectory).
+    low = ja.Reference(xy=sc.reference.xy.at[150:, 1].add(-40.0), vxy=sc.reference.vxy)
+    out = sc.real_system().fly(ja.Autopilot(low, sc.approx.params))
+    k = out.done_at
+    assert k is not None and k < sc.horizon  # measured: step 177
+    full = ja.evaluate(ja.Trajectory(jnp.asarray(out.xs), jnp.asarray(out.us)), sc)
+    cut = ja.evaluate(ja.Trajectory(jnp.asarray(out.xs[:k + 1]), jnp.asarray(out.us[:k])), sc)
+    assert full["collision"] and full["duration_s"] == pytest.approx(k * sc.dt_s)
+    for key, v in cut.items():
+        assert full[key] == pytest.approx(v, rel=1e-12, abs=1e-12), key

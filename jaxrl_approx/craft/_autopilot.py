@@ -144,14 +144,19 @@ def fly_autopilot(scenario, dynamics: Dynamics | None = None, autopilot: Autopil
 
     Args:
         scenario: the task (reference, nominal craft, start state, horizon, actuator box).
-        dynamics: the system to fly; default ``scenario.true`` (the real craft).
+        dynamics: the dynamics to simulate instead, for example ``scenario.approx`` (no ground, no crash
+            test); default: the scenario's real system (:meth:`~jaxrl_approx.Scenario.real_system`: the
+            true craft with its ground and crash test, in wind the draw of its stream seeded 0), as
+            ``jaxrl-approx run`` flies the ``autopilot`` pilot, so :func:`~jaxrl_approx.evaluate` of this
+            flight gives the report's criteria.
         autopilot: the controller; default ``Autopilot.from_scenario(scenario)``.
 
     Returns:
         The flown :class:`~jaxrl_approx.Trajectory` (controls clipped to
-        ``[scenario.lower, scenario.upper]``), one real trial when flown on
-        ``scenario.true``.
+        ``[scenario.lower, scenario.upper]``); on the real system a crash holds the state from the crash on.
     """
-    dynamics = scenario.true if dynamics is None else dynamics
     autopilot = Autopilot.from_scenario(scenario) if autopilot is None else autopilot
+    if dynamics is None:
+        flown = scenario.real_system().fly(autopilot)
+        return Trajectory(xs=jnp.asarray(flown.xs), us=jnp.asarray(flown.us))
     return simulate(dynamics, jnp.asarray(scenario.x0), autopilot, scenario.horizon, scenario.lower, scenario.upper)

@@ -26,6 +26,11 @@ a pad (``Deck.resting_xy``); "over a pad" means ``|x - pad.x_m| <= half_width_m`
   ground reaction (the real system adds one), so whatever is recorded after
   touchdown is ignored: the *flight* is samples ``0..k_end``
   with ``k_end = k_td``, or ``K`` if the craft never touches down.
+- *Crash* ``k_crash``: the first sample with hull clearance ``< 0``, where the
+  real system's crash test (``Deck.collides``) ends the trial and holds the
+  state; the flight ends there too (``k_end = k_crash`` when it comes first),
+  so a crashed trial's full record and the record cut at the crash
+  (:meth:`~jaxrl_approx.PilotResult.flight`) get the same criteria.
 
 Criteria (the keys of :func:`evaluate`'s dict, all over the flight):
 
@@ -50,7 +55,7 @@ Criteria (the keys of :func:`evaluate`'s dict, all over the flight):
   and ``P_torque = tau_k omega_k`` taken at the start of each step. The energy
   spent, ``sum_k |P_k| dt``, and the per-step series are in
   :func:`evaluate_series`.
-- ``duration_s`` (s): ``k_end dt``, the time of touchdown (or the record's
+- ``duration_s`` (s): ``k_end dt``, the time of touchdown or crash (or the record's
   length).
 - ``length_m`` (m): path length ``sum_{k < k_end} |p_{k+1} - p_k|``.
 - ``theta_std_rad``, ``omega_std_rad_s``: population standard deviation of
@@ -271,7 +276,8 @@ def _analyse(trajectory, scenario, th: Thresholds):
                 touchdown = contact
             else:
                 hard_landing = True
-    end = K if touchdown is None else touchdown
+    crash = _first(clear < 0.0)  # the real system's crash test (deck.collides) ends the trial there
+    end = min(k for k in (K, touchdown, crash) if k is not None)
     arrival = None if lift is None else _first(on_land[: end + 1], lift)
 
     ref = resample(scenario.waypoints, dt, K)

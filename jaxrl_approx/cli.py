@@ -134,7 +134,8 @@ def _run_parser(sub) -> None:
                        help="stop after N failed line searches in a row (default: 3)")
     out = run.add_mutually_exclusive_group()
     out.add_argument("--progress", action="store_true",
-                     help="progress bars even when not on a terminal (default: on a terminal only)")
+                     help="progress bars even when not on a terminal (default: bars on a terminal, else a "
+                          "plain line per real trial)")
     out.add_argument("--quiet", action="store_true", help="no progress bars and no summary table")
 
 
@@ -342,6 +343,7 @@ def _run(args) -> int:
     from .core import check_interrupt
     from .craft import io as craft_io
     from .pilots import compare_pilots
+    from .systems import progress_meter
 
     if args.demonstration is not None:
         craft_io.read_controls(args.demonstration)  # its format now; its steps once the scenario is known
@@ -355,7 +357,7 @@ def _run(args) -> int:
         wind = f"; wind {scenario.wind_level}" if scenario.windy else ""
         print(f"scenario '{scenario.name}': {scenario.horizon} steps of {scenario.dt_s:g} s; "
               f"budget {args.budget} real trials{wind}; writing to {out}/", flush=True)
-    progress = False if args.quiet else (True if args.progress else None)
+    progress = False if args.quiet else (True if args.progress else progress_meter(None))
     comparison = compare_pilots(scenario, budget=args.budget, seed=args.seed, out_dir=out, resume=resume,
                                 progress=progress, demonstration=args.demonstration,
                                 model_free_budget=args.model_free_budget, learn_options=learn_options,

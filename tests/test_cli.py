@@ -3,11 +3,13 @@
 import json
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxrl_approx as ja
 from jaxrl_approx import cli
-from jaxrl_approx.systems import JaxSystem
+from jaxrl_approx.systems import JaxSystem, TextProgressMeter
 
 HOP = str(Path(__file__).parent / "data" / "hop.toml")
 METHODS = {"approx_model", "learned", "oracle", "model_free", "autopilot"}
@@ -384,9 +386,26 @@ def test_learning_options_and_progress_reach_the_pilots(no_flying, tmp_path):
     assert no_flying["learn_options"] == {"line_search": "sequential", "method": "ilqr", "alphas": (1.0, 0.3),
                                           "patience": 3, "max_failures": 2, "min_improvement": 0.01}
     assert no_flying["model_free_budget"] == 7
-    assert no_flying["progress"] is None  # bars only on a terminal
+    # Not on a terminal (pytest captures stderr): one plain line per real trial, not silence (issue 36, item 13).
+    assert isinstance(no_flying["progress"], TextProgressMeter)
     assert cli.main(argv + ["--progress"]) == cli.EXIT_INTERRUPTED and no_flying["progress"] is True
     assert cli.main(argv + ["--quiet"]) == cli.EXIT_INTERRUPTED and no_flying["progress"] is False
+
+
+def test_progress_off_a_terminal_is_a_line_per_trial(monkeypatch, capsys):
+    """Issue 36, item 13: a ``--wind`` run was silent for 3.5 minutes and ``sweep`` for 98 s off a terminal;
+    the default meter there (``progress=None``) writes a line per trial (per scenario for ``sweep``)."""
+    from jaxrl_approx.systems import TrialRecorder, _progress, progress_meter
+
+    monkeypatch.setattr(_progress, "_interactive", lambda: False)
+    assert isinstance(progress_meter(None), TextProgressMeter)
+    assert isinstance(progress_meter(False), _progress.NoProgressMeter)
+    system = JaxSystem(lambda x, u, t: x + u, jnp.zeros(1), 3)
+    rec = TrialRecorder(system, lambda xs, us: float(np.sum(np.asarray(xs) ** 2)), 2, name="learned")
+    rec.run([ja.Policy.open_loop(jnp.ones((3, 1)), jnp.zeros((4, 1)))])
+    rec.close()
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == ["learned: trial 1/2  last 14  best 14"]  # states 0, 1, 2, 3: cost 14
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -146,7 +146,8 @@ def learn(
         lower, upper: control box ``(m,)`` or ``(H, m)`` (second form only).
         run_dir: folder where every trial and the loop state are written as they happen.
         resume: continue the run in ``run_dir`` without repeating its trials or its finished iterations.
-        progress: a progress meter, or ``True`` / ``False`` / ``None`` (a bar when interactive).
+        progress: a progress meter, or ``True`` / ``False`` / ``None`` (a bar when interactive,
+            else a plain line per trial).
         throw: raise :class:`~jaxrl_approx.learning.LearningError` when the run
             stops on a failure (``line_search_failed``, ``regularisation_exhausted``)
             instead of returning it in ``result``.

@@ -249,7 +249,8 @@ def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window:
         fit: how the model is fitted to the trials (``None``: every episode flies the problem's own model).
         run_dir, resume: the run directory (every trial written as it happens) and whether to continue the run
             in it (its trials are replayed, none flown again).
-        progress: a progress meter, or ``True`` / ``False`` / ``None`` (a bar when interactive).
+        progress: a progress meter, or ``True`` / ``False`` / ``None`` (a bar when interactive,
+            else a plain line per trial).
         event_costs: ``{event: penalty}`` added to the real cost of a trial that ended with that event.
 
     Returns:

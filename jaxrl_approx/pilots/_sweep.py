@@ -231,7 +231,8 @@ def sweep(scenarios: Sequence[Scenario], *, budget: int = 30, solver=None, mode:
         out: the sweep's folder: each scenario learns in ``out/<NNN>-<name>/`` and a rerun resumes
             (module docstring); ``None``: nothing written.
         devices: for ``"lockstep"``, the devices the batch is sharded over (``None`` or ``"all"``).
-        progress: a progress meter over scenarios, ``True`` / ``False`` / ``None`` (a bar when interactive).
+        progress: a progress meter over scenarios, ``True`` / ``False`` / ``None`` (a bar
+            when interactive, else a plain line per scenario).
         event_costs: the event penalties of :func:`~jaxrl_approx.learn`, for every scenario.
         **options: the flat options of :func:`~jaxrl_approx.learn` (instead of ``solver``).
 

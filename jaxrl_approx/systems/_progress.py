@@ -6,7 +6,8 @@ the :class:`~jaxrl_approx.TrialRecorder` drives it, so every pilot shows the
 same progress. :func:`~jaxrl_approx.sweep` drives one over scenarios (the
 built-in meters take ``unit="scenario"``; ``best`` and ``last`` are learned costs).
 :func:`progress_meter` turns the convenience values
-``True`` / ``False`` / ``None`` (default: a bar only when interactive) into a
+``True`` / ``False`` / ``None`` (default: a bar when interactive, else one
+plain line per trial, so that a log or a pipe is not silent for minutes) into a
 meter.
 """
 
@@ -95,11 +96,11 @@ def _interactive() -> bool:
 
 def progress_meter(progress) -> AbstractProgressMeter:
     """A meter from ``progress``: a meter itself, ``True`` (tqdm), ``False`` (none) or ``None`` (tqdm when
-    interactive: a terminal or Jupyter, else none)."""
+    interactive: a terminal or Jupyter; else :class:`TextProgressMeter`, one line per trial on stderr)."""
     if isinstance(progress, AbstractProgressMeter):
         return progress
     if progress is None:
-        progress = _interactive()
+        return TqdmProgressMeter() if _interactive() else TextProgressMeter()
     if isinstance(progress, bool):
         return TqdmProgressMeter() if progress else NoProgressMeter()
     raise TypeError(f"progress must be True, False, None or an AbstractProgressMeter, got {progress!r}.")

@@ -213,7 +213,7 @@ class TrialRecorder:
         resume: reuse the trials already in ``run_dir`` instead of running them again.
         name: what the run is, stored in ``run.json`` and checked on resume.
         progress: a progress meter (:class:`~jaxrl_approx.systems.AbstractProgressMeter`),
-            or ``True`` / ``False`` / ``None`` (default: a bar when interactive).
+            or ``True`` / ``False`` / ``None`` (default: a bar when interactive, else a plain line per trial).
         event_costs: ``{event: penalty}`` added to the real cost of a trial
             that ended with that event (for example ``{"crash": 1e4}``); the
             system must be able to report each event named.

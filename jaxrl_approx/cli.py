@@ -435,7 +435,10 @@ def _scenario_command(args) -> int:
     source = "The built-in default scenario" if args.scenario is None else f"The scenario of {args.scenario}"
     header = (f"{source}, from jaxrl_approx {_version()}, every key written out.\n"
               "Edit it, then: jaxrl-approx run --scenario THIS_FILE. Keys left out take the built-in defaults.")
-    text = report.scenario_toml(scenario.to_config(), header,
+    config = scenario.to_config()
+    if args.scenario is None:  # the default's name stays a comment: an edited copy is named after its file
+        config["name"] = None
+    text = report.scenario_toml(config, header,
                                 defaults={"horizon": scenario.horizon, "start": list(map(float, scenario.x0))})
     if args.dump == "-":
         sys.stdout.write(text)

@@ -483,7 +483,9 @@ def test_scenario_dump_reads_back_to_the_same_scenario(tmp_path, capsys):
     path = tmp_path / "mine.toml"
     assert cli.main(["scenario", "--dump", str(path)]) == 0
     default = Scenario.default().config
-    assert Scenario.from_file(path).config == default
+    # An edited dump reports its own name (the file's stem: it reported 'default'), and nothing else differs.
+    assert Scenario.from_file(path).name == "mine"
+    assert Scenario.from_file(path).config == {**default, "name": "mine"}
     assert cli.main(["scenario", "--dump", str(path)]) == cli.EXIT_USAGE  # no silent overwrite
     assert "--force" in capsys.readouterr().err
     assert cli.main(["scenario", "--dump"]) == 0  # to standard output
@@ -493,6 +495,8 @@ def test_scenario_dump_reads_back_to_the_same_scenario(tmp_path, capsys):
     assert Scenario.from_file(hop).config == Scenario.from_file(HOP).config
     example = Path(__file__).parent.parent / "scenarios" / "default.toml"
     assert Scenario.from_file(example).config == default  # the example in the repository
+    # ... is what the dump writes, to the character (it lacked craft.misalignment_m; issue 36, item 14).
+    assert path.read_text() == example.read_text()
 
 
 def test_float32_is_warned_about_once():

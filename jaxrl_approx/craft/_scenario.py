@@ -309,7 +309,8 @@ class Scenario:
 
     @classmethod
     def from_file(cls, path) -> "Scenario":
-        """Read a TOML (``.toml``) or JSON (``.json``) scenario file."""
+        """Read a TOML (``.toml``) or JSON (``.json``) scenario file; without a ``name`` key its name is the
+        file's name without its extension (``scenarios/hop.toml``: ``hop``)."""
         path = Path(path)
         if not path.is_file():
             raise ScenarioError(f"scenario file '{path}' does not exist or is not a file.")
@@ -335,6 +336,8 @@ class Scenario:
         except _DuplicateKey as e:
             raise ScenarioError(f"scenario file '{path}': the key {e.args[0]!r} appears twice in one object; "
                                 "keep one.") from None
+        if isinstance(data, dict) and "name" not in data:
+            data["name"] = path.stem  # an edited copy of a dump reports its own name, not the default's
         return cls.from_config(data)
 
     def variant(self, **overrides) -> "Scenario":

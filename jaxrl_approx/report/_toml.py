@@ -33,6 +33,7 @@ SECTION_NOTES = {
 }
 
 _TOP_NOTES = {
+    "name": "the report's heading; default: the file's name without its extension",
     "horizon": "control steps; default: the waypoints' duration / craft.dt_s",
     "start": "[x, y, theta, vx, vy, omega]; default: at rest on the start pad",
 }

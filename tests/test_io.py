@@ -32,11 +32,22 @@ def test_controls_round_trip_exactly(tmp_path):
     us = random_controls()
     path = write_controls(tmp_path / "flight.dat", us, 0.1)
     back, dt = read_controls(path)
-    np.testing.assert_array_equal(back, us)  # %.17g: exact float64
+    np.testing.assert_array_equal(back, us)  # repr: exact float64
     assert dt == 0.1
     lines = path.read_text().splitlines()
     assert lines[0].startswith("#") and "time_s thrust_N torque_N_m" in lines[0]
-    assert len(lines) == 41 and lines[1].split()[0] == "0"
+    assert len(lines) == 41 and lines[1].split()[0] == "0.0"
+
+
+def test_controls_are_written_in_the_shortest_exact_text(tmp_path):
+    """Issue 36, item 14: ``%.17g`` wrote ``59.700000000000003`` for 59.7; ``repr`` writes the shortest text that
+    reads back to the same float64."""
+    us = np.tile([9.81, -0.1], (600, 1))
+    path = write_controls(tmp_path / "c.dat", us, 0.1)
+    lines = path.read_text().splitlines()
+    assert lines[598] == "59.7 9.81 -0.1" and lines[-1] == "59.9 9.81 -0.1"  # 599 * 0.1 is 59.900000000000006
+    back, _ = read_controls(path)
+    np.testing.assert_array_equal(back, us)
 
 
 def test_states_round_trip_exactly(tmp_path):

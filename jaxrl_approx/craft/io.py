@@ -23,7 +23,8 @@ plain decimal numbers (``9``, ``-0.5``, ``1e-3``; not ``9_0``, which Python's
 tolerance 1e-9); ``dt`` is the writer's header value (``dt_s = ...``) when
 present, otherwise ``t_1 - t_0``. A line that breaks a rule raises
 :class:`DataFileError` naming the file, the line number and the fault.
-Writers use ``%.17g`` (exact float64 round trip) and replace the file
+Writers use Python's ``repr`` of each float, the shortest text that reads back to the
+same float64 (``59.7``, not ``59.700000000000003``), and replace the file
 atomically (a temporary file in the same directory, then ``os.replace``).
 
 :func:`replay_controls` flies a control file (or array) open loop on the true
@@ -95,9 +96,9 @@ def _write_table(path, columns: tuple[str, ...], kind: str, data, dt_s, data_nam
         row = int(np.argmin(np.all(np.isfinite(arr), axis=1)))
         raise ValueError(f"{data_name} is not finite at row {row}; a {kind} file holds finite numbers only.")
     path = Path(path)
-    t = np.arange(arr.shape[0]) * dt
+    t = [float("%.12g" % (k * dt)) for k in range(arr.shape[0])]  # 59.9, not 599 * 0.1 = 59.900000000000006
     lines = [f"# jaxrl_approx {kind}: {' '.join(columns)} (dt_s = {dt!r})\n"]
-    lines += [" ".join("%.17g" % v for v in (tk, *row)) + "\n" for tk, row in zip(t, arr)]
+    lines += [" ".join(repr(float(v)) for v in (tk, *row)) + "\n" for tk, row in zip(t, arr)]
     atomic_write_text(path, "".join(lines), make_parents=False)
     return path
 

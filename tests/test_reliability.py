@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -825,3 +826,15 @@ def test_one_function_gives_a_pilots_criteria_notebook_and_report_alike():
     assert full["collision"] and full["duration_s"] == pytest.approx(k * sc.dt_s)
     for key, v in cut.items():
         assert full[key] == pytest.approx(v, rel=1e-12, abs=1e-12), key
+
+
+def test_craft_parameters_print_their_values():
+    """Issue 36, item 14: the notebook printed ``CraftParams(mass_kg=f64[], ...)``."""
+    sc = ja.Scenario.default()
+    assert repr(sc.approx.params) == ("CraftParams(mass_kg=1.0, inertia_kg_m2=0.1, gravity_m_s2=9.0, "
+                                      "thrust_max_N=25.0, torque_max_N_m=1.0, dt_s=0.1, drag_N_s_m=0.0, "
+                                      "rot_drag_N_m_s=0.0, misalignment_m=0.0)")
+    assert str(sc.true.true).startswith("TrueCraftParams(gravity_m_s2=9.81, mass_kg=1.1,")
+    assert str(sc.true.true).endswith("mismatch=1.0, substeps=4)")
+    batched = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), sc.approx.params)
+    assert "mass_kg=f64[2]" in repr(batched)  # not scalars: equinox's shapes

@@ -32,6 +32,8 @@ never recompiles.
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -77,6 +79,18 @@ def _check_nonnegative(value, name: str) -> None:
 
 def _check_at_most_one(value, name: str) -> None:
     _check_value(value, name, lambda v: v <= 1.0, "in (0, 1] (a fraction of the nominal limits)")
+
+
+def _readable_repr(module: eqx.Module) -> str:
+    """``Name(field=value, ...)`` with the numbers themselves (equinox prints ``mass_kg=f64[]``); arrays that are
+    not concrete scalars (traced, batched) keep equinox's form."""
+    parts = []
+    for f in dataclasses.fields(module):
+        v = getattr(module, f.name)
+        if isinstance(v, jax.core.Tracer) or (hasattr(v, "shape") and v.shape != ()):
+            return eqx.tree_pformat(module)
+        parts.append(f"{f.name}={float(v) if hasattr(v, 'shape') else v!r}")
+    return f"{type(module).__name__}({', '.join(parts)})"
 
 
 class CraftParams(eqx.Module):
@@ -160,6 +174,9 @@ class CraftParams(eqx.Module):
     def hover_control(self) -> Array:
         return jnp.stack([self.hover_thrust_N, jnp.zeros_like(self.hover_thrust_N)])
 
+    def __repr__(self) -> str:
+        return _readable_repr(self)
+
 
 class TrueCraftParams(eqx.Module):
     """What the real craft is. Defaults are the "true" values at ``mismatch = 1``.
@@ -218,6 +235,9 @@ class TrueCraftParams(eqx.Module):
         self.saturation = _as_float(saturation, "saturation")
         self.mismatch = _as_float(mismatch, "mismatch")
         self.substeps = substeps
+
+    def __repr__(self) -> str:
+        return _readable_repr(self)
 
 
 def rigid_body_rates(state: Array, force_N: Array, torque_N_m: Array, mass_kg, inertia_kg_m2, gravity_m_s2,

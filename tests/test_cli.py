@@ -475,6 +475,12 @@ def test_every_pilot_s_flight_is_recorded(finished_run):
         assert (finished_run / "trials" / folder / "trials" / "000000.npz").exists(), name
 
 
+def test_a_finished_run_leaves_no_lock_files(finished_run):
+    """Issue 36, item 14: a ``run.lock`` stayed in the ``--out`` folder and in every ``trials/<pilot>/``."""
+    assert sorted(p.relative_to(finished_run).as_posix() for p in finished_run.rglob("run.lock")) == []
+    assert (finished_run / "trials" / "learned" / "run.json").exists()
+
+
 def test_scenario_dump_reads_back_to_the_same_scenario(tmp_path, capsys):
     import tomllib
 

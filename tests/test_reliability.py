@@ -838,3 +838,38 @@ def test_craft_parameters_print_their_values():
     assert str(sc.true.true).endswith("mismatch=1.0, substeps=4)")
     batched = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), sc.approx.params)
     assert "mass_kg=f64[2]" in repr(batched)  # not scalars: equinox's shapes
+
+
+def test_a_released_lock_removes_its_file_and_the_next_holder_locks_a_live_one(tmp_path):
+    """Issue 36, item 14: ``run.lock`` stayed behind after every clean release. It goes now, and an opener that
+    locked the removed file (it opened it before the release) opens the new one instead of holding a ghost."""
+    from jaxrl_approx.systems import lock_folder
+    from jaxrl_approx.systems._rundir import _Lock
+
+    first = lock_folder(tmp_path, "first")
+    assert (tmp_path / "run.lock").exists()
+    with pytest.raises(RunDirectoryError, match="in use by another run"):
+        lock_folder(tmp_path, "second")
+    first.release()
+    assert not (tmp_path / "run.lock").exists()
+    # A waiter that opened the old file before the release and locks it after: it must end on the live path.
+    old_fd = os.open(tmp_path / "run.lock", os.O_RDWR | os.O_CREAT)
+    held = lock_folder(tmp_path, "held")
+    os.unlink(tmp_path / "run.lock")  # as a releasing holder does, then someone creates it again
+    held.release()
+    real_open, calls = os.open, []
+
+    def opening(path, *a, **k):  # the first open hands out the removed file's descriptor
+        calls.append(path)
+        return os.dup(old_fd) if len(calls) == 1 else real_open(path, *a, **k)
+
+    try:
+        os.open = opening
+        third = _Lock(tmp_path, "third")
+    finally:
+        os.open = real_open
+        os.close(old_fd)
+    assert len(calls) == 2 and (tmp_path / "run.lock").exists()
+    with pytest.raises(RunDirectoryError, match="in use by another run"):
+        lock_folder(tmp_path, "fourth")  # the live file is the one held
+    third.release()

@@ -2,7 +2,7 @@ r"""Run directories: where a run's trials and state live on disk.
 
 Layout of ``run_dir``::
 
-    run.lock                 who holds the folder (pid, host, since), under an flock
+    run.lock                 who holds the folder (pid, host, since), under an flock; removed on release
     run.json                 what the run is (name, horizon, budget), with its checksum
     trials/000000.npz        xs, us and the policy's own arrays (policy_us)
     trials/shared/<sha>.npy  arrays that repeat between trials (SHARED_ARRAYS: a line search's nominal
@@ -23,7 +23,8 @@ Rules:
   with a :class:`RunDirectoryError` that names the holder. The kernel drops the
   lock of a killed process, so a lock file whose holder is gone is taken over
   (:attr:`RunDirectory.stale_holder` says whose it was). The lock goes with
-  :meth:`RunDirectory.close`, garbage collection or the end of the process.
+  :meth:`RunDirectory.close`, garbage collection or the end of the process, and
+  ``run.lock`` with it (a finished run leaves none; a killed one leaves its holder).
 - Every file is written atomically (:func:`jaxrl_approx.core.atomic_write_bytes`);
   a trial's JSON is written after its arrays and marks it as recorded. A
   solver's arrays are stored under their checksum and named by the state file
@@ -155,10 +156,22 @@ def _pid_alive(pid) -> bool:
     return True
 
 
-def _release(fd: int) -> None:
-    """Empty the lock file (a clean release), drop the lock, close the descriptor."""
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether ``path`` still names the file open as ``fd`` (a releasing holder may have removed it)."""
     try:
-        os.ftruncate(fd, 0)
+        return os.path.samestat(os.fstat(fd), os.stat(path))
+    except OSError:
+        return False
+
+
+def _release(fd: int, path: Path | None = None) -> None:
+    """Remove the lock file (a clean release leaves none behind) while still holding it, drop the lock, close
+    the descriptor. A waiting opener that locked the removed file sees that it is gone and opens it again."""
+    try:
+        if path is not None and _same_file(fd, path):
+            os.unlink(path)
+        else:
+            os.ftruncate(fd, 0)
     except OSError:
         pass
     try:
@@ -177,13 +190,23 @@ class _Lock:
 
     def __init__(self, folder: Path, name: str):
         path = folder / LOCK_NAME
+        for _ in range(100):  # a holder that releases removes the file: lock the file the path names now
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            except OSError as e:
+                raise RunDirectoryError(f"cannot open the lock file {path}: {e.strerror or e}; is {folder} "
+                                        "writable?") from e
+            try:
+                previous = self._take(fd, folder)
+            except BaseException:
+                os.close(fd)
+                raise
+            if _same_file(fd, path):
+                break
+            os.close(fd)
+        else:
+            raise RunDirectoryError(f"cannot lock {path}: it was removed and created again 100 times while locking.")
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-        except OSError as e:
-            raise RunDirectoryError(f"cannot open the lock file {path}: {e.strerror or e}; is {folder} "
-                                    "writable?") from e
-        try:
-            previous = self._take(fd, folder)
             me = {"pid": os.getpid(), "host": socket.gethostname(), "name": name,
                   "since": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
             os.ftruncate(fd, 0)
@@ -193,7 +216,7 @@ class _Lock:
             os.close(fd)
             raise
         self.path, self.stale_holder = path, previous
-        self._finalizer = weakref.finalize(self, _release, fd)
+        self._finalizer = weakref.finalize(self, _release, fd, path)
 
     @staticmethod
     def _take(fd: int, folder: Path) -> dict | None:

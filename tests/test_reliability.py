@@ -873,3 +873,22 @@ def test_a_released_lock_removes_its_file_and_the_next_holder_locks_a_live_one(t
     with pytest.raises(RunDirectoryError, match="in use by another run"):
         lock_folder(tmp_path, "fourth")  # the live file is the one held
     third.release()
+
+
+def test_the_readme_s_stepping_example_prints_each_iteration_once(capsys):
+    """Issue 36, item 14: the README's hand-stepped loop printed its last iteration twice (the step that stops
+    the run flies nothing and returns the same iteration). Its block, flown on the short hop scenario."""
+    import contextlib
+    import pathlib
+    import re
+
+    readme = (pathlib.Path(__file__).parent.parent / "README.md").read_text()
+    block = next(b for b in re.findall(r"```python\n(.*?)```", readme, re.S) if "solver.step(" in b)
+    sc = ja.Scenario.from_file(pathlib.Path(__file__).parent / "data" / "hop.toml")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(block.replace("15)", "6, progress=False)"), {"real": sc.real_system(), "problem": sc.problem()})
+    lines = out.getvalue().splitlines()
+    iterations = [int(line.split()[0]) for line in lines[:-1]]
+    assert iterations == list(range(1, len(iterations) + 1)) and len(iterations) >= 2  # measured: 1, 2, 3
+    assert lines[-1] == "budget"

@@ -100,7 +100,8 @@ def test_plot_attitude(sc, paths):
 
 
 def test_plot_learning_curves():
-    curves = {"learned": ([1, 3, 5, 7], [900.0, 200.0, 90.0, 85.0]), "model_free": (np.arange(1, 30), np.geomspace(2e3, 3e2, 29))}
+    curves = {"learned": ([1, 3, 5, 7], [900.0, 200.0, 90.0, 85.0]),
+              "model_free": (np.arange(1, 30), np.geomspace(2e3, 3e2, 29))}
     fig = P.plot_learning_curves(curves, oracle_cost=80.0)
     render(fig)
     (ax,) = fig.axes
@@ -155,9 +156,9 @@ def test_learning_curves_log_axis_and_long_curves():
 
 
 def test_report_figures_draw_every_pilot_and_the_curves_of_those_that_search():
-    from jaxrl_approx import report
-
     from test_cli import synthetic_comparison
+
+    from jaxrl_approx import report
 
     comparison = synthetic_comparison()
     figs = report.figures(comparison)
@@ -229,3 +230,20 @@ def test_captions_name_the_quantities(sc, paths):
     assert "objective J" in captions["curves"]
     fig = P.plot_learning_curves({"learned": ([1, 2], [5.0, 2.0])})
     assert fig.axes[0].get_ylabel() == "real cost (objective J)"
+
+
+def test_a_touchdown_is_never_hidden_under_a_square_in_the_air(sc):
+    """Issue 36, item 14: the learned pilot's "still in the air" square hid the autopilot's touchdown beside it."""
+    K, dt = sc.horizon, 0.1  # the whole horizon: a shorter record that ends in the air would be a crash
+    t = np.arange(K + 1) * dt
+    landing = np.column_stack([np.full(K + 1, 250.0), 18.7 + 5.03 - 0.5 * t, np.zeros(K + 1), np.zeros(K + 1),
+                               np.full(K + 1, -0.5), np.zeros(K + 1)])  # touches down at k = 99
+    hovering = landing.copy()
+    hovering[:, 1], hovering[:, 4] = 18.7 + 5.03 - 0.5 * np.minimum(t, 9.0), np.where(t < 9.0, -0.5, 0.0)
+    fig = P.plot_deck(sc, {"autopilot": Trajectory(xs=landing, us=None), "learned": Trajectory(xs=hovering, us=None)})
+    ends = {line.get_marker(): line for line in fig.axes[0].get_lines()
+            if line.get_marker() in ("o", "s") and len(line.get_xdata()) == 1}
+    assert set(ends) == {"o", "s"}
+    assert ends["o"].get_zorder() > ends["s"].get_zorder() > 9  # above the reference line (zorder 9)
+    assert ends["s"].get_markerfacecolor() == "none"  # hollow: what lies under it shows
+    render(fig)

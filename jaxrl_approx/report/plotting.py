@@ -173,12 +173,16 @@ def plot_deck(scenario, paths: Mapping, title: str = "Deck, reference and flight
         style = pilot_style(name)
         ax.plot(s.x_m, s.y_m, color=colors[name], label=name, **style)
         end = "o" if s.landed else "X" if _crashed(s, scenario) else "s"
-        ax.plot(s.x_m[-1], s.y_m[-1], end, color=colors[name], ms=7 if end != "s" else 5, mec="white",
-                mew=0.8, zorder=style["zorder"] + 0.5)
+        # "Still in the air" is a hollow square under every touchdown and crash (the learned pilot's square
+        # hid the autopilot's touchdown beside it); the markers are above every line, the reference's too.
+        layer = 10.0 if end == "s" else 11.0
+        ax.plot(s.x_m[-1], s.y_m[-1], end, color=colors[name], ms=7 if end != "s" else 6,
+                mec=colors[name] if end == "s" else "white", mfc="none" if end == "s" else colors[name],
+                mew=1.3 if end == "s" else 0.8, zorder=layer + style["zorder"] / 100.0)
     ax.plot(ref[:, 0], ref[:, 1], ":", color=colors["reference"], lw=1.1, zorder=9, label="reference")
     ax.plot([], [], "o", color="0.3", label="touchdown")
     ax.plot([], [], "X", color="0.3", label="crash")
-    ax.plot([], [], "s", color="0.3", ms=5, label="in the air at the end")
+    ax.plot([], [], "s", color="0.3", ms=6, mfc="none", mew=1.3, label="in the air at the end")
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(ground, y_hi)
     ax.set_aspect("equal", adjustable="box")

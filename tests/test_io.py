@@ -169,3 +169,20 @@ def test_sniff_tells_controls_from_states(tmp_path):
         jio.sniff(bad)
     with pytest.raises(jio.DataFileError, match="does not exist"):
         jio.sniff(tmp_path / "missing.dat")
+
+
+def test_control_file_errors_print_plain_numbers(tmp_path):
+    """Issue 36, item 9: control-file errors printed ``np.float64(0.1)``."""
+    p = tmp_path / "c.dat"
+    p.write_text("0 9 0\n0.1 9 0\n0.25 9 0\n")
+    with pytest.raises(DataFileError) as e:
+        read_controls(p)
+    assert "line 3: time 0.25 s breaks the uniform step dt = 0.1 s (expected 0.2 s)" in str(e.value)
+    p.write_text("0.5 9 0\n0.6 9 0\n")
+    with pytest.raises(DataFileError, match=r"the first time must be 0 s, got 0\.5\.$"):
+        read_controls(p)
+    p.write_text("0 9 0\n0.1 9 0\n0.1 9 0\n")
+    with pytest.raises(DataFileError, match=r"time 0\.1 s does not come after 0\.1 s"):
+        read_controls(p)
+    with pytest.raises(ValueError, match=r"got -0\.1\.$"):
+        write_controls(p, np.zeros((3, 2)), np.float64(-0.1))

@@ -79,7 +79,7 @@ def _check_dt(dt_s, name: str = "dt_s") -> float:
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number of seconds, got {dt_s!r}.") from None
     if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"{name} must be a finite positive number of seconds, got {dt_s!r}.")
+        raise ValueError(f"{name} must be a finite positive number of seconds, got {dt!r}.")
     return dt
 
 
@@ -149,16 +149,16 @@ def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, 
         raise DataFileError(f"{where} holds no data lines (only comments or blank lines).")
 
     table = np.asarray(rows, dtype=np.float64)
-    t = table[:, 0]
+    t = table[:, 0].tolist()  # Python floats: messages print 0.25, not np.float64(0.25)
     if t[0] != 0.0:
         raise DataFileError(f"{where}, line {line_nos[0]}: the first time must be 0 s, got {t[0]!r}.")
     if header_dt is not None:
         dt = header_dt
-    elif t.shape[0] >= 2:
-        dt = float(t[1] - t[0])
+    elif len(t) >= 2:
+        dt = t[1] - t[0]
     else:
         raise DataFileError(f"{where} has one line and no 'dt_s = ...' header: the time step is unknown.")
-    for k in range(1, t.shape[0]):
+    for k in range(1, len(t)):
         if t[k] <= t[k - 1]:
             raise DataFileError(
                 f"{where}, line {line_nos[k]}: time {t[k]!r} s does not come after {t[k - 1]!r} s "

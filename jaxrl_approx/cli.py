@@ -423,6 +423,9 @@ def _evaluate(args) -> int:
 
 def _scenario_command(args) -> int:
     _check_file(args.scenario, "--scenario", (".toml", ".json"))
+    if args.dump not in (None, "-") and Path(args.dump).is_dir():
+        raise UsageError(f"--dump {args.dump}: is a folder; give the file to write, e.g. "
+                         f"--dump {Path(args.dump) / 'scenario.toml'}.")
     if args.dump not in (None, "-") and Path(args.dump).exists() and not args.force:
         raise UsageError(f"--dump {args.dump}: the file exists; pass --force to overwrite it.")
     _x64()
@@ -445,7 +448,12 @@ def _scenario_command(args) -> int:
     else:
         from .core import atomic_write_text
 
-        atomic_write_text(Path(args.dump), text)
+        try:
+            atomic_write_text(Path(args.dump), text)
+        except OSError as e:  # it named the temporary file beside it (or a folder above it) alone
+            above = e.filename is not None and Path(str(e.filename)) in Path(args.dump).parents
+            raise UsageError(f"--dump {args.dump}: cannot write it: {e.strerror or e}"
+                             f"{f' ({e.filename})' if above else ''}.") from None
         print(f"wrote {args.dump}", file=sys.stderr)
     return 0
 

@@ -822,3 +822,29 @@ def test_scenario_prints_the_true_craft(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["true_craft"]["mass_kg"] == 1.3 and summary["name"] == "hop"
     assert {"gravity_m_s2", "inertia_kg_m2", "substeps", "mismatch"} <= set(summary["true_craft"])
+
+
+def test_scenario_dump_errors_name_the_user_s_file(tmp_path, capsys, monkeypatch):
+    """Issue 36, item 9: a failed ``scenario --dump`` named the temporary file beside the target."""
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    assert cli.main(["scenario", "--dump", str(folder), "--force"]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"--dump {folder}: is a folder" in err and ".tmp" not in err
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert cli.main(["scenario", "--dump", str(blocker / "x.toml")]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"--dump {blocker / 'x.toml'}: cannot write it: " in err and ".tmp" not in err
+
+    from jaxrl_approx.core import _files
+
+    def full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(_files.os, "fsync", full)  # the temporary file cannot be written out: a full disk
+    target = tmp_path / "mine.toml"
+    assert cli.main(["scenario", "--dump", str(target)]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"--dump {target}: cannot write it: No space left on device." in err and ".tmp" not in err
+    assert not target.exists() and list(tmp_path.glob(".*.tmp")) == []

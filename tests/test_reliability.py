@@ -892,3 +892,19 @@ def test_the_readme_s_stepping_example_prints_each_iteration_once(capsys):
     iterations = [int(line.split()[0]) for line in lines[:-1]]
     assert iterations == list(range(1, len(iterations) + 1)) and len(iterations) >= 2  # measured: 1, 2, 3
     assert lines[-1] == "budget"
+
+
+def test_a_learnable_that_picks_a_computed_value_is_refused_up_front():
+    """Issue 36, item 9: ``learnable=lambda m: m.params.hover_thrust_N`` (a property, not a stored leaf) was
+    accepted and failed in the fit with equinox's "unsupported operand type(s) for *: '_LeafWrapper'"."""
+    sc = ja.Scenario.from_file(os.path.join(os.path.dirname(__file__), "data", "hop.toml"))
+    p = sc.problem()
+    with pytest.raises(TypeError, match=r"learnable leaf 0 \(shape \(\)\) is not stored in the dynamics"):
+        ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, p.us0, sc.lower, sc.upper,
+                          learnable=lambda m: m.params.hover_thrust_N)
+    with pytest.raises(TypeError, match="learnable leaf 1 "):
+        ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, p.us0, sc.lower, sc.upper,
+                          learnable=lambda m: (m.params.mass_kg, 2.0 * m.params.gravity_m_s2))
+    ok = ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, p.us0, sc.lower, sc.upper,
+                           learnable=lambda m: (m.params.mass_kg, m.params.gravity_m_s2))
+    assert ok.learnable is not None

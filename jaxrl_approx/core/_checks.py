@@ -282,10 +282,16 @@ def learnable_leaves(where, model, check: bool = True) -> tuple:
 def check_learnable(where, model) -> None:
     """Raise a clear error unless ``where(model)`` picks finite float arrays of ``model``."""
     try:
-        learnable_leaves(where, model)
+        leaves = learnable_leaves(where, model)
     except (AttributeError, IndexError, KeyError) as e:
         raise TypeError(f"learnable could not pick leaves of the dynamics ({type(e).__name__}: {e}); give a "
                         "function of the dynamics, e.g. lambda f: (f.params.mass_kg, f.params.gravity_m_s2).") from None
+    stored = {id(leaf) for leaf in jax.tree_util.tree_leaves(model)}
+    for i, leaf in enumerate(leaves):
+        if id(leaf) not in stored:  # a property or an expression: eqx.tree_at failed on it deep in the fit
+            raise TypeError(f"learnable leaf {i} (shape {jnp.shape(leaf)}) is not stored in the dynamics but computed "
+                            "from them (a property or an expression); `where` must return the model's own fields, "
+                            "e.g. lambda f: (f.params.mass_kg, f.params.gravity_m_s2).")
 
 
 def check_key(key, name: str = "key") -> Array:

@@ -464,11 +464,11 @@ def _fly(args) -> int:
     from .pilots import KeyboardPilot, evaluate_file
     from .report.plotting import FlightWindow
 
-    seat = KeyboardPilot(_scenario(args.scenario))
-    try:
-        window = FlightWindow.open(seat)
+    try:  # the screen is checked before the scenario is built (seconds): no display is said at once
+        window = FlightWindow.open(lambda: KeyboardPilot(_scenario(args.scenario)))
     except RuntimeError as e:
         raise UsageError(f"fly: {e}") from None
+    seat = window.seat
     print("fly: up/down thrust, left/right tilt, w/s trim, q stop; the clock starts at the first key. The control "
           "file is written when the window is closed.", file=sys.stderr)
     window.show(speed=args.speed)

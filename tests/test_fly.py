@@ -146,3 +146,12 @@ def test_a_window_backend_that_could_not_load_is_named(monkeypatch):
     monkeypatch.setenv("MPLBACKEND", "QtAgg")  # the tests run on Agg: as if Qt had failed to load
     with pytest.raises(RuntimeError, match="MPLBACKEND=QtAgg could not be used .* fell back to 'agg'"):
         FlightWindow.check_screen()
+
+
+def test_fly_without_a_screen_says_so_before_building_the_scenario(tmp_path, capsys, monkeypatch):
+    """Issue 36, item 12: with no display ``fly`` built the scenario and compiled the seat's step first and took
+    15 s to say so; the screen is checked first now (the patched ``FlightWindow.open`` above still gets a seat)."""
+    built = []
+    monkeypatch.setattr(cli, "_scenario", lambda path: built.append(path))
+    assert cli.main(["fly", "--scenario", HOP, "--out", str(tmp_path / "f.dat")]) == cli.EXIT_USAGE
+    assert "no window" in capsys.readouterr().err and built == []

@@ -91,7 +91,10 @@ class KeyboardPilot:
         self.status = "waiting"
         self.xs = [np.asarray(scenario.x0, float)]
         self.us: list[np.ndarray] = []
-        # compile the step now, not at the first key
+
+    def warm_up(self) -> None:
+        """Compile the step now rather than at the first key (seconds): the window does it once it knows it can
+        open, so that ``fly`` with no display says so at once."""
         _step(self._dynamics, self._crashed, jnp.asarray(self.xs[0]), jnp.asarray(self.lower), jnp.asarray(0))
 
     # -- keys ---------------------------------------------------------------

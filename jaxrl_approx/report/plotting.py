@@ -499,7 +499,8 @@ class FlightWindow:
     :meth:`step` yourself.
 
     Args:
-        seat: the keyboard pilot.
+        seat: the keyboard pilot, or a function of no arguments that builds it (:meth:`open` then checks the
+            screen before building the scenario behind it, which takes seconds).
         figure: the figure to draw in (default: a new one on an Agg canvas).
         view_m: width of the close-up view (m).
 
@@ -510,6 +511,8 @@ class FlightWindow:
     def __init__(self, seat, figure: Figure | None = None, view_m: float = 60.0):
         from matplotlib.patches import Polygon
 
+        if callable(seat) and not hasattr(seat, "tick"):
+            seat = seat()
         self.seat, self.view_m = seat, float(view_m)
         if figure is None:
             figure = Figure(figsize=(12.0, 7.0), layout="constrained")
@@ -621,14 +624,19 @@ class FlightWindow:
 
     @classmethod
     def open(cls, seat, view_m: float = 60.0) -> "FlightWindow":
-        """A window on screen (``pyplot``), with matplotlib's own keys (``s`` saves, ``q`` quits...) turned off.
+        """A window on screen (``pyplot``), with matplotlib's own keys (``s`` saves, ``q`` quits...) turned off;
+        ``seat`` may be a function that builds the seat, called once the screen is known to be there.
 
         Raises:
             RuntimeError: when matplotlib has no interactive backend here (no display).
         """
         import matplotlib.pyplot as plt
 
-        cls.check_screen()
+        cls.check_screen()  # quick, before the seat is built (with no display, fly said so after 15 s)
+        if callable(seat) and not hasattr(seat, "tick"):
+            seat = seat()
+        if hasattr(seat, "warm_up"):
+            seat.warm_up()  # compile its step once a window is known to open
         fig = plt.figure(figsize=(12.0, 7.0), layout="constrained", num="jaxrl-approx fly")
         manager = fig.canvas.manager
         if getattr(manager, "key_press_handler_id", None) is not None:

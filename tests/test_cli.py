@@ -395,11 +395,14 @@ def test_learning_options_and_progress_reach_the_pilots(no_flying, tmp_path):
 def test_progress_off_a_terminal_is_a_line_per_trial(monkeypatch, capsys):
     """Issue 36, item 13: a ``--wind`` run was silent for 3.5 minutes and ``sweep`` for 98 s off a terminal;
     the default meter there (``progress=None``) writes a line per trial (per scenario for ``sweep``)."""
-    from jaxrl_approx.systems import TrialRecorder, _progress, progress_meter
+    import sys
 
-    monkeypatch.setattr(_progress, "_interactive", lambda: False)
+    from jaxrl_approx.systems import NoProgressMeter, TrialRecorder, progress_meter
+
+    monkeypatch.delitem(sys.modules, "ipykernel", raising=False)
+    assert not sys.stderr.isatty()  # pytest captures it
     assert isinstance(progress_meter(None), TextProgressMeter)
-    assert isinstance(progress_meter(False), _progress.NoProgressMeter)
+    assert isinstance(progress_meter(False), NoProgressMeter)
     system = JaxSystem(lambda x, u, t: x + u, jnp.zeros(1), 3)
     rec = TrialRecorder(system, lambda xs, us: float(np.sum(np.asarray(xs) ** 2)), 2, name="learned")
     rec.run([ja.Policy.open_loop(jnp.ones((3, 1)), jnp.zeros((4, 1)))])
@@ -837,12 +840,12 @@ def test_scenario_dump_errors_name_the_user_s_file(tmp_path, capsys, monkeypatch
     err = capsys.readouterr().err
     assert f"--dump {blocker / 'x.toml'}: cannot write it: " in err and ".tmp" not in err
 
-    from jaxrl_approx.core import _files
+    import os
 
     def full(fd):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(_files.os, "fsync", full)  # the temporary file cannot be written out: a full disk
+    monkeypatch.setattr(os, "fsync", full)  # the temporary file cannot be written out: a full disk
     target = tmp_path / "mine.toml"
     assert cli.main(["scenario", "--dump", str(target)]) == cli.EXIT_USAGE
     err = capsys.readouterr().err

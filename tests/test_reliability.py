@@ -806,8 +806,7 @@ def test_one_function_gives_a_pilots_criteria_notebook_and_report_alike():
     """Issue 36, item 3: ``evaluate(fly_autopilot(sc), sc)`` flew the true craft without a ground (jerk 0.4746,
     omega std 0.06192) while the report flew the real system (0.5126, 0.06411); and a crashed trial's full
     record (the state held after the crash) was judged over 60 s where the report cut it at the crash."""
-    from jaxrl_approx.pilots import AutopilotPilot
-    from jaxrl_approx.pilots._compare import flight_metrics, fly_pilots
+    from jaxrl_approx.pilots import AutopilotPilot, flight_metrics, fly_pilots
 
     sc = ja.Scenario.default()
     notebook = ja.evaluate(ja.fly_autopilot(sc), sc)
@@ -844,7 +843,6 @@ def test_a_released_lock_removes_its_file_and_the_next_holder_locks_a_live_one(t
     """Issue 36, item 14: ``run.lock`` stayed behind after every clean release. It goes now, and an opener that
     locked the removed file (it opened it before the release) opens the new one instead of holding a ghost."""
     from jaxrl_approx.systems import lock_folder
-    from jaxrl_approx.systems._rundir import _Lock
 
     first = lock_folder(tmp_path, "first")
     assert (tmp_path / "run.lock").exists()
@@ -865,7 +863,7 @@ def test_a_released_lock_removes_its_file_and_the_next_holder_locks_a_live_one(t
 
     try:
         os.open = opening
-        third = _Lock(tmp_path, "third")
+        third = lock_folder(tmp_path, "third")
     finally:
         os.open = real_open
         os.close(old_fd)

@@ -134,7 +134,8 @@ def _run_parser(sub) -> None:
                        help="stop after N failed line searches in a row (default: 3)")
     out = run.add_mutually_exclusive_group()
     out.add_argument("--progress", action="store_true",
-                     help="progress bars even when not on a terminal (default: on a terminal only)")
+                     help="progress bars even when not on a terminal (default: bars on a terminal, else a "
+                          "plain line per real trial)")
     out.add_argument("--quiet", action="store_true", help="no progress bars and no summary table")
 
 
@@ -342,6 +343,7 @@ def _run(args) -> int:
     from .core import check_interrupt
     from .craft import io as craft_io
     from .pilots import compare_pilots
+    from .systems import progress_meter
 
     if args.demonstration is not None:
         craft_io.read_controls(args.demonstration)  # its format now; its steps once the scenario is known
@@ -355,7 +357,7 @@ def _run(args) -> int:
         wind = f"; wind {scenario.wind_level}" if scenario.windy else ""
         print(f"scenario '{scenario.name}': {scenario.horizon} steps of {scenario.dt_s:g} s; "
               f"budget {args.budget} real trials{wind}; writing to {out}/", flush=True)
-    progress = False if args.quiet else (True if args.progress else None)
+    progress = False if args.quiet else (True if args.progress else progress_meter(None))
     comparison = compare_pilots(scenario, budget=args.budget, seed=args.seed, out_dir=out, resume=resume,
                                 progress=progress, demonstration=args.demonstration,
                                 model_free_budget=args.model_free_budget, learn_options=learn_options,
@@ -421,6 +423,9 @@ def _evaluate(args) -> int:
 
 def _scenario_command(args) -> int:
     _check_file(args.scenario, "--scenario", (".toml", ".json"))
+    if args.dump not in (None, "-") and Path(args.dump).is_dir():
+        raise UsageError(f"--dump {args.dump}: is a folder; give the file to write, e.g. "
+                         f"--dump {Path(args.dump) / 'scenario.toml'}.")
     if args.dump not in (None, "-") and Path(args.dump).exists() and not args.force:
         raise UsageError(f"--dump {args.dump}: the file exists; pass --force to overwrite it.")
     _x64()
@@ -433,14 +438,22 @@ def _scenario_command(args) -> int:
     source = "The built-in default scenario" if args.scenario is None else f"The scenario of {args.scenario}"
     header = (f"{source}, from jaxrl_approx {_version()}, every key written out.\n"
               "Edit it, then: jaxrl-approx run --scenario THIS_FILE. Keys left out take the built-in defaults.")
-    text = report.scenario_toml(scenario.to_config(), header,
+    config = scenario.to_config()
+    if args.scenario is None:  # the default's name stays a comment: an edited copy is named after its file
+        config["name"] = None
+    text = report.scenario_toml(config, header,
                                 defaults={"horizon": scenario.horizon, "start": list(map(float, scenario.x0))})
     if args.dump == "-":
         sys.stdout.write(text)
     else:
         from .core import atomic_write_text
 
-        atomic_write_text(Path(args.dump), text)
+        try:
+            atomic_write_text(Path(args.dump), text)
+        except OSError as e:  # it named the temporary file beside it (or a folder above it) alone
+            above = e.filename is not None and Path(str(e.filename)) in Path(args.dump).parents
+            raise UsageError(f"--dump {args.dump}: cannot write it: {e.strerror or e}"
+                             f"{f' ({e.filename})' if above else ''}.") from None
         print(f"wrote {args.dump}", file=sys.stderr)
     return 0
 
@@ -451,11 +464,11 @@ def _fly(args) -> int:
     from .pilots import KeyboardPilot, evaluate_file
     from .report.plotting import FlightWindow
 
-    seat = KeyboardPilot(_scenario(args.scenario))
-    try:
-        window = FlightWindow.open(seat)
+    try:  # the screen is checked before the scenario is built (seconds): no display is said at once
+        window = FlightWindow.open(lambda: KeyboardPilot(_scenario(args.scenario)))
     except RuntimeError as e:
         raise UsageError(f"fly: {e}") from None
+    seat = window.seat
     print("fly: up/down thrust, left/right tilt, w/s trim, q stop; the clock starts at the first key. The control "
           "file is written when the window is closed.", file=sys.stderr)
     window.show(speed=args.speed)

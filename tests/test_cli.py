@@ -3,11 +3,13 @@
 import json
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxrl_approx as ja
 from jaxrl_approx import cli
-from jaxrl_approx.systems import JaxSystem
+from jaxrl_approx.systems import JaxSystem, TextProgressMeter
 
 HOP = str(Path(__file__).parent / "data" / "hop.toml")
 METHODS = {"approx_model", "learned", "oracle", "model_free", "autopilot"}
@@ -384,9 +386,29 @@ def test_learning_options_and_progress_reach_the_pilots(no_flying, tmp_path):
     assert no_flying["learn_options"] == {"line_search": "sequential", "method": "ilqr", "alphas": (1.0, 0.3),
                                           "patience": 3, "max_failures": 2, "min_improvement": 0.01}
     assert no_flying["model_free_budget"] == 7
-    assert no_flying["progress"] is None  # bars only on a terminal
+    # Not on a terminal (pytest captures stderr): one plain line per real trial, not silence (issue 36, item 13).
+    assert isinstance(no_flying["progress"], TextProgressMeter)
     assert cli.main(argv + ["--progress"]) == cli.EXIT_INTERRUPTED and no_flying["progress"] is True
     assert cli.main(argv + ["--quiet"]) == cli.EXIT_INTERRUPTED and no_flying["progress"] is False
+
+
+def test_progress_off_a_terminal_is_a_line_per_trial(monkeypatch, capsys):
+    """Issue 36, item 13: a ``--wind`` run was silent for 3.5 minutes and ``sweep`` for 98 s off a terminal;
+    the default meter there (``progress=None``) writes a line per trial (per scenario for ``sweep``)."""
+    import sys
+
+    from jaxrl_approx.systems import NoProgressMeter, TrialRecorder, progress_meter
+
+    monkeypatch.delitem(sys.modules, "ipykernel", raising=False)
+    assert not sys.stderr.isatty()  # pytest captures it
+    assert isinstance(progress_meter(None), TextProgressMeter)
+    assert isinstance(progress_meter(False), NoProgressMeter)
+    system = JaxSystem(lambda x, u, t: x + u, jnp.zeros(1), 3)
+    rec = TrialRecorder(system, lambda xs, us: float(np.sum(np.asarray(xs) ** 2)), 2, name="learned")
+    rec.run([ja.Policy.open_loop(jnp.ones((3, 1)), jnp.zeros((4, 1)))])
+    rec.close()
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == ["learned: trial 1/2  last 14  best 14"]  # states 0, 1, 2, 3: cost 14
 
 
 @pytest.mark.parametrize("argv, needle", [
@@ -456,6 +478,12 @@ def test_every_pilot_s_flight_is_recorded(finished_run):
         assert (finished_run / "trials" / folder / "trials" / "000000.npz").exists(), name
 
 
+def test_a_finished_run_leaves_no_lock_files(finished_run):
+    """Issue 36, item 14: a ``run.lock`` stayed in the ``--out`` folder and in every ``trials/<pilot>/``."""
+    assert sorted(p.relative_to(finished_run).as_posix() for p in finished_run.rglob("run.lock")) == []
+    assert (finished_run / "trials" / "learned" / "run.json").exists()
+
+
 def test_scenario_dump_reads_back_to_the_same_scenario(tmp_path, capsys):
     import tomllib
 
@@ -464,7 +492,9 @@ def test_scenario_dump_reads_back_to_the_same_scenario(tmp_path, capsys):
     path = tmp_path / "mine.toml"
     assert cli.main(["scenario", "--dump", str(path)]) == 0
     default = Scenario.default().config
-    assert Scenario.from_file(path).config == default
+    # An edited dump reports its own name (the file's stem: it reported 'default'), and nothing else differs.
+    assert Scenario.from_file(path).name == "mine"
+    assert Scenario.from_file(path).config == {**default, "name": "mine"}
     assert cli.main(["scenario", "--dump", str(path)]) == cli.EXIT_USAGE  # no silent overwrite
     assert "--force" in capsys.readouterr().err
     assert cli.main(["scenario", "--dump"]) == 0  # to standard output
@@ -474,6 +504,8 @@ def test_scenario_dump_reads_back_to_the_same_scenario(tmp_path, capsys):
     assert Scenario.from_file(hop).config == Scenario.from_file(HOP).config
     example = Path(__file__).parent.parent / "scenarios" / "default.toml"
     assert Scenario.from_file(example).config == default  # the example in the repository
+    # ... is what the dump writes, to the character (it lacked craft.misalignment_m; issue 36, item 14).
+    assert path.read_text() == example.read_text()
 
 
 def test_float32_is_warned_about_once():
@@ -793,3 +825,29 @@ def test_scenario_prints_the_true_craft(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["true_craft"]["mass_kg"] == 1.3 and summary["name"] == "hop"
     assert {"gravity_m_s2", "inertia_kg_m2", "substeps", "mismatch"} <= set(summary["true_craft"])
+
+
+def test_scenario_dump_errors_name_the_user_s_file(tmp_path, capsys, monkeypatch):
+    """Issue 36, item 9: a failed ``scenario --dump`` named the temporary file beside the target."""
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    assert cli.main(["scenario", "--dump", str(folder), "--force"]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"--dump {folder}: is a folder" in err and ".tmp" not in err
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert cli.main(["scenario", "--dump", str(blocker / "x.toml")]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"--dump {blocker / 'x.toml'}: cannot write it: " in err and ".tmp" not in err
+
+    import os
+
+    def full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)  # the temporary file cannot be written out: a full disk
+    target = tmp_path / "mine.toml"
+    assert cli.main(["scenario", "--dump", str(target)]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"--dump {target}: cannot write it: No space left on device." in err and ".tmp" not in err
+    assert not target.exists() and list(tmp_path.glob(".*.tmp")) == []

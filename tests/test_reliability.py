@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -799,3 +800,109 @@ def test_report_json_of_one_held_out_key_has_no_infinity():
 def test_scenario_errors_name_the_key_at_fault(override, match):
     with pytest.raises(ja.ScenarioError, match=match):
         ja.Scenario.from_file("tests/data/hop.toml").variant(**override)
+
+
+def test_one_function_gives_a_pilots_criteria_notebook_and_report_alike():
+    """Issue 36, item 3: ``evaluate(fly_autopilot(sc), sc)`` flew the true craft without a ground (jerk 0.4746,
+    omega std 0.06192) while the report flew the real system (0.5126, 0.06411); and a crashed trial's full
+    record (the state held after the crash) was judged over 60 s where the report cut it at the crash."""
+    from jaxrl_approx.pilots import AutopilotPilot, flight_metrics, fly_pilots
+
+    sc = ja.Scenario.default()
+    notebook = ja.evaluate(ja.fly_autopilot(sc), sc)
+    report = flight_metrics(fly_pilots(sc, [AutopilotPilot()])["autopilot"], sc)
+    for k, v in report.items():
+        assert notebook[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
+    assert report["mean_jerk_m_s3"] == pytest.approx(0.5126, abs=1e-4)  # measured 0.51265
+    # A flight sent 40 m below the reference after 15 s hits the terrain: its criteria stop at the crash,
+    # whether the record is cut there (as the report's PilotResult.flight) or not (a trial's trajectory).
+    low = ja.Reference(xy=sc.reference.xy.at[150:, 1].add(-40.0), vxy=sc.reference.vxy)
+    out = sc.real_system().fly(ja.Autopilot(low, sc.approx.params))
+    k = out.done_at
+    assert k is not None and k < sc.horizon  # measured: step 177
+    full = ja.evaluate(ja.Trajectory(jnp.asarray(out.xs), jnp.asarray(out.us)), sc)
+    cut = ja.evaluate(ja.Trajectory(jnp.asarray(out.xs[:k + 1]), jnp.asarray(out.us[:k])), sc)
+    assert full["collision"] and full["duration_s"] == pytest.approx(k * sc.dt_s)
+    for key, v in cut.items():
+        assert full[key] == pytest.approx(v, rel=1e-12, abs=1e-12), key
+
+
+def test_craft_parameters_print_their_values():
+    """Issue 36, item 14: the notebook printed ``CraftParams(mass_kg=f64[], ...)``."""
+    sc = ja.Scenario.default()
+    assert repr(sc.approx.params) == ("CraftParams(mass_kg=1.0, inertia_kg_m2=0.1, gravity_m_s2=9.0, "
+                                      "thrust_max_N=25.0, torque_max_N_m=1.0, dt_s=0.1, drag_N_s_m=0.0, "
+                                      "rot_drag_N_m_s=0.0, misalignment_m=0.0)")
+    assert str(sc.true.true).startswith("TrueCraftParams(gravity_m_s2=9.81, mass_kg=1.1,")
+    assert str(sc.true.true).endswith("mismatch=1.0, substeps=4)")
+    batched = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), sc.approx.params)
+    assert "mass_kg=f64[2]" in repr(batched)  # not scalars: equinox's shapes
+
+
+def test_a_released_lock_removes_its_file_and_the_next_holder_locks_a_live_one(tmp_path):
+    """Issue 36, item 14: ``run.lock`` stayed behind after every clean release. It goes now, and an opener that
+    locked the removed file (it opened it before the release) opens the new one instead of holding a ghost."""
+    from jaxrl_approx.systems import lock_folder
+
+    first = lock_folder(tmp_path, "first")
+    assert (tmp_path / "run.lock").exists()
+    with pytest.raises(RunDirectoryError, match="in use by another run"):
+        lock_folder(tmp_path, "second")
+    first.release()
+    assert not (tmp_path / "run.lock").exists()
+    # A waiter that opened the old file before the release and locks it after: it must end on the live path.
+    old_fd = os.open(tmp_path / "run.lock", os.O_RDWR | os.O_CREAT)
+    held = lock_folder(tmp_path, "held")
+    os.unlink(tmp_path / "run.lock")  # as a releasing holder does, then someone creates it again
+    held.release()
+    real_open, calls = os.open, []
+
+    def opening(path, *a, **k):  # the first open hands out the removed file's descriptor
+        calls.append(path)
+        return os.dup(old_fd) if len(calls) == 1 else real_open(path, *a, **k)
+
+    try:
+        os.open = opening
+        third = lock_folder(tmp_path, "third")
+    finally:
+        os.open = real_open
+        os.close(old_fd)
+    assert len(calls) == 2 and (tmp_path / "run.lock").exists()
+    with pytest.raises(RunDirectoryError, match="in use by another run"):
+        lock_folder(tmp_path, "fourth")  # the live file is the one held
+    third.release()
+
+
+def test_the_readme_s_stepping_example_prints_each_iteration_once(capsys):
+    """Issue 36, item 14: the README's hand-stepped loop printed its last iteration twice (the step that stops
+    the run flies nothing and returns the same iteration). Its block, flown on the short hop scenario."""
+    import contextlib
+    import pathlib
+    import re
+
+    readme = (pathlib.Path(__file__).parent.parent / "README.md").read_text()
+    block = next(b for b in re.findall(r"```python\n(.*?)```", readme, re.S) if "solver.step(" in b)
+    sc = ja.Scenario.from_file(pathlib.Path(__file__).parent / "data" / "hop.toml")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(block.replace("15)", "6, progress=False)"), {"real": sc.real_system(), "problem": sc.problem()})
+    lines = out.getvalue().splitlines()
+    iterations = [int(line.split()[0]) for line in lines[:-1]]
+    assert iterations == list(range(1, len(iterations) + 1)) and len(iterations) >= 2  # measured: 1, 2, 3
+    assert lines[-1] == "budget"
+
+
+def test_a_learnable_that_picks_a_computed_value_is_refused_up_front():
+    """Issue 36, item 9: ``learnable=lambda m: m.params.hover_thrust_N`` (a property, not a stored leaf) was
+    accepted and failed in the fit with equinox's "unsupported operand type(s) for *: '_LeafWrapper'"."""
+    sc = ja.Scenario.from_file(os.path.join(os.path.dirname(__file__), "data", "hop.toml"))
+    p = sc.problem()
+    with pytest.raises(TypeError, match=r"learnable leaf 0 \(shape \(\)\) is not stored in the dynamics"):
+        ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, p.us0, sc.lower, sc.upper,
+                          learnable=lambda m: m.params.hover_thrust_N)
+    with pytest.raises(TypeError, match="learnable leaf 1 "):
+        ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, p.us0, sc.lower, sc.upper,
+                          learnable=lambda m: (m.params.mass_kg, 2.0 * m.params.gravity_m_s2))
+    ok = ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, p.us0, sc.lower, sc.upper,
+                           learnable=lambda m: (m.params.mass_kg, m.params.gravity_m_s2))
+    assert ok.learnable is not None

@@ -23,7 +23,8 @@ plain decimal numbers (``9``, ``-0.5``, ``1e-3``; not ``9_0``, which Python's
 tolerance 1e-9); ``dt`` is the writer's header value (``dt_s = ...``) when
 present, otherwise ``t_1 - t_0``. A line that breaks a rule raises
 :class:`DataFileError` naming the file, the line number and the fault.
-Writers use ``%.17g`` (exact float64 round trip) and replace the file
+Writers use Python's ``repr`` of each float, the shortest text that reads back to the
+same float64 (``59.7``, not ``59.700000000000003``), and replace the file
 atomically (a temporary file in the same directory, then ``os.replace``).
 
 :func:`replay_controls` flies a control file (or array) open loop on the true
@@ -78,7 +79,7 @@ def _check_dt(dt_s, name: str = "dt_s") -> float:
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number of seconds, got {dt_s!r}.") from None
     if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"{name} must be a finite positive number of seconds, got {dt_s!r}.")
+        raise ValueError(f"{name} must be a finite positive number of seconds, got {dt!r}.")
     return dt
 
 
@@ -95,9 +96,9 @@ def _write_table(path, columns: tuple[str, ...], kind: str, data, dt_s, data_nam
         row = int(np.argmin(np.all(np.isfinite(arr), axis=1)))
         raise ValueError(f"{data_name} is not finite at row {row}; a {kind} file holds finite numbers only.")
     path = Path(path)
-    t = np.arange(arr.shape[0]) * dt
+    t = [float("%.12g" % (k * dt)) for k in range(arr.shape[0])]  # 59.9, not 599 * 0.1 = 59.900000000000006
     lines = [f"# jaxrl_approx {kind}: {' '.join(columns)} (dt_s = {dt!r})\n"]
-    lines += [" ".join("%.17g" % v for v in (tk, *row)) + "\n" for tk, row in zip(t, arr)]
+    lines += [" ".join(repr(float(v)) for v in (tk, *row)) + "\n" for tk, row in zip(t, arr)]
     atomic_write_text(path, "".join(lines), make_parents=False)
     return path
 
@@ -148,16 +149,16 @@ def _read_table(path, columns: tuple[str, ...], kind: str) -> tuple[np.ndarray, 
         raise DataFileError(f"{where} holds no data lines (only comments or blank lines).")
 
     table = np.asarray(rows, dtype=np.float64)
-    t = table[:, 0]
+    t = table[:, 0].tolist()  # Python floats: messages print 0.25, not np.float64(0.25)
     if t[0] != 0.0:
         raise DataFileError(f"{where}, line {line_nos[0]}: the first time must be 0 s, got {t[0]!r}.")
     if header_dt is not None:
         dt = header_dt
-    elif t.shape[0] >= 2:
-        dt = float(t[1] - t[0])
+    elif len(t) >= 2:
+        dt = t[1] - t[0]
     else:
         raise DataFileError(f"{where} has one line and no 'dt_s = ...' header: the time step is unknown.")
-    for k in range(1, t.shape[0]):
+    for k in range(1, len(t)):
         if t[k] <= t[k - 1]:
             raise DataFileError(
                 f"{where}, line {line_nos[k]}: time {t[k]!r} s does not come after {t[k - 1]!r} s "

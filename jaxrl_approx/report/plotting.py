@@ -173,12 +173,16 @@ def plot_deck(scenario, paths: Mapping, title: str = "Deck, reference and flight
         style = pilot_style(name)
         ax.plot(s.x_m, s.y_m, color=colors[name], label=name, **style)
         end = "o" if s.landed else "X" if _crashed(s, scenario) else "s"
-        ax.plot(s.x_m[-1], s.y_m[-1], end, color=colors[name], ms=7 if end != "s" else 5, mec="white",
-                mew=0.8, zorder=style["zorder"] + 0.5)
+        # "Still in the air" is a hollow square under every touchdown and crash (the learned pilot's square
+        # hid the autopilot's touchdown beside it); the markers are above every line, the reference's too.
+        layer = 10.0 if end == "s" else 11.0
+        ax.plot(s.x_m[-1], s.y_m[-1], end, color=colors[name], ms=7 if end != "s" else 6,
+                mec=colors[name] if end == "s" else "white", mfc="none" if end == "s" else colors[name],
+                mew=1.3 if end == "s" else 0.8, zorder=layer + style["zorder"] / 100.0)
     ax.plot(ref[:, 0], ref[:, 1], ":", color=colors["reference"], lw=1.1, zorder=9, label="reference")
     ax.plot([], [], "o", color="0.3", label="touchdown")
     ax.plot([], [], "X", color="0.3", label="crash")
-    ax.plot([], [], "s", color="0.3", ms=5, label="in the air at the end")
+    ax.plot([], [], "s", color="0.3", ms=6, mfc="none", mew=1.3, label="in the air at the end")
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(ground, y_hi)
     ax.set_aspect("equal", adjustable="box")
@@ -495,7 +499,8 @@ class FlightWindow:
     :meth:`step` yourself.
 
     Args:
-        seat: the keyboard pilot.
+        seat: the keyboard pilot, or a function of no arguments that builds it (:meth:`open` then checks the
+            screen before building the scenario behind it, which takes seconds).
         figure: the figure to draw in (default: a new one on an Agg canvas).
         view_m: width of the close-up view (m).
 
@@ -506,6 +511,8 @@ class FlightWindow:
     def __init__(self, seat, figure: Figure | None = None, view_m: float = 60.0):
         from matplotlib.patches import Polygon
 
+        if callable(seat) and not hasattr(seat, "tick"):
+            seat = seat()
         self.seat, self.view_m = seat, float(view_m)
         if figure is None:
             figure = Figure(figsize=(12.0, 7.0), layout="constrained")
@@ -617,14 +624,19 @@ class FlightWindow:
 
     @classmethod
     def open(cls, seat, view_m: float = 60.0) -> "FlightWindow":
-        """A window on screen (``pyplot``), with matplotlib's own keys (``s`` saves, ``q`` quits...) turned off.
+        """A window on screen (``pyplot``), with matplotlib's own keys (``s`` saves, ``q`` quits...) turned off;
+        ``seat`` may be a function that builds the seat, called once the screen is known to be there.
 
         Raises:
             RuntimeError: when matplotlib has no interactive backend here (no display).
         """
         import matplotlib.pyplot as plt
 
-        cls.check_screen()
+        cls.check_screen()  # quick, before the seat is built (with no display, fly said so after 15 s)
+        if callable(seat) and not hasattr(seat, "tick"):
+            seat = seat()
+        if hasattr(seat, "warm_up"):
+            seat.warm_up()  # compile its step once a window is known to open
         fig = plt.figure(figsize=(12.0, 7.0), layout="constrained", num="jaxrl-approx fly")
         manager = fig.canvas.manager
         if getattr(manager, "key_press_handler_id", None) is not None:

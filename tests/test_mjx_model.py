@@ -127,6 +127,7 @@ def test_derivatives_agree_with_central_differences_of_native_mujoco():
     assert np.min(np.abs(jp)) > 1e-4  # both fields move the state: the test compares something
 
 
+@pytest.mark.slow  # 75 s on 2 quiet cores, most of it compiling MJX's Jacobians for the fit
 def test_a_learnable_field_is_recovered_to_two_percent_from_three_trials():
     # the real system is the XML with the pole's mass 1.25 kg and the hinge's damping 0.08 (the model's: 1.0
     # and 0.05); the learning loop's ParameterFit, on three recorded trials, finds both

@@ -74,6 +74,8 @@ def test_the_probe_reaches_a_rewarded_event_the_line_search_never_flies():
     np.testing.assert_array_equal(np.asarray(probe.policy.K[k:]), 0.0)
     # the run went on after the probe landed (the loop had stopped converged with trials left)
     assert res.trials[-1].index > probe.index and res.history[-1]["iteration"] > 0
+    # the probe's row keeps the correction it flew under (no row of the history is NaN there)
+    assert all(np.isfinite(h["bias_norm"]) for h in res.history)
 
 
 def test_no_probe_without_a_reward_or_when_switched_off():

@@ -559,7 +559,8 @@ class BiasCorrectedDDP(eqx.Module):
         (trial,) = recorder.run(policies, iteration=iteration, label="probe")
         better = trial.cost < incumbent.cost
         row = dict(iteration=iteration, real_cost=min(trial.cost, incumbent.cost), predicted_cost=float("nan"),
-                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used, bias_norm=float("nan"),
+                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used,
+                   bias_norm=state.history[-1]["bias_norm"] if state.history else 0.0,  # no new correction
                    mu=state.mu, improved=bool(better), replanned=False)
         state = state._replace(iteration=iteration, history=state.history + (row,), trials=recorder.used)
         if not better:

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _problems import planar_craft
 
 from jaxrl_approx import Scenario, Trajectory, ddp, fly_autopilot, rollout
 from jaxrl_approx.ddp import dynamics_curvature
@@ -29,24 +30,6 @@ def fresh(fun):
     """A new callable object around ``fun``: the solve's jit cache misses, so it traces again."""
     return lambda *args: fun(*args)
 
-
-def planar_craft(horizon):
-    """The planar thrust+torque tracking problem of ``benchmarks/ddp_throughput.py`` (Euler, 0.05 s)."""
-    s = np.arange(horizon + 1) / horizon
-    ref = jnp.asarray(np.stack([100.0 * s, 20.0 * np.sin(np.pi * s / 2)], axis=1))
-
-    def f(x, u, t):
-        th = x[2]
-        return x + 0.05 * jnp.stack([x[3], x[4], x[5], -u[0] * jnp.sin(th), u[0] * jnp.cos(th) - 9.81, u[1] / 0.5])
-
-    def running(x, u, t):
-        e, du = x[:2] - ref[t], u - jnp.array([9.81, 0.0])
-        return 0.5 * jnp.sum(e**2) + 0.5e-3 * jnp.sum(du**2)
-
-    def terminal(x):
-        return 10.0 * (jnp.sum((x[:2] - ref[horizon]) ** 2) + jnp.sum(x[3:5] ** 2))
-
-    return f, running, terminal
 
 
 def solve_both(monkeypatch, dynamics, running, terminal, x0, us0, **kw):

@@ -1,0 +1,23 @@
+"""Problems shared by test files (plain functions; each test file imports what it uses)."""
+
+import jax.numpy as jnp
+import numpy as np
+
+
+def planar_craft(horizon):
+    """The planar thrust+torque tracking problem of ``benchmarks/ddp_throughput.py`` (Euler, 0.05 s)."""
+    s = np.arange(horizon + 1) / horizon
+    ref = jnp.asarray(np.stack([100.0 * s, 20.0 * np.sin(np.pi * s / 2)], axis=1))
+
+    def f(x, u, t):
+        th = x[2]
+        return x + 0.05 * jnp.stack([x[3], x[4], x[5], -u[0] * jnp.sin(th), u[0] * jnp.cos(th) - 9.81, u[1] / 0.5])
+
+    def running(x, u, t):
+        e, du = x[:2] - ref[t], u - jnp.array([9.81, 0.0])
+        return 0.5 * jnp.sum(e**2) + 0.5e-3 * jnp.sum(du**2)
+
+    def terminal(x):
+        return 10.0 * (jnp.sum((x[:2] - ref[horizon]) ** 2) + jnp.sum(x[3:5] ** 2))
+
+    return f, running, terminal

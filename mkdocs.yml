@@ -12,9 +12,13 @@ nav:
   - The command: cli.md
   - Reading the report: report.md
   - Flying it yourself: fly.md
+  - The learning loop: learning.md
+  - Your model and your real system: systems.md
+  - Noisy real systems: noise.md
   - Gymnasium environments: gymnasium.md
   - MuJoCo and dm_control: mujoco.md
   - Many learning problems: many.md
+  - Benchmarks: benchmarks.md
   - API:
       - Overview: api/index.md
       - core: api/core.md

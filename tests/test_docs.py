@@ -50,8 +50,8 @@ def test_the_site_builds_strictly(tmp_path):
 DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SKIP = re.compile(r"^<!-- docs-test: skip \((?P<reason>[^)]*\S[^)]*)\) -->$")
 FENCE = re.compile(r"^```(?P<lang>\S*)\s*$")
-# The README learns on the craft (budgets 30 and 60, a sweep of four crafts): minutes, so it runs with -m slow.
-SLOW = {"README.md"}
+# These pages learn on the craft (budgets 30 and 60): minutes, so they run with -m slow.
+SLOW = {"README.md", "learning.md", "noise.md"}
 
 
 class Block(NamedTuple):

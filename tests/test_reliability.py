@@ -873,14 +873,15 @@ def test_a_released_lock_removes_its_file_and_the_next_holder_locks_a_live_one(t
     third.release()
 
 
-def test_the_readme_s_stepping_example_prints_each_iteration_once(capsys):
-    """Issue 36, item 14: the README's hand-stepped loop printed its last iteration twice (the step that stops
-    the run flies nothing and returns the same iteration). Its block, flown on the short hop scenario."""
+def test_the_docs_stepping_example_prints_each_iteration_once(capsys):
+    """Issue 36, item 14: the hand-stepped loop of the docs (docs/learning.md; it was the README's) printed its
+    last iteration twice (the step that stops the run flies nothing and returns the same iteration). Its
+    block, flown on the short hop scenario."""
     import contextlib
     import pathlib
     import re
 
-    readme = (pathlib.Path(__file__).parent.parent / "README.md").read_text()
+    readme = (pathlib.Path(__file__).parent.parent / "docs" / "learning.md").read_text()
     block = next(b for b in re.findall(r"```python\n(.*?)```", readme, re.S) if "solver.step(" in b)
     sc = ja.Scenario.from_file(pathlib.Path(__file__).parent / "data" / "hop.toml")
     out = io.StringIO()

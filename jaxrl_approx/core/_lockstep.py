@@ -19,11 +19,9 @@ may sum in another order); calls of different shapes or functions run in
 separate groups of the same round.
 
 Workers are coroutines in one OS thread, not threads: they never run JAX
-computations at the same time. (Running learning loops in Python threads was
-tried first: two threads executing XLA:CPU programs at once hung in
-``block_until_ready`` on a 2-core machine, in XLA's multi-threaded Eigen pool;
-``--xla_cpu_multi_thread_eigen=false`` avoids that, and is needed for
-``--xla_force_host_platform_device_count`` sharding on a CPU.) The order of
+computations at the same time (Python threads running XLA:CPU programs at once
+can hang in XLA's multi-threaded Eigen pool: ``benchmarks/README.md``,
+"Measurements behind the defaults"). The order of
 work is fixed, so a batch is reproducible.
 
 Outside a lockstep a batchable function is just the function: single runs are

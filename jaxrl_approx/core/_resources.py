@@ -5,8 +5,7 @@ keeps, per step, the derivatives ``f_z (n, p)``, ``l_z (p)``, ``l_zz (p, p)``,
 the homogeneous quadratics of the backward pass ``(1+n, 1+p)`` and
 ``(1+p, 1+p)``, the gains ``(m, 1+n)``, and the trajectories of a line-search
 round (``batch`` rollouts of ``n + m`` numbers). :func:`ddp_bytes` counts them
-in float64 and doubles the total for XLA's temporaries (measured on the craft:
-about 3.6 kB per step against an estimate of 9.5 kB). :func:`check_memory`
+in float64 and doubles the total for XLA's temporaries. :func:`check_memory`
 compares an estimate with the memory available to the process (``MemAvailable``
 of ``/proc/meminfo`` or ``os.sysconf``, and a cgroup limit where there is one).
 """

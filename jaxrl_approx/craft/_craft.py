@@ -275,13 +275,10 @@ def physical_parameters(model: ApproxCraft) -> tuple[Array, Array, Array, Array,
     absolute values).
 
     The misalignment's torque grows with the thrust, which a time-varying bias learned along one flight
-    does not follow when the next flight changes the thrust: over 24 crafts drawn from the wide intervals of
-    ``benchmarks/unseen_crafts.py --draw wide`` the loop without this leaf missed 1.02x the oracle on five,
-    all with misalignments of 1.2-1.9 cm (up to 1.21x).
+    does not follow when the next flight changes the thrust.
 
-    The rotational drag is not among them: on the default scenario (true 0.02 N m s), before the
-    misalignment was a leaf, the fit put it at 0.89 and the inertia at 0.18 (true 0.12), and the sequential
-    run took 23 trials instead of 5. Mark it learnable yourself with
+    The rotational drag is not among them: the fit trades it against the inertia (``benchmarks/README.md``,
+    "Measurements behind the defaults"). Mark it learnable yourself with
     ``lambda m: (*physical_parameters(m), m.params.rot_drag_N_m_s)``."""
     p = model.params
     return p.gravity_m_s2, p.mass_kg, p.inertia_kg_m2, p.drag_N_s_m, p.misalignment_m

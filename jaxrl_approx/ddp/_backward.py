@@ -113,7 +113,7 @@ def backward_pass(
     ``Σ (2 kᵀQ_u + kᵀQ_uu k)`` and is not used.
 
     On CPU the scan runs as one XLA kernel where :mod:`._kernel` allows it (each
-    fusion of a step is otherwise its own ~0.1 µs launch); DDP's runs in chunks
+    fusion of a step is otherwise its own launch); DDP's runs in chunks
     that stop at the first failed step, so that a failed pass costs one chunk.
 
     Args:

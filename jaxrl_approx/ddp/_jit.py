@@ -2,7 +2,7 @@
 
 On CPU, XLA's MLIR fusion emitters spend most of a DDP solve's compile time
 setting up one MLIR context per fused kernel; the classic emitters compile the
-same program about twice as fast, and the scan bodies of DDP (many tiny
+same program faster, and the scan bodies of DDP (many tiny
 kernels) run as fast or faster (``benchmarks/README.md``). JAX accepts
 compile options only on an outermost ``jit``, so a call with traced arguments
 (under a user's ``jit`` or ``vmap``) takes the plain ``eqx.filter_jit`` path.

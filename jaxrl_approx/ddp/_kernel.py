@@ -1,8 +1,8 @@
 r"""Scans compiled as one XLA:CPU kernel.
 
 On CPU, XLA runs a ``lax.scan`` as a while loop whose body is a sequence of
-small kernels (one per fusion) dispatched by its thunk runtime; each costs
-about 0.1 µs whatever it computes. A DDP backward step is 10–20 such kernels
+small kernels (one per fusion) dispatched by its thunk runtime; each has a
+fixed dispatch cost whatever it computes. A DDP backward step is 10–20 such kernels
 on ``n, m ≤ 12`` matrices, so dispatch, not arithmetic, set its speed
 (``benchmarks/ddp_throughput.py``, section "per-kernel floor"). XLA:CPU can
 instead emit a whole loop as one native function: it does so for loops that

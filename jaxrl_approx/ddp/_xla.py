@@ -1,14 +1,14 @@
 r"""Every reliance of :mod:`jaxrl_approx.ddp` on undocumented XLA behaviour, in one place.
 
-The DDP fast path on CPU (``benchmarks/ddp_throughput.py``, section "Planar craft": 2–3× fewer µs
-per knot than XLA's usual path) rests on XLA:CPU internals that neither JAX nor XLA document as an
+The DDP fast path on CPU (fewer µs per knot than XLA's usual path: ``benchmarks/README.md``,
+"Measurements behind the defaults") rests on XLA:CPU internals that neither JAX nor XLA document as an
 API. Nothing else in the package names them; :mod:`._kernel` and :mod:`._jit` ask this module.
 
 1. The frontend attribute ``xla_cpu_small_call="true"`` (with ``inlineable="false"``, which keeps
    XLA's call inliner from dissolving the call) on a ``call`` (:func:`small_call`: a
    ``jax.jit(..., inline=False)`` traced under :func:`jax.experimental.xla_metadata.set_xla_metadata`,
    itself an experimental JAX API). XLA:CPU then emits the called computation as one native function
-   instead of one thunk (about 0.1 µs of dispatch) per fusion. *Absent* (an XLA that does not know the
+   instead of one thunk (one dispatch) per fusion. *Absent* (an XLA that does not know the
    attribute ignores it, as it ignores any frontend attribute it does not read): the call compiles
    as usual, the same operations on the thunk runtime; slower, same results to rounding.
 2. :data:`SUPPORTED_PRIMITIVES`: the JAX primitives whose lowering that emitter was seen to compile.
@@ -17,7 +17,7 @@ API. Nothing else in the package names them; :mod:`._kernel` and :mod:`._jit` as
    "Failed to materialize symbols"); a call that fails so is compiled again without single kernels
    (:mod:`._jit`). Another text is raised as it is: an error, never a wrong result.
 4. The compile option ``xla_cpu_use_fusion_emitters=False`` (:data:`CPU_COMPILER_OPTIONS`): XLA's
-   classic emitters instead of the MLIR fusion emitters, about half the compile time of a DDP solve.
+   classic emitters instead of the MLIR fusion emitters, which compile a DDP solve faster.
    *Absent* (XLA rejects an option it does not know, ``No such compile option``): it is probed once
    per process (:func:`cpu_compiler_options`) and left out; XLA's default emitters give the same
    results to rounding.
@@ -161,7 +161,7 @@ def fast_path() -> FastPath:
     """Whether a DDP solve traced now uses the fast path's XLA:CPU internals, and why.
 
     Read where a solve is slower than ``benchmarks/README.md`` says: outside the tested jax range the
-    fast path is off (the plain path: the same results, 2–3× the time per knot on CPU).
+    fast path is off (the plain path: the same results, more time per knot on CPU).
     """
     jax_v, jaxlib_v = installed()
     switch = os.environ.get(ENV_SWITCH)

@@ -16,11 +16,9 @@ functions) are ``jnp.linalg``'s, one matrix per LAPACK call under ``vmap``
 splits its batch over XLA's intra-op thread pool and blocks until the parts
 are done; when a program runs on several host devices at once
 (``learn_batch(..., devices="all")``), every thread of that pool can be such a
-blocked call, and the process waited forever at 0 % CPU (native stacks: both
-``tf_XLAEigen`` threads in ``ParallelBatchMap``, under
-``EigenvalueDecompositionSymmetric`` and then ``TriMatrixEquationSolver``).
-One matrix per call never waits for the pool; the results are the batched
-call's, bit for bit (600 solves of ``8 × 8``: 1.7 ms against 1.1 ms).
+blocked call, and the process waits forever (``benchmarks/README.md``,
+"Measurements behind the defaults"). One matrix per call never waits for the
+pool; the results are the batched call's, bit for bit.
 """
 
 from __future__ import annotations
@@ -90,8 +88,8 @@ def mm(a: Array, b: Array) -> Array:
     """``a @ b`` for small 2-D matrices as a fused multiply-and-sum.
 
     On CPU, XLA runs each ``dot`` in a scan body as its own kernel; the
-    broadcast product fuses with its neighbours, which is several times faster
-    at the ``n, m ≤ 12`` sizes of a DDP step.
+    broadcast product fuses with its neighbours, which is faster at the
+    ``n, m ≤ 12`` sizes of a DDP step.
     """
     return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
 

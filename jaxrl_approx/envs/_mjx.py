@@ -9,7 +9,7 @@ actuator gears, geom sizes, optionally one row each) are the model's pytree leav
 :class:`~jaxrl_approx.learning.ParameterFit` fits them to the trials, as it fits the craft's gravity
 and mass. Everything else of the XML is a constant of the model.
 
-Notes measured on this machine (``benchmarks/README.md`` has the numbers):
+Notes (``benchmarks/README.md`` has the measurements):
 
 - MJX refuses a model with the energy flag on (``NotImplementedError: mjtEnableBit.mjENBL_ENERGY``),
   which dm_control's suite turns on; :meth:`MjxModel.from_mjmodel` clears it on its own copy. The flag

@@ -16,8 +16,8 @@ runs share the machine is the ``mode``:
   (:func:`~jaxrl_approx.learning.learn_batch`): for an accelerator.
 - ``"auto"`` (default): ``"executor"`` when an executor is given, else
   ``"lockstep"`` where JAX's default backend is an accelerator and ``"serial"``
-  on a CPU (there lockstep compiles for minutes and was slower than the loop on
-  the 22-point sweep even warm: ``benchmarks/README.md``, "Many learning problems").
+  on a CPU (there lockstep is slower than the loop: ``benchmarks/README.md``,
+  "Many learning problems").
 
 With ``out`` every scenario learns in its own run folder ``out/<NNN>-<name>/``
 (trials and state as in :func:`~jaxrl_approx.learn`), and a finished scenario

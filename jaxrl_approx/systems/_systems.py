@@ -60,10 +60,9 @@ class Outcome:
     ``done_at`` is the step at which the trial ended early (a crash, a
     terminated episode), or ``None`` when it ran the full horizon. From
     ``done_at`` on the state is frozen and ``us`` holds the controls the
-    policy gives at the frozen state, which the real cost charges. Charging
-    zeros there instead made a wreck near the aim cheaper than a landing on
-    two lunar-lander seeds, and charging the last control flown ranked a
-    hover above every landing on one (``benchmarks/README.md``); a landing
+    policy gives at the frozen state, which the real cost charges (zeros or
+    the last control flown there rank wrecks and hovers wrongly:
+    ``benchmarks/README.md``, "Measurements behind the defaults"); a landing
     is made cheaper than a hover by an event cost,
     ``event_costs={"success": -r}``. ``event`` says why it ended early (one
     of :data:`EVENTS`; ``None`` with ``done_at``: ended, reason not given).

@@ -5,7 +5,7 @@ import pytest
 from jaxrl_approx import ControlProblem, PilotResult, ddp
 from jaxrl_approx.pilots import approximate_model, knot_basis, model_free, oracle
 from jaxrl_approx import learn
-from jaxrl_approx.systems import JaxSystem
+from jaxrl_approx.systems import JaxSystem, RunDirectoryError, TrialRecorder
 
 from test_learn import PEND_MODEL, PEND_REAL, X0, pend_running, pend_terminal
 
@@ -107,3 +107,53 @@ def test_an_oracle_warm_start_may_be_a_feedback_controller(system):
     a = oracle(TRUE, system, warm_starts=[Push()], max_iter=4)
     b = oracle(TRUE, system, warm_starts=[us], max_iter=4)
     np.testing.assert_allclose(a.cost, b.cost, rtol=1e-12)
+
+
+def _trial_files(run_dir):
+    trials = run_dir / "trials"
+    return sorted(p.stem for p in trials.glob("*.json")), sorted(p.stem for p in trials.glob("*.npz"))
+
+
+def test_model_free_keeps_the_arrays_of_improving_trials_only_and_resumes_from_records(system, tmp_path,
+                                                                                     monkeypatch):
+    """keep="accepted" (the default): every trial has its record, only accepted ones their arrays; a resume of
+    the finished run and of a run cut short flies nothing again and gives the same pilot, to the bit."""
+    pi0 = approximate_model(MODEL, system).policy
+    args = dict(budget=11, n_knots=6, perturbation=0.3, learning_rate=0.1, progress=False)
+    full = model_free(MODEL, system, pi0, run_dir=tmp_path / "all", keep="all", **args)
+    kept = model_free(MODEL, system, pi0, run_dir=tmp_path / "kept", **args)
+    assert [t.cost for t in kept.trials] == [t.cost for t in full.trials]
+    records, arrays = _trial_files(tmp_path / "kept")
+    accepted = [f"{t.index:06d}" for t in kept.trials if t.accepted]
+    assert len(records) == 11 and arrays == accepted and 1 <= len(accepted) < 11
+    assert _trial_files(tmp_path / "all")[1] == records
+    size = lambda d: sum(p.stat().st_size for p in (tmp_path / d).rglob("*") if p.is_file())
+    assert size("kept") < 0.6 * size("all")
+
+    def no_flying(*a, **k):
+        raise AssertionError("a recorded trial was flown again")
+
+    with monkeypatch.context() as m:
+        m.setattr(type(system), "run", no_flying)
+        again = model_free(MODEL, system, pi0, run_dir=tmp_path / "kept", resume=True, **args)
+    assert again.cost == kept.cost and [t.cost for t in again.trials] == [t.cost for t in kept.trials]
+    np.testing.assert_array_equal(again.trajectory.xs, kept.trajectory.xs)
+    assert all(t.xs is None for t in again.trials if not t.accepted)  # summarised: no trajectory on disk
+
+    short = model_free(MODEL, system, pi0, run_dir=tmp_path / "short", **{**args, "budget": 7})
+    longer = model_free(MODEL, system, pi0, run_dir=tmp_path / "short", resume=True, **args)
+    assert short.trials_used == 7 and [t.cost for t in longer.trials] == [t.cost for t in kept.trials]
+    assert _trial_files(tmp_path / "short") == (records, arrays)
+
+
+def test_a_summarised_trial_replays_only_for_the_same_policy(system, tmp_path):
+    pi0 = approximate_model(MODEL, system).policy
+    args = dict(budget=5, n_knots=6, perturbation=0.3, learning_rate=0.1, progress=False)
+    model_free(MODEL, system, pi0, run_dir=tmp_path / "r", **args)
+    with pytest.raises(RunDirectoryError, match="another policy"):
+        model_free(MODEL, system, pi0, run_dir=tmp_path / "r", resume=True, **{**args, "seed": 3})
+
+
+def test_recorder_keep_is_checked(system):
+    with pytest.raises(ValueError, match="keep must be one of 'all', 'accepted'"):
+        TrialRecorder(system, lambda xs, us: 0.0, 3, keep="best")

@@ -131,6 +131,24 @@ def test_save_figure(tmp_path, sc, paths):
         P.save_figure(P.plot_attitude(sc, paths), tmp_path / "missing" / "a.png")
 
 
+def test_a_palette_png_looks_like_the_full_colour_one_at_a_fraction_of_the_bytes(tmp_path, sc, paths):
+    from PIL import Image
+
+    fig = P.plot_attitude(sc, paths)
+    small = P.save_figure(fig, tmp_path / "p.png", dpi=80)
+    full = P.save_figure(fig, tmp_path / "f.png", dpi=80, palette=False)
+    with Image.open(small) as a, Image.open(full) as b:
+        assert a.mode == "P" and b.mode == "RGBA" and a.size == b.size
+        pa, pb = np.asarray(a.convert("RGB"), float), np.asarray(b.convert("RGB"), float)
+    # measured on the default report's eight figures: 0.006-0.09 levels of 255 on average, 99.4-99.97 % of the
+    # pixels within 8 levels
+    assert np.mean(np.abs(pa - pb)) < 1.0
+    assert np.mean(np.max(np.abs(pa - pb), axis=-1) <= 8) > 0.99
+    assert small.stat().st_size < 0.6 * full.stat().st_size
+    pdf = P.save_figure(fig, tmp_path / "a.pdf")  # other formats as matplotlib writes them
+    assert pdf.read_bytes()[:4] == b"%PDF"
+
+
 def test_bad_paths_are_named(sc):
     with pytest.raises(ValueError, match="non-empty dict"):
         P.plot_deck(sc, {})

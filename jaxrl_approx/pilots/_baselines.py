@@ -159,7 +159,7 @@ def knot_basis(horizon: int, n_knots: int) -> np.ndarray:
 
 def model_free(problem, real_system: AbstractRealSystem, init: Policy | None = None, *legacy, budget=30, n_knots=20,
                perturbation=(0.3, 0.03), learning_rate=0.05, optimizer=None, seed=0, run_dir=None, resume=False,
-               progress=False) -> PilotResult:
+               progress=False, keep="accepted") -> PilotResult:
     """SPSA policy search on the real system (see the module docstring).
 
     Args:
@@ -176,6 +176,9 @@ def model_free(problem, real_system: AbstractRealSystem, init: Policy | None = N
         optimizer: any optax ``GradientTransformation`` instead of the default.
         seed: random seed for the perturbation signs.
         run_dir, resume, progress: trial recording and the progress meter.
+        keep: what ``run_dir`` keeps of each trial (:class:`~jaxrl_approx.TrialRecorder`): ``"accepted"``
+            (default), the arrays of the improving trials only and a record of every other (its cost, event
+            and the digest of its policy; a resume replays it); ``"all"``, every trial's arrays.
         *legacy: the older form ``model_free(real_system, running_cost,
             terminal_cost, init, ...)``.
     """
@@ -186,9 +189,10 @@ def model_free(problem, real_system: AbstractRealSystem, init: Policy | None = N
         if init is None:
             init = plan_in_model(problem).policy
     rec = TrialRecorder(real_system, cost, budget, run_dir=run_dir, resume=resume, name="model_free",
-                        progress=progress)
+                        progress=progress, keep=keep)
     try:
         best = _spsa(rec, init, n_knots, perturbation, optimizer or optax.adam(learning_rate), seed)
+        rec.settle()
     finally:
         rec.close()
     return from_trial("model_free", best, rec.trials, searches=True)

@@ -20,6 +20,7 @@ its quantities are.
 
 from __future__ import annotations
 
+import io
 import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -28,6 +29,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..core import atomic_write_bytes
 from ..craft.metrics import METRIC_KEYS, evaluate_series
 
 PILOT_COLORS = {
@@ -462,13 +464,16 @@ def plot_metrics_table(metrics: Mapping, title: str = "Evaluation criteria") -> 
     return fig
 
 
-def save_figure(fig: Figure, path, dpi: int = 150) -> Path:
+def save_figure(fig: Figure, path, dpi: int = 150, palette: bool = True) -> Path:
     """Save ``fig`` to ``path`` (format from the suffix, e.g. ``.png``, ``.pdf``, ``.svg``).
 
     Args:
         fig: a figure from this module.
         path: destination; its directory must exist.
         dpi: resolution of raster formats.
+        palette: write a PNG with a palette of 256 colours (about a third of the bytes of full colour; a line
+            plot has fewer distinct colours than that, and its antialiased edges lose nothing one sees);
+            ``False``: full colour with transparency, as matplotlib writes it.
 
     Returns:
         The path written.
@@ -476,7 +481,19 @@ def save_figure(fig: Figure, path, dpi: int = 150) -> Path:
     path = Path(path)
     if not path.parent.is_dir():
         raise FileNotFoundError(f"cannot save figure to '{path}': directory '{path.parent}' does not exist.")
-    fig.savefig(path, dpi=dpi)
+    if not (palette and path.suffix.lower() == ".png"):
+        fig.savefig(path, dpi=dpi)
+        return path
+    from PIL import Image  # matplotlib's own dependency
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
+    buf.seek(0)
+    with Image.open(buf) as image:
+        flat = image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    out = io.BytesIO()
+    flat.save(out, format="PNG", optimize=True, dpi=(dpi, dpi))
+    atomic_write_bytes(path, out.getvalue())
     return path
 
 

@@ -39,13 +39,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core import Policy, Trajectory, check_int, check_interrupt, check_real, check_trials_memory
-from ..core._files import fingerprint, json_float
+from ..core._files import fingerprint, json_float, sha256_hex
 from ._progress import progress_meter
-from ._rundir import RunDirectory, RunDirectoryError
+from ._rundir import RunDirectory, RunDirectoryError, npy_bytes
 from ._systems import AbstractRealSystem, check_event
 
 #: Relative tolerance between a recorded trial's stored cost and its recomputation on resume.
 COST_RTOL = 1e-9
+#: What a run directory keeps of each trial (:class:`TrialRecorder`'s ``keep``).
+KEEP = ("all", "accepted")
 
 
 class BudgetExhausted(RuntimeError):
@@ -195,7 +197,18 @@ def _arrays(trial: Trial) -> dict:
     return out
 
 
+def policy_digest(controller) -> str:
+    """What identifies a flown policy in a summarised trial's record: the SHA-256 of a
+    :class:`~jaxrl_approx.Policy`'s controls as ``.npy`` bytes (its gains and states are shared arrays), or
+    :func:`controller_digest` of a feedback controller."""
+    if isinstance(controller, Policy):
+        return sha256_hex(npy_bytes(np.asarray(controller.us)))
+    return controller_digest(controller)
+
+
 def _same_controller(info: dict, arrays: dict, controller) -> bool:
+    if info.get("summarised"):  # no arrays: the policy's digest, to the bit
+        return info.get("policy_sha256") == policy_digest(controller)
     if isinstance(controller, Policy):
         return "policy_us" in arrays and np.allclose(arrays["policy_us"], np.asarray(controller.us), rtol=1e-9,
                                                      atol=1e-9)
@@ -220,11 +233,22 @@ class TrialRecorder:
         x0: the problem's start state ``(n,)``: each trial's first state is compared with it (flagged
             beyond the system's ``start_tolerance``, an error when the system is ``strict``); ``None``:
             not checked.
+        keep: what the run directory keeps of each trial: ``"all"`` (default), every trial's arrays; or
+            ``"accepted"``, the arrays of the trials the caller accepted, and of the others only their
+            record (cost, event, step, label and the digest of the policy flown), written when the caller
+            asks for its next trials or closes the recorder. For a search whose rejected trials are never
+            read again (the model-free pilot's perturbations); such a trial replays on resume only for
+            the same policy to the bit, its cost is not recomputed (it has no trajectory), and resumed it
+            has ``xs`` and ``us`` of ``None``. In memory every trial keeps its arrays. The caller says when it
+            has decided on the trials so far by asking for more (:meth:`run`) or with :meth:`settle`.
     """
 
     def __init__(self, system: AbstractRealSystem, cost: Callable[[np.ndarray, np.ndarray], float], budget: int,
                  run_dir: str | os.PathLike | None = None, resume: bool = False, name: str = "run",
-                 progress=None, event_costs=None, x0=None):
+                 progress=None, event_costs=None, x0=None, keep: str = "all"):
+        if keep not in KEEP:
+            raise ValueError(f"keep must be one of {', '.join(map(repr, KEEP))}, got {keep!r}.")
+        self.keep, self._settled, self._summarised = keep, 0, set()
         if not isinstance(system, AbstractRealSystem):
             raise TypeError(f"the real system must be a JaxSystem, BlackBoxSystem or GymnasiumSystem (an "
                             f"AbstractRealSystem), got {type(system).__name__}.")
@@ -253,6 +277,9 @@ class TrialRecorder:
         """Recorded trial ``index``, its stored cost checked against its stored trajectory under the current
         objective (before the trial is used: replayed or restored)."""
         info, arrays = self._recorded[index]
+        if info.get("summarised"):  # no trajectory to recompute from: the record's checksum is its check
+            self._summarised.add(index)
+            return info, arrays
         stored = float("inf") if info["cost"] is None else float(info["cost"])
         now = self._real_cost(arrays["xs"], arrays["us"], info["event"])
         same = stored == now or (np.isfinite(now) and abs(stored - now) <= COST_RTOL * max(abs(stored), abs(now)))
@@ -276,8 +303,26 @@ class TrialRecorder:
     def mark_accepted(self, trial: Trial) -> None:
         """Record that the caller kept ``trial``'s policy (rewrites its JSON)."""
         trial.accepted = True
-        if self.directory is not None:
+        if self.directory is None:
+            return
+        if trial.index not in self._summarised:
             self.directory.write_summary(trial.index, trial.summary())
+        elif trial.xs is not None:  # summarised, its arrays still in memory: written back in full
+            self._summarised.discard(trial.index)
+            self.directory.write_trial(trial.index, _arrays(trial), trial.summary())
+        else:
+            self.directory.summarise_trial(trial.index, trial.summary(), policy_digest(trial.policy))
+
+    def settle(self) -> None:
+        """Say that every trial so far has been accepted or not (:meth:`run` says it too, for the trials before
+        the ones it flies). With ``keep="accepted"`` the ones not accepted then lose their arrays on disk (their
+        records stay); with ``keep="all"`` nothing happens."""
+        if self.keep == "accepted" and self.directory is not None:
+            for trial in self.trials[self._settled:]:
+                if not trial.accepted and trial.index not in self._summarised:
+                    self.directory.summarise_trial(trial.index, trial.summary(), policy_digest(trial.policy))
+                    self._summarised.add(trial.index)
+        self._settled = len(self.trials)
 
     # -- counting ------------------------------------------------------------
     @property
@@ -338,6 +383,7 @@ class TrialRecorder:
         Raises :class:`BudgetExhausted` if the budget cannot cover the whole
         batch (ask for at most :attr:`remaining`).
         """
+        self.settle()
         policies = list(policies)
         alphas = [float("nan")] * len(policies) if alphas is None else [float(a) for a in alphas]
         if len(alphas) != len(policies):
@@ -392,8 +438,8 @@ class TrialRecorder:
             # JSON has no inf: a recorded cost of None is the inf the recorder gives a non-finite cost.
             # Acceptance is not read back: the caller decides again, deterministically.
             cost = float(info["cost"]) if info["cost"] is not None else float("inf")
-            trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost, xs=arrays["xs"], us=arrays["us"],
-                          done_at=info["done_at"], policy=policy, label=info.get("label", label),
+            trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost, xs=arrays.get("xs"),
+                          us=arrays.get("us"), done_at=info["done_at"], policy=policy, label=info.get("label", label),
                           event=info.get("event"), rewards=arrays.get("rewards"),
                           key=None if info.get("key") is None else tuple(int(k) for k in info["key"]))
         else:
@@ -401,8 +447,10 @@ class TrialRecorder:
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost,
                           xs=oc.xs, us=oc.us, done_at=oc.done_at, policy=policy, label=label, event=oc.event,
                           rewards=oc.rewards, key=oc.key)
-        if self.x0 is not None:  # a replayed trial's too, from its stored first state
+        if self.x0 is not None and trial.xs is not None:  # a replayed trial's too, from its stored first state
             trial.start_drift, trial.drifted = _start_drift(trial.xs[0], self.x0, self._tolerance)
+        elif isinstance(oc, tuple) and oc[1].get("start_drift") is not None:  # summarised: as recorded
+            trial.start_drift, trial.drifted = float(oc[1]["start_drift"]), bool(oc[1].get("drifted", False))
         if not isinstance(oc, tuple) and self.directory is not None:
             self.directory.write_trial(index, _arrays(trial), trial.summary())
         self.trials.append(trial)
@@ -411,7 +459,8 @@ class TrialRecorder:
         return trial
 
     def close(self) -> None:
-        """Close the progress meter and release the run directory (idempotent)."""
+        """Close the progress meter and release the run directory (idempotent). The trials since the last
+        :meth:`run` or :meth:`settle` keep their arrays (the caller may not have decided on them)."""
         if self._handle is not None:
             self._meter.close(self._handle)
             self._handle = None

@@ -12,6 +12,10 @@ Layout of ``run_dir``::
                              the problem's x0 was given, start_drift and drifted: optional, recomputed
                              from the stored xs on resume); the SHA-256 of the .npz, the names of its
                              shared arrays ("shared") and the record's own checksum
+                             A *summarised* trial (a recorder with ``keep="accepted"``: the model-free
+                             pilot's rejected perturbations) has a record and no .npz: "summarised",
+                             the SHA-256 of its policy's controls ("policy_sha256") and of the arrays it
+                             had ("npz_sha256")
     state/state.json         the learning solver's loop state after its last finished iteration,
                              the names and SHA-256 of its arrays, and its checksum
     state/<name>.<sha>.npz   arrays a solver keeps beside its state (the model plan behind pi_0)
@@ -401,6 +405,13 @@ class RunDirectory:
         info = _read_record(jpath, "a trial record")
         _check_record(info, i, jpath)
         sha, shared = info.pop("npz_sha256", None), info.pop("shared", None) or {}
+        if info.get("summarised"):  # a record without arrays; an .npz a kill left behind goes
+            if not isinstance(info.get("policy_sha256"), (str, type(None))):
+                raise RunDirectoryError(f"trial record {jpath}: policy_sha256 = {info['policy_sha256']!r} has the "
+                                        "wrong type.")
+            jpath.with_suffix(".npz").unlink(missing_ok=True)
+            self._sums[i], self._shared[i] = sha, {}
+            return info, {}
         arrays = _load_npz(jpath.with_suffix(".npz"), sha, jpath)
         if not isinstance(shared, dict) or any(k not in SHARED_ARRAYS or k in arrays for k in shared):
             raise RunDirectoryError(f"trial record {jpath} names shared arrays {shared!r} wrongly; it was edited.")
@@ -460,6 +471,15 @@ class RunDirectory:
         """Rewrite a written trial's record (for example after it was accepted)."""
         shared = {"shared": self._shared[index]} if self._shared.get(index) else {}
         _write_record(self.trial_record_path(index), {**summary, "npz_sha256": self._sums[index], **shared})
+
+    def summarise_trial(self, index: int, summary: dict, policy_sha256: str | None) -> None:
+        """Keep only a written trial's record: it says it is ``summarised`` and names its policy's controls by
+        their SHA-256 (what a replay checks); then its arrays go (a kill between the two leaves an .npz that the
+        next opening removes). Shared arrays stay: other trials name them."""
+        rec = {**summary, "summarised": True, "policy_sha256": policy_sha256, "npz_sha256": self._sums[index]}
+        _write_record(self.trial_record_path(index), rec)
+        self._shared[index] = {}
+        (self.trial_dir / f"{index:06d}.npz").unlink(missing_ok=True)
 
     # -- a solver's state ----------------------------------------------------
     @property

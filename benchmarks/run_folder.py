@@ -48,7 +48,8 @@ def run(extra: list[str]) -> dict:
 def table(rows: list[dict]) -> str:
     lines = []
     for r in rows:
-        lines.append(f"### `jaxrl-approx run {' '.join(r['args'])}`: {r['total_bytes'] / 1e6:.2f} MB\n")
+        command = " ".join(["jaxrl-approx run", *r["args"]])
+        lines.append(f"### `{command}`: {r['total_bytes'] / 1e6:.2f} MB in {r['seconds']} s\n")
         body = [[f"trials/{name}", v["records"], v["arrays"], f"{v['bytes'] / 1e6:.3f}"]
                 for name, v in r["trials"].items()]
         body += [["figures", "", "", f"{r['figures_bytes'] / 1e6:.3f}"],
@@ -58,6 +59,14 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def report(data: dict) -> str:
+    """The readable report of the JSON :func:`main` writes."""
+    commit = (data["commit"] or "unknown")[:7]
+    dirty = " (with uncommitted library changes)" if data["uncommitted"] else ""
+    return (f"# Run-folder sizes\n\nMade by `python benchmarks/run_folder.py` at commit `{commit}`{dirty}. Bytes "
+            "are file sizes (1 MB = 10^6 bytes); the seconds are the run's wall time.\n\n" + table(data["runs"]))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--wind", default=None, help="also measure a run with this --wind level")
@@ -65,13 +74,11 @@ def main() -> None:
     args = parser.parse_args()
     dirty = dirty_library()
     rows = [run([])] + ([run(["--wind", args.wind])] if args.wind else [])
+    data = {"commit": git_commit(), "uncommitted": dirty, "runs": rows}
     out = Path(args.out)
-    write_json(out / "run_folder.json", {"commit": git_commit(), "uncommitted": dirty, "runs": rows})
-    head = ("# Run-folder sizes\n\nMade by `python benchmarks/run_folder.py"
-            f"{' --wind ' + args.wind if args.wind else ''}` at commit `{git_commit(short=True)}`"
-            f"{' (with uncommitted library changes)' if dirty else ''}. Bytes are file sizes (1 MB = 10^6 bytes).\n\n")
-    (out / "run_folder.md").write_text(head + table(rows))
-    print(table(rows))
+    write_json(out / "run_folder.json", data)
+    (out / "run_folder.md").write_text(report(data))
+    print(report(data))
 
 
 if __name__ == "__main__":

@@ -62,7 +62,7 @@ def test_json_files_end_with_a_newline_and_compact_ones_have_no_spaces(tmp_path)
 REPORTS = [("ddp_throughput", "report", "ddp_throughput"), ("unseen_crafts", "report", "unseen_crafts"),
            ("unseen_crafts", "report", "unseen_crafts_wide"), ("third_party", "markdown", "third_party"),
            ("third_party", "markdown", "third_party_settle_wind_crash_test_seeds0-259"),
-           ("learning_efficiency", "markdown", "learning_efficiency")]
+           ("learning_efficiency", "markdown", "learning_efficiency"), ("run_folder", "report", "run_folder")]
 
 
 @pytest.mark.parametrize("script, writer, stem", REPORTS, ids=[r[2] for r in REPORTS])

@@ -287,7 +287,7 @@ def _check_run(args) -> bool:
 
 
 def _write_command(out: Path, settings: dict, finished: bool) -> None:
-    from .core import atomic_write_json
+    from .core._files import atomic_write_json
 
     atomic_write_json(out / "command.json", {"settings": settings, "finished": finished})
 
@@ -340,7 +340,7 @@ def _run(args) -> int:
     resume = _check_run(args)
     _x64()
     from . import report
-    from .core import check_interrupt
+    from .core._signals import check_interrupt
     from .craft import io as craft_io
     from .pilots import compare_pilots
     from .systems import progress_meter
@@ -373,7 +373,7 @@ def _run(args) -> int:
 
 def _check_sizes(args, scenario) -> None:
     """Every pilot's trials (and, in wind, its held-out flights) against memory, before anything flies."""
-    from .core import check_trials_memory
+    from .core._resources import check_trials_memory
 
     n, m = len(scenario.x0), 2
     check_trials_memory(args.budget, scenario.horizon, n, m, "--budget")
@@ -446,7 +446,7 @@ def _scenario_command(args) -> int:
     if args.dump == "-":
         sys.stdout.write(text)
     else:
-        from .core import atomic_write_text
+        from .core._files import atomic_write_text
 
         try:
             atomic_write_text(Path(args.dump), text)
@@ -525,7 +525,7 @@ def _interrupted(args, argv, signal_name: str) -> str:
 def main(argv=None) -> int:
     """Run the command; SIGINT and SIGTERM stop it at once (exit status 130 and 143) and say how to resume."""
     args = _parser().parse_args(argv)
-    from .core import hold_signals, pending_interrupt, stop_on_signals
+    from .core._signals import hold_signals, pending_interrupt, stop_on_signals
     from .craft import ScenarioError
     from .craft.io import DataFileError
     from .systems import RunDirectoryError

@@ -23,7 +23,9 @@ import pytest
 
 import jaxrl_approx as ja
 from jaxrl_approx import ddp
-from jaxrl_approx.core import ResourceError, atomic_write_bytes, ddp_bytes, json_checksum, sha256_hex
+from jaxrl_approx.core import ResourceError
+from jaxrl_approx.core._files import atomic_write_bytes, json_checksum, sha256_hex
+from jaxrl_approx.core._resources import ddp_bytes
 from jaxrl_approx.craft.io import DataFileError, read_controls
 from jaxrl_approx.systems import BlackBoxSystem, JaxSystem, RunDirectory, RunDirectoryError, TrialRecorder
 

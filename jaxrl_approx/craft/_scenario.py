@@ -43,7 +43,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..core import ControlProblem, ResourceError, check_ddp_memory, check_int, check_real
+from ..core import ControlProblem, ResourceError, check_int, check_real
+from ..core._resources import check_ddp_memory
 from ..systems import JaxSystem
 from ._autopilot import fly_autopilot
 from ._costs import ClearanceCost, EffortCost, LandingCost, RunningCost, SmoothnessCost, TrackingCost

@@ -29,7 +29,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ..core import check_int, check_key
+from ..core import check_int
+from ..core._checks import check_key
 from ..systems import AbstractRandomDynamics
 from ._craft import TrueCraft, _as_float, _check_nonnegative, _check_positive
 

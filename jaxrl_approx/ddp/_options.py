@@ -19,8 +19,9 @@ from typing import ClassVar, final
 
 import equinox as eqx
 
-from ..core import check_int, check_memory, check_real
+from ..core import check_int, check_real
 from ..core._checks import check_method
+from ..core._resources import check_memory
 from ._regularisation import Regularisation
 
 DEFAULT_ALPHAS = tuple(2.0**-i for i in range(10))

@@ -36,7 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..core import check_int, check_real, learnable_leaves
+from ..core import check_int, check_real
+from ..core._checks import learnable_leaves
 from ..core._lockstep import batchable
 from ..ddp import linalg
 from ..systems import Trial

@@ -17,7 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, fingerprint, warn_if_float32
+from ..core import ControlProblem
+from ..core._deprecation import deprecated
+from ..core._dtype import warn_if_float32
+from ..core._files import fingerprint
 from ..systems import AbstractRealSystem, RunDirectoryError, TrialRecorder
 from ._results import HISTORY_KEYS, NORMAL, RESULTS, LearningError, LearningResult, status
 from ._solver import BiasCorrectedDDP, LearnState, _objective
@@ -101,8 +104,11 @@ def _as_problem(problem, running_cost, terminal_cost, x0, us0, lower, upper) -> 
                             f"{', '.join(given)} as well.")
         return problem
     if running_cost is None or terminal_cost is None or x0 is None or us0 is None:
-        raise TypeError("learn takes a ControlProblem, or approx_dynamics, real_system, running_cost, "
-                        "terminal_cost, x0 and us0.")
+        raise TypeError("learn takes a ControlProblem: learn(ControlProblem(approx_dynamics, running_cost, "
+                        "terminal_cost, x0, us0, lower, upper), real_system, ...).")
+    deprecated("learn(approx_dynamics, real_system, running_cost, terminal_cost, x0, us0, lower=, upper=)",
+               "learn(ControlProblem(approx_dynamics, running_cost, terminal_cost, x0, us0, lower, upper), "
+               "real_system)", stacklevel=4)
     return ControlProblem(problem, running_cost, terminal_cost, x0, us0, lower, upper)
 
 
@@ -127,23 +133,21 @@ def learn(
 ) -> LearningResult:
     """Learn a policy for ``real_system`` from a crude model and few real trials.
 
-    Two call forms: ``learn(problem, real_system, ...)`` with a
-    :class:`~jaxrl_approx.ControlProblem` (for the craft,
-    :meth:`~jaxrl_approx.Scenario.problem`), or ``learn(approx_dynamics,
-    real_system, running_cost, terminal_cost, x0, us0, lower=..., upper=...)``.
+    Called as ``learn(problem, real_system, solver=..., budget=..., run_dir=...,
+    resume=..., progress=...)`` with a :class:`~jaxrl_approx.ControlProblem`
+    (for the craft, :meth:`~jaxrl_approx.Scenario.problem`). The older form
+    ``learn(approx_dynamics, real_system, running_cost, terminal_cost, x0, us0,
+    lower=..., upper=...)`` still runs, with a ``DeprecationWarning``.
 
     Args:
-        problem: the problem in the approximate model ``f_hat(x, u, t)`` (or
-            ``approx_dynamics`` itself, with the four arguments that follow).
+        problem: the problem in the approximate model ``f_hat(x, u, t)``.
         real_system: where trials run (:class:`~jaxrl_approx.JaxSystem`,
             :class:`~jaxrl_approx.BlackBoxSystem`, :class:`~jaxrl_approx.GymnasiumSystem`).
-        running_cost, terminal_cost, x0, us0: ``l(x, u, t)``, ``l_f(x)``, the
-            start state ``(n,)`` and the initial controls ``(H, m)`` of the model
-            solve (or a warm start accepted by :func:`jaxrl_approx.ddp.solve`).
+        running_cost, terminal_cost, x0, us0: the deprecated form only (put them in the ``ControlProblem``).
         budget: real trials allowed, ``pi_0``'s included; never exceeded.
         solver: a :class:`~jaxrl_approx.learning.BiasCorrectedDDP` (its fields
             are the options); default built from ``options``.
-        lower, upper: control box ``(m,)`` or ``(H, m)`` (second form only).
+        lower, upper: the deprecated form only (the problem's ``lower`` and ``upper``).
         run_dir: folder where every trial and the loop state are written as they happen.
         resume: continue the run in ``run_dir`` without repeating its trials or its finished iterations.
         progress: a progress meter, or ``True`` / ``False`` / ``None`` (a bar when interactive,

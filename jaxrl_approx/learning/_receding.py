@@ -31,7 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, check_int, fingerprint
+from ..core import ControlProblem, check_int
+from ..core._files import fingerprint
 from ..systems import AbstractEpisodeController, BlackBoxSystem, RunDirectoryError, Trial, TrialRecorder
 from ._corrections import ParameterFit
 from ._learn import real_cost_function

@@ -20,8 +20,12 @@ Each takes the :class:`~jaxrl_approx.ControlProblem` (for the craft,
   ``g = (J+ - J-) / (2 c) Delta``. It starts from the same policy as the
   learning loop, which is generous to it.
 
-The older positional forms (dynamics, costs, start and initial guess spelled
-out, as :func:`~jaxrl_approx.learn` takes them) still work.
+They are the baselines of the package: on a problem of your own, call them; on
+a craft scenario, :func:`~jaxrl_approx.compare_pilots` flies them through their
+pilot objects (:class:`ApproxModelPilot`, :class:`OraclePilot`,
+:class:`ModelFreePilot`), which call these functions. The older positional
+forms (dynamics, costs, start and initial guess spelled out) still run, with a
+``DeprecationWarning`` naming the ``ControlProblem`` form.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import optax
 
 from .. import ddp
 from ..core import ControlProblem, Policy, simulate
+from ..core._deprecation import deprecated
 from ..learning import plan_in_model, plan_policy
 from ..systems import AbstractRealSystem, TrialRecorder
 from ._result import PilotResult, from_trial
@@ -64,12 +69,20 @@ def fly_once(name: str, flown, problem: ControlProblem, real_system: AbstractRea
     return from_trial(name, trial, rec.trials, **fields)
 
 
-def _legacy_problem(dynamics, args, lower, upper) -> ControlProblem:
+def _legacy_problem(name: str, dynamics, args, lower, upper, new: str) -> ControlProblem:
     if len(args) != 4:
-        raise TypeError("pass a ControlProblem, or dynamics, real_system, running_cost, terminal_cost, x0 and the "
-                        f"initial guess (got {2 + len(args)} positional arguments).")
+        raise TypeError(f"{name} takes a ControlProblem and a real system: {new} (got {2 + len(args)} positional "
+                        "arguments).")
+    deprecated(f"{name}(dynamics, real_system, running_cost, terminal_cost, x0, us0, lower=, upper=)", new,
+               stacklevel=4)
     running_cost, terminal_cost, x0, us0 = args
     return ControlProblem(dynamics, running_cost, terminal_cost, x0, us0, lower, upper)
+
+
+def _problem_only(name: str, lower, upper) -> None:
+    if lower is not None or upper is not None:
+        raise TypeError(f"{name}(problem, real_system, ...) takes the control box from the problem "
+                        "(ControlProblem(..., lower=, upper=)); do not pass lower= or upper= as well.")
 
 
 def approximate_model(problem, real_system: AbstractRealSystem, *legacy, method="ddp", max_iter=200, run_dir=None,
@@ -84,14 +97,17 @@ def approximate_model(problem, real_system: AbstractRealSystem, *legacy, method=
             the plan's own, as the learning loop's ``pi_0``; ``ddp.ILQR()`` Gauss–Newton's, as with
             ``BiasCorrectedDDP(pi0_feedback=ddp.ILQR())``.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
-        *legacy, lower, upper: the older form ``approximate_model(approx_dynamics,
+        *legacy, lower, upper: the deprecated form ``approximate_model(approx_dynamics,
             real_system, running_cost, terminal_cost, x0, us0, lower=, upper=)``.
 
     Examples:
         >>> # pi0 = approximate_model(scenario.problem(), scenario.real_system())
     """
+    new = "approximate_model(ControlProblem(dynamics, running_cost, terminal_cost, x0, us0, lower, upper), real_system)"
     if not isinstance(problem, ControlProblem):
-        problem = _legacy_problem(problem, legacy, lower, upper)
+        problem = _legacy_problem("approximate_model", problem, legacy, lower, upper, new)
+    else:
+        _problem_only("approximate_model", lower, upper)
     sol = plan_in_model(problem, method=method, max_iter=max_iter)
     return fly_once("approx_model", plan_policy(problem, sol, feedback), problem, real_system, run_dir=run_dir,
                     resume=resume, solution=sol)
@@ -122,16 +138,23 @@ def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Seque
             controllers (see :func:`warm_start`); default ``(problem.us0,)``.
         method, max_iter: of each solve.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
-        *legacy, extra_inits, lower, upper: the older form ``oracle(true_dynamics,
+        *legacy, extra_inits, lower, upper: the deprecated form ``oracle(true_dynamics,
             real_system, running_cost, terminal_cost, x0, init, extra_inits=(...),
             lower=, upper=)``.
 
     Raises:
         RuntimeError: when every solve returns a non-finite cost.
     """
+    new = ("oracle(ControlProblem(true_dynamics, running_cost, terminal_cost, x0, init, lower, upper), real_system, "
+           "warm_starts=[init, *extra_inits])")
     if not isinstance(problem, ControlProblem):
-        problem = _legacy_problem(problem, legacy, lower, upper)
+        problem = _legacy_problem("oracle", problem, legacy, lower, upper, new)
         warm_starts = (problem.us0, *extra_inits)
+    else:
+        _problem_only("oracle", lower, upper)
+        if extra_inits:
+            raise TypeError("oracle(problem, real_system, ...) takes its warm starts as warm_starts=[...]; "
+                            "extra_inits belongs to the deprecated positional form.")
     best = None
     for start in warm_starts if warm_starts is not None else (problem.us0,):
         sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0,
@@ -176,12 +199,18 @@ def model_free(problem, real_system: AbstractRealSystem, init: Policy | None = N
         optimizer: any optax ``GradientTransformation`` instead of the default.
         seed: random seed for the perturbation signs.
         run_dir, resume, progress: trial recording and the progress meter.
-        *legacy: the older form ``model_free(real_system, running_cost,
-            terminal_cost, init, ...)``.
+        *legacy: the deprecated form ``model_free(real_system, running_cost,
+            terminal_cost, init, ...)``, whose first argument is the real system.
     """
     if isinstance(problem, AbstractRealSystem):  # the older form: (real_system, running_cost, terminal_cost, init)
+        deprecated("model_free(real_system, running_cost, terminal_cost, init, ...)",
+                   "model_free(ControlProblem(dynamics, running_cost, terminal_cost, x0, init.us), real_system, init)",
+                   stacklevel=3)
         real_system, (cost, init) = problem, _legacy_cost(real_system, init, *legacy)
     else:
+        if legacy:
+            raise TypeError(f"model_free(problem, real_system, init, ...) takes {3 + len(legacy)} positional "
+                            "arguments here; give the others by name (budget=, n_knots=, ...).")
         cost = trial_cost(problem)
         if init is None:
             init = plan_in_model(problem).policy

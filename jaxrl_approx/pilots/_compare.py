@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import ControlProblem, Policy, Trajectory, warn_if_float32
+from ..core import ControlProblem, Policy, Trajectory
+from ..core._dtype import warn_if_float32
 from ..craft import Scenario, evaluate
 from ..craft import io as craft_io
 from ..learning import LearningResult, NoiseAware

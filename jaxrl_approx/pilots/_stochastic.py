@@ -29,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, Policy, check_keys, clip_control, rollout, trajectory_cost
+from ..core import ControlProblem, Policy, clip_control, rollout, trajectory_cost
+from ..core._checks import check_keys
 from ..systems import AbstractRealSystem, TrialRecorder
 from ._baselines import trial_cost, warm_start
 

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import jax
 
-from ..core import atomic_write_json, fingerprint, json_checksum, json_value
+from ..core._files import atomic_write_json, fingerprint, json_checksum, json_value
 from ..craft import Scenario, evaluate
 from ..learning import LearningError, learn, learn_batch
 from ..learning._batch import resolve_devices

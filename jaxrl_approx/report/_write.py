@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core import atomic_write_json, atomic_write_text, json_value
+from ..core._files import atomic_write_json, atomic_write_text, json_value
 from ..craft import io as craft_io
 from ..pilots import Comparison
 

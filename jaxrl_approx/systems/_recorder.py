@@ -38,8 +38,10 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import Policy, Trajectory, check_int, check_interrupt, check_real, check_trials_memory
+from ..core import Policy, Trajectory, check_int, check_real
 from ..core._files import fingerprint, json_float
+from ..core._resources import check_trials_memory
+from ..core._signals import check_interrupt
 from ._progress import progress_meter
 from ._rundir import RunDirectory, RunDirectoryError
 from ._systems import AbstractRealSystem, check_event

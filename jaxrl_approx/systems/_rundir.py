@@ -25,7 +25,7 @@ Rules:
   (:attr:`RunDirectory.stale_holder` says whose it was). The lock goes with
   :meth:`RunDirectory.close`, garbage collection or the end of the process, and
   ``run.lock`` with it (a finished run leaves none; a killed one leaves its holder).
-- Every file is written atomically (:func:`jaxrl_approx.core.atomic_write_bytes`);
+- Every file is written atomically (:func:`jaxrl_approx.core._files.atomic_write_bytes`);
   a trial's JSON is written after its arrays and marks it as recorded. A
   solver's arrays are stored under their checksum and named by the state file
   written after them, so a kill between the two leaves the old pair intact.
@@ -54,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core import atomic_write_bytes, atomic_write_json, json_checksum, remove_orphans, sha256_hex
+from ..core._files import atomic_write_bytes, atomic_write_json, json_checksum, remove_orphans, sha256_hex
 
 try:
     import fcntl

@@ -45,8 +45,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import check_int, check_keys, check_real
-from ..core._checks import check_model
+from ..core import check_int, check_real
+from ..core._checks import check_keys, check_model
 from ..core._events import EVENTS, check_event
 from ..core._lockstep import batchable
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate

@@ -96,7 +96,7 @@ def run_level(level: str, args, keys, log) -> dict:
     train = jax.random.split(jax.random.PRNGKey(1), 3 * args.oracle_keys)
     policy, info = (sample_average_oracle(mean, sc.random_dynamics(), train[: args.oracle_keys],
                                           validation_keys=train[args.oracle_keys:]) if sc.windy else
-                    (None, {"mean_solution": ja.oracle(sc.problem(sc.true), system).solution}))
+                    (None, {"mean_solution": ja.pilots.oracle(sc.problem(sc.true), system).solution}))
     policy = info["mean_solution"].policy if policy is None else policy
     out["oracle"] = {"trials": 1, "train_keys": args.oracle_keys if sc.windy else 0,
                      "sample_average_kept": bool(info.get("sample_average_kept", False)),

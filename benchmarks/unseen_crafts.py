@@ -42,8 +42,9 @@ import learning_efficiency as le  # noqa: E402  (benchmarks/ is the script's fol
 import numpy as np  # noqa: E402
 from _common import Stopwatch, dirty_library, fmt, git_commit, json_float, write_json  # noqa: E402
 
-from jaxrl_approx import ApproxModelPilot, AutopilotPilot, PilotResult, Scenario, ScenarioError  # noqa: E402
+from jaxrl_approx import PilotResult, Scenario, ScenarioError  # noqa: E402
 from jaxrl_approx import sweep as batch_sweep  # noqa: E402
+from jaxrl_approx.pilots import ApproxModelPilot, AutopilotPilot  # noqa: E402
 
 #: The interval each true-craft parameter is drawn from (the model: 9.0 m/s², 1.0 kg, 0.1 kg m², no drag,
 #: no misalignment, full actuator limits).

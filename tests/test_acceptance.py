@@ -9,10 +9,10 @@ import jaxrl_approx as ja
 def default_run():
     sc = ja.Scenario.default()
     real = sc.real_system()
-    res = ja.learn(sc.approx, real, sc.running_cost, sc.terminal_cost, sc.x0, sc.initial_controls(), budget=30,
-                   lower=sc.lower, upper=sc.upper, progress=False)
-    orc = ja.oracle(sc.true, real, sc.running_cost, sc.terminal_cost, sc.x0, res.policy,
-                    extra_inits=(ja.fly_autopilot(sc).us,), lower=sc.lower, upper=sc.upper)
+    model = ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, sc.initial_controls(), sc.lower,
+                              sc.upper)  # the crude model, nothing marked learnable
+    res = ja.learn(model, real, budget=30, progress=False)
+    orc = ja.pilots.oracle(model.with_dynamics(sc.true), real, warm_starts=[res.policy, ja.fly_autopilot(sc).us])
     return sc, real, res, orc
 
 
@@ -35,6 +35,8 @@ def test_learned_policy_lands_within_30_trials_at_most_1_02_of_the_oracle(defaul
 
 def test_model_free_with_the_same_trials_ends_far_worse(default_run):
     sc, real, res, _ = default_run
-    mf = ja.model_free(real, sc.running_cost, sc.terminal_cost, res.trials[0].policy, budget=30)
+    model = ja.ControlProblem(sc.approx, sc.running_cost, sc.terminal_cost, sc.x0, sc.initial_controls(), sc.lower,
+                              sc.upper)
+    mf = ja.pilots.model_free(model, real, res.trials[0].policy, budget=30)
     assert mf.trials_used <= 30
     assert mf.cost > 10 * res.cost  # measured: still crashing, ~5e2 x the learned cost

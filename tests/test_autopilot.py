@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrl_approx import Reference, Scenario, simulate
-from jaxrl_approx import Autopilot, fly_autopilot
+from jaxrl_approx import Autopilot, Scenario, fly_autopilot, simulate
+from jaxrl_approx.craft import Reference
 from jaxrl_approx.craft.metrics import evaluate_flight
 
 

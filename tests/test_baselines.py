@@ -1,13 +1,11 @@
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from jaxrl_approx import ControlProblem, PilotResult, ddp
-from jaxrl_approx.pilots import approximate_model, knot_basis, model_free, oracle
-from jaxrl_approx import learn
-from jaxrl_approx.systems import JaxSystem
-
 from test_learn import PEND_MODEL, PEND_REAL, X0, pend_running, pend_terminal
+
+from jaxrl_approx import ControlProblem, PilotResult, ddp, learn
+from jaxrl_approx.pilots import approximate_model, knot_basis, model_free, oracle
+from jaxrl_approx.systems import JaxSystem
 
 H = 30
 LO, HI = jnp.array([-4.0]), jnp.array([4.0])
@@ -74,15 +72,20 @@ def test_oracle_keeps_the_best_of_several_warm_starts(system):
     np.testing.assert_allclose(two.cost, float(two.solution.cost), rtol=1e-9)
 
 
-def test_every_baseline_returns_a_pilot_result_and_the_older_forms_agree(system):
-    """The problem form and the older positional form give the same result type and numbers."""
+def test_every_baseline_returns_a_pilot_result_and_the_deprecated_forms_agree(system):
+    """The problem form and the deprecated positional form give the same result type and numbers; the
+    deprecated form warns, naming the problem form."""
     pi0 = approximate_model(MODEL, system)
-    old_pi0 = approximate_model(PEND_MODEL, system, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), lower=LO,
-                                upper=HI)
+    with pytest.warns(DeprecationWarning, match=r"approximate_model\(dynamics, .* use approximate_model\(Control"):
+        old_pi0 = approximate_model(PEND_MODEL, system, pend_running, pend_terminal, X0, jnp.zeros((H, 1)), lower=LO,
+                                    upper=HI)
     orc = oracle(TRUE, system, warm_starts=[pi0.policy], max_iter=5)
-    old_orc = oracle(PEND_REAL, system, pend_running, pend_terminal, X0, pi0.policy, lower=LO, upper=HI, max_iter=5)
+    with pytest.warns(DeprecationWarning, match=r"oracle\(dynamics, .* use oracle\(ControlProblem.*warm_starts="):
+        old_orc = oracle(PEND_REAL, system, pend_running, pend_terminal, X0, pi0.policy, lower=LO, upper=HI,
+                         max_iter=5)
     mf = model_free(MODEL, system, budget=5, n_knots=6, perturbation=0.3)  # starts from pi0 by default
-    old_mf = model_free(system, pend_running, pend_terminal, pi0.policy, budget=5, n_knots=6, perturbation=0.3)
+    with pytest.warns(DeprecationWarning, match=r"model_free\(real_system, .* use model_free\(ControlProblem"):
+        old_mf = model_free(system, pend_running, pend_terminal, pi0.policy, budget=5, n_knots=6, perturbation=0.3)
     for new, old, name in ((pi0, old_pi0, "approx_model"), (orc, old_orc, "oracle"), (mf, old_mf, "model_free")):
         assert type(new) is type(old) is PilotResult and new.name == old.name == name
         assert new.trials_used == old.trials_used and new.learning is None
@@ -91,6 +94,19 @@ def test_every_baseline_returns_a_pilot_result_and_the_older_forms_agree(system)
     assert pi0.solution is not None and orc.solution is not None and mf.solution is None
     assert mf.searches and not pi0.searches and not orc.searches
     np.testing.assert_allclose(mf.trials[0].cost, pi0.cost, rtol=1e-12)
+
+
+def test_the_problem_forms_refuse_what_belongs_to_the_deprecated_forms(system):
+    with pytest.raises(TypeError, match="control box from the problem"):
+        approximate_model(MODEL, system, lower=LO)
+    with pytest.raises(TypeError, match="control box from the problem"):
+        oracle(TRUE, system, upper=HI)
+    with pytest.raises(TypeError, match="warm_starts="):
+        oracle(TRUE, system, extra_inits=(MODEL.us0,))
+    with pytest.raises(TypeError, match="give the others by name"):
+        model_free(MODEL, system, None, 5)
+    with pytest.raises(TypeError, match="takes a ControlProblem and a real system"):
+        approximate_model(PEND_MODEL, system, pend_running)
 
 
 def test_an_oracle_warm_start_may_be_a_feedback_controller(system):

@@ -58,7 +58,8 @@ def test_run_writes_the_report_files(finished_run):
     assert "## Criteria" in md and "figures/deck.png" in md
     assert len(list((out / "trials" / "learned" / "trials").glob("*.npz"))) == report["learning"]["trials_used"]
     # the learned control file replays to the learned flight's cost
-    from jaxrl_approx import Policy, Scenario, io, trajectory_cost
+    from jaxrl_approx import Policy, Scenario, trajectory_cost
+    from jaxrl_approx.craft import io
 
     sc = Scenario.from_file(HOP)
     us, dt = io.read_controls(out / "learned_controls.dat")
@@ -195,8 +196,8 @@ def test_every_pilot_returns_a_pilot_result_and_a_finished_run_flies_nothing_aga
 
 
 def test_the_autopilot_flight_is_recorded_and_resumes_without_flying_again(finished_run, monkeypatch):
-    from jaxrl_approx import Autopilot, AutopilotPilot, Scenario
-    from jaxrl_approx.pilots import fly_pilots
+    from jaxrl_approx import Autopilot, Scenario
+    from jaxrl_approx.pilots import AutopilotPilot, fly_pilots
 
     trials = finished_run / "trials" / "autopilot" / "trials"
     assert sorted(p.name for p in trials.iterdir()) == ["000000.json", "000000.npz"]
@@ -215,17 +216,8 @@ def test_the_autopilot_flight_is_recorded_and_resumes_without_flying_again(finis
 
 
 def test_a_pilot_added_to_the_list_is_flown_after_those_it_uses_and_reported(tmp_path):
-    from jaxrl_approx import (
-        ApproxModelPilot,
-        LearnedPilot,
-        Pilot,
-        PilotResult,
-        Policy,
-        Scenario,
-        compare_pilots,
-        report,
-    )
-    from jaxrl_approx.pilots import fly_once
+    from jaxrl_approx import Pilot, PilotResult, Policy, Scenario, compare_pilots, report
+    from jaxrl_approx.pilots import ApproxModelPilot, LearnedPilot, fly_once
 
     class ReplayLearned(Pilot):
         """The learned flight's controls, replayed open loop: one real trial."""
@@ -275,7 +267,8 @@ def synthetic_comparison():
     """A comparison made by hand (no flight): the report's input, with every kind of value."""
     from types import SimpleNamespace
 
-    from jaxrl_approx import Comparison, PilotResult, Scenario, Trajectory, Trial
+    from jaxrl_approx import Comparison, PilotResult, Scenario, Trajectory
+    from jaxrl_approx.systems import Trial
 
     traj = Trajectory(xs=np.zeros((121, 6)), us=np.zeros((120, 2)))
 

@@ -134,7 +134,7 @@ def test_learn_charges_event_costs_to_every_trial_it_flies(tmp_path):
     assert res.trials[0].event == "crash"  # the model's plan holds 5 N against 9.81: it falls onto the ground
     for t in res.trials:
         assert t.cost == pytest.approx(float(problem.cost(t.xs, t.us)) + 500.0 * (t.event == "crash"), rel=1e-12)
-    with pytest.raises(ja.RunDirectoryError, match="another problem or other solver settings"):
+    with pytest.raises(ja.systems.RunDirectoryError, match="another problem or other solver settings"):
         ja.learn(problem, system, budget=6, progress=False, event_costs={"crash": 1.0}, run_dir=tmp_path, resume=True)
     with pytest.raises(ValueError, match="never reports"):
         ja.learn(problem, JaxSystem(falling, jnp.array([0.2, 0.0]), H), budget=2, progress=False,

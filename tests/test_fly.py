@@ -11,8 +11,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from matplotlib.backend_bases import KeyEvent  # noqa: E402
 
-from jaxrl_approx import DemonstrationPilot, Policy, Scenario, cli, io, trajectory_cost  # noqa: E402
-from jaxrl_approx.pilots import KEYS, KeyboardPilot, fly_pilots  # noqa: E402
+from jaxrl_approx import Policy, Scenario, cli, trajectory_cost  # noqa: E402
+from jaxrl_approx.craft import io  # noqa: E402
+from jaxrl_approx.pilots import KEYS, DemonstrationPilot, KeyboardPilot, fly_pilots  # noqa: E402
 from jaxrl_approx.report.plotting import FlightWindow  # noqa: E402
 
 HOP = str(Path(__file__).parent / "data" / "hop.toml")

@@ -158,7 +158,7 @@ def test_writes_are_atomic_and_check_their_input(tmp_path):
 
 
 def test_sniff_tells_controls_from_states(tmp_path):
-    from jaxrl_approx import io as jio
+    from jaxrl_approx.craft import io as jio
 
     c = jio.write_controls(tmp_path / "c.dat", np.zeros((3, 2)), 0.1)
     s = jio.write_states(tmp_path / "s.dat", np.zeros((4, 6)), 0.1)

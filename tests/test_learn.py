@@ -5,10 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrl_approx import ddp
-from jaxrl_approx import learn
-from jaxrl_approx.systems import BlackBoxSystem, JaxSystem
-from jaxrl_approx.systems import BudgetExhausted, RunDirectoryError
+from jaxrl_approx import ControlProblem, ddp, learn
+from jaxrl_approx.systems import BlackBoxSystem, BudgetExhausted, JaxSystem, RunDirectoryError
 
 H = 30
 A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
@@ -34,6 +32,7 @@ def terminal(x):
 
 X0 = jnp.zeros(2)
 US0 = jnp.zeros((H, 1))
+LQ = ControlProblem(model, running, terminal, X0, US0)
 
 
 def pendulum(gravity, damping):
@@ -62,7 +61,7 @@ def true_optimum():
 
 def test_linear_quadratic_with_constant_mismatch_reaches_the_true_optimum():
     system = JaxSystem(real, X0, H)
-    res = learn(model, system, running, terminal, X0, US0, budget=10, progress=False)
+    res = learn(LQ, system, budget=10, progress=False)
     opt = true_optimum()
     # pi0 (planned without the push) is clearly worse ...
     assert res.trials[0].cost > 1.05 * float(opt.cost)
@@ -76,9 +75,10 @@ def test_linear_quadratic_with_constant_mismatch_reaches_the_true_optimum():
 def test_incumbent_never_rises_and_the_budget_is_exact():
     system = JaxSystem(PEND_REAL, X0, H, lower=jnp.array([-4.0]), upper=jnp.array([4.0]))
     for budget in (1, 2, 5, 8):
-        res = learn(PEND_MODEL, system, pend_running, pend_terminal, X0, US0, budget=budget, progress=False,
-                    min_improvement=0.0, patience=1000, max_failures=1000,
-                    lower=jnp.array([-4.0]), upper=jnp.array([4.0]))
+        problem = ControlProblem(PEND_MODEL, pend_running, pend_terminal, X0, US0, lower=jnp.array([-4.0]),
+                                 upper=jnp.array([4.0]))
+        res = learn(problem, system, budget=budget, progress=False, min_improvement=0.0, patience=1000,
+                    max_failures=1000)
         assert res.trials_used == budget
         assert res.stop_reason == "budget"
         costs = [h["real_cost"] for h in res.history]
@@ -91,7 +91,7 @@ def test_incumbent_never_rises_and_the_budget_is_exact():
 
 def test_every_trial_is_recorded_with_its_step_and_acceptance():
     system = JaxSystem(real, X0, H)
-    res = learn(model, system, running, terminal, X0, US0, budget=10, progress=False)
+    res = learn(LQ, system, budget=10, progress=False)
     assert res.trials[0].label == "pi0" and np.isnan(res.trials[0].alpha) and res.trials[0].accepted
     for t in res.trials[1:]:
         assert t.alpha in (1.0, 0.5, 0.25)
@@ -103,8 +103,8 @@ def test_every_trial_is_recorded_with_its_step_and_acceptance():
 
 
 def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
-    full = learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
-                 min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False)
+    full = learn(LQ, JaxSystem(real, X0, H), budget=6, progress=False, min_improvement=0.0, patience=1000,
+                 alphas=(1.0, 0.3), screen_in_model=False)
 
     class Interrupt(Exception):
         pass
@@ -120,8 +120,8 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
 
     run_dir = tmp_path / "run"
     with pytest.raises(Interrupt):
-        learn(model, Flaky(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
-              min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False, run_dir=run_dir)
+        learn(LQ, Flaky(real, X0, H), budget=6, progress=False, min_improvement=0.0, patience=1000, alphas=(1.0, 0.3),
+              screen_in_model=False, run_dir=run_dir)
     recorded = sorted((run_dir / "trials").glob("*.json"))
     assert len(recorded) == 3  # pi0 and one line search of two steps
 
@@ -132,9 +132,8 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
             ran["n"] += len(policies)
             return super().run(policies)
 
-    resumed = learn(model, Counting(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
-                    min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False,
-                    run_dir=run_dir, resume=True)
+    resumed = learn(LQ, Counting(real, X0, H), budget=6, progress=False, min_improvement=0.0, patience=1000,
+                    alphas=(1.0, 0.3), screen_in_model=False, run_dir=run_dir, resume=True)
     assert ran["n"] == 3  # only the trials that were missing
     assert resumed.trials_used == full.trials_used == 6
     np.testing.assert_allclose([t.cost for t in resumed.trials], [t.cost for t in full.trials], rtol=1e-12)
@@ -145,13 +144,13 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
 
 def test_run_directory_misuse_is_a_clear_error(tmp_path):
     run_dir = tmp_path / "r"
-    learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=2, progress=False, run_dir=run_dir)
+    learn(LQ, JaxSystem(real, X0, H), budget=2, progress=False, run_dir=run_dir)
     with pytest.raises(RunDirectoryError, match="resume=True"):
-        learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=2, progress=False, run_dir=run_dir)
+        learn(LQ, JaxSystem(real, X0, H), budget=2, progress=False, run_dir=run_dir)
     # a different problem in the same folder
     with pytest.raises(RunDirectoryError, match="another policy"):
-        learn(model, JaxSystem(real, X0, H), running, lambda x: 2 * terminal(x), X0, US0 + 0.5, budget=3,
-              progress=False, run_dir=run_dir, resume=True)
+        learn(ControlProblem(model, running, lambda x: 2 * terminal(x), X0, US0 + 0.5), JaxSystem(real, X0, H),
+              budget=3, progress=False, run_dir=run_dir, resume=True)
 
 
 def test_black_box_and_jax_system_reach_the_same_policy():
@@ -168,9 +167,8 @@ def test_black_box_and_jax_system_reach_the_same_policy():
 
     box = BlackBoxSystem(reset, step, H)
     assert not box.parallel
-    res_box = learn(model, box, running, terminal, X0, US0, budget=6, progress=False)
-    res_jax = learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
-                    line_search="sequential")
+    res_box = learn(LQ, box, budget=6, progress=False)
+    res_jax = learn(LQ, JaxSystem(real, X0, H), budget=6, progress=False, line_search="sequential")
     np.testing.assert_allclose(res_box.cost, res_jax.cost, rtol=1e-9)
     np.testing.assert_array_equal([t.alpha for t in res_box.trials], [t.alpha for t in res_jax.trials])
     # sequential search spends one trial per accepted step here
@@ -180,13 +178,13 @@ def test_black_box_and_jax_system_reach_the_same_policy():
 def test_bad_arguments_are_named():
     system = JaxSystem(real, X0, H)
     with pytest.raises(ValueError, match="budget"):
-        learn(model, system, running, terminal, X0, US0, budget=0)
+        learn(LQ, system, budget=0)
     with pytest.raises(ValueError, match="line_search"):
-        learn(model, system, running, terminal, X0, US0, line_search="fast")
+        learn(LQ, system, line_search="fast")
     with pytest.raises(ValueError, match="alphas"):
-        learn(model, system, running, terminal, X0, US0, alphas=(1.0, -0.5))
+        learn(LQ, system, alphas=(1.0, -0.5))
     with pytest.raises(ValueError, match="horizon"):
-        learn(model, system, running, terminal, X0, jnp.zeros((H + 1, 1)), budget=2, progress=False)
+        learn(ControlProblem(model, running, terminal, X0, jnp.zeros((H + 1, 1))), system, budget=2, progress=False)
 
 
 def test_recorder_refuses_to_exceed_the_budget():
@@ -203,8 +201,8 @@ def test_recorder_refuses_to_exceed_the_budget():
 
 
 def test_a_crashed_trial_is_continued_in_the_model():
-    from jaxrl_approx.learning import nominal_trajectory
     from jaxrl_approx import Policy, rollout_policy
+    from jaxrl_approx.learning import nominal_trajectory
 
     def real_with_wall(x, u, t):
         return jnp.where(x[0] > 0.5, x, real(x, u, t))  # stuck once past the wall
@@ -246,10 +244,11 @@ def test_a_second_learning_run_compiles_nothing(caplog):
     lo, hi = jnp.array([-4.0]), jnp.array([4.0])
     system = JaxSystem(PEND_REAL, X0, H, lower=lo, upper=hi)
     us_a, us_b = US0, US0 + 0.01  # different values, same shapes
-    learn(PEND_MODEL, system, pend_running, pend_terminal, X0, us_a, budget=8, lower=lo, upper=hi, progress=False)
+    learn(ControlProblem(PEND_MODEL, pend_running, pend_terminal, X0, us_a, lower=lo, upper=hi), system, budget=8,
+          progress=False)
     with caplog.at_level(logging.WARNING, logger="jax"), jax.log_compiles():
-        res = learn(PEND_MODEL, system, pend_running, pend_terminal, X0, us_b, budget=8, lower=lo, upper=hi,
-                    progress=False)
+        res = learn(ControlProblem(PEND_MODEL, pend_running, pend_terminal, X0, us_b, lower=lo, upper=hi), system,
+                    budget=8, progress=False)
     compiled = [r.getMessage() for r in caplog.records if r.getMessage().startswith("Compiling")]
     assert res.trials_used >= 2
     assert compiled == [], compiled

@@ -64,8 +64,9 @@ def test_stepping_by_hand_equals_learn():
 
 
 def test_the_two_call_forms_and_solver_objects_agree():
-    old = ja.learn(model, JaxSystem(real, jnp.zeros(2), H), running, terminal, jnp.zeros(2), jnp.zeros((H, 1)),
-                   budget=5, progress=False, line_search="sequential")
+    with pytest.warns(DeprecationWarning, match=r"learn\(approx_dynamics, .* use learn\(ControlProblem\("):
+        old = ja.learn(model, JaxSystem(real, jnp.zeros(2), H), running, terminal, jnp.zeros(2), jnp.zeros((H, 1)),
+                       budget=5, progress=False, line_search="sequential")
     solver = BiasCorrectedDDP(search=SequentialSearch())
     new = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=5, progress=False, solver=solver)
     assert old.stop_reason == new.stop_reason

@@ -10,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from jaxrl_approx import Scenario, Trajectory, resample
+from jaxrl_approx import Scenario, Trajectory
+from jaxrl_approx.craft import resample
 from jaxrl_approx.craft.metrics import METRIC_KEYS, Thresholds, evaluate, evaluate_flight, evaluate_series
 
 DT = 0.1

@@ -361,7 +361,8 @@ def test_a_run_folder_written_without_the_flag_still_resumes_and_is_checked(tmp_
 
 
 def test_the_report_says_which_trials_started_away_from_x0():
-    from jaxrl_approx import Comparison, PilotResult, Scenario, Trajectory, Trial, report
+    from jaxrl_approx import Comparison, PilotResult, Scenario, Trajectory, report
+    from jaxrl_approx.systems import Trial
 
     traj = Trajectory(xs=np.zeros((121, 6)), us=np.zeros((120, 2)))
     trials = [Trial(index=i, iteration=0, alpha=float("nan"), cost=1.0, xs=traj.xs, us=traj.us, done_at=None,

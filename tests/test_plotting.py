@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import Scenario, Trajectory
-from jaxrl_approx import plotting as P
 from jaxrl_approx.craft.metrics import METRIC_KEYS
+from jaxrl_approx.report import plotting as P
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +144,7 @@ def test_the_package_does_not_import_matplotlib():
 
 
 def test_learning_curves_log_axis_and_long_curves():
-    from jaxrl_approx import plotting
+    from jaxrl_approx.report import plotting
 
     n = np.arange(1, 3001)
     fig = plotting.plot_learning_curves({"model_free": (n, 1000.0 / np.sqrt(n))}, oracle_cost=10.0, xscale="log")
@@ -184,7 +184,8 @@ def test_the_learned_flight_is_drawn_on_top_and_the_oracle_dashed(sc, paths):
 
 
 def crashed_result(paths, done_at=30):
-    from jaxrl_approx import PilotResult, Trial
+    from jaxrl_approx import PilotResult
+    from jaxrl_approx.systems import Trial
 
     tr = paths["learned"]
     trial = Trial(index=0, iteration=0, alpha=np.nan, cost=5.0, xs=tr.xs, us=tr.us, done_at=done_at, policy=None)

@@ -295,8 +295,9 @@ def test_an_unwritable_trials_folder_is_refused_before_anything_flies(tmp_path):
     (tmp_path / "trials").write_text("a file where the folder should be")
     system = Counting()
     with pytest.raises(RunDirectoryError, match="cannot write to .*trials.*nothing has been flown"):
-        ja.learn(lambda x, u, t: x + 0.1 * u, system, lambda x, u, t: (x[0] - 1) ** 2 + 0.1 * u @ u,
-                 lambda x: 10 * (x[0] - 1) ** 2, X0, jnp.zeros((H, 1)), budget=3, run_dir=tmp_path, progress=False)
+        problem = ja.ControlProblem(lambda x, u, t: x + 0.1 * u, lambda x, u, t: (x[0] - 1) ** 2 + 0.1 * u @ u,
+                                    lambda x: 10 * (x[0] - 1) ** 2, X0, jnp.zeros((H, 1)))
+        ja.learn(problem, system, budget=3, run_dir=tmp_path, progress=False)
     assert system.flown == 0
 
 
@@ -544,11 +545,11 @@ def test_a_nan_in_any_number_of_the_craft_or_costs_is_refused_by_name():
 
 def test_cost_terms_refuse_bad_weights_from_python():
     with pytest.raises(ValueError, match="w_theta must be finite and >= 0"):
-        ja.TrackingCost(ja.Scenario.default().reference, w_theta=-1.0)
+        ja.craft.TrackingCost(ja.Scenario.default().reference, w_theta=-1.0)
     with pytest.raises(ValueError, match=r"weights must have shape \(2,\)"):
-        ja.EffortCost(jnp.zeros(2), weights=(1.0, 2.0, 3.0))
+        ja.craft.EffortCost(jnp.zeros(2), weights=(1.0, 2.0, 3.0))
     with pytest.raises(ValueError, match="saturation must be in \\(0, 1\\]"):
-        ja.TrueCraftParams(saturation=1.5)
+        ja.craft.TrueCraftParams(saturation=1.5)
 
 
 @pytest.mark.parametrize("field, hint", [("9_0", "digit separators"), ("٩", "not a number"), ("1e", "not a number"),
@@ -818,7 +819,7 @@ def test_one_function_gives_a_pilots_criteria_notebook_and_report_alike():
     assert report["mean_jerk_m_s3"] == pytest.approx(0.5126, abs=1e-4)  # measured 0.51265
     # A flight sent 40 m below the reference after 15 s hits the terrain: its criteria stop at the crash,
     # whether the record is cut there (as the report's PilotResult.flight) or not (a trial's trajectory).
-    low = ja.Reference(xy=sc.reference.xy.at[150:, 1].add(-40.0), vxy=sc.reference.vxy)
+    low = ja.craft.Reference(xy=sc.reference.xy.at[150:, 1].add(-40.0), vxy=sc.reference.vxy)
     out = sc.real_system().fly(ja.Autopilot(low, sc.approx.params))
     k = out.done_at
     assert k is not None and k < sc.horizon  # measured: step 177

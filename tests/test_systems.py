@@ -4,8 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrl_approx import Policy, rollout_policy
-from jaxrl_approx import learn
+from jaxrl_approx import ControlProblem, Policy, learn, rollout_policy
 from jaxrl_approx.systems import BlackBoxSystem, GymnasiumSystem, JaxSystem
 
 
@@ -110,8 +109,8 @@ def test_gymnasium_adapter_learns_the_classic_pendulum():
         return 10 * (2 * (1 - x[0]) + 0.1 * x[2] ** 2)
 
     lo, hi = jnp.array([-2.0]), jnp.array([2.0])
-    res = learn(model, system, running, terminal, jnp.asarray(obs, float), jnp.zeros((H, 1)), budget=10,
-                lower=lo, upper=hi, progress=False)
+    problem = ControlProblem(model, running, terminal, jnp.asarray(obs, float), jnp.zeros((H, 1)), lower=lo, upper=hi)
+    res = learn(problem, system, budget=10, progress=False)
     assert res.trials_used <= 10
     assert res.cost < 0.8 * res.pi0_cost  # measured: 511 -> ~380 in 10 trials
     # the learned flight, replayed on the environment, has the cost the loop recorded

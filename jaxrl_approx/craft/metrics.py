@@ -6,7 +6,7 @@ A flight is a :class:`~jaxrl_approx.Trajectory` on the control grid of a
 ``us (K, 2)`` = ``(thrust_N, torque_N_m)`` held over ``[t_k, t_{k+1})``. ``us``
 may be ``None`` (a state log with unknown controls): the two work criteria are
 then ``nan``. ``K`` need not equal the scenario's horizon: past its end the
-reference holds still at its last point (:func:`~jaxrl_approx.resample`).
+reference holds still at its last point (:func:`~jaxrl_approx.craft.resample`).
 
 Events (thresholds are keyword arguments of :func:`evaluate`; defaults in
 brackets). "Height" is the centre of mass's height above its resting height on
@@ -21,7 +21,7 @@ a pad (``Deck.resting_xy``); "over a pad" means ``|x - pad.x_m| <= half_width_m`
 - *Touchdown* ``k_td``: the first sample at or after lift-off over the landing
   pad in contact with it, if the vertical speed there is
   ``|vy| <= landing_speed_m_s`` [1.5 m/s, ``LANDING_SPEED_M_S``, the same
-  threshold as the real system's :class:`~jaxrl_approx.DeckContact`]. A faster
+  threshold as the real system's :class:`~jaxrl_approx.craft.DeckContact`]. A faster
   first contact is a crash, not a touchdown. The pure true simulator has no
   ground reaction (the real system adds one), so whatever is recorded after
   touchdown is ignored: the *flight* is samples ``0..k_end``

@@ -86,7 +86,7 @@ class ApproxModelPilot(Pilot):
     """``pi_0``: DDP in the crude model, flown once.
 
     When the pilot ``learned`` was flown, its first trial is ``pi_0`` (no
-    trial is flown again); otherwise :func:`~jaxrl_approx.approximate_model`.
+    trial is flown again); otherwise :func:`~jaxrl_approx.pilots.approximate_model`.
     """
 
     learned: str | None = "learned"
@@ -135,14 +135,14 @@ class LearnedPilot(Pilot):
 
 @dataclasses.dataclass
 class OraclePilot(Pilot):
-    """DDP on the true simulator (:func:`~jaxrl_approx.oracle`), one trial.
+    """DDP on the true simulator (:func:`~jaxrl_approx.pilots.oracle`), one trial.
 
     Attributes:
         warm_from: pilots whose best flight warm-starts a solve (a policy as
             it is; a feedback controller, the autopilot, flown in the true
             simulator); those not flown are skipped, and with none the
             problem's initial guess is the warm start.
-        options: further keyword arguments of :func:`~jaxrl_approx.oracle`.
+        options: further keyword arguments of :func:`~jaxrl_approx.pilots.oracle`.
         sample_average: in wind (:attr:`Scenario.windy`), the number of training keys of the
             sample-average oracle (its gains planned in the mean wind); twice as many more validate it.
         seed: seed of those training keys.
@@ -175,12 +175,12 @@ class OraclePilot(Pilot):
 
 @dataclasses.dataclass
 class ModelFreePilot(Pilot):
-    """SPSA policy search on the real system (:func:`~jaxrl_approx.model_free`).
+    """SPSA policy search on the real system (:func:`~jaxrl_approx.pilots.model_free`).
 
     Attributes:
         budget: real trials.
         seed: seed of the perturbations.
-        options: further keyword arguments of :func:`~jaxrl_approx.model_free`.
+        options: further keyword arguments of :func:`~jaxrl_approx.pilots.model_free`.
         start: the pilot whose policy it starts from (``pi_0`` when not flown).
     """
 

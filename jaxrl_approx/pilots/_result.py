@@ -75,7 +75,8 @@ class PilotResult:
 
         Examples:
             >>> import numpy as np
-            >>> from jaxrl_approx import PilotResult, Trajectory, Trial
+            >>> from jaxrl_approx import PilotResult, Trajectory
+            >>> from jaxrl_approx.systems import Trial
             >>> xs, us = np.zeros((5, 1)), np.zeros((4, 1))
             >>> crash = Trial(index=0, iteration=0, alpha=np.nan, cost=3.0, xs=xs, us=us, done_at=2, policy=None)
             >>> r = PilotResult("p", None, 3.0, crash.trajectory, [crash])

@@ -7,7 +7,7 @@ window: every function returns the figure, to display in Jupyter, save with
 :func:`save_figure`, or adjust.
 
 Flights are passed as ``{pilot name: Trajectory}``; every time series is the
-evaluated flight of :func:`~jaxrl_approx.metrics.evaluate_series` (cut at
+evaluated flight of :func:`~jaxrl_approx.craft.metrics.evaluate_series` (cut at
 touchdown). Pass each flight as flown: a flight that crashed ends at the crash
 (:meth:`~jaxrl_approx.PilotResult.flight`); the report does. Each pilot keeps
 one colour in every figure: fixed colours for the names in
@@ -435,7 +435,7 @@ def plot_metrics_table(metrics: Mapping, title: str = "Evaluation criteria") -> 
 
     Args:
         metrics: ``{pilot name: evaluate(...) dict}``; rows are the criteria
-            (those of :data:`~jaxrl_approx.metrics.METRIC_KEYS` first, then any
+            (those of :data:`~jaxrl_approx.craft.metrics.METRIC_KEYS` first, then any
             other keys), columns the pilots. ``nan`` and ``None`` show as "—".
         title: the figure title.
     """

@@ -93,9 +93,16 @@ def test_rooms_import_only_rooms_below(path):
     assert not wrong, f"{rel} imports rooms above it or beside it: {wrong}"
 
 
+# The core's plumbing is not exported (``jaxrl_approx.core`` holds what users need); its own tests import it
+# from where it lives.
+PLUMBING = {"jaxrl_approx.core._files", "jaxrl_approx.core._resources"}
+
+
 def _public_only(path: Path):
     bad = []
     for line, target in _imports(path):
+        if target in PLUMBING:
+            continue
         if target.startswith("jaxrl_approx") and any(p.startswith("_") for p in target.split(".")[1:]):
             bad.append((line, target))
     for node in ast.walk(ast.parse(path.read_text(), str(path))):  # from jaxrl_approx.x import _private
@@ -250,20 +257,29 @@ def test_the_hash_check_sees_a_hash_and_spares_constants():
 
 
 # --------------------------------------------------------------------------- the top level's size
-# Today's count of the names the top level re-exports; the target is 40 (the deprecation of names is later
-# work: lower this as names go, never raise it).
-MAX_TOP_LEVEL_NAMES = 63
+# The names the top level exports, rooms and the lazily loaded rooms included (docs/api.md: the jobs and the
+# types they take and return); a name that moved off resolves with a DeprecationWarning (tests/test_api.py).
+MAX_TOP_LEVEL_NAMES = 40
+# What jaxrl_approx.core exports: what users need (no files, checksums, locks, signal guards, batching).
+MAX_CORE_NAMES = 16
+PLUMBING_MODULES = {"_files", "_lockstep", "_dtype", "_deprecation"}
+
+
+def _exported(init: Path) -> dict[str, str]:
+    """``{name: module it comes from}`` for the names an ``__init__.py`` re-exports (``from x import name as
+    name``, ``__all__``, and the lazily loaded rooms of a ``_LAZY`` tuple)."""
+    names = {}
+    for node in ast.parse(init.read_text()).body:
+        if isinstance(node, ast.ImportFrom):
+            names |= {a.asname: node.module or a.name for a in node.names if a.asname and a.asname == a.name}
+        elif isinstance(node, ast.Assign) and any(getattr(t, "id", None) in ("__all__", "_LAZY")
+                                                  for t in node.targets):
+            names |= {n: n for n in ast.literal_eval(node.value)}
+    return {n: m for n, m in names.items() if not n.startswith("_")}
 
 
 def _top_level_names() -> list[str]:
-    """The names ``jaxrl_approx/__init__.py`` re-exports (``from x import name as name``, ``__all__``)."""
-    names = set()
-    for node in ast.parse((PKG / "__init__.py").read_text()).body:
-        if isinstance(node, ast.ImportFrom):
-            names |= {a.asname for a in node.names if a.asname and a.asname == a.name}
-        elif isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "__all__" for t in node.targets):
-            names |= set(ast.literal_eval(node.value))
-    return sorted(n for n in names if not n.startswith("_"))
+    return sorted(_exported(PKG / "__init__.py"))
 
 
 def test_the_top_level_exports_a_bounded_number_of_names():
@@ -272,3 +288,13 @@ def test_the_top_level_exports_a_bounded_number_of_names():
     names = _top_level_names()
     assert all(hasattr(jaxrl_approx, n) for n in names)
     assert len(names) <= MAX_TOP_LEVEL_NAMES, f"{len(names)} top-level names (at most {MAX_TOP_LEVEL_NAMES})"
+    public = {n for n in dir(jaxrl_approx) if not n.startswith("_")} - {"cli", "__main__"}  # imported by tests
+    assert public <= set(names) | {p.name for p in PKG.iterdir() if (p / "__init__.py").exists()}, public
+
+
+def test_core_exports_only_what_users_need():
+    exported = _exported(PKG / "core" / "__init__.py")
+    assert len(exported) <= MAX_CORE_NAMES, sorted(exported)
+    plumbing = {n: m for n, m in exported.items() if m in PLUMBING_MODULES}
+    assert not plumbing, f"jaxrl_approx.core exports plumbing: {plumbing}"
+    assert {"ControlProblem", "Policy", "Trajectory", "rollout", "simulate"} <= set(exported)

@@ -92,8 +92,11 @@ def test_the_block_reader_sees_blocks_and_reasons(tmp_path):
                              Block(12, "python", "z", None)]  # an empty reason is no reason
 
 
+# An older call form in a code block is an error, as in the suite (pyproject.toml's filterwarnings).
 _RUNNER = """
-import json, sys
+import json, sys, warnings
+warnings.filterwarnings("error", message=r".* is deprecated; use .* \\(see docs/api\\.md\\)\\.",
+                        category=DeprecationWarning)
 blocks = json.loads(sys.argv[1])
 namespace = {"__name__": "__main__"}
 for name, code in blocks:

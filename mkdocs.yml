@@ -9,6 +9,7 @@ theme:
 nav:
   - Home: index.md
   - Quickstart (notebook): quickstart.ipynb
+  - One way per job: jobs.md
   - The command: cli.md
   - Reading the report: report.md
   - Flying it yourself: fly.md

@@ -11,7 +11,7 @@ The package is a set of rooms, data flowing one way (a test enforces it):
 - :mod:`jaxrl_approx.pilots`: every pilot, the baselines and the comparison;
 - :mod:`jaxrl_approx.report`: figures and reports; ``jaxrl_approx.cli``: the command.
 
-This module re-exports the names of the jobs (``docs/api.md``: one way to call each) and the types they
+This module re-exports the names of the jobs (``docs/jobs.md``: one way to call each) and the types they
 take and return; everything else lives in its room. A name that moved off the top level still resolves
 here, with a :class:`DeprecationWarning` naming its room.
 """

@@ -1,4 +1,4 @@
-"""One way to call each job (docs/api.md): the top level's names, the names that moved to their rooms, and the
+"""One way to call each job (docs/jobs.md): the top level's names, the names that moved to their rooms, and the
 older call forms, which still run and warn, naming what replaces them."""
 
 import importlib

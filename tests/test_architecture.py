@@ -257,7 +257,7 @@ def test_the_hash_check_sees_a_hash_and_spares_constants():
 
 
 # --------------------------------------------------------------------------- the top level's size
-# The names the top level exports, rooms and the lazily loaded rooms included (docs/api.md: the jobs and the
+# The names the top level exports, rooms and the lazily loaded rooms included (docs/jobs.md: the jobs and the
 # types they take and return); a name that moved off resolves with a DeprecationWarning (tests/test_api.py).
 MAX_TOP_LEVEL_NAMES = 40
 # What jaxrl_approx.core exports: what users need (no files, checksums, locks, signal guards, batching).

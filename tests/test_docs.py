@@ -95,7 +95,7 @@ def test_the_block_reader_sees_blocks_and_reasons(tmp_path):
 # An older call form in a code block is an error, as in the suite (pyproject.toml's filterwarnings).
 _RUNNER = """
 import json, sys, warnings
-warnings.filterwarnings("error", message=r".* is deprecated; use .* \\(see docs/api\\.md\\)\\.",
+warnings.filterwarnings("error", message=r".* is deprecated; use .* \\(see docs/jobs\\.md\\)\\.",
                         category=DeprecationWarning)
 blocks = json.loads(sys.argv[1])
 namespace = {"__name__": "__main__"}

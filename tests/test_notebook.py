@@ -18,7 +18,7 @@ def test_quickstart_notebook_executes(tmp_path):
         for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])
     )
     assert "learned / oracle =" in outputs
-    assert "is deprecated; use" not in outputs  # no cell stays on an older call form (docs/api.md)
+    assert "is deprecated; use" not in outputs  # no cell stays on an older call form (docs/jobs.md)
     ratio = float(outputs.split("learned / oracle = ")[1].split()[0])
     assert 1.0 - 1e-9 <= ratio <= 1.05
     images = sum(1 for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])

@@ -1,8 +1,8 @@
 """One way to call each job: an older call form or a moved name warns once per call site, naming what replaces it.
 
 Every such warning is a :class:`DeprecationWarning` whose message reads ``"<old> is deprecated; use <new> (see
-docs/api.md)."``; the test suite turns those into errors (``pyproject.toml``), so no caller in the repository
-stays on an old form. ``docs/api.md`` lists every deprecated form with its replacement.
+docs/jobs.md)."``; the test suite turns those into errors (``pyproject.toml``), so no caller in the repository
+stays on an old form. ``docs/jobs.md`` lists every deprecated form with its replacement.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from collections.abc import Mapping
 def deprecated(old: str, new: str, stacklevel: int = 3) -> None:
     """Warn that ``old`` is deprecated in favour of ``new`` (``stacklevel`` 3: the caller of the function that
     calls this)."""
-    warnings.warn(f"{old} is deprecated; use {new} (see docs/api.md).", DeprecationWarning, stacklevel=stacklevel)
+    warnings.warn(f"{old} is deprecated; use {new} (see docs/jobs.md).", DeprecationWarning, stacklevel=stacklevel)
 
 
 def moved_attribute(module: str, name: str, moved: Mapping[str, str]):

@@ -209,8 +209,8 @@ def model_free(problem, real_system: AbstractRealSystem, init: Policy | None = N
         real_system, (cost, init) = problem, _legacy_cost(real_system, init, *legacy)
     else:
         if legacy:
-            raise TypeError(f"model_free(problem, real_system, init, ...) takes {3 + len(legacy)} positional "
-                            "arguments here; give the others by name (budget=, n_knots=, ...).")
+            raise TypeError(f"model_free(problem, real_system, init) takes at most three positional arguments (got "
+                            f"{3 + len(legacy)}); give the others by name (budget=, n_knots=, ...).")
         cost = trial_cost(problem)
         if init is None:
             init = plan_in_model(problem).policy

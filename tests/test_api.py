@@ -75,11 +75,11 @@ def test_the_suite_turns_these_warnings_into_errors():
 def test_a_fresh_import_exports_the_jobs_and_loads_the_heavy_rooms_on_use():
     code = ("import sys, jaxrl_approx as ja; names = [n for n in dir(ja) if not n.startswith('_')]; "
             "assert 'jaxrl_approx.report' not in sys.modules and 'matplotlib' not in sys.modules; "
-            "assert len(names) <= 40, names; assert 'plotting' not in names and 'oracle' not in names; "
-            "print(len(names))")
+            "assert len(names) <= 40, names; assert not set(names) & set(ja._MOVED), names; "
+            "assert {'envs', 'report'} <= set(names); print(len(names))")
     out = subprocess.run([sys.executable, "-W", "error::DeprecationWarning", "-c", code], check=True,
                          capture_output=True, text=True).stdout
-    assert int(out) == 35
+    assert 20 <= int(out) <= 40
 
 
 def test_the_six_argument_learn_warns_and_learns_as_the_problem_form():

@@ -95,7 +95,7 @@ def test_rooms_import_only_rooms_below(path):
 
 # The core's plumbing is not exported (``jaxrl_approx.core`` holds what users need); its own tests import it
 # from where it lives.
-PLUMBING = {"jaxrl_approx.core._files", "jaxrl_approx.core._resources"}
+PLUMBING = {"jaxrl_approx.core._files", "jaxrl_approx.core._lockstep", "jaxrl_approx.core._resources"}
 
 
 def _public_only(path: Path):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import jaxrl_approx as ja
-from jaxrl_approx import core as _lockstep
+import jaxrl_approx.core._lockstep as _lockstep
 from jaxrl_approx import ddp
 from jaxrl_approx.learning import LearningError, learn_batch
 

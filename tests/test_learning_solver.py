@@ -261,9 +261,11 @@ def test_no_policy_is_flown_twice_around_one_incumbent():
                               screen=ja.learning.ModelScreen(enabled=False), alphas=(1.0, 0.5, 0.25, 0.125))
     res = ja.learn(PROBLEM.with_initial_guess(jnp.full((H, 1), 0.5)), JaxSystem(_reversed, jnp.zeros(2), H),
                    budget=30, progress=False, solver=solver)
+    from jaxrl_approx.core._files import fingerprint
+
     seen = {}
     for t in res.trials[1:]:
-        key = ja.core.fingerprint(t.policy)
+        key = fingerprint(t.policy)
         assert key not in seen, f"trial {t.index} flies the policy of trial {seen[key]} again"
         seen[key] = t.index
     assert len(res.trials) > 5

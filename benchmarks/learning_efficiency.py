@@ -65,19 +65,17 @@ from _common import json_float as _f  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from jaxrl_approx import (  # noqa: E402
+from jaxrl_approx import PilotResult, Scenario, evaluate  # noqa: E402
+from jaxrl_approx import sweep as batch_sweep  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch  # noqa: E402
+from jaxrl_approx.pilots import (  # noqa: E402
     ApproxModelPilot,
     AutopilotPilot,
     LearnedPilot,
     ModelFreePilot,
     OraclePilot,
-    PilotResult,
-    Scenario,
-    evaluate,
+    fly_pilots,
 )
-from jaxrl_approx import sweep as batch_sweep  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch  # noqa: E402
-from jaxrl_approx.pilots import fly_pilots  # noqa: E402
 from jaxrl_approx.report.plotting import pilot_colors, save_figure  # noqa: E402
 
 ORACLE_FACTORS = (2.0, 1.1, 1.02, 1.005)

@@ -44,6 +44,51 @@ def test_the_site_builds_strictly(tmp_path):
         assert f'id="jaxrl_approx.pilots.{name}"' in pilots, name
     assert 'id="jaxrl_approx.learning.learn"' in (site / "api" / "learning" / "index.html").read_text()
     assert "Examples" in (site / "api" / "learning" / "index.html").read_text()
+    # the docstrings' cross-references render as links (400 on the API pages when they were converted, 132 before,
+    # those of the signatures), and no Sphinx role is left as raw text
+    api = {p.parent.name: p.read_text() for p in (site / "api").glob("*/index.html")}
+    assert sum(page.count('class="autorefs autorefs-internal"') for page in api.values()) >= 350
+    assert not [name for name, page in api.items() if SPHINX_ROLE.search(page)]
+    assert 'href="../systems/#jaxrl_approx.systems.TrialRecorder"><code>TrialRecorder</code></a>' in api["learning"]
+
+
+# A role as Sphinx writes it (:func:`~jaxrl_approx.learn`); mkdocstrings shows it as raw text.
+SPHINX_ROLE = re.compile(r":(?:py:)?(?:func|class|attr|meth|mod|data|exc|obj|const):`")
+
+
+def test_no_docstring_holds_a_sphinx_role():
+    found = [f"{path.relative_to(ROOT)}:{n}" for path in sorted((ROOT / "jaxrl_approx").rglob("*.py"))
+             for n, line in enumerate(path.read_text().split("\n"), 1) if SPHINX_ROLE.search(line)]
+    assert not found, ("a Sphinx role renders as raw text in the API reference; write a cross-reference, "
+                       f"[`Name`][jaxrl_approx.room.Name], or plain code, ``name``: {found}")
+
+
+def _mini_site(tmp_path, reference: str):
+    """A one-page site with this project's mkdocstrings options, documenting a module whose docstring holds
+    ``reference``; returns the strict build's outcome."""
+    import yaml
+
+    ours = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
+    mkdocstrings = next(p["mkdocstrings"] for p in ours["plugins"] if isinstance(p, dict) and "mkdocstrings" in p)
+    mkdocstrings["handlers"]["python"]["paths"] = [str(tmp_path)]
+    (tmp_path / "docs").mkdir(parents=True)
+    (tmp_path / "docs" / "index.md").write_text("# mini\n\n::: minimod\n")
+    (tmp_path / "minimod.py").write_text(f'"""The module; see {reference}."""\n\n\ndef there():\n    """Here."""\n')
+    config = {"site_name": "mini", "docs_dir": "docs", "plugins": [{"mkdocstrings": mkdocstrings}]}
+    (tmp_path / "mkdocs.yml").write_text(yaml.safe_dump(config))
+    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-d", str(tmp_path / "site")],
+                          cwd=tmp_path, capture_output=True, text=True)
+
+
+@pytest.mark.skipif(bool(MISSING), reason=f"the docs extra is not installed (missing {', '.join(MISSING)}); "
+                    "python -m pip install -e '.[docs]'")
+def test_an_unresolved_cross_reference_fails_the_strict_build(tmp_path):
+    good = _mini_site(tmp_path / "good", "[`there`][minimod.there]")
+    assert good.returncode == 0, good.stdout + good.stderr
+    assert 'href="#minimod.there"' in (tmp_path / "good" / "site" / "index.html").read_text()
+    bad = _mini_site(tmp_path / "bad", "[`nowhere`][minimod.nowhere]")
+    assert bad.returncode != 0
+    assert "Could not find cross-reference target 'minimod.nowhere'" in bad.stdout + bad.stderr
 
 
 # --------------------------------------------------------------------------- the code blocks run

@@ -472,6 +472,25 @@ def test_a_float32_start_and_a_float64_model_solve_in_float64_and_a_narrowing_mo
             call()
 
 
+def test_a_real_system_whose_dynamics_narrow_the_state_to_float32_is_named_before_it_flies():
+    # under x64 the state is float64; a step that returns float32 failed inside the rollout's scan ("carry input
+    # and carry output must have equal types"), with or without a box, through run and through fly
+    assert jax.config.read("jax_enable_x64")
+    narrowing = lambda x, u, t: (x + u).astype(jnp.float32)  # noqa: E731
+    match = r"JaxSystem: dynamics\(x, u, t\) returns float32 for a state of float64 .* jnp.asarray\(x_next, x.dtype\)"
+    policy = ja.Policy.open_loop(jnp.full((5, 2), 0.1), jnp.zeros((6, 2)))
+    with pytest.raises(ValueError, match=match):
+        JaxSystem(narrowing, np.zeros(2), 5, lower=-np.ones(2), upper=np.ones(2))  # the box gives m: at once
+    boxless = JaxSystem(narrowing, np.zeros(2), 5)  # m is known once a policy comes
+    for fly in (lambda: boxless.run([policy]), lambda: boxless.fly(lambda x, t: jnp.full(2, 0.1))):
+        with pytest.raises(ValueError, match=match):
+            fly()
+    keeping = JaxSystem(lambda x, u, t: jnp.asarray(x + u, x.dtype), np.zeros(2), 5)  # the fix the message gives
+    for outcome in (keeping.run([policy])[0], keeping.fly(lambda x, t: jnp.full(2, 0.1))):
+        assert outcome.xs.dtype == np.float64
+        np.testing.assert_allclose(outcome.xs[-1], [0.5, 0.5], rtol=0, atol=1e-12)
+
+
 # ---------------------------------------------------------------------- resources, up front
 def test_a_horizon_too_large_for_memory_is_refused_with_the_estimate():
     n, horizon = 200, 100_000  # ~580 GB of DDP arrays; the start state and controls are small

@@ -274,10 +274,10 @@ class JaxSystem(AbstractRealSystem):
         self.seedable = isinstance(dynamics, AbstractRandomDynamics)
         self.seed = int(seed)
         self._stream = jax.random.PRNGKey(self.seed) if self.seedable else None  # no PRNG work when deterministic
+        self._checked_counts = set()
         m = _control_count(self.lower, self.upper)
         if m is not None:  # the box says how many controls: check the dynamics once, abstractly
-            one = dynamics.realise(jax.random.PRNGKey(0)) if self.seedable else dynamics
-            check_model(one, None, None, x0.shape[0], m, self.x0.dtype)
+            self._check_step(m)
         if crashed is not None:
             out = jax.eval_shape(crashed, jax.ShapeDtypeStruct(x0.shape, self.x0.dtype))
             if out.shape != ():
@@ -287,6 +287,35 @@ class JaxSystem(AbstractRealSystem):
                 raise ValueError(f"crashed(x) must return a boolean (a comparison, e.g. x[1] < 0.0), got "
                                  f"{out.dtype}.")
         self.events = () if crashed is None else ("crash",)
+
+    def _check_step(self, m: int) -> None:
+        """The dynamics checked once per control count ``m``, abstractly: a step returns a state of ``x0``'s shape
+        and dtype (a narrower one, float32 under ``jax_enable_x64``, would fail inside the rollout's scan)."""
+        if m in self._checked_counts:
+            return
+        one = self.dynamics.realise(jax.random.PRNGKey(0)) if self.seedable else self.dynamics
+        out = jnp.dtype(check_model(one, None, None, self.x0.shape[0], m, self.x0.dtype))
+        if out != self.x0.dtype:
+            mode = ", 64-bit as jax_enable_x64 is on" if jax.config.read("jax_enable_x64") else ""
+            raise ValueError(f"JaxSystem: dynamics(x, u, t) returns {out} for a state of {self.x0.dtype} (x0 is held "
+                             f"in JAX's default float{mode}); a step must keep the state's dtype: return "
+                             f"jnp.asarray(x_next, x.dtype) from the dynamics, or leave jax_enable_x64 off to fly "
+                             f"in {out}.")
+        self._checked_counts.add(m)
+
+    def _check_step_for(self, controller) -> None:
+        """``_check_step`` for the control count of ``controller`` when the system has no box to tell it."""
+        if _control_count(self.lower, self.upper) is not None:
+            return
+        if isinstance(controller, Policy):
+            self._check_step(int(controller.us.shape[-1]))
+            return
+        try:
+            u = jax.eval_shape(controller, self.x0, jnp.asarray(0))
+        except Exception:  # the controller's own fault: the flight itself reports it
+            return
+        if len(getattr(u, "shape", ())) == 1:
+            self._check_step(int(u.shape[0]))
 
     def draw_keys(self, count: int):
         """``count`` fresh keys ``(count, 2)`` from the system's own stream (random dynamics only)."""
@@ -309,6 +338,7 @@ class JaxSystem(AbstractRealSystem):
         for p in policies:
             self.check_policy(p)
             _check_controls(self, p)
+            self._check_step_for(p)
         keys = self._keys(keys, len(policies))
         if not all(isinstance(p, Policy) for p in policies):
             ks = [None] * len(policies) if keys is None else list(keys)
@@ -344,6 +374,7 @@ class JaxSystem(AbstractRealSystem):
         """Fly any feedback controller ``u = controller(x, t)`` (an equinox Module, e.g. the
         autopilot) once, with the same box, crash test and freezing as :meth:`run` (and, on random
         dynamics, in the draw of ``key``; default: a fresh key)."""
+        self._check_step_for(controller)
         key = None if key is None and not self.seedable else self._keys(None if key is None else [key], 1)
         key = None if key is None else key[0]
         lo = None if self.lower is None else jnp.asarray(self.lower)

@@ -779,6 +779,26 @@ def test_in_wind_the_headline_is_the_held_out_expected_cost_with_its_interval():
     assert "Best trial's cost: the cheapest of the pilot's own noisy flights" in md
 
 
+@pytest.mark.slow
+def test_a_windy_run_prints_no_xla_warning(tmp_path):
+    """Issue 36, item 14: XLA's C++ warning ``Compute function stack is not empty`` reached the console in a
+    ``--wind`` run (the sample-average oracle's stacked problem tried the single-kernel emitter, which failed,
+    and was compiled again). The hop in moderate wind, compiled afresh, as a user runs it; a minute or two."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "JAXRL_APPROX_CACHE_DIR": "off", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    env.pop("TF_CPP_MIN_LOG_LEVEL", None)  # XLA's default: its warnings shown
+    argv = ["run", "--scenario", HOP, "--wind", "moderate", "--budget", "2", "--held-out-keys", "2", "--quiet",
+            "--out", str(tmp_path / "run")]
+    done = subprocess.run([sys.executable, "-m", "jaxrl_approx", *argv], env=env, capture_output=True, text=True,
+                          timeout=1200)
+    assert done.returncode == 0, done.stderr[-4000:]
+    assert (tmp_path / "run" / "report.json").is_file()
+    assert "Compute function stack" not in done.stderr and "ir_emitter" not in done.stderr, done.stderr[-4000:]
+
+
 def test_a_full_disk_names_the_file_and_how_to_resume(monkeypatch, tmp_path, capsys):
     import errno
 

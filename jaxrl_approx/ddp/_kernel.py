@@ -21,7 +21,9 @@ forms for batched bodies), so a scan is one kernel only
   the package's own ``vmap`` (:mod:`._batch` traces its lanes with
   ``allowing(False)``);
 - when the body's jaxpr holds only primitives of a list of plain array
-  operations (:data:`._xla.SUPPORTED_PRIMITIVES`, nested calls and loops included);
+  operations (``_xla.SUPPORTED_PRIMITIVES``, nested calls and loops included),
+  and no reduction of ``_xla.REDUCTION_LIMIT`` elements or more (a loop over
+  such work is better multi-threaded anyway);
 - with jax and jaxlib in the range the fast path was tested on, unless
   ``JAXRL_APPROX_SINGLE_KERNEL=0`` is in the environment (``=1`` forces it
   on outside that range; :func:`._xla.single_kernels`).
@@ -39,6 +41,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.extend.core import ClosedJaxpr, Jaxpr
 
 from . import _xla
@@ -71,10 +74,17 @@ def _sub_jaxprs(eqn):
                 yield v
 
 
+def _size(var) -> int:
+    return int(np.prod(getattr(var.aval, "shape", ()), dtype=np.int64))
+
+
 def plain(jaxpr) -> bool:
-    """Whether every primitive of ``jaxpr`` (nested ones included) is in the supported list."""
+    """Whether every primitive of ``jaxpr`` (nested ones included) is in the supported list, and every
+    reduction is below ``_xla.REDUCTION_LIMIT`` elements."""
     for eqn in jaxpr.eqns:
         if eqn.primitive.name not in _xla.SUPPORTED_PRIMITIVES:
+            return False
+        if eqn.primitive.name in _xla.REDUCTIONS and any(_size(v) >= _xla.REDUCTION_LIMIT for v in eqn.invars):
             return False
         if not all(plain(sub) for sub in _sub_jaxprs(eqn)):
             return False

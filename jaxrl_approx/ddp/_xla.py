@@ -11,9 +11,14 @@ API. Nothing else in the package names them; :mod:`._kernel` and :mod:`._jit` as
    instead of one thunk (about 0.1 µs of dispatch) per fusion. *Absent* (an XLA that does not know the
    attribute ignores it, as it ignores any frontend attribute it does not read): the call compiles
    as usual, the same operations on the thunk runtime; slower, same results to rounding.
-2. :data:`SUPPORTED_PRIMITIVES`: the JAX primitives whose lowering that emitter was seen to compile.
-   A scan whose body holds anything else takes the plain path (never a compile error).
-3. :func:`emitter_failure`: the texts of the emitter's compile errors ("not implemented on CPU",
+2. ``SUPPORTED_PRIMITIVES``: the JAX primitives whose lowering that emitter was seen to compile.
+   A scan whose body holds anything else takes the plain path (never a compile error). So does one
+   with a reduction of ``REDUCTION_LIMIT`` (4096) elements or more: XLA:CPU gives that reduce a
+   fusion kind the emitter does not implement, whatever the dtype (``Fusion kind not implemented on
+   CPU``; a 16×16 ``linalg.mm``, the backward pass of the stacked sample-average problem in wind),
+   and its failed attempt logs ``Compute function stack is not empty`` from C++ on the console
+   before the call is compiled again.
+3. ``emitter_failure``: the texts of the emitter's compile errors ("not implemented on CPU",
    "Failed to materialize symbols"); a call that fails so is compiled again without single kernels
    (:mod:`._jit`). Another text is raised as it is: an error, never a wrong result.
 4. The compile option ``xla_cpu_use_fusion_emitters=False`` (:data:`CPU_COMPILER_OPTIONS`): XLA's
@@ -69,6 +74,11 @@ SUPPORTED_PRIMITIVES = frozenset(
     pjit jit closed_call core_call remat checkpoint custom_jvp_call custom_vjp_call
     custom_vjp_call_jaxpr custom_lin split add_any gather stack unstack platform_index""".split()
 )
+
+#: Reductions (``REDUCTIONS``) over this many operand elements or more are not for the single-kernel emitter
+#: (item 2): 4095 compiled, 4096 did not, in float32 and float64, for sums and maxima over any axes.
+REDUCTION_LIMIT = 4096
+REDUCTIONS = frozenset("reduce_sum reduce_max reduce_min reduce_prod reduce_and reduce_or reduce_xor".split())
 
 try:
     from jax.experimental.xla_metadata import set_xla_metadata

@@ -162,34 +162,35 @@ def test_the_fast_path_is_taken_on_the_tested_version(monkeypatch, dumped):
     assert len(set(re.findall(r"func\.func private @(kernel\w*)", text))) >= 2
 
 
-def test_a_large_reduction_keeps_its_scan_off_the_single_kernel_emitter(monkeypatch, capfd):
+def _reduction_problem(n):
+    # no dot anywhere (a dot keeps a scan off the emitter by itself): the backward pass's n x n products are
+    # sums of n^3 elements (linalg.mm)
+    f = lambda x, u, t: x + 0.05 * jnp.sin(jnp.roll(x, 1)) + 0.1 * jnp.concatenate([u, jnp.zeros(n - 2)])  # noqa: E731
+    l = lambda x, u, t: (x - 1.0) @ (x - 1.0) + 0.1 * u @ u  # noqa: E731
+    lf = lambda x: 10.0 * (x - 1.0) @ (x - 1.0)  # noqa: E731
+    return f, l, lf
+
+
+def test_a_large_reduction_keeps_its_scan_off_the_single_kernel_emitter(monkeypatch, capfd, dumped):
     # XLA:CPU's single-kernel emitter does not implement the fusion of a reduction of 4096 elements or more
     # ('Fusion kind not implemented on CPU'): the solve was compiled again without it, after XLA's C++ warning
     # 'Compute function stack is not empty' had reached the console (issue 36, item 14; the stacked
     # sample-average problem of a --wind run, n = 6 x samples). The scan now takes the plain path up front.
-    from jaxrl_approx.ddp import _kernel, _xla, linalg
-
     if not ddp.fast_path().single_kernels:
         pytest.skip("the single kernels are off here (another jax, another backend or the switch)")
-    mm = lambda a: linalg.mm(a, a)  # noqa: E731
-    assert _kernel.plain(jax.make_jaxpr(mm)(jnp.ones((15, 15))).jaxpr)  # 3375 products summed: one kernel
-    assert not _kernel.plain(jax.make_jaxpr(mm)(jnp.ones((16, 16))).jaxpr)  # 4096
-    assert not _kernel.plain(jax.make_jaxpr(lambda v: jnp.max(v))(jnp.ones(4096, jnp.float32)).jaxpr)
-    failures = []
-    monkeypatch.setattr(_xla, "emitter_failure", lambda err: failures.append(str(err)) or True)
-    n, horizon = 16, 20
-    # no dot anywhere (a dot keeps a scan off the emitter by itself): the backward pass's 16x16 products are
-    # linalg.mm's sums
-    f = lambda x, u, t: x + 0.05 * jnp.sin(jnp.roll(x, 1)) + 0.1 * jnp.concatenate([u, jnp.zeros(n - 2)])  # noqa: E731
-    l = lambda x, u, t: (x - 1.0) @ (x - 1.0) + 0.1 * u @ u  # noqa: E731
-    lf = lambda x: 10.0 * (x - 1.0) @ (x - 1.0)  # noqa: E731
-    sol = ddp.solve(f, l, lf, jnp.zeros(n), jnp.zeros((horizon, 2)), method="ddp", max_iter=50, throw=False)
-    assert bool(sol.success) and not failures
-    assert "Compute function stack" not in capfd.readouterr().err
+    monkeypatch.delenv(SWITCH, raising=False)
+    guess = jnp.zeros((20, 2))
+    below = ddp.solve(*_reduction_problem(15), jnp.zeros(15), guess, method="ddp", max_iter=50, throw=False)
+    assert bool(below.success) and "xla_cpu_small_call" in dumped.text()  # 3375 products summed: one kernel
+    capfd.readouterr()
+    sol = ddp.solve(*_reduction_problem(16), jnp.zeros(16), guess, method="ddp", max_iter=50, throw=False)  # 4096
+    assert bool(sol.success)
+    assert "Compute function stack" not in capfd.readouterr().err  # XLA's C++ log writes to file descriptor 2
     monkeypatch.setenv(SWITCH, "0")
-    plain = ddp.solve(*(lambda *z, g=g: g(*z) for g in (f, l, lf)), jnp.zeros(n), jnp.zeros((horizon, 2)),
-                      method="ddp", max_iter=50, throw=False)
+    plain = ddp.solve(*_reduction_problem(16), jnp.zeros(16), guess, method="ddp", max_iter=50, throw=False)
+    assert int(sol.iterations) == int(plain.iterations)
     np.testing.assert_allclose(sol.cost, plain.cost, rtol=1e-10)
+    np.testing.assert_allclose(sol.us, plain.us, rtol=1e-7, atol=1e-8)
 
 
 def test_an_unknown_frontend_attribute_is_ignored_by_xla():

@@ -10,8 +10,13 @@ from jaxrl_approx import ddp
 from jaxrl_approx.learning import (
     RESULTS,
     BiasCorrectedDDP,
+    Descent,
+    HistoryRow,
     LearningError,
+    LineSearch,
+    Model,
     ParallelSearch,
+    Plan,
     RelativeImprovement,
     Safeguard,
     SequentialSearch,
@@ -42,10 +47,11 @@ def terminal(x):
 
 PROBLEM = ja.ControlProblem(model, running, terminal, jnp.zeros(2), jnp.zeros((H, 1)))
 OPTS = dict(min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False)
+SOLVER = BiasCorrectedDDP.from_options(**OPTS)
 
 
 def test_stepping_by_hand_equals_learn():
-    solver = BiasCorrectedDDP.from_options(**OPTS)
+    solver = SOLVER
     system = JaxSystem(real, jnp.zeros(2), H)
     recorder = TrialRecorder(system, ja.learning.real_cost_function(running, terminal), 7, progress=False)
     state = solver.init(PROBLEM, recorder)
@@ -55,7 +61,7 @@ def test_stepping_by_hand_equals_learn():
         state = solver.step(PROBLEM, recorder, state)
         costs.append(recorder.trials[state.incumbent].cost)
     by_hand = solver.postprocess(PROBLEM, recorder, state)
-    auto = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=7, progress=False, **OPTS)
+    auto = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=7, progress=False, solver=SOLVER)
     assert by_hand.stop_reason == auto.stop_reason == "budget"
     assert bool(by_hand.result == RESULTS.budget)
     np.testing.assert_allclose([t.cost for t in by_hand.trials], [t.cost for t in auto.trials], rtol=1e-12)
@@ -65,8 +71,8 @@ def test_stepping_by_hand_equals_learn():
 
 def test_the_two_call_forms_and_solver_objects_agree():
     old = ja.learn(model, JaxSystem(real, jnp.zeros(2), H), running, terminal, jnp.zeros(2), jnp.zeros((H, 1)),
-                   budget=5, progress=False, line_search="sequential")
-    solver = BiasCorrectedDDP(search=SequentialSearch())
+                   budget=5, progress=False, solver=BiasCorrectedDDP.from_options(line_search="sequential"))
+    solver = BiasCorrectedDDP(search=LineSearch(flying=SequentialSearch()))
     new = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=5, progress=False, solver=solver)
     assert old.stop_reason == new.stop_reason
     np.testing.assert_allclose(old.cost, new.cost, rtol=1e-12)
@@ -91,7 +97,7 @@ def test_a_resumed_run_makes_no_solve_of_a_finished_iteration(tmp_path, monkeypa
 
     monkeypatch.setattr(ddp, "solve", counting_solve)
     monkeypatch.setattr(ddp, "improvement", counting_improvement)
-    full = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, **OPTS)
+    full = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, solver=SOLVER)
     # pi0 (1 trial), then iterations of 2, 2 and 1 trials: one backward pass each (mu stays 0 on LQ)
     assert calls == {"solve": 1, "improvement": 3} and full.iterations == 3
 
@@ -105,21 +111,21 @@ def test_a_resumed_run_makes_no_solve_of_a_finished_iteration(tmp_path, monkeypa
             return super().run(policies)
 
     with pytest.raises(_Interrupt):
-        ja.learn(PROBLEM, Flaky(real, jnp.zeros(2), H), budget=6, progress=False, run_dir=tmp_path, **OPTS)
+        ja.learn(PROBLEM, Flaky(real, jnp.zeros(2), H), budget=6, progress=False, run_dir=tmp_path, solver=SOLVER)
     calls.update(solve=0, improvement=0)
     resumed = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, run_dir=tmp_path,
-                       resume=True, **OPTS)
+                       resume=True, solver=SOLVER)
     assert calls == {"solve": 0, "improvement": 2}  # iterations 2 and 3 only; the plan is not solved again
     np.testing.assert_allclose([t.cost for t in resumed.trials], [t.cost for t in full.trials], rtol=1e-12)
     assert [t.accepted for t in resumed.trials] == [t.accepted for t in full.trials]
     np.testing.assert_equal(resumed.history, full.history)  # NaN where there is no step
-    assert list(resumed.history[1]) == list(full.history[1])  # same keys, same order
+    assert type(resumed.history[1]) is type(full.history[1]) is HistoryRow  # typed rows, restored as such
     np.testing.assert_allclose(resumed.model_solution.us, full.model_solution.us, rtol=0, atol=0)
     assert bool(resumed.model_solution.result == full.model_solution.result)
 
 
 def test_resume_of_a_finished_run_flies_nothing_and_solves_nothing(tmp_path, monkeypatch):
-    first = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=4, progress=False, run_dir=tmp_path, **OPTS)
+    first = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=4, progress=False, run_dir=tmp_path, solver=SOLVER)
     monkeypatch.setattr(ddp, "solve", lambda *a, **k: pytest.fail("solved again"))
     monkeypatch.setattr(ddp, "improvement", lambda *a, **k: pytest.fail("backward pass again"))
 
@@ -128,16 +134,16 @@ def test_resume_of_a_finished_run_flies_nothing_and_solves_nothing(tmp_path, mon
             raise AssertionError("flew again")
 
     again = ja.learn(PROBLEM, NoFlights(real, jnp.zeros(2), H), budget=4, progress=False, run_dir=tmp_path,
-                     resume=True, **OPTS)
+                     resume=True, solver=SOLVER)
     assert again.cost == first.cost and again.stop_reason == first.stop_reason
     assert again.trials_used == first.trials_used
 
 
 def test_a_saved_state_of_other_settings_is_refused(tmp_path):
-    ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=False, run_dir=tmp_path, **OPTS)
+    ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=False, run_dir=tmp_path, solver=SOLVER)
     with pytest.raises(RunDirectoryError, match="other solver settings"):
         ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=False, run_dir=tmp_path,
-                 resume=True, **{**OPTS, "alphas": (1.0, 0.5)})
+                 resume=True, solver=BiasCorrectedDDP.from_options(**{**OPTS, "alphas": (1.0, 0.5)}))
 
 
 def _reversed(x, u, t):  # the real actuator pushes the other way: no model step ever helps
@@ -145,8 +151,8 @@ def _reversed(x, u, t):  # the real actuator pushes the other way: no model step
 
 
 def test_a_failed_line_search_is_a_status_and_throw_raises():
-    kw = dict(budget=20, progress=False, solver=BiasCorrectedDDP(safeguard=Safeguard(max_failures=1),
-                                                                       first_order=None))
+    kw = dict(budget=20, progress=False, solver=BiasCorrectedDDP(
+        search=LineSearch(safeguard=Safeguard(max_failures=1)), model=Model(first_order=None)))
     # the zero-order bias alone: the crude model's input gain has the wrong sign, so no step improves
     res = ja.learn(PROBLEM.with_initial_guess(jnp.full((H, 1), 0.5)), JaxSystem(_reversed, jnp.zeros(2), H), **kw)
     assert res.stop_reason == "line_search_failed" and bool(res.result == RESULTS.line_search_failed)
@@ -168,7 +174,7 @@ def test_a_non_finite_plan_spends_no_trial():
 
 
 def test_options_are_checked_and_named():
-    with pytest.raises(TypeError, match="unknown learning option.*line_serch"):
+    with pytest.raises(TypeError, match="unknown learning option.*line_serch"), pytest.warns(DeprecationWarning):
         ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, line_serch="parallel")
     with pytest.raises(TypeError, match="not both"):
         ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, solver=BiasCorrectedDDP(), patience=3)
@@ -183,13 +189,13 @@ def test_options_are_checked_and_named():
     with pytest.raises(ValueError, match="line_search"):
         BiasCorrectedDDP.from_options(line_search="both")
     with pytest.raises(ValueError, match="alphas"):
-        BiasCorrectedDDP(alphas=(1.0, -0.5))
-    assert BiasCorrectedDDP(alphas=(0.25, 1.0, 0.5, 1.0)).alphas == (1.0, 0.5, 0.25)
-    assert isinstance(BiasCorrectedDDP.from_options(line_search="parallel").search, ParallelSearch)
+        LineSearch(alphas=(1.0, -0.5))
+    assert LineSearch(alphas=(0.25, 1.0, 0.5, 1.0)).alphas == (1.0, 0.5, 0.25)
+    assert isinstance(BiasCorrectedDDP.from_options(line_search="parallel").search.flying, ParallelSearch)
 
 
 def test_progress_is_an_object(capsys):
-    ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=TextProgressMeter(), **OPTS)
+    ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=TextProgressMeter(), solver=SOLVER)
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("learn: trial")]
     assert [ln.split()[2] for ln in lines] == ["1/3", "2/3", "3/3"]
     with pytest.raises(TypeError, match="progress"):
@@ -213,7 +219,7 @@ def test_an_unconverged_plan_is_continued_until_it_converges():
                         lower=PEND.lower, upper=PEND.upper, throw=False)
     assert bool(plan.success) and float(plan.cost) < float(alone.cost)
     np.testing.assert_allclose(plan.cost, by_hand.cost, rtol=1e-9)  # the iLQR continuation converged
-    res = ja.learn(PEND, PEND_REAL, budget=3, progress=False, solver=BiasCorrectedDDP(plan=short))
+    res = ja.learn(PEND, PEND_REAL, budget=3, progress=False, solver=BiasCorrectedDDP(plan=Plan(solver=short)))
     assert bool(res.model_solution.success)
 
 
@@ -235,7 +241,7 @@ def test_the_default_plan_fallbacks_continue_first_and_restart_last():
     chain = ja.learning.PLAN_FALLBACKS
     assert chain[:2] == (ddp.ILQR(max_iter=500), ddp.DDP(max_iter=500))
     assert chain[2] == ja.learning.Restart(ddp.ILQR(max_iter=500)) and chain[3] == ddp.DDP(max_iter=500)
-    assert BiasCorrectedDDP().plan_fallbacks is chain
+    assert BiasCorrectedDDP().plan.fallbacks is chain
 
 
 def test_an_unconverged_plan_spends_no_trial_unless_allowed():
@@ -243,10 +249,10 @@ def test_an_unconverged_plan_spends_no_trial_unless_allowed():
         def run(self, policies):
             raise AssertionError("flew an unconverged plan")
 
-    stuck = BiasCorrectedDDP(plan=ddp.DDP(max_iter=2), plan_fallbacks=())
-    with pytest.raises(LearningError, match="did not converge.*allow_unconverged_plan=True"):
+    stuck = BiasCorrectedDDP(plan=Plan(solver=ddp.DDP(max_iter=2), fallbacks=()))
+    with pytest.raises(LearningError, match=r"did not converge.*Plan\(allow_unconverged=True\)"):
         ja.learn(PEND, NoFlights(PEND_REAL.dynamics, jnp.zeros(2), 40), budget=3, progress=False, solver=stuck)
-    allowed = BiasCorrectedDDP(plan=ddp.DDP(max_iter=2), plan_fallbacks=(), allow_unconverged_plan=True)
+    allowed = BiasCorrectedDDP(plan=Plan(solver=ddp.DDP(max_iter=2), fallbacks=(), allow_unconverged=True))
     res = ja.learn(PEND, PEND_REAL, budget=3, progress=False, solver=allowed)
     assert bool(res.model_solution.result == ddp.RESULTS.max_iterations)  # recorded in the result
     assert res.trials_used >= 1
@@ -256,8 +262,9 @@ def test_no_policy_is_flown_twice_around_one_incumbent():
     # No step helps on this real system, and the shrink after a failed search brings step sizes back that
     # were flown before; with a direction that did not change, that would fly the same policy again for a
     # cost already known. A policy already flown around the incumbent is never flown again.
-    solver = BiasCorrectedDDP(safeguard=Safeguard(max_failures=6, shrink=0.5), search=ParallelSearch(),
-                              screen=ja.learning.ModelScreen(enabled=False), alphas=(1.0, 0.5, 0.25, 0.125))
+    solver = BiasCorrectedDDP(search=LineSearch(alphas=(1.0, 0.5, 0.25, 0.125), flying=ParallelSearch(),
+                                                safeguard=Safeguard(max_failures=6, shrink=0.5)),
+                              descent=Descent(screen=None))
     res = ja.learn(PROBLEM.with_initial_guess(jnp.full((H, 1), 0.5)), JaxSystem(_reversed, jnp.zeros(2), H),
                    budget=30, progress=False, solver=solver)
     seen = {}
@@ -289,12 +296,12 @@ def test_a_continuation_that_dominates_the_real_cost_is_not_linearised_around():
     rec = TrialRecorder(system, ja.learning.real_cost_function(cost, problem.terminal_cost), 1, progress=False)
     (crashed,) = rec.run([ja.Policy.open_loop(jnp.zeros((20, 1)), jnp.zeros((21, 2)))])
     assert crashed.event == "crash"
-    continued = BiasCorrectedDDP().nominal(problem, fall, crashed)
+    continued = Model().nominal(problem, fall, crashed)
     assert float(continued.xs[-1, 0]) < float(crashed.xs[-1, 0]) - 1.0  # fell on through the ground
-    recorded = BiasCorrectedDDP(continuation_limit=2.0).nominal(problem, fall, crashed)
+    recorded = Model(continuation_limit=2.0).nominal(problem, fall, crashed)
     np.testing.assert_array_equal(np.asarray(recorded.xs), crashed.xs)
     with pytest.raises(ValueError, match="continuation_limit"):
-        BiasCorrectedDDP(continuation_limit=-1.0)
+        Model(continuation_limit=-1.0)
 
 
 def test_float32_gets_a_clear_warning_from_learn():
@@ -355,8 +362,8 @@ def test_with_resume_every_search_after_an_accepted_step_starts_where_the_last_o
     # accepted; each search after an accepted line-search step flies its first step at the resumed size.
     # (the model screen is off, so every search flies its steps from the first)
     rule = Safeguard(resume=True)
-    solver = BiasCorrectedDDP(search=SequentialSearch(), parameter_fit=None, first_order=None, safeguard=rule,
-                              screen=ja.learning.ModelScreen(enabled=False))
+    solver = BiasCorrectedDDP(search=LineSearch(flying=SequentialSearch(), safeguard=rule),
+                              model=Model(fit=None, first_order=None), descent=Descent(screen=None))
     res = ja.learn(PROBLEM, JaxSystem(_overshooting, jnp.zeros(2), H), budget=25, progress=False, solver=solver)
     searches = {}
     for t in res.trials:
@@ -369,9 +376,9 @@ def test_with_resume_every_search_after_an_accepted_step_starts_where_the_last_o
         following = searches.get(it + 1)
         if not accepted or following is None:
             continue
-        expected = rule.resumed(solver.alphas, accepted[0].alpha, [t.alpha for t in flown])
+        expected = rule.resumed(solver.search.alphas, accepted[0].alpha, [t.alpha for t in flown])
         assert following[0].alpha == pytest.approx(expected[0], rel=1e-12), (it, following[0].alpha, expected)
-        resumed += expected[0] < solver.alphas[0]
+        resumed += expected[0] < solver.search.alphas[0]
     assert resumed >= 1, "no search accepted a step below a failed larger one: the case tests nothing"
 
 
@@ -388,7 +395,7 @@ def test_pi0_flies_the_plan_with_gauss_newton_gains_when_asked():
     np.testing.assert_array_equal(ja.learning.plan_policy(PEND, plan, None).K, plan.K)
     own = ja.learn(PEND, PEND_REAL, budget=1, progress=False)  # the default: the plan's own gains
     np.testing.assert_allclose(own.trials[0].policy.K, plan.K, rtol=1e-12, atol=1e-12)
-    res = ja.learn(PEND, PEND_REAL, budget=1, progress=False, solver=BiasCorrectedDDP(pi0_feedback=ddp.ILQR()))
+    res = ja.learn(PEND, PEND_REAL, budget=1, progress=False, solver=BiasCorrectedDDP(plan=Plan(pi0_feedback=ddp.ILQR())))
     np.testing.assert_allclose(res.trials[0].policy.K, gn.K, rtol=1e-12, atol=1e-12)
     assert res.trials[0].cost != own.trials[0].cost  # the gains are what was flown
     pilot = ja.pilots.approximate_model(PEND, PEND_REAL, feedback=ddp.ILQR())  # the pi0 pilot flies the same
@@ -397,7 +404,7 @@ def test_pi0_flies_the_plan_with_gauss_newton_gains_when_asked():
 
 def test_pi0_feedback_is_checked():
     with pytest.raises(TypeError, match="pi0_feedback must be ddp.ILQR"):
-        BiasCorrectedDDP(pi0_feedback="gauss-newton")
+        Plan(pi0_feedback="gauss-newton")
     plan = ja.learning.plan_in_model(PEND)
     with pytest.raises(TypeError, match="feedback must be ddp.ILQR"):
         ja.learning.plan_policy(PEND, plan, "ilqr")
@@ -408,8 +415,8 @@ def test_noise_aware_pi0_flies_the_same_gains():
 
     plan = ja.learning.plan_in_model(PEND)
     expected = ja.learning.plan_policy(PEND, plan, ddp.ILQR())
-    solver = BiasCorrectedDDP(search=SequentialSearch(), noise=NoiseAware(repeats=2, seed=0, start=None),
-                              pi0_feedback=ddp.ILQR())
+    solver = NoiseAware(repeats=2, seed=0, start=None).apply(
+        BiasCorrectedDDP(search=LineSearch(flying=SequentialSearch()), plan=Plan(pi0_feedback=ddp.ILQR())))
     res = ja.learn(PEND, PEND_REAL, budget=2, progress=False, solver=solver)
     assert [t.label for t in res.trials] == ["pi0", "pi0"]
     for t in res.trials:
@@ -436,11 +443,11 @@ def test_a_crashed_pi0_is_flown_again_with_gauss_newton_gains_and_the_cheaper_ke
     # a pi0 that does not crash, no crash_feedback, or no budget left: no second flight of the plan
     assert [t.label for t in ja.learn(PEND, _crashing_pend(10.0), budget=2, progress=False).trials] == [
         "pi0", "line_search"]
-    off = BiasCorrectedDDP(crash_feedback=None)
+    off = BiasCorrectedDDP(plan=Plan(crash_feedback=None))
     assert [t.label for t in ja.learn(PEND, _crashing_pend(1.5), budget=2, progress=False, solver=off).trials][
         :2] == ["pi0", "line_search"]
     assert len(ja.learn(PEND, _crashing_pend(1.5), budget=1, progress=False).trials) == 1
-    same = BiasCorrectedDDP(pi0_feedback=ddp.ILQR())  # the second flight would repeat pi0: not flown
+    same = BiasCorrectedDDP(plan=Plan(pi0_feedback=ddp.ILQR()))  # the second flight would repeat pi0: not flown
     assert [t.label for t in ja.learn(PEND, _crashing_pend(1.5), budget=2, progress=False, solver=same).trials][
         :2] == ["pi0", "line_search"]
 
@@ -456,7 +463,7 @@ def test_a_crash_retry_resumes_without_flying_again(tmp_path):
 
 def test_crash_feedback_is_checked():
     with pytest.raises(TypeError, match="crash_feedback must be ddp.ILQR"):
-        BiasCorrectedDDP(crash_feedback="ilqr")
+        Plan(crash_feedback="ilqr")
 
 
 class _GainModel(eqx.Module):
@@ -472,7 +479,7 @@ def test_the_result_says_what_was_learned_and_a_replan_row_has_its_bias():
     problem = ja.ControlProblem(_GainModel(jnp.asarray(1.0)), running, terminal, jnp.zeros(2), jnp.zeros((H, 1)),
                                 learnable=lambda m: m.gain)
     real_gain = lambda x, u, t: A @ x + 1.3 * (B @ u)  # noqa: E731
-    result = ja.learn(problem, JaxSystem(real_gain, jnp.zeros(2), H), budget=4, progress=False, **OPTS)
+    result = ja.learn(problem, JaxSystem(real_gain, jnp.zeros(2), H), budget=4, progress=False, solver=SOLVER)
     assert list(result.learned) == ["gain"]
     assert float(result.learned["gain"]["nominal"]) == 1.0
     np.testing.assert_allclose(result.learned["gain"]["fitted"], 1.3, rtol=1e-3)
@@ -487,5 +494,5 @@ def test_the_result_says_what_was_learned_and_a_replan_row_has_its_bias():
 
 
 def test_nothing_learnable_is_an_empty_learned_and_the_problems_model():
-    result = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=False, **OPTS)
+    result = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=False, solver=SOLVER)
     assert result.learned == {} and result.model is model

@@ -10,6 +10,7 @@ that was interrupted, so a resumed run makes no solve of a finished iteration.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import jax
@@ -19,7 +20,7 @@ import numpy as np
 from .. import ddp
 from ..core import ControlProblem, fingerprint, warn_if_float32
 from ..systems import AbstractRealSystem, RunDirectoryError, TrialRecorder
-from ._results import HISTORY_KEYS, NORMAL, RESULTS, LearningError, LearningResult, status
+from ._results import NORMAL, RESULTS, LearningError, LearningResult, history_row, status
 from ._solver import BiasCorrectedDDP, LearnState, _objective
 
 
@@ -28,64 +29,111 @@ def real_cost_function(running_cost, terminal_cost) -> Callable[[np.ndarray, np.
     return lambda xs, us: float(_objective(running_cost, terminal_cost, jnp.asarray(xs), jnp.asarray(us)))
 
 
-def _plan_treedef():
+#: The layout of ``state/state.json``'s learning state (2: the state's pytree flattened; 1, before: field by field).
+STATE_FORMAT = 2
+
+
+def _plan_template() -> ddp.Solution:
     z = jnp.zeros(())
     history = ddp.History(z, z, z, z, z, z, initial_cost=z, length=z)
-    template = ddp.Solution(xs=z, us=z, k=z, K=z, cost=z, iterations=z, result=ddp.RESULTS.successful, mu=z,
-                            grad_norm=z, history=history)
-    return jax.tree_util.tree_structure(template)
+    return ddp.Solution(xs=z, us=z, k=z, K=z, cost=z, iterations=z, result=ddp.RESULTS.successful, mu=z,
+                        grad_norm=z, history=history)
+
+
+def state_template(solver: BiasCorrectedDDP, problem: ControlProblem, rows: int) -> LearnState:
+    """A state of the structure ``solver`` makes for ``problem`` with ``rows`` history rows (placeholder values;
+    what a saved state is unflattened into)."""
+    row = history_row(0, 0.0)
+    return LearnState(iteration=0, incumbent=0, result=None, history=(row,) * rows, trials=0, plan=_plan_template(),
+                      mu=0.0, search=solver.search.init_state(), stalled=0,
+                      hooks=solver.hooks.init_state(solver.model, problem, solver.evaluation))
 
 
 def setup_fingerprint(problem: ControlProblem, solver: BiasCorrectedDDP, event_costs: dict | None = None) -> str:
-    """What a saved state belongs to: the problem's values and callables, the solver's options and the event
+    """What a saved state belongs to: the problem's values and callables, the solver's parts and the event
     penalties."""
     if not event_costs:
         return fingerprint(problem, repr(solver))
     return fingerprint(problem, repr(solver), repr(sorted(event_costs.items())))
 
 
+def _is_leaf(x) -> bool:
+    return x is None
+
+
+def _encode(leaf):
+    """A scalar leaf as tagged JSON (``None`` for an array leaf, saved in the npz)."""
+    if leaf is None:
+        return ["none", None]
+    if isinstance(leaf, (bool, np.bool_)):
+        return ["bool", bool(leaf)]
+    if isinstance(leaf, (int, np.integer)):
+        return ["int", int(leaf)]
+    if isinstance(leaf, (float, np.floating)):
+        return ["float", float(leaf) if np.isfinite(leaf) else repr(float(leaf))]
+    if isinstance(leaf, str):
+        return ["str", leaf]
+    return None
+
+
+def _decode(tagged):
+    kind, value = tagged
+    if kind == "none":
+        return None
+    if kind == "float":
+        return float(value)
+    return {"bool": bool, "int": int, "str": str}[kind](value)
+
+
 def save_state(recorder: TrialRecorder, state: LearnState, setup: str = "") -> None:
-    """Write ``state`` to the recorder's run directory (nothing without one)."""
+    """Write ``state`` to the recorder's run directory (nothing without one): its pytree flattened, the scalar
+    leaves in ``state.json``, the array leaves in ``state/plan.*.npz``."""
     if recorder.directory is None:
         return
-    leaves = jax.tree_util.tree_leaves(state.plan)
-    recorder.directory.save_arrays("plan", {f"leaf_{i}": np.asarray(a) for i, a in enumerate(leaves)})
-    fields = state._asdict()
-    fields.pop("plan")
-    fields["steps"] = list(fields["steps"])
-    fields["fitted_at"] = list(fields["fitted_at"])
-    fields["history"] = [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
-                         for row in fields["history"]]
-    recorder.directory.save_state({"learn_state": fields, "setup": setup})
+    leaves, treedef = jax.tree_util.tree_flatten(state, is_leaf=_is_leaf)
+    encoded = [_encode(leaf) for leaf in leaves]
+    recorder.directory.save_arrays("plan", {f"leaf_{i}": np.asarray(leaf) for i, (leaf, e) in
+                                            enumerate(zip(leaves, encoded)) if e is None})
+    recorder.directory.save_state({"learn_state": {"format": STATE_FORMAT, "rows": len(state.history),
+                                                   "trials": state.trials, "treedef": str(treedef),
+                                                   "leaves": encoded},
+                                   "setup": setup})
 
 
-def restore_state(recorder: TrialRecorder, setup: str = "") -> LearnState | None:
-    """The state saved in the recorder's run directory, with its finished trials taken as done (or ``None``).
+def restore_state(recorder: TrialRecorder, setup: str, *, solver: BiasCorrectedDDP,
+                  problem: ControlProblem) -> LearnState | None:
+    """The state saved in the recorder's run directory, with its finished trials taken as done (or ``None``);
+    ``solver`` and ``problem`` give its structure (:func:`state_template`).
 
     Raises:
-        RunDirectoryError: when the state was saved for another ``setup`` (:func:`setup_fingerprint`).
+        RunDirectoryError: when the state was saved for another ``setup`` (:func:`setup_fingerprint`), or by an
+            earlier version in another layout.
     """
     saved = None if recorder.directory is None else recorder.directory.load_state()
     arrays = None if saved is None else recorder.directory.load_arrays("plan")
     if saved is None or arrays is None or "learn_state" not in saved:
         return None
+    f = saved["learn_state"]
+    if not isinstance(f, dict) or f.get("format") != STATE_FORMAT:
+        raise RunDirectoryError(
+            f"{recorder.run_dir}/state/state.json holds a learning state of an earlier version of jaxrl_approx "
+            f"(format {f.get('format', 1) if isinstance(f, dict) else '?'}, this version reads {STATE_FORMAT}); "
+            "finish that run with the version that started it, or start a new run in another folder (or without "
+            "resume=True).")
     if saved.get("setup") != setup:
         raise RunDirectoryError(
             f"{recorder.run_dir} holds a run of another problem or other solver settings (its trials were run "
             "with another policy); pick another folder, or resume with the settings of that run.")
     try:
-        f = saved["learn_state"]
-        leaves = [jnp.asarray(arrays[f"leaf_{i}"]) for i in range(len(arrays))]
-        plan = jax.tree_util.tree_unflatten(_plan_treedef(), leaves)
-        history = tuple({k: (float("nan") if row[k] is None else row[k]) for k in HISTORY_KEYS} for row in f["history"])
-        state = LearnState(iteration=int(f["iteration"]), incumbent=int(f["incumbent"]), mu=float(f["mu"]),
-                           steps=tuple(float(a) for a in f["steps"]), failures=int(f["failures"]),
-                           stalled=int(f["stalled"]), result=f["result"], history=history, trials=int(f["trials"]),
-                           plan=plan, fitted_at=tuple(float(v) for v in f["fitted_at"]),
-                           replans_failed=int(f["replans_failed"]), probed=bool(f.get("probed", False)))
+        template = state_template(solver, problem, int(f["rows"]))
+        treedef = jax.tree_util.tree_structure(template, is_leaf=_is_leaf)
+        if str(treedef) != f["treedef"] or treedef.num_leaves != len(f["leaves"]):
+            raise ValueError("its structure is not the one this solver makes")
+        leaves = [jnp.asarray(arrays[f"leaf_{i}"]) if e is None else _decode(e) for i, e in enumerate(f["leaves"])]
+        state = jax.tree_util.tree_unflatten(treedef, leaves)
         if state.result is not None:
             status(state.result)  # a known status name
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise RunDirectoryError(f"{recorder.run_dir}/state/state.json does not hold a learning state this version "
                                 f"can read ({type(e).__name__}: {e}); pick another folder.") from None
     recorder.restore(state.trials)
@@ -141,8 +189,8 @@ def learn(
             start state ``(n,)`` and the initial controls ``(H, m)`` of the model
             solve (or a warm start accepted by :func:`jaxrl_approx.ddp.solve`).
         budget: real trials allowed, ``pi_0``'s included; never exceeded.
-        solver: a :class:`~jaxrl_approx.learning.BiasCorrectedDDP` (its fields
-            are the options); default built from ``options``.
+        solver: a :class:`~jaxrl_approx.learning.BiasCorrectedDDP` (its parts
+            are the options); default ``BiasCorrectedDDP()``.
         lower, upper: control box ``(m,)`` or ``(H, m)`` (second form only).
         run_dir: folder where every trial and the loop state are written as they happen.
         resume: continue the run in ``run_dir`` without repeating its trials or its finished iterations.
@@ -155,12 +203,9 @@ def learn(
             ended with that event (for example ``{"crash": 1e4}`` or a negative
             ``{"success": -100.0}``); the system must report those events
             (:class:`~jaxrl_approx.systems.TrialRecorder`).
-        **options: the solver's options by their flat names, instead of
-            ``solver``: ``method`` ("ddp" or "ilqr"), ``alphas``, ``line_search``
-            ("auto", "parallel", "sequential"), ``min_improvement``, ``patience``,
-            ``accept_only_improvements``, ``screen_in_model``, ``shrink``,
-            ``max_failures``, ``mu0``, ``mu_factor``, ``mu_max``, ``min_ratio``,
-            ``solve_options`` (see :class:`~jaxrl_approx.learning.BiasCorrectedDDP`).
+        **options: deprecated (a ``DeprecationWarning``): the solver's options by their flat names
+            (:data:`~jaxrl_approx.learning.FLAT_OPTIONS`); pass
+            ``solver=BiasCorrectedDDP.from_options(...)`` or the solver's parts instead.
 
     Returns:
         A :class:`~jaxrl_approx.LearningResult`.
@@ -188,13 +233,18 @@ def learn(
                 if isinstance(solver, ddp.AbstractDDPSolver) else "")
         raise TypeError(f"solver must be a jaxrl_approx.learning.BiasCorrectedDDP, got {type(solver).__name__}"
                         f"{hint}.")
+    if options:
+        warnings.warn(f"learn({', '.join(f'{k}=' for k in sorted(options))}...) is deprecated: pass "
+                      f"solver=BiasCorrectedDDP.from_options({', '.join(f'{k}=...' for k in sorted(options))}), or "
+                      "the parts (solver=BiasCorrectedDDP(search=LineSearch(alphas=...), ...)).", DeprecationWarning,
+                      stacklevel=2)
     solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
     recorder = TrialRecorder(real_system, real_cost_function(problem.running_cost, problem.terminal_cost), budget,
                              run_dir=run_dir, resume=resume, name="learn", progress=progress, event_costs=event_costs,
                              x0=problem.x0)
     try:
         setup = setup_fingerprint(problem, solver, recorder.event_costs)
-        state = restore_state(recorder, setup) if resume else None
+        state = restore_state(recorder, setup, solver=solver, problem=problem) if resume else None
         if state is None:
             state = solver.init(problem, recorder)
             save_state(recorder, state, setup)

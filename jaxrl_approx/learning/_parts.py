@@ -8,17 +8,31 @@ Each is a small equinox Module whose fields are its options, validated when it i
 from __future__ import annotations
 
 import abc
+import warnings
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import Policy, check_int, check_real
+from ..core import ControlProblem, Policy, Trajectory, check_int, check_real, rollout_policy, trajectory_cost
 from ..core._checks import as_bounds
+from ..core._lockstep import batchable
 from ..ddp._derivatives import grad_and_hessian
 from ..systems import Trial, TrialRecorder
+from ._bias import CorrectedDynamics, TimeVaryingBias
+from ._corrections import FirstOrderCorrection, ParameterFit
+from ._events import ModelEvents
+from ._nominal import nominal_trajectory
+from ._results import RESULTS, LearningError
+
+
+def _off(part: str, replacement: str) -> None:
+    warnings.warn(f"{part}(enabled=False) is deprecated: switch the part off with {replacement}.",
+                  DeprecationWarning, stacklevel=4)
 
 
 def check_alphas(alphas, name: str = "alphas") -> tuple[float, ...]:
@@ -103,6 +117,8 @@ class ModelScreen(eqx.Module):
     def __check_init__(self):
         check_real(self.min_ratio, "min_ratio")
         check_int(self.halvings, "model_halvings", minimum=0)
+        if not self.enabled:
+            _off("ModelScreen", "Descent(screen=None)")
 
     def grid(self, steps: tuple[float, ...]) -> tuple[float, ...]:
         if not self.enabled:
@@ -156,6 +172,10 @@ class Safeguard(eqx.Module):
     resume: bool = eqx.field(default=False, static=True)
 
     def __check_init__(self):
+        if not self.accept_only_improvements:
+            warnings.warn("Safeguard(accept_only_improvements=False) is deprecated: pass "
+                          "BiasCorrectedDDP(acceptance=Improvement(only_improvements=False)).", DeprecationWarning,
+                          stacklevel=3)
         check_real(self.repeat_tol, "repeat_tol", low=0.0)
         check_real(self.shrink, "shrink", low=0.0, high=1.0, low_open=True, high_open=True)
         check_int(self.max_failures, "max_failures", minimum=0)
@@ -278,6 +298,8 @@ class Replan(eqx.Module):
     enabled: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):
+        if not self.enabled:
+            _off("Replan", "Hooks(replan=None)")
         check_real(self.min_change, "min_change", low=0.0)
         check_real(self.backoff, "backoff", low=1.0)
         if not isinstance(self.solver, ddp.AbstractDDPSolver):
@@ -348,6 +370,8 @@ class EventProbe(eqx.Module):
     enabled: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):
+        if not self.enabled:
+            _off("EventProbe", "Hooks(probe=None)")
         check_real(self.arrived, "EventProbe.arrived", low=0.0, high=1.0, low_open=True)
         check_real(self.wait, "EventProbe.wait", low=0.0, high=1.0, high_open=True)
 
@@ -391,3 +415,501 @@ class EventProbe(eqx.Module):
         if not (bool(ok) and bool(jnp.all(jnp.isfinite(u)))):
             return None
         return Policy(us=pol.us.at[k:].set(u), xs=pol.xs, K=pol.K.at[k:].set(0.0))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The parts' states (pytrees of Python scalars; saved by flattening)
+class SearchState(NamedTuple):
+    """The line search's state: the next steps, largest first, and the failed searches in a row."""
+
+    steps: tuple
+    failures: int
+
+
+class ReplanState(NamedTuple):
+    """The re-plan's state: the learnable leaves (flattened floats) the last re-plan was solved with (the
+    model's own values before any; ``()`` when nothing is learnable), and the re-plans in a row that failed."""
+
+    fitted_at: tuple
+    failed: int
+
+
+class ProbeState(NamedTuple):
+    """The event probe's state: whether it has flown its trial (once per run)."""
+
+    probed: bool
+
+
+class HooksState(NamedTuple):
+    replan: ReplanState | None
+    probe: ProbeState | None
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Costs of model rollouts (no real trials; traced code)
+@batchable
+@eqx.filter_jit
+def _objective(running_cost, terminal_cost, xs, us):
+    return trajectory_cost(running_cost, terminal_cost, xs, us)
+
+
+def _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events=None):
+    """``(smooth, charged)``: the cost of a policy's closed-loop rollout in ``dynamics``, and that of the rollout
+    that stops where one of ``events``' tests holds (:class:`ModelEvents`), charged its penalty (the same as
+    ``smooth`` without events)."""
+    rolled = rollout_policy(dynamics, x0, policy, lower, upper)
+    smooth = trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
+    if events is None:
+        return smooth, smooth
+    stopped = rollout_policy(events.dynamics(dynamics), x0, policy, lower, upper)
+    return smooth, events.cost(stopped, trajectory_cost(running_cost, terminal_cost, stopped.xs, stopped.us))
+
+
+@batchable
+@eqx.filter_jit
+def _policy_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events=None):
+    """The charged cost of :func:`_rolled_cost` (what the real cost of the policy is predicted to be)."""
+    return _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events)[1]
+
+
+@batchable
+@eqx.filter_jit
+def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas, lower, upper, events=None):
+    """Corrected-model costs of each step size's policy, ``(smooth (k,), charged (k,))``."""
+
+    def one(alpha):
+        return _rolled_cost(corrected, running_cost, terminal_cost, x0, direction.policy(traj, alpha), lower, upper,
+                            events)
+
+    return jax.vmap(one)(alphas)
+
+
+def finite(trial: Trial) -> bool:
+    """A trial the loop can fit a bias to: finite cost and states."""
+    return bool(np.isfinite(trial.cost) and np.all(np.isfinite(trial.xs)))
+
+
+def group_cost(trials: Sequence[Trial]) -> float:
+    """The mean real cost of the trials of one policy."""
+    return float(np.mean([t.cost for t in trials]))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# plan: the model plan behind pi_0
+class Restart(eqx.Module):
+    """A plan fallback that solves again from the problem's initial controls ``us0`` with ``solver``, not from
+    where the last solve stopped (a solve that wandered into a poor basin crawls there whatever continues it)."""
+
+    solver: ddp.AbstractDDPSolver
+
+
+#: When the model solve behind ``pi_0`` stops short of convergence, it is continued from where it stopped
+#: with these in turn (Gauss–Newton first, which descends from farther away, then full DDP); when neither
+#: converges, it is solved again from the initial controls with Gauss–Newton, then continued with DDP
+#: (:class:`Restart`). A fallback runs only when everything before it did not converge.
+PLAN_FALLBACKS = (ddp.ILQR(max_iter=500), ddp.DDP(max_iter=500), Restart(ddp.ILQR(max_iter=500)),
+                  ddp.DDP(max_iter=500))
+
+
+def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver | None = None, lower=None,
+                  upper=None, fallbacks=PLAN_FALLBACKS, **solve_options) -> ddp.Solution:
+    """Steps 1-2: DDP in the problem's model, the plan behind ``pi_0``.
+
+    ``plan_in_model(problem, solver=ddp.DDP(max_iter=200))``, or with flat
+    options (``method=``, ``max_iter=``..., ``max_iter`` 200 by default), or with
+    the problem spelled out: ``plan_in_model(dynamics, running_cost,
+    terminal_cost, x0, us0, lower=..., upper=...)``. A solve that does not end
+    with ``RESULTS.successful`` is continued with each of ``fallbacks`` in
+    turn until one converges (a solver continues from where the last one
+    stopped, a :class:`Restart` starts again from ``problem.us0``); the
+    returned solution's ``result`` says how the last one ended.
+
+    Raises:
+        LearningError: if the solve produced non-finite controls (no trial is spent on them).
+    """
+    if not isinstance(problem, ControlProblem):
+        problem = ControlProblem(problem, *args, lower=lower, upper=upper)
+    if solver is None:
+        solver = ddp.options(**{"max_iter": 200, **solve_options})
+    elif solve_options:
+        raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(solve_options))}), not both.")
+    f, l, lf = problem.dynamics, problem.running_cost, problem.terminal_cost
+    sol = ddp.solve(f, l, lf, problem.x0, problem.us0, solver, lower=problem.lower, upper=problem.upper, throw=False)
+    for fallback in fallbacks:
+        if bool(sol.success):
+            break
+        restart = isinstance(fallback, Restart)
+        start = sol if bool(jnp.all(jnp.isfinite(sol.us))) and not restart else problem.us0
+        fallback = fallback.solver if restart else fallback
+        sol = ddp.solve(f, l, lf, problem.x0, start, fallback, lower=problem.lower, upper=problem.upper, throw=False)
+    if not all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.cost)):
+        raise LearningError(f"{RESULTS[RESULTS.plan_failed]} (the DDP status: {sol.result}).")
+    return sol
+
+
+def plan_policy(problem: ControlProblem, plan: ddp.Solution, feedback: ddp.AbstractDDPSolver | None = None):
+    """The policy that flies a converged model plan: its controls and states, with the feedback gains of one
+    backward pass of ``feedback`` around it (``ddp.ILQR()``: Gauss–Newton's); ``None``, or a pass that fails,
+    keeps the plan's own gains (``plan.policy``). The feed-forward is the plan's either way.
+
+    Examples:
+        >>> # pi0 = plan_policy(problem, plan_in_model(problem), ddp.ILQR())
+    """
+    if feedback is None:
+        return plan.policy
+    if not isinstance(feedback, ddp.AbstractDDPSolver):
+        raise TypeError(f"feedback must be ddp.ILQR(), ddp.DDP() or None, got {feedback!r}.")
+    d = ddp.improvement(problem.dynamics, problem.running_cost, problem.terminal_cost, (plan.xs, plan.us),
+                        solver=feedback, lower=problem.lower, upper=problem.upper, mu=0.0)
+    if not (bool(d.success) and bool(jnp.all(jnp.isfinite(d.K)))):
+        return plan.policy
+    return eqx.tree_at(lambda pol: pol.K, plan.policy, d.K)
+
+
+def _check_solver(value, name: str, optional: bool = False) -> None:
+    if (value is None and optional) or isinstance(value, ddp.AbstractDDPSolver):
+        return
+    if optional:
+        raise TypeError(f"{name} must be ddp.ILQR(), ddp.DDP() or None, got {value!r}.")
+    raise TypeError(f"{name} must be a ddp.DDP or ddp.ILQR solver, got {value!r}.")
+
+
+class Plan(eqx.Module):
+    """Steps 1-3: the model plan behind ``pi_0`` and how ``pi_0`` flies it.
+
+    Attributes:
+        solver: the DDP solver of the model plan (default full DDP, 200 iterations).
+        fallbacks: solvers that continue a plan that did not converge, in turn, or a :class:`Restart` that
+            solves again from the initial controls (default :data:`PLAN_FALLBACKS`).
+        allow_unconverged: fly ``pi_0`` even when the plan did not converge after the fallbacks (by default
+            that is a :class:`LearningError` before any trial).
+        pi0_feedback: whose feedback gains fly the plan as ``pi_0`` (:func:`plan_policy`): ``None``, the plan's
+            own; ``ddp.ILQR()``, Gauss–Newton's gains of one backward pass around it.
+        crash_feedback: when ``pi_0``'s trials end with the event ``"crash"``, fly the same plan once more with
+            the gains of this backward pass (label ``"pi0_gains"``) and keep it if it is better; ``None``: never.
+    """
+
+    solver: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=200))
+    fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
+    allow_unconverged: bool = eqx.field(default=False, static=True)
+    pi0_feedback: ddp.AbstractDDPSolver | None = None
+    crash_feedback: ddp.AbstractDDPSolver | None = eqx.field(default_factory=ddp.ILQR)
+
+    def __check_init__(self):
+        _check_solver(self.solver, "Plan.solver")
+        _check_solver(self.pi0_feedback, "pi0_feedback", optional=True)
+        _check_solver(self.crash_feedback, "crash_feedback", optional=True)
+
+    def solve(self, problem: ControlProblem) -> ddp.Solution:
+        """The model plan (with the fallbacks); a :class:`LearningError` when it did not converge and
+        :attr:`allow_unconverged` is off."""
+        plan = plan_in_model(problem, solver=self.solver, fallbacks=self.fallbacks)
+        if not bool(plan.success) and not self.allow_unconverged:
+            raise LearningError(
+                f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}), even after the "
+                f"{len(self.fallbacks)} plan fallbacks; no real trial was spent. Check the model, the costs and "
+                f"the initial controls, or pass Plan(allow_unconverged=True) to fly it anyway (its status is kept "
+                f"in model_solution.result).")
+        return plan
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# model: what the iteration corrects
+class Model(eqx.Module):
+    """The model the iteration corrects: identified, continued after a crash, corrected to first order.
+
+    Attributes:
+        fit: refit the model's learnable leaves to every trial before each iteration (:class:`ParameterFit`; by
+            default the problem's ``learnable`` leaves); ``None``: the crude model as given.
+        first_order: correct the model's Jacobians from the trials around the incumbent
+            (:class:`FirstOrderCorrection`, applied to an identified model unless ``always``); ``None``: the
+            zero-order bias alone.
+        continuation_limit: after a trial that ended early the iteration linearises around its flight continued
+            in the model, unless that continuation costs more than this multiple of the real cost; then around
+            the recorded flight itself (default ``inf``: always the continuation).
+    """
+
+    fit: ParameterFit | None = eqx.field(default_factory=ParameterFit)
+    first_order: FirstOrderCorrection | None = eqx.field(default_factory=FirstOrderCorrection)
+    continuation_limit: float = float("inf")
+
+    def __check_init__(self):
+        check_real(self.continuation_limit, "continuation_limit", low=0.0, allow_inf=True)
+
+    def identified(self, problem: ControlProblem, trials, learnable) -> tuple:
+        """``(model, values)``: the problem's model with the leaves ``learnable`` picks (the fit's own ``where``
+        first) fitted to ``trials`` (not fitted when ``trials`` is ``None``), and those leaves as a tuple of
+        floats; ``(problem.dynamics, ())`` when nothing is to be fitted."""
+        fit = self.fit
+        if fit is None or fit.picker(learnable) is None:
+            return problem.dynamics, ()
+        model = problem.dynamics if trials is None else fit.fit(problem.dynamics, trials, learnable=learnable)
+        leaves = fit.values(model, learnable=learnable)
+        return model, tuple(float(v) for leaf in leaves for v in np.ravel(np.asarray(leaf)))
+
+    def learned(self, problem: ControlProblem, model, learnable) -> dict:
+        return {} if self.fit is None else self.fit.learned(problem.dynamics, model, learnable)
+
+    def nominal(self, problem: ControlProblem, model, incumbent: Trial) -> Trajectory:
+        """What the iteration linearises around: the incumbent's flight, continued in the model after it ended
+        early, unless that continuation costs (in the model) more than ``continuation_limit`` times the real
+        flight; then the recorded (frozen) flight."""
+        traj = nominal_trajectory(model, incumbent, problem.x0, problem.lower, problem.upper)
+        if incumbent.done_at is None or not np.isfinite(incumbent.cost):
+            return traj
+        model_cost = float(_objective(problem.running_cost, problem.terminal_cost, traj.xs, traj.us))
+        if model_cost <= self.continuation_limit * abs(incumbent.cost):
+            return traj
+        return Trajectory(xs=jnp.asarray(incumbent.xs), us=jnp.asarray(incumbent.us))
+
+    def corrects_first_order(self, values: tuple) -> bool:
+        return self.first_order is not None and (self.first_order.always or bool(values))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# descent: the improvement direction in the corrected model
+#: The most backward passes one iteration tries while raising mu (whatever the factor).
+MAX_PASSES = 1024
+
+
+def default_regularisation() -> ddp.Regularisation:
+    return ddp.Regularisation(mu0=0.0, mu_min=1e-6, mu_max=1e8, factor=4.0, accelerate=False)
+
+
+class Found(eqx.Module):
+    """A direction the descent found: the backward pass, its ``mu``, the model's charged cost now, the predicted
+    cost of each screened step and the steps that passed."""
+
+    direction: ddp.Direction
+    mu: float
+    model_now: float
+    predicted_of: dict
+    candidates: list
+
+
+class Descent(eqx.Module):
+    """Step 5: the backward pass in the corrected model, screened there for free; its state is ``mu``.
+
+    Attributes:
+        method: the DDP solver whose backward pass gives the direction (:class:`~jaxrl_approx.ddp.DDP`, full
+            second order, or :class:`~jaxrl_approx.ddp.ILQR`); by default the plan's solver.
+        regularisation: the ``mu`` schedule (:class:`~jaxrl_approx.ddp.Regularisation`; default start 0,
+            floor 1e-6, cap 1e8, factor 4, not accelerated). ``mu`` rises until the pass succeeds and some
+            step passes the screen.
+        screen: the free screen in the corrected model (:class:`ModelScreen`); ``None``: fly the steps unscreened.
+    """
+
+    method: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=200))
+    regularisation: ddp.Regularisation = eqx.field(default_factory=default_regularisation)
+    screen: ModelScreen | None = eqx.field(default_factory=ModelScreen)
+
+    def __check_init__(self):
+        _check_solver(self.method, "Descent.method")
+
+    def init_state(self) -> float:
+        return float(self.regularisation.mu0)
+
+    def accepted(self, mu: float) -> float:
+        return self.regularisation.decrease(mu, 1.0)[0]
+
+    def failed(self, mu: float) -> float:
+        return self.regularisation.increase(mu, 1.0)[0]
+
+    def find(self, model_part: Model, problem: ControlProblem, trials, incumbent: Trial, linearise, values: tuple,
+             traj, zero_order: CorrectedDynamics, mu, steps, converged_below, events: ModelEvents | None = None):
+        """Step 5 with its fallbacks: ``(found, traj, bias)``; ``found`` is ``None`` when no model gives one.
+
+        ``zero_order`` is the (identified) model with the zero-order bias of ``traj``; ``linearise(model)`` makes
+        that trajectory for another model. Tried in turn: the first-order correction of ``zero_order`` (when the
+        model part corrects it); ``zero_order`` itself; and, when the identified model gives no usable direction
+        at any ``mu``, the problem's own model with its own bias (the returned ``traj`` and ``bias`` are then
+        those)."""
+        found = None
+        if model_part.corrects_first_order(values):
+            first = model_part.first_order.correct(zero_order, traj, trials, incumbent)
+            found = self.direction(problem, first, traj, mu, steps, converged_below, events)
+        if found is None:
+            found = self.direction(problem, zero_order, traj, mu, steps, converged_below, events)
+        if found is not None or not values:
+            return found, traj, zero_order.bias
+        traj = linearise(problem.dynamics)
+        bias = TimeVaryingBias.from_trajectory(problem.dynamics, traj)
+        found = self.direction(problem, CorrectedDynamics(problem.dynamics, bias), traj, mu, steps, converged_below,
+                               events)
+        return found, traj, bias
+
+    def direction(self, problem, corrected, traj, mu, steps, converged_below, events=None) -> Found | None:
+        """The backward pass in ``corrected``, screened there (no real trials): ``mu`` rises until the pass
+        succeeds and some step passes the screen, unless the expected reduction of a full step is already below
+        ``converged_below`` (a stationary point). ``None`` when ``mu`` passes ``mu_max`` first."""
+        screen = self.screen
+        grid = tuple(steps) if screen is None else screen.grid(steps)
+        alphas = jnp.asarray((0.0,) + grid, traj.us.dtype)
+        reg = self.regularisation
+        for _ in range(MAX_PASSES):
+            if mu > reg.mu_max:
+                break
+            direction = ddp.improvement(corrected, problem.running_cost, problem.terminal_cost, traj,
+                                        solver=self.method, lower=problem.lower, upper=problem.upper, mu=mu)
+            if bool(direction.success):
+                smooth, charged = (np.asarray(a) for a in _predict(
+                    corrected, problem.running_cost, problem.terminal_cost, problem.x0, direction, traj, alphas,
+                    problem.lower, problem.upper, events))
+                model_now, predicted = float(charged[0]), charged[1:]
+                predicted_of = dict(zip(grid, predicted.tolist()))
+                if screen is None:
+                    return Found(direction, mu, model_now, predicted_of, list(steps))
+                expected = np.asarray(direction.expected_reduction(alphas[1:]))
+                passing = screen.passing(grid, float(smooth[0]), smooth[1:], expected, len(steps),
+                                         charged=(model_now, predicted))
+                if passing or not float(direction.expected_reduction(1.0)) > converged_below:
+                    return Found(direction, mu, model_now, predicted_of, passing)
+            mu = reg.increase(mu, 1.0)[0]
+        return None
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# search: the step sizes and how they are flown
+class LineSearch(eqx.Module):
+    """Step 6: the step sizes flown on the real system; its state is the next steps and the failures in a row.
+
+    Attributes:
+        alphas: the step sizes, largest first (each flown is one evaluation of a policy).
+        flying: how they are flown (:class:`AutoSearch`, :class:`ParallelSearch`, :class:`SequentialSearch`).
+        safeguard: what follows a search (:class:`Safeguard`: shrink after a failure, give up, skip repeats,
+            resume).
+    """
+
+    alphas: tuple = eqx.field(default=(1.0, 0.5, 0.25), static=True, converter=check_alphas)
+    flying: AbstractRealSearch = eqx.field(default_factory=AutoSearch)
+    safeguard: Safeguard = eqx.field(default_factory=Safeguard)
+
+    def __check_init__(self):
+        if not isinstance(self.flying, AbstractRealSearch):
+            raise TypeError(f"LineSearch.flying must be AutoSearch(), ParallelSearch() or SequentialSearch(), got "
+                            f"{self.flying!r}.")
+        if not self.safeguard.accept_only_improvements:
+            raise ValueError("what is accepted is the acceptance part's: pass Safeguard() here and "
+                             "BiasCorrectedDDP(acceptance=Improvement(only_improvements=False)).")
+
+    def init_state(self) -> "SearchState":
+        return SearchState(steps=self.alphas, failures=0)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# acceptance: whether a candidate replaces the incumbent
+class AbstractAcceptance(eqx.Module):
+    """Whether a candidate's costs beat the incumbent's (both ``(R,)``; paired: flown on the same keys)."""
+
+    @abc.abstractmethod
+    def accepts(self, candidate: np.ndarray, incumbent: np.ndarray, paired: bool) -> bool:
+        """True when the candidate is to replace the incumbent."""
+
+    def improves(self, candidate: np.ndarray, incumbent: np.ndarray, paired: bool) -> bool:
+        """True when the candidate is better (a sequential search stops there; a re-plan or a probe is kept)."""
+        return self.accepts(candidate, incumbent, paired)
+
+
+class Improvement(AbstractAcceptance):
+    """One trial per policy: a candidate replaces the incumbent when its real cost is lower.
+
+    Attributes:
+        only_improvements: ``False``: the best step of a search is taken even when it is worse.
+    """
+
+    only_improvements: bool = eqx.field(default=True, static=True)
+
+    def improves(self, candidate, incumbent, paired: bool = False) -> bool:
+        return bool(np.mean(candidate) < np.mean(incumbent))
+
+    def accepts(self, candidate, incumbent, paired: bool = False) -> bool:
+        return not self.only_improvements or self.improves(candidate, incumbent, paired)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# evaluation: how often a policy is flown, and what the bias is fitted to
+class AbstractEvaluation(eqx.Module):
+    """How each policy the loop evaluates is flown, and what the iteration linearises around."""
+
+    @abc.abstractmethod
+    def first(self) -> int:
+        """Trials per policy at the start."""
+
+    def repeated(self) -> bool:
+        return False
+
+    def keys(self, recorder: TrialRecorder):
+        """The common keys ``(R, 2)`` of repeated trials on a seedable system, else ``None``."""
+        return None
+
+    def fly(self, recorder: TrialRecorder, policies: Sequence, alphas: Sequence[float], iteration: int, label: str,
+            count: int, offset: int = 0) -> list[list[Trial]]:
+        """Fly each policy ``count`` times (on common keys ``offset..offset+count-1`` where there are keys):
+        one group of trials each."""
+        keys = self.keys(recorder)
+        flat = [p for p in policies for _ in range(count)]
+        steps = [a for a in alphas for _ in range(count)]
+        all_keys = None if keys is None else [k for _ in policies for k in keys[offset:offset + count]]
+        trials = recorder.run(flat, iteration=iteration, alphas=steps, label=label, keys=all_keys)
+        return [trials[i * count:(i + 1) * count] for i in range(len(policies))]
+
+    def group(self, trials: Sequence[Trial], index: int) -> list[Trial]:
+        """The trials that evaluated the same policy as trial ``index``."""
+        return [trials[index]]
+
+    def learnable(self, problem: ControlProblem):
+        """The leaves a :class:`ParameterFit` without its own ``where`` identifies."""
+        return problem.learnable
+
+    def linearise(self, model_part: Model, problem: ControlProblem, model, group: Sequence[Trial]) -> Trajectory:
+        """The trajectory the iteration linearises around in ``model``."""
+        return model_part.nominal(problem, model, group[0])
+
+    def sequential(self, search: AbstractRealSearch, system) -> bool:
+        return search.sequential(system)
+
+    def regroup(self, recorder: TrialRecorder, cost: float, incumbent: list, accepted: list) -> tuple[list, bool]:
+        """``(accepted, retry)`` after a search: more trials of the accepted candidate or of the incumbent where
+        the evidence was thin; ``retry``: the incumbent gained trials, the search is neither a success nor a
+        failure."""
+        return accepted, False
+
+    def full(self, group: Sequence[Trial]) -> bool:
+        """Whether ``group`` has as many trials as an evaluation ever gets (only those count to the stop)."""
+        return True
+
+
+class SingleTrial(AbstractEvaluation):
+    """One real trial per policy; the bias of the incumbent's flight (the deterministic loop)."""
+
+    def first(self) -> int:
+        return 1
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# hooks: work between the steps
+class Hooks(eqx.Module):
+    """Work the loop does beside the bias-corrected step; each hook keeps its own state.
+
+    Attributes:
+        replan: after a refit that moved the learnable leaves, fly the plan of the identified model
+            (:class:`Replan`); ``None``: never.
+        probe: before a run with a rewarded event ends without any trial reaching it, fly the incumbent held at
+            the cheapest controls (:class:`EventProbe`); ``None``: never.
+    """
+
+    replan: Replan | None = eqx.field(default_factory=Replan)
+    probe: EventProbe | None = eqx.field(default_factory=EventProbe)
+
+    def __check_init__(self):
+        if self.replan is not None and not isinstance(self.replan, Replan):
+            raise TypeError(f"Hooks.replan must be a Replan or None, got {self.replan!r}.")
+        if self.probe is not None and not isinstance(self.probe, EventProbe):
+            raise TypeError(f"Hooks.probe must be an EventProbe or None, got {self.probe!r}.")
+
+    def init_state(self, model_part: Model, problem: ControlProblem, evaluation: AbstractEvaluation) -> HooksState:
+        replan = None
+        if self.replan is not None:
+            replan = ReplanState(fitted_at=model_part.identified(problem, None, evaluation.learnable(problem))[1],
+                                 failed=0)
+        return HooksState(replan=replan, probe=None if self.probe is None else ProbeState(probed=False))

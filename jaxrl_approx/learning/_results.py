@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import equinox as eqx
 import numpy as np
@@ -51,9 +52,54 @@ class LearningError(RuntimeError):
     """A learning run that failed (``throw=True``), or whose model plan failed before any trial."""
 
 
+class HistoryRow(NamedTuple):
+    """One iteration of a learning run (:attr:`LearningResult.history`).
+
+    Attributes:
+        iteration: 0 for ``pi_0``, then one per iteration.
+        real_cost: the incumbent's real cost after the iteration (the mean of its trials under repeated trials).
+        predicted_cost: corrected-model cost of the accepted step, or of the largest step when none.
+        expected_reduction: DDP's ``Delta J(1)`` (NaN for ``pi_0``, a re-plan or a probe).
+        alpha: the accepted step size (NaN if none).
+        trials: real trials used so far.
+        bias_norm: RMS bias of the corrected model (for a re-plan, the bias of the incumbent's flight in the
+            identified model it was screened in; 0 at ``pi_0``, planned in the model uncorrected).
+        mu: the regularisation after the iteration.
+        improved: whether the iteration found a better policy.
+        replanned: whether the iteration flew a re-plan.
+
+    A row also answers ``row["alpha"]`` (the field by name).
+    """
+
+    iteration: int
+    real_cost: float
+    predicted_cost: float
+    expected_reduction: float
+    alpha: float
+    trials: int
+    bias_norm: float
+    mu: float
+    improved: bool
+    replanned: bool
+
+    def __getitem__(self, key):
+        if isinstance(key, str):
+            try:
+                return getattr(self, key)
+            except AttributeError:
+                raise KeyError(key) from None
+        return tuple.__getitem__(self, key)
+
+
+def history_row(iteration, real_cost, predicted_cost=float("nan"), expected_reduction=float("nan"), alpha=float("nan"),
+                trials=0, bias_norm=0.0, mu=0.0, improved=True, replanned=False) -> HistoryRow:
+    """The one place a history row is made (types fixed: ints, floats, bools)."""
+    return HistoryRow(int(iteration), float(real_cost), float(predicted_cost), float(expected_reduction), float(alpha),
+                      int(trials), float(bias_norm), float(mu), bool(improved), bool(replanned))
+
+
 #: The keys of a history row, in order.
-HISTORY_KEYS = ("iteration", "real_cost", "predicted_cost", "expected_reduction", "alpha", "trials", "bias_norm", "mu",
-                "improved", "replanned")
+HISTORY_KEYS = HistoryRow._fields
 
 STOP_REASONS = {name: RESULTS[getattr(RESULTS, name)] for name in RESULTS._name_to_item}  # noqa: SLF001
 
@@ -68,14 +114,7 @@ class LearningResult:
         cost: its real cost.
         trajectory: its recorded real trajectory.
         trials: every real trial, in order (``pi_0`` is trial 0).
-        history: one dict per iteration: ``iteration``, ``real_cost``
-            (incumbent after the iteration), ``predicted_cost`` (corrected-model
-            cost of the accepted step, or of the largest step when none),
-            ``expected_reduction`` (DDP's ``Delta J(1)``), ``alpha`` (accepted
-            step, NaN if none), ``trials`` (used so far), ``bias_norm`` (RMS bias
-            of the corrected model: for a re-plan, the bias of the incumbent's flight in the
-            identified model it was screened in; 0 at ``pi_0``, planned in the model uncorrected),
-            ``mu``, ``improved``, ``replanned``.
+        history: one :class:`HistoryRow` per iteration.
         result: a :class:`RESULTS` item, why the run stopped.
         model_solution: the DDP solution in the approximate model (``pi_0``).
         budget: the trial budget.
@@ -91,7 +130,7 @@ class LearningResult:
     cost: float
     trajectory: Trajectory
     trials: list[Trial]
-    history: list[dict]
+    history: list[HistoryRow]
     result: RESULTS
     model_solution: ddp.Solution
     budget: int
@@ -126,4 +165,5 @@ class LearningResult:
         return trial_curve(self.trials)
 
     def history_arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.array([h[k] for h in self.history], dtype=float) for k in self.history[0]}
+        """Each :class:`HistoryRow` field as a float array over the iterations."""
+        return {k: np.array([getattr(h, k) for h in self.history], dtype=float) for k in HISTORY_KEYS}

@@ -24,441 +24,405 @@ r"""Learning with an inaccurate model as an iterative solver (Abbeel, Quigley & 
    the incumbent at the cost's cheapest controls from halfway between its arrival
    and the horizon (:class:`EventProbe`).
 
-:class:`BiasCorrectedDDP` holds the options as objects and runs the loop as
-``init`` (steps 1-3), ``step`` (one iteration of 4-7), ``terminate`` and
-``postprocess``, over a small :class:`LearnState`; :func:`~jaxrl_approx.learn`
-is the driver, and a notebook can call ``init`` and ``step`` by hand. Every
-real trial goes through the :class:`~jaxrl_approx.TrialRecorder`.
+:class:`BiasCorrectedDDP` is built from eight parts, each a small module with its
+options (and, where it has any, its own state in :class:`LearnState`): ``plan``
+(steps 1-3, :class:`Plan`), ``model`` (identification, continuation, first-order
+correction, :class:`Model`), ``descent`` (step 5, :class:`Descent`), ``search``
+(step 6, :class:`LineSearch`), ``evaluation`` (one trial per policy,
+:class:`SingleTrial`, or several, :class:`~jaxrl_approx.learning.RepeatedTrials`),
+``acceptance`` (:class:`Improvement`, or a rule about the mean under noise,
+:class:`~jaxrl_approx.learning.PairedComparison`), ``stop``
+(:class:`RelativeImprovement`) and ``hooks`` (:class:`Replan`,
+:class:`EventProbe`). It runs the one loop as ``init`` (steps 1-3), ``step`` (one
+iteration of 4-7), ``terminate`` and ``postprocess``;
+:func:`~jaxrl_approx.learn` is the driver, and a notebook can call ``init`` and
+``step`` by hand. Every real trial goes through the
+:class:`~jaxrl_approx.TrialRecorder`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, Policy, Trajectory, check_real, rollout_policy, trajectory_cost
-from ..core._lockstep import batchable
+from ..core import ControlProblem, Policy, check_real
 from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
-from ._corrections import FirstOrderCorrection, ParameterFit
 from ._events import ModelEvents, check_model_events
-from ._nominal import nominal_trajectory
-from ._parts import (
+from ._parts import (  # noqa: F401 - Restart, PLAN_FALLBACKS, plan_in_model, plan_policy and _objective live here too
+    MAX_PASSES,
+    PLAN_FALLBACKS,
+    AbstractAcceptance,
+    AbstractEvaluation,
     AbstractRealSearch,
-    AutoSearch,
-    EventProbe,
+    Descent,
+    Hooks,
+    HooksState,
+    Improvement,
+    LineSearch,
+    Model,
     ModelScreen,
+    Plan,
+    ProbeState,
     RelativeImprovement,
-    Replan,
+    ReplanState,
+    Restart,
     Safeguard,
+    SearchState,
+    SingleTrial,
+    _objective,
+    _policy_cost,
     check_alphas,
+    default_regularisation,
+    finite,
+    group_cost,
+    plan_in_model,
+    plan_policy,
     search_from_name,
 )
-from ._results import RESULTS, LearningError, LearningResult, status
+from ._results import LearningResult, history_row, status
 
 
 class LearnState(NamedTuple):
-    """The learning loop's state between iterations (a pytree; saved to the run directory).
+    """The learning loop's state between iterations (a pytree; saved to the run directory by flattening it).
 
     Attributes:
         iteration: iterations finished (0 after ``init``).
-        incumbent: index of the incumbent trial (the best accepted policy).
-        mu: regularisation of the corrected-model backward pass.
-        steps: step sizes for the next line search, largest first.
-        failures: failed line searches in a row.
-        stalled: accepted steps in a row that gained less than the stop rule's threshold.
+        incumbent: index of the incumbent trial (the best accepted policy; the first of its trials).
         result: the status name once the run has stopped, else ``None``.
-        history: one row (a dict) per iteration, as in :class:`LearningResult`.
+        history: one :class:`~jaxrl_approx.learning.HistoryRow` per iteration.
         trials: trials recorded when this state was made.
-        plan: the DDP solution in the approximate model behind ``pi_0``.
-        fitted_at: the learnable leaves (flattened floats) the last re-plan was solved with, the model's
-            own values before any; ``()`` when nothing is learnable.
-        replans_failed: re-plans in a row that did not improve the real cost.
-        probed: whether the :class:`EventProbe` has flown its trial (once per run).
+        plan: the DDP solution in the approximate model behind ``pi_0`` (the plan part's state).
+        mu: the regularisation of the corrected-model backward pass (the descent's state).
+        search: the line search's state (:class:`SearchState`: the next steps, the failures in a row).
+        stalled: accepted steps in a row that gained less than the stop rule's threshold (the stop rule's state).
+        hooks: the hooks' states (:class:`HooksState`; ``None`` for a hook that is off).
     """
 
     iteration: int
     incumbent: int
-    mu: float
-    steps: tuple
-    failures: int
-    stalled: int
     result: str | None
     history: tuple
     trials: int
     plan: ddp.Solution
-    fitted_at: tuple = ()
-    replans_failed: int = 0
-    probed: bool = False
+    mu: float
+    search: SearchState
+    stalled: int
+    hooks: HooksState
+
+    @property
+    def steps(self) -> tuple:
+        return self.search.steps
+
+    @property
+    def failures(self) -> int:
+        return self.search.failures
+
+    @property
+    def fitted_at(self) -> tuple:
+        return () if self.hooks.replan is None else self.hooks.replan.fitted_at
+
+    @property
+    def replans_failed(self) -> int:
+        return 0 if self.hooks.replan is None else self.hooks.replan.failed
+
+    @property
+    def probed(self) -> bool:
+        return self.hooks.probe is not None and self.hooks.probe.probed
 
 
 #: The stops with trials left at which the :class:`EventProbe` flies its trial first.
 PROBED_STOPS = ("converged", "line_search_failed", "regularisation_exhausted")
 
-
-class _Found(NamedTuple):
-    direction: ddp.Direction
-    mu: float
-    model_now: float
-    predicted_of: dict
-    candidates: list
-
-
-@batchable
-@eqx.filter_jit
-def _objective(running_cost, terminal_cost, xs, us):
-    return trajectory_cost(running_cost, terminal_cost, xs, us)
-
-
-def _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events=None):
-    """``(smooth, charged)``: the cost of a policy's closed-loop rollout in ``dynamics`` (no real trial; traced
-    code), and that of the rollout that stops where one of ``events``' tests holds (:class:`ModelEvents`),
-    charged its penalty, as the real trial and its cost would be (the same as ``smooth`` without events)."""
-    rolled = rollout_policy(dynamics, x0, policy, lower, upper)
-    smooth = trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
-    if events is None:
-        return smooth, smooth
-    stopped = rollout_policy(events.dynamics(dynamics), x0, policy, lower, upper)
-    return smooth, events.cost(stopped, trajectory_cost(running_cost, terminal_cost, stopped.xs, stopped.us))
+#: The constructor keywords of the solver before it was built from parts, and where each went.
+LEGACY_KEYWORDS = {
+    "alphas": "search=LineSearch(alphas=...)",
+    "search": "search=LineSearch(flying=...)",
+    "screen": "descent=Descent(screen=...)",
+    "safeguard": "search=LineSearch(safeguard=...) (accept_only_improvements: acceptance=Improvement(...))",
+    "regularisation": "descent=Descent(regularisation=...)",
+    "parameter_fit": "model=Model(fit=...)",
+    "replan": "hooks=Hooks(replan=...)",
+    "first_order": "model=Model(first_order=...)",
+    "continuation_limit": "model=Model(continuation_limit=...)",
+    "plan_fallbacks": "plan=Plan(fallbacks=...)",
+    "allow_unconverged_plan": "plan=Plan(allow_unconverged=...)",
+    "pi0_feedback": "plan=Plan(pi0_feedback=...)",
+    "crash_feedback": "plan=Plan(crash_feedback=...)",
+    "probe": "hooks=Hooks(probe=...)",
+    "noise": "NoiseAware(...).apply(solver), or evaluation=RepeatedTrials(...) and acceptance=PairedComparison()",
+}
 
 
-@batchable
-@eqx.filter_jit
-def _policy_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events=None):
-    """The charged cost of :func:`_rolled_cost` (what the real cost of the policy is predicted to be)."""
-    return _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events)[1]
+def _costs(trials) -> np.ndarray:
+    return np.array([t.cost for t in trials], float)
 
 
-@batchable
-@eqx.filter_jit
-def _predict(corrected, running_cost, terminal_cost, x0, direction, traj, alphas, lower, upper, events=None):
-    """Corrected-model costs of each step size's policy, ``(smooth (k,), charged (k,))`` (no real trials)."""
-
-    def one(alpha):
-        return _rolled_cost(corrected, running_cost, terminal_cost, x0, direction.policy(traj, alpha), lower, upper,
-                            events)
-
-    return jax.vmap(one)(alphas)
-
-
-class Restart(eqx.Module):
-    """A plan fallback that solves again from the problem's initial controls ``us0`` with ``solver``, not
-    from where the last solve stopped.
-
-    A solve that wandered into a poor basin crawls there whatever continues it: on the lunar lander of
-    ``benchmarks/third_party.py`` (settle cost, reset seed 18) full DDP from the hover guess (initial cost
-    1.3e5) raised ``mu`` to 1.8e7 at once, flipped the lander over (|theta| 5.7 rad) and was still descending
-    at cost 328 after DDP 200, iLQR 500 and DDP 500; iLQR from the hover guess converges in 70 iterations at
-    cost 26.2 (Gauss–Newton's ``Q_uu`` is positive definite from any start, so it descends straight from far
-    away)."""
-
-    solver: ddp.AbstractDDPSolver
-
-
-#: When the model solve behind ``pi_0`` stops short of convergence, it is continued from where it stopped
-#: with these in turn (Gauss–Newton first, which descends from farther away, then full DDP); when neither
-#: converges, it is solved again from the initial controls with Gauss–Newton, then continued with DDP
-#: (:class:`Restart`). A fallback runs only when everything before it did not converge, so a plan that
-#: converged with a shorter chain is the same with this one.
-PLAN_FALLBACKS = (ddp.ILQR(max_iter=500), ddp.DDP(max_iter=500), Restart(ddp.ILQR(max_iter=500)),
-                  ddp.DDP(max_iter=500))
-
-
-def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver | None = None, lower=None,
-                  upper=None, fallbacks=PLAN_FALLBACKS, **solve_options) -> ddp.Solution:
-    """Steps 1-2: DDP in the problem's model, the plan behind ``pi_0``.
-
-    ``plan_in_model(problem, solver=ddp.DDP(max_iter=200))``, or with flat
-    options (``method=``, ``max_iter=``..., ``max_iter`` 200 by default), or with
-    the problem spelled out: ``plan_in_model(dynamics, running_cost,
-    terminal_cost, x0, us0, lower=..., upper=...)``. A solve that does not end
-    with ``RESULTS.successful`` is continued with each of ``fallbacks`` in
-    turn until one converges (a solver continues from where the last one
-    stopped, a :class:`Restart` starts again from ``problem.us0``); the
-    returned solution's ``result`` says how the last one ended.
-
-    Raises:
-        LearningError: if the solve produced non-finite controls (no trial is spent on them).
-    """
-    if not isinstance(problem, ControlProblem):
-        problem = ControlProblem(problem, *args, lower=lower, upper=upper)
-    if solver is None:
-        solver = ddp.options(**{"max_iter": 200, **solve_options})
-    elif solve_options:
-        raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(solve_options))}), not both.")
-    f, l, lf = problem.dynamics, problem.running_cost, problem.terminal_cost
-    sol = ddp.solve(f, l, lf, problem.x0, problem.us0, solver, lower=problem.lower, upper=problem.upper, throw=False)
-    for fallback in fallbacks:
-        if bool(sol.success):
-            break
-        restart = isinstance(fallback, Restart)
-        start = sol if bool(jnp.all(jnp.isfinite(sol.us))) and not restart else problem.us0
-        fallback = fallback.solver if restart else fallback
-        sol = ddp.solve(f, l, lf, problem.x0, start, fallback, lower=problem.lower, upper=problem.upper, throw=False)
-    if not all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.cost)):
-        raise LearningError(f"{RESULTS[RESULTS.plan_failed]} (the DDP status: {sol.result}).")
-    return sol
-
-
-def plan_policy(problem: ControlProblem, plan: ddp.Solution, feedback: ddp.AbstractDDPSolver | None = None):
-    """The policy that flies a converged model plan: its controls and states, with the feedback gains of one
-    backward pass of ``feedback`` around it (``ddp.ILQR()``: Gauss–Newton's); ``None`` (the learning loop's
-    default for ``pi_0``), or a pass that fails, keeps the plan's own gains (``plan.policy``).
-
-    The feed-forward is the plan's either way (a pass at a converged plan steps by ``k ~ 0``, and none is
-    taken). Only the gains differ: full DDP's include the model's second derivatives weighted by the
-    value gradient, Gauss–Newton's are the time-varying LQR of the model linearised along the plan.
-
-    Examples:
-        >>> # pi0 = plan_policy(problem, plan_in_model(problem), ddp.ILQR())
-    """
-    if feedback is None:
-        return plan.policy
-    if not isinstance(feedback, ddp.AbstractDDPSolver):
-        raise TypeError(f"feedback must be ddp.ILQR(), ddp.DDP() or None, got {feedback!r}.")
-    d = ddp.improvement(problem.dynamics, problem.running_cost, problem.terminal_cost, (plan.xs, plan.us),
-                        solver=feedback, lower=problem.lower, upper=problem.upper, mu=0.0)
-    if not (bool(d.success) and bool(jnp.all(jnp.isfinite(d.K)))):
-        return plan.policy
-    return eqx.tree_at(lambda pol: pol.K, plan.policy, d.K)
-
-
-def _finite(trial: Trial) -> bool:
-    """A trial the loop can fit a bias to: finite cost and states."""
-    return bool(np.isfinite(trial.cost) and np.all(np.isfinite(trial.xs)))
-
-
-#: The most backward passes one iteration tries while raising mu (whatever the factor).
-MAX_PASSES = 1024
-
-
-def _regularisation():
-    return ddp.Regularisation(mu0=0.0, mu_min=1e-6, mu_max=1e8, factor=4.0, accelerate=False)
+def _replace(part, **changes):
+    return dataclasses.replace(part, **changes)
 
 
 class BiasCorrectedDDP(eqx.Module):
-    """The learning solver: bias-corrected DDP with a line search on the real system.
+    """The learning solver: bias-corrected DDP with a line search on the real system, built from parts.
 
     Attributes:
-        plan: the DDP solver of the model plan (:class:`~jaxrl_approx.ddp.DDP`,
-            full second order, the default, with ``max_iter`` 200; or
-            :class:`~jaxrl_approx.ddp.ILQR`); the backward passes of the learning
-            iterations use the same method. Both converge to the same plan; its
-            feedback gains, ``pi_0``'s, differ. With iLQR instead (everything else
-            the default) the 22-point sweep and 16-point grid still reach 1.02x the
-            oracle everywhere and the unseen crafts gain one (24/24 on the default
-            draw); the thesis's bias-only method falls from 10 to 5 of 22; on the
-            lunar lander of ``benchmarks/third_party.py`` (reset seeds 0-59 in wind
-            with the landing reward, 0-39 calm) the learned policy landed on 58 of
-            60 seeds in wind against 55 with DDP, but on 36 of 40 calm ``settle``
-            seeds against 39 and 28 of 40 ``pad_reward`` seeds against 32.
-        alphas: the step sizes of a line search, largest first (each flown is one real trial).
-        search: how they are flown (:class:`AutoSearch`, :class:`ParallelSearch`, :class:`SequentialSearch`).
-        screen: the free screen in the corrected model (:class:`ModelScreen`); its rollouts stop and are
-            charged at the problem's event tests (``ControlProblem(events=...)``, :class:`ModelEvents`).
-        safeguard: acceptance and what follows a failed search (:class:`Safeguard`).
+        plan: the model plan behind ``pi_0`` and how it is flown (:class:`Plan`).
+        model: the model the iteration corrects (:class:`Model`: parameter fit, continuation after a crash,
+            first-order correction).
+        descent: the backward pass, its ``mu`` schedule and the free screen in the corrected model
+            (:class:`Descent`).
+        search: the step sizes, how they are flown and what follows a search (:class:`LineSearch`).
+        evaluation: how often each policy is flown and what the bias is fitted to (:class:`SingleTrial`; on a
+            noisy system :class:`~jaxrl_approx.learning.RepeatedTrials`).
+        acceptance: whether a candidate replaces the incumbent (:class:`Improvement`; on a noisy system
+            :class:`~jaxrl_approx.learning.PairedComparison` or :class:`~jaxrl_approx.learning.WelchTest`).
         stop: the stop rule (:class:`RelativeImprovement`).
-        parameter_fit: refit the model's learnable leaves to every trial before each
-            iteration (:class:`ParameterFit`; by default the problem's ``learnable`` leaves, nothing
-            when it has none); ``None``: the crude model as given. When the fitted model gives no
-            usable direction at any ``mu``, the iteration takes it in the problem's own model (on a wide
-            draw of crafts a fit from one crashed flight put the inertia at 1.0, true 0.19, and the run
-            stopped at pi0 with ``regularisation_exhausted``; from the crude model it ended at 0.993x the
-            three-start oracle).
-        replan: after a refit that moved the leaves, fly the plan of the identified model
-            once (:class:`Replan`).
-        first_order: correct the model's Jacobians from the trials around the incumbent
-            (:class:`FirstOrderCorrection`, the default: applied to an identified model only);
-            ``None``: the zero-order bias alone.
-        continuation_limit: after a trial that ended early, the loop linearises
-            around its flight continued in the model, unless that continuation
-            costs more than this multiple of the real cost; then around the
-            recorded flight itself. Default ``inf`` (always the continuation):
-            over eight sweep points with a crashed incumbent, a limit of 2 helped
-            at one (gravity error 5 %: 35x to 21x the oracle) and hurt at one
-            (true inertia 0.5: 3.6x to 17x), so it is not on by default.
-        plan_fallbacks: solvers that continue a model plan that did not converge,
-            in turn, or a :class:`Restart` that solves again from the initial controls (default
-            :data:`PLAN_FALLBACKS`: iLQR, then DDP, then iLQR from the initial controls, then DDP;
-            500 iterations each).
-        allow_unconverged_plan: fly ``pi_0`` even when the model solve did not
-            converge (after the fallbacks); by
-            default that is a :class:`LearningError` before any trial.
-        pi0_feedback: whose feedback gains fly the converged plan as ``pi_0``
-            (:func:`plan_policy`): ``None`` (default), the plan's own full second-order
-            gains; ``ddp.ILQR()``, the Gauss–Newton gains of one backward pass around
-            the plan (the time-varying LQR of the model linearised along it). The plan
-            is the same either way; the gains decide how ``pi_0`` reacts when the real
-            flight leaves it. Gauss–Newton's landed the lunar lander in wind where the
-            plan's own saturated the side engine and tipped it over (learned landings,
-            reset seeds 0-59 with the landing reward: 58 against 55), but the default
-            scenario without learnable leaves ended at 1.0217x the oracle in 30 trials
-            (plan's gains: 1.0013x), calm landings without a reward fell (60 seeds: 55
-            against 58) and noise-aware learning in still air ended at 1.024x (1.001x);
-            ``benchmarks/README.md`` has the whole measurement.
-        crash_feedback: when ``pi_0``'s trial ends with the event ``"crash"``, fly the
-            same plan once more with the gains of this backward pass around it
-            (:func:`plan_policy`; default ``ddp.ILQR()``, Gauss–Newton's; a ``"pi0_gains"``
-            trial of iteration 0) and keep the cheaper flight as the incumbent (both are
-            fitted); ``None``: never. On the lunar lander in wind, where full DDP's gains
-            saturate the side engine and tip the lander over, the second flight landed
-            seeds 6, 27 and 44 (learned landings in wind with the landing reward, reset
-            seeds 0-59: 58 against 55 without it). On the craft, whose crashes come from
-            the model's error, it crashed too and was not kept; the sweep's learned costs
-            moved in the sixth digit (the second crash is fitted too) at one trial more
-            (median trials to 1.02x the oracle: 3 against 2). Not in :class:`NoiseAware`.
-        probe: before a run with a rewarded event (``event_costs`` with a negative entry) ends without
-            any trial reaching it, fly the incumbent once more with its controls held at the running cost's
-            cheapest after it had arrived (:meth:`EventProbe.held_from`); ``None``: never. Never due on the
-            craft (no rewarded event). Not in :class:`NoiseAware`.
-        regularisation: the ``mu`` schedule of the corrected-model backward pass
-            (a :class:`~jaxrl_approx.ddp.Regularisation`; default start 0, floor 1e-6,
-            cap 1e8, factor 4, not accelerated).
-        noise: on a noisy real system, :class:`~jaxrl_approx.learning.NoiseAware` (several trials per
-            policy, the bias from their average, paired or statistical acceptance) runs ``init`` and
-            ``step`` instead; ``None`` (default): one trial per policy, as above.
+        hooks: the re-plan and the event probe (:class:`Hooks`; a hook set to ``None`` is off).
+
+    A part that can be off is off when it is ``None`` (``Descent(screen=None)``, ``Model(fit=None)``,
+    ``Hooks(replan=None)``...). The constructor keywords of the flat solver (``alphas=``, ``search=`` with a
+    search object, ``safeguard=``, ``parameter_fit=``, ``replan=``, ``noise=``...) still work and warn with
+    their replacement (:data:`LEGACY_KEYWORDS`); ``plan=`` with a DDP solver sets the plan's and the
+    descent's method.
 
     Examples:
-        >>> from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch
-        >>> solver = BiasCorrectedDDP(search=SequentialSearch(), alphas=(1.0, 0.5))
-        >>> solver.alphas, type(solver.search).__name__
+        >>> from jaxrl_approx.learning import BiasCorrectedDDP, LineSearch, SequentialSearch
+        >>> solver = BiasCorrectedDDP(search=LineSearch(alphas=(1.0, 0.5), flying=SequentialSearch()))
+        >>> solver.search.alphas, type(solver.search.flying).__name__
         ((1.0, 0.5), 'SequentialSearch')
     """
 
-    plan: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=200))
-    alphas: tuple = eqx.field(default=(1.0, 0.5, 0.25), static=True, converter=check_alphas)
-    search: AbstractRealSearch = eqx.field(default_factory=AutoSearch)
-    screen: ModelScreen = eqx.field(default_factory=ModelScreen)
-    safeguard: Safeguard = eqx.field(default_factory=Safeguard)
-    stop: RelativeImprovement = eqx.field(default_factory=RelativeImprovement)
-    regularisation: ddp.Regularisation = eqx.field(default_factory=_regularisation)
-    parameter_fit: ParameterFit | None = eqx.field(default_factory=ParameterFit)
-    replan: Replan = eqx.field(default_factory=Replan)
-    first_order: FirstOrderCorrection | None = eqx.field(default_factory=FirstOrderCorrection)
-    continuation_limit: float = float("inf")
-    plan_fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
-    allow_unconverged_plan: bool = eqx.field(default=False, static=True)
-    pi0_feedback: ddp.AbstractDDPSolver | None = None
-    crash_feedback: ddp.AbstractDDPSolver | None = eqx.field(default_factory=ddp.ILQR)
-    probe: EventProbe | None = EventProbe()
-    noise: object = None  # a NoiseAware (learning/_noise.py), or None
+    plan: Plan
+    model: Model
+    descent: Descent
+    search: LineSearch
+    evaluation: AbstractEvaluation
+    acceptance: AbstractAcceptance
+    stop: RelativeImprovement
+    hooks: Hooks
+
+    def __init__(self, plan: Plan | None = None, model: Model | None = None, descent: Descent | None = None,
+                 search: LineSearch | None = None, evaluation: AbstractEvaluation | None = None,
+                 acceptance: AbstractAcceptance | None = None, stop: RelativeImprovement | None = None,
+                 hooks: Hooks | None = None, **legacy):
+        """Each part defaults to its own default (``None`` here means the default part, not off)."""
+        unknown = sorted(set(legacy) - set(LEGACY_KEYWORDS))
+        if unknown:
+            raise TypeError(f"BiasCorrectedDDP got unknown keyword(s) {', '.join(unknown)}; its parts are plan, "
+                            "model, descent, search, evaluation, acceptance, stop and hooks.")
+        method = None
+        if plan is not None and not isinstance(plan, Plan):
+            if not isinstance(plan, ddp.AbstractDDPSolver):
+                raise TypeError(f"plan must be a Plan(...) (or a ddp.DDP or ddp.ILQR solver), got {plan!r}.")
+            _deprecated("plan", "plan=Plan(solver=...) and descent=Descent(method=...)")
+            method, plan = plan, Plan(solver=plan)
+        if search is not None and not isinstance(search, LineSearch):
+            if not isinstance(search, AbstractRealSearch):
+                raise TypeError(f"search must be a LineSearch(...), got {search!r}.")
+            legacy["search"] = search
+            search = None
+        plan = Plan() if plan is None else plan
+        model = Model() if model is None else model
+        descent = Descent(method=plan.solver) if descent is None else descent
+        search = LineSearch() if search is None else search
+        evaluation = SingleTrial() if evaluation is None else evaluation
+        acceptance = Improvement() if acceptance is None else acceptance
+        stop = RelativeImprovement() if stop is None else stop
+        hooks = Hooks() if hooks is None else hooks
+        if method is not None:
+            descent = _replace(descent, method=method)
+        for name, value in legacy.items():
+            _deprecated(name, LEGACY_KEYWORDS[name])
+            if name == "alphas":
+                search = _replace(search, alphas=value)
+            elif name == "search":
+                search = _replace(search, flying=value)
+            elif name == "screen":
+                descent = _replace(descent, screen=None if value is None or not value.enabled else value)
+            elif name == "safeguard":
+                if not value.accept_only_improvements:
+                    acceptance = Improvement(only_improvements=False)
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", DeprecationWarning)
+                        value = _replace(value, accept_only_improvements=True)
+                search = _replace(search, safeguard=value)
+            elif name == "regularisation":
+                descent = _replace(descent, regularisation=value)
+            elif name == "parameter_fit":
+                model = _replace(model, fit=value)
+            elif name == "first_order":
+                model = _replace(model, first_order=value)
+            elif name == "continuation_limit":
+                model = _replace(model, continuation_limit=value)
+            elif name == "replan":
+                hooks = _replace(hooks, replan=None if value is None or not value.enabled else value)
+            elif name == "probe":
+                hooks = _replace(hooks, probe=None if value is None or not value.enabled else value)
+            elif name == "plan_fallbacks":
+                plan = _replace(plan, fallbacks=value)
+            elif name == "allow_unconverged_plan":
+                plan = _replace(plan, allow_unconverged=bool(value))
+            elif name in ("pi0_feedback", "crash_feedback"):
+                plan = _replace(plan, **{name: value})
+            elif name == "noise" and value is not None:
+                evaluation, acceptance = value.evaluation(), value.rule()
+        self.plan, self.model, self.descent, self.search = plan, model, descent, search
+        self.evaluation, self.acceptance, self.stop, self.hooks = evaluation, acceptance, stop, hooks
 
     def __check_init__(self):
-        check_real(self.continuation_limit, "continuation_limit", low=0.0, allow_inf=True)
-        if not isinstance(self.plan, ddp.AbstractDDPSolver):
-            raise TypeError(f"plan must be a ddp.DDP or ddp.ILQR solver, got {self.plan!r}.")
-        for name in ("pi0_feedback", "crash_feedback"):
-            value = getattr(self, name)
-            if value is not None and not isinstance(value, ddp.AbstractDDPSolver):
-                raise TypeError(f"{name} must be ddp.ILQR(), ddp.DDP() or None, got {value!r}.")
+        for name, kind in (("plan", Plan), ("model", Model), ("descent", Descent), ("search", LineSearch),
+                           ("evaluation", AbstractEvaluation), ("acceptance", AbstractAcceptance),
+                           ("stop", RelativeImprovement), ("hooks", Hooks)):
+            if not isinstance(getattr(self, name), kind):
+                raise TypeError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}.")
+        for name, part in (("descent.screen", self.descent.screen), ("hooks.replan", self.hooks.replan),
+                           ("hooks.probe", self.hooks.probe)):
+            if part is not None and not part.enabled:
+                raise ValueError(f"{name} is switched off with None, not enabled=False.")
+
+    def replace(self, **parts) -> BiasCorrectedDDP:
+        """The solver with some parts replaced (``solver.replace(search=LineSearch(alphas=(1.0,)))``)."""
+        return dataclasses.replace(self, **parts)
 
     # -- the solver interface ------------------------------------------------
     def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
-        """Steps 1-3: plan in the model and fly ``pi_0`` (one real trial; a second after a crash,
-        :attr:`crash_feedback`)."""
+        """Steps 1-3: plan in the model and fly ``pi_0`` (its first evaluation; once more with other gains
+        after a crash, :attr:`Plan.crash_feedback`)."""
         check_model_events(problem, recorder.system)
-        if self.noise is not None:  # noise-aware learning (learning/_noise.py)
-            return self.noise.init(self, problem, recorder)
-        plan = plan_in_model(problem, solver=self.plan, fallbacks=self.plan_fallbacks)
-        if not bool(plan.success) and not self.allow_unconverged_plan:
-            raise LearningError(
-                f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}), even after the "
-                f"{len(self.plan_fallbacks)} plan fallbacks; no real trial was spent. Check the model, the costs and "
-                f"the initial controls, or pass allow_unconverged_plan=True to fly it anyway (its status is kept "
-                f"in model_solution.result).")
-        (pi0,) = recorder.run([plan_policy(problem, plan, self.pi0_feedback)], iteration=0, label="pi0")
-        recorder.mark_accepted(pi0)
-        if pi0.event == "crash" and self.crash_feedback is not None and recorder.remaining > 0:
+        plan = self.plan.solve(problem)
+        ev = self.evaluation
+        count = ev.first()
+        (group,) = ev.fly(recorder, [plan_policy(problem, plan, self.plan.pi0_feedback)], [float("nan")], 0, "pi0",
+                          count)
+        for t in group:
+            recorder.mark_accepted(t)
+        crash = self.plan.crash_feedback
+        if any(t.event == "crash" for t in group) and crash is not None and recorder.remaining >= count:
             # not when it would fly pi_0 again (the same gains, or a pass that fell back to the plan's own)
-            _, again = self.safeguard.unflown([1.0], [plan_policy(problem, plan, self.crash_feedback)], [pi0.policy])
+            _, again = self.search.safeguard.unflown([1.0], [plan_policy(problem, plan, crash)], [group[0].policy])
             if again:
-                (other,) = recorder.run(again, iteration=0, label="pi0_gains")
-                if other.cost < pi0.cost:
-                    recorder.mark_accepted(other)
-                    pi0 = other
-        row = dict(iteration=0, real_cost=pi0.cost, predicted_cost=float(plan.cost), expected_reduction=float("nan"),
-                   alpha=float("nan"), trials=recorder.used, bias_norm=0.0,
-                   mu=float(self.regularisation.mu0), improved=True, replanned=False)
-        return LearnState(iteration=0, incumbent=pi0.index, mu=float(self.regularisation.mu0), steps=self.alphas,
-                          failures=0, stalled=0, result=None if _finite(pi0) else "nonfinite_trial", history=(row,),
-                          trials=recorder.used, plan=plan,
-                          fitted_at=self._identified(problem, None, problem.learnable)[1])
+                (other,) = ev.fly(recorder, again, [float("nan")], 0, "pi0_gains", count)
+                if self.acceptance.improves(_costs(other), _costs(group), ev.keys(recorder) is not None):
+                    for t in other:
+                        recorder.mark_accepted(t)
+                    group = other
+        mu = self.descent.init_state()
+        row = history_row(0, group_cost(group), predicted_cost=float(plan.cost), trials=recorder.used, bias_norm=0.0,
+                          mu=mu, improved=True, replanned=False)
+        return LearnState(iteration=0, incumbent=group[0].index,
+                          result=None if all(finite(t) for t in group) else "nonfinite_trial", history=(row,),
+                          trials=recorder.used, plan=plan, mu=mu, search=self.search.init_state(), stalled=0,
+                          hooks=self.hooks.init_state(self.model, problem, ev))
 
     def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
         """One iteration: bias, direction (screened in the model), real line search, safeguards.
 
         The returned state counts every trial recorded so far (:attr:`LearnState.trials`), whichever way the
-        iteration ended: a resume restores exactly that many (a re-plan flown and rejected with no budget left
-        for the line search is one of them)."""
-        if self.noise is not None:  # noise-aware learning (learning/_noise.py)
-            new = self.noise.step(self, problem, recorder, state)
-        else:
-            new = self._step(problem, recorder, state)
-        return new._replace(trials=recorder.used)
+        iteration ended: a resume restores exactly that many."""
+        return self._step(problem, recorder, state)._replace(trials=recorder.used)
 
     def _step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
-        if recorder.remaining <= 0:
+        group = self.evaluation.group(recorder.trials, state.incumbent)
+        count = len(group)
+        if recorder.remaining < count:
             return state._replace(result="budget")
-        incumbent = recorder.trials[state.incumbent]
-        if not _finite(incumbent):
+        if not all(finite(t) for t in group):
             return state._replace(result="nonfinite_trial")
-        reserve = int(self._probe_due(recorder, state))  # the event probe keeps the last trial
-        if reserve and recorder.remaining == 1:
+        reserve = count if self._probe_due(recorder, state) else 0  # the event probe keeps the last evaluation
+        if reserve and recorder.remaining < count + reserve:
             return self._probe(problem, recorder, state, result=None)
-        new = self._iterate(problem, recorder, state, incumbent, reserve)
-        if self._probe_due(recorder, new) and (new.result in PROBED_STOPS or recorder.remaining == 1):
+        new = self._iterate(problem, recorder, state, group, reserve)
+        if self._probe_due(recorder, new) and (
+                new.result in PROBED_STOPS
+                or recorder.remaining < 2 * len(self.evaluation.group(recorder.trials, new.incumbent))):
             return self._probe(problem, recorder, new, result=new.result)  # about to stop without the event
         return new
 
-    def _iterate(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState, incumbent: Trial,
+    def _iterate(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState, group: list,
                  reserve: int = 0) -> LearnState:
         """Steps 4-7 once: re-plan or bias-corrected direction, line search, safeguards, stop rule; the line
         search leaves ``reserve`` trials of the budget unflown."""
-        model, values = self._identified(problem, recorder.trials, problem.learnable)
-        traj = self.nominal(problem, model, incumbent)
-        bias = TimeVaryingBias.from_trajectory(model, traj)
-        zero_order = CorrectedDynamics(model, bias)
+        ev, incumbent, count = self.evaluation, group[0], len(group)
+        cost = group_cost(group)
+        model, values = self.model.identified(problem, recorder.trials, ev.learnable(problem))
+
+        def linearise(m):
+            return ev.linearise(self.model, problem, m, group)
+
+        traj = linearise(model)
+        zero_order = CorrectedDynamics(model, TimeVaryingBias.from_trajectory(model, traj))
         events = ModelEvents.of(problem, recorder.event_costs)
-        if self.replan.due(values, state.fitted_at, state.replans_failed):
-            state, accepted = self._replan(problem, recorder, state, incumbent, model, values, zero_order, traj,
-                                           events)
+        replan = self.hooks.replan
+        if replan is not None and replan.due(values, state.hooks.replan.fitted_at, state.hooks.replan.failed):
+            state, accepted = self._replan(problem, recorder, state, group, model, values, zero_order, traj, events)
             if accepted:
                 return state
-            if recorder.remaining <= reserve:  # none left for the line search (the probe's, when reserved)
-                return state if recorder.remaining > 0 else state._replace(result="budget")
-        threshold = self.stop.threshold(incumbent.cost)
-        found, traj, bias = self.find(problem, recorder.trials, incumbent,
-                                      lambda m: self.nominal(problem, m, incumbent), values, traj, zero_order,
-                                      state.mu, state.steps, threshold, events=events)
+            if recorder.remaining < count + reserve:  # none left for the line search (the probe's, when reserved)
+                return state if recorder.remaining >= count else state._replace(result="budget")
+        threshold = self.stop.threshold(cost)
+        found, traj, bias = self.descent.find(self.model, problem, recorder.trials, incumbent, linearise, values,
+                                              traj, zero_order, state.mu, state.search.steps, threshold, events)
         if found is None:
             return state._replace(result="regularisation_exhausted")
         if float(found.direction.expected_reduction(1.0)) <= threshold:
             return state._replace(result="converged")  # the corrected model predicts less than epsilon to gain
         iteration = state.iteration + 1
+        safeguard = self.search.safeguard
         flown = [t.policy for t in recorder.trials[incumbent.index + 1:]]
-        candidates, policies = self.safeguard.unflown(
+        candidates, policies = safeguard.unflown(
             found.candidates, [found.direction.policy(traj, a) for a in found.candidates], flown)
-        candidates, policies = candidates[: recorder.remaining - reserve], policies[: recorder.remaining - reserve]
-        trials: list[Trial] = []
-        if candidates:
-            trials = self.search.fly(recorder, policies, candidates, incumbent.cost, iteration)
-        new = self._update(recorder, state._replace(mu=found.mu), incumbent, trials)
-        taken = recorder.trials[new.incumbent].alpha if new.failures == 0 else float("nan")
+        room = max(0, (recorder.remaining - reserve) // count)
+        candidates, policies = candidates[:room], policies[:room]
+        sequential = ev.sequential(self.search.flying, recorder.system)
+        paired, costs = ev.keys(recorder) is not None, _costs(group)
+        groups: list[list[Trial]] = []
+        if candidates and sequential:
+            for alpha, policy in zip(candidates, policies):
+                groups += ev.fly(recorder, [policy], [alpha], iteration, "line_search", count)
+                if self.acceptance.improves(_costs(groups[-1]), costs, paired):
+                    break
+        elif candidates:
+            groups = ev.fly(recorder, policies, candidates, iteration, "line_search", count)
+        ok = [g for g in groups if self.acceptance.accepts(_costs(g), costs, paired)]
+        accepted = min(ok, key=group_cost) if ok else []
+        improved = any(self.acceptance.improves(_costs(g), costs, paired) for g in groups)
+        taken = accepted[0].alpha if accepted else float("nan")
+        accepted, retry = ev.regroup(recorder, cost, group, accepted)
+        new = state._replace(mu=found.mu)
+        if not retry:
+            new = self._update(recorder, new, cost, accepted, [g[0].alpha for g in groups], sequential)
         pred = found.predicted_of
-        row = dict(iteration=iteration, real_cost=recorder.trials[new.incumbent].cost,
-                   predicted_cost=pred.get(taken, pred[max(pred)]),
-                   expected_reduction=float(found.direction.expected_reduction(1.0)), alpha=taken,
-                   trials=recorder.used, bias_norm=float(bias.norm()), mu=new.mu,
-                   improved=bool(trials and min(t.cost for t in trials) < incumbent.cost), replanned=False)
+        row = history_row(iteration, group_cost(ev.group(recorder.trials, new.incumbent)),
+                          predicted_cost=pred.get(taken, pred[max(pred)]),
+                          expected_reduction=float(found.direction.expected_reduction(1.0)), alpha=taken,
+                          trials=recorder.used, bias_norm=float(bias.norm()), mu=new.mu, improved=improved,
+                          replanned=False)
         result = "converged" if self.stop.stalled(new.stalled) else None
-        result = "line_search_failed" if result is None and self.safeguard.gave_up(new.failures) else result
+        result = "line_search_failed" if result is None and safeguard.gave_up(new.search.failures) else result
         return new._replace(iteration=iteration, history=state.history + (row,), trials=recorder.used, result=result)
+
+    def _update(self, recorder: TrialRecorder, state: LearnState, cost: float, accepted: list, flown: list,
+                sequential: bool) -> LearnState:
+        """Acceptance and the safeguards after a line search (``accepted``: the trials of the accepted
+        candidate, or ``[]``)."""
+        if accepted:
+            for t in accepted:
+                recorder.mark_accepted(t)
+            best = group_cost(accepted)
+            full = self.evaluation.full(accepted)  # a small gain on fewer trials than the most says little yet
+            stalled = state.stalled + 1 if cost - best < self.stop.threshold(best) and full else 0
+            steps = self.search.safeguard.resumed(self.search.alphas, accepted[0].alpha, flown, sequential)
+            return state._replace(incumbent=accepted[0].index, mu=self.descent.accepted(state.mu),
+                                  search=SearchState(steps=steps, failures=0), stalled=stalled)
+        search = SearchState(steps=self.search.safeguard.shrunk(state.search.steps),
+                             failures=state.search.failures + 1)
+        return state._replace(search=search, mu=self.descent.failed(state.mu))
 
     def terminate(self, state: LearnState) -> bool:
         """Whether the run has stopped (:attr:`LearnState.result` is set)."""
@@ -467,44 +431,31 @@ class BiasCorrectedDDP(eqx.Module):
     def postprocess(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearningResult:
         """The :class:`LearningResult` of a stopped (or interrupted) run."""
         best = recorder.trials[state.incumbent]
-        # under noise only the ParameterFit's own leaves are identified (NoiseAware), else the problem's
-        learnable = None if self.noise is not None else problem.learnable
-        model, _ = self._identified(problem, recorder.trials, learnable)
-        learned = {} if self.parameter_fit is None else self.parameter_fit.learned(problem.dynamics, model, learnable)
+        learnable = self.evaluation.learnable(problem)
+        model, _ = self.model.identified(problem, recorder.trials, learnable)
         return LearningResult(policy=best.policy, cost=best.cost, trajectory=best.trajectory, trials=recorder.trials,
                               history=list(state.history), result=status(state.result or "budget"),
-                              model_solution=state.plan, budget=recorder.budget, model=model, learned=learned)
+                              model_solution=state.plan, budget=recorder.budget, model=model,
+                              learned=self.model.learned(problem, model, learnable))
 
-    # -- the parts -----------------------------------------------------------
-    def _identified(self, problem: ControlProblem, trials, learnable) -> tuple:
-        """``(model, values)``: the problem's model with the leaves ``learnable`` picks (the fit's own ``where``
-        first) fitted to ``trials`` (not fitted when ``trials`` is ``None``), and those leaves as a tuple of
-        floats; ``(problem.dynamics, ())`` when nothing is to be fitted."""
-        fit = self.parameter_fit
-        if fit is None or fit.picker(learnable) is None:
-            return problem.dynamics, ()
-        model = problem.dynamics if trials is None else fit.fit(problem.dynamics, trials, learnable=learnable)
-        leaves = fit.values(model, learnable=learnable)
-        return model, tuple(float(v) for leaf in leaves for v in np.ravel(np.asarray(leaf)))
+    # -- the hooks -----------------------------------------------------------
+    def _replan(self, problem, recorder, state: LearnState, group: list, model, values, corrected, traj,
+                events=None) -> tuple:
+        """The re-plan in the identified model, flown once (one evaluation; :class:`Replan`); ``(state,
+        accepted)``. ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its screen)."""
+        replan, incumbent, ev = self.hooks.replan, group[0], self.evaluation
+        failed = state.hooks.replan.failed + 1
+        state = state._replace(hooks=state.hooks._replace(replan=ReplanState(fitted_at=values, failed=failed)))
 
-    def _replan(self, problem, recorder, state: LearnState, incumbent: Trial, model, values, corrected,
-                traj, events=None) -> tuple:
-        """The re-plan in the identified model, flown once (:class:`Replan`); ``(state, accepted)``.
-        ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its screen); with the
-        model's ``events`` (:class:`ModelEvents`) both costs of the screen stop and are charged where a test
-        holds, and an incumbent that ended with a tested event is screened too (its replay in ``corrected``
-        ends where the real trial did)."""
-        state = state._replace(fitted_at=values, replans_failed=state.replans_failed + 1)
         def solve(us0):
-            sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, us0, self.replan.solver,
+            sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, us0, replan.solver,
                             lower=problem.lower, upper=problem.upper, throw=False)
             return sol if all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.K, sol.cost)) else None
 
         sol = solve(jnp.asarray(incumbent.us))
-        if self.replan.restart:
-            # the optimum near the incumbent may be a poor one of the fitted model's: solve it from us0,
-            # where pi_0's plan started (with the re-plan's solver), and keep that plan if the fitted model
-            # rates it cheaper by more than the stop rule's threshold (model-side work; one plan is flown)
+        if replan.restart:
+            # the optimum near the incumbent may be a poor one of the fitted model's: solve it from us0 too and
+            # keep that plan if the fitted model rates it cheaper by more than the stop rule's threshold
             other = solve(problem.us0)
             if other is not None and (sol is None or float(other.cost) < float(sol.cost)
                                       - self.stop.threshold(float(sol.cost))):
@@ -512,11 +463,11 @@ class BiasCorrectedDDP(eqx.Module):
         if sol is None:
             return state, False
         flown = [t.policy for t in recorder.trials[incumbent.index + 1:]]
-        _, policies = self.safeguard.unflown([1.0], [sol.policy], flown)
+        _, policies = self.search.safeguard.unflown([1.0], [sol.policy], flown)
         if not policies:
             return state, False
         tested = events is not None and incumbent.event in {e for e, _ in events.tests}
-        if self.replan.screen and (incumbent.done_at is None or tested):  # free: the incumbent's bias
+        if replan.screen and (incumbent.done_at is None or tested):  # free: the incumbent's bias
             if events is None:
                 now = float(_objective(problem.running_cost, problem.terminal_cost, traj.xs, traj.us))
             else:  # the incumbent's flight replayed in the corrected model: it stops where its test holds
@@ -527,159 +478,85 @@ class BiasCorrectedDDP(eqx.Module):
             if not predicted < now:
                 return state, False
         iteration = state.iteration + 1
-        (trial,) = recorder.run(policies, iteration=iteration, label="replan")
-        if not trial.cost < incumbent.cost:  # a re-plan replaces the incumbent only if it is better
-            return state, False
-        recorder.mark_accepted(trial)
+        (flight,) = ev.fly(recorder, policies, [float("nan")], iteration, "replan", len(group))
+        if not self.acceptance.improves(_costs(flight), _costs(group), ev.keys(recorder) is not None):
+            return state, False  # a re-plan replaces the incumbent only if it is better
+        for t in flight:
+            recorder.mark_accepted(t)
         # a re-plan that gains less than the stop rule's threshold was not worth its trial: the next one backs
         # off as after a failure (the stop rule itself counts the bias-corrected steps only)
-        small = incumbent.cost - trial.cost < self.stop.threshold(trial.cost)
-        row = dict(iteration=iteration, real_cost=trial.cost, predicted_cost=float(sol.cost),
-                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used,
-                   bias_norm=float(corrected.bias.norm()), mu=state.mu, improved=True, replanned=True)
-        return state._replace(iteration=iteration, incumbent=trial.index, steps=self.alphas, failures=0,
-                              replans_failed=state.replans_failed if small else 0,
+        now = group_cost(flight)
+        small = group_cost(group) - now < self.stop.threshold(now)
+        row = history_row(iteration, now, predicted_cost=float(sol.cost), trials=recorder.used,
+                          bias_norm=float(corrected.bias.norm()), mu=state.mu, improved=True, replanned=True)
+        hooks = state.hooks._replace(replan=ReplanState(fitted_at=values, failed=failed if small else 0))
+        return state._replace(iteration=iteration, incumbent=flight[0].index,
+                              search=SearchState(steps=self.search.alphas, failures=0), hooks=hooks,
                               history=state.history + (row,), trials=recorder.used), True
 
     def _probe_due(self, recorder: TrialRecorder, state: LearnState) -> bool:
-        return self.probe is not None and not state.probed and self.probe.due(recorder,
-                                                                              recorder.trials[state.incumbent])
+        probe = self.hooks.probe
+        if probe is None or state.hooks.probe.probed:
+            return False
+        group = self.evaluation.group(recorder.trials, state.incumbent)
+        return recorder.remaining >= len(group) and probe.due(recorder, group[0])
 
     def _probe(self, problem, recorder: TrialRecorder, state: LearnState, result: str | None) -> LearnState:
-        """The :class:`EventProbe`'s trial; it becomes the incumbent if cheaper, and the run goes on (else it ends
-        with ``result``, the status it was stopping with, or ``None`` to go on to the budget)."""
-        state = state._replace(probed=True, result=result)
-        incumbent = recorder.trials[state.incumbent]
-        policy = self.probe.policy(problem, incumbent)
+        """The :class:`EventProbe`'s evaluation; it becomes the incumbent if better, and the run goes on (else it
+        ends with ``result``, the status it was stopping with, or ``None`` to go on to the budget)."""
+        ev = self.evaluation
+        state = state._replace(hooks=state.hooks._replace(probe=ProbeState(probed=True)), result=result)
+        group = ev.group(recorder.trials, state.incumbent)
+        incumbent = group[0]
+        policy = self.hooks.probe.policy(problem, incumbent)
         flown = [t.policy for t in recorder.trials[incumbent.index + 1:]] + [incumbent.policy]
-        _, policies = self.safeguard.unflown([1.0], [] if policy is None else [policy], flown)
+        _, policies = self.search.safeguard.unflown([1.0], [] if policy is None else [policy], flown)
         if not policies:
             return state
         iteration = state.iteration + 1
-        (trial,) = recorder.run(policies, iteration=iteration, label="probe")
-        better = trial.cost < incumbent.cost
-        row = dict(iteration=iteration, real_cost=min(trial.cost, incumbent.cost), predicted_cost=float("nan"),
-                   expected_reduction=float("nan"), alpha=float("nan"), trials=recorder.used,
-                   bias_norm=state.history[-1]["bias_norm"] if state.history else 0.0,  # no new correction
-                   mu=state.mu, improved=bool(better), replanned=False)
+        (flight,) = ev.fly(recorder, policies, [float("nan")], iteration, "probe", len(group))
+        better = self.acceptance.improves(_costs(flight), _costs(group), ev.keys(recorder) is not None)
+        row = history_row(iteration, group_cost(flight if better else group), trials=recorder.used,
+                          bias_norm=state.history[-1].bias_norm if state.history else 0.0,  # no new correction
+                          mu=state.mu, improved=better, replanned=False)
         state = state._replace(iteration=iteration, history=state.history + (row,), trials=recorder.used)
         if not better:
             return state
-        recorder.mark_accepted(trial)
-        return state._replace(incumbent=trial.index, steps=self.alphas, failures=0, stalled=0, result=None)
-
-    def _update(self, recorder: TrialRecorder, state: LearnState, incumbent: Trial, trials: list) -> LearnState:
-        """Acceptance and the safeguards after a line search."""
-        best = min(trials, key=lambda tr: tr.cost) if trials else None
-        reg = self.regularisation
-        if self.safeguard.accepts(best, incumbent):
-            recorder.mark_accepted(best)
-            gain = incumbent.cost - best.cost
-            stalled = state.stalled + 1 if gain < self.stop.threshold(best.cost) else 0
-            steps = self.safeguard.resumed(self.alphas, best.alpha, [t.alpha for t in trials],
-                                           self.search.sequential(recorder.system))
-            return state._replace(incumbent=best.index, mu=reg.decrease(state.mu, 1.0)[0], steps=steps,
-                                  failures=0, stalled=stalled)
-        return state._replace(steps=self.safeguard.shrunk(state.steps), mu=reg.increase(state.mu, 1.0)[0],
-                              failures=state.failures + 1)
-
-    def nominal(self, problem: ControlProblem, model, incumbent: Trial):
-        """What the iteration linearises around: the incumbent's flight, continued in the model after it
-        ended early, unless that continuation costs (in the model) more than ``continuation_limit`` times
-        the real flight: a continuation through the deck would then dominate the objective and the step
-        would optimise a flight that never happened, so the recorded (frozen) flight is used instead."""
-        traj = nominal_trajectory(model, incumbent, problem.x0, problem.lower, problem.upper)
-        if incumbent.done_at is None or not np.isfinite(incumbent.cost):
-            return traj
-        model_cost = float(_objective(problem.running_cost, problem.terminal_cost, traj.xs, traj.us))
-        if model_cost <= self.continuation_limit * abs(incumbent.cost):
-            return traj
-        return Trajectory(xs=jnp.asarray(incumbent.xs), us=jnp.asarray(incumbent.us))
-
-    def find(self, problem: ControlProblem, trials, incumbent: Trial, linearise, values: tuple, traj,
-             zero_order: CorrectedDynamics, mu, steps, converged_below, first_order: bool = True,
-             events: ModelEvents | None = None) -> tuple:
-        """Step 5 with its fallbacks: ``(found, traj, bias)``; ``found`` is ``None`` when no model gives a direction.
-
-        ``zero_order`` is the (identified) model with the zero-order bias of ``traj``, the trajectory the
-        iteration linearises around; ``linearise(model)`` makes that trajectory for another model. Tried
-        in turn: the first-order correction of ``zero_order`` (when ``first_order`` and the model was
-        identified, ``values`` not empty, or with ``self.first_order.always``); ``zero_order`` itself;
-        and, when the identified model gives no usable direction at any ``mu``, the problem's own model
-        with its own bias (the returned ``traj`` and ``bias`` are then those). The main loop and
-        :class:`~jaxrl_approx.learning.NoiseAware` both search here. ``events`` (:class:`ModelEvents`, the
-        problem's event tests priced by the event costs) stop and charge the screen's rollouts."""
-        found = None
-        if first_order and self.first_order is not None and (self.first_order.always or values):
-            first = self.first_order.correct(zero_order, traj, trials, incumbent)
-            found = self._direction(problem, first, traj, mu, steps, converged_below, events)
-        if found is None:  # no first-order correction, or none that gives a usable direction: the bias alone
-            found = self._direction(problem, zero_order, traj, mu, steps, converged_below, events)
-        if found is not None or not values:
-            return found, traj, zero_order.bias
-        traj = linearise(problem.dynamics)  # the identified model gives none either: the problem's own model
-        bias = TimeVaryingBias.from_trajectory(problem.dynamics, traj)
-        found = self._direction(problem, CorrectedDynamics(problem.dynamics, bias), traj, mu, steps, converged_below,
-                                events)
-        return found, traj, bias
-
-    def _direction(self, problem, corrected, traj, mu, steps, converged_below, events=None) -> _Found | None:
-        """Step 5: the backward pass in the corrected model, screened there (no real trials).
-
-        ``mu`` rises until the backward pass succeeds and some step passes the
-        screen, unless the expected reduction of a full step is already below
-        ``converged_below`` (a stationary point). ``None`` when ``mu`` passes
-        ``mu_max`` first.
-        """
-        grid = self.screen.grid(steps)
-        alphas = jnp.asarray((0.0,) + grid, traj.us.dtype)
-        reg = self.regularisation
-        for _ in range(MAX_PASSES):
-            if mu > reg.mu_max:
-                break
-            direction = ddp.improvement(corrected, problem.running_cost, problem.terminal_cost, traj,
-                                        solver=self.plan, lower=problem.lower, upper=problem.upper, mu=mu)
-            if bool(direction.success):
-                smooth, charged = (np.asarray(a) for a in _predict(
-                    corrected, problem.running_cost, problem.terminal_cost, problem.x0, direction, traj, alphas,
-                    problem.lower, problem.upper, events))
-                model_now, predicted = float(charged[0]), charged[1:]
-                predicted_of = dict(zip(grid, predicted.tolist()))
-                if not self.screen.enabled:
-                    return _Found(direction, mu, model_now, predicted_of, list(steps))
-                expected = np.asarray(direction.expected_reduction(alphas[1:]))
-                passing = self.screen.passing(grid, float(smooth[0]), smooth[1:], expected, len(steps),
-                                              charged=(model_now, predicted))
-                if passing or not float(direction.expected_reduction(1.0)) > converged_below:
-                    return _Found(direction, mu, model_now, predicted_of, passing)
-            mu = reg.increase(mu, 1.0)[0]
-        return None
+        for t in flight:
+            recorder.mark_accepted(t)
+        return state._replace(incumbent=flight[0].index, search=SearchState(steps=self.search.alphas, failures=0),
+                              stalled=0, result=None)
 
     # -- convenience -------------------------------------------------------
     @classmethod
-    def from_options(cls, **options) -> "BiasCorrectedDDP":
-        """The solver for the flat keyword options of :func:`~jaxrl_approx.learn` (one place maps them)."""
+    def from_options(cls, **options) -> BiasCorrectedDDP:
+        """The solver for the flat option names (:data:`FLAT_OPTIONS`; one place maps them onto the parts)."""
         unknown = sorted(set(options) - set(FLAT_OPTIONS))
         if unknown:
             raise TypeError(f"unknown learning option(s) {', '.join(unknown)}; known: {', '.join(FLAT_OPTIONS)}.")
         o = {**FLAT_OPTIONS, **options}
+        method = ddp.options(**{"method": o["method"], "max_iter": 200, **(o["solve_options"] or {})})
+        check_real(o["min_ratio"], "min_ratio")
+        screen = ModelScreen(min_ratio=o["min_ratio"]) if o["screen_in_model"] else None
+        regularisation = dataclasses.replace(default_regularisation(), mu0=o["mu0"], factor=o["mu_factor"],
+                                             mu_max=o["mu_max"])
         return cls(
-            plan=ddp.options(**{"method": o["method"], "max_iter": 200, **(o["solve_options"] or {})}),
-            alphas=o["alphas"], search=search_from_name(o["line_search"]),
-            screen=ModelScreen(min_ratio=o["min_ratio"], enabled=bool(o["screen_in_model"])),
-            safeguard=Safeguard(accept_only_improvements=bool(o["accept_only_improvements"]), shrink=o["shrink"],
-                                max_failures=o["max_failures"]),
+            plan=Plan(solver=method, allow_unconverged=bool(o["allow_unconverged_plan"])),
+            descent=Descent(method=method, regularisation=regularisation, screen=screen),
+            search=LineSearch(alphas=o["alphas"], flying=search_from_name(o["line_search"]),
+                              safeguard=Safeguard(shrink=o["shrink"], max_failures=o["max_failures"])),
+            acceptance=Improvement(only_improvements=bool(o["accept_only_improvements"])),
             stop=RelativeImprovement(min_improvement=o["min_improvement"], patience=o["patience"]),
-            regularisation=dataclasses.replace(_regularisation(), mu0=o["mu0"], factor=o["mu_factor"],
-                                               mu_max=o["mu_max"]),
-            allow_unconverged_plan=bool(o["allow_unconverged_plan"]),
         )
 
 
-#: The flat keyword options of :func:`~jaxrl_approx.learn` and their defaults.
+def _deprecated(name: str, replacement: str) -> None:
+    warnings.warn(f"BiasCorrectedDDP({name}=...) is deprecated: pass {replacement}.", DeprecationWarning,
+                  stacklevel=4)
+
+
+#: The flat option names (:meth:`BiasCorrectedDDP.from_options`) and their defaults.
 FLAT_OPTIONS = dict(method="ddp", alphas=(1.0, 0.5, 0.25), line_search="auto", min_improvement=1e-4, patience=2,
                     accept_only_improvements=True, screen_in_model=True, shrink=0.5, max_failures=3, mu0=0.0,
                     mu_factor=4.0, mu_max=1e8, min_ratio=0.1, solve_options=None,
                     allow_unconverged_plan=False)
-
-

@@ -272,3 +272,55 @@ def test_the_top_level_exports_a_bounded_number_of_names():
     names = _top_level_names()
     assert all(hasattr(jaxrl_approx, n) for n in names)
     assert len(names) <= MAX_TOP_LEVEL_NAMES, f"{len(names)} top-level names (at most {MAX_TOP_LEVEL_NAMES})"
+
+
+# --------------------------------------------------------------------------- one learning loop, built from parts
+# The learning loop runs once, in the solver module; everything else in learning/ is a part it calls. A part
+# that grew its own init/step would be a second loop beside it (with its own status checks and rows, and the
+# other parts silently off under it).
+LEARNING_SOLVER_MODULE = PKG / "learning" / "_solver.py"
+MAX_SOLVER_FIELDS = 8
+
+
+def _loops(source: str) -> list[str]:
+    """The classes of ``source`` that define both an ``init`` and a ``step`` method."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ClassDef):
+            methods = {n.name for n in node.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+            if {"init", "step"} <= methods:
+                found.append(node.name)
+    return found
+
+
+def test_only_the_solver_module_runs_a_learning_loop():
+    found = {str(p.relative_to(PKG)): loops for p in sorted((PKG / "learning").glob("*.py"))
+             if p != LEARNING_SOLVER_MODULE and (loops := _loops(p.read_text()))}
+    assert not found, f"a second learning loop (make it a part of BiasCorrectedDDP instead): {found}"
+    assert _loops(LEARNING_SOLVER_MODULE.read_text()) == ["BiasCorrectedDDP"]
+
+
+def test_the_loop_check_sees_a_loop():
+    source = "class Noisy:\n    def init(self): ...\n    def step(self): ...\nclass Part:\n    def step(self): ...\n"
+    assert _loops(source) == ["Noisy"]
+
+
+def _field_count(cls) -> int:
+    import dataclasses
+
+    return len(dataclasses.fields(cls))
+
+
+def test_the_learning_solver_has_few_fields():
+    from jaxrl_approx.learning import BiasCorrectedDDP
+
+    n = _field_count(BiasCorrectedDDP)
+    assert n <= MAX_SOLVER_FIELDS, (f"BiasCorrectedDDP has {n} fields (at most {MAX_SOLVER_FIELDS}): put the new "
+                                    "option into the part it belongs to")
+
+
+def test_the_field_count_sees_too_many_fields():
+    import dataclasses
+
+    wide = dataclasses.make_dataclass("Wide", [f"f{i}" for i in range(MAX_SOLVER_FIELDS + 1)])
+    assert _field_count(wide) == MAX_SOLVER_FIELDS + 1 > MAX_SOLVER_FIELDS

@@ -212,68 +212,11 @@ class BiasCorrectedDDP(eqx.Module):
                  acceptance: AbstractAcceptance | None = None, stop: RelativeImprovement | None = None,
                  hooks: Hooks | None = None, **legacy):
         """Each part defaults to its own default (``None`` here means the default part, not off)."""
-        unknown = sorted(set(legacy) - set(LEGACY_KEYWORDS))
-        if unknown:
-            raise TypeError(f"BiasCorrectedDDP got unknown keyword(s) {', '.join(unknown)}; its parts are plan, "
-                            "model, descent, search, evaluation, acceptance, stop and hooks.")
-        method = None
-        if plan is not None and not isinstance(plan, Plan):
-            if not isinstance(plan, ddp.AbstractDDPSolver):
-                raise TypeError(f"plan must be a Plan(...) (or a ddp.DDP or ddp.ILQR solver), got {plan!r}.")
-            _deprecated("plan", "plan=Plan(solver=...) and descent=Descent(method=...)")
-            method, plan = plan, Plan(solver=plan)
-        if search is not None and not isinstance(search, LineSearch):
-            if not isinstance(search, AbstractRealSearch):
-                raise TypeError(f"search must be a LineSearch(...), got {search!r}.")
-            legacy["search"] = search
-            search = None
-        plan = Plan() if plan is None else plan
-        model = Model() if model is None else model
-        descent = Descent(method=plan.solver) if descent is None else descent
-        search = LineSearch() if search is None else search
-        evaluation = SingleTrial() if evaluation is None else evaluation
-        acceptance = Improvement() if acceptance is None else acceptance
-        stop = RelativeImprovement() if stop is None else stop
-        hooks = Hooks() if hooks is None else hooks
-        if method is not None:
-            descent = _replace(descent, method=method)
-        for name, value in legacy.items():
-            _deprecated(name, LEGACY_KEYWORDS[name])
-            if name == "alphas":
-                search = _replace(search, alphas=value)
-            elif name == "search":
-                search = _replace(search, flying=value)
-            elif name == "screen":
-                descent = _replace(descent, screen=None if value is None or not value.enabled else value)
-            elif name == "safeguard":
-                if not value.accept_only_improvements:
-                    acceptance = Improvement(only_improvements=False)
-                    with warnings.catch_warnings():
-                        warnings.simplefilter("ignore", DeprecationWarning)
-                        value = _replace(value, accept_only_improvements=True)
-                search = _replace(search, safeguard=value)
-            elif name == "regularisation":
-                descent = _replace(descent, regularisation=value)
-            elif name == "parameter_fit":
-                model = _replace(model, fit=value)
-            elif name == "first_order":
-                model = _replace(model, first_order=value)
-            elif name == "continuation_limit":
-                model = _replace(model, continuation_limit=value)
-            elif name == "replan":
-                hooks = _replace(hooks, replan=None if value is None or not value.enabled else value)
-            elif name == "probe":
-                hooks = _replace(hooks, probe=None if value is None or not value.enabled else value)
-            elif name == "plan_fallbacks":
-                plan = _replace(plan, fallbacks=value)
-            elif name == "allow_unconverged_plan":
-                plan = _replace(plan, allow_unconverged=bool(value))
-            elif name in ("pi0_feedback", "crash_feedback"):
-                plan = _replace(plan, **{name: value})
-            elif name == "noise" and value is not None:
-                evaluation, acceptance = value.evaluation(), value.rule()
-        self.plan, self.model, self.descent, self.search = plan, model, descent, search
-        self.evaluation, self.acceptance, self.stop, self.hooks = evaluation, acceptance, stop, hooks
+        parts = _parts_of(dict(plan=plan, model=model, descent=descent, search=search, evaluation=evaluation,
+                               acceptance=acceptance, stop=stop, hooks=hooks), legacy)
+        self.plan, self.model, self.descent, self.search = (parts[k] for k in ("plan", "model", "descent", "search"))
+        self.evaluation, self.acceptance, self.stop, self.hooks = (parts[k] for k in ("evaluation", "acceptance",
+                                                                                       "stop", "hooks"))
 
     def __check_init__(self):
         for name, kind in (("plan", Plan), ("model", Model), ("descent", Descent), ("search", LineSearch),
@@ -548,6 +491,67 @@ class BiasCorrectedDDP(eqx.Module):
             acceptance=Improvement(only_improvements=bool(o["accept_only_improvements"])),
             stop=RelativeImprovement(min_improvement=o["min_improvement"], patience=o["patience"]),
         )
+
+
+def _on(part):
+    return None if part is None or not part.enabled else part
+
+
+def _safeguard(p: dict, value: Safeguard) -> dict:
+    if value.accept_only_improvements:
+        return dict(search=_replace(p["search"], safeguard=value))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        value = _replace(value, accept_only_improvements=True)
+    return dict(search=_replace(p["search"], safeguard=value), acceptance=Improvement(only_improvements=False))
+
+
+#: How each of :data:`LEGACY_KEYWORDS` changes the parts: ``(parts, value) -> {part: new part}``.
+_LEGACY = {
+    "alphas": lambda p, v: dict(search=_replace(p["search"], alphas=v)),
+    "search": lambda p, v: dict(search=_replace(p["search"], flying=v)),
+    "screen": lambda p, v: dict(descent=_replace(p["descent"], screen=_on(v))),
+    "safeguard": _safeguard,
+    "regularisation": lambda p, v: dict(descent=_replace(p["descent"], regularisation=v)),
+    "parameter_fit": lambda p, v: dict(model=_replace(p["model"], fit=v)),
+    "first_order": lambda p, v: dict(model=_replace(p["model"], first_order=v)),
+    "continuation_limit": lambda p, v: dict(model=_replace(p["model"], continuation_limit=v)),
+    "replan": lambda p, v: dict(hooks=_replace(p["hooks"], replan=_on(v))),
+    "probe": lambda p, v: dict(hooks=_replace(p["hooks"], probe=_on(v))),
+    "plan_fallbacks": lambda p, v: dict(plan=_replace(p["plan"], fallbacks=v)),
+    "allow_unconverged_plan": lambda p, v: dict(plan=_replace(p["plan"], allow_unconverged=bool(v))),
+    "pi0_feedback": lambda p, v: dict(plan=_replace(p["plan"], pi0_feedback=v)),
+    "crash_feedback": lambda p, v: dict(plan=_replace(p["plan"], crash_feedback=v)),
+    "noise": lambda p, v: {} if v is None else dict(evaluation=v.evaluation(), acceptance=v.rule()),
+}
+
+
+def _parts_of(parts: dict, legacy: dict) -> dict:
+    """The eight parts: those given, the defaults for the rest, changed by the old keywords ``legacy`` (each with
+    a DeprecationWarning naming its replacement)."""
+    unknown = sorted(set(legacy) - set(LEGACY_KEYWORDS))
+    if unknown:
+        raise TypeError(f"BiasCorrectedDDP got unknown keyword(s) {', '.join(unknown)}; its parts are plan, "
+                        "model, descent, search, evaluation, acceptance, stop and hooks.")
+    method, plan, search = None, parts["plan"], parts["search"]
+    if plan is not None and not isinstance(plan, Plan):
+        if not isinstance(plan, ddp.AbstractDDPSolver):
+            raise TypeError(f"plan must be a Plan(...) (or a ddp.DDP or ddp.ILQR solver), got {plan!r}.")
+        _deprecated("plan", "plan=Plan(solver=...) and descent=Descent(method=...)")
+        method, parts["plan"] = plan, Plan(solver=plan)
+    if search is not None and not isinstance(search, LineSearch):
+        if not isinstance(search, AbstractRealSearch):
+            raise TypeError(f"search must be a LineSearch(...), got {search!r}.")
+        legacy, parts["search"] = {"search": search, **legacy}, None
+    defaults = dict(plan=Plan, model=Model, descent=lambda: Descent(method=parts["plan"].solver), search=LineSearch,
+                    evaluation=SingleTrial, acceptance=Improvement, stop=RelativeImprovement, hooks=Hooks)
+    parts = {k: defaults[k]() if v is None else v for k, v in parts.items()}
+    if method is not None:
+        parts["descent"] = _replace(parts["descent"], method=method)
+    for name, value in legacy.items():
+        _deprecated(name, LEGACY_KEYWORDS[name])
+        parts.update(_LEGACY[name](parts, value))
+    return parts
 
 
 def _deprecated(name: str, replacement: str) -> None:

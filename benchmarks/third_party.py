@@ -101,7 +101,9 @@ from jaxrl_approx.envs import Lander, hull_touches, lander_learnable, make_lande
 from jaxrl_approx.learning import (  # noqa: E402
     BiasCorrectedDDP,
     FirstOrderCorrection,
+    Hooks,
     LearningError,
+    Model,
     Replan,
     plan_in_model,
     real_cost_function,
@@ -142,11 +144,12 @@ RUNS = {"settle": ("settle", None, None), "pad": ("pad", None, None),
 #: Solver variants ``--variant`` flies instead of the defaults (``learn(..., solver=VARIANTS[name]())``): the
 #: measurements of ``benchmarks/README.md`` ("Lander variants measured and not adopted").
 VARIANTS = {"default": BiasCorrectedDDP,
-            "ridge1": lambda: BiasCorrectedDDP(first_order=FirstOrderCorrection(ridge=1.0)),
-            "first_order_iterations3": lambda: BiasCorrectedDDP(first_order=FirstOrderCorrection(iterations=3)),
-            "replan_backoff16": lambda: BiasCorrectedDDP(replan=Replan(backoff=16.0)),
-            "no_replan": lambda: BiasCorrectedDDP(replan=Replan(enabled=False)),
-            "no_probe": lambda: BiasCorrectedDDP(probe=None)}
+            "ridge1": lambda: BiasCorrectedDDP(model=Model(first_order=FirstOrderCorrection(ridge=1.0))),
+            "first_order_iterations3": lambda: BiasCorrectedDDP(
+                model=Model(first_order=FirstOrderCorrection(iterations=3))),
+            "replan_backoff16": lambda: BiasCorrectedDDP(hooks=Hooks(replan=Replan(backoff=16.0))),
+            "no_replan": lambda: BiasCorrectedDDP(hooks=Hooks(replan=None)),
+            "no_probe": lambda: BiasCorrectedDDP(hooks=Hooks(probe=None))}
 
 
 @functools.lru_cache(maxsize=None)
@@ -234,8 +237,8 @@ def learn_record(seed: int, name: str, problem, result, seconds: float, vector) 
             "cheapest_landing": min(landed, key=lambda r: r["cost"])["index"] if landed else None,
             "repeated_flights": sum(r["repeats_trial"] is not None for r in trials),
             "stop_reason": result.stop_reason, "seconds": seconds, "trials": trials,
-            "history": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in h.items()}
-                        for h in result.history]}
+            "history": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                         for k, v in h._asdict().items()} for h in result.history]}
 
 
 def plan_failure(seed: int, name: str, problem, vector, error: Exception,
@@ -244,10 +247,10 @@ def plan_failure(seed: int, name: str, problem, vector, error: Exception,
     the solve of ``solver`` (default: the library's) ended, and, as a diagnosis only, what that plan and
     learning from it with the same solver do when flown."""
     solver = solver if solver is not None else BiasCorrectedDDP()
-    plan = plan_in_model(problem, solver=solver.plan, fallbacks=solver.plan_fallbacks)
+    plan = plan_in_model(problem, solver=solver.plan.solver, fallbacks=solver.plan.fallbacks)
     t0 = time.perf_counter()
     flown = ja.learn(problem, lander_system(seed, RUNS[name][2]), budget=BUDGET, progress=False,
-                     solver=dataclasses.replace(solver, allow_unconverged_plan=True), event_costs=RUNS[name][1])
+                     solver=solver.replace(plan=dataclasses.replace(solver.plan, allow_unconverged=True)), event_costs=RUNS[name][1])
     diagnosis = learn_record(seed, name, problem, flown, time.perf_counter() - t0, None)
     return {"seed": seed, "cost": name, "x0": np.asarray(problem.x0).round(4).tolist(), "vector": vector,
             "model_plan": {"converged": bool(plan.success), "error": str(error), "status": ja.ddp.RESULTS[plan.result],

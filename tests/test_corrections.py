@@ -50,12 +50,12 @@ NEVER_STALL = RelativeImprovement(min_improvement=0.0, patience=1000)
 def test_first_order_correction_reaches_the_true_optimum_where_the_bias_alone_does_not():
     optimum = float(ddp.solve(real, running, terminal, jnp.zeros(2), jnp.zeros((H, 1))).cost)
     zero = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
-                    solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=None))
+                    solver=BiasCorrectedDDP(stop=NEVER_STALL, model=ja.learning.Model(first_order=None)))
     first = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
-                     solver=BiasCorrectedDDP(stop=NEVER_STALL, first_order=FirstOrderCorrection(always=True)))
+                     solver=BiasCorrectedDDP(stop=NEVER_STALL, model=ja.learning.Model(first_order=FirstOrderCorrection(always=True))))
     light = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
-                     solver=BiasCorrectedDDP(stop=NEVER_STALL,
-                                             first_order=FirstOrderCorrection(always=True, ridge=1e-3)))
+                     solver=BiasCorrectedDDP(stop=NEVER_STALL, model=ja.learning.Model(
+                         first_order=FirstOrderCorrection(always=True, ridge=1e-3))))
     assert (zero.cost - optimum) / optimum > 1e-4  # a point of small model gradient, not the optimum
     # the default ridge (0.1) shrinks the corrections toward the model's Jacobians, which leaves the fixed
     # point a little off the optimum (measured 2.8e-6); a light ridge reaches it (measured 3.6e-10)
@@ -222,7 +222,7 @@ def test_a_parameter_fit_inside_the_loop_learns_a_wrong_gain():
 
     problem = LQ.with_dynamics(Model(jnp.asarray(1.0)))
     res = ja.learn(problem, JaxSystem(real, jnp.zeros(2), H), budget=12, progress=False,
-                   solver=BiasCorrectedDDP(stop=NEVER_STALL, parameter_fit=fit))
+                   solver=BiasCorrectedDDP(stop=NEVER_STALL, model=ja.learning.Model(fit=fit)))
     optimum = float(ddp.solve(real, running, terminal, jnp.zeros(2), jnp.zeros((H, 1))).cost)
     assert (res.cost - optimum) / optimum < 1e-6  # the fitted gain 1.6 makes the model exact
 
@@ -274,7 +274,7 @@ class _NonFiniteFit(ParameterFit):
 
 
 def test_when_the_identified_model_gives_no_direction_the_problem_model_does():
-    solver = BiasCorrectedDDP(parameter_fit=_NonFiniteFit(), replan=Replan(enabled=False), stop=NEVER_STALL)
+    solver = BiasCorrectedDDP(model=ja.learning.Model(fit=_NonFiniteFit()), hooks=ja.learning.Hooks(replan=None), stop=NEVER_STALL)
     res = ja.learn(LEARNABLE_LQ, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, solver=solver)
     assert res.stop_reason == "budget" and res.cost < res.pi0_cost
     crude = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False,
@@ -284,15 +284,15 @@ def test_when_the_identified_model_gives_no_direction_the_problem_model_does():
 
 
 def test_noise_aware_learning_falls_back_to_the_problem_model_too():
-    # NoiseAware searches its direction through the same BiasCorrectedDDP.find: a fit it names (where=)
-    # that leaves no usable model gives the steps of the crude model, repeat for repeat.
+    # Under noise the direction comes from the same descent part: a fit that names its leaves (where=)
+    # and leaves no usable model gives the steps of the crude model, repeat for repeat.
     noise = NoiseAware(repeats=2, start=None)
     fit = _NonFiniteFit(where=lambda m: m.gain)
-    solver = BiasCorrectedDDP(parameter_fit=fit, replan=Replan(enabled=False), stop=NEVER_STALL, noise=noise)
+    solver = noise.apply(BiasCorrectedDDP(model=ja.learning.Model(fit=fit), hooks=ja.learning.Hooks(replan=None), stop=NEVER_STALL))
     res = ja.learn(LEARNABLE_LQ, JaxSystem(real, jnp.zeros(2), H), budget=10, progress=False, solver=solver)
     assert res.stop_reason == "budget" and res.cost < res.pi0_cost
     crude = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=10, progress=False,
-                     solver=BiasCorrectedDDP(stop=NEVER_STALL, noise=noise))
+                     solver=noise.apply(BiasCorrectedDDP(stop=NEVER_STALL)))
     np.testing.assert_allclose([t.cost for t in res.trials], [t.cost for t in crude.trials], rtol=1e-9)
     assert [t.label for t in res.trials] == [t.label for t in crude.trials]
 
@@ -304,7 +304,7 @@ def test_without_learnable_leaves_nothing_is_fitted_or_replanned():
 
 
 def test_replanning_can_be_switched_off_and_backs_off_after_failures():
-    off = BiasCorrectedDDP(replan=Replan(enabled=False), first_order=None)
+    off = BiasCorrectedDDP(hooks=ja.learning.Hooks(replan=None), model=ja.learning.Model(first_order=None))
     res = ja.learn(LEARNABLE_LQ, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, solver=off)
     assert "replan" not in [t.label for t in res.trials]
     rule = Replan(min_change=0.01, backoff=4.0)
@@ -344,7 +344,7 @@ def test_a_replan_the_corrected_model_predicts_worse_is_not_flown():
     assert blind.trials[1].label == "replan" and not blind.trials[1].accepted
     assert blind.trials[1].cost > blind.pi0_cost
     screened = ja.learn(LEARNABLE_LQ, system, budget=6, progress=False,
-                        solver=BiasCorrectedDDP(replan=Replan(screen=True)))
+                        solver=BiasCorrectedDDP(hooks=ja.learning.Hooks(replan=Replan(screen=True))))
     assert "replan" not in [t.label for t in screened.trials[:3]]
     assert screened.trials[1].label == "line_search" and screened.trials[1].cost < screened.pi0_cost
     assert screened.cost <= blind.cost * (1 + 1e-3)
@@ -392,6 +392,6 @@ def test_the_replan_is_solved_from_us0_too_and_the_cheaper_in_the_model_is_flown
     assert res.trials[1].cost < 0.8 * res.pi0_cost
     assert abs(res.cost - oracle) / oracle < 1e-3 and res.trials_used <= 12
     warm_only = ja.learn(problem, system, budget=12, progress=False,
-                         solver=BiasCorrectedDDP(replan=Replan(restart=False)))
+                         solver=BiasCorrectedDDP(hooks=ja.learning.Hooks(replan=Replan(restart=False))))
     assert warm_only.trials[1].label == "replan" and warm_only.trials[1].cost > warm_only.pi0_cost
     assert warm_only.cost > 2.0 * oracle

@@ -51,7 +51,7 @@ def fly(budget=8, event_costs=REWARD, probe=DEFAULT, **kw):
     park = Park()
     system = BlackBoxSystem(park.reset, park.step, H, lower=-np.ones(1), upper=np.ones(1))
     res = ja.learn(PROBLEM, system, budget=budget, progress=False, event_costs=event_costs,
-                   solver=BiasCorrectedDDP(probe=probe), **kw)
+                   solver=BiasCorrectedDDP(hooks=ja.learning.Hooks(probe=probe)), **kw)
     return res, park
 
 
@@ -79,8 +79,7 @@ def test_the_probe_reaches_a_rewarded_event_the_line_search_never_flies():
 
 
 def test_no_probe_without_a_reward_or_when_switched_off():
-    for kw in (dict(event_costs=None), dict(probe=None), dict(probe=EventProbe(enabled=False)),
-               dict(event_costs={"success": 5.0})):  # a penalty is not a reward
+    for kw in (dict(event_costs=None), dict(probe=None), dict(event_costs={"success": 5.0})):  # a penalty: no reward
         res, _ = fly(**kw)
         assert "probe" not in [t.label for t in res.trials]
         assert all(t.event is None for t in res.trials)

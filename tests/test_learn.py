@@ -7,12 +7,14 @@ import pytest
 
 from jaxrl_approx import ddp
 from jaxrl_approx import learn
+from jaxrl_approx.learning import BiasCorrectedDDP
 from jaxrl_approx.systems import BlackBoxSystem, JaxSystem
 from jaxrl_approx.systems import BudgetExhausted, RunDirectoryError
 
 H = 30
 A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
 B = jnp.array([[0.005], [0.1]])
+LQ_SOLVER = BiasCorrectedDDP.from_options(min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False)
 OFFSET = jnp.array([0.05, -0.3])  # what the model does not know: a constant push
 
 
@@ -77,7 +79,7 @@ def test_incumbent_never_rises_and_the_budget_is_exact():
     system = JaxSystem(PEND_REAL, X0, H, lower=jnp.array([-4.0]), upper=jnp.array([4.0]))
     for budget in (1, 2, 5, 8):
         res = learn(PEND_MODEL, system, pend_running, pend_terminal, X0, US0, budget=budget, progress=False,
-                    min_improvement=0.0, patience=1000, max_failures=1000,
+                    solver=BiasCorrectedDDP.from_options(min_improvement=0.0, patience=1000, max_failures=1000),
                     lower=jnp.array([-4.0]), upper=jnp.array([4.0]))
         assert res.trials_used == budget
         assert res.stop_reason == "budget"
@@ -104,7 +106,7 @@ def test_every_trial_is_recorded_with_its_step_and_acceptance():
 
 def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
     full = learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
-                 min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False)
+                 solver=LQ_SOLVER)
 
     class Interrupt(Exception):
         pass
@@ -121,7 +123,7 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
     run_dir = tmp_path / "run"
     with pytest.raises(Interrupt):
         learn(model, Flaky(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
-              min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False, run_dir=run_dir)
+              solver=LQ_SOLVER, run_dir=run_dir)
     recorded = sorted((run_dir / "trials").glob("*.json"))
     assert len(recorded) == 3  # pi0 and one line search of two steps
 
@@ -133,8 +135,7 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
             return super().run(policies)
 
     resumed = learn(model, Counting(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
-                    min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False,
-                    run_dir=run_dir, resume=True)
+                    solver=LQ_SOLVER, run_dir=run_dir, resume=True)
     assert ran["n"] == 3  # only the trials that were missing
     assert resumed.trials_used == full.trials_used == 6
     np.testing.assert_allclose([t.cost for t in resumed.trials], [t.cost for t in full.trials], rtol=1e-12)
@@ -170,7 +171,7 @@ def test_black_box_and_jax_system_reach_the_same_policy():
     assert not box.parallel
     res_box = learn(model, box, running, terminal, X0, US0, budget=6, progress=False)
     res_jax = learn(model, JaxSystem(real, X0, H), running, terminal, X0, US0, budget=6, progress=False,
-                    line_search="sequential")
+                    solver=BiasCorrectedDDP.from_options(line_search="sequential"))
     np.testing.assert_allclose(res_box.cost, res_jax.cost, rtol=1e-9)
     np.testing.assert_array_equal([t.alpha for t in res_box.trials], [t.alpha for t in res_jax.trials])
     # sequential search spends one trial per accepted step here
@@ -182,9 +183,9 @@ def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="budget"):
         learn(model, system, running, terminal, X0, US0, budget=0)
     with pytest.raises(ValueError, match="line_search"):
-        learn(model, system, running, terminal, X0, US0, line_search="fast")
+        BiasCorrectedDDP.from_options(line_search="fast")
     with pytest.raises(ValueError, match="alphas"):
-        learn(model, system, running, terminal, X0, US0, alphas=(1.0, -0.5))
+        BiasCorrectedDDP.from_options(alphas=(1.0, -0.5))
     with pytest.raises(ValueError, match="horizon"):
         learn(model, system, running, terminal, X0, jnp.zeros((H + 1, 1)), budget=2, progress=False)
 

@@ -91,7 +91,7 @@ def test_a_model_rollout_with_events_costs_what_the_real_trial_does():
 
 
 def _learned(events, event_costs):
-    solver = BiasCorrectedDDP(search=SequentialSearch())
+    solver = BiasCorrectedDDP(search=ja.learning.LineSearch(flying=SequentialSearch()))
     return ja.learn(problem(events), system(), budget=12, progress=False, event_costs=event_costs, solver=solver)
 
 
@@ -143,11 +143,11 @@ def test_the_screen_keeps_its_ratio_test_on_the_smooth_rollouts_and_needs_the_ch
 def test_model_events_batch_in_lockstep_and_resume(tmp_path):
     single = _learned({"crash": wall}, {"crash": 5.0})
     batch = ja.learning.learn_batch([problem({"crash": wall}), problem({"crash": wall})], [system(), system()],
-                                    budget=12, solver=BiasCorrectedDDP(search=SequentialSearch()),
+                                    budget=12, solver=BiasCorrectedDDP(search=ja.learning.LineSearch(flying=SequentialSearch())),
                                     event_costs={"crash": 5.0})
     for r in batch:  # one vmapped screen for both, each its own penalties and tests
         assert r.cost == pytest.approx(single.cost, rel=1e-9) and sum(t.event == "crash" for t in r.trials) == 0
-    solver = BiasCorrectedDDP(search=SequentialSearch())
+    solver = BiasCorrectedDDP(search=ja.learning.LineSearch(flying=SequentialSearch()))
     first = ja.learn(problem({"crash": wall}), system(), budget=6, progress=False, solver=solver, run_dir=tmp_path)
     again = ja.learn(problem({"crash": wall}), system(), budget=6, progress=False, solver=solver, run_dir=tmp_path,
                      resume=True)
@@ -174,7 +174,8 @@ def test_the_replan_screen_sees_a_crashed_incumbent_through_the_model_events():
         p = ja.ControlProblem(DriftCart(jnp.asarray(1.0)), running, terminal, jnp.zeros(2), jnp.zeros((H, 1)), LOW,
                               HIGH, learnable=lambda m: m.gain, events=events)
         s = JaxSystem(DriftCart(jnp.asarray(1.0), 0.6), jnp.zeros(2), H, LOW, HIGH, crashed=wall)
-        solver = BiasCorrectedDDP(search=SequentialSearch(), replan=Replan(screen=True))
+        solver = BiasCorrectedDDP(search=ja.learning.LineSearch(flying=SequentialSearch()),
+                                  hooks=ja.learning.Hooks(replan=Replan(screen=True)))
         return ja.learn(p, s, budget=10, progress=False, event_costs={"crash": 5.0}, solver=solver)
 
     blind, seeing = run(None), run({"crash": wall})

@@ -325,7 +325,8 @@ def _problem(x0, H=10):
                              -jnp.ones(1), jnp.ones(1))
 
 
-KEEP_GOING = dict(min_improvement=0.0, patience=1000, alphas=(1.0, 0.5))
+KEEP_GOING = dict(solver=ja.learning.BiasCorrectedDDP.from_options(min_improvement=0.0, patience=1000,
+                                                                    alphas=(1.0, 0.5)))
 
 
 def test_learn_flags_drifted_trials_in_the_result_the_run_folder_and_on_resume(tmp_path):

@@ -11,8 +11,10 @@ import pytest
 import jaxrl_approx as ja
 from jaxrl_approx.learning import (
     BiasCorrectedDDP,
+    LineSearch,
     NoiseAware,
     PairedComparison,
+    RepeatedTrials,
     SequentialSearch,
     TrialAverage,
     WelchTest,
@@ -108,7 +110,8 @@ PROBLEM = ja.ControlProblem(model, running, terminal, X0, jnp.zeros((H, 1)), -jn
 
 
 def _solver(repeats=3):
-    return BiasCorrectedDDP(search=SequentialSearch(), noise=NoiseAware(repeats=repeats, seed=5, start=None))
+    sequential = BiasCorrectedDDP(search=LineSearch(flying=SequentialSearch()))
+    return NoiseAware(repeats=repeats, seed=5, start=None).apply(sequential)
 
 
 def test_noise_aware_learning_flies_every_policy_on_the_common_keys():
@@ -127,7 +130,8 @@ def test_noise_aware_learning_flies_every_policy_on_the_common_keys():
     assert low < learned.expected_cost < high
     # Starting from one trial per policy: the count doubles (1, 2, 4) on the same common keys, each group
     # of an evaluation flown on the first keys of the list, and the incumbent's extra flights join its group.
-    adaptive = BiasCorrectedDDP(search=SequentialSearch(), noise=NoiseAware(repeats=4, seed=5, start=1))
+    adaptive = BiasCorrectedDDP(search=LineSearch(flying=SequentialSearch()),
+                                evaluation=RepeatedTrials(repeats=4, seed=5, start=1), acceptance=PairedComparison())
     res = ja.learn(PROBLEM, real, budget=30, progress=False, solver=adaptive)
     order = [tuple(int(k) for k in key) for key in jax.random.split(jax.random.PRNGKey(5), 4)]
     groups = {}
@@ -160,7 +164,8 @@ def test_noise_aware_learning_on_a_black_box_uses_the_statistical_rule():
     box = BlackBoxSystem(reset, step, H, -np.full(1, 5.0), np.full(1, 5.0))
     solver = _solver(repeats=6)
     res = ja.learn(PROBLEM, box, budget=30, progress=False, solver=solver)
-    assert isinstance(solver.noise.rule(type("R", (), {"system": box})()), WelchTest)
+    assert isinstance(solver.acceptance, PairedComparison) and solver.evaluation.keys(
+        type("R", (), {"system": box})()) is None  # unpaired: PairedComparison applies the Welch test
     assert all(t.key is None for t in res.trials) and res.trials_used <= 30
     accepted = [h for h in res.history[1:] if h["improved"]]
     assert accepted, "the first steps from pi0 gain far more than the noise and must be accepted"

@@ -747,7 +747,7 @@ def test_learn_with_something_else_than_a_system_or_a_learning_solver_is_a_clear
                                         "object"):
         ja.learn(problem, object(), budget=2, progress=False)
     with pytest.raises(TypeError, match=r"solver must be a jaxrl_approx.learning.BiasCorrectedDDP, got DDP \(a DDP "
-                                        r"solver is the plan's: BiasCorrectedDDP\(plan=DDP\(...\)\)\)"):
+                                        r"solver is the plan's: BiasCorrectedDDP\(plan=Plan\(solver=DDP\(...\)\)\)\)"):
         ja.learn(problem, JaxSystem(real, X0, H), budget=2, progress=False, solver=ddp.DDP())
 
 

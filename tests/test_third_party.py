@@ -151,16 +151,20 @@ def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(c
     default = BiasCorrectedDDP()
     assert repr(tp.VARIANTS["default"]()) == repr(default)
     assert eqx.tree_equal(default, BiasCorrectedDDP.from_options())  # what learn flies without solver=
-    changed = {"ridge1": ("first_order", "ridge", 1.0), "first_order_iterations3": ("first_order", "iterations", 3),
-               "replan_backoff16": ("replan", "backoff", 16.0), "no_replan": ("replan", "enabled", False)}
-    assert set(changed) | {"no_probe"} == set(tp.VARIANTS) - {"default"}
-    no_probe = tp.VARIANTS["no_probe"]()
-    assert no_probe.probe is None and default.probe is not None
-    assert repr(dataclasses.replace(no_probe, probe=default.probe)) == repr(default)
-    for name, (part, field, value) in changed.items():
+    changed = {"ridge1": ("model", "first_order", "ridge", 1.0),
+               "first_order_iterations3": ("model", "first_order", "iterations", 3),
+               "replan_backoff16": ("hooks", "replan", "backoff", 16.0)}
+    off = {"no_replan": ("hooks", "replan"), "no_probe": ("hooks", "probe")}
+    assert set(changed) | set(off) == set(tp.VARIANTS) - {"default"}
+    for name, (part, sub, field, value) in changed.items():
         solver = tp.VARIANTS[name]()
-        assert getattr(getattr(solver, part), field) == value != getattr(getattr(default, part), field)
-        assert repr(dataclasses.replace(solver, **{part: getattr(default, part)})) == repr(default)  # nothing else
+        here, there = getattr(getattr(solver, part), sub), getattr(getattr(default, part), sub)
+        assert getattr(here, field) == value != getattr(there, field)
+        assert repr(solver.replace(**{part: getattr(default, part)})) == repr(default)  # nothing else
+    for name, (part, sub) in off.items():
+        solver = tp.VARIANTS[name]()
+        assert getattr(getattr(solver, part), sub) is None and getattr(getattr(default, part), sub) is not None
+        assert repr(solver.replace(**{part: getattr(default, part)})) == repr(default)
     assert tp.RUNS["settle_wind_events"] == ("settle", {"success": -10.0, "crash": 10.0}, tp.WIND)
     # a seed whose plan is refused is diagnosed with the variant's solver, only its plan allowed unconverged
     flown = {}
@@ -176,7 +180,7 @@ def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(c
                                 (tp.HORIZON, 1)), jnp.asarray(Lander.LOWER), jnp.asarray(Lander.UPPER))
     with pytest.raises(KeyboardInterrupt):
         tp.plan_failure(0, "pad", problem, None, RuntimeError("refused"), tp.VARIANTS["no_replan"]())
-    assert flown["solver"].allow_unconverged_plan and not flown["solver"].replan.enabled
+    assert flown["solver"].plan.allow_unconverged and flown["solver"].hooks.replan is None
 
 
 def test_the_report_says_where_the_event_probe_flew_and_landed():

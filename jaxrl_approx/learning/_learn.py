@@ -229,7 +229,7 @@ def learn(
     if solver is not None and options:
         raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")
     if solver is not None and not isinstance(solver, BiasCorrectedDDP):
-        hint = (f" (a DDP solver is the plan's: BiasCorrectedDDP(plan={type(solver).__name__}(...)))"
+        hint = (f" (a DDP solver is the plan's: BiasCorrectedDDP(plan=Plan(solver={type(solver).__name__}(...))))"
                 if isinstance(solver, ddp.AbstractDDPSolver) else "")
         raise TypeError(f"solver must be a jaxrl_approx.learning.BiasCorrectedDDP, got {type(solver).__name__}"
                         f"{hint}.")

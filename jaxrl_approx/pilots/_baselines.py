@@ -82,7 +82,7 @@ def approximate_model(problem, real_system: AbstractRealSystem, *legacy, method=
         method, max_iter: of the model solve.
         feedback: whose gains fly the plan (:func:`~jaxrl_approx.learning.plan_policy`): ``None`` (default)
             the plan's own, as the learning loop's ``pi_0``; ``ddp.ILQR()`` Gauss–Newton's, as with
-            ``BiasCorrectedDDP(pi0_feedback=ddp.ILQR())``.
+            ``BiasCorrectedDDP(plan=Plan(pi0_feedback=ddp.ILQR()))``.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
         *legacy, lower, upper: the older form ``approximate_model(approx_dynamics,
             real_system, running_cost, terminal_cost, x0, us0, lower=, upper=)``.

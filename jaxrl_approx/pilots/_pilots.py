@@ -33,7 +33,7 @@ import jax.numpy as jnp
 from ..core import Policy
 from ..craft import Autopilot, Scenario
 from ..craft import io as craft_io
-from ..learning import BiasCorrectedDDP, NoiseAware, learn
+from ..learning import FLAT_OPTIONS, BiasCorrectedDDP, NoiseAware, learn
 from ..systems import AbstractRealSystem
 from ._baselines import approximate_model, fly_once, model_free, oracle, warm_start
 from ._result import PilotResult, from_trial
@@ -112,7 +112,8 @@ class LearnedPilot(Pilot):
     Attributes:
         budget: real trials.
         options: further keyword arguments of :func:`~jaxrl_approx.learn`
-            (for example ``{"line_search": "sequential"}``, or ``{"solver": BiasCorrectedDDP(...)}``).
+            (for example ``{"solver": BiasCorrectedDDP(...)}``); the flat option names of
+            :data:`~jaxrl_approx.learning.FLAT_OPTIONS` (``{"line_search": "sequential"}``) build the solver.
         noise: noise-aware learning (:class:`~jaxrl_approx.learning.NoiseAware`) plugged into the
             solver the options build; ``None``: learning as on a deterministic system.
     """
@@ -124,9 +125,12 @@ class LearnedPilot(Pilot):
 
     def fly(self, scenario, system, context, run_dir=None, resume=False, progress=None) -> PilotResult:
         options = dict(self.options)
-        if self.noise is not None:  # the flat options build the solver; the noise parts plug into it
-            solver = options.pop("solver", None) or BiasCorrectedDDP.from_options(**options)
-            options = {"solver": dataclasses.replace(solver, noise=self.noise)}
+        flat = {k: options.pop(k) for k in list(options) if k in FLAT_OPTIONS}
+        if flat or self.noise is not None:  # the flat options build the solver; the noise parts plug into it
+            if flat and options.get("solver") is not None:
+                raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(flat))}), not both.")
+            solver = options.pop("solver", None) or BiasCorrectedDDP.from_options(**flat)
+            options["solver"] = solver if self.noise is None else self.noise.apply(solver)
         res = learn(scenario.problem(), system, budget=self.budget, run_dir=run_dir, resume=resume, progress=progress,
                     **options)
         return PilotResult(self.name, res.policy, res.cost, res.trajectory, list(res.trials), learning=res,

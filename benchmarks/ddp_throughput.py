@@ -531,10 +531,10 @@ def timed_sweeps(quick: bool, modes, passes: int = 2) -> list[dict]:
     sequential line search, budget 30) in each ``(mode, devices)``, ``passes`` times each: wall seconds per
     pass (the first compiles what no earlier pass did), the table's costs and trials."""
     import jaxrl_approx as ja
-    from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch, learn_batch
+    from jaxrl_approx.learning import BiasCorrectedDDP, LineSearch, SequentialSearch, learn_batch
 
     scenarios = _sweep_scenarios(quick)
-    solver = BiasCorrectedDDP(search=SequentialSearch())
+    solver = BiasCorrectedDDP(search=LineSearch(flying=SequentialSearch()))
     out = []
     for mode, devices in modes:
         for p in range(passes):

@@ -76,7 +76,7 @@ from jaxrl_approx import (  # noqa: E402
     evaluate,
 )
 from jaxrl_approx import sweep as batch_sweep  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, LineSearch, Model, SequentialSearch  # noqa: E402
 from jaxrl_approx.pilots import fly_pilots  # noqa: E402
 from jaxrl_approx.report.plotting import pilot_colors, save_figure  # noqa: E402
 
@@ -281,7 +281,7 @@ def default_comparison(cfg, log) -> dict:
 def thesis_pilot(budget) -> LearnedPilot:
     """The method as the thesis states it (zero-order bias, no identification, no first-order correction),
     sequential line search: what today's defaults are measured against."""
-    solver = BiasCorrectedDDP(search=SequentialSearch(), parameter_fit=None, first_order=None)
+    solver = BiasCorrectedDDP(search=LineSearch(flying=SequentialSearch()), model=Model(fit=None, first_order=None))
     return LearnedPilot(budget, {"solver": solver}, name="thesis")
 
 

@@ -49,15 +49,18 @@ import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.learning import (  # noqa: E402
     BiasCorrectedDDP,
     FirstOrderCorrection,
+    LineSearch,
+    Model,
     SequentialSearch,
     real_cost_function,
 )
 
 RESULTS = Path(__file__).resolve().parent / "results"
 AXES = ("gravity", "mass", "inertia", "drag")  # the one-factor sweep's axes in learning_efficiency.json
-# Every variant without identification (parameter_fit=None): the crude model's Jacobians corrected or not.
+# Every variant without identification (Model(fit=None)): the crude model's Jacobians corrected or not; each
+# entry is the keywords of the solver's Model part.
 # Today's defaults (identification, re-plan, first order) are measured in learning_efficiency.py.
-_CRUDE = dict(parameter_fit=None, first_order=None)
+_CRUDE = dict(fit=None, first_order=None)
 VARIANTS = {
     "bias": dict(_CRUDE),
     "first_order": dict(_CRUDE, first_order=FirstOrderCorrection(always=True)),
@@ -85,7 +88,7 @@ def run_point(point: dict, budget: int) -> dict:
     for name, fields in VARIANTS.items():
         t = time.perf_counter()
         events, event_costs = SETUPS.get(name, (False, None))
-        solver = BiasCorrectedDDP(search=SequentialSearch(), **fields)
+        solver = BiasCorrectedDDP(search=LineSearch(flying=SequentialSearch()), model=Model(**fields))
         r = ja.learn(sc.problem(events=events), sc.real_system(), budget=budget, progress=False, solver=solver,
                      event_costs=event_costs)
         m = ja.evaluate(r.trajectory, sc)

@@ -52,11 +52,11 @@ def _timed_sweep(way: str, quick: bool, out: Path) -> dict:
     import multiprocessing
 
     import jaxrl_approx as ja
-    from jaxrl_approx.learning import BiasCorrectedDDP, SequentialSearch
+    from jaxrl_approx.learning import BiasCorrectedDDP, LineSearch, SequentialSearch
 
     scenarios = _scenarios(quick)
-    kwargs = dict(budget=6 if quick else 30, solver=BiasCorrectedDDP(search=SequentialSearch()), out=out,
-                  progress=False)
+    kwargs = dict(budget=6 if quick else 30, solver=BiasCorrectedDDP(search=LineSearch(flying=SequentialSearch())),
+                  out=out, progress=False)
     t = time.perf_counter()
     if way == "pool2":
         with concurrent.futures.ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:

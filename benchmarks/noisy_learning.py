@@ -11,7 +11,7 @@ default scenario, with the same ``--budget`` (60) real trials:
 - ``pi0``: DDP in the crude model, flown as it is;
 - ``noise_unaware``: today's learning (``BiasCorrectedDDP()``: one trial per policy, the bias from the last
   trial, single trials compared), every trial on a fresh wind draw;
-- ``noise_aware``: ``BiasCorrectedDDP(noise=NoiseAware(repeats=R, start=1))``: each policy flown on common wind
+- ``noise_aware``: ``NoiseAware(repeats=R, start=1).apply(BiasCorrectedDDP())``: each policy flown on common wind
   keys, one at first and doubling up to ``R`` (8) once steps gain less than 5 % or a search fails; the bias from
   the mean of the incumbent's flights, paired acceptance;
 - ``noise_aware_fixed``: the same with ``R`` trials per policy from the start;
@@ -132,8 +132,8 @@ CURVES = ("noise_unaware", "noise_aware", "noise_aware_fixed", "model_free")
 
 def LEARNERS(args) -> dict:  # noqa: N802 - a table, spelled like one
     return {"noise_unaware": BiasCorrectedDDP(),
-            "noise_aware": BiasCorrectedDDP(noise=NoiseAware(repeats=args.repeats, start=1)),
-            "noise_aware_fixed": BiasCorrectedDDP(noise=NoiseAware(repeats=args.repeats, start=None))}
+            "noise_aware": NoiseAware(repeats=args.repeats, start=1).apply(BiasCorrectedDDP()),
+            "noise_aware_fixed": NoiseAware(repeats=args.repeats, start=None).apply(BiasCorrectedDDP())}
 
 
 def _fmt(v, spec="{:.4g}") -> str:

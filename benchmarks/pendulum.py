@@ -44,7 +44,7 @@ from _common import Stopwatch, git_commit, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.envs import Pendulum, pendulum_system  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP, Replan  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, Hooks, Replan  # noqa: E402
 from jaxrl_approx.systems import GymnasiumSystem  # noqa: E402
 
 ENV_ID = Pendulum.ENV_ID
@@ -85,7 +85,7 @@ def upright(trial) -> bool:
 def run(seeds: int, log) -> list[dict]:
     for replan in RULES.values():  # compile every kernel once, so that the times below are of the work alone
         ja.learn(problem(0, *MODELS["heavy"]), system(0), budget=BUDGET, progress=False,
-                 solver=BiasCorrectedDDP(replan=replan))
+                 solver=BiasCorrectedDDP(hooks=Hooks(replan=replan)))
     rows = []
     for seed in range(seeds):
         true = ja.learn(problem(seed, 10.0, 1.0).with_dynamics(Pendulum(max_speed=8.0)), system(seed), budget=1,
@@ -98,7 +98,7 @@ def run(seeds: int, log) -> list[dict]:
             for rule, replan in RULES.items():
                 t0 = time.perf_counter()
                 res = ja.learn(p, system(seed), budget=BUDGET, progress=False,
-                               solver=BiasCorrectedDDP(replan=replan))
+                               solver=BiasCorrectedDDP(hooks=Hooks(replan=replan)))
                 best = next(t for t in res.trials if t.policy is res.policy)
                 row[rule] = {"pi0_cost": res.pi0_cost, "cost": res.cost, "ratio": res.cost / reference.cost,
                              "pi0_ratio": res.pi0_cost / reference.cost, "trials": res.trials_used,

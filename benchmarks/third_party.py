@@ -250,7 +250,8 @@ def plan_failure(seed: int, name: str, problem, vector, error: Exception,
     plan = plan_in_model(problem, solver=solver.plan.solver, fallbacks=solver.plan.fallbacks)
     t0 = time.perf_counter()
     flown = ja.learn(problem, lander_system(seed, RUNS[name][2]), budget=BUDGET, progress=False,
-                     solver=solver.replace(plan=dataclasses.replace(solver.plan, allow_unconverged=True)), event_costs=RUNS[name][1])
+                     solver=solver.replace(plan=dataclasses.replace(solver.plan, allow_unconverged=True)),
+                     event_costs=RUNS[name][1])
     diagnosis = learn_record(seed, name, problem, flown, time.perf_counter() - t0, None)
     return {"seed": seed, "cost": name, "x0": np.asarray(problem.x0).round(4).tolist(), "vector": vector,
             "model_plan": {"converged": bool(plan.success), "error": str(error), "status": ja.ddp.RESULTS[plan.result],

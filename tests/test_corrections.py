@@ -52,7 +52,8 @@ def test_first_order_correction_reaches_the_true_optimum_where_the_bias_alone_do
     zero = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
                     solver=BiasCorrectedDDP(stop=NEVER_STALL, model=ja.learning.Model(first_order=None)))
     first = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
-                     solver=BiasCorrectedDDP(stop=NEVER_STALL, model=ja.learning.Model(first_order=FirstOrderCorrection(always=True))))
+                     solver=BiasCorrectedDDP(stop=NEVER_STALL,
+                                             model=ja.learning.Model(first_order=FirstOrderCorrection(always=True))))
     light = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=40, progress=False,
                      solver=BiasCorrectedDDP(stop=NEVER_STALL, model=ja.learning.Model(
                          first_order=FirstOrderCorrection(always=True, ridge=1e-3))))
@@ -274,7 +275,8 @@ class _NonFiniteFit(ParameterFit):
 
 
 def test_when_the_identified_model_gives_no_direction_the_problem_model_does():
-    solver = BiasCorrectedDDP(model=ja.learning.Model(fit=_NonFiniteFit()), hooks=ja.learning.Hooks(replan=None), stop=NEVER_STALL)
+    solver = BiasCorrectedDDP(model=ja.learning.Model(fit=_NonFiniteFit()), hooks=ja.learning.Hooks(replan=None),
+                              stop=NEVER_STALL)
     res = ja.learn(LEARNABLE_LQ, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False, solver=solver)
     assert res.stop_reason == "budget" and res.cost < res.pi0_cost
     crude = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=6, progress=False,
@@ -288,7 +290,8 @@ def test_noise_aware_learning_falls_back_to_the_problem_model_too():
     # and leaves no usable model gives the steps of the crude model, repeat for repeat.
     noise = NoiseAware(repeats=2, start=None)
     fit = _NonFiniteFit(where=lambda m: m.gain)
-    solver = noise.apply(BiasCorrectedDDP(model=ja.learning.Model(fit=fit), hooks=ja.learning.Hooks(replan=None), stop=NEVER_STALL))
+    solver = noise.apply(BiasCorrectedDDP(model=ja.learning.Model(fit=fit), hooks=ja.learning.Hooks(replan=None),
+                                          stop=NEVER_STALL))
     res = ja.learn(LEARNABLE_LQ, JaxSystem(real, jnp.zeros(2), H), budget=10, progress=False, solver=solver)
     assert res.stop_reason == "budget" and res.cost < res.pi0_cost
     crude = ja.learn(LQ, JaxSystem(real, jnp.zeros(2), H), budget=10, progress=False,

@@ -125,7 +125,8 @@ def test_a_resumed_run_makes_no_solve_of_a_finished_iteration(tmp_path, monkeypa
 
 
 def test_resume_of_a_finished_run_flies_nothing_and_solves_nothing(tmp_path, monkeypatch):
-    first = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=4, progress=False, run_dir=tmp_path, solver=SOLVER)
+    first = ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=4, progress=False, run_dir=tmp_path,
+                     solver=SOLVER)
     monkeypatch.setattr(ddp, "solve", lambda *a, **k: pytest.fail("solved again"))
     monkeypatch.setattr(ddp, "improvement", lambda *a, **k: pytest.fail("backward pass again"))
 
@@ -395,7 +396,8 @@ def test_pi0_flies_the_plan_with_gauss_newton_gains_when_asked():
     np.testing.assert_array_equal(ja.learning.plan_policy(PEND, plan, None).K, plan.K)
     own = ja.learn(PEND, PEND_REAL, budget=1, progress=False)  # the default: the plan's own gains
     np.testing.assert_allclose(own.trials[0].policy.K, plan.K, rtol=1e-12, atol=1e-12)
-    res = ja.learn(PEND, PEND_REAL, budget=1, progress=False, solver=BiasCorrectedDDP(plan=Plan(pi0_feedback=ddp.ILQR())))
+    res = ja.learn(PEND, PEND_REAL, budget=1, progress=False,
+                   solver=BiasCorrectedDDP(plan=Plan(pi0_feedback=ddp.ILQR())))
     np.testing.assert_allclose(res.trials[0].policy.K, gn.K, rtol=1e-12, atol=1e-12)
     assert res.trials[0].cost != own.trials[0].cost  # the gains are what was flown
     pilot = ja.pilots.approximate_model(PEND, PEND_REAL, feedback=ddp.ILQR())  # the pi0 pilot flies the same

@@ -143,7 +143,8 @@ def test_the_screen_keeps_its_ratio_test_on_the_smooth_rollouts_and_needs_the_ch
 def test_model_events_batch_in_lockstep_and_resume(tmp_path):
     single = _learned({"crash": wall}, {"crash": 5.0})
     batch = ja.learning.learn_batch([problem({"crash": wall}), problem({"crash": wall})], [system(), system()],
-                                    budget=12, solver=BiasCorrectedDDP(search=ja.learning.LineSearch(flying=SequentialSearch())),
+                                    budget=12,
+                                    solver=BiasCorrectedDDP(search=ja.learning.LineSearch(flying=SequentialSearch())),
                                     event_costs={"crash": 5.0})
     for r in batch:  # one vmapped screen for both, each its own penalties and tests
         assert r.cost == pytest.approx(single.cost, rel=1e-9) and sum(t.event == "crash" for t in r.trials) == 0

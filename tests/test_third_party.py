@@ -2,7 +2,6 @@
 ``benchmarks/third_party.py``: what they claim to be (default suite, no Box2D), and against Gymnasium's
 LunarLanderContinuous-v3 itself (slow, needs Box2D)."""
 
-import dataclasses
 import importlib.util
 import sys
 from pathlib import Path

@@ -19,11 +19,9 @@ A transition is used only while the trial was flying: up to one step before
 it ended early (a crash, a touchdown), never in the frozen remainder, and
 never a held step, one that ends with a state component exactly zero where the
 model moves it (the velocities a contact zeroes: a craft resting on a pad, a
-body asleep). On craft 3 of ``benchmarks/unseen_crafts.py``, whose first flight
-sat on the deck under too little thrust, those steps put gravity at 23.7 m/s²
-(true 10.1) and learning never lifted off; without them the fit put it at 15.1
-(with a mass that gives the true hover thrust) and at 10.06 after one more
-trial.
+body asleep): fitted, those steps pull the model toward one that never moves
+(measured in ``benchmarks/README.md``, "Measurements behind the learning
+defaults").
 """
 
 from __future__ import annotations
@@ -314,37 +312,24 @@ class FirstOrderCorrection(eqx.Module):
     perturbations; trials of the last ``iterations`` iterations are used.
 
     By default the correction is applied only to an identified model (a
-    problem with learnable leaves, fitted by the solver's ``parameter_fit``):
+    problem with learnable leaves, fitted by the solver's ``Model(fit=...)``):
     there the remaining Jacobian errors are small and the few trials around
-    the incumbent estimate them well. Corrections of a crude model's Jacobians
-    from those few trials are large and noisy; on the 22-point mismatch sweep
-    they reached 1.02x the oracle at 8 points against 10 for the bias alone
-    (``benchmarks/learning_variants.py``),
-    while with identification they raised it from 20 to 21 and moved the
-    default scenario's fixed point from 1.005x to 1.0004x (both measured
-    when the default ridge was ``1e-3``, before the re-plan and the other
-    defaults of today). ``always=True`` applies it to any model.
+    the incumbent estimate them well; corrections of a crude model's Jacobians
+    from those few trials are large and noisy. ``always=True`` applies it to
+    any model.
 
     The ridge is a prior, not only a guard against a singular Gram matrix: a
     correction fitted to a few trials of a system whose outcome jumps with
     small changes (contact, touchdown) is mostly noise, and shrinking it
-    toward the crude model's Jacobians keeps the direction sane. The default
-    ``ridge=0.1`` was chosen on the benchmarks against the earlier ``1e-3``
-    (``benchmarks/README.md``). On the Gymnasium lunar lander
-    (``benchmarks/third_party.py``, reset seeds 0-259, before the event
-    probe) it landed on 232 seeds against 201 with ``pad_reward`` (4 without the correction) and on
-    251 against 247 in wind, and on all 260 either way in calm air. The
-    craft's 38 mismatch points stayed within 1.02x of the oracle, with 194
-    trials in all instead of 254. On a linear-quadratic problem with a 40 %
-    wrong input gain, the learned cost ends 2.8e-6 above the optimum
-    instead of 3.6e-10: the shrinkage biases the fixed point slightly (the
-    zero-order bias alone stops 1e-4 away). A smaller ridge suits a smooth,
-    repeatable system.
+    toward the crude model's Jacobians keeps the direction sane; the shrinkage
+    biases the fixed point slightly. A smaller ridge suits a smooth, repeatable
+    system. The measurements behind the defaults are in ``benchmarks/README.md``,
+    "Measurements behind the learning defaults".
 
     Attributes:
         window: steps pooled on each side of ``t``.
         ridge: ridge weight relative to the mean eigenvalue of the data's Gram matrix: the pull toward
-            the crude model's Jacobians (see above; ``1e-3`` was the default before).
+            the crude model's Jacobians (see above).
         iterations: how many of the latest iterations' trials to use.
         always: correct a model that was not identified too.
     """

@@ -4,7 +4,7 @@ charged the event's penalty, as a real trial and its real cost are.
 A real system ends a trial at its first state that crashes (or succeeds, or comes to rest) and holds that
 state; the :class:`~jaxrl_approx.TrialRecorder` adds ``event_costs[event]`` to the trial's cost. Without
 the model's own tests the corrected model flies on through the deck, and its cost of a step size that
-would crash is the cost of a flight that never happens (on a crashed incumbent, 10-50x the real one).
+would crash is the cost of a flight that never happens.
 :class:`ModelEvents` gives the learning loop's model-side costs (the :class:`ModelScreen` of the step
 sizes, the re-plan's screen) the same stop and the same term.
 """

@@ -1,35 +1,32 @@
 r"""Learning on a noisy real system: the objective is the expected real cost ``E J(pi)``.
 
 A noisy trial's cost is one sample, a bias fitted to one trial fits its noise too, and a line
-search that compares single trials compares noise. :class:`NoiseAware`, plugged into the
-learning solver (``BiasCorrectedDDP(noise=NoiseAware())``), changes three things:
+search that compares single trials compares noise. Noise-aware learning is two parts of the one
+learning solver, ``BiasCorrectedDDP(evaluation=RepeatedTrials(), acceptance=PairedComparison())``
+(or ``NoiseAware().apply(solver)``); every other part (the plan and its crash retry, the fit and
+the first-order correction, the screen, the re-plan, the event probe) works as without noise:
 
-1. **Several trials per policy.** Every policy the loop evaluates (``pi_0`` and each line-search
-   candidate) is flown several times, all real trials: one at first (far from the optimum a step gains
-   much more than the noise), doubling up to ``repeats`` once a step gains less than ``grow_below`` or
-   a line search fails (on the default moderate wind, 60 trials: 1.02x the sample-average oracle's
-   expected cost starting from one, 1.04x with ``repeats`` = 8 from the start;
-   ``benchmarks/results/noisy_learning.md``). On a system that can be seeded
-   (``system.seedable``) they fly on the same ``repeats`` common keys every time (drawn once
-   from ``seed``), so the loop minimises the sample average over those keys and every comparison
-   is paired (common random numbers). The candidates of a line search are flown largest first
-   (sequentially, unless the solver's search is :class:`~jaxrl_approx.learning.ParallelSearch`),
-   stopping at the first that is accepted.
+1. **Several trials per policy** (:class:`RepeatedTrials`). Every policy the loop evaluates
+   (``pi_0``, each line-search candidate, a re-plan, a probe) is flown several times, all real
+   trials: ``start`` at first, doubling up to ``repeats`` once a step gains less than
+   ``grow_below`` or a line search fails. On a system that can be seeded (``system.seedable``)
+   they fly on the same ``repeats`` common keys every time (drawn once from ``seed``), so the loop
+   minimises the sample average over those keys and every comparison is paired (common random
+   numbers). The candidates of a line search are flown largest first (sequentially, unless the
+   search is :class:`~jaxrl_approx.learning.ParallelSearch`), stopping at the first that is accepted.
 2. **The bias from several trials** (:class:`TrialAverage`). The trajectory the iteration
    linearises around is the mean (or the component-wise median, robust to a stray flight) of
    the incumbent's flights ``(s_i, a_i)``, each continued in the model after a crash; the bias
    ``b[t] = s_bar[t+1] - f_hat(s_bar[t], a_bar[t], t)`` makes the model reproduce that average
    flight, and the DDP direction ``(k, K)`` comes from it as before. The gains ``K`` are flown as
-   feedback, ``u = a_bar[t] + alpha k[t] + K[t] (x - s_bar[t])``, which is what keeps a gusty
-   flight near its plan.
+   feedback, ``u = a_bar[t] + alpha k[t] + K[t] (x - s_bar[t])``.
 3. **Acceptance by a rule about the mean** (:class:`PairedComparison`, :class:`WelchTest`). With
    common keys a candidate replaces the incumbent when its mean paired difference
    ``d_i = J(cand, key_i) - J(inc, key_i)`` is below zero (optionally: significantly, a one-sided
    paired t-test at level ``error_rate``). Without keys (a black box) the two sets of costs are
    independent samples, and a candidate is accepted only when a one-sided Welch t-test rejects
    "the candidate is no better" at level ``error_rate``: for normal costs of equal mean the test
-   accepts with probability at most ``error_rate`` (the stated false-accept rate; tests check it on
-   a noisy toy problem).
+   accepts with probability at most ``error_rate``.
 """
 
 from __future__ import annotations

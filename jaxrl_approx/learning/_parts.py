@@ -98,16 +98,15 @@ class ModelScreen(eqx.Module):
     The candidate steps and ``halvings`` successive halvings below the smallest
     are rolled out in the corrected model at once; a step is flown only if it
     improves there and passes the ratio test
-    ``(J(0) - J(alpha)) / Delta J(alpha) > min_ratio``. ``enabled=False`` flies
-    the candidate steps unscreened.
+    ``(J(0) - J(alpha)) / Delta J(alpha) > min_ratio``. ``Descent(screen=None)``
+    flies the candidate steps unscreened (``enabled=False`` is deprecated).
 
     With the problem's event tests (``ControlProblem(events=...)``) each step is
     also rolled out as the real system would fly it, stopped where a test holds
     and charged that event's cost, and must improve on the incumbent's rollout
     stopped and charged alike. The ratio test stays on the rollouts that fly on:
     ``Delta J`` is the backward pass's prediction of those, which knows nothing
-    of the events (on a crashed incumbent of the lunar lander, ``Delta J`` of a
-    full step was 1853 where the charged costs differed by 1).
+    of the events.
     """
 
     min_ratio: float = 0.1
@@ -137,11 +136,11 @@ class ModelScreen(eqx.Module):
 
 
 class Safeguard(eqx.Module):
-    """What happens after a line search (thesis safeguards, switchable).
+    """What happens after a line search (thesis safeguards).
 
     Attributes:
-        accept_only_improvements: a policy replaces the incumbent only if its
-            real cost is lower (otherwise the best step is taken regardless).
+        accept_only_improvements: deprecated: what is accepted is the solver's ``acceptance``
+            (``Improvement(only_improvements=False)`` takes the best step regardless).
         shrink: after a search that improved nothing, the next steps move below
             every step of the failed set: the largest becomes ``shrink`` times the
             smallest of the set.
@@ -157,12 +156,8 @@ class Safeguard(eqx.Module):
             parallel search, which flies every step anyway, brackets it from
             above (its largest step twice the accepted one). ``False`` (the
             default): every search after an accepted step flies ``alphas``
-            again. It saved a few trials on the craft but kept the loop
-            hovering on the lunar lander's pad cost, where the real cost is not
-            smooth in the step (measured in ``benchmarks/README.md``, "Learning
-            options measured"). The noise-aware loop
-            (:class:`~jaxrl_approx.learning.NoiseAware`) always starts at
-            ``alphas``.
+            again (measured in ``benchmarks/README.md``, "Measurements behind
+            the learning defaults").
     """
 
     accept_only_improvements: bool = eqx.field(default=True, static=True)
@@ -270,24 +265,14 @@ class Replan(eqx.Module):
             re-plan screened out counts as a failed one, with no trial spent.
             After a flight that ended early the bias describes that flight only
             and says nothing of a re-plan's: the re-plan is flown unscreened.
-            Off by default: on the lunar lander's pad cost
-            (``benchmarks/third_party.py``) it kept the re-plans that crash
-            from being flown, but on the craft's mismatch sweep and grid it
-            screens out the re-plans that lift a craft too heavy for the model
-            off the deck, because a bias fitted to a flight held by deck
-            contact predicts nothing of a flight that leaves it (one point of
-            the 38 misses 1.02x screened; ``benchmarks/README.md``, "Learning
-            options measured").
+            Off by default (a bias fitted to a flight held by deck contact
+            predicts nothing of a flight that leaves it).
         restart: solve the fitted model from ``us0`` too and fly the cheaper
-            in the model (default on). Measured on and off on Gymnasium's
-            pendulum (``benchmarks/results/pendulum.md``: 21 of 30 cases
-            within 1.02x of the reference against 19). Against the code
-            before it: on the craft it brought unseen craft 23 from 11.67x to
-            1.0000x and saved 23 of 277 trials on the sweep and grid; on the
-            lunar lander's held-out seeds the calm cost without a landing
-            reward kept 5 more flights near rest that it rates below the
-            landings flown (33 of 40 land, against 38).
-        enabled: ``False`` turns re-planning off.
+            in the model (default on).
+        enabled: deprecated: ``Hooks(replan=None)`` turns re-planning off.
+
+    The measurements behind ``screen`` and ``restart`` are in ``benchmarks/README.md``, "Measurements
+    behind the learning defaults".
     """
 
     solver: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=100))
@@ -332,29 +317,22 @@ class EventProbe(eqx.Module):
 
     An improvement direction does not see such an event (the model has none): the reward only changes which
     flown trials the loop keeps. A run in which no trial happens to reach the event ends as if there were no
-    reward: on the lunar lander of ``benchmarks/third_party.py`` every miss with the landing reward is a run in
-    which no episode came to rest, the lander sliding on the pad or holding itself there with an engine firing
-    (an engine that fires keeps the body awake).
+    reward.
 
     So when the run is about to end without the event (one trial left, or a stop status with trials left) and
     the incumbent flew its whole horizon, the loop flies the incumbent once more with its controls held at the
     running cost's cheapest in the box (for a cost of ``u²``, zero: the engines off), open loop, from a step
     after the flight had arrived: the trial a goal reached by stopping (landed at rest, parked, holding a pose)
     is missing. It replaces the incumbent if its real cost, event terms included, is lower, and the run then
-    goes on while trials are left. Once per run; never without a rewarded event (the craft's runs are
-    unchanged), and not in :class:`~jaxrl_approx.learning.NoiseAware`.
+    goes on while trials are left. Once per run; never without a rewarded event. Under repeated trials
+    (:class:`~jaxrl_approx.learning.RepeatedTrials`) the probe is one evaluation, as many trials as the
+    incumbent has.
 
     Where to hold is a trade: held before the flight has arrived, the craft falls short (the lander crashes);
     held late, the event has no time left to happen (a body must lie still for a while before it rests). So
     the hold starts :attr:`wait` of the way from the arrival (the first step at which the flight is near its
-    final state) to the horizon. On the lander (``benchmarks/README.md``, "The event probe"), holding the
-    engines off lands from any step between touchdown and 10 to 110 steps before the horizon. Of 48 seeds
-    where the probe was due, 45 have such a window; the first rule (hold where every component stays within
-    20 % of its range of its final value) held too late on 8 of them (a late wobble of one component) and too
-    early on 1, this one inside the window on all 45 (the arrival comes in the descent, at steps 54-159 of
-    400, the hold at 227-279). Over reset seeds 0-319 with the landing reward at the pad's height it flew on
-    40 and its episode landed on all 40: 320 of 320 land, 286 without it. In wind with the reward it flew on
-    8 and landed 5: 314 of 320, 308 without it.
+    final state) to the horizon (measured in ``benchmarks/README.md``, "Measurements behind the learning
+    defaults").
 
     Attributes:
         arrived: the flight has arrived at the first step at which the root mean square over its moving state
@@ -362,7 +340,7 @@ class EventProbe(eqx.Module):
             is at most this (in ``(0, 1]``).
         wait: the controls are held from this fraction of the way from the arrival to the horizon (in
             ``[0, 1)``; 0 holds at the arrival).
-        enabled: ``False`` turns the probe off.
+        enabled: deprecated: ``Hooks(probe=None)`` turns the probe off.
     """
 
     arrived: float = 0.3

@@ -8,6 +8,8 @@ Each is a small equinox Module whose fields are its options, validated when it i
 from __future__ import annotations
 
 import abc
+import os
+import sys
 import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -30,9 +32,25 @@ from ._nominal import nominal_trajectory
 from ._results import RESULTS, LearningError
 
 
+_HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def caller_level() -> int:
+    """The ``stacklevel`` of a warning raised here that names the first caller outside this package's learning
+    room and equinox (the line that built the part)."""
+    frame, level = sys._getframe(1), 1  # noqa: SLF001 - the frame of the function that warns
+    def inside(code) -> bool:  # dataclasses' generated __init__ has no file
+        return (code.co_filename.startswith(_HERE) or "equinox" in code.co_filename
+                or (code.co_filename.startswith("<") and code.co_name == "__init__"))
+
+    while frame is not None and inside(frame.f_code):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
 def _off(part: str, replacement: str) -> None:
     warnings.warn(f"{part}(enabled=False) is deprecated: switch the part off with {replacement}.",
-                  DeprecationWarning, stacklevel=4)
+                  DeprecationWarning, stacklevel=caller_level())
 
 
 def check_alphas(alphas, name: str = "alphas") -> tuple[float, ...]:
@@ -170,7 +188,7 @@ class Safeguard(eqx.Module):
         if not self.accept_only_improvements:
             warnings.warn("Safeguard(accept_only_improvements=False) is deprecated: pass "
                           "BiasCorrectedDDP(acceptance=Improvement(only_improvements=False)).", DeprecationWarning,
-                          stacklevel=3)
+                          stacklevel=caller_level())
         check_real(self.repeat_tol, "repeat_tol", low=0.0)
         check_real(self.shrink, "shrink", low=0.0, high=1.0, low_open=True, high_open=True)
         check_int(self.max_failures, "max_failures", minimum=0)

@@ -78,6 +78,7 @@ from ._parts import (  # noqa: F401 - Restart, PLAN_FALLBACKS, plan_in_model, pl
     SingleTrial,
     _objective,
     _policy_cost,
+    caller_level,
     check_alphas,
     default_regularisation,
     finite,
@@ -543,7 +544,8 @@ def _parts_of(parts: dict, legacy: dict) -> dict:
         if not isinstance(search, AbstractRealSearch):
             raise TypeError(f"search must be a LineSearch(...), got {search!r}.")
         legacy, parts["search"] = {"search": search, **legacy}, None
-    defaults = dict(plan=Plan, model=Model, descent=lambda: Descent(method=parts["plan"].solver), search=LineSearch,
+    plan = Plan() if parts["plan"] is None else parts["plan"]
+    defaults = dict(plan=lambda: plan, model=Model, descent=lambda: Descent(method=plan.solver), search=LineSearch,
                     evaluation=SingleTrial, acceptance=Improvement, stop=RelativeImprovement, hooks=Hooks)
     parts = {k: defaults[k]() if v is None else v for k, v in parts.items()}
     if method is not None:
@@ -556,7 +558,7 @@ def _parts_of(parts: dict, legacy: dict) -> dict:
 
 def _deprecated(name: str, replacement: str) -> None:
     warnings.warn(f"BiasCorrectedDDP({name}=...) is deprecated: pass {replacement}.", DeprecationWarning,
-                  stacklevel=4)
+                  stacklevel=caller_level())
 
 
 #: The flat option names (:meth:`BiasCorrectedDDP.from_options`) and their defaults.

@@ -31,7 +31,6 @@ from ._events import ModelEvents
 from ._nominal import nominal_trajectory
 from ._results import RESULTS, LearningError
 
-
 _HERE = os.path.dirname(os.path.abspath(__file__))
 
 

@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 
 from jaxrl_approx import ControlProblem, ddp, learn
+from jaxrl_approx.learning import BiasCorrectedDDP
 from jaxrl_approx.systems import BlackBoxSystem, BudgetExhausted, JaxSystem, RunDirectoryError
 
 H = 30
 A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
 B = jnp.array([[0.005], [0.1]])
+LQ_SOLVER = BiasCorrectedDDP.from_options(min_improvement=0.0, patience=1000, alphas=(1.0, 0.3), screen_in_model=False)
 OFFSET = jnp.array([0.05, -0.3])  # what the model does not know: a constant push
 
 
@@ -77,8 +79,8 @@ def test_incumbent_never_rises_and_the_budget_is_exact():
     for budget in (1, 2, 5, 8):
         problem = ControlProblem(PEND_MODEL, pend_running, pend_terminal, X0, US0, lower=jnp.array([-4.0]),
                                  upper=jnp.array([4.0]))
-        res = learn(problem, system, budget=budget, progress=False, min_improvement=0.0, patience=1000,
-                    max_failures=1000)
+        res = learn(problem, system, budget=budget, progress=False,
+                    solver=BiasCorrectedDDP.from_options(min_improvement=0.0, patience=1000, max_failures=1000))
         assert res.trials_used == budget
         assert res.stop_reason == "budget"
         costs = [h["real_cost"] for h in res.history]
@@ -103,8 +105,8 @@ def test_every_trial_is_recorded_with_its_step_and_acceptance():
 
 
 def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
-    full = learn(LQ, JaxSystem(real, X0, H), budget=6, progress=False, min_improvement=0.0, patience=1000,
-                 alphas=(1.0, 0.3), screen_in_model=False)
+    full = learn(LQ, JaxSystem(real, X0, H), budget=6, progress=False,
+                 solver=LQ_SOLVER)
 
     class Interrupt(Exception):
         pass
@@ -120,8 +122,8 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
 
     run_dir = tmp_path / "run"
     with pytest.raises(Interrupt):
-        learn(LQ, Flaky(real, X0, H), budget=6, progress=False, min_improvement=0.0, patience=1000, alphas=(1.0, 0.3),
-              screen_in_model=False, run_dir=run_dir)
+        learn(LQ, Flaky(real, X0, H), budget=6, progress=False,
+              solver=LQ_SOLVER, run_dir=run_dir)
     recorded = sorted((run_dir / "trials").glob("*.json"))
     assert len(recorded) == 3  # pi0 and one line search of two steps
 
@@ -132,8 +134,8 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
             ran["n"] += len(policies)
             return super().run(policies)
 
-    resumed = learn(LQ, Counting(real, X0, H), budget=6, progress=False, min_improvement=0.0, patience=1000,
-                    alphas=(1.0, 0.3), screen_in_model=False, run_dir=run_dir, resume=True)
+    resumed = learn(LQ, Counting(real, X0, H), budget=6, progress=False,
+                    solver=LQ_SOLVER, run_dir=run_dir, resume=True)
     assert ran["n"] == 3  # only the trials that were missing
     assert resumed.trials_used == full.trials_used == 6
     np.testing.assert_allclose([t.cost for t in resumed.trials], [t.cost for t in full.trials], rtol=1e-12)
@@ -168,7 +170,8 @@ def test_black_box_and_jax_system_reach_the_same_policy():
     box = BlackBoxSystem(reset, step, H)
     assert not box.parallel
     res_box = learn(LQ, box, budget=6, progress=False)
-    res_jax = learn(LQ, JaxSystem(real, X0, H), budget=6, progress=False, line_search="sequential")
+    res_jax = learn(LQ, JaxSystem(real, X0, H), budget=6, progress=False,
+                    solver=BiasCorrectedDDP.from_options(line_search="sequential"))
     np.testing.assert_allclose(res_box.cost, res_jax.cost, rtol=1e-9)
     np.testing.assert_array_equal([t.alpha for t in res_box.trials], [t.alpha for t in res_jax.trials])
     # sequential search spends one trial per accepted step here
@@ -180,9 +183,9 @@ def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="budget"):
         learn(LQ, system, budget=0)
     with pytest.raises(ValueError, match="line_search"):
-        learn(LQ, system, line_search="fast")
+        BiasCorrectedDDP.from_options(line_search="fast")
     with pytest.raises(ValueError, match="alphas"):
-        learn(LQ, system, alphas=(1.0, -0.5))
+        BiasCorrectedDDP.from_options(alphas=(1.0, -0.5))
     with pytest.raises(ValueError, match="horizon"):
         learn(ControlProblem(model, running, terminal, X0, jnp.zeros((H + 1, 1))), system, budget=2, progress=False)
 

@@ -10,7 +10,6 @@ that was interrupted, so a resumed run makes no solve of a finished iteration.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 
 import jax
@@ -238,10 +237,9 @@ def learn(
         raise TypeError(f"solver must be a jaxrl_approx.learning.BiasCorrectedDDP, got {type(solver).__name__}"
                         f"{hint}.")
     if options:
-        warnings.warn(f"learn({', '.join(f'{k}=' for k in sorted(options))}...) is deprecated: pass "
-                      f"solver=BiasCorrectedDDP.from_options({', '.join(f'{k}=...' for k in sorted(options))}), or "
-                      "the parts (solver=BiasCorrectedDDP(search=LineSearch(alphas=...), ...)).", DeprecationWarning,
-                      stacklevel=2)
+        deprecated(f"learn(..., {', '.join(f'{k}=' for k in sorted(options))}...)",
+                   f"solver=BiasCorrectedDDP.from_options({', '.join(f'{k}=...' for k in sorted(options))}), or the "
+                   "parts (solver=BiasCorrectedDDP(search=LineSearch(alphas=...), ...))", stacklevel=3)
     solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
     recorder = TrialRecorder(real_system, real_cost_function(problem.running_cost, problem.terminal_cost), budget,
                              run_dir=run_dir, resume=resume, name="learn", progress=progress, event_costs=event_costs,

@@ -48,8 +48,8 @@ def caller_level() -> int:
 
 
 def _off(part: str, replacement: str) -> None:
-    warnings.warn(f"{part}(enabled=False) is deprecated: switch the part off with {replacement}.",
-                  DeprecationWarning, stacklevel=caller_level())
+    warnings.warn(f"{part}(enabled=False) is deprecated; use {replacement} to switch the part off (see "
+                  "docs/jobs.md).", DeprecationWarning, stacklevel=caller_level())
 
 
 def check_alphas(alphas, name: str = "alphas") -> tuple[float, ...]:
@@ -185,9 +185,9 @@ class Safeguard(eqx.Module):
 
     def __check_init__(self):
         if not self.accept_only_improvements:
-            warnings.warn("Safeguard(accept_only_improvements=False) is deprecated: pass "
-                          "BiasCorrectedDDP(acceptance=Improvement(only_improvements=False)).", DeprecationWarning,
-                          stacklevel=caller_level())
+            warnings.warn("Safeguard(accept_only_improvements=False) is deprecated; use "
+                          "BiasCorrectedDDP(acceptance=Improvement(only_improvements=False)) (see docs/jobs.md).",
+                          DeprecationWarning, stacklevel=caller_level())
         check_real(self.repeat_tol, "repeat_tol", low=0.0)
         check_real(self.shrink, "shrink", low=0.0, high=1.0, low_open=True, high_open=True)
         check_int(self.max_failures, "max_failures", minimum=0)

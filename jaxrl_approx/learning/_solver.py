@@ -557,7 +557,8 @@ def _parts_of(parts: dict, legacy: dict) -> dict:
 
 
 def _deprecated(name: str, replacement: str) -> None:
-    warnings.warn(f"BiasCorrectedDDP({name}=...) is deprecated: pass {replacement}.", DeprecationWarning,
+    warnings.warn(f"BiasCorrectedDDP({name}=...) is deprecated; use {replacement} (see docs/jobs.md).",
+                  DeprecationWarning,
                   stacklevel=caller_level())
 
 

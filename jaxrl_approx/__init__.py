@@ -2,18 +2,19 @@
 
 The package is a set of rooms, data flowing one way (a test enforces it):
 
-- :mod:`jaxrl_approx.core`: trajectories, policies, the one simulation loop, the objective, the problem;
-- :mod:`jaxrl_approx.ddp`: DDP / iLQR with control limits;
-- :mod:`jaxrl_approx.systems`: real systems, the trial recorder, run directories, progress meters;
-- :mod:`jaxrl_approx.learning`: the bias-corrected DDP learning solver;
-- :mod:`jaxrl_approx.envs`: models of third-party environments (the lunar lander, the pendulum, MJX models);
-- :mod:`jaxrl_approx.craft`: the 2D craft test bed, its scenario and the thesis's criteria;
-- :mod:`jaxrl_approx.pilots`: every pilot, the baselines and the comparison;
-- :mod:`jaxrl_approx.report`: figures and reports; ``jaxrl_approx.cli``: the command.
+- [`jaxrl_approx.core`][jaxrl_approx.core]: trajectories, policies, the one simulation loop, the objective, the problem;
+- [`jaxrl_approx.ddp`][jaxrl_approx.ddp]: DDP / iLQR with control limits;
+- [`jaxrl_approx.systems`][jaxrl_approx.systems]: real systems, the trial recorder, run directories, progress meters;
+- [`jaxrl_approx.learning`][jaxrl_approx.learning]: the bias-corrected DDP learning solver;
+- [`jaxrl_approx.envs`][jaxrl_approx.envs]: models of third-party environments (the lunar lander, the pendulum, MJX
+    models);
+- [`jaxrl_approx.craft`][jaxrl_approx.craft]: the 2D craft test bed, its scenario and the thesis's criteria;
+- [`jaxrl_approx.pilots`][jaxrl_approx.pilots]: every pilot, the baselines and the comparison;
+- [`jaxrl_approx.report`][jaxrl_approx.report]: figures and reports; ``jaxrl_approx.cli``: the command.
 
 This module re-exports the names of the jobs (``docs/jobs.md``: one way to call each) and the types they
 take and return; everything else lives in its room. A name that moved off the top level still resolves
-here, with a :class:`DeprecationWarning` naming its room.
+here, with a ``DeprecationWarning`` naming its room.
 """
 
 from . import core as core

@@ -1,4 +1,4 @@
-"""``python -m jaxrl_approx``: the ``jaxrl-approx`` command (:mod:`jaxrl_approx.cli`)."""
+"""``python -m jaxrl_approx``: the ``jaxrl-approx`` command (``jaxrl_approx.cli``)."""
 
 import sys
 

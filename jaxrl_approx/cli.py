@@ -232,7 +232,7 @@ def _differences(old: dict, new: dict) -> str:
 
 
 def _clear_run(out: Path) -> None:
-    """Remove the files of the run ``out`` holds (:data:`RUN_FILES`), under the folder's lock."""
+    """Remove the files of the run ``out`` holds (``RUN_FILES``), under the folder's lock."""
     import shutil
 
     for name in RUN_FILES:

@@ -1,10 +1,10 @@
 """The core: trajectories, the affine feedback policy, the one simulation loop, the objective and the
 control problem. Every other room builds on this one; it imports none.
 
-The argument checks :func:`check_int` and :func:`check_real` are here for code that extends the package (a
-real system, a learning part): they raise the package's errors, which name the argument and the fix. The
-plumbing the rooms share (atomic files, checksums, fingerprints, memory and signal guards, the lockstep
-batcher) lives in the private modules ``_files``, ``_resources``, ``_signals``, ``_lockstep`` and ``_checks``.
+The argument checks [`check_int`][jaxrl_approx.core.check_int] and [`check_real`][jaxrl_approx.core.check_real] are here
+for code that extends the package (a real system, a learning part): they raise the package's errors, which name the
+argument and the fix. The plumbing the rooms share (atomic files, checksums, fingerprints, memory and signal guards, the
+lockstep batcher) lives in the private modules ``_files``, ``_resources``, ``_signals``, ``_lockstep`` and ``_checks``.
 """
 
 from ._checks import check_int as check_int

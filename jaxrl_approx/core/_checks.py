@@ -197,7 +197,7 @@ def check_model(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) ->
 
 
 def compute_dtype(dynamics, running_cost, terminal_cost, n: int, m: int, dtype) -> np.dtype:
-    """The float dtype a problem computes in, after :func:`check_model`: ``dtype`` (that of ``x0`` and the
+    """The float dtype a problem computes in, after ``check_model``: ``dtype`` (that of ``x0`` and the
     controls), promoted to the dynamics' output where that is a wider float. A float32 observation as
     ``x0`` and a model with float64 parameters then solve in float64, instead of failing inside a ``scan``
     whose carry changes dtype.
@@ -312,7 +312,7 @@ def check_key(key, name: str = "key") -> Array:
 
 
 def check_keys(keys, count: int, name: str = "keys") -> Array:
-    """``count`` keys stacked, ``uint32`` of shape ``(count, 2)`` (see :func:`check_key`)."""
+    """``count`` keys stacked, ``uint32`` of shape ``(count, 2)`` (see ``check_key``)."""
     if hasattr(keys, "dtype") and jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
         keys = jax.random.key_data(keys)
     arr = jnp.asarray(keys) if not isinstance(keys, (list, tuple)) else jnp.stack(

@@ -1,6 +1,6 @@
 """One way to call each job: an older call form or a moved name warns once per call site, naming what replaces it.
 
-Every such warning is a :class:`DeprecationWarning` whose message reads ``"<old> is deprecated; use <new> (see
+Every such warning is a ``DeprecationWarning`` whose message reads ``"<old> is deprecated; use <new> (see
 docs/jobs.md)."``; the test suite turns those into errors (``pyproject.toml``), so no caller in the repository
 stays on an old form. ``docs/jobs.md`` lists every deprecated form with its replacement.
 """

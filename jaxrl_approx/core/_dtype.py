@@ -10,7 +10,7 @@ _WARNED: list[str] = []
 
 
 def warn_if_float32(where: str) -> bool:
-    """Warn once per process (a :class:`UserWarning`) when JAX's 64-bit mode is off; return whether it is off.
+    """Warn once per process (a ``UserWarning``) when JAX's 64-bit mode is off; return whether it is off.
 
     The solvers' default tolerances (``rtol=1e-10``) are below float32's
     resolution, so without x64 everything runs, silently, to float32 precision

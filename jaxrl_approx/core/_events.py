@@ -1,8 +1,8 @@
 """Why a trial ends early, and the model's own tests for it.
 
-:data:`EVENTS` names the reasons a real trial can end before its horizon (a
+``EVENTS`` names the reasons a real trial can end before its horizon (a
 real system reports one with each trial that ended early); a
-:class:`~jaxrl_approx.ControlProblem` may carry the model's tests for some of
+[`ControlProblem`][jaxrl_approx.core.ControlProblem] may carry the model's tests for some of
 them (``events={"crash": deck.collides}``), so that the learning loop's
 model-side costs end a model rollout where the real system would end the
 trial, and charge the same event term.

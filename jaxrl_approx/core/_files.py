@@ -1,11 +1,11 @@
 """Files written whole or not at all, and JSON that holds only finite numbers.
 
 Every file the package writes (trials, run state, reports, control files)
-goes through :func:`atomic_write_bytes`: a temporary file in the destination
-folder, flushed and synced, then ``os.replace`` (and the folder synced). A
+goes through [`atomic_write_bytes`][jaxrl_approx.report.plotting.atomic_write_bytes]: a temporary file in the
+destination folder, flushed and synced, then ``os.replace`` (and the folder synced). A
 reader never sees half a file, and an interrupted write leaves the old file
 (or none) behind, plus at most a temporary ``.<name>.<random>.tmp`` when the
-process was killed mid-write, which :func:`remove_orphans` clears. New files
+process was killed mid-write, which ``remove_orphans`` clears. New files
 are created ``0o666`` less the umask, like any other program's.
 """
 
@@ -89,8 +89,9 @@ def atomic_write_bytes(path, data: bytes, *, make_parents: bool = True) -> Path:
 
 
 def remove_orphans(folder) -> list[Path]:
-    """Delete the temporary files that :func:`atomic_write_bytes` left in ``folder`` when a process was killed
-    mid-write (``.<name>.<random>.tmp``); only call it while no one else writes there. Returns what went."""
+    """Delete the temporary files that [`atomic_write_bytes`][jaxrl_approx.report.plotting.atomic_write_bytes] left in
+    ``folder`` when a process was killed mid-write (``.<name>.<random>.tmp``); only call it while no one else writes
+    there. Returns what went."""
     folder = Path(folder)
     gone = []
     if not folder.is_dir():
@@ -116,7 +117,7 @@ def json_checksum(obj: Any) -> str:
 
 
 def atomic_write_text(path, text: str, *, make_parents: bool = True) -> Path:
-    """:func:`atomic_write_bytes` of UTF-8 text."""
+    """[`atomic_write_bytes`][jaxrl_approx.report.plotting.atomic_write_bytes] of UTF-8 text."""
     return atomic_write_bytes(path, text.encode("utf-8"), make_parents=make_parents)
 
 

@@ -6,7 +6,7 @@ solve, the backward pass, the rollouts of trials, the parameter fit). Many
 learning problems are batched without a second copy of that loop: each runs
 the one loop as a worker (a `greenlet <https://greenlet.readthedocs.io>`_, a
 coroutine with its own stack), and every jitted function marked
-:func:`batchable` is a rendezvous (:class:`Lockstep`): the worker hands its
+``batchable`` is a rendezvous (``Lockstep``): the worker hands its
 call over and is suspended. When every live worker waits at one, the calls that
 share a function, static arguments and array shapes run as **one**
 ``jax.vmap`` of it (optionally sharded over a device mesh), and each worker
@@ -51,7 +51,7 @@ def current() -> "Lockstep | None":
 def batchable(fn: Callable) -> Callable:
     """Mark a jitted function (positional arguments, pytree of arrays out) as a rendezvous point.
 
-    Called by a worker of a :class:`Lockstep` with concrete arguments, the call waits for the
+    Called by a worker of a ``Lockstep`` with concrete arguments, the call waits for the
     round and runs vmapped with the others' calls; otherwise it is ``fn`` itself.
     """
 
@@ -103,12 +103,12 @@ class _Done:
 
 
 class Lockstep:
-    """The rendezvous of a set of workers; :meth:`run` runs them and serves their rounds.
+    """The rendezvous of a set of workers; ``run`` runs them and serves their rounds.
 
     Args:
         devices: the devices a batch is sharded over (``None``: the default device only). With more
             than one, each group is padded to a multiple of their number and placed with a
-            :class:`jax.sharding.NamedSharding` over a one-axis :class:`jax.sharding.Mesh` ``("batch",)``.
+            ``jax.sharding.NamedSharding`` over a one-axis ``jax.sharding.Mesh`` ``("batch",)``.
     """
 
     def __init__(self, devices: Sequence | None = None):
@@ -227,7 +227,7 @@ def vmapped(fn, mesh: jax.sharding.Mesh | None = None):
     batch with new values does not compile again).
 
     With a ``mesh`` (one axis, ``"batch"``) the lanes are split over its devices with
-    :func:`jax.shard_map`: each device runs the vmapped calls of its own lanes, its loops to its own
+    ``jax.shard_map``: each device runs the vmapped calls of its own lanes, its loops to its own
     lanes' end, and nothing crosses devices (a partitioned ``vmap`` of a ``while_loop`` would agree on
     every step across devices, and hung on two host CPU devices here)."""
 

@@ -2,7 +2,7 @@ r"""The objective of every solve and every real trial.
 
 ``J = Σ_{t<H} l(x[t], u[t], t) + l_f(x[H])`` for states ``xs (H+1, n)`` and
 controls ``us (H, m)``. DDP minimises it in a model; the trial recorder
-evaluates it on recorded real flights; both call :func:`trajectory_cost`.
+evaluates it on recorded real flights; both call [`trajectory_cost`][jaxrl_approx.core.trajectory_cost].
 """
 
 from __future__ import annotations

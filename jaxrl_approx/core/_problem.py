@@ -1,10 +1,10 @@
 r"""The problem every pilot solves: a model, an objective, a start and a control box.
 
-A :class:`ControlProblem` is what the learning loop, the baselines and the
+A [`ControlProblem`][jaxrl_approx.core.ControlProblem] is what the learning loop, the baselines and the
 pilots share: the (approximate) dynamics ``f(x, u, t)``, the running cost
 ``l(x, u, t)`` and terminal cost ``l_f(x)``, the start state ``x0 (n,)``, the
 initial guess ``us0`` for the model solve (controls ``(H, m)``, or a warm start
-accepted by :func:`jaxrl_approx.ddp.solve`), and the control box
+accepted by [`jaxrl_approx.ddp.solve`][jaxrl_approx.ddp.solve]), and the control box
 ``lower``/``upper`` (``(m,)`` or ``(H, m)``, ``None`` for unbounded), and
 optionally ``learnable``: ``where(dynamics) -> leaf or tuple of leaves``, the
 model's uncertain physical parameters (float arrays; a zero one is a term the
@@ -15,7 +15,7 @@ reports (``{"crash": deck.collides}``). The learning loop's model-side costs
 (its free screen of step sizes and of a re-plan) stop a model rollout at the
 first state where a test holds, as a real system ends the trial there, and
 charge the event's term of ``learn(..., event_costs=...)``, as the real cost
-does. For the craft it is built by :meth:`jaxrl_approx.Scenario.problem`
+does. For the craft it is built by [`jaxrl_approx.Scenario.problem`][jaxrl_approx.craft.Scenario.problem]
 (gravity, mass, inertia, drag and misalignment learnable; ``events=True`` adds
 the deck's crash test).
 

@@ -4,8 +4,8 @@ A DDP solve of horizon ``H`` with ``n`` states and ``m`` controls (``p = n + m``
 keeps, per step, the derivatives ``f_z (n, p)``, ``l_z (p)``, ``l_zz (p, p)``,
 the homogeneous quadratics of the backward pass ``(1+n, 1+p)`` and
 ``(1+p, 1+p)``, the gains ``(m, 1+n)``, and the trajectories of a line-search
-round (``batch`` rollouts of ``n + m`` numbers). :func:`ddp_bytes` counts them
-in float64 and doubles the total for XLA's temporaries. :func:`check_memory`
+round (``batch`` rollouts of ``n + m`` numbers). ``ddp_bytes`` counts them
+in float64 and doubles the total for XLA's temporaries. ``check_memory``
 compares an estimate with the memory available to the process (``MemAvailable``
 of ``/proc/meminfo`` or ``os.sysconf``, and a cgroup limit where there is one).
 """
@@ -66,7 +66,8 @@ def _gib(b: float) -> str:
 
 
 def check_memory(need: int, what: str, hint: str = "") -> None:
-    """Raise :class:`ResourceError` when ``need`` bytes exceed the memory available (``what`` names the use)."""
+    """Raise [`ResourceError`][jaxrl_approx.core.ResourceError] when ``need`` bytes exceed the memory available
+    (``what`` names the use)."""
     room = available_bytes()
     if room is not None and need > room:
         raise ResourceError(f"{what} needs about {_gib(need)} of memory but only {_gib(room)} is available"
@@ -74,7 +75,7 @@ def check_memory(need: int, what: str, hint: str = "") -> None:
 
 
 def check_ddp_memory(horizon: int, n: int, m: int, batch: int = 3, name: str = "horizon") -> None:
-    """:func:`check_memory` of :func:`ddp_bytes` for a problem of ``horizon`` steps."""
+    """``check_memory`` of ``ddp_bytes`` for a problem of ``horizon`` steps."""
     need = ddp_bytes(horizon, n, m, batch)
     check_memory(need, f"a DDP solve with {name} {horizon:,} (n = {n} states, m = {m} controls; estimate "
                        f"8 B x 2 x H x {need // (16 * max(int(horizon), 1)):,} numbers per step)",
@@ -89,7 +90,7 @@ def trial_bytes(horizon: int, n: int = 1, m: int = 1) -> int:
 
 
 def check_trials_memory(count: int, horizon: int, n: int = 1, m: int = 1, name: str = "budget") -> None:
-    """:func:`check_memory` of ``count`` recorded trials of :func:`trial_bytes` (``name`` is the argument)."""
+    """``check_memory`` of ``count`` recorded trials of ``trial_bytes`` (``name`` is the argument)."""
     each = trial_bytes(horizon, n, m)
     check_memory(int(count) * each, f"{name} = {int(count):,} real trials (each kept in memory: about "
                  f"{each / 1024:.3g} kB for horizon {int(horizon):,}, n = {n}, m = {m})",

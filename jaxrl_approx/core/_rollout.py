@@ -3,15 +3,15 @@ r"""Trajectories, the affine feedback policy, and the one simulation loop.
 Notation, used throughout the package: discrete time ``t = 0..H-1``, state ``x`` of size
 ``n``, control ``u`` of size ``m``, dynamics ``x[t+1] = f(x[t], u[t], t)``.
 
-- :class:`Trajectory` holds ``xs`` of shape ``(H+1, n)`` and ``us`` of shape
-  ``(H, m)`` (both types live in :mod:`._trajectory`, which the checks import too).
-- :class:`Policy` is the time-varying affine feedback that DDP produces,
+- [`Trajectory`][jaxrl_approx.core.Trajectory] holds ``xs`` of shape ``(H+1, n)`` and ``us`` of shape
+  ``(H, m)`` (both types live in ``_trajectory``, which the checks import too).
+- [`Policy`][jaxrl_approx.core.Policy] is the time-varying affine feedback that DDP produces,
   ``u[t] = u_bar[t] + K[t] @ (x[t] - x_bar[t])``, with fields ``us`` (``u_bar``,
   ``(H, m)``), ``xs`` (``x_bar``, ``(H+1, n)``) and ``K`` (``(H, m, n)``).
-- :func:`rollout` runs open-loop controls and :func:`rollout_policy` runs a
-  policy (clipped to the actuator box); :func:`rollout_policies` runs several
-  policies from one start, side by side. All are the same ``lax.scan``
-  (:func:`simulate`); nothing else in the package simulates a trajectory.
+- [`rollout`][jaxrl_approx.core.rollout] runs open-loop controls and
+  [`rollout_policy`][jaxrl_approx.core.rollout_policy] runs a policy (clipped to the actuator box);
+  [`rollout_policies`][jaxrl_approx.core.rollout_policies] runs several policies from one start, side by side. All are
+  the same ``lax.scan`` ([`simulate`][jaxrl_approx.core.simulate]); nothing else in the package simulates a trajectory.
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def rollout_policy(
     lower: ArrayLike | None = None,
     upper: ArrayLike | None = None,
 ) -> Trajectory:
-    """Roll a feedback :class:`Policy` through ``dynamics`` from ``x0``.
+    """Roll a feedback [`Policy`][jaxrl_approx.core.Policy] through ``dynamics`` from ``x0``.
 
     Controls are clipped to ``[lower, upper]`` (``(m,)`` or ``(H, m)``; ``None``
     for unbounded) before they are applied and recorded. The policy's shapes,
@@ -132,19 +132,19 @@ def rollout_policies(
     lower: ArrayLike | None = None,
     upper: ArrayLike | None = None,
 ) -> Trajectory:
-    """Roll several feedback policies from one start ``x0``: :func:`rollout_policy` of each, as one
-    :func:`simulate` whose state holds every lane side by side (``(B, n)``), so that the loop body
-    has no batch axis.
+    """Roll several feedback policies from one start ``x0``: [`rollout_policy`][jaxrl_approx.core.rollout_policy] of
+    each, as one [`simulate`][jaxrl_approx.core.simulate] whose state holds every lane side by side (``(B, n)``), so
+    that the loop body has no batch axis.
 
     That is the form XLA:CPU can compile as one kernel (``jaxrl_approx.ddp``'s line search rolls out
-    its step sizes so); for many lanes ``jax.vmap`` of :func:`rollout_policy` is the better choice.
-    Each lane's feedback ``K[t] (x - xs[t])`` is a product and a sum, not a dot (that kernel has no
-    dots), so a lane equals its :func:`rollout_policy` to rounding. Same arguments and checks as
-    :func:`rollout_policy` (the policies must share their shapes).
+    its step sizes so); for many lanes ``jax.vmap`` of [`rollout_policy`][jaxrl_approx.core.rollout_policy] is the
+    better choice. Each lane's feedback ``K[t] (x - xs[t])`` is a product and a sum, not a dot (that kernel has no
+    dots), so a lane equals its [`rollout_policy`][jaxrl_approx.core.rollout_policy] to rounding. Same arguments and
+    checks as [`rollout_policy`][jaxrl_approx.core.rollout_policy] (the policies must share their shapes).
 
     Returns:
-        a :class:`Trajectory` with ``xs (B, H+1, n)`` and ``us (B, H, m)`` (clipped), lane ``i``
-        that of ``policies[i]``.
+        a [`Trajectory`][jaxrl_approx.core.Trajectory] with ``xs (B, H+1, n)`` and ``us (B, H, m)`` (clipped), lane
+        ``i`` that of ``policies[i]``.
     """
     x0 = jnp.asarray(x0)
     if not policies:

@@ -1,5 +1,5 @@
 """The trajectory and the affine feedback policy: the data types that the checks and the simulation
-loop (:mod:`._rollout`) both use."""
+loop (``_rollout``) both use."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The test bed: the 2D thrust+torque craft (approximate and true models), the deck, the reference,
-the costs, the scenario and its configuration, the autopilot, the control-file format (:mod:`.io`)
-and the thesis's criteria (:mod:`.metrics`)."""
+the costs, the scenario and its configuration, the autopilot, the control-file format (``io``)
+and the thesis's criteria (``metrics``)."""
 
 from . import io as io
 from . import metrics as metrics

@@ -24,7 +24,7 @@ pilot of the comparisons. With reference position ``p_ref[t]``, velocity
       tau = I_model (kp_theta wrap(theta_des - theta) - kd_theta omega)
 
 Both controls are then clipped to the actuator box by
-:func:`~jaxrl_approx.simulate`. In the approximate model, at rest on a constant
+[`simulate`][jaxrl_approx.core.simulate]. In the approximate model, at rest on a constant
 reference, the autopilot commands exactly the hover control ``(m g, 0)``.
 Being a static feedback ``u = pi(x, t)`` without integral action, it leaves a
 steady altitude error of about ``(m_true g_true / m_model - g_model) / kp_pos``
@@ -145,14 +145,14 @@ def fly_autopilot(scenario, dynamics: Dynamics | None = None, autopilot: Autopil
     Args:
         scenario: the task (reference, nominal craft, start state, horizon, actuator box).
         dynamics: the dynamics to simulate instead, for example ``scenario.approx`` (no ground, no crash
-            test); default: the scenario's real system (:meth:`~jaxrl_approx.Scenario.real_system`: the
+            test); default: the scenario's real system ([`real_system`][jaxrl_approx.craft.Scenario.real_system]: the
             true craft with its ground and crash test, in wind the draw of its stream seeded 0), as
-            ``jaxrl-approx run`` flies the ``autopilot`` pilot, so :func:`~jaxrl_approx.evaluate` of this
+            ``jaxrl-approx run`` flies the ``autopilot`` pilot, so [`evaluate`][jaxrl_approx.craft.evaluate] of this
             flight gives the report's criteria.
         autopilot: the controller; default ``Autopilot.from_scenario(scenario)``.
 
     Returns:
-        The flown :class:`~jaxrl_approx.Trajectory` (controls clipped to
+        The flown [`Trajectory`][jaxrl_approx.core.Trajectory] (controls clipped to
         ``[scenario.lower, scenario.upper]``); on the real system a crash holds the state from the crash on.
     """
     autopilot = Autopilot.from_scenario(scenario) if autopilot is None else autopilot

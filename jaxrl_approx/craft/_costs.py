@@ -1,8 +1,8 @@
 r"""Cost terms for the craft, as equinox Modules.
 
 The DDP objective is ``J = sum_t l(x[t], u[t], t) + l_f(x[H])`` with
-``l = tracking + effort + smoothness + clearance`` (:class:`RunningCost`) and
-``l_f`` the landing cost (:class:`LandingCost`). Every term is a pure function
+``l = tracking + effort + smoothness + clearance`` ([`RunningCost`][jaxrl_approx.craft.RunningCost]) and
+``l_f`` the landing cost ([`LandingCost`][jaxrl_approx.craft.LandingCost]). Every term is a pure function
 of ``(x, u, t)``; weights are array fields, so changing them never recompiles.
 Concrete weights are checked on construction: finite and non-negative, of the
 right shape (a NaN weight would otherwise surface only as a failed solve).
@@ -15,7 +15,7 @@ right shape (a NaN weight would otherwise surface only as a failed solve).
   (The thrust-rate part ``dT/dt`` needs the previous control, which a stage
   cost ``l(x, u, t)`` does not see.)
 - Clearance: ``w sum_f (softplus(k (margin - g_f)) / k)^2`` over the vertical
-  gaps ``g_f`` under the craft's footprint (:meth:`Deck.footprint_clearance`);
+  gaps ``g_f`` under the craft's footprint ([`Deck.footprint_clearance`][jaxrl_approx.craft.Deck.footprint_clearance]);
   the margin ramps linearly to zero over the pads (within ``pad_fade_m`` of
   their edges) so that taking off and landing are not penalised. Both choices
   keep the term convex in the state almost everywhere, so the DDP backward

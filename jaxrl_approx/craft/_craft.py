@@ -12,13 +12,13 @@ Continuous-time rigid body (the approximate model's physics)::
     d(vx, vy)/dt = thrust / m * b(theta) - (0, g)
     d omega/dt   = torque / I
 
-- :class:`ApproxCraft` is ``f_hat``: one explicit Euler step of length ``dt_s``
+- [`ApproxCraft`][jaxrl_approx.craft.ApproxCraft] is ``f_hat``: one explicit Euler step of length ``dt_s``
   with the nominal mass and inertia and a deliberately wrong gravity; no drag
   and no thrust misalignment (those terms are zero, so the learning loop can
   identify them), no actuator saturation.
-- :class:`TrueCraft` is ``f``: classical RK4 with ``substeps`` sub-steps per
+- [`TrueCraft`][jaxrl_approx.craft.TrueCraft] is ``f``: classical RK4 with ``substeps`` sub-steps per
   control step and the true physics, which differs from the model by
-  named parameters (:class:`TrueCraftParams`): gravity, mass, inertia,
+  named parameters ([`TrueCraftParams`][jaxrl_approx.craft.TrueCraftParams]): gravity, mass, inertia,
   translational drag, rotational drag, thrust misalignment (a torque equal to
   ``misalignment_m * thrust``) and actuator saturation (the real actuators
   give out before the nominal limits). ``mismatch`` scales every difference at
@@ -104,11 +104,11 @@ class CraftParams(eqx.Module):
         torque_max_N_m: symmetric actuator limit on torque.
         dt_s: control step.
         drag_N_s_m: the model's linear translational drag (default 0: the crude model has none; it is
-            a learnable leaf, fitted from zero, see :func:`physical_parameters`).
+            a learnable leaf, fitted from zero, see [`physical_parameters`][jaxrl_approx.craft.physical_parameters]).
         rot_drag_N_m_s: the model's linear rotational drag (default 0; not learnable by default).
         misalignment_m: the model's thrust-line offset from the centre of mass, a torque
             ``misalignment_m * thrust`` (default 0: the crude model has none; a learnable leaf, fitted
-            from zero, see :func:`physical_parameters`).
+            from zero, see [`physical_parameters`][jaxrl_approx.craft.physical_parameters]).
     """
 
     mass_kg: Array

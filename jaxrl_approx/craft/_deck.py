@@ -7,17 +7,17 @@ below it. The craft's hull is a few body-frame points (the corners of a box
 and two landing feet); the hull's signed distance is the smallest over its
 points, and the hull collides when that is negative.
 
-:meth:`Deck.clearance_penalty` is a smooth function of the state, usable
+[`Deck.clearance_penalty`][jaxrl_approx.craft.Deck.clearance_penalty] is a smooth function of the state, usable
 inside a differentiable cost: ``softplus(s (margin - g)) / s`` squared, summed
 over the vertical gaps ``g`` under the craft's footprint
-(:meth:`Deck.footprint_clearance`), so it is ~0 well clear of the deck and
+([`Deck.footprint_clearance`][jaxrl_approx.craft.Deck.footprint_clearance]), so it is ~0 well clear of the deck and
 grows quadratically inside the safety margin. It uses vertical gaps rather
 than the Euclidean distance so that it stays convex in the state.
 
-:class:`DeckContact` gives a dynamics a ground: a craft that comes down on a
+[`DeckContact`][jaxrl_approx.craft.DeckContact] gives a dynamics a ground: a craft that comes down on a
 pad gently enough comes to rest on it (and can take off again); any other
 contact leaves the state inside the deck, where a real system's crash test
-(:meth:`Deck.collides`) ends the trial.
+([`Deck.collides`][jaxrl_approx.craft.Deck.collides]) ends the trial.
 """
 
 from __future__ import annotations

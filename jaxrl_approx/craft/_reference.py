@@ -1,10 +1,10 @@
 r"""Timed waypoint references, resampled to the control grid.
 
-A :class:`Waypoints` list holds times ``t_s (W,)`` (strictly increasing, from
-0) and positions ``xy_m (W, 2)``. :func:`resample` evaluates the piecewise
+A [`Waypoints`][jaxrl_approx.craft.Waypoints] list holds times ``t_s (W,)`` (strictly increasing, from
+0) and positions ``xy_m (W, 2)``. [`resample`][jaxrl_approx.craft.resample] evaluates the piecewise
 cubic Hermite curve through them, with Catmull–Rom tangents on non-uniform
 times and zero velocity at both ends (take-off and landing), at
-``t = 0, dt, ..., H dt``. The result is a :class:`Reference` with positions
+``t = 0, dt, ..., H dt``. The result is a [`Reference`][jaxrl_approx.craft.Reference] with positions
 ``xy (H+1, 2)`` and velocities ``vxy (H+1, 2)``.
 """
 

@@ -1,6 +1,6 @@
 r"""Scenarios: craft, true craft, deck, reference, costs, start state and horizon.
 
-A :class:`Scenario` is built from a plain configuration (nested dicts of
+A [`Scenario`][jaxrl_approx.craft.Scenario] is built from a plain configuration (nested dicts of
 numbers, the same shape as a TOML or JSON scenario file)::
 
     name = "default"
@@ -13,17 +13,17 @@ numbers, the same shape as a TOML or JSON scenario file)::
     [wind]                   # level = "none" | "light" | "moderate" | "strong", and any WindParams value
     start = [x, y, theta, vx, vy, omega]   # optional: default at rest on the start pad
 
-Sections and keys that are left out take the defaults of :func:`default_config`;
+Sections and keys that are left out take the defaults of [`default_config`][jaxrl_approx.craft.default_config];
 an unknown key is an error that names it, and so is a value out of range
-(:data:`RULES`: finite, positive masses and steps, non-negative weights of the
+(``RULES``: finite, positive masses and steps, non-negative weights of the
 right length, saturation in (0, 1]), a craft that cannot hover within its
 thrust limit (the model's, and the real one's at its mismatch and saturation),
 a waypoint inside the terrain, or a horizon whose DDP arrays would not fit in
 memory (checked before anything is allocated). The ``[wind]`` section's values
-default to those of its ``level`` (:data:`~jaxrl_approx.craft.WIND_LEVELS`);
+default to those of its ``level`` (``WIND_LEVELS``);
 with any wind or noise the real system is random, one ``jax.random`` key per
-trial (:meth:`Scenario.real_system`); at level ``none`` it is exactly the
-deterministic true craft. :meth:`Scenario.variant` builds a
+trial ([`Scenario.real_system`][jaxrl_approx.craft.Scenario.real_system]); at level ``none`` it is exactly the
+deterministic true craft. [`Scenario.variant`][jaxrl_approx.craft.Scenario.variant] builds a
 variant from Python with the same keys, for example
 ``Scenario.default().variant(true_craft={"mismatch": 0.5})``.
 """
@@ -69,8 +69,8 @@ def default_config(wind: str = "none") -> dict[str, Any]:
     """The built-in default scenario as a plain, editable configuration.
 
     The craft's, the true craft's and the costs' values are the defaults of their
-    classes (:class:`CraftParams`, :class:`TrueCraftParams`, the cost terms); the
-    wind's those of the level ``wind`` (:data:`~jaxrl_approx.craft.WIND_LEVELS`).
+    classes ([`CraftParams`][jaxrl_approx.craft.CraftParams], [`TrueCraftParams`][jaxrl_approx.craft.TrueCraftParams],
+    the cost terms); the wind's those of the level ``wind`` (``WIND_LEVELS``).
     """
     try:
         wind_values = {"level": wind, **wind_level(wind)}
@@ -162,8 +162,8 @@ def _unique_keys(pairs) -> dict:
 
 
 def check_config(cfg: dict) -> None:
-    """Every number of the craft, the true craft and the costs (:data:`RULES`), the name and the horizon;
-    a :class:`ScenarioError` names the key."""
+    """Every number of the craft, the true craft and the costs (``RULES``), the name and the horizon;
+    a [`ScenarioError`][jaxrl_approx.craft.ScenarioError] names the key."""
     if not isinstance(cfg["name"], str):
         raise ScenarioError(f"scenario key 'name' must be a string, got {cfg['name']!r}.")
     if not cfg["name"].strip() or len(cfg["name"]) > 200 or not cfg["name"].isprintable():
@@ -264,14 +264,14 @@ class Scenario:
     Attributes:
         name: the scenario's name.
         config: the full configuration it was built from (plain dicts).
-        approx: the approximate model ``f_hat`` (:class:`ApproxCraft`).
-        true: the true simulator ``f`` (:class:`TrueCraft`).
+        approx: the approximate model ``f_hat`` ([`ApproxCraft`][jaxrl_approx.craft.ApproxCraft]).
+        true: the true simulator ``f`` ([`TrueCraft`][jaxrl_approx.craft.TrueCraft]).
         deck: terrain, pads and hull.
         waypoints: the hand-placed reference waypoints.
         reference: the reference on the control grid.
         running_cost: ``l(x, u, t)``; terminal_cost: ``l_f(x)``.
         x0: start state ``(6,)``; horizon: number of control steps ``H``.
-        wind: the wind and actuator noise of the real craft (:class:`~jaxrl_approx.craft.WindParams`);
+        wind: the wind and actuator noise of the real craft ([`WindParams`][jaxrl_approx.craft.WindParams]);
         wind_level: the level it was built from (``none``, ``light``, ``moderate``, ``strong``).
     """
 
@@ -434,11 +434,12 @@ class Scenario:
 
     def problem(self, dynamics=None, events: bool = False) -> ControlProblem:
         """The control problem every pilot shares: the approximate model (or ``dynamics``, for example
-        :attr:`true` for the oracle), the costs, the start state, :meth:`initial_controls` as the initial
-        guess, and the actuator box. The approximate model's gravity, mass, inertia, drag and misalignment are
-        marked learnable (:func:`physical_parameters`), so the learning loop identifies them by default.
-        With ``events`` the model carries the real system's crash test, ``{"crash": deck.collides}``
-        (:class:`~jaxrl_approx.ControlProblem`: the learning loop's model-side costs then end a rollout
+        ``true`` for the oracle), the costs, the start state,
+        [`initial_controls`][jaxrl_approx.craft.Scenario.initial_controls] as the initial guess, and the actuator box.
+        The approximate model's gravity, mass, inertia, drag and misalignment are marked learnable
+        ([`physical_parameters`][jaxrl_approx.craft.physical_parameters]), so the learning loop identifies them by
+        default. With ``events`` the model carries the real system's crash test, ``{"crash": deck.collides}``
+        ([`ControlProblem`][jaxrl_approx.core.ControlProblem]: the learning loop's model-side costs then end a rollout
         where it enters the deck and charge ``event_costs["crash"]``)."""
         return ControlProblem(self.approx if dynamics is None else dynamics, self.running_cost, self.terminal_cost,
                               self.x0, self.initial_controls(), self.lower, self.upper,
@@ -451,7 +452,7 @@ class Scenario:
         return not self.wind.is_calm()
 
     def random_dynamics(self, ground: bool = False) -> WindyCraft:
-        """The true craft in this scenario's wind (:class:`~jaxrl_approx.craft.WindyCraft`): ``realise(key)``
+        """The true craft in this scenario's wind ([`WindyCraft`][jaxrl_approx.craft.WindyCraft]): ``realise(key)``
         is one draw; with ``ground`` inside the deck's ground (as the real system flies it)."""
         contact = DeckContact(self.true, self.deck) if ground else None
         return WindyCraft(self.true, self.wind, self.horizon, contact)
@@ -466,7 +467,7 @@ class Scenario:
     def real_system(self, seed: int = 0) -> JaxSystem:
         """The true simulator as a real system: with a ground (gentle touchdowns on a
         pad come to rest) and a crash test (any other contact ends the trial). In wind
-        (:attr:`windy`) every trial flies in the draw of its ``jax.random`` key (given to
+        ([`windy`][jaxrl_approx.craft.Scenario.windy]) every trial flies in the draw of its ``jax.random`` key (given to
         ``run``, or drawn from a stream seeded by ``seed``); without, exactly the deterministic craft."""
         dynamics = self.random_dynamics(ground=True) if self.windy else DeckContact(self.true, self.deck)
         return JaxSystem(dynamics, self.x0, self.horizon, self.lower, self.upper, crashed=self.deck.collides,

@@ -11,15 +11,16 @@ so the gust is stationary with mean 0, variance ``sigma^2`` (``gust_std_m_s``) a
 with height by a power law, ``w * (max(y, 0.1 h_ref) / h_ref)^p`` (``shear_exponent`` ``p``,
 ``reference_height_m`` ``h_ref``; ``p = 0``: the same wind at every height). The wind acts
 through the true craft's drag on the velocity relative to the air, ``-drag (v - w)``
-(:meth:`~jaxrl_approx.craft.TrueCraft.advance`). Actuator noise is white, ``N(0, thrust_noise_N^2)``
+([`advance`][jaxrl_approx.craft.TrueCraft.advance]). Actuator noise is white, ``N(0, thrust_noise_N^2)``
 and ``N(0, torque_noise_N_m^2)`` added to each command before the actuators clip it.
 
-Randomness comes only from an explicit ``jax.random`` key: :meth:`WindParams.sample` is a pure
-function of the key (the same key, the same gusts; ``jax.vmap`` over keys gives a batch), and
-:class:`WindyCraft` is the real system's random dynamics (:class:`~jaxrl_approx.systems.AbstractRandomDynamics`):
-``realise(key)`` is the true craft in one draw of the wind, :class:`GustyCraft`.
+Randomness comes only from an explicit ``jax.random`` key: [`WindParams.sample`][jaxrl_approx.craft.WindParams.sample]
+is a pure function of the key (the same key, the same gusts; ``jax.vmap`` over keys gives a batch), and
+[`WindyCraft`][jaxrl_approx.craft.WindyCraft] is the real system's random dynamics
+([`AbstractRandomDynamics`][jaxrl_approx.systems.AbstractRandomDynamics]): ``realise(key)`` is the true craft in one
+draw of the wind, [`GustyCraft`][jaxrl_approx.craft.GustyCraft].
 
-:data:`WIND_LEVELS` are the named levels of a scenario's ``[wind]`` section.
+``WIND_LEVELS`` are the named levels of a scenario's ``[wind]`` section.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ from ..core._checks import check_key
 from ..systems import AbstractRandomDynamics
 from ._craft import TrueCraft, _as_float, _check_nonnegative, _check_positive
 
-#: The wind levels a scenario names (``[wind] level = "moderate"``): the values of :class:`WindParams`.
+#: The wind levels a scenario names (``[wind] level = "moderate"``): the values of
+#:     [`WindParams`][jaxrl_approx.craft.WindParams].
 WIND_LEVELS: dict[str, dict] = {
     "none": dict(mean_m_s=[0.0, 0.0], gust_std_m_s=0.0, correlation_time_s=2.0, shear_exponent=0.0,
                  reference_height_m=10.0, thrust_noise_N=0.0, torque_noise_N_m=0.0),
@@ -48,7 +50,7 @@ WIND_LEVELS: dict[str, dict] = {
 
 
 def wind_level(level) -> dict:
-    """The values of a named wind level (:data:`WIND_LEVELS`); an unknown name is a ``ValueError``."""
+    """The values of a named wind level (``WIND_LEVELS``); an unknown name is a ``ValueError``."""
     if not isinstance(level, str) or level not in WIND_LEVELS:
         raise ValueError(f"wind level must be one of {', '.join(WIND_LEVELS)}, got {level!r}; pick one of those "
                          "(and override single values in the [wind] section).")
@@ -104,7 +106,7 @@ class WindParams(eqx.Module):
 
     @classmethod
     def level(cls, name: str) -> "WindParams":
-        """The named level of :data:`WIND_LEVELS`."""
+        """The named level of ``WIND_LEVELS``."""
         return cls(**wind_level(name))
 
     def mean_only(self) -> "WindParams":
@@ -164,8 +166,8 @@ class GustyCraft(eqx.Module):
 class WindyCraft(AbstractRandomDynamics):
     """The true craft in a random wind, as the random dynamics of a real system.
 
-    ``realise(key)`` is :class:`GustyCraft` for the key's draw, wrapped by ``contact(dynamics)`` when
-    given (the scenario's ground, :class:`~jaxrl_approx.craft.DeckContact`).
+    ``realise(key)`` is [`GustyCraft`][jaxrl_approx.craft.GustyCraft] for the key's draw, wrapped by
+    ``contact(dynamics)`` when given (the scenario's ground, [`DeckContact`][jaxrl_approx.craft.DeckContact]).
     """
 
     true: TrueCraft

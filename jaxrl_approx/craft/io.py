@@ -9,10 +9,10 @@ step::
     0.10000000000000001 9.5 -0.01
     ...
 
-- Control files (:func:`write_controls` / :func:`read_controls`): columns
+- Control files (``write_controls`` / ``read_controls``): columns
   ``time_s thrust_N torque_N_m``; row ``k`` is the control held over
   ``[k dt, (k+1) dt)``.
-- State logs (:func:`write_states` / :func:`read_states`): columns
+- State logs (``write_states`` / ``read_states``): columns
   ``time_s x_m y_m theta_rad vx_m_s vy_m_s omega_rad_s``; row ``k`` is the
   state at ``k dt``.
 
@@ -22,16 +22,16 @@ plain decimal numbers (``9``, ``-0.5``, ``1e-3``; not ``9_0``, which Python's
 ``float`` would read as 90, nor ``inf`` or ``nan``). Times start at 0 and advance by one uniform step ``dt`` (relative
 tolerance 1e-9); ``dt`` is the writer's header value (``dt_s = ...``) when
 present, otherwise ``t_1 - t_0``. A line that breaks a rule raises
-:class:`DataFileError` naming the file, the line number and the fault.
+``DataFileError`` naming the file, the line number and the fault.
 Writers use Python's ``repr`` of each float, the shortest text that reads back to the
 same float64 (``59.7``, not ``59.700000000000003``), and replace the file
 atomically (a temporary file in the same directory, then ``os.replace``).
 
-:func:`replay_controls` flies a control file (or array) open loop on the true
-simulator from the scenario's start state through :func:`~jaxrl_approx.rollout`;
+``replay_controls`` flies a control file (or array) open loop on the true
+simulator from the scenario's start state through [`rollout`][jaxrl_approx.core.rollout];
 the trajectory is exactly as long as the file (no padding, no truncation).
 A state log has no controls: evaluate it as ``Trajectory(xs=xs, us=None)``
-(:func:`state_trajectory`), for which the work criteria are ``nan``.
+(``state_trajectory``), for which the work criteria are ``nan``.
 """
 
 from __future__ import annotations
@@ -248,13 +248,13 @@ def read_states(path) -> tuple[np.ndarray, float]:
         ``(xs, dt_s)``: states ``(K+1, 6)`` (float64) and the sample step.
 
     Raises:
-        DataFileError: as :func:`read_controls`.
+        DataFileError: as ``read_controls``.
     """
     return _read_table(path, STATE_COLUMNS, "states")
 
 
 def state_trajectory(xs) -> Trajectory:
-    """A state-only :class:`~jaxrl_approx.Trajectory` (``us = None``) for evaluation and plots."""
+    """A state-only [`Trajectory`][jaxrl_approx.core.Trajectory] (``us = None``) for evaluation and plots."""
     xs = np.asarray(xs, dtype=np.float64)
     if xs.ndim != 2 or xs.shape[1] != len(STATE_NAMES):
         raise ValueError(f"xs must have shape (K+1, {len(STATE_NAMES)}), got {xs.shape}.")
@@ -271,7 +271,7 @@ def replay_controls(controls, scenario, dynamics=None) -> Trajectory:
         dynamics: the system to fly; default ``scenario.true``.
 
     Returns:
-        The :class:`~jaxrl_approx.Trajectory` (one real trial on the true craft).
+        The [`Trajectory`][jaxrl_approx.core.Trajectory] (one real trial on the true craft).
 
     Raises:
         DataFileError: the file cannot be read.

@@ -1,14 +1,14 @@
 r"""The thesis's evaluation criteria (chapter 5) for one recorded flight.
 
-A flight is a :class:`~jaxrl_approx.Trajectory` on the control grid of a
-:class:`~jaxrl_approx.Scenario`: states ``xs (K+1, 6)`` at ``t_k = k dt_s``,
+A flight is a [`Trajectory`][jaxrl_approx.core.Trajectory] on the control grid of a
+[`Scenario`][jaxrl_approx.craft.Scenario]: states ``xs (K+1, 6)`` at ``t_k = k dt_s``,
 ``k = 0..K``, state ``(x, y, theta, vx, vy, omega)``, and the executed controls
 ``us (K, 2)`` = ``(thrust_N, torque_N_m)`` held over ``[t_k, t_{k+1})``. ``us``
 may be ``None`` (a state log with unknown controls): the two work criteria are
 then ``nan``. ``K`` need not equal the scenario's horizon: past its end the
-reference holds still at its last point (:func:`~jaxrl_approx.craft.resample`).
+reference holds still at its last point ([`resample`][jaxrl_approx.craft.resample]).
 
-Events (thresholds are keyword arguments of :func:`evaluate`; defaults in
+Events (thresholds are keyword arguments of [`evaluate`][jaxrl_approx.craft.evaluate]; defaults in
 brackets). "Height" is the centre of mass's height above its resting height on
 a pad (``Deck.resting_xy``); "over a pad" means ``|x - pad.x_m| <= half_width_m``.
 
@@ -21,7 +21,7 @@ a pad (``Deck.resting_xy``); "over a pad" means ``|x - pad.x_m| <= half_width_m`
 - *Touchdown* ``k_td``: the first sample at or after lift-off over the landing
   pad in contact with it, if the vertical speed there is
   ``|vy| <= landing_speed_m_s`` [1.5 m/s, ``LANDING_SPEED_M_S``, the same
-  threshold as the real system's :class:`~jaxrl_approx.craft.DeckContact`]. A faster
+  threshold as the real system's [`DeckContact`][jaxrl_approx.craft.DeckContact]]. A faster
   first contact is a crash, not a touchdown. The pure true simulator has no
   ground reaction (the real system adds one), so whatever is recorded after
   touchdown is ignored: the *flight* is samples ``0..k_end``
@@ -30,9 +30,9 @@ a pad (``Deck.resting_xy``); "over a pad" means ``|x - pad.x_m| <= half_width_m`
   real system's crash test (``Deck.collides``) ends the trial and holds the
   state; the flight ends there too (``k_end = k_crash`` when it comes first),
   so a crashed trial's full record and the record cut at the crash
-  (:meth:`~jaxrl_approx.PilotResult.flight`) get the same criteria.
+  ([`flight`][jaxrl_approx.pilots.PilotResult.flight]) get the same criteria.
 
-Criteria (the keys of :func:`evaluate`'s dict, all over the flight):
+Criteria (the keys of [`evaluate`][jaxrl_approx.craft.evaluate]'s dict, all over the flight):
 
 - ``stop_error`` (bool): the speed ``|v_k|`` falls below ``stop_speed_m_s``
   [0.05 m/s] at some ``k_lift <= k < k_arr`` (``k_arr = k_end + 1`` if the
@@ -54,7 +54,7 @@ Criteria (the keys of :func:`evaluate`'s dict, all over the flight):
   ``P_thrust = T_k b(theta_k) . v_k``, ``b(theta) = (-sin theta, cos theta)``,
   and ``P_torque = tau_k omega_k`` taken at the start of each step. The energy
   spent, ``sum_k |P_k| dt``, and the per-step series are in
-  :func:`evaluate_series`.
+  [`evaluate_series`][jaxrl_approx.craft.evaluate_series].
 - ``duration_s`` (s): ``k_end dt``, the time of touchdown or crash (or the record's
   length).
 - ``length_m`` (m): path length ``sum_{k < k_end} |p_{k+1} - p_k|``.
@@ -94,7 +94,7 @@ METRIC_KEYS = (
 
 @dataclasses.dataclass(frozen=True)
 class Thresholds:
-    """Event thresholds used by :func:`evaluate` (see the module docstring).
+    """Event thresholds used by [`evaluate`][jaxrl_approx.craft.evaluate] (see the module docstring).
 
     Attributes:
         stop_speed_m_s: below this speed the craft counts as stopped.
@@ -183,7 +183,7 @@ class FlightSeries:
 
 @dataclasses.dataclass(frozen=True)
 class Evaluation:
-    """The criteria of one flight (fields as in :data:`METRIC_KEYS`) and its series."""
+    """The criteria of one flight (fields as in ``METRIC_KEYS``) and its series."""
 
     stop_error: bool
     collision: bool
@@ -310,10 +310,10 @@ def evaluate_series(trajectory, scenario, **thresholds) -> FlightSeries:
     Args:
         trajectory: the recorded flight (``us`` may be ``None``).
         scenario: the scenario it flew (deck, reference, ``dt_s``).
-        **thresholds: overrides of :class:`Thresholds` fields.
+        **thresholds: overrides of ``Thresholds`` fields.
 
     Returns:
-        A :class:`FlightSeries`.
+        A ``FlightSeries``.
     """
     return _analyse(trajectory, scenario, Thresholds(**thresholds))[0]
 
@@ -331,13 +331,13 @@ def evaluate_flight(trajectory, scenario, **thresholds) -> Evaluation:
     """The chapter-5 criteria of a flight, with its series.
 
     Args:
-        trajectory: the recorded flight, a :class:`~jaxrl_approx.Trajectory`
+        trajectory: the recorded flight, a [`Trajectory`][jaxrl_approx.core.Trajectory]
             (``us`` may be ``None`` for a state log; the work criteria are then ``nan``).
         scenario: the scenario it flew.
-        **thresholds: overrides of :class:`Thresholds` fields.
+        **thresholds: overrides of ``Thresholds`` fields.
 
     Returns:
-        An :class:`Evaluation`; ``.as_dict()`` gives :func:`evaluate`'s dict.
+        An ``Evaluation``; ``.as_dict()`` gives [`evaluate`][jaxrl_approx.craft.evaluate]'s dict.
     """
     th = Thresholds(**thresholds)
     sr, dense, dense_clear, hard_landing = _analyse(trajectory, scenario, th)
@@ -367,12 +367,12 @@ def evaluate_flight(trajectory, scenario, **thresholds) -> Evaluation:
 
 
 def evaluate(trajectory, scenario, **thresholds) -> dict[str, Any]:
-    """The chapter-5 criteria of a flight as a plain dict (keys: :data:`METRIC_KEYS`).
+    """The chapter-5 criteria of a flight as a plain dict (keys: ``METRIC_KEYS``).
 
     Args:
         trajectory: the recorded flight, ``xs (K+1, 6)`` and ``us (K, 2)`` or ``None``.
         scenario: the scenario it flew.
-        **thresholds: overrides of :class:`Thresholds` fields, e.g. ``stop_speed_m_s=0.1``.
+        **thresholds: overrides of ``Thresholds`` fields, e.g. ``stop_speed_m_s=0.1``.
 
     Returns:
         ``{"stop_error": bool, "collision": bool, "deviation_mean_m": float, ...}``

@@ -1,17 +1,17 @@
 """DDP / iLQR trajectory optimisation with control limits.
 
-Entry points: :func:`solve` (the full solve), :func:`solve_batch` (many
-starts, lanes refilled as they finish) and :func:`improvement` (one backward
-pass around a given trajectory, for the learning loop); :func:`feasible_start`
+Entry points: [`solve`][jaxrl_approx.ddp.solve] (the full solve), [`solve_batch`][jaxrl_approx.ddp.solve_batch] (many
+starts, lanes refilled as they finish) and [`improvement`][jaxrl_approx.ddp.improvement] (one backward
+pass around a given trajectory, for the learning loop); [`feasible_start`][jaxrl_approx.ddp.feasible_start]
 (a multiple-shooting first phase for starts whose rollout spins out, which
 ``solve`` runs by itself when a start cannot be improved at all).
 
-The options are objects: the solvers :class:`DDP` (full second order) and
-:class:`ILQR` (Gauss–Newton), both :class:`AbstractDDPSolver`, with a
-:class:`Regularisation` schedule; :func:`options` builds one from the flat
-keywords (``method="ilqr", max_iter=200, ...``) that ``solve`` also accepts.
+The options are objects: the solvers [`DDP`][jaxrl_approx.ddp.DDP] (full second order) and
+[`ILQR`][jaxrl_approx.ddp.ILQR] (Gauss–Newton), both [`AbstractDDPSolver`][jaxrl_approx.ddp.AbstractDDPSolver], with a
+[`Regularisation`][jaxrl_approx.ddp.Regularisation] schedule; [`options`][jaxrl_approx.ddp.options] builds one from the
+flat keywords (``method="ilqr", max_iter=200, ...``) that ``solve`` also accepts.
 
-:func:`fast_path` says whether solves use the CPU fast path (single-kernel
+[`fast_path`][jaxrl_approx.ddp.fast_path] says whether solves use the CPU fast path (single-kernel
 scans, which rest on XLA:CPU internals tested on a stated jax range) and why.
 """
 

@@ -7,7 +7,7 @@ A trial step ``α`` with cost ``J(α)`` has the actual reduction ``J - J(α)`` a
 - none is predicted: the cost falls (``sign(J - J(α)) > min_ratio``), or, with ``rise=r``, the cost
   rises by at most ``r`` times the predicted rise (Crocoddyl's rule for a step that closes gaps).
 
-``μ`` then follows the solver's :class:`~jaxrl_approx.ddp.Regularisation`: down after an accepted
+``μ`` then follows the solver's [`Regularisation`][jaxrl_approx.ddp.Regularisation]: down after an accepted
 step, up after a rejected one, and a rejection that takes it past ``μ_max`` ends the search.
 """
 

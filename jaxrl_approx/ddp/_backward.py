@@ -11,7 +11,7 @@ of ``f``) and with ``V_x, V_xx`` of the next step, for ``t = H-1 .. 0``
 - regularised: ``Q̃_uu = Q_uu + μ f_uᵀ f_u``, ``Q̃_ux = Q_ux + μ f_uᵀ f_x``
   (``μ`` added to ``V_xx``);
 - ``k = -Q̃_uu⁻¹ Q_u``, ``K = -Q̃_uu⁻¹ Q̃_ux``; with a control box the
-  projected-Newton box QP (:mod:`._boxqp`) gives ``k`` on ``[lower - u_bar,
+  projected-Newton box QP (``_boxqp``) gives ``k`` on ``[lower - u_bar,
   upper - u_bar]`` and the rows of ``K`` of clamped controls are zero;
 - improved value, with the unregularised ``Q``:
   ``V_x = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k``,
@@ -21,8 +21,8 @@ The pass fails when ``Q̃_uu`` (on the free controls) is not positive
 definite. The expected cost reduction of the step ``α`` is
 ``ΔJ(α) = -(α Σ kᵀQ_u + ½ α² Σ kᵀQ_uu k)``.
 
-:func:`improvement` is the public entry point (one backward pass, no line
-search); :func:`jaxrl_approx.ddp.solve` and the learning loop both use it, so
+[`improvement`][jaxrl_approx.ddp.improvement] is the public entry point (one backward pass, no line
+search); [`jaxrl_approx.ddp.solve`][jaxrl_approx.ddp.solve] and the learning loop both use it, so
 there is exactly one backward pass in the package.
 """
 
@@ -112,13 +112,13 @@ def backward_pass(
     keeps the scan body (and its compile time) small. ``V̂[0, 0]`` accumulates
     ``Σ (2 kᵀQ_u + kᵀQ_uu k)`` and is not used.
 
-    On CPU the scan runs as one XLA kernel where :mod:`._kernel` allows it (each
+    On CPU the scan runs as one XLA kernel where ``_kernel`` allows it (each
     fusion of a step is otherwise its own launch); DDP's runs in chunks
     that stop at the first failed step, so that a failed pass costs one chunk.
 
     Args:
         dynamics: ``f(x, u, t)``, used only by full DDP for ``(V_x·f)``'s Hessian.
-        derivs: :class:`Derivatives` along ``(xs, us)``.
+        derivs: [`Derivatives`][jaxrl_approx.ddp.Derivatives] along ``(xs, us)``.
         xs, us: the nominal trajectory, ``(H+1, n)`` and ``(H, m)``.
         mu: regularisation ``μ ≥ 0``.
         du_lower, du_upper: ``(H, m)`` box on ``δu`` or both ``None``.
@@ -240,7 +240,7 @@ def improvement(
 ) -> Direction:
     """One backward pass around a given trajectory: the improvement direction.
 
-    This is the backward pass of :func:`jaxrl_approx.ddp.solve`, without the
+    This is the backward pass of [`jaxrl_approx.ddp.solve`][jaxrl_approx.ddp.solve], without the
     forward pass or line search. The trajectory need not be a rollout of
     ``dynamics``: the learning loop passes the real trajectory and a
     bias-corrected model that reproduces it.
@@ -249,12 +249,12 @@ def improvement(
         dynamics: ``f(x, u, t) -> x_next`` (function or equinox Module).
         running_cost: ``l(x, u, t) -> scalar``.
         terminal_cost: ``l_f(x) -> scalar``.
-        trajectory: a :class:`~jaxrl_approx.Trajectory`, a
-            :class:`~jaxrl_approx.Policy` (its ``xs``, ``us``) or a tuple
+        trajectory: a [`Trajectory`][jaxrl_approx.core.Trajectory], a
+            [`Policy`][jaxrl_approx.core.Policy] (its ``xs``, ``us``) or a tuple
             ``(xs (H+1, n), us (H, m))``.
         method: ``"ddp"`` (second-order dynamics terms, the default) or ``"ilqr"``.
-        solver: instead of ``method``, a :class:`~jaxrl_approx.ddp.DDP` or
-            :class:`~jaxrl_approx.ddp.ILQR`; only its method is used (``mu``
+        solver: instead of ``method``, a [`DDP`][jaxrl_approx.ddp.DDP] or
+            [`ILQR`][jaxrl_approx.ddp.ILQR]; only its method is used (``mu``
             is given here, and there is no line search).
         lower, upper: control box, ``(m,)`` or ``(H, m)``; ``None`` or
             ``±inf`` for unbounded. The step ``k`` keeps ``u_bar + k`` inside.
@@ -262,7 +262,7 @@ def improvement(
         k_init: ``(H, m)`` warm start for the box QP (e.g. the previous ``k``).
 
     Returns:
-        A :class:`Direction`; check ``success`` (false: raise ``mu``).
+        A [`Direction`][jaxrl_approx.ddp.Direction]; check ``success`` (false: raise ``mu``).
 
     Raises:
         ValueError: for malformed arguments, or both ``method`` and ``solver``.

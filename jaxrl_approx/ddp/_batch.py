@@ -1,9 +1,9 @@
 r"""Batched DDP with lane refill: many problems that share a model and costs.
 
 ``jax.vmap(solve)`` runs every lane until the slowest has converged, so one
-hard start sets the cost of the whole batch. :func:`solve_batch` keeps
+hard start sets the cost of the whole batch. [`solve_batch`][jaxrl_approx.ddp.solve_batch] keeps
 ``lanes`` problems in flight instead: it runs the vmapped iteration of
-:func:`~jaxrl_approx.ddp.solve` (the same :func:`._solve.step`) for at most
+[`solve`][jaxrl_approx.ddp.solve] (the same ``_solve.step``) for at most
 ``chunk`` iterations, takes out the lanes that have finished (converged or
 failed), puts waiting problems in their place, and repeats. Each problem
 follows exactly the iterations it would follow alone: only the schedule
@@ -128,25 +128,25 @@ def solve_batch(
     """Solve ``B`` problems that differ in start state and initial guess, refilling lanes.
 
     Args:
-        dynamics, running_cost, terminal_cost: as for :func:`~jaxrl_approx.ddp.solve`,
+        dynamics, running_cost, terminal_cost: as for [`solve`][jaxrl_approx.ddp.solve],
             shared by every problem.
         x0s: ``(B, n)`` start states.
         us0: ``(H, m)`` initial controls for every problem, or ``(B, H, m)``.
-        solver: :class:`~jaxrl_approx.ddp.DDP` (the default) or
-            :class:`~jaxrl_approx.ddp.ILQR`, as for :func:`~jaxrl_approx.ddp.solve`.
+        solver: [`DDP`][jaxrl_approx.ddp.DDP] (the default) or
+            [`ILQR`][jaxrl_approx.ddp.ILQR], as for [`solve`][jaxrl_approx.ddp.solve].
         lanes: problems solved at once (the vmapped width, static); default
             ``min(B, 16)``. ``lanes = B`` with a large ``chunk`` is
             ``jax.vmap(solve)``.
         chunk: iterations between refills (a traced value: changing it does
             not recompile).
-        lower, upper: the control box, as for :func:`~jaxrl_approx.ddp.solve`.
+        lower, upper: the control box, as for [`solve`][jaxrl_approx.ddp.solve].
         **options: instead of ``solver``, the flat keywords of
-            :func:`~jaxrl_approx.ddp.options` (``method``, ``max_iter``,
+            [`options`][jaxrl_approx.ddp.options] (``method``, ``max_iter``,
             ``rtol``, ``gtol``, ``mu0``, ``mu_min``, ``mu_max``,
             ``mu_factor``, ``min_ratio``, ``alphas``, ``alpha_batch``).
 
     Returns:
-        A :class:`Solution` whose fields have a leading axis of size ``B``, in
+        A [`Solution`][jaxrl_approx.ddp.Solution] whose fields have a leading axis of size ``B``, in
         the order of ``x0s``, as from ``jax.vmap(solve, throw=False)``: read
         each problem's status from ``result``. Nothing is raised for a failed
         problem.

@@ -54,7 +54,7 @@ class BoxQPResult(eqx.Module):
             the gradient pushing outwards.
         chol: ``(m, m)`` lower Cholesky factor of ``H`` on the free set
             (identity on clamped rows and columns).
-        status: a :class:`BoxQPStatus` item.
+        status: a [`BoxQPStatus`][jaxrl_approx.ddp.BoxQPStatus] item.
         iterations: number of projected-Newton iterations taken.
     """
 
@@ -119,7 +119,7 @@ def boxqp(
         num_steps: static number of trial steps (evaluated together).
 
     Returns:
-        A :class:`BoxQPResult`.
+        A [`BoxQPResult`][jaxrl_approx.ddp.BoxQPResult].
 
     Examples:
         >>> import jax.numpy as jnp

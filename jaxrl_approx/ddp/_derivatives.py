@@ -1,6 +1,6 @@
 r"""Derivatives of the model and the cost along a trajectory.
 
-Notation (as in :mod:`jaxrl_approx.core`): ``x[t+1] = f(x[t], u[t], t)``, cost
+Notation (as in [`jaxrl_approx.core`][jaxrl_approx.core]): ``x[t+1] = f(x[t], u[t], t)``, cost
 ``J = Σ_t l(x[t], u[t], t) + l_f(x[H])``. Along ``(x_bar, u_bar)``, with
 ``z = (x, u)`` of size ``p = n + m``:
 
@@ -13,13 +13,13 @@ Notation (as in :mod:`jaxrl_approx.core`): ``x[t+1] = f(x[t], u[t], t)``, cost
 
 All ``H`` steps are differentiated in one ``jax.vmap`` over time. The
 second-order dynamics terms of full DDP, ``(V_x · f)_zz``, depend on the next
-step's value gradient ``V_x`` and are computed by :func:`dynamics_curvature`
+step's value gradient ``V_x`` and are computed by [`dynamics_curvature`][jaxrl_approx.ddp.dynamics_curvature]
 inside the backward scan, as the Hessian of the scalar ``V_x · f(x, u, t)``:
 the ``n × n × p`` tensor ``f_zz`` is never built. That Hessian is forward over
 reverse (``jax.hessian``) unless reverse mode cannot pass through ``f``: a
 ``lax.while_loop`` with a dynamic trip count (MuJoCo MJX's constraint solver
 in ``mjx.step``) cannot be transposed, and there it is taken forward over
-forward (:func:`hessian`), decided once per trace.
+forward (``hessian``), decided once per trace.
 
 Working in ``z`` keeps the traced graph small (one Jacobian, one Hessian
 instead of separate ``x`` and ``u`` blocks), which is most of DDP's compile
@@ -142,7 +142,7 @@ def dynamics_curvature(
 
     Returns:
         ``(n, n)``, ``(m, m)`` and ``(m, n)`` arrays (blocks of
-        :func:`dynamics_curvature_z`).
+        ``dynamics_curvature_z``).
     """
     n = x.shape[-1]
     hzz = dynamics_curvature_z(dynamics, vx, jnp.concatenate([x, u]), t)

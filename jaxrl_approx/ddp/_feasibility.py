@@ -16,7 +16,7 @@ The gaps of the new trajectory are ``(1 - α) f̄``: an accepted full step makes
 it feasible, a rollout of the feedback policy around a trajectory that never
 spun out. The phase stops there and the ordinary solve continues from it.
 
-- State guess (:func:`preferred_states`): at each step, the state the running
+- State guess ([`preferred_states`][jaxrl_approx.ddp.preferred_states]): at each step, the state the running
   cost prefers for that step's control (a few Newton steps from ``x0`` on
   ``x ↦ l(x, ū[t], t)``; ``l_f`` at the end); for a tracking cost, the
   reference. Directions the cost does not shape keep ``x0``'s value.
@@ -25,9 +25,9 @@ spun out. The phase stops there and the ordinary solve continues from it.
   taken that gains more than ``min_ratio`` of a predicted gain, or, where closing
   the gaps is predicted to cost something, costs at most twice the prediction
   (Crocoddyl's rule; the acceptance and ``μ`` update are the solve's,
-  :mod:`._acceptance`). The prediction is the linear model's,
+  ``_acceptance``). The prediction is the linear model's,
   ``α d₁ + ½ α² d₂``, from one linear rollout of ``δz`` with the gaps.
-- ``μ`` follows the solver's :class:`~jaxrl_approx.ddp.Regularisation`; the
+- ``μ`` follows the solver's [`Regularisation`][jaxrl_approx.ddp.Regularisation]; the
   phase ends after ``max_iter`` iterations or when ``μ`` passes ``μ_max``.
 """
 
@@ -62,7 +62,7 @@ class FeasibleStart(eqx.Module):
     """What the feasibility phase ends with.
 
     Attributes:
-        policy: the trajectory as a warm start for :func:`~jaxrl_approx.ddp.solve`
+        policy: the trajectory as a warm start for [`solve`][jaxrl_approx.ddp.solve]
             (``xs``, ``us`` and the last gains ``K``).
         feasible: whether the trajectory is a rollout of the dynamics (the phase succeeded).
         iterations: phase iterations taken.
@@ -200,7 +200,7 @@ def _phase(problem, x0: Array, xs: Array | None, us: Array, max_iter) -> Feasibl
 
 
 def run_phase(problem, x0: Array, us: Array, xs: Array | None = None, max_iter: int = PHASE_MAX_ITER):
-    """The phase on a prepared problem (:class:`~jaxrl_approx.ddp._problem.Problem`)."""
+    """The phase on a prepared problem (``Problem``)."""
     return _phase(problem, x0, xs, us, jnp.asarray(max_iter))
 
 
@@ -219,20 +219,21 @@ def feasible_start(
 ) -> FeasibleStart:
     """A feasible, benign trajectory from controls whose rollout need not be (the module docstring).
 
-    :func:`~jaxrl_approx.ddp.solve` runs this by itself when a start cannot be
+    [`solve`][jaxrl_approx.ddp.solve] runs this by itself when a start cannot be
     improved at all; call it to give your own state guess ``xs`` or to look
     at the phase's result.
 
     Args:
-        dynamics, running_cost, terminal_cost, x0: as for :func:`~jaxrl_approx.ddp.solve`.
+        dynamics, running_cost, terminal_cost, x0: as for [`solve`][jaxrl_approx.ddp.solve].
         us0: controls ``(H, m)`` (clipped to the box).
         solver: its ``alphas``, ``min_ratio`` and regularisation are used (default ``DDP()``).
-        xs: state guess ``(H+1, n)`` (default :func:`preferred_states`); ``xs[0]`` is replaced by ``x0``.
+        xs: state guess ``(H+1, n)`` (default [`preferred_states`][jaxrl_approx.ddp.preferred_states]); ``xs[0]`` is
+            replaced by ``x0``.
         lower, upper: control box, ``(m,)`` or ``(H, m)``.
         max_iter: phase iterations at most.
 
     Returns:
-        A :class:`FeasibleStart`; pass its ``policy`` to ``solve`` as ``us0``.
+        A [`FeasibleStart`][jaxrl_approx.ddp.FeasibleStart]; pass its ``policy`` to ``solve`` as ``us0``.
     """
     x0, init, _ = as_initial_guess(x0, us0)
     horizon, m = init.us.shape

@@ -8,9 +8,9 @@ compile options only on an outermost ``jit``, so a call with traced arguments
 (under a user's ``jit`` or ``vmap``) takes the plain ``eqx.filter_jit`` path.
 
 The top-level path also lets the package's scans run as single kernels
-(:mod:`._kernel`); should XLA fail to compile one, that call is compiled again
+(``_kernel``); should XLA fail to compile one, that call is compiled again
 without them, and so are later calls with the same static arguments. The
-options are :func:`._xla.cpu_compiler_options` (none outside the jax versions
+options are ``_xla.cpu_compiler_options`` (none outside the jax versions
 they were tested on, or where XLA rejects them), read at each call.
 """
 

@@ -7,18 +7,18 @@ on ``n, m ≤ 12`` matrices, so dispatch, not arithmetic, set its speed
 (``benchmarks/ddp_throughput.py``, section "per-kernel floor"). XLA:CPU can
 instead emit a whole loop as one native function: it does so for loops that
 read and write under a kilobyte, and for a ``call`` marked as a small call
-(:func:`._xla.small_call`; that module holds every undocumented XLA attribute
+(``_xla.small_call``; that module holds every undocumented XLA attribute
 and option the package relies on, the jax versions they were tested on, and
-what happens without them). :func:`scan` wraps the scan in such a call.
+what happens without them). ``scan`` wraps the scan in such a call.
 
 That emitter does not support every operation (custom calls such as LAPACK
 and callbacks, scatter, sort, FFT, collectives, dots, and the fusions XLA
 forms for batched bodies), so a scan is one kernel only
 
-- inside a top-level call compiled by :func:`._jit.filter_jit` on CPU, which
-  marks its tracing with :func:`allowing` (under a user's ``jit`` or ``vmap``
+- inside a top-level call compiled by ``_jit.filter_jit`` on CPU, which
+  marks its tracing with ``allowing`` (under a user's ``jit`` or ``vmap``
   the compile options and the batching are not ours to know), and not under
-  the package's own ``vmap`` (:mod:`._batch` traces its lanes with
+  the package's own ``vmap`` (``_batch`` traces its lanes with
   ``allowing(False)``);
 - when the body's jaxpr holds only primitives of a list of plain array
   operations (``_xla.SUPPORTED_PRIMITIVES``, nested calls and loops included),
@@ -26,10 +26,10 @@ forms for batched bodies), so a scan is one kernel only
   such work is better multi-threaded anyway);
 - with jax and jaxlib in the range the fast path was tested on, unless
   ``JAXRL_APPROX_SINGLE_KERNEL=0`` is in the environment (``=1`` forces it
-  on outside that range; :func:`._xla.single_kernels`).
+  on outside that range; ``_xla.single_kernels``).
 
 Otherwise it is the plain ``lax.scan``; and a compile that still fails in the
-single-kernel emitter is redone without it (:func:`._xla.emitter_failure`). Both
+single-kernel emitter is redone without it (``_xla.emitter_failure``). Both
 paths run the same operations; the results agree to rounding.
 """
 
@@ -60,7 +60,7 @@ def allowing(flag: bool):
 
 
 def enabled() -> bool:
-    """Whether a scan traced now may be one kernel: :func:`allowing`, CPU, and :func:`._xla.single_kernels`
+    """Whether a scan traced now may be one kernel: ``allowing``, CPU, and ``_xla.single_kernels``
     (a tested jax, the environment switch)."""
     return _ALLOWED.get() and jax.default_backend() == "cpu" and _xla.single_kernels()
 
@@ -102,7 +102,7 @@ def scan(step: Callable, init, xs, *, reverse: bool = False):
 
 def scan_until_failure(step: Callable, init, xs, flag: Callable, *, chunk: int):
     """A reverse scan that stops early once a step has failed: ``lax.scan(step, init, xs, reverse=True)``
-    run in chunks of ``chunk`` steps (each one :func:`scan`), last chunk first, until a chunk has a step
+    run in chunks of ``chunk`` steps (each one ``scan``), last chunk first, until a chunk has a step
     whose ``flag(y)`` is false.
 
     Returns the ``ys`` of the scan; those of the chunks not run are zeros (``False``). The DDP backward
@@ -139,7 +139,7 @@ def _concrete_array(value) -> bool:
 
 
 def single_kernel(fun: Callable, otherwise: Callable | None = None) -> Callable:
-    """``fun`` (of arrays) as one XLA:CPU kernel where :func:`enabled` and its jaxpr is :func:`plain`;
+    """``fun`` (of arrays) as one XLA:CPU kernel where ``enabled`` and its jaxpr is ``plain``;
     elsewhere ``otherwise`` (the same function written for XLA's usual path; default ``fun``).
 
     Only for loops over small per-step work: the kernel runs on one thread, so a large batched

@@ -1,14 +1,14 @@
-"""The options of a DDP / iLQR solve as objects: :class:`DDP` and :class:`ILQR`.
+"""The options of a DDP / iLQR solve as objects: [`DDP`][jaxrl_approx.ddp.DDP] and [`ILQR`][jaxrl_approx.ddp.ILQR].
 
-A solver object holds everything that :func:`~jaxrl_approx.ddp.solve` and
-:func:`~jaxrl_approx.ddp.solve_batch` need to know besides the problem: the
+A solver object holds everything that [`solve`][jaxrl_approx.ddp.solve] and
+[`solve_batch`][jaxrl_approx.ddp.solve_batch] need to know besides the problem: the
 method (a class, not a string), the stopping tolerances, the line search's
-step sizes and the regularisation schedule (:class:`Regularisation`). The
+step sizes and the regularisation schedule ([`Regularisation`][jaxrl_approx.ddp.Regularisation]). The
 fields that set shapes or loops (``max_iter``, ``alphas``, ``alpha_batch``)
 are static; the numbers (tolerances, ``min_ratio``, the schedule) are
 traced in the solve, so changing them does not recompile.
 
-:func:`options` maps the flat keywords that ``solve`` has always accepted
+[`options`][jaxrl_approx.ddp.options] maps the flat keywords that ``solve`` has always accepted
 (``method="ilqr", max_iter=200, mu0=1.0, ...``) to a solver object.
 """
 
@@ -27,7 +27,7 @@ from ._regularisation import Regularisation
 DEFAULT_ALPHAS = tuple(2.0**-i for i in range(10))
 DEFAULT_ALPHA_BATCH = 3
 
-# The flat keywords of ``solve`` / ``solve_batch`` that :func:`options` understands.
+# The flat keywords of ``solve`` / ``solve_batch`` that [`options`][jaxrl_approx.ddp.options] understands.
 LEGACY_KEYWORDS = ("method", "max_iter", "rtol", "gtol", "mu0", "mu_min", "mu_max", "mu_factor", "min_ratio",
                    "alphas", "alpha_batch")  # fmt: skip
 _SCHEDULE = {"mu0": "mu0", "mu_min": "mu_min", "mu_max": "mu_max", "mu_factor": "factor"}
@@ -45,7 +45,8 @@ def _as_alphas(alphas):
 
 
 class AbstractDDPSolver(eqx.Module):
-    """The options of a DDP-type solve; the subclasses :class:`DDP` and :class:`ILQR` are final.
+    """The options of a DDP-type solve; the subclasses [`DDP`][jaxrl_approx.ddp.DDP] and [`ILQR`][jaxrl_approx.ddp.ILQR]
+    are final.
 
     Fields (each subclass has them all):
         max_iter: iteration cap (static: the history has this length).
@@ -56,7 +57,7 @@ class AbstractDDPSolver(eqx.Module):
         alphas: static tuple of trial step sizes, largest first.
         alpha_batch: how many of ``alphas`` one round of the line search
             evaluates at once (``jax.vmap``), static; ``None``: all at once.
-        regularisation: the ``μ`` schedule (:class:`Regularisation`), with
+        regularisation: the ``μ`` schedule ([`Regularisation`][jaxrl_approx.ddp.Regularisation]), with
             the initial ``μ`` as its ``mu0``.
 
     The class variable ``second_order`` says whether the backward pass keeps
@@ -125,8 +126,8 @@ class DDP(AbstractDDPSolver):
 class ILQR(AbstractDDPSolver):
     """iLQR (Gauss–Newton): the backward pass drops ``(V_x·f)_zz``.
 
-    Cheaper per iteration than :class:`DDP` and converges linearly rather
-    than quadratically near a solution; the fields are those of :class:`DDP`.
+    Cheaper per iteration than [`DDP`][jaxrl_approx.ddp.DDP] and converges linearly rather
+    than quadratically near a solution; the fields are those of [`DDP`][jaxrl_approx.ddp.DDP].
 
     Examples:
         >>> from jaxrl_approx import ddp
@@ -149,14 +150,14 @@ def options(method: str = "ddp", **keywords) -> DDP | ILQR:
     """The solver object for the flat keywords that ``solve`` and ``solve_batch`` accept.
 
     Args:
-        method: ``"ddp"`` (:class:`DDP`) or ``"ilqr"`` (:class:`ILQR`).
+        method: ``"ddp"`` ([`DDP`][jaxrl_approx.ddp.DDP]) or ``"ilqr"`` ([`ILQR`][jaxrl_approx.ddp.ILQR]).
         **keywords: any of ``max_iter, rtol, gtol, min_ratio, alphas,
             alpha_batch`` (fields of the solver) and ``mu0, mu_min, mu_max,
             mu_factor`` (the fields ``mu0, mu_min, mu_max, factor`` of its
-            :class:`Regularisation`); those left out keep their defaults.
+            [`Regularisation`][jaxrl_approx.ddp.Regularisation]); those left out keep their defaults.
 
     Returns:
-        A :class:`DDP` or an :class:`ILQR`.
+        A [`DDP`][jaxrl_approx.ddp.DDP] or an [`ILQR`][jaxrl_approx.ddp.ILQR].
 
     Raises:
         TypeError: for a keyword that is not an option (the message lists the valid ones).
@@ -182,7 +183,8 @@ def options(method: str = "ddp", **keywords) -> DDP | ILQR:
 
 
 def as_solver(solver: AbstractDDPSolver | None, keywords: dict) -> AbstractDDPSolver:
-    """The solver of a ``solve`` call: ``solver`` itself, or :func:`options` of the flat keywords."""
+    """The solver of a ``solve`` call: ``solver`` itself, or [`options`][jaxrl_approx.ddp.options] of the flat
+    keywords."""
     if solver is None:
         return options(**keywords)
     if keywords:

@@ -1,5 +1,5 @@
-"""A checked DDP problem and a checked initial guess: what :func:`~jaxrl_approx.ddp.solve` and the
-feasibility phase (:func:`~jaxrl_approx.ddp.feasible_start`) both start from."""
+"""A checked DDP problem and a checked initial guess: what [`solve`][jaxrl_approx.ddp.solve] and the
+feasibility phase ([`feasible_start`][jaxrl_approx.ddp.feasible_start]) both start from."""
 
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ from ._solution import Solution
 class Problem(eqx.Module):
     """A checked DDP problem: everything but the start state and the initial guess.
 
-    Built by :func:`prepare`. ``solver`` is the caller's :class:`DDP` /
-    :class:`ILQR` with its numbers as 0-d arrays of the problem's dtype
+    Built by ``prepare``. ``solver`` is the caller's [`DDP`][jaxrl_approx.ddp.DDP] /
+    [`ILQR`][jaxrl_approx.ddp.ILQR] with its numbers as 0-d arrays of the problem's dtype
     (``rtol`` and ``gtol`` floored at ``16 eps``): traced, while its static
     fields set the shapes and the loop.
     """
@@ -78,7 +78,7 @@ def traced_solver(solver: AbstractDDPSolver, dtype) -> AbstractDDPSolver:
 
 def prepare(dynamics, running_cost, terminal_cost, solver: AbstractDDPSolver, horizon: int, m: int, dtype,
             lower, upper) -> Problem:  # fmt: skip
-    """The :class:`Problem` of a checked solver object, with the control box checked and broadcast."""
+    """The ``Problem`` of a checked solver object, with the control box checked and broadcast."""
     lower, upper = as_bounds(lower, upper, horizon, m, dtype)
     return Problem(dynamics=dynamics, running_cost=running_cost, terminal_cost=terminal_cost, lower=lower,
                    upper=upper, solver=traced_solver(solver, dtype))  # fmt: skip

@@ -1,4 +1,4 @@
-"""What :func:`~jaxrl_approx.ddp.solve` returns: status, history and solution."""
+"""What [`solve`][jaxrl_approx.ddp.solve] returns: status, history and solution."""
 
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ class History(eqx.Module):
 
 
 class Solution(eqx.Module):
-    """The result of :func:`~jaxrl_approx.ddp.solve`.
+    """The result of [`solve`][jaxrl_approx.ddp.solve].
 
     Fields:
         xs: ``(H+1, n)`` optimised states (a rollout of the model from ``x0``).
@@ -93,10 +93,10 @@ class Solution(eqx.Module):
         K: ``(H, m, n)`` feedback gains around ``(xs, us)``.
         cost: total cost ``J`` of ``(xs, us)``.
         iterations: number of iterations (backward pass + line search) taken.
-        result: a :class:`RESULTS` item; ``RESULTS.successful`` when converged.
+        result: a [`RESULTS`][jaxrl_approx.ddp.RESULTS] item; ``RESULTS.successful`` when converged.
         mu: final regularisation.
         grad_norm: gradient measure of the last backward pass.
-        history: a :class:`History`.
+        history: a [`History`][jaxrl_approx.ddp.History].
     """
 
     xs: Array

@@ -1,10 +1,10 @@
 r"""DDP / iLQR: the solve loop (backward pass, line search, regularisation).
 
 One iteration around the current ``(x_bar, u_bar)`` (the backward pass is stated in
-:mod:`jaxrl_approx.ddp._backward`):
+``jaxrl_approx.ddp._backward``):
 
 1. derivatives along the trajectory (one ``vmap`` over time) and the
-   backward pass with regularisation ``μ`` (:mod:`._backward`); a failed pass
+   backward pass with regularisation ``μ`` (``_backward``); a failed pass
    (``Q̃_uu`` not positive definite) raises ``μ`` and repeats;
 2. stop if converged: the last accepted step changed ``J`` by less than
    ``rtol·|J|``, or the gradient measure ``mean_t max_i |k| / (|u| + 1)``
@@ -13,31 +13,31 @@ One iteration around the current ``(x_bar, u_bar)`` (the backward pass is stated
 3. forward pass, in rounds of ``alpha_batch`` step sizes ``α`` evaluated
    at once, largest first: the policy ``u = u_bar + α k + K (x - x_bar)``,
    clipped to the box, rolled through the model by the one simulation loop
-   (:func:`jaxrl_approx.core.simulate`; ``jax.vmap`` of
-   :func:`jaxrl_approx.rollout_policy`, or on CPU one kernel that carries
+   ([`jaxrl_approx.core.simulate`][jaxrl_approx.core.simulate]; ``jax.vmap`` of
+   [`jaxrl_approx.rollout_policy`][jaxrl_approx.core.rollout_policy], or on CPU one kernel that carries
    the round's lanes side by side, ``core._rollout.rollout_policies`` under
-   :mod:`._kernel`);
+   ``_kernel``);
 4. accept, in the first round that has one, the lowest-cost ``α`` whose
    ratio of actual to expected reduction ``(J - J(α)) / ΔJ(α)``, with
    ``ΔJ(α) = -(α Σ kᵀQ_u + ½ α² Σ kᵀQ_uu k)``, exceeds ``min_ratio``
    (``alpha_batch = len(alphas)``: the best of all of them).
 
-``μ`` follows the solver's :class:`~jaxrl_approx.ddp.Regularisation` (Tassa,
+``μ`` follows the solver's [`Regularisation`][jaxrl_approx.ddp.Regularisation] (Tassa,
 Erez & Todorov 2012): it increases after a failed pass or a rejected step and
 decreases after an accepted one; ``μ > μ_max`` ends the solve.
 
-The options are a solver object, :class:`~jaxrl_approx.ddp.DDP` or
-:class:`~jaxrl_approx.ddp.ILQR` (:mod:`._options`); inside the loop its
+The options are a solver object, [`DDP`][jaxrl_approx.ddp.DDP] or
+[`ILQR`][jaxrl_approx.ddp.ILQR] (``_options``); inside the loop its
 numbers (tolerances, ``min_ratio``, the schedule) are arrays of the problem's
 dtype, so changing them does not recompile.
 
 The whole solve is one ``lax.while_loop`` under ``eqx.filter_jit``: callables
 are pytree arguments, so the array fields of an equinox Module (parameters,
 biases) are traced and changing them does not recompile; ``jax.vmap(solve)``
-solves a batch (use ``throw=False``), and :func:`~jaxrl_approx.ddp.solve_batch`
+solves a batch (use ``throw=False``), and [`solve_batch`][jaxrl_approx.ddp.solve_batch]
 refills the lanes of a batch as they finish. The loop is split into
-``init / step / final`` (:func:`init_state`, :func:`step`, :func:`final`)
-around a :class:`Problem`, so that both share one iteration.
+``init / step / final`` (``init_state``, ``step``, ``final``)
+around a ``Problem``, so that both share one iteration.
 """
 
 from __future__ import annotations
@@ -72,7 +72,8 @@ MAX_FAILED_PASSES = 1024
 
 
 def total_cost(running_cost: Callable, terminal_cost: Callable, trajectory: Trajectory) -> Array:
-    """``J = Σ_t l(x[t], u[t], t) + l_f(x[H])`` of a trajectory (:func:`jaxrl_approx.trajectory_cost`)."""
+    """``J = Σ_t l(x[t], u[t], t) + l_f(x[H])`` of a trajectory
+    ([`jaxrl_approx.trajectory_cost`][jaxrl_approx.core.trajectory_cost])."""
     return trajectory_cost(running_cost, terminal_cost, trajectory.xs, trajectory.us)
 
 
@@ -131,7 +132,7 @@ def _alpha_table(alphas: tuple[float, ...], batch: int, dtype) -> tuple[Array, A
 
 def init_state(problem: Problem, x0: Array, init: Policy, k0: Array) -> State:
     """The loop state before the first iteration (no rollout yet: the first
-    :func:`step` rolls out ``init``); ``μ`` starts at the schedule's ``mu0``."""
+    ``step`` rolls out ``init``); ``μ`` starts at the schedule's ``mu0``."""
     dtype = x0.dtype
     zero = jnp.zeros((), dtype)
     return State(
@@ -310,7 +311,7 @@ def step(problem: Problem, c: State) -> State:
 
 
 def final(c: State) -> Solution:
-    """The :class:`Solution` held by a (finished) loop state."""
+    """The [`Solution`][jaxrl_approx.ddp.Solution] held by a (finished) loop state."""
     history = History(*(c.history[..., i] for i in range(len(_FIELDS))), initial_cost=c.cost0, length=c.it)
     return Solution(
         xs=c.xs,
@@ -374,13 +375,13 @@ def solve(
         terminal_cost: ``l_f(x) -> scalar``.
         x0: ``(n,)`` initial state.
         us0: the initial guess: controls ``(H, m)`` (clipped to the box), or a
-            warm start: a previous :class:`Solution` or a
-            :class:`~jaxrl_approx.Policy`, whose closed-loop rollout from ``x0``
+            warm start: a previous [`Solution`][jaxrl_approx.ddp.Solution] or a
+            [`Policy`][jaxrl_approx.core.Policy], whose closed-loop rollout from ``x0``
             gives the initial trajectory (a ``Solution`` also warm-starts the
-            box QP with its ``k``), or a :class:`~jaxrl_approx.Trajectory`
+            box QP with its ``k``), or a [`Trajectory`][jaxrl_approx.core.Trajectory]
             (its controls).
-        solver: the method and its options, :class:`~jaxrl_approx.ddp.DDP`
-            (full second order) or :class:`~jaxrl_approx.ddp.ILQR`
+        solver: the method and its options, [`DDP`][jaxrl_approx.ddp.DDP]
+            (full second order) or [`ILQR`][jaxrl_approx.ddp.ILQR]
             (Gauss–Newton); default ``DDP()``. Its numbers are traced:
             changing ``rtol``, ``gtol``, ``min_ratio`` or the regularisation
             does not recompile; ``max_iter``, ``alphas`` and ``alpha_batch``
@@ -393,12 +394,12 @@ def solve(
         feasibility_phase: when the start cannot be improved at all (the
             solve stops at iteration 0: its rollout spins out, no backward
             pass succeeds), make it feasible by multiple shooting
-            (:func:`~jaxrl_approx.ddp.feasible_start`) and solve again from
+            ([`feasible_start`][jaxrl_approx.ddp.feasible_start]) and solve again from
             there; the history is then that of the second solve. Outside
             ``jit`` / ``vmap`` only (there the first result is returned). A
             start that can be improved is never touched.
         **options: instead of ``solver``, the flat keywords of
-            :func:`~jaxrl_approx.ddp.options`: ``method`` (``"ddp"`` or
+            [`options`][jaxrl_approx.ddp.options]: ``method`` (``"ddp"`` or
             ``"ilqr"``), ``max_iter`` (100), ``rtol`` (1e-10), ``gtol``
             (1e-7), ``mu0`` (0), ``mu_min`` (1e-6), ``mu_max`` (1e10),
             ``mu_factor`` (2), ``min_ratio`` (0), ``alphas`` (1, ½, …,
@@ -407,7 +408,7 @@ def solve(
             ``α = 1`` is accepted, so later rounds rarely run).
 
     Returns:
-        A :class:`Solution`.
+        A [`Solution`][jaxrl_approx.ddp.Solution].
 
     Raises:
         ValueError: for malformed arguments (the message names the fix), or

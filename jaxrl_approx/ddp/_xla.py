@@ -1,12 +1,12 @@
-r"""Every reliance of :mod:`jaxrl_approx.ddp` on undocumented XLA behaviour, in one place.
+r"""Every reliance of [`jaxrl_approx.ddp`][jaxrl_approx.ddp] on undocumented XLA behaviour, in one place.
 
 The DDP fast path on CPU (fewer µs per knot than XLA's usual path: ``benchmarks/README.md``,
 "Measurements behind the defaults") rests on XLA:CPU internals that neither JAX nor XLA document as an
-API. Nothing else in the package names them; :mod:`._kernel` and :mod:`._jit` ask this module.
+API. Nothing else in the package names them; ``_kernel`` and ``_jit`` ask this module.
 
 1. The frontend attribute ``xla_cpu_small_call="true"`` (with ``inlineable="false"``, which keeps
-   XLA's call inliner from dissolving the call) on a ``call`` (:func:`small_call`: a
-   ``jax.jit(..., inline=False)`` traced under :func:`jax.experimental.xla_metadata.set_xla_metadata`,
+   XLA's call inliner from dissolving the call) on a ``call`` (``small_call``: a
+   ``jax.jit(..., inline=False)`` traced under ``jax.experimental.xla_metadata.set_xla_metadata``,
    itself an experimental JAX API). XLA:CPU then emits the called computation as one native function
    instead of one thunk (one dispatch) per fusion. *Absent* (an XLA that does not know the
    attribute ignores it, as it ignores any frontend attribute it does not read): the call compiles
@@ -20,20 +20,21 @@ API. Nothing else in the package names them; :mod:`._kernel` and :mod:`._jit` as
    before the call is compiled again.
 3. ``emitter_failure``: the texts of the emitter's compile errors ("not implemented on CPU",
    "Failed to materialize symbols"); a call that fails so is compiled again without single kernels
-   (:mod:`._jit`). Another text is raised as it is: an error, never a wrong result.
-4. The compile option ``xla_cpu_use_fusion_emitters=False`` (:data:`CPU_COMPILER_OPTIONS`): XLA's
+   (``_jit``). Another text is raised as it is: an error, never a wrong result.
+4. The compile option ``xla_cpu_use_fusion_emitters=False`` (``CPU_COMPILER_OPTIONS``): XLA's
    classic emitters instead of the MLIR fusion emitters, which compile a DDP solve faster.
    *Absent* (XLA rejects an option it does not know, ``No such compile option``): it is probed once
-   per process (:func:`cpu_compiler_options`) and left out; XLA's default emitters give the same
+   per process (``cpu_compiler_options``) and left out; XLA's default emitters give the same
    results to rounding.
 
-Tested on jax and jaxlib 0.10.2 (:data:`TESTED_JAX`: ``>=0.10.2,<0.11``; the pin in
+Tested on jax and jaxlib 0.10.2 (``TESTED_JAX``: ``>=0.10.2,<0.11``; the pin in
 ``pyproject.toml`` caps jax below the next minor, and ``tests/test_fast_path.py`` fails, naming
 this range, on any other version). With another jax or jaxlib none of the above is used: DDP runs
 its plain path (XLA's usual compile of the same program: correct, slower), unless
 ``JAXRL_APPROX_SINGLE_KERNEL=1`` forces the fast path on (to test a new version; then widen
-:data:`TESTED_JAX`). ``JAXRL_APPROX_SINGLE_KERNEL=0`` turns the single kernels off on any version.
-:func:`fast_path` (``jaxrl_approx.ddp.fast_path()``) says what a solve traced now would use, and why.
+``TESTED_JAX``). ``JAXRL_APPROX_SINGLE_KERNEL=0`` turns the single kernels off on any version.
+[`fast_path`][jaxrl_approx.ddp.fast_path] (``jaxrl_approx.ddp.fast_path()``) says what a solve traced now would use, and
+why.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ import jax
 import jaxlib
 
 #: Environment variable: ``0`` turns the single-kernel scans off, ``1`` forces the fast path on
-#: outside :data:`TESTED_JAX`; unset (or anything else), the fast path is on where it was tested.
+#: outside ``TESTED_JAX``; unset (or anything else), the fast path is on where it was tested.
 ENV_SWITCH = "JAXRL_APPROX_SINGLE_KERNEL"
 
 #: The jax / jaxlib versions the fast path was tested on: lowest tested, first untested (exclusive).
@@ -103,7 +104,7 @@ def installed() -> tuple[str, str]:
 
 
 def tested(versions: tuple[str, ...] | None = None) -> bool:
-    """Whether every version (default: the installed jax and jaxlib) lies in :data:`TESTED_JAX`."""
+    """Whether every version (default: the installed jax and jaxlib) lies in ``TESTED_JAX``."""
     low, high = TESTED_JAX
     return all(low <= _version(v) < high for v in (installed() if versions is None else versions))
 
@@ -114,7 +115,7 @@ def trusted() -> bool:
 
 
 def single_kernels() -> bool:
-    """Whether scans may become single kernels (before the per-scan checks of :mod:`._kernel`)."""
+    """Whether scans may become single kernels (before the per-scan checks of ``_kernel``)."""
     return set_xla_metadata is not None and os.environ.get(ENV_SWITCH) != "0" and trusted()
 
 
@@ -131,7 +132,7 @@ def _accepted(options: tuple[tuple[str, object], ...], versions: tuple[str, str]
 
 
 def cpu_compiler_options() -> dict:
-    """The compile options of top-level CPU calls: :data:`CPU_COMPILER_OPTIONS` where :func:`trusted`
+    """The compile options of top-level CPU calls: ``CPU_COMPILER_OPTIONS`` where ``trusted``
     and XLA accepts them, else none."""
     if not trusted():
         return {}
@@ -145,8 +146,8 @@ def emitter_failure(err: Exception) -> bool:
 
 
 def small_call(fun: Callable) -> Callable:
-    """``fun`` as a non-inlined call that XLA:CPU emits as one kernel (:data:`SMALL_CALL_ATTRIBUTES`).
-    Only for callers that checked :func:`single_kernels`."""
+    """``fun`` as a non-inlined call that XLA:CPU emits as one kernel (``SMALL_CALL_ATTRIBUTES``).
+    Only for callers that checked ``single_kernels``."""
 
     def call(*args):
         with set_xla_metadata(**SMALL_CALL_ATTRIBUTES):
@@ -156,7 +157,7 @@ def small_call(fun: Callable) -> Callable:
 
 
 class FastPath(NamedTuple):
-    """What the DDP fast path does in this process (:func:`fast_path`)."""
+    """What the DDP fast path does in this process ([`fast_path`][jaxrl_approx.ddp.fast_path])."""
 
     single_kernels: bool  # scans of top-level CPU solves may be one XLA:CPU kernel each
     compiler_options: dict  # XLA:CPU options of top-level CPU solves

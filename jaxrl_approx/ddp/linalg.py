@@ -10,9 +10,9 @@ A failed factorisation (a pivot ``≤ 0`` or not finite, i.e. ``A`` is not
 positive definite) is reported by the ``ok`` flag; the factor is then
 garbage but finite.
 
-:func:`solve` and :func:`eigh` (and the LAPACK branch of the Cholesky
+``solve`` and ``eigh`` (and the LAPACK branch of the Cholesky
 functions) are ``jnp.linalg``'s, one matrix per LAPACK call under ``vmap``
-(:func:`jax.custom_batching.sequential_vmap`). A batched LAPACK call on CPU
+(``jax.custom_batching.sequential_vmap``). A batched LAPACK call on CPU
 splits its batch over XLA's intra-op thread pool and blocks until the parts
 are done; when a program runs on several host devices at once
 (``learn_batch(..., devices="all")``), every thread of that pool can be such a
@@ -95,7 +95,7 @@ def mm(a: Array, b: Array) -> Array:
 
 
 def mv(a: Array, v: Array) -> Array:
-    """``a @ v`` for a small matrix and a vector (see :func:`mm`)."""
+    """``a @ v`` for a small matrix and a vector (see ``mm``)."""
     return jnp.sum(a * v[None, :], axis=1)
 
 

@@ -10,8 +10,9 @@ Its controls are ``u = (p, s)``: main-engine power ``p`` in ``[0, 1]`` (action `
 engine fires only above 50 %, so the model is right above it and wrong below) and side power ``s`` in
 ``[-1, 1]`` (action ``s``; the real side engines fire only for ``|s| > 0.5``).
 
-Gymnasium and Box2D are imported only when an environment is made (:func:`make_lander_env`,
-:func:`lander_system`), so the model needs neither.
+Gymnasium and Box2D are imported only when an environment is made
+([`make_lander_env`][jaxrl_approx.envs.make_lander_env], [`lander_system`][jaxrl_approx.envs.lander_system]), so the
+model needs neither.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ _GRAVITY_M_S2 = 10.0
 class Lander(eqx.Module):
     """The crude lander: state ``(x, y, vx, vy, theta, omega)`` in observation units, ``u = (p, s)``.
 
-    Its gravity and the two engines' impulses per step are leaves (:func:`lander_learnable` marks them
+    Its gravity and the two engines' impulses per step are leaves
+    ([`lander_learnable`][jaxrl_approx.envs.lander_learnable] marks them
     learnable: a user who guessed constants from the docs knows these are the uncertain ones); the shapes
     are fixed. The class attributes are the environment's constants the model is built from.
 
@@ -112,7 +114,7 @@ def hull_touches(x):
 
 
 def make_lander_env(**env_kw):
-    """``LunarLanderContinuous-v3`` wrapped in :class:`~jaxrl_approx.envs.LanderEvents`; ``env_kw`` go to
+    """``LunarLanderContinuous-v3`` wrapped in ``LanderEvents``; ``env_kw`` go to
     ``gym.make`` (for example the environment's wind, ``enable_wind=True``). Needs Box2D:
     ``python -m pip install -e '.[box2d]'``."""
     import gymnasium as gym
@@ -123,7 +125,7 @@ def make_lander_env(**env_kw):
 
 
 def lander_system(seed: int, horizon: int, env_kw: dict | None = None, **kw):
-    """A :class:`~jaxrl_approx.systems.GymnasiumSystem` of the lander for the model's state and controls.
+    """A [`GymnasiumSystem`][jaxrl_approx.systems.GymnasiumSystem] of the lander for the model's state and controls.
 
     Args:
         seed: the environment's reset seed (terrain, initial push, engine dispersion) of every episode.

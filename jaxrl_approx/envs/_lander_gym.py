@@ -1,5 +1,5 @@
 """The lander environment's wrapper that names why an episode ended (imports Gymnasium: loaded only when an
-environment is made, :func:`~jaxrl_approx.envs.make_lander_env`)."""
+environment is made, [`make_lander_env`][jaxrl_approx.envs.make_lander_env])."""
 
 from __future__ import annotations
 

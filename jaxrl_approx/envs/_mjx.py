@@ -1,30 +1,31 @@
 r"""Approximate models from the user's own MJCF XML, stepped by MuJoCo's JAX port (MJX).
 
-:class:`MjxModel` is a model ``f(x, u, t)`` (the project's dynamics signature) whose state is
+[`MjxModel`][jaxrl_approx.envs.MjxModel] is a model ``f(x, u, t)`` (the project's dynamics signature) whose state is
 ``x = (qpos, qvel)`` and control ``u = ctrl``; one call is ``frame_skip`` MJX physics steps
 (``mjx.step``), so it is differentiable with ``jax.jacfwd`` for DDP and for the parameter fit.
 The model fields named by ``learnable=`` (body masses and inertias, joint damping and friction loss,
 actuator gears, geom sizes, optionally one row each) are the model's pytree leaves; with
-``ControlProblem(..., learnable=mjx_parameters)`` (or :meth:`MjxModel.problem`) the learning loop's
-:class:`~jaxrl_approx.learning.ParameterFit` fits them to the trials, as it fits the craft's gravity
-and mass. Everything else of the XML is a constant of the model.
+``ControlProblem(..., learnable=mjx_parameters)`` (or [`MjxModel.problem`][jaxrl_approx.envs.MjxModel.problem]) the
+learning loop's [`ParameterFit`][jaxrl_approx.learning.ParameterFit] fits them to the trials, as it fits the craft's
+gravity and mass. Everything else of the XML is a constant of the model.
 
 Notes (``benchmarks/README.md`` has the measurements):
 
 - MJX refuses a model with the energy flag on (``NotImplementedError: mjtEnableBit.mjENBL_ENERGY``),
-  which dm_control's suite turns on; :meth:`MjxModel.from_mjmodel` clears it on its own copy. The flag
-  only makes MuJoCo compute ``data.energy`` (a diagnostic): the dynamics are the same.
+  which dm_control's suite turns on; [`MjxModel.from_mjmodel`][jaxrl_approx.envs.MjxModel.from_mjmodel] clears it on its
+  own copy. The flag only makes MuJoCo compute ``data.energy`` (a diagnostic): the dynamics are the same.
 - Reverse-mode differentiation fails through ``mjx.step`` when the model has constraints (joint
   limits, friction loss, contacts): MJX's constraint solver is a ``lax.while_loop``. DDP's second
-  derivatives of the dynamics are then taken forward over forward (:func:`jaxrl_approx.ddp.dynamics_curvature`
-  chooses it when reverse mode fails); iLQR needs first derivatives only.
+  derivatives of the dynamics are then taken forward over forward
+  ([`jaxrl_approx.ddp.dynamics_curvature`][jaxrl_approx.ddp.dynamics_curvature] chooses it when reverse mode fails);
+  iLQR needs first derivatives only.
 - Constants MuJoCo derives from the fields when it compiles the XML (``body_subtreemass``,
   ``dof_invweight0``, the constraint softness they scale, and the masses and inertias it computes from
   geom sizes) keep the XML's values when a field is changed here: a changed ``geom_size`` changes the
   collision shape, not the body's mass. Learn ``body_mass`` and ``body_inertia`` for the inertia.
 
 mujoco and mujoco-mjx are an optional extra: ``pip install 'jaxrl_approx[mujoco]'``; they are imported
-when a model is built, not when :mod:`jaxrl_approx.envs` is.
+when a model is built, not when [`jaxrl_approx.envs`][jaxrl_approx.envs] is.
 """
 
 from __future__ import annotations
@@ -63,8 +64,9 @@ def import_mujoco():
 
 
 class _Engine:
-    """MuJoCo's compiled model, its MJX copy and an MJX data template: constants of a :class:`MjxModel`
-    (a static field, compared by identity, so every model built from one XML shares one compiled program)."""
+    """MuJoCo's compiled model, its MJX copy and an MJX data template: constants of a
+    [`MjxModel`][jaxrl_approx.envs.MjxModel] (a static field, compared by identity, so every model built from one XML
+    shares one compiled program)."""
 
     def __init__(self, mj_model, mjx_model, data):
         self.mj_model, self.mjx_model, self.data = mj_model, mjx_model, data
@@ -160,13 +162,15 @@ def _spec(mj_model, mjx_model, entry, which: int) -> tuple:
 class MjxModel(eqx.Module):
     """An approximate model from an MJCF XML: ``f(x, u, t)`` is ``frame_skip`` MJX steps (module docstring).
 
-    Build it with :meth:`from_xml` (a file or a string) or :meth:`from_mjmodel`. The state is
-    ``x = concat(qpos, qvel)`` (``nq + nv`` entries), the control ``u = ctrl`` (``nu``, one per actuator);
-    ``t`` is unused (the XML's physics do not depend on the step index).
+    Build it with [`from_xml`][jaxrl_approx.envs.MjxModel.from_xml] (a file or a string) or
+    [`from_mjmodel`][jaxrl_approx.envs.MjxModel.from_mjmodel]. The state is ``x = concat(qpos, qvel)`` (``nq + nv``
+    entries), the control ``u = ctrl`` (``nu``, one per actuator); ``t`` is unused (the XML's physics do not depend on
+    the step index).
 
     Attributes:
         values: the learnable fields' current values, ``{label: array}``, one per ``learnable`` entry
-            (the leaves :class:`~jaxrl_approx.learning.ParameterFit` fits; :func:`mjx_parameters` picks them).
+            (the leaves [`ParameterFit`][jaxrl_approx.learning.ParameterFit] fits;
+            [`mjx_parameters`][jaxrl_approx.envs.mjx_parameters] picks them).
         labels: the labels, in ``learnable``'s order: the field's name, with the index as given
             (``"body_mass[pole]"``, ``"dof_damping[0]"``).
         frame_skip: MJX physics steps per control step.
@@ -200,7 +204,8 @@ class MjxModel(eqx.Module):
 
     @classmethod
     def from_mjmodel(cls, mj_model, frame_skip: int = 1, learnable: Sequence = ()) -> "MjxModel":
-        """The model of a compiled ``mujoco.MjModel`` (copied; see :meth:`from_xml` for the arguments)."""
+        """The model of a compiled ``mujoco.MjModel`` (copied; see [`from_xml`][jaxrl_approx.envs.MjxModel.from_xml] for
+        the arguments)."""
         mujoco, mjx = import_mujoco()
         if not isinstance(mj_model, mujoco.MjModel):
             raise TypeError(f"mj_model must be a mujoco.MjModel, got {type(mj_model).__name__}; build one from an "
@@ -259,7 +264,7 @@ class MjxModel(eqx.Module):
 
     # -- the dynamics ----------------------------------------------------------
     def mjx_model(self):
-        """The MJX model with the learnable fields at :attr:`values` (traceable)."""
+        """The MJX model with the learnable fields at ``values`` (traceable)."""
         mx = self.engine.mjx_model
         changed = {}
         for (field, rows), label in zip(self.fields, self.labels):
@@ -324,8 +329,8 @@ class MjxModel(eqx.Module):
 
     def problem(self, running_cost: Callable, terminal_cost: Callable, x0, us0, lower=None, upper=None,
                 events=None) -> ControlProblem:
-        """The :class:`~jaxrl_approx.ControlProblem` in this model, its box the XML's ``ctrlrange`` (unless
-        ``lower``/``upper`` are given) and its learnable leaves this model's fields."""
+        """The [`ControlProblem`][jaxrl_approx.core.ControlProblem] in this model, its box the XML's ``ctrlrange``
+        (unless ``lower``/``upper`` are given) and its learnable leaves this model's fields."""
         default_lower, default_upper = self.bounds()
         lower = default_lower if lower is None else lower
         upper = default_upper if upper is None else upper
@@ -338,5 +343,6 @@ class MjxModel(eqx.Module):
 
 
 def mjx_parameters(model: MjxModel) -> tuple:
-    """The learnable leaves of an :class:`MjxModel`, for ``ControlProblem(..., learnable=mjx_parameters)``."""
+    """The learnable leaves of an [`MjxModel`][jaxrl_approx.envs.MjxModel], for
+    ``ControlProblem(..., learnable=mjx_parameters)``."""
     return tuple(model.values[label] for label in model.labels)

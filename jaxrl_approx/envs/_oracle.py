@@ -1,9 +1,9 @@
 """The oracle of a MuJoCo task and DDP's timing through a model: pieces the benchmarks share.
 
-- :func:`mjx_oracle`: DDP in the *true* XML's MJX model (the plan a perfect model gives from the same
-  start), the reference a learned policy is compared with;
-- :func:`time_solve`: one DDP or iLQR solve timed twice, the first call's compile time apart from the
-  solve, and the solve per knot and iteration.
+- [`mjx_oracle`][jaxrl_approx.envs.mjx_oracle]: DDP in the *true* XML's MJX model (the plan a perfect model gives from
+  the same start), the reference a learned policy is compared with;
+- [`time_solve`][jaxrl_approx.envs.time_solve]: one DDP or iLQR solve timed twice, the first call's compile time apart
+  from the solve, and the solve per knot and iteration.
 """
 
 from __future__ import annotations
@@ -24,15 +24,16 @@ def mjx_oracle(true_model: MjxModel, running_cost: Callable, terminal_cost: Call
     """DDP in the true XML's MJX model from ``x0`` and the initial controls ``us0`` (``(H, nu)``).
 
     Args:
-        true_model: the :class:`MjxModel` of the real system's own XML (its true field values).
+        true_model: the [`MjxModel`][jaxrl_approx.envs.MjxModel] of the real system's own XML (its true field values).
         running_cost, terminal_cost: the task's costs ``l(x, u, t)``, ``l_f(x)``.
         x0, us0: the start ``(nq + nv,)`` and the initial guess.
         solver: default ``ddp.ILQR(max_iter=300)``: iLQR compiles in a fraction of full DDP's time through
             MJX (whose second derivatives are forward over forward where the model has constraints).
-        lower, upper: the control box; default the XML's ``ctrlrange`` (:meth:`MjxModel.bounds`).
+        lower, upper: the control box; default the XML's ``ctrlrange``
+            ([`MjxModel.bounds`][jaxrl_approx.envs.MjxModel.bounds]).
 
     Returns:
-        The :class:`~jaxrl_approx.ddp.Solution` (``throw=False``: read its ``result``); ``sol.policy``
+        The [`Solution`][jaxrl_approx.ddp.Solution] (``throw=False``: read its ``result``); ``sol.policy``
         flies it on the real system.
     """
     if not isinstance(true_model, MjxModel):

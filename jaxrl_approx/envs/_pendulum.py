@@ -3,7 +3,7 @@
 
 The environment is the classic torque-limited pendulum: ``θ = 0`` upright, ``|torque| <= 2``, the speed
 clipped at 8 rad/s, a random start at every ``reset(seed=seed)``. Gymnasium is imported only when the
-environment is made (:func:`pendulum_system`).
+environment is made ([`pendulum_system`][jaxrl_approx.envs.pendulum_system]).
 """
 
 from __future__ import annotations
@@ -56,8 +56,8 @@ class Pendulum(eqx.Module):
 
 
 def pendulum_system(seed: int, horizon: int, **kw):
-    """A :class:`~jaxrl_approx.systems.GymnasiumSystem` of ``Pendulum-v1``: every episode reset with ``seed``,
-    ``horizon`` steps (at most the environment's 200); ``**kw`` go to ``GymnasiumSystem``."""
+    """A [`GymnasiumSystem`][jaxrl_approx.systems.GymnasiumSystem] of ``Pendulum-v1``: every episode reset with
+    ``seed``, ``horizon`` steps (at most the environment's 200); ``**kw`` go to ``GymnasiumSystem``."""
     import gymnasium as gym
 
     from ..systems import GymnasiumSystem

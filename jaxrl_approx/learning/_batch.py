@@ -1,14 +1,14 @@
-r"""Many independent learning problems at once: :func:`learn_batch`.
+r"""Many independent learning problems at once: [`learn_batch`][jaxrl_approx.learning.learn_batch].
 
-Every problem runs the one driver, :func:`~jaxrl_approx.learn` (its own
-:class:`~jaxrl_approx.TrialRecorder`, budget, run directory and resume), as a
+Every problem runs the one driver, [`learn`][jaxrl_approx.learning.learn] (its own
+[`TrialRecorder`][jaxrl_approx.systems.TrialRecorder], budget, run directory and resume), as a
 worker. How the workers share the machine is the ``mode``:
 
 - ``"lockstep"`` (default): all problems step together; the jitted calls of
   every iteration (model solves, backward passes, screens, parameter fits, the
-  rollouts of the real trials on a :class:`~jaxrl_approx.JaxSystem`, the real
+  rollouts of the real trials on a [`JaxSystem`][jaxrl_approx.systems.JaxSystem], the real
   costs) meet at a rendezvous and run as one ``jax.vmap`` per group of equal
-  shapes (:mod:`jaxrl_approx.core._lockstep`), sharded over ``devices`` with a
+  shapes (``jaxrl_approx.core._lockstep``), sharded over ``devices`` with a
   ``Mesh`` / ``NamedSharding``. Each vmapped call equals the single call up to
   rounding; a learning run compares costs and some of its solves amplify
   rounding (on the craft, the first re-plan from a crashed flight), so a run can
@@ -17,7 +17,7 @@ worker. How the workers share the machine is the ``mode``:
 - ``"serial"``: one after another, each exactly a single run.
 
 Several processes or hosts: the learning problems are independent, so no
-collective is needed: :func:`~jaxrl_approx.sweep` with ``executor=`` (a process
+collective is needed: [`sweep`][jaxrl_approx.pilots.sweep] with ``executor=`` (a process
 pool, a Dask client's executor) runs each as a task, with its own run folder
 and resume (``docs/many.md``).
 """
@@ -76,21 +76,22 @@ def learn_batch(
     return_stats: bool = False,
     **options,
 ):
-    """:func:`~jaxrl_approx.learn` on each ``(problems[i], systems[i])``, batched.
+    """[`learn`][jaxrl_approx.learning.learn] on each ``(problems[i], systems[i])``, batched.
 
     Args:
-        problems: :class:`~jaxrl_approx.ControlProblem` objects, one per learning problem.
+        problems: [`ControlProblem`][jaxrl_approx.core.ControlProblem] objects, one per learning problem.
         systems: their real systems (a distinct object per problem: each keeps its own episodes).
         budget: real trials per problem, one number or one per problem.
-        solver: the :class:`BiasCorrectedDDP` shared by all (default built from ``options``).
+        solver: the [`BiasCorrectedDDP`][jaxrl_approx.learning.BiasCorrectedDDP] shared by all (default built from
+            ``options``).
         mode: ``"lockstep"`` or ``"serial"`` (module docstring).
         devices: for ``"lockstep"``, the devices the batch is sharded over: ``None`` (the default
-            device) or ``"all"`` (every local device) or a sequence of :class:`jax.Device`.
+            device) or ``"all"`` (every local device) or a sequence of ``jax.Device``.
         run_dirs: one run directory per problem (or ``None``), with ``resume`` as in ``learn``.
         event_costs: the event penalties of ``learn``, for every problem.
         return_exceptions: put a problem's exception (for example a
-            :class:`LearningError` when its model plan does not converge) in its place in the result
-            instead of raising the first one after all have finished.
+            [`LearningError`][jaxrl_approx.learning.LearningError] when its model plan does not converge) in its place
+            in the result instead of raising the first one after all have finished.
         return_stats: also return a dict of how the batch ran (``mode``, ``devices``; in lockstep
             ``rounds``, ``batched_calls`` (calls that ran vmapped with others), ``single_calls`` and
             ``sharded_calls`` (batched calls sharded over several devices), ``lane_counts`` (the padded
@@ -98,7 +99,7 @@ def learn_batch(
         **options: the flat options of ``learn`` (instead of ``solver``).
 
     Returns:
-        One :class:`~jaxrl_approx.LearningResult` per problem, in order (and the stats dict with
+        One [`LearningResult`][jaxrl_approx.learning.LearningResult] per problem, in order (and the stats dict with
         ``return_stats``).
 
     Examples:

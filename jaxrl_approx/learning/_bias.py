@@ -6,8 +6,8 @@ Thesis §4.2, step 4: given a real trajectory ``(s[t], a[t])``,
 
 The corrected model reproduces the real trajectory exactly, and since ``b``
 does not depend on ``(x, u)`` its derivatives are the crude model's, taken
-along the real trajectory. :class:`TimeVaryingBias` is a pytree holding
-``b (H, n)``; :class:`CorrectedDynamics` is usable anywhere a dynamics is.
+along the real trajectory. [`TimeVaryingBias`][jaxrl_approx.learning.TimeVaryingBias] is a pytree holding
+``b (H, n)``; [`CorrectedDynamics`][jaxrl_approx.learning.CorrectedDynamics] is usable anywhere a dynamics is.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 r"""Model corrections beyond the zero-order bias, fitted to the trials already flown.
 
-- :class:`ParameterFit` (parameter identification): leaves of the approximate
+- [`ParameterFit`][jaxrl_approx.learning.ParameterFit] (parameter identification): leaves of the approximate
   model marked learnable (``where(model) -> leaf or tuple of leaves``) are
   fitted to every recorded transition ``(s[t], a[t]) -> s[t+1]`` of every
   trial, by Gauss–Newton with Levenberg–Marquardt damping on the relative
@@ -74,7 +74,7 @@ def stacked_trials(trials: Sequence[Trial], stop: int | None = None):
 
 def transitions(trials: Sequence[Trial]):
     """``(x (N, n), u (N, m), t (N,), x_next (N, n), mask (N,))`` of every flying step of ``trials``
-    (see :func:`stacked_trials`)."""
+    (see [`stacked_trials`][jaxrl_approx.learning.stacked_trials])."""
     xs, us, mask = stacked_trials(trials)
     ts = np.broadcast_to(np.arange(us.shape[1]), mask.shape)
     flat = lambda a: jnp.asarray(a.reshape((-1,) + a.shape[2:]))  # noqa: E731
@@ -117,7 +117,7 @@ def leaf_labels(where, model) -> tuple:
 
 
 def _picker(positions: tuple):
-    """``where`` and ``replace`` for the leaves at ``positions`` (see :func:`_positions`)."""
+    """``where`` and ``replace`` for the leaves at ``positions`` (see ``_positions``)."""
 
     def where(model):
         leaves = jax.tree_util.tree_leaves(model)
@@ -135,7 +135,7 @@ def _picker(positions: tuple):
 @batchable
 @eqx.filter_jit
 def _fit(model, positions, x, u, t, x_next, mask, prior, iterations):
-    pick, put = _picker(positions)  # the learnable leaves, by their positions (:func:`_positions`)
+    pick, put = _picker(positions)  # the learnable leaves, by their positions (``_positions``)
     theta0 = pick(model)
     flat0, unravel = jax.flatten_util.ravel_pytree(theta0)
     # a step that ends with a component exactly zero where the model moves it (velocities zeroed by a contact:
@@ -190,7 +190,7 @@ class ParameterFit(eqx.Module):
         where: ``where(model)`` picks the learnable leaves (finite float arrays; a zero entry is
             fitted as an absolute value, a nonzero one as a relative change that keeps its sign),
             e.g. ``lambda m: (m.params.gravity_m_s2, m.params.mass_kg)``; ``None``
-            (default): the problem's :attr:`~jaxrl_approx.ControlProblem.learnable`
+            (default): the problem's ``learnable``
             leaves (nothing is fitted when it has none).
         prior: weight of the pull toward the nominal values, on the squared
             relative change ``phi = log(theta / theta_0)`` (on ``theta`` itself for a zero nominal value).
@@ -245,7 +245,7 @@ class ParameterFit(eqx.Module):
 
     def learned(self, nominal, fitted, learnable: Callable | None = None) -> dict:
         """``{name: {"nominal": array, "fitted": array}}`` of the learnable leaves of the ``nominal`` model and
-        the ``fitted`` one (names from :func:`leaf_labels`); ``{}`` when nothing is fitted."""
+        the ``fitted`` one (names from ``leaf_labels``); ``{}`` when nothing is fitted."""
         where = self.picker(learnable)
         if where is None:
             return {}
@@ -307,7 +307,7 @@ class FirstOrderCorrection(eqx.Module):
     ``z = (s_i[t] - x_bar[t], a_i[t] - u_bar[t])`` by ridge regression with the
     crude model's Jacobians as the prior (``[dA dB] = 0``), pooling the steps
     within ``±window`` of ``t``. The corrected model
-    (:class:`FirstOrderCorrected`) then has the Jacobians the trials show, so
+    ([`FirstOrderCorrected`][jaxrl_approx.learning.FirstOrderCorrected]) then has the Jacobians the trials show, so
     the fixed point of the loop moves from a point where the *model's*
     gradient vanishes toward the true optimum. Line-search trials are the
     perturbations; trials of the last ``iterations`` iterations are used.
@@ -346,8 +346,9 @@ class FirstOrderCorrection(eqx.Module):
         check_int(self.iterations, "iterations")
 
     def correct(self, corrected, nominal, trials: Sequence[Trial], incumbent: Trial):
-        """A :class:`FirstOrderCorrected` of ``corrected`` (a ``CorrectedDynamics``) around ``nominal``, or
-        ``corrected`` itself when no trial besides the incumbent is recent enough."""
+        """A [`FirstOrderCorrected`][jaxrl_approx.learning.FirstOrderCorrected] of ``corrected`` (a
+        ``CorrectedDynamics``) around ``nominal``, or ``corrected`` itself when no trial besides the incumbent is recent
+        enough."""
         latest = max(t.iteration for t in trials)
         near = [t for t in trials if t.index != incumbent.index and t.iteration > latest - self.iterations]
         if not near:

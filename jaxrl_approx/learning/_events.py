@@ -2,11 +2,12 @@
 charged the event's penalty, as a real trial and its real cost are.
 
 A real system ends a trial at its first state that crashes (or succeeds, or comes to rest) and holds that
-state; the :class:`~jaxrl_approx.TrialRecorder` adds ``event_costs[event]`` to the trial's cost. Without
-the model's own tests the corrected model flies on through the deck, and its cost of a step size that
+state; the [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder] adds ``event_costs[event]`` to the trial's cost.
+Without the model's own tests the corrected model flies on through the deck, and its cost of a step size that
 would crash is the cost of a flight that never happens.
-:class:`ModelEvents` gives the learning loop's model-side costs (the :class:`ModelScreen` of the step
-sizes, the re-plan's screen) the same stop and the same term.
+[`ModelEvents`][jaxrl_approx.learning.ModelEvents] gives the learning loop's model-side costs (the
+[`ModelScreen`][jaxrl_approx.learning.ModelScreen] of the step sizes, the re-plan's screen) the same stop and the same
+term.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ class ModelEvents(eqx.Module):
     """The problem's event tests with the penalties of ``event_costs`` (0 for an event not priced).
 
     Attributes:
-        tests: ``((event, test), ...)``, the problem's :attr:`~jaxrl_approx.ControlProblem.events`.
+        tests: ``((event, test), ...)``, the problem's ``events``.
         penalties: ``(k,)``, ``event_costs[event]`` of each test (a traced array: other penalties reuse
             the compiled code).
     """
@@ -44,7 +45,7 @@ class ModelEvents(eqx.Module):
         return jnp.any(jnp.stack([test(x) for _, test in self.tests]))
 
     def dynamics(self, f):
-        """``f`` until a test holds; from then on the state stays put (as :class:`~jaxrl_approx.JaxSystem`
+        """``f`` until a test holds; from then on the state stays put (as [`JaxSystem`][jaxrl_approx.systems.JaxSystem]
         holds a crashed state)."""
         return StopOnCrash(f, self.ended)
 

@@ -1,7 +1,8 @@
-r"""The learning driver: :func:`learn` runs :class:`~jaxrl_approx.learning.BiasCorrectedDDP`.
+r"""The learning driver: [`learn`][jaxrl_approx.learning.learn] runs
+[`BiasCorrectedDDP`][jaxrl_approx.learning.BiasCorrectedDDP].
 
 ``init``, then ``step`` until ``terminate``, then ``postprocess``, with every
-real trial in one :class:`~jaxrl_approx.TrialRecorder`. With a run directory
+real trial in one [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]. With a run directory
 the loop state is saved after every iteration (``state/state.json``, the model
 plan in ``state/plan.npz``); ``resume=True`` restores it, takes the trials of
 finished iterations as they are, and replays only the trials of the iteration
@@ -105,10 +106,10 @@ def save_state(recorder: TrialRecorder, state: LearnState, setup: str = "") -> N
 def restore_state(recorder: TrialRecorder, setup: str, *, solver: BiasCorrectedDDP,
                   problem: ControlProblem) -> LearnState | None:
     """The state saved in the recorder's run directory, with its finished trials taken as done (or ``None``);
-    ``solver`` and ``problem`` give its structure (:func:`state_template`).
+    ``solver`` and ``problem`` give its structure (``state_template``).
 
     Raises:
-        RunDirectoryError: when the state was saved for another ``setup`` (:func:`setup_fingerprint`), or by an
+        RunDirectoryError: when the state was saved for another ``setup`` (``setup_fingerprint``), or by an
             earlier version in another layout.
     """
     saved = None if recorder.directory is None else recorder.directory.load_state()
@@ -181,37 +182,38 @@ def learn(
     """Learn a policy for ``real_system`` from a crude model and few real trials.
 
     Called as ``learn(problem, real_system, solver=..., budget=..., run_dir=...,
-    resume=..., progress=...)`` with a :class:`~jaxrl_approx.ControlProblem`
-    (for the craft, :meth:`~jaxrl_approx.Scenario.problem`). The older form
+    resume=..., progress=...)`` with a [`ControlProblem`][jaxrl_approx.core.ControlProblem]
+    (for the craft, [`problem`][jaxrl_approx.craft.Scenario.problem]). The older form
     ``learn(approx_dynamics, real_system, running_cost, terminal_cost, x0, us0,
     lower=..., upper=...)`` still runs, with a ``DeprecationWarning``.
 
     Args:
         problem: the problem in the approximate model ``f_hat(x, u, t)``.
-        real_system: where trials run (:class:`~jaxrl_approx.JaxSystem`,
-            :class:`~jaxrl_approx.BlackBoxSystem`, :class:`~jaxrl_approx.GymnasiumSystem`).
+        real_system: where trials run ([`JaxSystem`][jaxrl_approx.systems.JaxSystem],
+            [`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem],
+            [`GymnasiumSystem`][jaxrl_approx.systems.GymnasiumSystem]).
         running_cost, terminal_cost, x0, us0: the deprecated form only (put them in the ``ControlProblem``).
         budget: real trials allowed, ``pi_0``'s included; never exceeded.
-        solver: a :class:`~jaxrl_approx.learning.BiasCorrectedDDP` (its parts
+        solver: a [`BiasCorrectedDDP`][jaxrl_approx.learning.BiasCorrectedDDP] (its parts
             are the options); default ``BiasCorrectedDDP()``.
         lower, upper: the deprecated form only (the problem's ``lower`` and ``upper``).
         run_dir: folder where every trial and the loop state are written as they happen.
         resume: continue the run in ``run_dir`` without repeating its trials or its finished iterations.
         progress: a progress meter, or ``True`` / ``False`` / ``None`` (a bar when interactive,
             else a plain line per trial).
-        throw: raise :class:`~jaxrl_approx.learning.LearningError` when the run
+        throw: raise [`LearningError`][jaxrl_approx.learning.LearningError] when the run
             stops on a failure (``line_search_failed``, ``regularisation_exhausted``)
             instead of returning it in ``result``.
         event_costs: ``{event: penalty}`` added to the real cost of every trial that
             ended with that event (for example ``{"crash": 1e4}`` or a negative
             ``{"success": -100.0}``); the system must report those events
-            (:class:`~jaxrl_approx.systems.TrialRecorder`).
+            ([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]).
         **options: deprecated (a ``DeprecationWarning``): the solver's options by their flat names
-            (:data:`~jaxrl_approx.learning.FLAT_OPTIONS`); pass
+            (``FLAT_OPTIONS``); pass
             ``solver=BiasCorrectedDDP.from_options(...)`` or the solver's parts instead.
 
     Returns:
-        A :class:`~jaxrl_approx.LearningResult`.
+        A [`LearningResult`][jaxrl_approx.learning.LearningResult].
 
     Raises:
         LearningError: when the model plan is not finite (before any trial), or with ``throw=True``.

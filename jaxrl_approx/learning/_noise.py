@@ -6,23 +6,23 @@ learning solver, ``BiasCorrectedDDP(evaluation=RepeatedTrials(), acceptance=Pair
 (or ``NoiseAware().apply(solver)``); every other part (the plan and its crash retry, the fit and
 the first-order correction, the screen, the re-plan, the event probe) works as without noise:
 
-1. **Several trials per policy** (:class:`RepeatedTrials`). Every policy the loop evaluates
-   (``pi_0``, each line-search candidate, a re-plan, a probe) is flown several times, all real
+1. **Several trials per policy** ([`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials]). Every policy the loop
+   evaluates (``pi_0``, each line-search candidate, a re-plan, a probe) is flown several times, all real
    trials: ``start`` at first, doubling up to ``repeats`` once a step gains less than
    ``grow_below`` or a line search fails. On a system that can be seeded (``system.seedable``)
    they fly on the same ``repeats`` common keys every time (drawn once from ``seed``), so the loop
    minimises the sample average over those keys and every comparison is paired (common random
    numbers). The candidates of a line search are flown largest first (sequentially, unless the
-   search is :class:`~jaxrl_approx.learning.ParallelSearch`), stopping at the first that is accepted.
-2. **The bias from several trials** (:class:`TrialAverage`). The trajectory the iteration
+   search is [`ParallelSearch`][jaxrl_approx.learning.ParallelSearch]), stopping at the first that is accepted.
+2. **The bias from several trials** ([`TrialAverage`][jaxrl_approx.learning.TrialAverage]). The trajectory the iteration
    linearises around is the mean (or the component-wise median, robust to a stray flight) of
    the incumbent's flights ``(s_i, a_i)``, each continued in the model after a crash; the bias
    ``b[t] = s_bar[t+1] - f_hat(s_bar[t], a_bar[t], t)`` makes the model reproduce that average
    flight, and the DDP direction ``(k, K)`` comes from it as before. The gains ``K`` are flown as
    feedback, ``u = a_bar[t] + alpha k[t] + K[t] (x - s_bar[t])``.
-3. **Acceptance by a rule about the mean** (:class:`PairedComparison`, :class:`WelchTest`). With
-   common keys a candidate replaces the incumbent when its mean paired difference
-   ``d_i = J(cand, key_i) - J(inc, key_i)`` is below zero (optionally: significantly, a one-sided
+3. **Acceptance by a rule about the mean** ([`PairedComparison`][jaxrl_approx.learning.PairedComparison],
+   [`WelchTest`][jaxrl_approx.learning.WelchTest]). With common keys a candidate replaces the incumbent when its mean
+   paired difference ``d_i = J(cand, key_i) - J(inc, key_i)`` is below zero (optionally: significantly, a one-sided
    paired t-test at level ``error_rate``). Without keys (a black box) the two sets of costs are
    independent samples, and a candidate is accepted only when a one-sided Welch t-test rejects
    "the candidate is no better" at level ``error_rate``: for normal costs of equal mean the test
@@ -47,7 +47,8 @@ ESTIMATES = ("mean", "median")
 
 class PairedComparison(AbstractAcceptance):
     """Common random numbers: the mean paired difference below zero; with ``error_rate``, a one-sided
-    paired t-test at that level as well. On unpaired costs it falls back to :class:`WelchTest`."""
+    paired t-test at that level as well. On unpaired costs it falls back to
+    [`WelchTest`][jaxrl_approx.learning.WelchTest]."""
 
     error_rate: float | None = None
 
@@ -125,7 +126,8 @@ class RepeatedTrials(AbstractEvaluation):
 
     Attributes:
         repeats: the most real trials per evaluated policy (>= 1).
-        average: how the incumbent's flights are combined for the bias (:class:`TrialAverage`).
+        average: how the incumbent's flights are combined for the bias
+            ([`TrialAverage`][jaxrl_approx.learning.TrialAverage]).
         seed: seed of the common keys (seedable systems).
         start: trials per policy at the start (default 1; ``None``: always ``repeats``). The count doubles (up to
             ``repeats``) after an accepted step that gains less than ``grow_below`` (relative) and after a failed
@@ -133,7 +135,7 @@ class RepeatedTrials(AbstractEvaluation):
         grow_below: the relative gain below which the count doubles.
 
     The problem's ``learnable`` leaves are not identified under repeated trials; a
-    :class:`~jaxrl_approx.learning.ParameterFit` that names its own ``where`` is.
+    [`ParameterFit`][jaxrl_approx.learning.ParameterFit] that names its own ``where`` is.
     """
 
     repeats: int = eqx.field(default=8, static=True)
@@ -198,16 +200,18 @@ class RepeatedTrials(AbstractEvaluation):
 
 
 class NoiseAware(eqx.Module):
-    """Noise-aware learning as one object: the :class:`RepeatedTrials` evaluation and its acceptance rule.
+    """Noise-aware learning as one object: the [`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials] evaluation and
+    its acceptance rule.
 
-    ``NoiseAware(...).apply(solver)`` (or the ``noise=`` of :class:`~jaxrl_approx.pilots.LearnedPilot` and
-    :func:`~jaxrl_approx.compare_pilots`) returns ``solver`` with ``evaluation=RepeatedTrials(...)`` and
-    ``acceptance=`` the rule; every other part of the solver works as without noise.
+    ``NoiseAware(...).apply(solver)`` (or the ``noise=`` of [`LearnedPilot`][jaxrl_approx.pilots.LearnedPilot] and
+    [`compare_pilots`][jaxrl_approx.pilots.compare_pilots]) returns ``solver`` with ``evaluation=RepeatedTrials(...)``
+    and ``acceptance=`` the rule; every other part of the solver works as without noise.
 
     Attributes:
-        repeats, average, seed, start, grow_below: those of :class:`RepeatedTrials`.
+        repeats, average, seed, start, grow_below: those of [`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials].
         acceptance: the rule that decides whether a candidate replaces the incumbent; ``None``:
-            :class:`PairedComparison` (on a system that cannot be seeded it applies :class:`WelchTest`).
+            [`PairedComparison`][jaxrl_approx.learning.PairedComparison] (on a system that cannot be seeded it applies
+            [`WelchTest`][jaxrl_approx.learning.WelchTest]).
     """
 
     repeats: int = eqx.field(default=8, static=True)
@@ -228,5 +232,5 @@ class NoiseAware(eqx.Module):
         return PairedComparison() if self.acceptance is None else self.acceptance
 
     def apply(self, solver):
-        """``solver`` (a :class:`~jaxrl_approx.learning.BiasCorrectedDDP`) with these noise-aware parts."""
+        """``solver`` (a [`BiasCorrectedDDP`][jaxrl_approx.learning.BiasCorrectedDDP]) with these noise-aware parts."""
         return solver.replace(evaluation=self.evaluation(), acceptance=self.rule())

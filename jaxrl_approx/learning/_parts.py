@@ -249,7 +249,7 @@ class RelativeImprovement(eqx.Module):
 class Replan(eqx.Module):
     """Certainty-equivalent re-planning after identification (the free model-side work).
 
-    When the model's learnable leaves (a :class:`~jaxrl_approx.learning.ParameterFit`)
+    When the model's learnable leaves (a [`ParameterFit`][jaxrl_approx.learning.ParameterFit])
     have moved by more than ``min_change`` (relative, in any leaf) since the last
     re-plan, the iteration first solves the fitted model itself (no bias: a bias
     fitted to a flight that crashed describes that flight only) with ``solver``,
@@ -342,12 +342,12 @@ class EventProbe(eqx.Module):
     after the flight had arrived: the trial a goal reached by stopping (landed at rest, parked, holding a pose)
     is missing. It replaces the incumbent if its real cost, event terms included, is lower, and the run then
     goes on while trials are left. Once per run; never without a rewarded event. Under repeated trials
-    (:class:`~jaxrl_approx.learning.RepeatedTrials`) the probe is one evaluation, as many trials as the
+    ([`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials]) the probe is one evaluation, as many trials as the
     incumbent has.
 
     Where to hold is a trade: held before the flight has arrived, the craft falls short (the lander crashes);
     held late, the event has no time left to happen (a body must lie still for a while before it rests). So
-    the hold starts :attr:`wait` of the way from the arrival (the first step at which the flight is near its
+    the hold starts ``wait`` of the way from the arrival (the first step at which the flight is near its
     final state) to the horizon (measured in ``benchmarks/README.md``, "Measurements behind the learning
     defaults").
 
@@ -378,7 +378,7 @@ class EventProbe(eqx.Module):
         return bool(self.enabled and recorder.remaining > 0 and incumbent.done_at is None and rewarded - reached)
 
     def arrival(self, xs) -> int:
-        """The step at which the flight ``xs (H+1, n)`` had arrived (:attr:`arrived`); ``H`` if only at the
+        """The step at which the flight ``xs (H+1, n)`` had arrived (``arrived``); ``H`` if only at the
         end."""
         xs = np.asarray(xs, float)
         span = np.ptp(xs, axis=0)
@@ -390,13 +390,14 @@ class EventProbe(eqx.Module):
         return int(near[0])  # the last step is always near: off is 0 there
 
     def held_from(self, xs) -> int:
-        """The step from which the probe holds the controls of the flight ``xs (H+1, n)`` (:attr:`wait`)."""
+        """The step from which the probe holds the controls of the flight ``xs (H+1, n)`` (``wait``)."""
         k, horizon = self.arrival(xs), len(xs) - 1
         return k + int(self.wait * (horizon - k))
 
     def policy(self, problem, incumbent: Trial):
-        """The incumbent's policy held at the cheapest controls from :meth:`held_from` on (``None`` when that is
-        the horizon, or the cheapest controls are not defined there)."""
+        """The incumbent's policy held at the cheapest controls from
+        [`held_from`][jaxrl_approx.learning.EventProbe.held_from] on (``None`` when that is the horizon, or the cheapest
+        controls are not defined there)."""
         pol = incumbent.policy
         horizon = int(np.asarray(incumbent.us).shape[0])
         k = self.held_from(incumbent.xs)
@@ -450,8 +451,8 @@ def _objective(running_cost, terminal_cost, xs, us):
 
 def _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events=None):
     """``(smooth, charged)``: the cost of a policy's closed-loop rollout in ``dynamics``, and that of the rollout
-    that stops where one of ``events``' tests holds (:class:`ModelEvents`), charged its penalty (the same as
-    ``smooth`` without events)."""
+    that stops where one of ``events``' tests holds ([`ModelEvents`][jaxrl_approx.learning.ModelEvents]), charged its
+    penalty (the same as ``smooth`` without events)."""
     rolled = rollout_policy(dynamics, x0, policy, lower, upper)
     smooth = trajectory_cost(running_cost, terminal_cost, rolled.xs, rolled.us)
     if events is None:
@@ -463,7 +464,7 @@ def _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper
 @batchable
 @eqx.filter_jit
 def _policy_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events=None):
-    """The charged cost of :func:`_rolled_cost` (what the real cost of the policy is predicted to be)."""
+    """The charged cost of ``_rolled_cost`` (what the real cost of the policy is predicted to be)."""
     return _rolled_cost(dynamics, running_cost, terminal_cost, x0, policy, lower, upper, events)[1]
 
 
@@ -501,7 +502,7 @@ class Restart(eqx.Module):
 #: When the model solve behind ``pi_0`` stops short of convergence, it is continued from where it stopped
 #: with these in turn (Gauss–Newton first, which descends from farther away, then full DDP); when neither
 #: converges, it is solved again from the initial controls with Gauss–Newton, then continued with DDP
-#: (:class:`Restart`). A fallback runs only when everything before it did not converge.
+#: ([`Restart`][jaxrl_approx.learning.Restart]). A fallback runs only when everything before it did not converge.
 PLAN_FALLBACKS = (ddp.ILQR(max_iter=500), ddp.DDP(max_iter=500), Restart(ddp.ILQR(max_iter=500)),
                   ddp.DDP(max_iter=500))
 
@@ -516,7 +517,7 @@ def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver 
     terminal_cost, x0, us0, lower=..., upper=...)``. A solve that does not end
     with ``RESULTS.successful`` is continued with each of ``fallbacks`` in
     turn until one converges (a solver continues from where the last one
-    stopped, a :class:`Restart` starts again from ``problem.us0``); the
+    stopped, a [`Restart`][jaxrl_approx.learning.Restart] starts again from ``problem.us0``); the
     returned solution's ``result`` says how the last one ended.
 
     Raises:
@@ -574,12 +575,14 @@ class Plan(eqx.Module):
 
     Attributes:
         solver: the DDP solver of the model plan (default full DDP, 200 iterations).
-        fallbacks: solvers that continue a plan that did not converge, in turn, or a :class:`Restart` that
-            solves again from the initial controls (default :data:`PLAN_FALLBACKS`).
+        fallbacks: solvers that continue a plan that did not converge, in turn, or a
+            [`Restart`][jaxrl_approx.learning.Restart] that solves again from the initial controls (default
+            ``PLAN_FALLBACKS``).
         allow_unconverged: fly ``pi_0`` even when the plan did not converge after the fallbacks (by default
-            that is a :class:`LearningError` before any trial).
-        pi0_feedback: whose feedback gains fly the plan as ``pi_0`` (:func:`plan_policy`): ``None``, the plan's
-            own; ``ddp.ILQR()``, Gauss–Newton's gains of one backward pass around it.
+            that is a [`LearningError`][jaxrl_approx.learning.LearningError] before any trial).
+        pi0_feedback: whose feedback gains fly the plan as ``pi_0``
+            ([`plan_policy`][jaxrl_approx.learning.plan_policy]): ``None``, the plan's own; ``ddp.ILQR()``,
+            Gauss–Newton's gains of one backward pass around it.
         crash_feedback: when ``pi_0``'s trials end with the event ``"crash"``, fly the same plan once more with
             the gains of this backward pass (label ``"pi0_gains"``) and keep it if it is better; ``None``: never.
     """
@@ -596,8 +599,8 @@ class Plan(eqx.Module):
         _check_solver(self.crash_feedback, "crash_feedback", optional=True)
 
     def solve(self, problem: ControlProblem) -> ddp.Solution:
-        """The model plan (with the fallbacks); a :class:`LearningError` when it did not converge and
-        :attr:`allow_unconverged` is off."""
+        """The model plan (with the fallbacks); a [`LearningError`][jaxrl_approx.learning.LearningError] when it did not
+        converge and ``allow_unconverged`` is off."""
         plan = plan_in_model(problem, solver=self.solver, fallbacks=self.fallbacks)
         if not bool(plan.success) and not self.allow_unconverged:
             raise LearningError(
@@ -614,11 +617,12 @@ class Model(eqx.Module):
     """The model the iteration corrects: identified, continued after a crash, corrected to first order.
 
     Attributes:
-        fit: refit the model's learnable leaves to every trial before each iteration (:class:`ParameterFit`; by
-            default the problem's ``learnable`` leaves); ``None``: the crude model as given.
+        fit: refit the model's learnable leaves to every trial before each iteration
+            ([`ParameterFit`][jaxrl_approx.learning.ParameterFit]; by default the problem's ``learnable`` leaves);
+            ``None``: the crude model as given.
         first_order: correct the model's Jacobians from the trials around the incumbent
-            (:class:`FirstOrderCorrection`, applied to an identified model unless ``always``); ``None``: the
-            zero-order bias alone.
+            ([`FirstOrderCorrection`][jaxrl_approx.learning.FirstOrderCorrection], applied to an identified model unless
+            ``always``); ``None``: the zero-order bias alone.
         continuation_limit: after a trial that ended early the iteration linearises around its flight continued
             in the model, unless that continuation costs more than this multiple of the real cost; then around
             the recorded flight itself (default ``inf``: always the continuation).
@@ -686,12 +690,13 @@ class Descent(eqx.Module):
     """Step 5: the backward pass in the corrected model, screened there for free; its state is ``mu``.
 
     Attributes:
-        method: the DDP solver whose backward pass gives the direction (:class:`~jaxrl_approx.ddp.DDP`, full
-            second order, or :class:`~jaxrl_approx.ddp.ILQR`); by default the plan's solver.
-        regularisation: the ``mu`` schedule (:class:`~jaxrl_approx.ddp.Regularisation`; default start 0,
+        method: the DDP solver whose backward pass gives the direction ([`DDP`][jaxrl_approx.ddp.DDP], full
+            second order, or [`ILQR`][jaxrl_approx.ddp.ILQR]); by default the plan's solver.
+        regularisation: the ``mu`` schedule ([`Regularisation`][jaxrl_approx.ddp.Regularisation]; default start 0,
             floor 1e-6, cap 1e8, factor 4, not accelerated). ``mu`` rises until the pass succeeds and some
             step passes the screen.
-        screen: the free screen in the corrected model (:class:`ModelScreen`); ``None``: fly the steps unscreened.
+        screen: the free screen in the corrected model ([`ModelScreen`][jaxrl_approx.learning.ModelScreen]); ``None``:
+            fly the steps unscreened.
     """
 
     method: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=200))
@@ -770,9 +775,11 @@ class LineSearch(eqx.Module):
 
     Attributes:
         alphas: the step sizes, largest first (each flown is one evaluation of a policy).
-        flying: how they are flown (:class:`AutoSearch`, :class:`ParallelSearch`, :class:`SequentialSearch`).
-        safeguard: what follows a search (:class:`Safeguard`: shrink after a failure, give up, skip repeats,
-            resume).
+        flying: how they are flown ([`AutoSearch`][jaxrl_approx.learning.AutoSearch],
+            [`ParallelSearch`][jaxrl_approx.learning.ParallelSearch],
+            [`SequentialSearch`][jaxrl_approx.learning.SequentialSearch]).
+        safeguard: what follows a search ([`Safeguard`][jaxrl_approx.learning.Safeguard]: shrink after a failure, give
+            up, skip repeats, resume).
     """
 
     alphas: tuple = eqx.field(default=(1.0, 0.5, 0.25), static=True, converter=check_alphas)
@@ -853,7 +860,7 @@ class AbstractEvaluation(eqx.Module):
         return [trials[index]]
 
     def learnable(self, problem: ControlProblem):
-        """The leaves a :class:`ParameterFit` without its own ``where`` identifies."""
+        """The leaves a [`ParameterFit`][jaxrl_approx.learning.ParameterFit] without its own ``where`` identifies."""
         return problem.learnable
 
     def linearise(self, model_part: Model, problem: ControlProblem, model, group: Sequence[Trial]) -> Trajectory:
@@ -888,9 +895,9 @@ class Hooks(eqx.Module):
 
     Attributes:
         replan: after a refit that moved the learnable leaves, fly the plan of the identified model
-            (:class:`Replan`); ``None``: never.
+            ([`Replan`][jaxrl_approx.learning.Replan]); ``None``: never.
         probe: before a run with a rewarded event ends without any trial reaching it, fly the incumbent held at
-            the cheapest controls (:class:`EventProbe`); ``None``: never.
+            the cheapest controls ([`EventProbe`][jaxrl_approx.learning.EventProbe]); ``None``: never.
     """
 
     replan: Replan | None = eqx.field(default_factory=Replan)

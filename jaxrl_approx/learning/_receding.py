@@ -1,8 +1,8 @@
 r"""Receding-horizon re-planning in a fitted model, flown on the real system from the measured state.
 
-:class:`RecedingHorizon` is a controller with per-episode state
-(:class:`~jaxrl_approx.systems.AbstractEpisodeController`) that a sequential system flies step by step:
-every ``every`` steps it solves a ``window``-step iLQR problem in its model from the MEASURED state
+[`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon] is a controller with per-episode state
+([`AbstractEpisodeController`][jaxrl_approx.systems.AbstractEpisodeController]) that a sequential system flies step by
+step: every ``every`` steps it solves a ``window``-step iLQR problem in its model from the MEASURED state
 (``iterations`` iterations, the problem's box, warm-started from the last window's plan shifted by the
 steps flown since, the first window from ``warm_us``), and between re-plans it flies that plan with its
 time-varying LQR gains, clipped to the box. Every window has the same length and ends with the
@@ -11,9 +11,9 @@ window shape, one compile). The costs and the model see the window's own step in
 ``window - 1``): use time-invariant costs and dynamics. A window solve with a non-finite plan keeps
 flying the previous window's plan (its count is ``Outcome.info["controller"]["kept"]``).
 
-:func:`learn_receding` is the learning loop around it with the one trial counter
-(:class:`~jaxrl_approx.TrialRecorder`): fly ``pi_0`` (the model plan), then repeatedly fit the model's
-learnable leaves to every trial so far (:class:`~jaxrl_approx.learning.ParameterFit`) and fly one
+[`learn_receding`][jaxrl_approx.learning.learn_receding] is the learning loop around it with the one trial counter
+([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]): fly ``pi_0`` (the model plan), then repeatedly fit the model's
+learnable leaves to every trial so far ([`ParameterFit`][jaxrl_approx.learning.ParameterFit]) and fly one
 receding-horizon episode in the fitted model (trial label ``"receding"``), until the budget, ``patience``
 episodes without a lower real cost, or a trial that passes ``success(trial)``. On dm_control's cartpole
 swing-up from a textbook model 20-30 % off this swings up on every seed measured where ``learn``'s
@@ -69,7 +69,7 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
     """Re-plan a ``window``-step iLQR problem every ``every`` steps from the measured state (module docstring).
 
     Args:
-        problem: the :class:`~jaxrl_approx.ControlProblem`: its costs, box and horizon (and model, unless
+        problem: the [`ControlProblem`][jaxrl_approx.core.ControlProblem]: its costs, box and horizon (and model, unless
             ``dynamics`` is given).
         dynamics: the model to plan in (default the problem's), e.g. one fitted to real trials.
         window: steps per window (1 to the horizon).
@@ -157,16 +157,17 @@ _STOPS = {"success": "a trial passed success(trial)", "converged": "patience epi
 
 @dataclasses.dataclass
 class RecedingResult:
-    """What :func:`learn_receding` produced.
+    """What [`learn_receding`][jaxrl_approx.learning.learn_receding] produced.
 
     Attributes:
-        controller: what the best trial flew (``pi_0``'s :class:`~jaxrl_approx.Policy`, or a
-            :class:`RecedingHorizon` in the model fitted before it); fly it again with ``system.run([controller])``.
+        controller: what the best trial flew (``pi_0``'s [`Policy`][jaxrl_approx.core.Policy], or a
+            [`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon] in the model fitted before it); fly it again with
+            ``system.run([controller])``.
         cost: the best trial's real cost.
         trials: every real trial, in order (``pi_0`` is trial 0, then the ``"receding"`` episodes).
         model: the model fitted to every trial (the problem's model without a fit).
         leaves: ``model``'s learnable leaves; ``nominal``: the problem model's.
-        stop_reason: ``"success"``, ``"converged"`` or ``"budget"`` (:data:`STOPS` says what each means).
+        stop_reason: ``"success"``, ``"converged"`` or ``"budget"`` (``STOPS`` says what each means).
         model_solution: the model plan behind ``pi_0``.
         budget: the trial budget.
     """
@@ -195,7 +196,7 @@ class RecedingResult:
         return min(self.trials, key=lambda t: t.cost)
 
 
-#: What each :attr:`RecedingResult.stop_reason` means.
+#: What each ``RecedingResult.stop_reason`` means.
 STOPS = _STOPS
 
 
@@ -240,10 +241,11 @@ def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window:
 
     Args:
         problem: the problem in the crude model, with ``learnable=`` naming the leaves to fit.
-        system: a sequential real system (:class:`~jaxrl_approx.BlackBoxSystem`, a
-            :class:`~jaxrl_approx.systems.DmControlSystem`, ...); a :class:`~jaxrl_approx.JaxSystem` is refused.
+        system: a sequential real system ([`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem], a
+            [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem], ...); a
+            [`JaxSystem`][jaxrl_approx.systems.JaxSystem] is refused.
         budget: real trials allowed, ``pi_0``'s included; never exceeded.
-        window, every, iterations: the :class:`RecedingHorizon` setting.
+        window, every, iterations: the [`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon] setting.
         patience: stop after this many receding episodes without a lower real cost than the best so far
             (``None``: never; then only the budget or ``success`` stop).
         success: ``success(trial) -> bool``; the loop stops after the first trial (``pi_0``'s included) it passes.
@@ -255,7 +257,7 @@ def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window:
         event_costs: ``{event: penalty}`` added to the real cost of a trial that ended with that event.
 
     Returns:
-        A :class:`RecedingResult`.
+        A [`RecedingResult`][jaxrl_approx.learning.RecedingResult].
 
     Raises:
         LearningError: when the model plan behind ``pi_0`` is not finite (before any trial).

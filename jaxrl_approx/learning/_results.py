@@ -34,7 +34,7 @@ NORMAL = ("converged", "budget")
 
 
 def status_name(result) -> str:
-    """The name of a :class:`RESULTS` item (``"budget"``, ``"converged"``...)."""
+    """The name of a [`RESULTS`][jaxrl_approx.learning.RESULTS] item (``"budget"``, ``"converged"``...)."""
     for name in RESULTS._name_to_item:  # noqa: SLF001 - equinox keeps names in definition order
         if bool(result == getattr(RESULTS, name)):
             return name
@@ -42,7 +42,7 @@ def status_name(result) -> str:
 
 
 def status(name: str):
-    """The :class:`RESULTS` item called ``name``."""
+    """The [`RESULTS`][jaxrl_approx.learning.RESULTS] item called ``name``."""
     if name not in RESULTS._name_to_item:  # noqa: SLF001
         raise ValueError(f"unknown learning status {name!r}; one of {', '.join(RESULTS._name_to_item)}.")
     return getattr(RESULTS, name)
@@ -53,7 +53,7 @@ class LearningError(RuntimeError):
 
 
 class HistoryRow(NamedTuple):
-    """One iteration of a learning run (:attr:`LearningResult.history`).
+    """One iteration of a learning run (``LearningResult.history``).
 
     Attributes:
         iteration: 0 for ``pi_0``, then one per iteration.
@@ -109,17 +109,17 @@ class LearningResult:
     """What a learning run produced.
 
     Attributes:
-        policy: the best policy found (real cost :attr:`cost`); a
-            :class:`~jaxrl_approx.Policy` with fields ``us``, ``xs``, ``K``.
+        policy: the best policy found (real cost ``cost``); a
+            [`Policy`][jaxrl_approx.core.Policy] with fields ``us``, ``xs``, ``K``.
         cost: its real cost.
         trajectory: its recorded real trajectory.
         trials: every real trial, in order (``pi_0`` is trial 0).
-        history: one :class:`HistoryRow` per iteration.
-        result: a :class:`RESULTS` item, why the run stopped.
+        history: one [`HistoryRow`][jaxrl_approx.learning.HistoryRow] per iteration.
+        result: a [`RESULTS`][jaxrl_approx.learning.RESULTS] item, why the run stopped.
         model_solution: the DDP solution in the approximate model (``pi_0``).
         budget: the trial budget.
         model: the identified model: the problem's model with its learnable leaves fitted to every
-            trial (:class:`~jaxrl_approx.learning.ParameterFit`); the problem's model itself when
+            trial ([`ParameterFit`][jaxrl_approx.learning.ParameterFit]); the problem's model itself when
             nothing is learnable.
         learned: what the fit learned, ``{leaf name: {"nominal": value, "fitted": value}}`` (NumPy
             arrays; names are the leaves' paths in the model, e.g. ``params.mass_kg``); ``{}`` when
@@ -139,7 +139,7 @@ class LearningResult:
 
     @property
     def stop_reason(self) -> str:
-        """The name of :attr:`result` (a key of :data:`STOP_REASONS`)."""
+        """The name of ``result`` (a key of ``STOP_REASONS``)."""
         return status_name(self.result)
 
     @property
@@ -156,8 +156,9 @@ class LearningResult:
 
     @property
     def drifted_trials(self) -> list[int]:
-        """The indices of the trials that started away from the problem's ``x0`` (:attr:`Trial.drifted
-        <jaxrl_approx.systems.Trial>`, beyond the real system's ``start_tolerance``); empty when all started there."""
+        """The indices of the trials that started away from the problem's ``x0``
+        ([`Trial.drifted`][jaxrl_approx.systems.Trial], beyond the real system's ``start_tolerance``); empty when all
+        started there."""
         return [t.index for t in self.trials if t.drifted]
 
     def curve(self) -> tuple[np.ndarray, np.ndarray]:
@@ -165,5 +166,5 @@ class LearningResult:
         return trial_curve(self.trials)
 
     def history_arrays(self) -> dict[str, np.ndarray]:
-        """Each :class:`HistoryRow` field as a float array over the iterations."""
+        """Each [`HistoryRow`][jaxrl_approx.learning.HistoryRow] field as a float array over the iterations."""
         return {k: np.array([getattr(h, k) for h in self.history], dtype=float) for k in HISTORY_KEYS}

@@ -1,43 +1,43 @@
 r"""Learning with an inaccurate model as an iterative solver (Abbeel, Quigley & Ng 2006; thesis §4.2).
 
 1. ``f_hat^(0) = f_hat``.
-2. Solve DDP in ``f_hat^(0)``: the policy ``pi_0`` (:func:`jaxrl_approx.ddp.solve`).
+2. Solve DDP in ``f_hat^(0)``: the policy ``pi_0`` ([`jaxrl_approx.ddp.solve`][jaxrl_approx.ddp.solve]).
 3. Run ``pi_i`` on the real system; record ``(s[t], a[t])`` (one real trial).
 4. Bias ``b[t] = s[t+1] - f_hat(s[t], a[t], t)``; corrected model
-   ``f_hat^(i+1) = f_hat + b`` (:class:`~jaxrl_approx.TimeVaryingBias`). A
+   ``f_hat^(i+1) = f_hat + b`` ([`TimeVaryingBias`][jaxrl_approx.learning.TimeVaryingBias]). A
    trial that ended early is continued in the model from its last state
-   (:func:`~jaxrl_approx.learning.nominal_trajectory`): the bias is zero where
+   ([`nominal_trajectory`][jaxrl_approx.learning.nominal_trajectory]): the bias is zero where
    nothing was observed.
 5. One DDP backward pass in ``f_hat^(i+1)`` around the real trajectory: the
-   improvement direction ``(k, K)`` (:func:`jaxrl_approx.ddp.improvement`),
-   screened in the corrected model for free (:class:`ModelScreen`); ``mu``
+   improvement direction ``(k, K)`` ([`jaxrl_approx.ddp.improvement`][jaxrl_approx.ddp.improvement]),
+   screened in the corrected model for free ([`ModelScreen`][jaxrl_approx.learning.ModelScreen]); ``mu``
    rises (in the model) until the pass succeeds and some step passes. With the
-   problem's event tests (``ControlProblem(events=...)``, :class:`ModelEvents`)
+   problem's event tests (``ControlProblem(events=...)``, [`ModelEvents`][jaxrl_approx.learning.ModelEvents])
    a screened rollout stops where a test holds and is charged that event's
    ``event_costs`` term, as the real trial and its real cost are.
-6. Line search over ``alpha`` on the real system (:class:`AbstractRealSearch`):
+6. Line search over ``alpha`` on the real system ([`AbstractRealSearch`][jaxrl_approx.learning.AbstractRealSearch]):
    the policy ``u = a[t] + alpha k[t] + K[t] (x - s[t])``, one real trial per
    ``alpha``.
-7. Stop (:class:`RelativeImprovement`), or after a failed search move the steps
-   below every step already flown and raise ``mu`` (:class:`Safeguard`). Before a
+7. Stop ([`RelativeImprovement`][jaxrl_approx.learning.RelativeImprovement]), or after a failed search move the steps
+   below every step already flown and raise ``mu`` ([`Safeguard`][jaxrl_approx.learning.Safeguard]). Before a
    run whose cost rewards an event that no trial has reached ends, one trial holds
    the incumbent at the cost's cheapest controls from halfway between its arrival
-   and the horizon (:class:`EventProbe`).
+   and the horizon ([`EventProbe`][jaxrl_approx.learning.EventProbe]).
 
-:class:`BiasCorrectedDDP` is built from eight parts, each a small module with its
-options (and, where it has any, its own state in :class:`LearnState`): ``plan``
-(steps 1-3, :class:`Plan`), ``model`` (identification, continuation, first-order
-correction, :class:`Model`), ``descent`` (step 5, :class:`Descent`), ``search``
-(step 6, :class:`LineSearch`), ``evaluation`` (one trial per policy,
-:class:`SingleTrial`, or several, :class:`~jaxrl_approx.learning.RepeatedTrials`),
-``acceptance`` (:class:`Improvement`, or a rule about the mean under noise,
-:class:`~jaxrl_approx.learning.PairedComparison`), ``stop``
-(:class:`RelativeImprovement`) and ``hooks`` (:class:`Replan`,
-:class:`EventProbe`). It runs the one loop as ``init`` (steps 1-3), ``step`` (one
-iteration of 4-7), ``terminate`` and ``postprocess``;
-:func:`~jaxrl_approx.learn` is the driver, and a notebook can call ``init`` and
-``step`` by hand. Every real trial goes through the
-:class:`~jaxrl_approx.TrialRecorder`.
+[`BiasCorrectedDDP`][jaxrl_approx.learning.BiasCorrectedDDP] is built from eight parts, each a small module with its
+options (and, where it has any, its own state in [`LearnState`][jaxrl_approx.learning.LearnState]): ``plan``
+(steps 1-3, [`Plan`][jaxrl_approx.learning.Plan]), ``model`` (identification, continuation, first-order
+correction, [`Model`][jaxrl_approx.learning.Model]), ``descent`` (step 5, [`Descent`][jaxrl_approx.learning.Descent]),
+``search`` (step 6, [`LineSearch`][jaxrl_approx.learning.LineSearch]), ``evaluation`` (one trial per policy,
+[`SingleTrial`][jaxrl_approx.learning.SingleTrial], or several,
+[`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials]), ``acceptance``
+([`Improvement`][jaxrl_approx.learning.Improvement], or a rule about the mean under noise,
+[`PairedComparison`][jaxrl_approx.learning.PairedComparison]), ``stop``
+([`RelativeImprovement`][jaxrl_approx.learning.RelativeImprovement]) and ``hooks``
+([`Replan`][jaxrl_approx.learning.Replan], [`EventProbe`][jaxrl_approx.learning.EventProbe]). It runs the one loop as
+``init`` (steps 1-3), ``step`` (one iteration of 4-7), ``terminate`` and ``postprocess``;
+[`learn`][jaxrl_approx.learning.learn] is the driver, and a notebook can call ``init`` and ``step`` by hand. Every real
+trial goes through the [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder].
 """
 
 from __future__ import annotations
@@ -97,13 +97,13 @@ class LearnState(NamedTuple):
         iteration: iterations finished (0 after ``init``).
         incumbent: index of the incumbent trial (the best accepted policy; the first of its trials).
         result: the status name once the run has stopped, else ``None``.
-        history: one :class:`~jaxrl_approx.learning.HistoryRow` per iteration.
+        history: one [`HistoryRow`][jaxrl_approx.learning.HistoryRow] per iteration.
         trials: trials recorded when this state was made.
         plan: the DDP solution in the approximate model behind ``pi_0`` (the plan part's state).
         mu: the regularisation of the corrected-model backward pass (the descent's state).
-        search: the line search's state (:class:`SearchState`: the next steps, the failures in a row).
+        search: the line search's state (``SearchState``: the next steps, the failures in a row).
         stalled: accepted steps in a row that gained less than the stop rule's threshold (the stop rule's state).
-        hooks: the hooks' states (:class:`HooksState`; ``None`` for a hook that is off).
+        hooks: the hooks' states (``HooksState``; ``None`` for a hook that is off).
     """
 
     iteration: int
@@ -138,7 +138,7 @@ class LearnState(NamedTuple):
         return self.hooks.probe is not None and self.hooks.probe.probed
 
 
-#: The stops with trials left at which the :class:`EventProbe` flies its trial first.
+#: The stops with trials left at which the [`EventProbe`][jaxrl_approx.learning.EventProbe] flies its trial first.
 PROBED_STOPS = ("converged", "line_search_failed", "regularisation_exhausted")
 
 #: The constructor keywords of the solver before it was built from parts, and where each went.
@@ -173,23 +173,26 @@ class BiasCorrectedDDP(eqx.Module):
     """The learning solver: bias-corrected DDP with a line search on the real system, built from parts.
 
     Attributes:
-        plan: the model plan behind ``pi_0`` and how it is flown (:class:`Plan`).
-        model: the model the iteration corrects (:class:`Model`: parameter fit, continuation after a crash,
-            first-order correction).
+        plan: the model plan behind ``pi_0`` and how it is flown ([`Plan`][jaxrl_approx.learning.Plan]).
+        model: the model the iteration corrects ([`Model`][jaxrl_approx.learning.Model]: parameter fit, continuation
+            after a crash, first-order correction).
         descent: the backward pass, its ``mu`` schedule and the free screen in the corrected model
-            (:class:`Descent`).
-        search: the step sizes, how they are flown and what follows a search (:class:`LineSearch`).
-        evaluation: how often each policy is flown and what the bias is fitted to (:class:`SingleTrial`; on a
-            noisy system :class:`~jaxrl_approx.learning.RepeatedTrials`).
-        acceptance: whether a candidate replaces the incumbent (:class:`Improvement`; on a noisy system
-            :class:`~jaxrl_approx.learning.PairedComparison` or :class:`~jaxrl_approx.learning.WelchTest`).
-        stop: the stop rule (:class:`RelativeImprovement`).
-        hooks: the re-plan and the event probe (:class:`Hooks`; a hook set to ``None`` is off).
+            ([`Descent`][jaxrl_approx.learning.Descent]).
+        search: the step sizes, how they are flown and what follows a search
+            ([`LineSearch`][jaxrl_approx.learning.LineSearch]).
+        evaluation: how often each policy is flown and what the bias is fitted to
+            ([`SingleTrial`][jaxrl_approx.learning.SingleTrial]; on a noisy system
+            [`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials]).
+        acceptance: whether a candidate replaces the incumbent ([`Improvement`][jaxrl_approx.learning.Improvement]; on a
+            noisy system [`PairedComparison`][jaxrl_approx.learning.PairedComparison] or
+            [`WelchTest`][jaxrl_approx.learning.WelchTest]).
+        stop: the stop rule ([`RelativeImprovement`][jaxrl_approx.learning.RelativeImprovement]).
+        hooks: the re-plan and the event probe ([`Hooks`][jaxrl_approx.learning.Hooks]; a hook set to ``None`` is off).
 
     A part that can be off is off when it is ``None`` (``Descent(screen=None)``, ``Model(fit=None)``,
     ``Hooks(replan=None)``...). The constructor keywords of the flat solver (``alphas=``, ``search=`` with a
     search object, ``safeguard=``, ``parameter_fit=``, ``replan=``, ``noise=``...) still work and warn with
-    their replacement (:data:`LEGACY_KEYWORDS`); ``plan=`` with a DDP solver sets the plan's and the
+    their replacement (``LEGACY_KEYWORDS``); ``plan=`` with a DDP solver sets the plan's and the
     descent's method.
 
     Examples:
@@ -237,7 +240,7 @@ class BiasCorrectedDDP(eqx.Module):
     # -- the solver interface ------------------------------------------------
     def init(self, problem: ControlProblem, recorder: TrialRecorder) -> LearnState:
         """Steps 1-3: plan in the model and fly ``pi_0`` (its first evaluation; once more with other gains
-        after a crash, :attr:`Plan.crash_feedback`)."""
+        after a crash, ``Plan.crash_feedback``)."""
         check_model_events(problem, recorder.system)
         plan = self.plan.solve(problem)
         ev = self.evaluation
@@ -267,7 +270,7 @@ class BiasCorrectedDDP(eqx.Module):
     def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
         """One iteration: bias, direction (screened in the model), real line search, safeguards.
 
-        The returned state counts every trial recorded so far (:attr:`LearnState.trials`), whichever way the
+        The returned state counts every trial recorded so far (``LearnState.trials``), whichever way the
         iteration ended: a resume restores exactly that many."""
         return self._step(problem, recorder, state)._replace(trials=recorder.used)
 
@@ -369,11 +372,11 @@ class BiasCorrectedDDP(eqx.Module):
         return state._replace(search=search, mu=self.descent.failed(state.mu))
 
     def terminate(self, state: LearnState) -> bool:
-        """Whether the run has stopped (:attr:`LearnState.result` is set)."""
+        """Whether the run has stopped (``LearnState.result`` is set)."""
         return state.result is not None
 
     def postprocess(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearningResult:
-        """The :class:`LearningResult` of a stopped (or interrupted) run."""
+        """The [`LearningResult`][jaxrl_approx.learning.LearningResult] of a stopped (or interrupted) run."""
         best = recorder.trials[state.incumbent]
         learnable = self.evaluation.learnable(problem)
         model, _ = self.model.identified(problem, recorder.trials, learnable)
@@ -385,8 +388,9 @@ class BiasCorrectedDDP(eqx.Module):
     # -- the hooks -----------------------------------------------------------
     def _replan(self, problem, recorder, state: LearnState, group: list, model, values, corrected, traj,
                 events=None) -> tuple:
-        """The re-plan in the identified model, flown once (one evaluation; :class:`Replan`); ``(state,
-        accepted)``. ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its screen)."""
+        """The re-plan in the identified model, flown once (one evaluation; [`Replan`][jaxrl_approx.learning.Replan]);
+        ``(state, accepted)``. ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its
+        screen)."""
         replan, incumbent, ev = self.hooks.replan, group[0], self.evaluation
         failed = state.hooks.replan.failed + 1
         state = state._replace(hooks=state.hooks._replace(replan=ReplanState(fitted_at=values, failed=failed)))
@@ -446,8 +450,9 @@ class BiasCorrectedDDP(eqx.Module):
         return recorder.remaining >= len(group) and probe.due(recorder, group[0])
 
     def _probe(self, problem, recorder: TrialRecorder, state: LearnState, result: str | None) -> LearnState:
-        """The :class:`EventProbe`'s evaluation; it becomes the incumbent if better, and the run goes on (else it
-        ends with ``result``, the status it was stopping with, or ``None`` to go on to the budget)."""
+        """The [`EventProbe`][jaxrl_approx.learning.EventProbe]'s evaluation; it becomes the incumbent if better, and
+        the run goes on (else it ends with ``result``, the status it was stopping with, or ``None`` to go on to the
+        budget)."""
         ev = self.evaluation
         state = state._replace(hooks=state.hooks._replace(probe=ProbeState(probed=True)), result=result)
         group = ev.group(recorder.trials, state.incumbent)
@@ -474,7 +479,7 @@ class BiasCorrectedDDP(eqx.Module):
     # -- convenience -------------------------------------------------------
     @classmethod
     def from_options(cls, **options) -> BiasCorrectedDDP:
-        """The solver for the flat option names (:data:`FLAT_OPTIONS`; one place maps them onto the parts)."""
+        """The solver for the flat option names (``FLAT_OPTIONS``; one place maps them onto the parts)."""
         unknown = sorted(set(options) - set(FLAT_OPTIONS))
         if unknown:
             raise TypeError(f"unknown learning option(s) {', '.join(unknown)}; known: {', '.join(FLAT_OPTIONS)}.")
@@ -507,7 +512,7 @@ def _safeguard(p: dict, value: Safeguard) -> dict:
     return dict(search=_replace(p["search"], safeguard=value), acceptance=Improvement(only_improvements=False))
 
 
-#: How each of :data:`LEGACY_KEYWORDS` changes the parts: ``(parts, value) -> {part: new part}``.
+#: How each of ``LEGACY_KEYWORDS`` changes the parts: ``(parts, value) -> {part: new part}``.
 _LEGACY = {
     "alphas": lambda p, v: dict(search=_replace(p["search"], alphas=v)),
     "search": lambda p, v: dict(search=_replace(p["search"], flying=v)),
@@ -562,7 +567,8 @@ def _deprecated(name: str, replacement: str) -> None:
                   stacklevel=caller_level())
 
 
-#: The flat option names (:meth:`BiasCorrectedDDP.from_options`) and their defaults.
+#: The flat option names ([`BiasCorrectedDDP.from_options`][jaxrl_approx.learning.BiasCorrectedDDP.from_options]) and
+#: their defaults.
 FLAT_OPTIONS = dict(method="ddp", alphas=(1.0, 0.5, 0.25), line_search="auto", min_improvement=1e-4, patience=2,
                     accept_only_improvements=True, screen_in_model=True, shrink=0.5, max_failures=3, mu0=0.0,
                     mu_factor=4.0, mu_max=1e8, min_ratio=0.1, solve_options=None,

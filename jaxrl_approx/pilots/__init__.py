@@ -1,8 +1,10 @@
 """Pilots and the comparison: every way of flying a scenario (the approximate model's plan, the
 learned policy, the oracle, model-free search, the autopilot, a demonstration) as pilot objects that
-return one result type, :class:`PilotResult`, and :func:`compare_pilots`, which flies a list of them
-on the real system into a :class:`Comparison` (data; :mod:`jaxrl_approx.report` writes it).
-:class:`KeyboardPilot` is a pilot's seat: the true craft flown from the keyboard (``jaxrl-approx fly``)."""
+return one result type, [`PilotResult`][jaxrl_approx.pilots.PilotResult], and
+[`compare_pilots`][jaxrl_approx.pilots.compare_pilots], which flies a list of them on the real system into a
+[`Comparison`][jaxrl_approx.pilots.Comparison] (data; [`jaxrl_approx.report`][jaxrl_approx.report] writes it).
+[`KeyboardPilot`][jaxrl_approx.pilots.KeyboardPilot] is a pilot's seat: the true craft flown from the keyboard
+(``jaxrl-approx fly``)."""
 
 from ._baselines import approximate_model as approximate_model
 from ._baselines import fly_once as fly_once

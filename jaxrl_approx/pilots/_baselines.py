@@ -1,18 +1,18 @@
 r"""Reference points, with the same trial accounting as the learning loop.
 
-Each takes the :class:`~jaxrl_approx.ControlProblem` (for the craft,
-:meth:`~jaxrl_approx.Scenario.problem`) and a real system, and returns a
-:class:`~jaxrl_approx.PilotResult`:
+Each takes the [`ControlProblem`][jaxrl_approx.core.ControlProblem] (for the craft,
+[`problem`][jaxrl_approx.craft.Scenario.problem]) and a real system, and returns a
+[`PilotResult`][jaxrl_approx.pilots.PilotResult]:
 
-- :func:`approximate_model`: ``pi_0``, DDP solved in the problem's (crude)
+- [`approximate_model`][jaxrl_approx.pilots.approximate_model]: ``pi_0``, DDP solved in the problem's (crude)
   dynamics and run once on the real system (what plain model-based control
   gets). One trial.
-- :func:`oracle`: DDP solved in the problem's dynamics when they are the true
+- [`oracle`][jaxrl_approx.pilots.oracle]: DDP solved in the problem's dynamics when they are the true
   simulator, warm-started from the best real flights available (single
   shooting from hover can spin out), then run once on the real system. Not a
   learning method (it uses the true dynamics); a lower bound for what local
   optimisation can reach. One trial.
-- :func:`model_free`: simultaneous-perturbation (SPSA) gradient descent on the
+- [`model_free`][jaxrl_approx.pilots.model_free]: simultaneous-perturbation (SPSA) gradient descent on the
   real system, with an optax optimiser. The policy is the initial policy plus
   feed-forward offsets ``delta_u = W theta``, piecewise linear in time over
   ``n_knots`` knots (``W (H, n_knots)``); each iteration runs the two policies
@@ -21,10 +21,10 @@ Each takes the :class:`~jaxrl_approx.ControlProblem` (for the craft,
   learning loop, which is generous to it.
 
 They are the baselines of the package: on a problem of your own, call them; on
-a craft scenario, :func:`~jaxrl_approx.compare_pilots` flies them through their
-pilot objects (:class:`ApproxModelPilot`, :class:`OraclePilot`,
-:class:`ModelFreePilot`), which call these functions. The older positional
-forms (dynamics, costs, start and initial guess spelled out) still run, with a
+a craft scenario, [`compare_pilots`][jaxrl_approx.pilots.compare_pilots] flies them through their
+pilot objects ([`ApproxModelPilot`][jaxrl_approx.pilots.ApproxModelPilot],
+[`OraclePilot`][jaxrl_approx.pilots.OraclePilot], [`ModelFreePilot`][jaxrl_approx.pilots.ModelFreePilot]), which call
+these functions. The older positional forms (dynamics, costs, start and initial guess spelled out) still run, with a
 ``DeprecationWarning`` naming the ``ControlProblem`` form.
 """
 
@@ -90,10 +90,10 @@ def approximate_model(problem, real_system: AbstractRealSystem, *legacy, method=
     """``pi_0``: DDP in the problem's (crude) dynamics (the learning loop's own step 2), flown once.
 
     Args:
-        problem: the :class:`~jaxrl_approx.ControlProblem` in the approximate model.
+        problem: the [`ControlProblem`][jaxrl_approx.core.ControlProblem] in the approximate model.
         real_system: where the trial runs.
         method, max_iter: of the model solve.
-        feedback: whose gains fly the plan (:func:`~jaxrl_approx.learning.plan_policy`): ``None`` (default)
+        feedback: whose gains fly the plan ([`plan_policy`][jaxrl_approx.learning.plan_policy]): ``None`` (default)
             the plan's own, as the learning loop's ``pi_0``; ``ddp.ILQR()`` Gauss–Newton's, as with
             ``BiasCorrectedDDP(plan=Plan(pi0_feedback=ddp.ILQR()))``.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
@@ -131,11 +131,11 @@ def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Seque
     (one real trial). Its status is ``result.solution.result``.
 
     Args:
-        problem: the :class:`~jaxrl_approx.ControlProblem` in the true dynamics
+        problem: the [`ControlProblem`][jaxrl_approx.core.ControlProblem] in the true dynamics
             (``scenario.problem(scenario.true)``).
         real_system: where the trial runs.
         warm_starts: policies, solutions, controls ``(H, m)`` or feedback
-            controllers (see :func:`warm_start`); default ``(problem.us0,)``.
+            controllers (see [`warm_start`][jaxrl_approx.pilots.warm_start]); default ``(problem.us0,)``.
         method, max_iter: of each solve.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
         *legacy, extra_inits, lower, upper: the deprecated form ``oracle(true_dynamics,
@@ -186,7 +186,7 @@ def model_free(problem, real_system: AbstractRealSystem, init: Policy | None = N
     """SPSA policy search on the real system (see the module docstring).
 
     Args:
-        problem: the :class:`~jaxrl_approx.ControlProblem` (its objective is the
+        problem: the [`ControlProblem`][jaxrl_approx.core.ControlProblem] (its objective is the
             real cost; its dynamics plan ``init`` when none is given).
         real_system: where trials run.
         init: the starting policy (its ``xs`` and ``K`` are kept); default
@@ -199,9 +199,9 @@ def model_free(problem, real_system: AbstractRealSystem, init: Policy | None = N
         optimizer: any optax ``GradientTransformation`` instead of the default.
         seed: random seed for the perturbation signs.
         run_dir, resume, progress: trial recording and the progress meter.
-        keep: what ``run_dir`` keeps of each trial (:class:`~jaxrl_approx.TrialRecorder`): ``"accepted"``
-            (default), the arrays of the improving trials only and a record of every other (its cost, event
-            and the digest of its policy; a resume replays it); ``"all"``, every trial's arrays.
+        keep: what ``run_dir`` keeps of each trial ([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]):
+            ``"accepted"`` (default), the arrays of the improving trials only and a record of every other (its cost,
+            event and the digest of its policy; a resume replays it); ``"all"``, every trial's arrays.
         *legacy: the deprecated form ``model_free(real_system, running_cost,
             terminal_cost, init, ...)``, whose first argument is the real system.
     """

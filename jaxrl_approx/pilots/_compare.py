@@ -1,11 +1,11 @@
 r"""The main job: pilots flown on one scenario, judged on the thesis's criteria.
 
-:func:`compare_pilots` flies a list of pilot objects (by default
-:func:`default_pilots`: approximate model, learned, oracle, model-free,
+[`compare_pilots`][jaxrl_approx.pilots.compare_pilots] flies a list of pilot objects (by default
+[`default_pilots`][jaxrl_approx.pilots.default_pilots]: approximate model, learned, oracle, model-free,
 autopilot, and a demonstration when given) on the scenario's real system
-(:meth:`~jaxrl_approx.Scenario.real_system`). Each gets its real cost, trials
-used and :func:`~jaxrl_approx.evaluate` metrics, gathered in a
-:class:`Comparison` (data only: :mod:`jaxrl_approx.report` turns it into
+([`real_system`][jaxrl_approx.craft.Scenario.real_system]). Each gets its real cost, trials
+used and [`evaluate`][jaxrl_approx.craft.evaluate] metrics, gathered in a
+[`Comparison`][jaxrl_approx.pilots.Comparison] (data only: [`jaxrl_approx.report`][jaxrl_approx.report] turns it into
 ``report.json`` / ``report.md``, figures and the learned policy's control
 file). With ``out_dir`` every real trial is written as it happens under
 ``out_dir/trials/<pilot>/`` and an interrupted run resumes from there.
@@ -40,7 +40,7 @@ HELD_OUT_SEED = 20_061_006
 
 @dataclasses.dataclass
 class Comparison:
-    """Pilots flown on one scenario (see :func:`compare_pilots`).
+    """Pilots flown on one scenario (see [`compare_pilots`][jaxrl_approx.pilots.compare_pilots]).
 
     Attributes:
         scenario: the task.
@@ -105,7 +105,8 @@ def fly_pilots(scenario: Scenario, pilots: Sequence[Pilot], *, out_dir=None, res
 
 
 def flight_metrics(result: PilotResult, scenario: Scenario) -> dict[str, Any]:
-    """:func:`~jaxrl_approx.evaluate` of a pilot's best flight as flown (cut at a crash: :meth:`PilotResult.flight`)."""
+    """[`evaluate`][jaxrl_approx.craft.evaluate] of a pilot's best flight as flown (cut at a crash:
+    [`PilotResult.flight`][jaxrl_approx.pilots.PilotResult.flight])."""
     traj = result.flight()
     return evaluate(Trajectory(xs=jnp.asarray(traj.xs), us=None if traj.us is None else jnp.asarray(traj.us)),
                     scenario)
@@ -128,11 +129,11 @@ def compare_pilots(scenario: Scenario, *, budget: int = 30, seed: int = 0, out_d
         progress: progress meter (default: when interactive).
         demonstration: a control file (time_s thrust_N torque_N_m per line) to
             replay on the real system as the ``demonstration`` pilot.
-        learn_options: extra keyword arguments for :func:`~jaxrl_approx.learn`.
-        pilots: the pilot objects to fly instead of :func:`default_pilots`
+        learn_options: extra keyword arguments for [`learn`][jaxrl_approx.learning.learn].
+        pilots: the pilot objects to fly instead of [`default_pilots`][jaxrl_approx.pilots.default_pilots]
             (which the arguments above configure; in wind the learned pilot learns noise-aware).
-        held_out_keys: in wind (:attr:`~jaxrl_approx.Scenario.windy`), how many held-out keys
-            every pilot's policy is flown on for :attr:`Comparison.held_out`.
+        held_out_keys: in wind ([`windy`][jaxrl_approx.craft.Scenario.windy]), how many held-out keys
+            every pilot's policy is flown on for ``Comparison.held_out``.
         noise: in wind, the learned pilot's noise-aware parts (default ``NoiseAware()``).
 
     Examples:
@@ -150,7 +151,7 @@ def compare_pilots(scenario: Scenario, *, budget: int = 30, seed: int = 0, out_d
 
 
 def held_out_evaluation(scenario: Scenario, results: Mapping[str, PilotResult], count: int) -> dict[str, HeldOut]:
-    """Every pilot's policy flown on the same ``count`` held-out keys (seed :data:`HELD_OUT_SEED`)."""
+    """Every pilot's policy flown on the same ``count`` held-out keys (seed ``HELD_OUT_SEED``)."""
     keys = jax.random.split(jax.random.PRNGKey(HELD_OUT_SEED), count)
     system, problem = scenario.real_system(), scenario.problem()
     return {n: held_out(r.policy, problem, system, keys, name=f"{n}_held_out") for n, r in results.items()

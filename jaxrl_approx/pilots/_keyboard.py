@@ -1,13 +1,13 @@
 r"""A pilot's seat: the true craft flown step by step from the keyboard.
 
 The thesis compared the algorithm with a human flying the game on a joystick.
-:class:`KeyboardPilot` is that seat without the window: it holds the keys
+[`KeyboardPilot`][jaxrl_approx.pilots.KeyboardPilot] is that seat without the window: it holds the keys
 that are down, turns them into a control every step, flies the scenario's real
 system (the true craft, with its ground and crash test) one step at a time,
 and records the controls as a control file that ``jaxrl-approx run
 --demonstration`` and ``jaxrl-approx evaluate`` take. The window
-(:class:`~jaxrl_approx.report.plotting.FlightWindow`, ``jaxrl-approx fly``)
-feeds it key events and calls :meth:`KeyboardPilot.tick` in real time.
+([`FlightWindow`][jaxrl_approx.report.plotting.FlightWindow], ``jaxrl-approx fly``)
+feeds it key events and calls [`KeyboardPilot.tick`][jaxrl_approx.pilots.KeyboardPilot.tick] in real time.
 
 The keys (matplotlib's key names) fly by wire, as a joystick's stick would:
 
@@ -53,7 +53,8 @@ def _step(dynamics, crashed, x, u, t):
 
 
 class KeyboardPilot:
-    """The seat (see the module docstring): keys in, one real step per :meth:`tick`, a control file out.
+    """The seat (see the module docstring): keys in, one real step per [`tick`][jaxrl_approx.pilots.KeyboardPilot.tick],
+    a control file out.
 
     Args:
         scenario: the scenario flown (its real system, start state, horizon and control box).
@@ -141,7 +142,7 @@ class KeyboardPilot:
         return np.clip(np.array([thrust, torque]), self.lower, self.upper)
 
     def tick(self) -> bool:
-        """Fly one control step when flying; return :attr:`running`."""
+        """Fly one control step when flying; return [`running`][jaxrl_approx.pilots.KeyboardPilot.running]."""
         if self.status != "flying":
             return self.running
         u = self.control()
@@ -167,5 +168,6 @@ class KeyboardPilot:
         return Trajectory(xs=np.stack(self.xs), us=np.asarray(self.us, float).reshape(-1, 2))
 
     def write(self, path: str | os.PathLike):
-        """Write :meth:`controls` as a control file (``time_s thrust_N torque_N_m``); return its path."""
+        """Write [`controls`][jaxrl_approx.pilots.KeyboardPilot.controls] as a control file
+        (``time_s thrust_N torque_N_m``); return its path."""
         return craft_io.write_controls(path, self.controls(), self.scenario.dt_s)

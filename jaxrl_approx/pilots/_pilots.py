@@ -1,23 +1,23 @@
 r"""Pilot objects: every way of flying a scenario, behind one method.
 
-A pilot has a ``name`` and :meth:`Pilot.fly`, which flies the scenario on the
-real system (every real flight through a :class:`~jaxrl_approx.TrialRecorder`)
-and returns a :class:`~jaxrl_approx.PilotResult`. A pilot may build on others
-flown before it: :attr:`Pilot.uses` names them, and :meth:`Pilot.fly` finds
+A pilot has a ``name`` and [`Pilot.fly`][jaxrl_approx.pilots.Pilot.fly], which flies the scenario on the
+real system (every real flight through a [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder])
+and returns a [`PilotResult`][jaxrl_approx.pilots.PilotResult]. A pilot may build on others
+flown before it: ``Pilot.uses`` names them, and [`Pilot.fly`][jaxrl_approx.pilots.Pilot.fly] finds
 their results in ``context`` (by name) when they were flown; without them it
-does the work itself. :func:`~jaxrl_approx.compare_pilots` flies a list of
+does the work itself. [`compare_pilots`][jaxrl_approx.pilots.compare_pilots] flies a list of
 pilots in an order that respects ``uses``; adding a pilot is adding an object
 to that list.
 
-- :class:`ApproxModelPilot`: ``pi_0``, DDP in the crude model, flown once (the
+- [`ApproxModelPilot`][jaxrl_approx.pilots.ApproxModelPilot]: ``pi_0``, DDP in the crude model, flown once (the
   learned pilot's first trial when that was flown).
-- :class:`LearnedPilot`: the learning loop (:func:`~jaxrl_approx.learn`).
-- :class:`OraclePilot`: DDP on the true simulator, warm-started from earlier
+- [`LearnedPilot`][jaxrl_approx.pilots.LearnedPilot]: the learning loop ([`learn`][jaxrl_approx.learning.learn]).
+- [`OraclePilot`][jaxrl_approx.pilots.OraclePilot]: DDP on the true simulator, warm-started from earlier
   pilots (the learned policy, the autopilot), one trial; in wind the
-  sample-average oracle (:func:`~jaxrl_approx.pilots.sample_average_oracle`).
-- :class:`ModelFreePilot`: SPSA policy search from ``pi_0``.
-- :class:`AutopilotPilot`: the hand-tuned cascaded PD tracker, one flight.
-- :class:`DemonstrationPilot`: a control file replayed open loop, one flight.
+  sample-average oracle ([`sample_average_oracle`][jaxrl_approx.pilots.sample_average_oracle]).
+- [`ModelFreePilot`][jaxrl_approx.pilots.ModelFreePilot]: SPSA policy search from ``pi_0``.
+- [`AutopilotPilot`][jaxrl_approx.pilots.AutopilotPilot]: the hand-tuned cascaded PD tracker, one flight.
+- [`DemonstrationPilot`][jaxrl_approx.pilots.DemonstrationPilot]: a control file replayed open loop, one flight.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ class Pilot(abc.ABC):
 
     Attributes:
         name: the pilot's name in results and reports, and its folder under ``trials/``.
-        uses: names of pilots whose results :meth:`fly` reads from ``context``
+        uses: names of pilots whose results [`fly`][jaxrl_approx.pilots.Pilot.fly] reads from ``context``
             when they were flown (they are flown first).
 
     Examples:
@@ -86,7 +86,7 @@ class ApproxModelPilot(Pilot):
     """``pi_0``: DDP in the crude model, flown once.
 
     When the pilot ``learned`` was flown, its first trial is ``pi_0`` (no
-    trial is flown again); otherwise :func:`~jaxrl_approx.pilots.approximate_model`.
+    trial is flown again); otherwise [`approximate_model`][jaxrl_approx.pilots.approximate_model].
     """
 
     learned: str | None = "learned"
@@ -107,14 +107,14 @@ class ApproxModelPilot(Pilot):
 
 @dataclasses.dataclass
 class LearnedPilot(Pilot):
-    """The learning loop, :func:`~jaxrl_approx.learn`, within ``budget`` real trials.
+    """The learning loop, [`learn`][jaxrl_approx.learning.learn], within ``budget`` real trials.
 
     Attributes:
         budget: real trials.
-        options: further keyword arguments of :func:`~jaxrl_approx.learn`
+        options: further keyword arguments of [`learn`][jaxrl_approx.learning.learn]
             (for example ``{"solver": BiasCorrectedDDP(...)}``); the flat option names of
-            :data:`~jaxrl_approx.learning.FLAT_OPTIONS` (``{"line_search": "sequential"}``) build the solver.
-        noise: noise-aware learning (:class:`~jaxrl_approx.learning.NoiseAware`) plugged into the
+            ``FLAT_OPTIONS`` (``{"line_search": "sequential"}``) build the solver.
+        noise: noise-aware learning ([`NoiseAware`][jaxrl_approx.learning.NoiseAware]) plugged into the
             solver the options build; ``None``: learning as on a deterministic system.
     """
 
@@ -139,16 +139,16 @@ class LearnedPilot(Pilot):
 
 @dataclasses.dataclass
 class OraclePilot(Pilot):
-    """DDP on the true simulator (:func:`~jaxrl_approx.pilots.oracle`), one trial.
+    """DDP on the true simulator ([`oracle`][jaxrl_approx.pilots.oracle]), one trial.
 
     Attributes:
         warm_from: pilots whose best flight warm-starts a solve (a policy as
             it is; a feedback controller, the autopilot, flown in the true
             simulator); those not flown are skipped, and with none the
             problem's initial guess is the warm start.
-        options: further keyword arguments of :func:`~jaxrl_approx.pilots.oracle`.
-        sample_average: in wind (:attr:`Scenario.windy`), the number of training keys of the
-            sample-average oracle (its gains planned in the mean wind); twice as many more validate it.
+        options: further keyword arguments of [`oracle`][jaxrl_approx.pilots.oracle].
+        sample_average: in wind ([`Scenario.windy`][jaxrl_approx.craft.Scenario.windy]), the number of training keys of
+            the sample-average oracle (its gains planned in the mean wind); twice as many more validate it.
         seed: seed of those training keys.
     """
 
@@ -179,12 +179,12 @@ class OraclePilot(Pilot):
 
 @dataclasses.dataclass
 class ModelFreePilot(Pilot):
-    """SPSA policy search on the real system (:func:`~jaxrl_approx.pilots.model_free`).
+    """SPSA policy search on the real system ([`model_free`][jaxrl_approx.pilots.model_free]).
 
     Attributes:
         budget: real trials.
         seed: seed of the perturbations.
-        options: further keyword arguments of :func:`~jaxrl_approx.pilots.model_free`.
+        options: further keyword arguments of [`model_free`][jaxrl_approx.pilots.model_free].
         start: the pilot whose policy it starts from (``pi_0`` when not flown).
     """
 
@@ -207,10 +207,10 @@ class ModelFreePilot(Pilot):
 
 @dataclasses.dataclass
 class AutopilotPilot(Pilot):
-    """The hand-tuned cascaded PD tracker (:class:`~jaxrl_approx.Autopilot`), one recorded flight.
+    """The hand-tuned cascaded PD tracker ([`Autopilot`][jaxrl_approx.craft.Autopilot]), one recorded flight.
 
     Attributes:
-        gains: keyword arguments of :meth:`~jaxrl_approx.Autopilot.from_scenario`.
+        gains: keyword arguments of [`from_scenario`][jaxrl_approx.craft.Autopilot.from_scenario].
     """
 
     gains: dict = dataclasses.field(default_factory=dict)

@@ -19,7 +19,7 @@ class PilotResult:
 
     Attributes:
         name: the pilot's name (``"approx_model"``, ``"learned"``, ``"oracle"``...).
-        policy: what it flew for its best flight: a :class:`~jaxrl_approx.Policy`,
+        policy: what it flew for its best flight: a [`Policy`][jaxrl_approx.core.Policy],
             or a feedback controller ``u = c(x, t)`` (the autopilot).
         cost: the real cost of that flight (``inf`` for a non-finite cost).
         trajectory: that flight as recorded on the real system.
@@ -27,7 +27,7 @@ class PilotResult:
         solution: the DDP solution behind the policy, where there is one.
         learning: the learning solver's own result (the learned pilot only).
         searches: whether the pilot improves from trial to trial (its
-            :meth:`curve` is a learning curve; the report plots it).
+            [`curve`][jaxrl_approx.pilots.PilotResult.curve] is a learning curve; the report plots it).
 
     Examples:
         >>> import numpy as np
@@ -57,7 +57,7 @@ class PilotResult:
 
     @property
     def best_trial(self) -> Trial | None:
-        """The trial behind :attr:`trajectory` (``None`` when no recorded trial holds it)."""
+        """The trial behind ``trajectory`` (``None`` when no recorded trial holds it)."""
         same = [t for t in self.trials if t.xs is self.trajectory.xs]
         if not same:
             same = [t for t in self.trials if t.cost == self.cost and np.shape(t.xs) == np.shape(self.trajectory.xs)]
@@ -70,8 +70,8 @@ class PilotResult:
         return None if best is None else best.done_at
 
     def flight(self) -> Trajectory:
-        """The best flight as flown: :attr:`trajectory` cut at :attr:`done_at` (after a crash the real
-        system holds the state, so nothing after it is flight).
+        """The best flight as flown: ``trajectory`` cut at [`done_at`][jaxrl_approx.pilots.PilotResult.done_at] (after a
+        crash the real system holds the state, so nothing after it is flight).
 
         Examples:
             >>> import numpy as np
@@ -91,5 +91,5 @@ class PilotResult:
 
 
 def from_trial(name: str, trial: Trial, trials: list[Trial], **fields) -> PilotResult:
-    """The :class:`PilotResult` whose best flight is ``trial``."""
+    """The [`PilotResult`][jaxrl_approx.pilots.PilotResult] whose best flight is ``trial``."""
     return PilotResult(name, trial.policy, trial.cost, trial.trajectory, list(trials), **fields)

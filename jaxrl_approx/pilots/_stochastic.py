@@ -1,11 +1,11 @@
 r"""Pilots on a noisy real system: the sample-average oracle and the held-out evaluation.
 
-On a real system whose dynamics are random (:class:`~jaxrl_approx.systems.AbstractRandomDynamics`:
+On a real system whose dynamics are random ([`AbstractRandomDynamics`][jaxrl_approx.systems.AbstractRandomDynamics]:
 ``f_k = realise(key_k)``) the objective is the expected cost ``E_key J(pi; f_key)`` of a feedback
 policy ``pi: u[t] = u_bar[t] + K[t] (x[t] - x_bar[t])``.
 
-- :func:`sample_average_oracle`: the best that local optimisation on the true simulator can do in
-  that objective. DDP in the mean dynamics gives ``(u_bar0, x_bar, K)``; then ``u_bar`` is optimised
+- [`sample_average_oracle`][jaxrl_approx.pilots.sample_average_oracle]: the best that local optimisation on the true
+  simulator can do in that objective. DDP in the mean dynamics gives ``(u_bar0, x_bar, K)``; then ``u_bar`` is optimised
   by iLQR on the *sample average* over ``N`` training keys, in a stacked state ``X = (x_1..x_N)``
   with the gains in the loop::
 
@@ -13,9 +13,9 @@ policy ``pi: u[t] = u_bar[t] + K[t] (x[t] - x_bar[t])``.
       J(u_bar) = (1/N) sum_k [ sum_t l(x_k[t], u_k[t], t) + l_f(x_k[H]) ]
 
   (one control sequence and the DDP feedback gains; an open-loop average would drift apart).
-- :func:`held_out`: the expected cost, a 95 % confidence interval and the crash rate of a policy
-  flown on keys never used to fit it, one real trial per key through a
-  :class:`~jaxrl_approx.TrialRecorder` of its own (not counted as the pilot's trials).
+- [`held_out`][jaxrl_approx.pilots.held_out]: the expected cost, a 95 % confidence interval and the crash rate of a
+  policy flown on keys never used to fit it, one real trial per key through a
+  [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder] of its own (not counted as the pilot's trials).
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ def sample_average_oracle(problem: ControlProblem, random_dynamics, keys, *, war
         problem: the problem in the *mean* dynamics (no gusts, no noise), its costs and its box.
         random_dynamics: the true simulator's random dynamics (``realise(key)``), without a ground.
         keys: ``(N, 2)`` training keys of the sample average.
-        warm_starts: warm starts of the mean-dynamics solve (see :func:`~jaxrl_approx.pilots.warm_start`).
+        warm_starts: warm starts of the mean-dynamics solve (see [`warm_start`][jaxrl_approx.pilots.warm_start]).
         max_iter, saa_iter: iterations of the mean-dynamics DDP and of the sample-average iLQR.
         validation_keys: further keys ``(V, 2)``; given, the sample-average controls are kept only if
             their mean cost over these draws beats the mean-dynamics plan's (a sample average over few

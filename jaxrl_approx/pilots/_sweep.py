@@ -1,26 +1,26 @@
 r"""A sweep over scenarios: learn each one's real craft from its approximate model; a table of the results.
 
-:func:`sweep` learns every ``Scenario.problem()`` / ``Scenario.real_system()``
-pair with :func:`~jaxrl_approx.learn` and returns a table: a plain dict of
+[`sweep`][jaxrl_approx.pilots.sweep] learns every ``Scenario.problem()`` / ``Scenario.real_system()``
+pair with [`learn`][jaxrl_approx.learning.learn] and returns a table: a plain dict of
 equal-length columns (``pandas.DataFrame(table)`` reads it as it is). How the
 runs share the machine is the ``mode``:
 
 - ``"serial"``: a loop of single runs in this process.
-- ``"executor"``: every scenario is a task of a :class:`concurrent.futures.Executor`
+- ``"executor"``: every scenario is a task of a ``concurrent.futures.Executor``
   (a ``ProcessPoolExecutor`` with spawned workers, a ``dask.distributed.Client``'s
-  ``get_executor()``, any other): the task is :func:`learn_scenario`, a module-level
+  ``get_executor()``, any other): the task is [`learn_scenario`][jaxrl_approx.pilots.learn_scenario], a module-level
   function of plain data (the scenario's configuration, its run folder, the solver),
   so it pickles; each worker takes this process's float64 setting and persistent
   compilation cache, so a program compiled once is loaded by every worker.
 - ``"lockstep"``: all at once, one ``jax.vmap`` per rendezvous
-  (:func:`~jaxrl_approx.learning.learn_batch`): for an accelerator.
+  ([`learn_batch`][jaxrl_approx.learning.learn_batch]): for an accelerator.
 - ``"auto"`` (default): ``"executor"`` when an executor is given, else
   ``"lockstep"`` where JAX's default backend is an accelerator and ``"serial"``
   on a CPU (there lockstep is slower than the loop: ``benchmarks/README.md``,
   "Many learning problems").
 
 With ``out`` every scenario learns in its own run folder ``out/<NNN>-<name>/``
-(trials and state as in :func:`~jaxrl_approx.learn`), and a finished scenario
+(trials and state as in [`learn`][jaxrl_approx.learning.learn]), and a finished scenario
 writes its row there (``row.json``, with a checksum and a fingerprint of its
 scenario, budget and solver). A rerun with the same ``out`` skips the scenarios
 with a row, and resumes the others from their recorded trials (none is flown
@@ -46,10 +46,10 @@ from ..learning._solver import BiasCorrectedDDP
 from ..systems import progress_meter
 from ..systems._progress import TextProgressMeter, TqdmProgressMeter
 
-#: The columns of :func:`sweep`'s table, in order.
+#: The columns of [`sweep`][jaxrl_approx.pilots.sweep]'s table, in order.
 SWEEP_COLUMNS = ("name", "learned_cost", "pi0_cost", "improvement", "trials", "stop_reason", "collision",
                  "landing_error_m", "error", "run_dir", "result")
-#: How :func:`sweep` runs its scenarios (module docstring).
+#: How [`sweep`][jaxrl_approx.pilots.sweep] runs its scenarios (module docstring).
 SWEEP_MODES = ("auto", "serial", "executor", "lockstep")
 ROW_FILE = "row.json"
 _ROW_COLUMNS = tuple(c for c in SWEEP_COLUMNS if c not in ("run_dir", "result"))
@@ -123,12 +123,12 @@ def learn_scenario(task: dict) -> dict:
 
     Args:
         task: plain data: ``config`` (``Scenario.to_config()``), ``run_dir`` (``str`` or ``None``),
-            ``budget``, ``solver`` (a :class:`~jaxrl_approx.learning.BiasCorrectedDDP`), ``event_costs``,
+            ``budget``, ``solver`` (a [`BiasCorrectedDDP`][jaxrl_approx.learning.BiasCorrectedDDP]), ``event_costs``,
             ``setup`` (the row's fingerprint) and ``jax`` (settings to apply first in a worker process); in
             this process, ``scenario`` (the object itself, instead of rebuilding it from ``config``).
 
     Returns:
-        The scenario's table row (columns :data:`SWEEP_COLUMNS`); an exception of the run is its ``error``.
+        The scenario's table row (columns ``SWEEP_COLUMNS``); an exception of the run is its ``error``.
     """
     _apply_jax_settings(task.get("jax") or {})
     scenario = task.get("scenario") or Scenario.from_config(task["config"])
@@ -221,11 +221,11 @@ def sweep(scenarios: Sequence[Scenario], *, budget: int = 30, solver=None, mode:
     """Learn every scenario (its true craft from its approximate model); a table of the results.
 
     Args:
-        scenarios: :class:`~jaxrl_approx.Scenario` objects (for example ``base.variant(true_craft=...)``).
+        scenarios: [`Scenario`][jaxrl_approx.craft.Scenario] objects (for example ``base.variant(true_craft=...)``).
         budget: real trials per scenario (``pi_0``'s included).
-        solver: the :class:`~jaxrl_approx.learning.BiasCorrectedDDP` of every run (default: ``learn``'s).
+        solver: the [`BiasCorrectedDDP`][jaxrl_approx.learning.BiasCorrectedDDP] of every run (default: ``learn``'s).
         mode: ``"auto"`` (default), ``"serial"``, ``"executor"`` or ``"lockstep"`` (module docstring).
-        executor: a :class:`concurrent.futures.Executor` that runs one task per scenario: for processes
+        executor: a ``concurrent.futures.Executor`` that runs one task per scenario: for processes
             ``ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"))`` (spawn, not fork, in
             a process that has run JAX), for Dask ``client.get_executor()``.
         out: the sweep's folder: each scenario learns in ``out/<NNN>-<name>/`` and a rerun resumes
@@ -233,17 +233,17 @@ def sweep(scenarios: Sequence[Scenario], *, budget: int = 30, solver=None, mode:
         devices: for ``"lockstep"``, the devices the batch is sharded over (``None`` or ``"all"``).
         progress: a progress meter over scenarios, ``True`` / ``False`` / ``None`` (a bar
             when interactive, else a plain line per scenario).
-        event_costs: the event penalties of :func:`~jaxrl_approx.learn`, for every scenario.
-        **options: the flat options of :func:`~jaxrl_approx.learn` (instead of ``solver``).
+        event_costs: the event penalties of [`learn`][jaxrl_approx.learning.learn], for every scenario.
+        **options: the flat options of [`learn`][jaxrl_approx.learning.learn] (instead of ``solver``).
 
     Returns:
-        ``{column: [value per scenario]}`` with the columns :data:`SWEEP_COLUMNS`: ``name``;
+        ``{column: [value per scenario]}`` with the columns ``SWEEP_COLUMNS``: ``name``;
         ``learned_cost`` and ``pi0_cost`` (real costs; ``nan`` where the run failed); ``improvement``
         (``pi0_cost / learned_cost``); ``trials`` (real trials used); ``stop_reason`` (``"plan_failed"``
         for a model plan that did not converge, ``"error"`` for another exception); ``collision`` and
-        ``landing_error_m`` of the learned flight (the thesis's criteria, :func:`~jaxrl_approx.evaluate`);
+        ``landing_error_m`` of the learned flight (the thesis's criteria, [`evaluate`][jaxrl_approx.craft.evaluate]);
         ``error`` (``None``, or what went wrong); ``run_dir`` (the scenario's folder, or ``None``);
-        ``result`` (the :class:`~jaxrl_approx.LearningResult`; ``None`` where the run failed, or was
+        ``result`` (the [`LearningResult`][jaxrl_approx.learning.LearningResult]; ``None`` where the run failed, or was
         finished by an earlier run and skipped: ``learn(..., run_dir=row's run_dir, resume=True)`` rebuilds
         it without a trial).
 

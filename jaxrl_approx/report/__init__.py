@@ -1,7 +1,9 @@
-"""Presentation: figures (:mod:`.plotting`, the only module that imports matplotlib) and the
-written report of a :class:`~jaxrl_approx.pilots.Comparison` (``report.json``, ``report.md``, the
-summary table): :func:`as_json`, :func:`table`, :func:`markdown`, :func:`figures`, :func:`write` (and
-:func:`oracle_ratios`, each pilot's real cost over the oracle's)."""
+"""Presentation: figures ([`plotting`][jaxrl_approx.report.plotting], the only module that imports matplotlib) and the
+written report of a [`Comparison`][jaxrl_approx.pilots.Comparison] (``report.json``, ``report.md``, the
+summary table): [`as_json`][jaxrl_approx.report.as_json], [`table`][jaxrl_approx.report.table],
+[`markdown`][jaxrl_approx.report.markdown], [`figures`][jaxrl_approx.report.figures],
+[`write`][jaxrl_approx.report.write] (and [`oracle_ratios`][jaxrl_approx.report.oracle_ratios], each pilot's real cost
+over the oracle's)."""
 
 from . import plotting as plotting
 from ._toml import scenario_toml as scenario_toml

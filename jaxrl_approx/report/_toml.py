@@ -1,4 +1,4 @@
-r"""A scenario configuration as an editable TOML file (:func:`scenario_toml`).
+r"""A scenario configuration as an editable TOML file ([`scenario_toml`][jaxrl_approx.report.scenario_toml]).
 
 Python reads TOML (``tomllib``) but does not write it; the configuration is a
 small, fixed shape (tables of numbers, lists of numbers, lists of points, one
@@ -93,7 +93,7 @@ def _comment(text: str) -> list[str]:
 
 
 def scenario_toml(config: dict, header: str = "", defaults: dict | None = None) -> str:
-    """The TOML text of a scenario configuration (:meth:`~jaxrl_approx.Scenario.to_config`).
+    """The TOML text of a scenario configuration (``to_config``).
 
     ``None`` values (``horizon``, ``start``: "take the default") are written as
     comments, with the value they take from ``defaults`` when given there.

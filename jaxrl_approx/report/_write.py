@@ -1,12 +1,12 @@
-r"""The written report of a :class:`~jaxrl_approx.pilots.Comparison`.
+r"""The written report of a [`Comparison`][jaxrl_approx.pilots.Comparison].
 
-- :func:`as_json`: the ``report.json`` document;
-- :func:`table`: a plain-text summary, one row per pilot;
-- :func:`markdown`: ``report.md``;
-- :func:`figures`: the figures, ``{file stem: matplotlib Figure}``;
-- :func:`write`: all of it in a folder, with the learned policy's control file.
+- [`as_json`][jaxrl_approx.report.as_json]: the ``report.json`` document;
+- [`table`][jaxrl_approx.report.table]: a plain-text summary, one row per pilot;
+- [`markdown`][jaxrl_approx.report.markdown]: ``report.md``;
+- [`figures`][jaxrl_approx.report.figures]: the figures, ``{file stem: matplotlib Figure}``;
+- [`write`][jaxrl_approx.report.write]: all of it in a folder, with the learned policy's control file.
 
-Every file is written atomically (:mod:`jaxrl_approx.core`).
+Every file is written atomically ([`jaxrl_approx.core`][jaxrl_approx.core]).
 """
 
 from __future__ import annotations
@@ -193,7 +193,8 @@ def _markdown_held_out(comparison: Comparison) -> list[str]:
 
 
 def markdown(comparison: Comparison, written: dict[str, Path] | None = None) -> str:
-    """``report.md``: pilots, criteria, learning and, given what :func:`write` wrote, the figures."""
+    """``report.md``: pilots, criteria, learning and, given what [`write`][jaxrl_approx.report.write] wrote, the
+    figures."""
     sc, pilots, metrics = comparison.scenario, comparison.pilots, comparison.metrics
     lines = [f"# jaxrl_approx report: scenario `{sc.name}`", "",
              f"Horizon {sc.horizon} steps of {sc.dt_s:g} s; reference {float(sc.reference.length_m):.1f} m; "

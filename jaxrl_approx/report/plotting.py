@@ -1,19 +1,19 @@
 r"""Figures of the thesis's comparisons (chapter 5, figures 5-13) and learning curves.
 
 This is the only module of the package that imports matplotlib. Figures are
-built as :class:`matplotlib.figure.Figure` objects on an Agg canvas, never
+built as ``matplotlib.figure.Figure`` objects on an Agg canvas, never
 through ``pyplot``, so nothing here touches the global backend or opens a
 window: every function returns the figure, to display in Jupyter, save with
-:func:`save_figure`, or adjust.
+[`save_figure`][jaxrl_approx.report.plotting.save_figure], or adjust.
 
 Flights are passed as ``{pilot name: Trajectory}``; every time series is the
-evaluated flight of :func:`~jaxrl_approx.craft.metrics.evaluate_series` (cut at
+evaluated flight of [`evaluate_series`][jaxrl_approx.craft.evaluate_series] (cut at
 touchdown). Pass each flight as flown: a flight that crashed ends at the crash
-(:meth:`~jaxrl_approx.PilotResult.flight`); the report does. Each pilot keeps
+([`flight`][jaxrl_approx.pilots.PilotResult.flight]); the report does. Each pilot keeps
 one colour in every figure: fixed colours for the names in
-:data:`PILOT_COLORS`, and the next unused colour of the palette for any other
+``PILOT_COLORS``, and the next unused colour of the palette for any other
 name, in the order the names are given. The learned flight is drawn on top of
-the others, thicker; the oracle dashed (:data:`PILOT_STYLES`). A flight that
+the others, thicker; the oracle dashed (``PILOT_STYLES``). A flight that
 ends without a touchdown ends in a cross. Each figure says in a caption what
 its quantities are.
 """
@@ -437,7 +437,7 @@ def plot_metrics_table(metrics: Mapping, title: str = "Evaluation criteria") -> 
 
     Args:
         metrics: ``{pilot name: evaluate(...) dict}``; rows are the criteria
-            (those of :data:`~jaxrl_approx.craft.metrics.METRIC_KEYS` first, then any
+            (those of ``METRIC_KEYS`` first, then any
             other keys), columns the pilots. ``nan`` and ``None`` show as "—".
         title: the figure title.
     """
@@ -506,18 +506,20 @@ _STATUS = {"waiting": "press an arrow key to start", "flying": "flying", "crashe
 
 
 class FlightWindow:
-    """The window of ``jaxrl-approx fly``: the deck, the craft, and a :class:`~jaxrl_approx.pilots.KeyboardPilot`.
+    """The window of ``jaxrl-approx fly``: the deck, the craft, and a
+    [`KeyboardPilot`][jaxrl_approx.pilots.KeyboardPilot].
 
     Two views: the whole deck with the reference and the path flown (top), and
     the craft close up, the view following it (bottom). Key presses and
-    releases go to the seat; :meth:`step` flies one control step and redraws.
-    :meth:`show` opens it on screen and steps it in real time; without a
-    screen (the Agg backend, in tests) feed it key events and call
-    :meth:`step` yourself.
+    releases go to the seat; [`step`][jaxrl_approx.report.plotting.FlightWindow.step] flies one control step and
+    redraws. [`show`][jaxrl_approx.report.plotting.FlightWindow.show] opens it on screen and steps it in real time;
+    without a screen (the Agg backend, in tests) feed it key events and call
+    [`step`][jaxrl_approx.report.plotting.FlightWindow.step] yourself.
 
     Args:
-        seat: the keyboard pilot, or a function of no arguments that builds it (:meth:`open` then checks the
-            screen before building the scenario behind it, which takes seconds).
+        seat: the keyboard pilot, or a function of no arguments that builds it
+            ([`open`][jaxrl_approx.report.plotting.FlightWindow.open] then checks the screen before building the
+            scenario behind it, which takes seconds).
         figure: the figure to draw in (default: a new one on an Agg canvas).
         view_m: width of the close-up view (m).
 

@@ -1,10 +1,10 @@
 r"""Physics engines as real systems: a dm_control task, or a plain MuJoCo model.
 
-Both are :class:`~jaxrl_approx.BlackBoxSystem` s (one trial at a time, the same
-episode loop, rewards and events), so the :class:`~jaxrl_approx.TrialRecorder`
+Both are [`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem] s (one trial at a time, the same
+episode loop, rewards and events), so the [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]
 counts and stores their trials like any other.
 
-- :class:`DmControlSystem`: a ``dm_control.rl.control.Environment`` (a suite task,
+- [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem]: a ``dm_control.rl.control.Environment`` (a suite task,
   ``suite.load("cartpole", "swingup")``, or ``"cartpole/swingup"``). The state is
   read from ``env.physics`` (``qpos`` then ``qvel``, or a ``state(physics)``
   function); every trial re-seeds the task's ``RandomState`` (``env.task.random``)
@@ -12,7 +12,7 @@ counts and stores their trials like any other.
   its own start, and the system cannot be seeded); the action is clipped to the
   action spec; each step's reward is recorded and ``TimeStep.last()`` ends the
   trial (``"truncated"`` at the time limit, ``"terminated"`` when the task ends it).
-- :class:`MujocoSystem`: a ``mujoco.MjModel`` (or an MJCF file or string): every
+- [`MujocoSystem`][jaxrl_approx.systems.MujocoSystem]: a ``mujoco.MjModel`` (or an MJCF file or string): every
   trial sets ``qpos, qvel`` to ``x0``, each control is written to ``data.ctrl`` and
   held for ``frame_skip`` calls of ``mj_step``; an optional ``crashed(x)`` ends a
   trial (event ``"crash"``) and a simulation MuJoCo finds unstable ends it with
@@ -112,16 +112,16 @@ class DmControlSystem(BlackBoxSystem):
             refused unless ``allow_truncation``).
         seed: the seed the task's ``RandomState`` (``env.task.random``) is re-seeded with before every trial's
             reset, so every trial starts alike (default 0); ``run(policies, keys=...)`` seeds each trial from its
-            key instead (:attr:`seedable`).
+            key instead (``seedable``).
         fresh: let every trial draw its own start from the task's random stream (no re-seeding); the system then
             cannot be seeded, and trials that start away from the problem's ``x0`` are flagged.
         state: ``state(physics) -> x`` ``(n,)``, the model's state read from ``env.physics`` (default: ``qpos``
-            then ``qvel``, :func:`qpos_qvel`).
+            then ``qvel``, [`qpos_qvel`][jaxrl_approx.systems.qpos_qvel]).
         lower, upper: the actuator box in actions, ``(m,)`` or ``(H, m)``, inside the action spec (default: the
             action spec's ``minimum`` and ``maximum``). Every action is clipped to the spec before it is applied.
         allow_truncation: accept a horizon beyond the time limit (trials then end with ``"truncated"``).
         start_tolerance, strict: how far a trial's first state may lie from the problem's ``x0`` before the
-            trial is flagged, and whether that is an error (:class:`~jaxrl_approx.TrialRecorder`).
+            trial is flagged, and whether that is an error ([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]).
         task_kwargs, environment_kwargs: with a task's name, what ``suite.load`` passes to the task (for
             example ``{"time_limit": 5}``) and to the environment.
     """
@@ -199,7 +199,7 @@ class DmControlSystem(BlackBoxSystem):
             self._episode_seed = None
 
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
-        """Fly each policy once, every trial re-seeded with :attr:`seed`; with ``keys`` (one ``jax.random``
+        """Fly each policy once, every trial re-seeded with ``seed``; with ``keys`` (one ``jax.random``
         key per policy) trial ``i`` with the seed ``keys[i]`` gives (its last 31 bits), so a key repeats it."""
         if keys is None:
             return super().run(policies)
@@ -275,7 +275,7 @@ class MujocoSystem(BlackBoxSystem):
         crashed: optional ``crashed(x) -> bool``: the trial ends (event ``"crash"``) at the first crashed state,
             which is then held.
         start_tolerance, strict: how far a trial's first state may lie from the problem's ``x0`` before the
-            trial is flagged, and whether that is an error (:class:`~jaxrl_approx.TrialRecorder`).
+            trial is flagged, and whether that is an error ([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]).
     """
 
     seedable = False

@@ -2,10 +2,10 @@
 
 A meter is a small object with ``start(total, desc) -> handle``,
 ``update(handle, best, last)`` once per recorded trial and ``close(handle)``;
-the :class:`~jaxrl_approx.TrialRecorder` drives it, so every pilot shows the
-same progress. :func:`~jaxrl_approx.sweep` drives one over scenarios (the
+the [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder] drives it, so every pilot shows the
+same progress. [`sweep`][jaxrl_approx.pilots.sweep] drives one over scenarios (the
 built-in meters take ``unit="scenario"``; ``best`` and ``last`` are learned costs).
-:func:`progress_meter` turns the convenience values
+[`progress_meter`][jaxrl_approx.systems.progress_meter] turns the convenience values
 ``True`` / ``False`` / ``None`` (default: a bar when interactive, else one
 plain line per trial, so that a log or a pipe is not silent for minutes) into a
 meter.
@@ -96,7 +96,8 @@ def _interactive() -> bool:
 
 def progress_meter(progress) -> AbstractProgressMeter:
     """A meter from ``progress``: a meter itself, ``True`` (tqdm), ``False`` (none) or ``None`` (tqdm when
-    interactive: a terminal or Jupyter; else :class:`TextProgressMeter`, one line per trial on stderr)."""
+    interactive: a terminal or Jupyter; else [`TextProgressMeter`][jaxrl_approx.systems.TextProgressMeter], one line per
+        trial on stderr)."""
     if isinstance(progress, AbstractProgressMeter):
         return progress
     if progress is None:

@@ -1,10 +1,10 @@
 r"""Trial accounting: the one place where real trials are run, counted and stored.
 
-A *real trial* is one rollout on the real system. :class:`TrialRecorder` is
+A *real trial* is one rollout on the real system. [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder] is
 the only path to a real system in this package: the learning loop and every
 pilot ask it to fly policies (or, on a JAX system, any feedback controller),
 it refuses to exceed the budget, computes each trial's real cost, and (with a
-run directory, :class:`~jaxrl_approx.systems.RunDirectory`) writes each trial
+run directory, [`RunDirectory`][jaxrl_approx.systems.RunDirectory]) writes each trial
 to disk as soon as it happens.
 
 With ``resume=True`` the recorded trials are first verified (the run
@@ -15,13 +15,13 @@ a deterministic caller asks for the same policies in the same order, gets the
 recorded outcomes back, and continues from where the run stopped; a policy
 that does not match the record is an error. A caller that saved its own state
 (the learning solver) skips the replay of finished iterations with
-:meth:`TrialRecorder.restore`.
+[`TrialRecorder.restore`][jaxrl_approx.systems.TrialRecorder.restore].
 
-Given the problem's start state (``x0=``, as :func:`~jaxrl_approx.learn` gives it), the recorder checks
+Given the problem's start state (``x0=``, as [`learn`][jaxrl_approx.learning.learn] gives it), the recorder checks
 where each trial started: a first state farther from ``x0`` than the system's ``start_tolerance`` is
-flagged (:attr:`Trial.drifted`, :attr:`Trial.start_drift`, in the trial's record), warned about once, and
-with the system's ``strict`` an error (:class:`StartDriftError`), raised once the batch is recorded. A
-real system that starts elsewhere than the model plans from (a dm_control task drawing a new start every
+flagged (``Trial.drifted``, ``Trial.start_drift``, in the trial's record), warned about once, and
+with the system's ``strict`` an error ([`StartDriftError`][jaxrl_approx.systems.StartDriftError]), raised once the batch
+is recorded. A real system that starts elsewhere than the model plans from (a dm_control task drawing a new start every
 reset) makes the model's plan and its correction answer another question.
 """
 
@@ -48,7 +48,7 @@ from ._systems import AbstractRealSystem, check_event
 
 #: Relative tolerance between a recorded trial's stored cost and its recomputation on resume.
 COST_RTOL = 1e-9
-#: What a run directory keeps of each trial (:class:`TrialRecorder`'s ``keep``).
+#: What a run directory keeps of each trial ([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]'s ``keep``).
 KEEP = ("all", "accepted")
 
 
@@ -71,11 +71,11 @@ class Trial:
         cost: real cost of the recorded trajectory.
         xs, us: recorded states ``(H+1, n)`` and executed controls ``(H, m)``.
         done_at: step at which the trial ended early, or ``None``.
-        policy: what was flown: a :class:`~jaxrl_approx.Policy`, or a
+        policy: what was flown: a [`Policy`][jaxrl_approx.core.Policy], or a
             feedback controller ``u = c(x, t)``.
         label: what the trial was for (``"pi0"``, ``"line_search"``, ...).
         accepted: whether the caller kept its policy as the new incumbent.
-        event: why the trial ended early (one of :data:`~jaxrl_approx.systems.EVENTS`), or ``None``.
+        event: why the trial ended early (one of ``EVENTS``), or ``None``.
         rewards: the environment's reward per step ``(H,)`` where it gives them, else ``None``.
         key: the ``jax.random`` key data ``(k0, k1)`` of the trial's noise on a system that takes keys
             (``jax.numpy.asarray(key, "uint32")`` flies it again), else ``None``.
@@ -201,8 +201,8 @@ def _arrays(trial: Trial) -> dict:
 
 def policy_digest(controller) -> str:
     """What identifies a flown policy in a summarised trial's record: the SHA-256 of a
-    :class:`~jaxrl_approx.Policy`'s controls as ``.npy`` bytes (its gains and states are shared arrays), or
-    :func:`controller_digest` of a feedback controller."""
+    [`Policy`][jaxrl_approx.core.Policy]'s controls as ``.npy`` bytes (its gains and states are shared arrays), or
+    [`controller_digest`][jaxrl_approx.systems.controller_digest] of a feedback controller."""
     if isinstance(controller, Policy):
         return sha256_hex(npy_bytes(np.asarray(controller.us)))
     return controller_digest(controller)
@@ -227,7 +227,7 @@ class TrialRecorder:
         run_dir: folder to write trials to as they happen (``None``: memory only).
         resume: reuse the trials already in ``run_dir`` instead of running them again.
         name: what the run is, stored in ``run.json`` and checked on resume.
-        progress: a progress meter (:class:`~jaxrl_approx.systems.AbstractProgressMeter`),
+        progress: a progress meter ([`AbstractProgressMeter`][jaxrl_approx.systems.AbstractProgressMeter]),
             or ``True`` / ``False`` / ``None`` (default: a bar when interactive, else a plain line per trial).
         event_costs: ``{event: penalty}`` added to the real cost of a trial
             that ended with that event (for example ``{"crash": 1e4}``); the
@@ -242,7 +242,8 @@ class TrialRecorder:
             read again (the model-free pilot's perturbations); such a trial replays on resume only for
             the same policy to the bit, its cost is not recomputed (it has no trajectory), and resumed it
             has ``xs`` and ``us`` of ``None``. In memory every trial keeps its arrays. The caller says when it
-            has decided on the trials so far by asking for more (:meth:`run`) or with :meth:`settle`.
+            has decided on the trials so far by asking for more ([`run`][jaxrl_approx.systems.TrialRecorder.run]) or
+            with [`settle`][jaxrl_approx.systems.TrialRecorder.settle].
     """
 
     def __init__(self, system: AbstractRealSystem, cost: Callable[[np.ndarray, np.ndarray], float], budget: int,
@@ -316,9 +317,9 @@ class TrialRecorder:
             self.directory.summarise_trial(trial.index, trial.summary(), policy_digest(trial.policy))
 
     def settle(self) -> None:
-        """Say that every trial so far has been accepted or not (:meth:`run` says it too, for the trials before
-        the ones it flies). With ``keep="accepted"`` the ones not accepted then lose their arrays on disk (their
-        records stay); with ``keep="all"`` nothing happens."""
+        """Say that every trial so far has been accepted or not ([`run`][jaxrl_approx.systems.TrialRecorder.run] says it
+        too, for the trials before the ones it flies). With ``keep="accepted"`` the ones not accepted then lose their
+        arrays on disk (their records stay); with ``keep="all"`` nothing happens."""
         if self.keep == "accepted" and self.directory is not None:
             for trial in self.trials[self._settled:]:
                 if not trial.accepted and trial.index not in self._summarised:
@@ -373,17 +374,17 @@ class TrialRecorder:
 
     def run(self, policies: Sequence[Any], *, iteration: int = 0, alphas: Sequence[float] | None = None,
             label: str = "", stop_when: Callable[[Trial], bool] | None = None, keys=None) -> list[Trial]:
-        """Fly ``policies`` as real trials and return the recorded :class:`Trial` s.
+        """Fly ``policies`` as real trials and return the recorded [`Trial`][jaxrl_approx.systems.Trial] s.
 
-        Items are :class:`~jaxrl_approx.Policy` objects or, on a system that
-        flies them (:class:`~jaxrl_approx.JaxSystem`), feedback controllers.
+        Items are [`Policy`][jaxrl_approx.core.Policy] objects or, on a system that
+        flies them ([`JaxSystem`][jaxrl_approx.systems.JaxSystem]), feedback controllers.
         Without ``stop_when`` the whole batch goes to the system at once (a
         ``parallel`` system runs it in one go); with it, one at a time,
         stopping after the first trial for which ``stop_when(trial)`` is true.
         ``keys`` (one ``jax.random`` key per policy, on a ``seedable`` system)
-        fix each trial's noise; the key a trial flew with is in :attr:`Trial.key`.
-        Raises :class:`BudgetExhausted` if the budget cannot cover the whole
-        batch (ask for at most :attr:`remaining`).
+        fix each trial's noise; the key a trial flew with is in ``Trial.key``.
+        Raises [`BudgetExhausted`][jaxrl_approx.systems.BudgetExhausted] if the budget cannot cover the whole
+        batch (ask for at most ``remaining``).
         """
         self.settle()
         policies = list(policies)
@@ -462,7 +463,8 @@ class TrialRecorder:
 
     def close(self) -> None:
         """Close the progress meter and release the run directory (idempotent). The trials since the last
-        :meth:`run` or :meth:`settle` keep their arrays (the caller may not have decided on them)."""
+        [`run`][jaxrl_approx.systems.TrialRecorder.run] or [`settle`][jaxrl_approx.systems.TrialRecorder.settle] keep
+        their arrays (the caller may not have decided on them)."""
         if self._handle is not None:
             self._meter.close(self._handle)
             self._handle = None

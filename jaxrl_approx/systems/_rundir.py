@@ -24,23 +24,23 @@ Rules:
 
 - One writer at a time: opening takes an exclusive ``fcntl.flock`` on
   ``run.lock`` and writes the holder into it; a second opener fails at once
-  with a :class:`RunDirectoryError` that names the holder. The kernel drops the
+  with a [`RunDirectoryError`][jaxrl_approx.systems.RunDirectoryError] that names the holder. The kernel drops the
   lock of a killed process, so a lock file whose holder is gone is taken over
-  (:attr:`RunDirectory.stale_holder` says whose it was). The lock goes with
-  :meth:`RunDirectory.close`, garbage collection or the end of the process, and
+  ([`RunDirectory.stale_holder`][jaxrl_approx.systems.RunDirectory.stale_holder] says whose it was). The lock goes with
+  [`RunDirectory.close`][jaxrl_approx.systems.RunDirectory.close], garbage collection or the end of the process, and
   ``run.lock`` with it (a finished run leaves none; a killed one leaves its holder).
-- Every file is written atomically (:func:`jaxrl_approx.core._files.atomic_write_bytes`);
-  a trial's JSON is written after its arrays and marks it as recorded. A
-  solver's arrays are stored under their checksum and named by the state file
-  written after them, so a kill between the two leaves the old pair intact.
+- Every file is written atomically
+  ([`jaxrl_approx.core._files.atomic_write_bytes`][jaxrl_approx.report.plotting.atomic_write_bytes]); a trial's JSON is
+  written after its arrays and marks it as recorded. A solver's arrays are stored under their checksum and named by the
+  state file written after them, so a kill between the two leaves the old pair intact.
   Temporary files a killed writer left behind are removed on opening.
 - Opening checks that ``trials/`` and ``state/`` can be written, before anything is flown.
 - Reading verifies: a record's checksum, the SHA-256 of its arrays (a shared array against its name), the keys
   and types of the record, the shapes of the arrays against the horizon. Any
-  fault is a :class:`RunDirectoryError` that names the file (never a raw
+  fault is a [`RunDirectoryError`][jaxrl_approx.systems.RunDirectoryError] that names the file (never a raw
   ``BadZipFile``, ``EOFError`` or ``KeyError``). The recorder then recomputes
   each trial's cost from its stored trajectory
-  (:class:`~jaxrl_approx.TrialRecorder`).
+  ([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]).
 """
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def _release(fd: int, path: Path | None = None) -> None:
 
 
 class _Lock:
-    """An exclusive lock on a folder's ``run.lock``, released by :meth:`release`, GC or process exit."""
+    """An exclusive lock on a folder's ``run.lock``, released by ``release``, GC or process exit."""
 
     def __init__(self, folder: Path, name: str):
         path = folder / LOCK_NAME
@@ -250,8 +250,9 @@ class _Lock:
 
 
 def lock_folder(folder, name: str):
-    """Hold ``folder`` exclusively (its ``run.lock``, as a :class:`RunDirectory` does) until the returned lock's
-    ``release()``, garbage collection or the end of the process; the command holds its ``--out`` folder so.
+    """Hold ``folder`` exclusively (its ``run.lock``, as a [`RunDirectory`][jaxrl_approx.systems.RunDirectory] does)
+    until the returned lock's ``release()``, garbage collection or the end of the process; the command holds its
+    ``--out`` folder so.
 
     Raises:
         RunDirectoryError: another process holds it (the message names the holder: pid, host, since, name).
@@ -513,7 +514,8 @@ class RunDirectory:
         return rec["state"]
 
     def save_arrays(self, name: str, arrays: dict) -> None:
-        """Write arrays beside the state; the next :meth:`save_state` names them."""
+        """Write arrays beside the state; the next [`save_state`][jaxrl_approx.systems.RunDirectory.save_state] names
+        them."""
         data = npz_bytes(**arrays)
         sha = sha256_hex(data)
         file = f"{name}.{sha[:16]}.npz"

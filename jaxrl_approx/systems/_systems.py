@@ -1,32 +1,32 @@
 r"""Real systems: where trials happen.
 
 A real system runs policies and returns what happened; it does not count
-trials (the :class:`~jaxrl_approx.TrialRecorder` does, in one place). Every
-system has a ``horizon`` and :meth:`AbstractRealSystem.run`, which takes a
-list of :class:`~jaxrl_approx.Policy` and returns one :class:`Outcome` each.
+trials (the [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder] does, in one place). Every
+system has a ``horizon`` and [`AbstractRealSystem.run`][jaxrl_approx.systems.AbstractRealSystem.run], which takes a
+list of [`Policy`][jaxrl_approx.core.Policy] and returns one [`Outcome`][jaxrl_approx.systems.Outcome] each.
 ``parallel`` says whether a batch costs one wall-clock rollout (a JAX
 simulator, ``vmap``) or one after another (anything else), which decides
 whether a line search tries every step size at once or stops at the first
 that improves.
 
-- :class:`JaxSystem`: any JAX dynamics (the true craft). A batch of policies is
-  rolled out at once with ``jax.vmap`` through :func:`jaxrl_approx.rollout_policy`.
+- [`JaxSystem`][jaxrl_approx.systems.JaxSystem]: any JAX dynamics (the true craft). A batch of policies is
+  rolled out at once with ``jax.vmap`` through [`jaxrl_approx.rollout_policy`][jaxrl_approx.core.rollout_policy].
   With ``crashed(x) -> bool`` (for the craft, ``deck.collides``) the state
   freezes where the crash happened, and the outcome says when. Its dynamics may
-  be random (:class:`AbstractRandomDynamics`, for the craft the wind): then every
-  trial takes a ``jax.random`` key, given (``run(policies, keys=...)``, vmapped
+  be random ([`AbstractRandomDynamics`][jaxrl_approx.systems.AbstractRandomDynamics], for the craft the wind): then
+  every trial takes a ``jax.random`` key, given (``run(policies, keys=...)``, vmapped
   with the policies; the same key, the same flight) or drawn from the system's
   own stream (``seed``), and the outcome says which.
-- :class:`BlackBoxSystem`: plain Python ``reset() -> x0`` and
+- [`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem]: plain Python ``reset() -> x0`` and
   ``step(u) -> x_next`` (or ``(x_next, done)``): a game, a robot, a NumPy
   simulator. One trial at a time. It draws its own noise afresh every trial and
   cannot be seeded (``keys`` are refused).
-- :class:`GymnasiumSystem`: a Gymnasium environment with user maps
+- [`GymnasiumSystem`][jaxrl_approx.systems.GymnasiumSystem]: a Gymnasium environment with user maps
   ``observation_to_state(obs)`` and ``control_to_action(u)``; a trial ends
   early when the environment terminates. With ``vector=n`` it flies ``n``
   trials at once on a Gymnasium vector environment (``parallel``);
   ``run(policies, keys=...)`` seeds each episode's ``env.reset`` from its key.
-- :class:`~jaxrl_approx.systems.DmControlSystem` and :class:`~jaxrl_approx.systems.MujocoSystem`
+- [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem] and [`MujocoSystem`][jaxrl_approx.systems.MujocoSystem]
   (``systems/_mujoco.py``): a dm_control task and a plain MuJoCo model, as black boxes.
 
 A trial that ends early keeps its last state for the remaining steps (the
@@ -65,7 +65,7 @@ class Outcome:
     ``benchmarks/README.md``, "Measurements behind the defaults"); a landing
     is made cheaper than a hover by an event cost,
     ``event_costs={"success": -r}``. ``event`` says why it ended early (one
-    of :data:`EVENTS`; ``None`` with ``done_at``: ended, reason not given).
+    of ``EVENTS``; ``None`` with ``done_at``: ended, reason not given).
     ``rewards`` ``(H,)`` are an environment's rewards per step (NaN after the
     end), where it gives them; ``info`` its last info dictionary; ``key`` the
     ``jax.random`` key data of the trial's noise on a system that takes keys.
@@ -118,7 +118,7 @@ def _bounds(value, name):
 
 
 def _box_of(lower, upper) -> tuple:
-    """``(lower, upper)`` checked (:func:`_bounds`), and ``lower <= upper`` wherever both are given."""
+    """``(lower, upper)`` checked (``_bounds``), and ``lower <= upper`` wherever both are given."""
     lo, hi = _bounds(lower, "lower"), _bounds(upper, "upper")
     if lo is not None and hi is not None:
         try:
@@ -139,22 +139,23 @@ class AbstractRealSystem(abc.ABC):
 
     horizon: int
     parallel: bool = False
-    #: Whether :meth:`run` takes ``keys`` (one ``jax.random`` key per trial) that fix the trial's noise.
+    #: Whether [`run`][jaxrl_approx.systems.AbstractRealSystem.run] takes ``keys`` (one ``jax.random`` key per trial)
+    #: that fix the trial's noise.
     seedable: bool = False
     #: The events this system can report (a cost that penalises another event is refused).
     events: tuple[str, ...] = ()
     #: How far a trial's first state may lie from the problem's ``x0`` before the trial is flagged
-    #: (:attr:`Trial.drifted <jaxrl_approx.systems.Trial>`): ``|x - x0| <= start_tolerance * (1 + |x0|)`` in every
+    #: ([`Trial.drifted`][jaxrl_approx.systems.Trial]): ``|x - x0| <= start_tolerance * (1 + |x0|)`` in every
     #: component. Set it on the system (``system.start_tolerance = 1e-3``) or pass it to an adapter that takes it.
     start_tolerance: float = 1e-6
-    #: Whether a trial that starts away from the problem's ``x0`` is an error (:class:`StartDriftError
-    #: <jaxrl_approx.systems.StartDriftError>`) instead of a flag and a warning.
+    #: Whether a trial that starts away from the problem's ``x0`` is an error
+    #: ([`StartDriftError`][jaxrl_approx.systems.StartDriftError]) instead of a flag and a warning.
     strict: bool = False
 
     @abc.abstractmethod
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
         """Run each policy (or feedback controller ``u = c(x, t)``) once from the system's start state;
-        ``keys`` (one ``jax.random`` key per policy) on a :attr:`seedable` system."""
+        ``keys`` (one ``jax.random`` key per policy) on a ``seedable`` system."""
 
     def check_recorded(self, xs: np.ndarray, us: np.ndarray, done_at: int | None, key=None) -> str | None:
         """Whether a trial recorded earlier (a resumed run's) could have come from this system: ``None`` when
@@ -171,8 +172,8 @@ class AbstractRealSystem(abc.ABC):
 
 class AbstractRandomDynamics(eqx.Module):
     """Dynamics with noise: ``realise(key)`` is the dynamics ``f(x, u, t)`` of one draw, a pure
-    function of the ``jax.random`` key (vmappable over keys). :class:`JaxSystem` flies each trial in
-    the draw of its key."""
+    function of the ``jax.random`` key (vmappable over keys). [`JaxSystem`][jaxrl_approx.systems.JaxSystem] flies each
+    trial in the draw of its key."""
 
     @abc.abstractmethod
     def realise(self, key):
@@ -216,7 +217,8 @@ def _run_batch(dynamics, x0, policies, lower, upper, crashed, keys=None):
     return traj.xs, traj.us, _done(crashed, traj.xs)
 
 
-#: Relative (and absolute) tolerance of :meth:`JaxSystem.check_recorded` between a recorded step and the dynamics.
+#: Relative (and absolute) tolerance of [`JaxSystem.check_recorded`][jaxrl_approx.systems.JaxSystem.check_recorded]
+#: between a recorded step and the dynamics.
 RECORD_RTOL = 1e-6
 
 
@@ -250,8 +252,8 @@ class JaxSystem(AbstractRealSystem):
         lower, upper: actuator box applied to every control, ``(m,)`` or ``(H, m)``.
         crashed: optional ``crashed(x) -> bool``; the trial ends at the first
             crashed state, which is then held.
-        seed: on random dynamics (:class:`AbstractRandomDynamics`), the seed of the stream that a
-            trial's key is drawn from when the caller gives none.
+        seed: on random dynamics ([`AbstractRandomDynamics`][jaxrl_approx.systems.AbstractRandomDynamics]), the seed of
+            the stream that a trial's key is drawn from when the caller gives none.
     """
 
     parallel = True
@@ -330,9 +332,9 @@ class JaxSystem(AbstractRealSystem):
         return check_keys(keys, count, "keys")
 
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
-        """Fly each item once: :class:`~jaxrl_approx.Policy` objects as one vmapped batch, any other
-        feedback controller ``u = c(x, t)`` through :meth:`fly`; on random dynamics item ``i`` in the
-        draw of ``keys[i]`` (default: fresh keys from the system's stream)."""
+        """Fly each item once: [`Policy`][jaxrl_approx.core.Policy] objects as one vmapped batch, any other
+        feedback controller ``u = c(x, t)`` through [`fly`][jaxrl_approx.systems.JaxSystem.fly]; on random dynamics item
+        ``i`` in the draw of ``keys[i]`` (default: fresh keys from the system's stream)."""
         _refuse_episode_controllers(policies, "JaxSystem")
         for p in policies:
             self.check_policy(p)
@@ -351,7 +353,7 @@ class JaxSystem(AbstractRealSystem):
         return [_outcome(xs[i], us[i], done[i], None if keys is None else keys[i]) for i in range(len(policies))]
 
     def check_recorded(self, xs: np.ndarray, us: np.ndarray, done_at: int | None, key=None) -> str | None:
-        """A recorded trial against this system, without flying it: its start state is :attr:`x0`, and every
+        """A recorded trial against this system, without flying it: its start state is ``x0``, and every
         recorded step before it ended is ``f(x, u, t)`` of these dynamics (in the draw of its ``key``), within
         ``RECORD_RTOL``."""
         if xs.shape[-1] != self.x0.shape[0] or not np.allclose(xs[0], np.asarray(self.x0), rtol=RECORD_RTOL,
@@ -371,8 +373,8 @@ class JaxSystem(AbstractRealSystem):
 
     def fly(self, controller, key=None) -> Outcome:
         """Fly any feedback controller ``u = controller(x, t)`` (an equinox Module, e.g. the
-        autopilot) once, with the same box, crash test and freezing as :meth:`run` (and, on random
-        dynamics, in the draw of ``key``; default: a fresh key)."""
+        autopilot) once, with the same box, crash test and freezing as [`run`][jaxrl_approx.systems.JaxSystem.run] (and,
+        on random dynamics, in the draw of ``key``; default: a fresh key)."""
         self._check_step_for(controller)
         key = None if key is None and not self.seedable else self._keys(None if key is None else [key], 1)
         key = None if key is None else key[0]
@@ -390,20 +392,21 @@ def _policy_control(policy, x, t, lower, upper):
 
 @eqx.filter_jit
 def _policy_controls(policies, xs, t, lower, upper):
-    """:func:`_policy_control` of a stack of policies at their states ``xs`` ``(k, n)``: one call per step."""
+    """``_policy_control`` of a stack of policies at their states ``xs`` ``(k, n)``: one call per step."""
     return jax.vmap(lambda p, x: clip_control(p(x, t), t, lower, upper))(policies, xs)
 
 
 class AbstractEpisodeController(abc.ABC):
     """A controller with per-episode state, flown step by step in Python on a sequential system.
 
-    :class:`BlackBoxSystem` (and :class:`GymnasiumSystem` one trial at a time,
-    :class:`~jaxrl_approx.systems.DmControlSystem`, :class:`~jaxrl_approx.systems.MujocoSystem`) flies it:
-    ``state = start(x0)`` at the trial's measured first state, then at every step ``u, state =
+    [`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem] (and
+    [`GymnasiumSystem`][jaxrl_approx.systems.GymnasiumSystem] one trial at a time,
+    [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem], [`MujocoSystem`][jaxrl_approx.systems.MujocoSystem])
+    flies it: ``state = start(x0)`` at the trial's measured first state, then at every step ``u, state =
     control(state, x, t)`` with ``x`` the measured state; ``u`` is clipped to the system's box. At the end
     ``finish(state)`` may summarise the episode (a dict, stored as ``Outcome.info["controller"]``).
-    :class:`JaxSystem` refuses it: it flies traced controllers only. Subclass it as an equinox Module whose
-    array fields say what it flies (a run directory tells two controllers apart by those arrays).
+    [`JaxSystem`][jaxrl_approx.systems.JaxSystem] refuses it: it flies traced controllers only. Subclass it as an
+    equinox Module whose array fields say what it flies (a run directory tells two controllers apart by those arrays).
     """
 
     @abc.abstractmethod
@@ -420,7 +423,7 @@ class AbstractEpisodeController(abc.ABC):
 
 
 def _clip_numpy(u: np.ndarray, t: int, lower, upper) -> np.ndarray:
-    """:func:`~jaxrl_approx.core._rollout.clip_control` in NumPy (bounds ``None``, ``(m,)`` or ``(H, m)``)."""
+    """[`clip_control`][jaxrl_approx.core.clip_control] in NumPy (bounds ``None``, ``(m,)`` or ``(H, m)``)."""
     if lower is not None:
         u = np.maximum(u, lower[t] if lower.ndim == 2 else lower)
     if upper is not None:
@@ -441,7 +444,8 @@ def _is_timestep(value) -> bool:
     return all(hasattr(value, f) for f in ("step_type", "reward", "discount", "observation"))
 
 
-#: What a dm_control ``TimeStep`` given to :class:`BlackBoxSystem` is told to use instead.
+#: What a dm_control ``TimeStep`` given to [`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem] is told to use
+#: instead.
 _TIMESTEP_HINT = ("That is a dm_control environment: wrap it in DmControlSystem(env, horizon), which reads the state "
                   "from env.physics (qpos, qvel), re-seeds every start and records the rewards and TimeStep.last().")
 
@@ -485,15 +489,15 @@ class BlackBoxSystem(AbstractRealSystem):
         step: ``step(u) -> x_next``, ``(x_next, done)`` or ``(x_next, done,
             info)``, with ``u`` a NumPy array of shape ``(m,)``; ``done`` (a
             bool; anything else is refused) ends the trial early; ``info`` may say why (``info["event"]``, one of
-            :data:`EVENTS`, default ``"terminated"``) and give the step's
+            ``EVENTS``, default ``"terminated"``) and give the step's
             reward (``info["reward"]``).
         horizon: number of control steps ``H``.
         lower, upper: actuator box, ``(m,)`` or ``(H, m)``.
         catch: exception types from ``step`` that end the trial (event
             ``"raised"``) instead of propagating.
         step_timeout: seconds one ``reset()`` or ``step(u)`` may take; one that has not returned by then
-            raises :class:`StepTimeout` (the run stops with the step named; the system cannot be used
-            again, as the call is still running). ``None`` (default): wait for ever. With a timeout the
+            raises [`StepTimeout`][jaxrl_approx.systems.StepTimeout] (the run stops with the step named; the system
+            cannot be used again, as the call is still running). ``None`` (default): wait for ever. With a timeout the
             calls run in one worker thread of their own (always the same thread).
     """
 
@@ -700,7 +704,7 @@ class GymnasiumSystem(BlackBoxSystem):
     environment's auto-reset episodes are never recorded). The outcomes equal
     the sequential system's on the same seed. A batch smaller than ``n``
     steps the spare sub-environments with the first policy's actions and
-    records nothing of them. Call :meth:`close` when done (or let the
+    records nothing of them. Call [`close`][jaxrl_approx.systems.GymnasiumSystem.close] when done (or let the
     process end).
 
     Args:

@@ -1,4 +1,4 @@
-r"""Gymnasium vector environments for :class:`~jaxrl_approx.GymnasiumSystem` (``vector=n``).
+r"""Gymnasium vector environments for [`GymnasiumSystem`][jaxrl_approx.systems.GymnasiumSystem] (``vector=n``).
 
 A batch of up to ``n`` policies is flown at once, policy ``i`` on sub-environment
 ``i``. Every batch starts with ``reset(seed=[seed] * n)``, so each episode

@@ -409,17 +409,23 @@ def main(argv=None) -> None:
                           f"{row['cost']:.1f} reward {row['pi0_reward']:.3f} -> {row['reward']:.3f} in "
                           f"{row['episodes']} ({row['seconds']:.0f} s) {row['labels']} {row['costs']}", flush=True)
                     rows.append(row)
+                    out = write(args, tasks, variants, rows, time.perf_counter() - t0)  # after every case
+    print(markdown(out))
+
+
+def write(args, tasks, variants, rows, seconds) -> dict:
+    """Write the results so far (``<name>.json`` and ``<name>.md``): a run cut short keeps its finished cases."""
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     out = {"benchmark": "mujoco", "date": datetime.date.today().isoformat(), "commit": commit,
            "jax": jax.__version__, "python": platform.python_version(), "budget": BUDGET, "tasks": tasks,
            "window": WINDOW, "every": EVERY, "mpc_iterations": MPC_ITERS,
            "models": {k: {m: repr(v) for m, v in TASKS[k].models.items()} for k in tasks},
-           "variants": {v: VARIANTS[v] for v in variants}, "seconds": time.perf_counter() - t0,
+           "variants": {v: VARIANTS[v] for v in variants}, "seconds": seconds,
            "summary": summary(rows), "rows": rows}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.name}.json").write_text(json.dumps(out, indent=2) + "\n")
     (args.out / f"{args.name}.md").write_text(markdown(out))
-    print(markdown(out))
+    return out
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, check_int, fingerprint
+from ..core import ControlProblem, Policy, check_int, fingerprint
 from ..systems import AbstractEpisodeController, BlackBoxSystem, RunDirectoryError, Trial, TrialRecorder
 from ._corrections import ParameterFit
 from ._learn import real_cost_function
@@ -117,17 +117,25 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
     def start(self, x0) -> EpisodeState:
         return EpisodeState()
 
-    def _initial(self, state: EpisodeState, t: int) -> jnp.ndarray:
-        """The window's initial controls: the plan in use shifted by the steps flown since it was made."""
+    def _initial(self, state: EpisodeState, t: int, n: int) -> Policy:
+        """The window's initial guess: the plan in use shifted by the steps flown since it was made, as a
+        :class:`~jaxrl_approx.Policy` (its controls, states and gains; the last step repeated past its end), whose
+        closed-loop rollout from the measured state starts the solve. Its open-loop controls alone would start from
+        a rollout that diverges from the plan where the plan is unstable (a pendulum held upright falls within the
+        window), and the solve would start outside the basin of the plan it came from. The first window starts from
+        ``warm_us`` open loop (zero gains: one guess type, one compile)."""
         if state.plan is None:
-            return self.warm_us
-        idx = np.minimum(np.arange(self.window) + (t - state.k0), self.window - 1)
-        return jnp.asarray(state.plan.us[idx])
+            return Policy.open_loop(self.warm_us, jnp.zeros((self.window + 1, n), self.warm_us.dtype))
+        shift = t - state.k0
+        iu = np.minimum(np.arange(self.window) + shift, self.window - 1)
+        ix = np.minimum(np.arange(self.window + 1) + shift, self.window)
+        p = state.plan
+        return Policy(us=jnp.asarray(p.us[iu]), xs=jnp.asarray(p.xs[ix]), K=jnp.asarray(p.K[iu]))
 
     def replan(self, state: EpisodeState, x, t: int) -> EpisodeState:
         """``state`` with the window solved from ``x`` at step ``t`` (a non-finite plan keeps the old one)."""
         lo, hi = (None if b is None else _rows(b, t, self.window, self.horizon) for b in (self.lower, self.upper))
-        sol = ddp.solve(self.dynamics, self.running_cost, self.terminal_cost, jnp.asarray(x), self._initial(state, t),
+        sol = ddp.solve(self.dynamics, self.running_cost, self.terminal_cost, jnp.asarray(x), self._initial(state, t, np.shape(x)[0]),
                         ddp.ILQR(max_iter=self.iterations), lower=lo, upper=hi, throw=False)
         plan = _Plan(np.asarray(sol.us), np.asarray(sol.xs), np.asarray(sol.K))
         solves = state.solves + 1

@@ -68,12 +68,19 @@ def problem(a=MODEL_A, learnable=lambda m: (m.a,)):
 
 
 def hand_rolled(model, window, every, iterations, warm):
-    """The benchmark's pilot loop, written out: re-plan from the measured state, fly the plan with its gains."""
+    """The benchmark's pilot loop, written out: re-plan from the measured state, each window started from the
+    last plan shifted by ``every`` steps (its controls, states and gains, the last step repeated) rolled out
+    closed loop, and fly the plan with its gains."""
     x, sol, k0, xs = X0.copy(), None, 0, [X0.copy()]
+
+    def shift(a):
+        return jnp.concatenate([a[every:], jnp.repeat(a[-1:], every, 0)])
+
     for t in range(H):
         if t % every == 0:
-            start = (jnp.asarray(np.concatenate([warm, np.zeros((window, 1))])[:window]) if sol is None
-                     else jnp.concatenate([sol.us[every:], jnp.repeat(sol.us[-1:], every, 0)]))
+            start = (ja.Policy.open_loop(np.concatenate([warm, np.zeros((window, 1))])[:window],
+                                         np.zeros((window + 1, 2))) if sol is None
+                     else ja.Policy(shift(sol.us), shift(sol.xs), shift(sol.K)))
             sol, k0 = ddp.solve(model, running, terminal, jnp.asarray(x), start, ddp.ILQR(max_iter=iterations),
                                 lower=jnp.asarray(LO), upper=jnp.asarray(HI), throw=False), t
         i = t - k0
@@ -96,6 +103,37 @@ def test_replans_every_steps_from_the_measured_state_and_equals_the_hand_rolled_
     monkeypatch.setattr(ddp, "solve", solve)
     np.testing.assert_allclose(out.xs, hand_rolled(Pend(MODEL_A), 8, 3, 4, warm), rtol=0, atol=1e-12)
     assert abs(out.xs[-1, 0]) < 0.25  # it holds the pendulum up on the real system (the model 40 % off)
+
+
+def test_a_window_starts_from_the_shifted_plan_rolled_out_with_its_gains():
+    c = RecedingHorizon(problem(), window=8, every=3, iterations=4)
+    state = c.replan(c.start(X0), X0, 0)
+    p, guess = state.plan, c._initial(state, 3, 2)
+    np.testing.assert_array_equal(guess.us, p.us[[3, 4, 5, 6, 7, 7, 7, 7]])  # the last step held past the end
+    np.testing.assert_array_equal(guess.xs, p.xs[[3, 4, 5, 6, 7, 8, 8, 8, 8]])
+    np.testing.assert_array_equal(guess.K, p.K[[3, 4, 5, 6, 7, 7, 7, 7]])
+    assert np.abs(p.K).max() > 1.0  # real gains: the guess is a feedback law, not open-loop controls
+    first = c._initial(c.start(X0), 0, 2)
+    np.testing.assert_array_equal(first.K, 0.0)  # before any plan: the warm start, open loop
+    np.testing.assert_array_equal(first.us, c.warm_us)
+
+
+def test_the_closed_loop_warm_start_keeps_an_unstable_hold_that_open_loop_controls_lose():
+    """Held upright, a stiff pendulum (a = 400) amplifies a 0.02 rad error e^20-fold over a window; from the
+    shifted plan's open-loop controls the window's first rollout falls, from its closed-loop rollout it stays."""
+    stiff = ja.ControlProblem(Pend(400.0, 20.0), running, terminal, jnp.asarray(X0), jnp.zeros((H, 1)),
+                              jnp.asarray([-40.0]), jnp.asarray([40.0]))
+    c = RecedingHorizon(stiff, window=H, every=2, iterations=1)
+    state = c.start(X0)
+    for _ in range(8):  # a hold at the top (iLQR from its own plan converges there)
+        state = c.replan(state, np.zeros(2), 0)
+    moved = np.array([0.02, 0.0])
+    closed = ja.rollout_policy(stiff.dynamics, jnp.asarray(moved), c._initial(state, 2, 2), stiff.lower, stiff.upper)
+    shifted = c._initial(state, 2, 2)
+    opened = ja.rollout_policy(stiff.dynamics, jnp.asarray(moved), ja.Policy.open_loop(shifted.us, shifted.xs),
+                                stiff.lower, stiff.upper)
+    assert np.abs(np.asarray(closed.xs[:, 0])).max() < 0.05
+    assert np.abs(np.asarray(opened.xs[:, 0])).max() > 1.0
 
 
 def test_one_compile_for_every_window_and_every_fitted_model():

@@ -41,9 +41,7 @@ import platform
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 # run as a script, this file's folder is first on the path and its name would shadow the mujoco package
@@ -53,163 +51,22 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-import equinox as eqx  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
+from jaxrl_approx.envs import SWINGUPS, SwingUp, TextbookAcrobot, TextbookCartPole, TextbookPendulum  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, learn_receding  # noqa: E402
-from jaxrl_approx.systems import DmControlSystem  # noqa: E402
 
 BUDGET = 20
-G = 9.81
 #: The receding-horizon pilot, one setting for every task: a window of WINDOW steps re-planned every EVERY
-#: steps from the measured state with MPC_ITERS iLQR iterations warm-started from the last window's shifted
-#: plan (the first window from pi_0's plan), its time-varying LQR gains in between.
+#: steps from the measured state with MPC_ITERS iLQR iterations, each window started from the last window's plan
+#: shifted and rolled out with its gains (the first window from pi_0's plan), its time-varying LQR gains in between.
 WINDOW, EVERY, MPC_ITERS = 150, 5, 10
 
-
-def _leaf():
-    return eqx.field(converter=jnp.asarray)
-
-
-class CartPole(eqx.Module):
-    """The textbook cart-pole (Barto, Sutton & Anderson 1983; Florian 2007, frictionless), state
-    ``(x, theta, x_dot, theta_dot)`` (theta 0 upright, positive towards +x as MuJoCo's hinge about +y), control
-    ``u`` (force ``gain * u``), explicit Euler at ``dt``; the four parameters are leaves."""
-
-    mc: jax.Array = _leaf()
-    mp: jax.Array = _leaf()
-    l: jax.Array = _leaf()  # noqa: E741 - the textbook's half-length
-    gain: jax.Array = _leaf()
-    dt: float = eqx.field(static=True, default=0.01)
-
-    def __call__(self, x, u, t):
-        _, th, xd, thd = x
-        total = self.mc + self.mp
-        s, c = jnp.sin(th), jnp.cos(th)
-        tmp = (self.gain * u[0] + self.mp * self.l * thd ** 2 * s) / total
-        thdd = (G * s - c * tmp) / (self.l * (4.0 / 3.0 - self.mp * c ** 2 / total))
-        xdd = tmp - self.mp * self.l * thdd * c / total
-        return x + self.dt * jnp.stack([xd, thd, xdd, thdd])
-
-
-class Pendulum(eqx.Module):
-    """The textbook pendulum, a point mass ``m`` on a massless rod ``l``, state ``(theta, theta_dot)`` (0
-    upright), torque ``gain * u``, explicit Euler at ``dt``; ``damping`` (N m s/rad) is 0 in the crude model
-    (a term it leaves out, which a fit of that leaf finds from zero); the parameters are leaves."""
-
-    m: jax.Array = _leaf()
-    l: jax.Array = _leaf()  # noqa: E741
-    gain: jax.Array = _leaf()
-    damping: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
-    dt: float = eqx.field(static=True, default=0.02)
-
-    def __call__(self, x, u, t):
-        torque = self.gain * u[0] - self.damping * x[1]
-        thdd = G / self.l * jnp.sin(x[0]) + torque / (self.m * self.l ** 2)
-        return x + self.dt * jnp.stack([x[1], thdd])
-
-
-class Acrobot(eqx.Module):
-    """The textbook acrobot: two uniform rods (masses ``m1, m2``, lengths ``l1, l2``), the shoulder free and the
-    torque ``gain * u`` at the elbow, state ``(q1, q2, q1_dot, q2_dot)`` (q1 the upper link from upright, q2 the
-    elbow's relative angle), the manipulator equations ``M(q) q'' + C(q, q') + dV/dq = (0, gain u)``, explicit Euler at
-    ``dt``, no damping; the five parameters are leaves."""
-
-    m1: jax.Array = _leaf()
-    m2: jax.Array = _leaf()
-    l1: jax.Array = _leaf()
-    l2: jax.Array = _leaf()
-    gain: jax.Array = _leaf()
-    dt: float = eqx.field(static=True, default=0.01)
-
-    def __call__(self, x, u, t):
-        q1, q2, w1, w2 = x
-        c1, c2 = 0.5 * self.l1, 0.5 * self.l2
-        i1, i2 = self.m1 * self.l1 ** 2 / 12, self.m2 * self.l2 ** 2 / 12
-        cos2, h = jnp.cos(q2), self.m2 * self.l1 * c2 * jnp.sin(q2)
-        m11 = i1 + i2 + self.m1 * c1 ** 2 + self.m2 * (self.l1 ** 2 + c2 ** 2 + 2 * self.l1 * c2 * cos2)
-        m12 = i2 + self.m2 * (c2 ** 2 + self.l1 * c2 * cos2)
-        m22 = i2 + self.m2 * c2 ** 2
-        g2 = -G * self.m2 * c2 * jnp.sin(q1 + q2)  # dV/dq (V the potential, z up)
-        g1 = -G * (self.m1 * c1 + self.m2 * self.l1) * jnp.sin(q1) + g2
-        r1 = -(-h * (2 * w1 * w2 + w2 ** 2)) - g1
-        r2 = self.gain * u[0] - h * w1 ** 2 - g2
-        det = m11 * m22 - m12 ** 2
-        qdd = jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
-        return x + self.dt * jnp.concatenate([x[2:], qdd])
-
-
-def _upright_cost(angles, speeds, u, extra=0.0):
-    return jnp.sum(1.0 - jnp.cos(angles)) + 1e-3 * jnp.sum(speeds ** 2) + 1e-2 * jnp.sum(u ** 2) + extra
-
-
-class Task(NamedTuple):
-    """One dm_control swing-up: its crude models, cost, success test and horizon."""
-
-    domain: str
-    task: str
-    dt: float
-    horizon: int
-    models: dict  # name -> the crude model
-    learnable: Callable
-    truth: str  # the real system's values of the leaves, in words
-    running: Callable
-    terminal: Callable
-    upright: Callable  # states (k, n) -> bool (k,): the success test of one step
-    test: str  # the success test, in words
-
-    @property
-    def last(self) -> int:
-        return int(round(1.0 / self.dt))  # the steps of the last second
-
-
-def _cartpole_running(x, u, t):
-    return _upright_cost(x[1:2], x[2:], u, 0.1 * x[0] ** 2)
-
-
-def _cartpole_terminal(x):
-    return 100.0 * ((1.0 - jnp.cos(x[1])) + 0.1 * x[0] ** 2 + 0.01 * (x[2] ** 2 + x[3] ** 2))
-
-
-def _pendulum_running(x, u, t):
-    return _upright_cost(x[:1], x[1:], u)
-
-
-def _pendulum_terminal(x):
-    return 100.0 * ((1.0 - jnp.cos(x[0])) + 0.01 * x[1] ** 2)
-
-
-def _acrobot_running(x, u, t):
-    return _upright_cost(jnp.stack([x[0], x[0] + x[1]]), x[2:], u)
-
-
-def _acrobot_terminal(x):
-    return 100.0 * ((1.0 - jnp.cos(x[0])) + (1.0 - jnp.cos(x[0] + x[1])) + 0.01 * (x[2] ** 2 + x[3] ** 2))
-
-
-TASKS = {
-    "cartpole": Task(
-        "cartpole", "swingup", 0.01, 400, {"textbook_off": CartPole(1.25, 0.07, 0.6, 10.0),
-                                           "textbook_off_other_way": CartPole(0.75, 0.13, 0.4, 10.0)},
-        lambda m: (m.mc, m.mp, m.l, m.gain),
-        "cart 1 kg, pole 0.1 kg with its centre of mass at 0.5 m (a capsule 1.09 m long with its caps), gain 10",
-        _cartpole_running, _cartpole_terminal,
-        lambda xs: (np.cos(xs[:, 1]) > 0.95) & (np.abs(xs[:, 0]) < 0.25),
-        "cos theta > 0.95 and |x| < 0.25 m"),
-    "pendulum": Task(
-        "pendulum", "swingup", 0.02, 400, {"textbook_off": Pendulum(1.25, 0.4, 1.0, dt=0.02)},
-        lambda m: (m.m, m.l, m.gain, m.damping), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
-        _pendulum_running, _pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
-    "acrobot": Task(
-        "acrobot", "swingup", 0.01, 500, {"textbook_off": Acrobot(1.25, 0.75, 1.2, 0.8, 2.0)},
-        lambda m: (m.m1, m.m2, m.l1, m.l2, m.gain),
-        "two 1 kg capsules 1 m long (radius 0.05), gain 2, joint damping 0.05",
-        _acrobot_running, _acrobot_terminal,
-        lambda xs: (np.cos(xs[:, 0]) > 0.95) & (np.cos(xs[:, 0] + xs[:, 1]) > 0.95),
-        "cos q1 > 0.95 and cos(q1 + q2) > 0.95 (both links upright)"),
-}
+#: The tasks, their crude models, costs and success tests: the library's (jaxrl_approx.envs).
+Task = SwingUp
+TASKS = SWINGUPS
+CartPole, Pendulum, Acrobot = TextbookCartPole, TextbookPendulum, TextbookAcrobot
 LOWER, UPPER = np.array([-1.0]), np.array([1.0])
 
 
@@ -248,16 +105,12 @@ def start_state(task: Task, seed: int) -> np.ndarray:
 
 
 def problem(task: Task, seed: int, model: str) -> ja.ControlProblem:
-    return ja.ControlProblem(task.models[model], task.running, task.terminal, jnp.asarray(start_state(task, seed)),
-                             jnp.zeros((task.horizon, 1)), jnp.asarray(LOWER), jnp.asarray(UPPER),
-                             learnable=task.learnable)
+    return task.problem(seed, model)
 
 
 def success(task: Task, trial) -> bool:
     """The task's test at every step of the last second of a flight that flew its whole horizon."""
-    if trial.done_at is not None and trial.done_at < task.horizon:
-        return False
-    return bool(np.all(task.upright(np.asarray(trial.xs)[-task.last:])))
+    return task.success(trial)
 
 
 def mean_reward(trial) -> float:
@@ -301,7 +154,7 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
     so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success or the budget."""
     t0 = time.perf_counter()
     p = problem(task, seed, model)
-    system = DmControlSystem(f"{task.domain}/{task.task}", task.horizon, seed=seed)
+    system = task.system(seed)
     fitted = variant == "mpc_fitted"
     # in the crude model every pilot episode of a seed is the same flight (deterministic physics): fly it once
     res = learn_receding(p, system, budget=BUDGET if fitted else 2, window=WINDOW, every=EVERY, iterations=MPC_ITERS,

@@ -7,7 +7,10 @@
 - :class:`Lander`: Gymnasium's ``LunarLanderContinuous-v3`` (Box2D), with its crash test :func:`hull_touches`,
   :func:`lander_learnable`, the environment that names why an episode ended (:func:`make_lander_env`,
   :class:`LanderEvents`) and :func:`lander_system`;
-- :class:`Pendulum`: Gymnasium's ``Pendulum-v1``, and :func:`pendulum_system`.
+- :class:`Pendulum`: Gymnasium's ``Pendulum-v1``, and :func:`pendulum_system`;
+- :data:`SWINGUPS`: dm_control's ``cartpole``, ``pendulum`` and ``acrobot`` swing-ups as :class:`SwingUp`
+  problems (crude textbook models :class:`TextbookCartPole`, :class:`TextbookPendulum`,
+  :class:`TextbookAcrobot`, 20-30 % off; the task's cost; its success test; its ``DmControlSystem``).
 
 Gymnasium and Box2D are optional (``pip install -e '.[box2d]'``) and imported only when an environment is made.
 """
@@ -24,6 +27,11 @@ from ._oracle import mjx_oracle as mjx_oracle
 from ._oracle import time_solve as time_solve
 from ._pendulum import Pendulum as Pendulum
 from ._pendulum import pendulum_system as pendulum_system
+from ._swingup import SWINGUPS as SWINGUPS
+from ._swingup import SwingUp as SwingUp
+from ._swingup import TextbookAcrobot as TextbookAcrobot
+from ._swingup import TextbookCartPole as TextbookCartPole
+from ._swingup import TextbookPendulum as TextbookPendulum
 
 
 def __getattr__(name):

@@ -135,7 +135,8 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
     def replan(self, state: EpisodeState, x, t: int) -> EpisodeState:
         """``state`` with the window solved from ``x`` at step ``t`` (a non-finite plan keeps the old one)."""
         lo, hi = (None if b is None else _rows(b, t, self.window, self.horizon) for b in (self.lower, self.upper))
-        sol = ddp.solve(self.dynamics, self.running_cost, self.terminal_cost, jnp.asarray(x), self._initial(state, t, np.shape(x)[0]),
+        guess = self._initial(state, t, np.shape(x)[0])
+        sol = ddp.solve(self.dynamics, self.running_cost, self.terminal_cost, jnp.asarray(x), guess,
                         ddp.ILQR(max_iter=self.iterations), lower=lo, upper=hi, throw=False)
         plan = _Plan(np.asarray(sol.us), np.asarray(sol.xs), np.asarray(sol.K))
         solves = state.solves + 1

@@ -1,0 +1,229 @@
+"""dm_control's swing-ups as problems: crude textbook models, the task's cost and its success test.
+
+The real systems are dm_control suite tasks (MuJoCo), flown through
+:class:`~jaxrl_approx.systems.DmControlSystem`: ``cartpole``/``swingup`` (RK4 at 0.01 s, force ``10 u``, the
+pole a 0.1 kg capsule of length 1 on a 1 kg cart, hanging at the start), ``pendulum``/``swingup`` (MuJoCo's
+semi-implicit Euler at 0.02 s, torque ``u`` against a gravity moment of up to 4.9 N m, a 1 kg ball at 0.5 m, a
+random start angle) and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of
+length 1, random start angles); ``|u| <= 1`` everywhere, angle 0 upright, the state ``(qpos, qvel)``.
+
+The crude models are what a user writes from a textbook (cart-pole: Barto, Sutton & Anderson 1983; pendulum: a
+point mass; acrobot: two uniform rods, the manipulator equations), explicit Euler at the control step, no
+damping, their masses and lengths 20-30 % off (:data:`SWINGUPS`), every parameter a leaf marked ``learnable``.
+The cost is ``1 - cos`` of the angles with small speed and effort terms (cart-pole: also the cart's position),
+100 times at the end; a flight succeeds when the task's upright test holds at every step of its last second.
+
+dm_control is imported only when a system is made or a start state read.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..core import ControlProblem
+
+G = 9.81
+
+
+def _leaf():
+    return eqx.field(converter=jnp.asarray)
+
+
+class TextbookCartPole(eqx.Module):
+    """The textbook cart-pole (Barto, Sutton & Anderson 1983; Florian 2007, frictionless), state
+    ``(x, theta, x_dot, theta_dot)`` (theta 0 upright, positive towards +x as MuJoCo's hinge about +y), control
+    ``u`` (force ``gain * u``), explicit Euler at ``dt``; the four parameters are leaves.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from jaxrl_approx.envs import TextbookCartPole
+        >>> x = TextbookCartPole(1.0, 0.1, 0.5, 10.0)(jnp.array([0.0, 0.1, 0.0, 0.0]), jnp.zeros(1), 0)
+        >>> bool(x[3] > 0)   # tilted, the pole starts to fall further
+        True
+    """
+
+    mc: jax.Array = _leaf()
+    mp: jax.Array = _leaf()
+    l: jax.Array = _leaf()  # noqa: E741 - the textbook's half-length
+    gain: jax.Array = _leaf()
+    dt: float = eqx.field(static=True, default=0.01)
+
+    def __call__(self, x, u, t):
+        _, th, xd, thd = x
+        total = self.mc + self.mp
+        s, c = jnp.sin(th), jnp.cos(th)
+        tmp = (self.gain * u[0] + self.mp * self.l * thd ** 2 * s) / total
+        thdd = (G * s - c * tmp) / (self.l * (4.0 / 3.0 - self.mp * c ** 2 / total))
+        xdd = tmp - self.mp * self.l * thdd * c / total
+        return x + self.dt * jnp.stack([xd, thd, xdd, thdd])
+
+
+class TextbookPendulum(eqx.Module):
+    """The textbook pendulum, a point mass ``m`` on a massless rod ``l``, state ``(theta, theta_dot)`` (0
+    upright), torque ``gain * u``, explicit Euler at ``dt``; ``damping`` (N m s/rad) is 0 in the crude model
+    (a term it leaves out, which a fit of that leaf finds from zero); the parameters are leaves.
+
+    Only ``g / l``, ``gain / (m l^2)`` and ``damping / (m l^2)`` shape a flight: of ``m``, ``l``, ``gain`` and
+    ``damping`` a fit identifies three combinations (its regulariser holds the fourth near its start).
+    """
+
+    m: jax.Array = _leaf()
+    l: jax.Array = _leaf()  # noqa: E741
+    gain: jax.Array = _leaf()
+    damping: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    dt: float = eqx.field(static=True, default=0.02)
+
+    def __call__(self, x, u, t):
+        torque = self.gain * u[0] - self.damping * x[1]
+        thdd = G / self.l * jnp.sin(x[0]) + torque / (self.m * self.l ** 2)
+        return x + self.dt * jnp.stack([x[1], thdd])
+
+
+class TextbookAcrobot(eqx.Module):
+    """The textbook acrobot: two uniform rods (masses ``m1, m2``, lengths ``l1, l2``), the shoulder free and the
+    torque ``gain * u`` at the elbow, state ``(q1, q2, q1_dot, q2_dot)`` (q1 the upper link from upright, q2 the
+    elbow's relative angle), the manipulator equations ``M(q) q'' + C(q, q') + dV/dq = (0, gain u)``, explicit
+    Euler at ``dt``, no damping; the five parameters are leaves."""
+
+    m1: jax.Array = _leaf()
+    m2: jax.Array = _leaf()
+    l1: jax.Array = _leaf()
+    l2: jax.Array = _leaf()
+    gain: jax.Array = _leaf()
+    dt: float = eqx.field(static=True, default=0.01)
+
+    def __call__(self, x, u, t):
+        q1, q2, w1, w2 = x
+        c1, c2 = 0.5 * self.l1, 0.5 * self.l2
+        i1, i2 = self.m1 * self.l1 ** 2 / 12, self.m2 * self.l2 ** 2 / 12
+        cos2, h = jnp.cos(q2), self.m2 * self.l1 * c2 * jnp.sin(q2)
+        m11 = i1 + i2 + self.m1 * c1 ** 2 + self.m2 * (self.l1 ** 2 + c2 ** 2 + 2 * self.l1 * c2 * cos2)
+        m12 = i2 + self.m2 * (c2 ** 2 + self.l1 * c2 * cos2)
+        m22 = i2 + self.m2 * c2 ** 2
+        g2 = -G * self.m2 * c2 * jnp.sin(q1 + q2)  # dV/dq (V the potential, z up)
+        g1 = -G * (self.m1 * c1 + self.m2 * self.l1) * jnp.sin(q1) + g2
+        r1 = h * (2 * w1 * w2 + w2 ** 2) - g1
+        r2 = self.gain * u[0] - h * w1 ** 2 - g2
+        det = m11 * m22 - m12 ** 2
+        qdd = jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+        return x + self.dt * jnp.concatenate([x[2:], qdd])
+
+
+def _upright_cost(angles, speeds, u, extra=0.0):
+    return jnp.sum(1.0 - jnp.cos(angles)) + 1e-3 * jnp.sum(speeds ** 2) + 1e-2 * jnp.sum(u ** 2) + extra
+
+
+def cartpole_running(x, u, t):
+    """The cart-pole's running cost: ``1 - cos theta``, ``0.1 x^2``, ``1e-3`` speeds squared, ``1e-2 u^2``."""
+    return _upright_cost(x[1:2], x[2:], u, 0.1 * x[0] ** 2)
+
+
+def cartpole_terminal(x):
+    return 100.0 * ((1.0 - jnp.cos(x[1])) + 0.1 * x[0] ** 2 + 0.01 * (x[2] ** 2 + x[3] ** 2))
+
+
+def pendulum_running(x, u, t):
+    """The pendulum's running cost: ``1 - cos theta``, ``1e-3 theta_dot^2``, ``1e-2 u^2``."""
+    return _upright_cost(x[:1], x[1:], u)
+
+
+def pendulum_terminal(x):
+    return 100.0 * ((1.0 - jnp.cos(x[0])) + 0.01 * x[1] ** 2)
+
+
+def acrobot_running(x, u, t):
+    """The acrobot's running cost: ``1 - cos`` of both links' angles from upright, speeds and effort."""
+    return _upright_cost(jnp.stack([x[0], x[0] + x[1]]), x[2:], u)
+
+
+def acrobot_terminal(x):
+    return 100.0 * ((1.0 - jnp.cos(x[0])) + (1.0 - jnp.cos(x[0] + x[1])) + 0.01 * (x[2] ** 2 + x[3] ** 2))
+
+
+class SwingUp(NamedTuple):
+    """One dm_control swing-up as a problem: its crude models, cost, success test, horizon and real system.
+
+    Examples:
+        >>> from jaxrl_approx.envs import SWINGUPS
+        >>> task = SWINGUPS["pendulum"]
+        >>> task.horizon, task.last, task.test
+        (400, 50, 'cos theta > 0.95')
+    """
+
+    domain: str
+    task: str
+    dt: float  #: seconds per control step
+    horizon: int  #: control steps flown
+    models: dict  #: name -> a crude model (``"textbook_off"``: parameters 20-30 % off)
+    learnable: Callable
+    truth: str  #: the real system's values of the leaves, in words
+    running: Callable
+    terminal: Callable
+    upright: Callable  #: states ``(k, n)`` -> ``(k,)`` bool: the success test of one step
+    test: str  #: the success test, in words
+
+    @property
+    def name(self) -> str:
+        return f"{self.domain}/{self.task}"
+
+    @property
+    def last(self) -> int:
+        """The steps of the last second (the success window)."""
+        return int(round(1.0 / self.dt))
+
+    def system(self, seed: int, horizon: int | None = None, **kwargs):
+        """The task's :class:`~jaxrl_approx.systems.DmControlSystem`, every trial reset with ``seed``."""
+        from ..systems import DmControlSystem
+
+        return DmControlSystem(self.name, self.horizon if horizon is None else horizon, seed=seed, **kwargs)
+
+    def start_state(self, seed: int) -> np.ndarray:
+        """``(qpos, qvel)`` after the reset seeded with ``seed`` (a reset, not a trial)."""
+        return self.system(seed).start_state()
+
+    def problem(self, seed: int, model: str = "textbook_off") -> ControlProblem:
+        """The :class:`~jaxrl_approx.ControlProblem` in the crude model ``model`` from seed ``seed``'s start, zero
+        initial controls, the box ``|u| <= 1`` and every parameter learnable."""
+        if model not in self.models:
+            raise ValueError(f"model={model!r} is not one of {self.name}'s crude models; pick one of "
+                             f"{sorted(self.models)}.")
+        return ControlProblem(self.models[model], self.running, self.terminal, jnp.asarray(self.start_state(seed)),
+                              jnp.zeros((self.horizon, 1)), jnp.array([-1.0]), jnp.array([1.0]),
+                              learnable=self.learnable)
+
+    def success(self, trial) -> bool:
+        """The upright test at every step of the last second of a flight that flew its whole horizon."""
+        if trial.done_at is not None and trial.done_at < self.horizon:
+            return False
+        xs = np.asarray(trial.xs)
+        return len(xs) > self.horizon and bool(np.all(self.upright(xs[-self.last:])))
+
+
+#: The three swing-ups by domain name.
+SWINGUPS = {
+    "cartpole": SwingUp(
+        "cartpole", "swingup", 0.01, 400, {"textbook_off": TextbookCartPole(1.25, 0.07, 0.6, 10.0),
+                                           "textbook_off_other_way": TextbookCartPole(0.75, 0.13, 0.4, 10.0)},
+        lambda m: (m.mc, m.mp, m.l, m.gain),
+        "cart 1 kg, pole 0.1 kg with its centre of mass at 0.5 m (a capsule 1.09 m long with its caps), gain 10",
+        cartpole_running, cartpole_terminal,
+        lambda xs: (np.cos(xs[:, 1]) > 0.95) & (np.abs(xs[:, 0]) < 0.25),
+        "cos theta > 0.95 and |x| < 0.25 m"),
+    "pendulum": SwingUp(
+        "pendulum", "swingup", 0.02, 400, {"textbook_off": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02)},
+        lambda m: (m.m, m.l, m.gain, m.damping), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
+        pendulum_running, pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
+    "acrobot": SwingUp(
+        "acrobot", "swingup", 0.01, 500, {"textbook_off": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0)},
+        lambda m: (m.m1, m.m2, m.l1, m.l2, m.gain),
+        "two 1 kg capsules 1 m long (radius 0.05), gain 2, joint damping 0.05",
+        acrobot_running, acrobot_terminal,
+        lambda xs: (np.cos(xs[:, 0]) > 0.95) & (np.cos(xs[:, 0] + xs[:, 1]) > 0.95),
+        "cos q1 > 0.95 and cos(q1 + q2) > 0.95 (both links upright)"),
+}

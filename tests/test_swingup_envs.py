@@ -1,0 +1,72 @@
+"""dm_control's swing-ups as problems in ``jaxrl_approx.envs``: the problem from a seeded start, the success
+test, bad input, and (slow) the receding-horizon pilot swinging the pendulum up on MuJoCo."""
+
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("dm_control")
+os.environ.setdefault("MUJOCO_GL", "disable")
+
+from jaxrl_approx.envs import SWINGUPS, TextbookPendulum  # noqa: E402
+from jaxrl_approx.learning import learn_receding  # noqa: E402
+
+
+def test_the_problem_starts_where_the_seeded_task_starts_in_the_crude_model():
+    task = SWINGUPS["pendulum"]
+    p = task.problem(3)
+    system = task.system(3, horizon=5)
+    np.testing.assert_array_equal(np.asarray(p.x0), system.start_state())
+    assert p.horizon == 400 and p.dynamics is task.models["textbook_off"]
+    np.testing.assert_array_equal(np.asarray(p.lower), [-1.0])
+    np.testing.assert_array_equal(np.asarray(p.upper), [1.0])
+    assert [float(v) for v in p.learnable(p.dynamics)] == [1.25, 0.4, 1.0, 0.0]
+    assert not np.allclose(np.asarray(task.problem(4).x0), np.asarray(p.x0))  # another seed, another start
+    with pytest.raises(ValueError, match="textbook_off"):
+        task.problem(3, "exact")
+
+
+def test_the_textbook_pendulum_is_the_point_mass_by_explicit_euler():
+    m = TextbookPendulum(1.0, 0.5, 2.0, 0.1, dt=0.02)
+    x = m(jnp.array([0.3, 1.0]), jnp.array([0.5]), 0)
+    thdd = 9.81 / 0.5 * np.sin(0.3) + (2.0 * 0.5 - 0.1 * 1.0) / 0.25
+    np.testing.assert_allclose(np.asarray(x), [0.3 + 0.02 * 1.0, 1.0 + 0.02 * thdd], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", list(SWINGUPS))
+def test_the_success_test_wants_the_last_second_upright(name):
+    task = SWINGUPS[name]
+
+    class Flight:
+        done_at = None
+
+    up = Flight()
+    up.xs = np.zeros((task.horizon + 1, 2 if name == "pendulum" else 4))
+    assert task.success(up)
+    angle = 1 if name == "cartpole" else 0
+    down = Flight()
+    down.xs = up.xs.copy()
+    down.xs[-1, angle] = 0.4  # cos 0.92 < 0.95 at the very last step
+    assert not task.success(down)
+    earlier = Flight()
+    earlier.xs = up.xs.copy()
+    earlier.xs[-task.last - 1, angle] = np.pi  # before the last second: allowed
+    assert task.success(earlier)
+    short = Flight()
+    short.xs, short.done_at = up.xs, task.horizon - 1
+    assert not task.success(short)
+    assert task.last == round(1.0 / task.dt)
+
+
+@pytest.mark.slow
+def test_the_pilot_swings_the_pendulum_up_and_holds_it_on_mujoco():
+    task = SWINGUPS["pendulum"]
+    res = learn_receding(task.problem(0), task.system(0), budget=4, success=task.success, progress=False)
+    assert res.stop_reason == "success" and res.trials_used <= 3
+    assert not task.success(res.trials[0])  # pi_0, planned in the crude model, does not
+    last = np.asarray(res.trials[-1].xs)[-task.last:]
+    assert np.all(np.cos(last[:, 0]) > 0.95)
+    g_over_l = 9.81 / float(res.leaves[1])
+    np.testing.assert_allclose(g_over_l, 9.81 / 0.5, rtol=0.05)  # the fit finds g / l (the crude model: 0.4 m)

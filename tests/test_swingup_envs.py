@@ -70,3 +70,40 @@ def test_the_pilot_swings_the_pendulum_up_and_holds_it_on_mujoco():
     assert np.all(np.cos(last[:, 0]) > 0.95)
     g_over_l = 9.81 / float(res.leaves[1])
     np.testing.assert_allclose(g_over_l, 9.81 / 0.5, rtol=0.05)  # the fit finds g / l (the crude model: 0.4 m)
+
+
+def test_the_semi_implicit_pendulum_steps_the_angle_with_the_new_speed_and_keeps_a_swing_s_energy():
+    explicit = TextbookPendulum(1.0, 0.5, 1.0, 0.0, dt=0.02)
+    semi = TextbookPendulum(1.0, 0.5, 1.0, 0.0, dt=0.02, semi_implicit=True)
+    x, u = jnp.array([3.0, 0.5]), jnp.zeros(1)
+    w = 0.5 + 0.02 * 9.81 / 0.5 * np.sin(3.0)
+    np.testing.assert_allclose(np.asarray(semi(x, u, 0)), [3.0 + 0.02 * w, w], rtol=0, atol=1e-12)
+
+    def energy(x):  # above the bottom, per unit m l^2 (angle 0 upright)
+        return 0.5 * x[1] ** 2 + 9.81 / 0.5 * (1.0 + np.cos(x[0]))
+
+    swings = {}
+    for name, model in (("explicit", explicit), ("semi", semi)):
+        xs = [jnp.array([np.pi - 0.5, 0.0])]
+        for _ in range(50):  # one second of free swing near the bottom
+            xs.append(model(xs[-1], u, 0))
+        swings[name] = energy(np.asarray(xs[-1])) / energy(np.asarray(xs[0]))
+    assert swings["explicit"] > 1.4  # explicit Euler pumps the swing by itself: 45 % in a second
+    assert abs(swings["semi"] - 1.0) < 0.05, swings
+
+
+def test_the_gymnasium_inverted_pendulum_problem_and_its_system():
+    pytest.importorskip("gymnasium")
+    from jaxrl_approx.envs import INVERTED_PENDULUM as task
+
+    p = task.problem(2)
+    system = task.system(2, horizon=30)
+    np.testing.assert_array_equal(np.asarray(p.x0), task.start_state(2))
+    assert p.x0.shape == (4,) and np.all(np.abs(np.asarray(p.x0)) <= 0.01)  # Gymnasium's reset noise
+    np.testing.assert_array_equal(np.asarray(p.upper), [3.0])
+    import jaxrl_approx as ja
+
+    (pushed,) = system.run([ja.Policy.open_loop(jnp.full((30, 1), 3.0), jnp.zeros((31, 4)))])
+    np.testing.assert_array_equal(pushed.xs[0], np.asarray(p.x0))
+    assert pushed.done_at is not None and pushed.done_at < 30 and abs(pushed.xs[-1][1]) > 0.2  # the pole fell
+    assert not task.success(pushed)

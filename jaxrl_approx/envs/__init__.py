@@ -10,7 +10,8 @@
 - :class:`Pendulum`: Gymnasium's ``Pendulum-v1``, and :func:`pendulum_system`;
 - :data:`SWINGUPS`: dm_control's ``cartpole``, ``pendulum`` and ``acrobot`` swing-ups as :class:`SwingUp`
   problems (crude textbook models :class:`TextbookCartPole`, :class:`TextbookPendulum`,
-  :class:`TextbookAcrobot`, 20-30 % off; the task's cost; its success test; its ``DmControlSystem``).
+  :class:`TextbookAcrobot`, 20-30 % off; the task's cost; its success test; its ``DmControlSystem``), and
+  :data:`MUJOCO_TASKS`: those and Gymnasium's ``InvertedPendulum-v5`` balance (:data:`INVERTED_PENDULUM`).
 
 Gymnasium and Box2D are optional (``pip install -e '.[box2d]'``) and imported only when an environment is made.
 """
@@ -27,6 +28,8 @@ from ._oracle import mjx_oracle as mjx_oracle
 from ._oracle import time_solve as time_solve
 from ._pendulum import Pendulum as Pendulum
 from ._pendulum import pendulum_system as pendulum_system
+from ._swingup import INVERTED_PENDULUM as INVERTED_PENDULUM
+from ._swingup import MUJOCO_TASKS as MUJOCO_TASKS
 from ._swingup import SWINGUPS as SWINGUPS
 from ._swingup import SwingUp as SwingUp
 from ._swingup import TextbookAcrobot as TextbookAcrobot

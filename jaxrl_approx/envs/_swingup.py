@@ -78,11 +78,16 @@ class TextbookPendulum(eqx.Module):
     gain: jax.Array = _leaf()
     damping: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
     dt: float = eqx.field(static=True, default=0.02)
+    #: ``False``: explicit Euler (the angle steps with the old speed); ``True``: semi-implicit (symplectic) Euler,
+    #: the angle steps with the new speed, as MuJoCo's ``Euler`` integrator does. Explicit Euler adds energy to a
+    #: swing, about ``(omega dt)^2`` of it per step (0.8 % at 0.02 s for this pendulum, 1.5 times in a second).
+    semi_implicit: bool = eqx.field(static=True, default=False)
 
     def __call__(self, x, u, t):
         torque = self.gain * u[0] - self.damping * x[1]
         thdd = G / self.l * jnp.sin(x[0]) + torque / (self.m * self.l ** 2)
-        return x + self.dt * jnp.stack([x[1], thdd])
+        w = x[1] + self.dt * thdd
+        return jnp.stack([x[0] + self.dt * (w if self.semi_implicit else x[1]), w])
 
 
 class TextbookAcrobot(eqx.Module):
@@ -167,10 +172,12 @@ class SwingUp(NamedTuple):
     terminal: Callable
     upright: Callable  #: states ``(k, n)`` -> ``(k,)`` bool: the success test of one step
     test: str  #: the success test, in words
+    bound: float = 1.0  #: the box ``|u| <= bound``
+    engine: str = "dm_control"  #: ``"dm_control"`` (``domain/task`` a suite task) or ``"gymnasium"`` (``task`` an id)
 
     @property
     def name(self) -> str:
-        return f"{self.domain}/{self.task}"
+        return f"{self.domain}/{self.task}" if self.engine == "dm_control" else self.task
 
     @property
     def last(self) -> int:
@@ -178,23 +185,39 @@ class SwingUp(NamedTuple):
         return int(round(1.0 / self.dt))
 
     def system(self, seed: int, horizon: int | None = None, **kwargs):
-        """The task's :class:`~jaxrl_approx.systems.DmControlSystem`, every trial reset with ``seed``."""
+        """The task's real system, every trial reset with ``seed``: a
+        :class:`~jaxrl_approx.systems.DmControlSystem`, or for a Gymnasium task a
+        :class:`~jaxrl_approx.GymnasiumSystem` whose state is the simulator's ``(qpos, qvel)``."""
+        horizon = self.horizon if horizon is None else horizon
+        if self.engine == "gymnasium":
+            from ..systems import GymnasiumSystem
+
+            env = _gym_env(self.task)
+            data = env.unwrapped.data
+            return GymnasiumSystem(env, lambda obs: np.concatenate([data.qpos, data.qvel]).astype(float),
+                                   lambda u: np.asarray(u, np.float32), horizon, seed=seed,
+                                   lower=np.array([-self.bound]), upper=np.array([self.bound]), **kwargs)
         from ..systems import DmControlSystem
 
-        return DmControlSystem(self.name, self.horizon if horizon is None else horizon, seed=seed, **kwargs)
+        return DmControlSystem(self.name, horizon, seed=seed, **kwargs)
 
     def start_state(self, seed: int) -> np.ndarray:
         """``(qpos, qvel)`` after the reset seeded with ``seed`` (a reset, not a trial)."""
+        if self.engine == "gymnasium":
+            env = _gym_env(self.task)
+            env.reset(seed=seed)
+            data = env.unwrapped.data
+            return np.concatenate([data.qpos, data.qvel]).astype(float)
         return self.system(seed).start_state()
 
     def problem(self, seed: int, model: str = "textbook_off") -> ControlProblem:
         """The :class:`~jaxrl_approx.ControlProblem` in the crude model ``model`` from seed ``seed``'s start, zero
-        initial controls, the box ``|u| <= 1`` and every parameter learnable."""
+        initial controls, the box ``|u| <= bound`` and every parameter learnable."""
         if model not in self.models:
             raise ValueError(f"model={model!r} is not one of {self.name}'s crude models; pick one of "
                              f"{sorted(self.models)}.")
         return ControlProblem(self.models[model], self.running, self.terminal, jnp.asarray(self.start_state(seed)),
-                              jnp.zeros((self.horizon, 1)), jnp.array([-1.0]), jnp.array([1.0]),
+                              jnp.zeros((self.horizon, 1)), jnp.array([-self.bound]), jnp.array([self.bound]),
                               learnable=self.learnable)
 
     def success(self, trial) -> bool:
@@ -216,7 +239,9 @@ SWINGUPS = {
         lambda xs: (np.cos(xs[:, 1]) > 0.95) & (np.abs(xs[:, 0]) < 0.25),
         "cos theta > 0.95 and |x| < 0.25 m"),
     "pendulum": SwingUp(
-        "pendulum", "swingup", 0.02, 400, {"textbook_off": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02)},
+        "pendulum", "swingup", 0.02, 400,
+        {"textbook_off": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02),
+         "textbook_off_semi_implicit": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02, semi_implicit=True)},
         lambda m: (m.m, m.l, m.gain, m.damping), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
         pendulum_running, pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
     "acrobot": SwingUp(
@@ -227,3 +252,28 @@ SWINGUPS = {
         lambda xs: (np.cos(xs[:, 0]) > 0.95) & (np.cos(xs[:, 0] + xs[:, 1]) > 0.95),
         "cos q1 > 0.95 and cos(q1 + q2) > 0.95 (both links upright)"),
 }
+
+
+def _gym_env(name: str):
+    try:
+        import gymnasium
+    except ImportError as e:
+        raise ImportError(f"this task needs Gymnasium's MuJoCo environments, which are not installed ({e}); "
+                          "pip install 'jaxrl_approx[mujoco]'") from None
+    return gymnasium.make(name)
+
+
+#: Gymnasium's ``InvertedPendulum-v5`` (RK4 at 0.02 s, 2 physics steps per action, force ``100 u`` with
+#: ``|u| <= 3``, a 10.5 kg cart and a 5 kg capsule pole with its centre of mass at 0.3 m, damping 1 on both
+#: joints; it starts within 0.01 of upright and the episode terminates past 0.2 rad): a balance, not a swing-up.
+INVERTED_PENDULUM = SwingUp(
+    "inverted_pendulum", "InvertedPendulum-v5", 0.04, 250,
+    {"textbook_off": TextbookCartPole(13.0, 3.8, 0.38, 100.0, dt=0.04)},
+    lambda m: (m.mc, m.mp, m.l, m.gain),
+    "cart 10.5 kg, pole 5.0 kg with its centre of mass at 0.3 m, gain 100, joint damping 1",
+    cartpole_running, cartpole_terminal,
+    lambda xs: (np.abs(xs[:, 1]) < 0.05) & (np.abs(xs[:, 0]) < 0.25),
+    "|theta| < 0.05 rad and |x| < 0.25 m, and never terminated", bound=3.0, engine="gymnasium")
+
+#: Every MuJoCo task here: the swing-ups and Gymnasium's inverted pendulum.
+MUJOCO_TASKS = {**SWINGUPS, "inverted_pendulum": INVERTED_PENDULUM}

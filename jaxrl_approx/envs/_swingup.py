@@ -133,6 +133,16 @@ def cartpole_terminal(x):
     return 100.0 * ((1.0 - jnp.cos(x[1])) + 0.1 * x[0] ** 2 + 0.01 * (x[2] ** 2 + x[3] ** 2))
 
 
+def balance_running(x, u, t):
+    """A cart-pole balance's running cost: ``theta^2`` (not ``1 - cos``: a plan that lets the pole spin round
+    pays for every turn), ``0.1 x^2``, ``1e-3`` speeds squared, ``1e-2 u^2``."""
+    return x[1] ** 2 + 0.1 * x[0] ** 2 + 1e-3 * jnp.sum(x[2:] ** 2) + 1e-2 * jnp.sum(u ** 2)
+
+
+def balance_terminal(x):
+    return 100.0 * (x[1] ** 2 + 0.1 * x[0] ** 2 + 0.01 * (x[2] ** 2 + x[3] ** 2))
+
+
 def pendulum_running(x, u, t):
     """The pendulum's running cost: ``1 - cos theta``, ``1e-3 theta_dot^2``, ``1e-2 u^2``."""
     return _upright_cost(x[:1], x[1:], u)
@@ -265,13 +275,15 @@ def _gym_env(name: str):
 
 #: Gymnasium's ``InvertedPendulum-v5`` (RK4 at 0.02 s, 2 physics steps per action, force ``100 u`` with
 #: ``|u| <= 3``, a 10.5 kg cart and a 5 kg capsule pole with its centre of mass at 0.3 m, damping 1 on both
-#: joints; it starts within 0.01 of upright and the episode terminates past 0.2 rad): a balance, not a swing-up.
+#: joints; it starts within 0.01 of upright and the episode terminates past 0.2 rad): a balance, not a swing-up,
+#: so its cost is quadratic in the angle (with ``1 - cos`` the model plan from zero controls lets the pole fall and
+#: spin round, a local minimum no flight recovers from).
 INVERTED_PENDULUM = SwingUp(
     "inverted_pendulum", "InvertedPendulum-v5", 0.04, 250,
     {"textbook_off": TextbookCartPole(13.0, 3.8, 0.38, 100.0, dt=0.04)},
     lambda m: (m.mc, m.mp, m.l, m.gain),
     "cart 10.5 kg, pole 5.0 kg with its centre of mass at 0.3 m, gain 100, joint damping 1",
-    cartpole_running, cartpole_terminal,
+    balance_running, balance_terminal,
     lambda xs: (np.abs(xs[:, 1]) < 0.05) & (np.abs(xs[:, 0]) < 0.25),
     "|theta| < 0.05 rad and |x| < 0.25 m, and never terminated", bound=3.0, engine="gymnasium")
 

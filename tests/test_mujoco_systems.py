@@ -428,6 +428,7 @@ def test_the_docs_real_system_snippets_run():
     assert ns.outcome.xs.shape == (51, 2) and ns.result.drifted_trials == [] and ns.result.cost <= ns.result.pi0_cost
     assert ns.drifting.drifted_trials == list(range(ns.drifting.trials_used))
     assert ns.real.dt == pytest.approx(0.05) and ns.flight.xs.shape == (41, 2) and ns.flight.done_at is None
+    assert ns.swung.stop_reason == "success" and ns.swung.trials_used == 2  # the pendulum swing-up, episode 2
     assert ns.episode.event == "terminated" and ns.episode.done_at < 100 and ns.episode.xs.shape == (101, 4)
     start = np.concatenate([ns.env.unwrapped.init_qpos, ns.env.unwrapped.init_qvel])
     np.testing.assert_allclose(ns.episode.xs[0], start, atol=0.011)  # Gymnasium's reset noise: +-0.01 around it

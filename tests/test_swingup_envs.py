@@ -101,6 +101,10 @@ def test_the_gymnasium_inverted_pendulum_problem_and_its_system():
     np.testing.assert_array_equal(np.asarray(p.x0), task.start_state(2))
     assert p.x0.shape == (4,) and np.all(np.abs(np.asarray(p.x0)) <= 0.01)  # Gymnasium's reset noise
     np.testing.assert_array_equal(np.asarray(p.upper), [3.0])
+    x = jnp.array([0.1, 0.3, 1.0, 0.0])
+    np.testing.assert_allclose(float(p.running_cost(x, jnp.array([1.0]), 0)), 0.09 + 0.001 + 0.001 + 0.01, rtol=1e-12)
+    turned = x.at[1].add(2 * np.pi)  # a pole that spun round once costs more, not the same (as with 1 - cos)
+    assert float(p.running_cost(turned, jnp.zeros(1), 0)) > 40.0
     import jaxrl_approx as ja
 
     (pushed,) = system.run([ja.Policy.open_loop(jnp.full((30, 1), 3.0), jnp.zeros((31, 4)))])

@@ -4,8 +4,8 @@ r"""Receding-horizon re-planning in a fitted model, flown on the real system fro
 (:class:`~jaxrl_approx.systems.AbstractEpisodeController`) that a sequential system flies step by step:
 every ``every`` steps it solves a ``window``-step iLQR problem in its model from the MEASURED state
 (``iterations`` iterations, the problem's box, warm-started from the last window's plan shifted by the
-steps flown since, the first window from ``warm_us``), and between re-plans it flies that plan with its
-time-varying LQR gains, clipped to the box. Every window has the same length and ends with the
+steps flown since and rolled out with that plan's gains, the first window from ``warm_us``), and between
+re-plans it flies that plan with its time-varying LQR gains, clipped to the box. Every window has the same length and ends with the
 problem's terminal cost, also near the end of the horizon (the plan then reaches past ``H``; one
 window shape, one compile). The costs and the model see the window's own step index (0 to
 ``window - 1``): use time-invariant costs and dynamics. A window solve with a non-finite plan keeps
@@ -17,7 +17,8 @@ learnable leaves to every trial so far (:class:`~jaxrl_approx.learning.Parameter
 receding-horizon episode in the fitted model (trial label ``"receding"``), until the budget, ``patience``
 episodes without a lower real cost, or a trial that passes ``success(trial)``. On dm_control's cartpole
 swing-up from a textbook model 20-30 % off this swings up on every seed measured where ``learn``'s
-defaults mostly do not (``benchmarks/README.md``, MuJoCo section).
+defaults mostly do not, and on most seeds of the torque-limited pendulum's (``benchmarks/README.md``,
+MuJoCo section).
 """
 
 from __future__ import annotations

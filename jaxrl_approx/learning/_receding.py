@@ -5,9 +5,9 @@ r"""Receding-horizon re-planning in a fitted model, flown on the real system fro
 every ``every`` steps it solves a ``window``-step iLQR problem in its model from the MEASURED state
 (``iterations`` iterations, the problem's box, warm-started from the last window's plan shifted by the
 steps flown since and rolled out with that plan's gains, the first window from ``warm_us``), and between
-re-plans it flies that plan with its time-varying LQR gains, clipped to the box. Every window has the same length and ends with the
-problem's terminal cost, also near the end of the horizon (the plan then reaches past ``H``; one
-window shape, one compile). The costs and the model see the window's own step index (0 to
+re-plans it flies that plan with its time-varying LQR gains, clipped to the box. Every window has the
+same length and ends with the problem's terminal cost, also near the end of the horizon (the plan then
+reaches past ``H``; one window shape, one compile). The costs and the model see the window's own step index (0 to
 ``window - 1``): use time-invariant costs and dynamics. A window solve with a non-finite plan keeps
 flying the previous window's plan (its count is ``Outcome.info["controller"]["kept"]``).
 

@@ -1,18 +1,22 @@
-"""Swing-ups on MuJoCo through dm_control, learned from crude textbook models.
+"""MuJoCo tasks (dm_control's swing-ups, Gymnasium's inverted pendulum), learned from crude textbook models.
 
 Run from the repository root (needs ``dm_control``; headless: ``MUJOCO_GL=disable`` is set here)::
 
     python benchmarks/mujoco.py                      # cartpole/swingup, seeds 0-9, every variant
     python benchmarks/mujoco.py --quick              # cartpole, seeds 0-1, learn's defaults (a smoke run)
     python benchmarks/mujoco.py --tasks pendulum acrobot --variants default mpc_fitted --seeds 0 1 2 3 4
+    python benchmarks/mujoco.py --tasks pendulum --models textbook_off_semi_implicit --variants mpc_fitted
+    python benchmarks/mujoco.py --tasks inverted_pendulum --variants default mpc_fitted --name mujoco_inverted_pendulum
 
-Writes ``<name>.json`` and ``<name>.md`` to ``--out`` (default ``benchmarks/results``, name ``mujoco``).
+Writes ``<name>.json`` and ``<name>.md`` to ``--out`` (default ``benchmarks/results``, name ``mujoco``), after
+every case. The tasks, their crude models, costs and success tests are ``jaxrl_approx.envs.MUJOCO_TASKS``.
 
 The real systems are dm_control suite tasks (MuJoCo): ``cartpole``/``swingup`` (RK4 at 0.01 s, force
 ``10 u``, the pole a 0.1 kg capsule of length 1 on a 1 kg cart, hanging at the start: angle pi plus 0.01 rad
 noise), ``pendulum``/``swingup`` (Euler at 0.02 s, torque ``u``, a 1 kg ball at 0.5 m, a random start angle)
 and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of length 1,
-random start angles); ``|u| <= 1`` everywhere, angle 0 upright. Each trial re-seeds the task's
+random start angles); ``|u| <= 1`` everywhere, angle 0 upright. Gymnasium's ``InvertedPendulum-v5`` (a
+balance, ``|u| <= 3``, flown through ``GymnasiumSystem``, a quadratic cost in the angle) is the fourth. Each trial re-seeds the task's
 ``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed starts from the same state;
 the state is ``(qpos, qvel)``. Only the first ``horizon`` control steps are flown. dm_control's own reward
 (in [0, 1] per step) is recorded and reported as its mean over the flown steps; the learning loop minimises
@@ -27,8 +31,8 @@ second of the flight (cart-pole: also the cart within 0.25 m of the centre).
 
 Variants: ``default`` is ``learn`` with its defaults; ``mpc_fitted`` is ``learn_receding``: ``pi_0``, then a
 receding-horizon pilot (:class:`~jaxrl_approx.learning.RecedingHorizon`, iLQR windows re-planned from the
-measured state) in the model fitted to every trial so far, flown on the task's ``DmControlSystem`` through the
-trial recorder; ``mpc_crude`` is that pilot in the crude model, as a control.
+measured state, each window started from the last plan rolled out with its gains) in the model fitted to every
+trial so far, flown on the task's system through the trial recorder; ``mpc_crude`` is that pilot in the crude model, as a control.
 """
 
 from __future__ import annotations

@@ -16,8 +16,8 @@ The real systems are dm_control suite tasks (MuJoCo): ``cartpole``/``swingup`` (
 noise), ``pendulum``/``swingup`` (Euler at 0.02 s, torque ``u``, a 1 kg ball at 0.5 m, a random start angle)
 and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of length 1,
 random start angles); ``|u| <= 1`` everywhere, angle 0 upright. Gymnasium's ``InvertedPendulum-v5`` (a
-balance, ``|u| <= 3``, flown through ``GymnasiumSystem``, a quadratic cost in the angle) is the fourth. Each trial re-seeds the task's
-``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed starts from the same state;
+balance, ``|u| <= 3``, flown through ``GymnasiumSystem``, a quadratic cost in the angle) is the fourth. Each
+trial re-seeds the task's ``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed starts from the same state;
 the state is ``(qpos, qvel)``. Only the first ``horizon`` control steps are flown. dm_control's own reward
 (in [0, 1] per step) is recorded and reported as its mean over the flown steps; the learning loop minimises
 the task's cost below (``1 - cos`` of the angles, small speed and effort terms, 100 times at the end).
@@ -32,7 +32,8 @@ second of the flight (cart-pole: also the cart within 0.25 m of the centre).
 Variants: ``default`` is ``learn`` with its defaults; ``mpc_fitted`` is ``learn_receding``: ``pi_0``, then a
 receding-horizon pilot (:class:`~jaxrl_approx.learning.RecedingHorizon`, iLQR windows re-planned from the
 measured state, each window started from the last plan rolled out with its gains) in the model fitted to every
-trial so far, flown on the task's system through the trial recorder; ``mpc_crude`` is that pilot in the crude model, as a control.
+trial so far, flown on the task's system through the trial recorder; ``mpc_crude`` is that pilot in the crude
+model, as a control.
 """
 
 from __future__ import annotations

@@ -17,8 +17,8 @@ noise), ``pendulum``/``swingup`` (Euler at 0.02 s, torque ``u``, a 1 kg ball at 
 and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of length 1,
 random start angles); ``|u| <= 1`` everywhere, angle 0 upright. Gymnasium's ``InvertedPendulum-v5`` (a
 balance, ``|u| <= 3``, flown through ``GymnasiumSystem``, a quadratic cost in the angle) is the fourth. Each
-trial re-seeds the task's ``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed starts from the same state;
-the state is ``(qpos, qvel)``. Only the first ``horizon`` control steps are flown. dm_control's own reward
+trial re-seeds the task's ``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed
+starts from the same state; the state is ``(qpos, qvel)``. Only the first ``horizon`` control steps are flown. dm_control's own reward
 (in [0, 1] per step) is recorded and reported as its mean over the flown steps; the learning loop minimises
 the task's cost below (``1 - cos`` of the angles, small speed and effort terms, 100 times at the end).
 

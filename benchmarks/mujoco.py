@@ -11,16 +11,16 @@ Run from the repository root (needs ``dm_control``; headless: ``MUJOCO_GL=disabl
 Writes ``<name>.json`` and ``<name>.md`` to ``--out`` (default ``benchmarks/results``, name ``mujoco``), after
 every case. The tasks, their crude models, costs and success tests are ``jaxrl_approx.envs.MUJOCO_TASKS``.
 
-The real systems are dm_control suite tasks (MuJoCo): ``cartpole``/``swingup`` (RK4 at 0.01 s, force
-``10 u``, the pole a 0.1 kg capsule of length 1 on a 1 kg cart, hanging at the start: angle pi plus 0.01 rad
-noise), ``pendulum``/``swingup`` (Euler at 0.02 s, torque ``u``, a 1 kg ball at 0.5 m, a random start angle)
-and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of length 1,
-random start angles); ``|u| <= 1`` everywhere, angle 0 upright. Gymnasium's ``InvertedPendulum-v5`` (a
-balance, ``|u| <= 3``, flown through ``GymnasiumSystem``, a quadratic cost in the angle) is the fourth. Each
-trial re-seeds the task's ``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed
-starts from the same state; the state is ``(qpos, qvel)``. Only the first ``horizon`` control steps are flown. dm_control's own reward
-(in [0, 1] per step) is recorded and reported as its mean over the flown steps; the learning loop minimises
-the task's cost below (``1 - cos`` of the angles, small speed and effort terms, 100 times at the end).
+The real systems are dm_control suite tasks (MuJoCo): ``cartpole``/``swingup`` (RK4 at 0.01 s, force ``10 u``, the
+pole a 0.1 kg capsule of length 1 on a 1 kg cart, hanging at the start: angle pi plus 0.01 rad noise),
+``pendulum``/``swingup`` (Euler at 0.02 s, torque ``u``, a 1 kg ball at 0.5 m, a random start angle) and
+``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of length 1, random start
+angles); ``|u| <= 1`` everywhere, angle 0 upright. Gymnasium's ``InvertedPendulum-v5`` (a balance, ``|u| <= 3``,
+flown through ``GymnasiumSystem``, a quadratic cost in the angle) is the fourth. Each trial re-seeds the task's
+``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed starts from the same state; the
+state is ``(qpos, qvel)``. Only the first ``horizon`` control steps are flown. dm_control's own reward (in [0, 1]
+per step) is recorded and reported as its mean over the flown steps; the learning loop minimises the task's cost
+below (``1 - cos`` of the angles, small speed and effort terms, 100 times at the end).
 
 The crude models are textbook equations (cart-pole: Barto, Sutton & Anderson 1983; pendulum: a point mass;
 acrobot: two uniform rods, the manipulator equations), explicit Euler at the control step, no damping, with the

@@ -14,7 +14,8 @@ flying the previous window's plan (its count is ``Outcome.info["controller"]["ke
 :func:`learn_receding` is the learning loop around it with the one trial counter
 (:class:`~jaxrl_approx.TrialRecorder`): fly ``pi_0`` (the model plan), then repeatedly fit the model's
 learnable leaves to every trial so far (:class:`~jaxrl_approx.learning.ParameterFit`) and fly one
-receding-horizon episode in the fitted model (trial label ``"receding"``), until the budget, ``patience``
+receding-horizon episode in the fitted model (trial label ``"receding"``; its first window warm-started from
+the whole-horizon plan in that fitted model, made as ``pi_0``'s plan is), until the budget, ``patience``
 episodes without a lower real cost, or a trial that passes ``success(trial)``. On dm_control's cartpole
 swing-up from a textbook model 20-30 % off this swings up on every seed measured where ``learn``'s
 defaults mostly do not, and on most seeds of the torque-limited pendulum's (``benchmarks/README.md``,
@@ -220,6 +221,17 @@ def _check_setup(recorder: TrialRecorder, setup: str, resume: bool) -> None:
     recorder.directory.save_state({"setup": setup})
 
 
+def _plan_in(problem: ControlProblem, model, fallback) -> np.ndarray:
+    """The controls of the whole-horizon plan in ``model`` (``pi_0``'s solver), the episode's first window's warm
+    start: a plan in the model the pilot flies, not in the crude one; ``fallback`` where it is not finite."""
+    try:
+        fitted = eqx.tree_at(lambda p: p.dynamics, problem, model)
+        us = np.asarray(plan_in_model(fitted, solver=ddp.DDP(max_iter=200)).us)
+    except LearningError:
+        return fallback
+    return us if np.all(np.isfinite(us)) else fallback
+
+
 def _episodes(problem, recorder, plan, fit, settings: dict, patience, success) -> str:
     """Fly ``pi_0``'s successors until a stop rule holds; the stop reason."""
     best, since, model = recorder.trials[0].cost, 0, problem.dynamics
@@ -230,9 +242,11 @@ def _episodes(problem, recorder, plan, fit, settings: dict, patience, success) -
             return "budget"
         if patience is not None and since >= patience:
             return "converged"
+        warm = plan.us
         if fit is not None:
             model = fit.fit(problem.dynamics, recorder.trials, learnable=problem.learnable)
-        controller = RecedingHorizon(problem, model, warm_us=plan.us, **settings)
+            warm = _plan_in(problem, model, plan.us)
+        controller = RecedingHorizon(problem, model, warm_us=warm, **settings)
         (trial,) = recorder.run([controller], iteration=len(recorder.trials), label="receding")
         since = 0 if trial.cost < best else since + 1
         best = min(best, trial.cost)

@@ -178,6 +178,22 @@ def test_learn_receding_records_counts_and_fits_the_wrong_parameter(tmp_path):
     assert again.steps == 0 and [t.cost for t in back.trials] == [t.cost for t in res.trials]
 
 
+def test_each_episode_starts_from_the_plan_in_the_model_fitted_before_it():
+    res = learn_receding(problem(), Real().system, budget=2, window=8, every=3, iterations=4, patience=None,
+                         progress=False)
+    flown = res.trials[1].policy  # the receding episode's controller, in the model fitted to pi_0's trial
+    fitted = ParameterFit().fit(Pend(MODEL_A), res.trials[:1], learnable=lambda m: (m.a,))
+    np.testing.assert_allclose(float(flown.dynamics.a), float(fitted.a), rtol=1e-12)
+    p = problem()
+    plan = ddp.solve(fitted, running, terminal, p.x0, p.us0, ddp.DDP(max_iter=200), lower=p.lower, upper=p.upper,
+                     throw=False)
+    np.testing.assert_allclose(np.asarray(flown.warm_us), np.asarray(plan.us)[:8], rtol=0, atol=1e-9)
+    assert np.abs(np.asarray(flown.warm_us) - np.asarray(res.model_solution.us)[:8]).max() > 1e-3  # not pi_0's
+    crude = learn_receding(problem(), Real().system, budget=2, window=8, every=3, iterations=4, patience=None,
+                           fit=None, progress=False)  # no fit: the problem's own model, so pi_0's plan
+    np.testing.assert_array_equal(np.asarray(crude.trials[1].policy.warm_us), np.asarray(crude.model_solution.us)[:8])
+
+
 def test_an_interrupted_run_resumes_without_repeating_a_trial(tmp_path):
     broken = Real(break_at=2)
     with pytest.raises(RuntimeError, match="the rig broke"):

@@ -1,22 +1,26 @@
-"""Swing-ups on MuJoCo through dm_control, learned from crude textbook models.
+"""MuJoCo tasks (dm_control's swing-ups, Gymnasium's inverted pendulum), learned from crude textbook models.
 
 Run from the repository root (needs ``dm_control``; headless: ``MUJOCO_GL=disable`` is set here)::
 
     python benchmarks/mujoco.py                      # cartpole/swingup, seeds 0-9, every variant
     python benchmarks/mujoco.py --quick              # cartpole, seeds 0-1, learn's defaults (a smoke run)
     python benchmarks/mujoco.py --tasks pendulum acrobot --variants default mpc_fitted --seeds 0 1 2 3 4
+    python benchmarks/mujoco.py --tasks pendulum --models textbook_off_semi_implicit --variants mpc_fitted
+    python benchmarks/mujoco.py --tasks inverted_pendulum --variants default mpc_fitted --name mujoco_inverted_pendulum
 
-Writes ``<name>.json`` and ``<name>.md`` to ``--out`` (default ``benchmarks/results``, name ``mujoco``).
+Writes ``<name>.json`` and ``<name>.md`` to ``--out`` (default ``benchmarks/results``, name ``mujoco``), after
+every case. The tasks, their crude models, costs and success tests are ``jaxrl_approx.envs.MUJOCO_TASKS``.
 
-The real systems are dm_control suite tasks (MuJoCo): ``cartpole``/``swingup`` (RK4 at 0.01 s, force
-``10 u``, the pole a 0.1 kg capsule of length 1 on a 1 kg cart, hanging at the start: angle pi plus 0.01 rad
-noise), ``pendulum``/``swingup`` (Euler at 0.02 s, torque ``u``, a 1 kg ball at 0.5 m, a random start angle)
-and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of length 1,
-random start angles); ``|u| <= 1`` everywhere, angle 0 upright. Each trial re-seeds the task's
-``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed starts from the same state;
-the state is ``(qpos, qvel)``. Only the first ``horizon`` control steps are flown. dm_control's own reward
-(in [0, 1] per step) is recorded and reported as its mean over the flown steps; the learning loop minimises
-the task's cost below (``1 - cos`` of the angles, small speed and effort terms, 100 times at the end).
+The real systems are dm_control suite tasks (MuJoCo): ``cartpole``/``swingup`` (RK4 at 0.01 s, force ``10 u``, the
+pole a 0.1 kg capsule of length 1 on a 1 kg cart, hanging at the start: angle pi plus 0.01 rad noise),
+``pendulum``/``swingup`` (Euler at 0.02 s, torque ``u``, a 1 kg ball at 0.5 m, a random start angle) and
+``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of length 1, random start
+angles); ``|u| <= 1`` everywhere, angle 0 upright. Gymnasium's ``InvertedPendulum-v5`` (a balance, ``|u| <= 3``,
+flown through ``GymnasiumSystem``, a quadratic cost in the angle) is the fourth. Each trial re-seeds the task's
+``RandomState`` (``env.task.random``) before ``reset``, so every trial of a seed starts from the same state; the
+state is ``(qpos, qvel)``. Only the first ``horizon`` control steps are flown. dm_control's own reward (in [0, 1]
+per step) is recorded and reported as its mean over the flown steps; the learning loop minimises the task's cost
+below (``1 - cos`` of the angles, small speed and effort terms, 100 times at the end).
 
 The crude models are textbook equations (cart-pole: Barto, Sutton & Anderson 1983; pendulum: a point mass;
 acrobot: two uniform rods, the manipulator equations), explicit Euler at the control step, no damping, with the
@@ -27,8 +31,9 @@ second of the flight (cart-pole: also the cart within 0.25 m of the centre).
 
 Variants: ``default`` is ``learn`` with its defaults; ``mpc_fitted`` is ``learn_receding``: ``pi_0``, then a
 receding-horizon pilot (:class:`~jaxrl_approx.learning.RecedingHorizon`, iLQR windows re-planned from the
-measured state) in the model fitted to every trial so far, flown on the task's ``DmControlSystem`` through the
-trial recorder; ``mpc_crude`` is that pilot in the crude model, as a control.
+measured state, each window started from the last plan rolled out with its gains) in the model fitted to every
+trial so far, flown on the task's system through the trial recorder; ``mpc_crude`` is that pilot in the crude
+model, as a control.
 """
 
 from __future__ import annotations
@@ -41,9 +46,7 @@ import platform
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 # run as a script, this file's folder is first on the path and its name would shadow the mujoco package
@@ -53,163 +56,22 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-import equinox as eqx  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
+from jaxrl_approx.envs import MUJOCO_TASKS, SwingUp, TextbookAcrobot, TextbookCartPole, TextbookPendulum  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, learn_receding  # noqa: E402
-from jaxrl_approx.systems import DmControlSystem  # noqa: E402
 
 BUDGET = 20
-G = 9.81
 #: The receding-horizon pilot, one setting for every task: a window of WINDOW steps re-planned every EVERY
-#: steps from the measured state with MPC_ITERS iLQR iterations warm-started from the last window's shifted
-#: plan (the first window from pi_0's plan), its time-varying LQR gains in between.
+#: steps from the measured state with MPC_ITERS iLQR iterations, each window started from the last window's plan
+#: shifted and rolled out with its gains (the first window from pi_0's plan), its time-varying LQR gains in between.
 WINDOW, EVERY, MPC_ITERS = 150, 5, 10
 
-
-def _leaf():
-    return eqx.field(converter=jnp.asarray)
-
-
-class CartPole(eqx.Module):
-    """The textbook cart-pole (Barto, Sutton & Anderson 1983; Florian 2007, frictionless), state
-    ``(x, theta, x_dot, theta_dot)`` (theta 0 upright, positive towards +x as MuJoCo's hinge about +y), control
-    ``u`` (force ``gain * u``), explicit Euler at ``dt``; the four parameters are leaves."""
-
-    mc: jax.Array = _leaf()
-    mp: jax.Array = _leaf()
-    l: jax.Array = _leaf()  # noqa: E741 - the textbook's half-length
-    gain: jax.Array = _leaf()
-    dt: float = eqx.field(static=True, default=0.01)
-
-    def __call__(self, x, u, t):
-        _, th, xd, thd = x
-        total = self.mc + self.mp
-        s, c = jnp.sin(th), jnp.cos(th)
-        tmp = (self.gain * u[0] + self.mp * self.l * thd ** 2 * s) / total
-        thdd = (G * s - c * tmp) / (self.l * (4.0 / 3.0 - self.mp * c ** 2 / total))
-        xdd = tmp - self.mp * self.l * thdd * c / total
-        return x + self.dt * jnp.stack([xd, thd, xdd, thdd])
-
-
-class Pendulum(eqx.Module):
-    """The textbook pendulum, a point mass ``m`` on a massless rod ``l``, state ``(theta, theta_dot)`` (0
-    upright), torque ``gain * u``, explicit Euler at ``dt``; ``damping`` (N m s/rad) is 0 in the crude model
-    (a term it leaves out, which a fit of that leaf finds from zero); the parameters are leaves."""
-
-    m: jax.Array = _leaf()
-    l: jax.Array = _leaf()  # noqa: E741
-    gain: jax.Array = _leaf()
-    damping: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
-    dt: float = eqx.field(static=True, default=0.02)
-
-    def __call__(self, x, u, t):
-        torque = self.gain * u[0] - self.damping * x[1]
-        thdd = G / self.l * jnp.sin(x[0]) + torque / (self.m * self.l ** 2)
-        return x + self.dt * jnp.stack([x[1], thdd])
-
-
-class Acrobot(eqx.Module):
-    """The textbook acrobot: two uniform rods (masses ``m1, m2``, lengths ``l1, l2``), the shoulder free and the
-    torque ``gain * u`` at the elbow, state ``(q1, q2, q1_dot, q2_dot)`` (q1 the upper link from upright, q2 the
-    elbow's relative angle), the manipulator equations ``M(q) q'' + C(q, q') + dV/dq = (0, gain u)``, explicit Euler at
-    ``dt``, no damping; the five parameters are leaves."""
-
-    m1: jax.Array = _leaf()
-    m2: jax.Array = _leaf()
-    l1: jax.Array = _leaf()
-    l2: jax.Array = _leaf()
-    gain: jax.Array = _leaf()
-    dt: float = eqx.field(static=True, default=0.01)
-
-    def __call__(self, x, u, t):
-        q1, q2, w1, w2 = x
-        c1, c2 = 0.5 * self.l1, 0.5 * self.l2
-        i1, i2 = self.m1 * self.l1 ** 2 / 12, self.m2 * self.l2 ** 2 / 12
-        cos2, h = jnp.cos(q2), self.m2 * self.l1 * c2 * jnp.sin(q2)
-        m11 = i1 + i2 + self.m1 * c1 ** 2 + self.m2 * (self.l1 ** 2 + c2 ** 2 + 2 * self.l1 * c2 * cos2)
-        m12 = i2 + self.m2 * (c2 ** 2 + self.l1 * c2 * cos2)
-        m22 = i2 + self.m2 * c2 ** 2
-        g2 = -G * self.m2 * c2 * jnp.sin(q1 + q2)  # dV/dq (V the potential, z up)
-        g1 = -G * (self.m1 * c1 + self.m2 * self.l1) * jnp.sin(q1) + g2
-        r1 = -(-h * (2 * w1 * w2 + w2 ** 2)) - g1
-        r2 = self.gain * u[0] - h * w1 ** 2 - g2
-        det = m11 * m22 - m12 ** 2
-        qdd = jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
-        return x + self.dt * jnp.concatenate([x[2:], qdd])
-
-
-def _upright_cost(angles, speeds, u, extra=0.0):
-    return jnp.sum(1.0 - jnp.cos(angles)) + 1e-3 * jnp.sum(speeds ** 2) + 1e-2 * jnp.sum(u ** 2) + extra
-
-
-class Task(NamedTuple):
-    """One dm_control swing-up: its crude models, cost, success test and horizon."""
-
-    domain: str
-    task: str
-    dt: float
-    horizon: int
-    models: dict  # name -> the crude model
-    learnable: Callable
-    truth: str  # the real system's values of the leaves, in words
-    running: Callable
-    terminal: Callable
-    upright: Callable  # states (k, n) -> bool (k,): the success test of one step
-    test: str  # the success test, in words
-
-    @property
-    def last(self) -> int:
-        return int(round(1.0 / self.dt))  # the steps of the last second
-
-
-def _cartpole_running(x, u, t):
-    return _upright_cost(x[1:2], x[2:], u, 0.1 * x[0] ** 2)
-
-
-def _cartpole_terminal(x):
-    return 100.0 * ((1.0 - jnp.cos(x[1])) + 0.1 * x[0] ** 2 + 0.01 * (x[2] ** 2 + x[3] ** 2))
-
-
-def _pendulum_running(x, u, t):
-    return _upright_cost(x[:1], x[1:], u)
-
-
-def _pendulum_terminal(x):
-    return 100.0 * ((1.0 - jnp.cos(x[0])) + 0.01 * x[1] ** 2)
-
-
-def _acrobot_running(x, u, t):
-    return _upright_cost(jnp.stack([x[0], x[0] + x[1]]), x[2:], u)
-
-
-def _acrobot_terminal(x):
-    return 100.0 * ((1.0 - jnp.cos(x[0])) + (1.0 - jnp.cos(x[0] + x[1])) + 0.01 * (x[2] ** 2 + x[3] ** 2))
-
-
-TASKS = {
-    "cartpole": Task(
-        "cartpole", "swingup", 0.01, 400, {"textbook_off": CartPole(1.25, 0.07, 0.6, 10.0),
-                                           "textbook_off_other_way": CartPole(0.75, 0.13, 0.4, 10.0)},
-        lambda m: (m.mc, m.mp, m.l, m.gain),
-        "cart 1 kg, pole 0.1 kg with its centre of mass at 0.5 m (a capsule 1.09 m long with its caps), gain 10",
-        _cartpole_running, _cartpole_terminal,
-        lambda xs: (np.cos(xs[:, 1]) > 0.95) & (np.abs(xs[:, 0]) < 0.25),
-        "cos theta > 0.95 and |x| < 0.25 m"),
-    "pendulum": Task(
-        "pendulum", "swingup", 0.02, 400, {"textbook_off": Pendulum(1.25, 0.4, 1.0, dt=0.02)},
-        lambda m: (m.m, m.l, m.gain, m.damping), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
-        _pendulum_running, _pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
-    "acrobot": Task(
-        "acrobot", "swingup", 0.01, 500, {"textbook_off": Acrobot(1.25, 0.75, 1.2, 0.8, 2.0)},
-        lambda m: (m.m1, m.m2, m.l1, m.l2, m.gain),
-        "two 1 kg capsules 1 m long (radius 0.05), gain 2, joint damping 0.05",
-        _acrobot_running, _acrobot_terminal,
-        lambda xs: (np.cos(xs[:, 0]) > 0.95) & (np.cos(xs[:, 0] + xs[:, 1]) > 0.95),
-        "cos q1 > 0.95 and cos(q1 + q2) > 0.95 (both links upright)"),
-}
+#: The tasks, their crude models, costs and success tests: the library's (jaxrl_approx.envs).
+Task = SwingUp
+TASKS = MUJOCO_TASKS
+CartPole, Pendulum, Acrobot = TextbookCartPole, TextbookPendulum, TextbookAcrobot
 LOWER, UPPER = np.array([-1.0]), np.array([1.0])
 
 
@@ -248,26 +110,23 @@ def start_state(task: Task, seed: int) -> np.ndarray:
 
 
 def problem(task: Task, seed: int, model: str) -> ja.ControlProblem:
-    return ja.ControlProblem(task.models[model], task.running, task.terminal, jnp.asarray(start_state(task, seed)),
-                             jnp.zeros((task.horizon, 1)), jnp.asarray(LOWER), jnp.asarray(UPPER),
-                             learnable=task.learnable)
+    return task.problem(seed, model)
 
 
 def success(task: Task, trial) -> bool:
     """The task's test at every step of the last second of a flight that flew its whole horizon."""
-    if trial.done_at is not None and trial.done_at < task.horizon:
-        return False
-    return bool(np.all(task.upright(np.asarray(trial.xs)[-task.last:])))
+    return task.success(trial)
 
 
 def mean_reward(trial) -> float:
     r = getattr(trial, "rewards", None)
-    return float(np.mean(r)) if r is not None and len(r) else float("nan")
+    r = None if r is None else np.asarray(r, dtype=float)
+    return float(np.nanmean(r)) if r is not None and np.any(np.isfinite(r)) else float("nan")  # the flown steps
 
 
 def run_case(task: Task, seed: int, model: str, variant: str) -> dict:
     t0 = time.perf_counter()
-    res = ja.learn(problem(task, seed, model), dm_control_system(task, seed), budget=BUDGET, progress=False,
+    res = ja.learn(problem(task, seed, model), task.system(seed), budget=BUDGET, progress=False,
                    solver=BiasCorrectedDDP())
     seconds = time.perf_counter() - t0
     best = next(t for t in res.trials if t.policy is res.policy)
@@ -278,7 +137,7 @@ def run_case(task: Task, seed: int, model: str, variant: str) -> dict:
             "pi0_cost": res.pi0_cost, "cost": res.cost, "pi0_reward": mean_reward(res.trials[0]),
             "reward": mean_reward(best), "episodes": res.trials_used, "stop": res.stop_reason,
             "plan_cost": float(res.model_solution.cost), "seconds": seconds,
-            "seconds_per_episode": seconds / res.trials_used, **_saturation(res.model_solution),
+            "seconds_per_episode": seconds / res.trials_used, **_saturation(res.model_solution, task.bound),
             "costs": [round(float(t.cost), 3) for t in res.trials], "labels": [t.label for t in res.trials]}
 
 
@@ -301,7 +160,7 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
     so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success or the budget."""
     t0 = time.perf_counter()
     p = problem(task, seed, model)
-    system = DmControlSystem(f"{task.domain}/{task.task}", task.horizon, seed=seed)
+    system = task.system(seed)
     fitted = variant == "mpc_fitted"
     # in the crude model every pilot episode of a seed is the same flight (deterministic physics): fly it once
     res = learn_receding(p, system, budget=BUDGET if fitted else 2, window=WINDOW, every=EVERY, iterations=MPC_ITERS,
@@ -325,11 +184,11 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
             "costs": [round(c, 3) for c in costs], "labels": [t.label for t in flights]}
 
 
-def _saturation(plan) -> dict:
+def _saturation(plan, bound: float = 1.0) -> dict:
     """How much of pi_0's plan rides the box, and on how many steps its feedback gains are zero (the box QP
     zeroes the gain rows of clamped controls: there the flight has no feedback at all)."""
     us, K = np.asarray(plan.us), np.asarray(plan.K)
-    return {"pi0_saturated": float(np.mean(np.any((us <= LOWER + 1e-6) | (us >= UPPER - 1e-6), axis=1))),
+    return {"pi0_saturated": float(np.mean(np.any(np.abs(us) >= bound - 1e-6, axis=1))),
             "pi0_zero_gains": float(np.mean(np.all(np.abs(K) < 1e-12, axis=(1, 2))))}
 
 
@@ -357,10 +216,10 @@ def summary(rows) -> list[dict]:
 def markdown(out: dict) -> str:
     tasks = "; ".join(f"{k}/{t.task} ({t.horizon} steps of {t.dt} s, success: {t.test} over the last {t.last} "
                       f"steps; truth {t.truth})" for k, t in TASKS.items() if k in out["tasks"])
-    lines = ["# Swing-ups on MuJoCo (dm_control) from a crude textbook model", "",
+    lines = ["# MuJoCo tasks (dm_control swing-ups, Gymnasium's inverted pendulum) from a crude textbook model", "",
              f"Generated by `benchmarks/mujoco.py` on {out['date']} (commit `{out['commit']}`, jax {out['jax']}, "
              f"float64, 2 shared CPU cores under load); runtime {out['seconds']:.0f} s; budget {BUDGET} episodes. "
-             f"Tasks: {tasks}. Reward: dm_control's mean per-step reward (in [0, 1]) over the flown steps of the "
+             f"Tasks: {tasks}. Reward: the environment's mean per-step reward (in [0, 1]) over the flown steps of the "
              "kept flight (`default`: the incumbent; the pilots: the first success, else the last flight). "
              "Seconds per episode: wall time of a case (model solves and trials, the first case's compiles "
              "included) over its episodes.", "",
@@ -409,17 +268,23 @@ def main(argv=None) -> None:
                           f"{row['cost']:.1f} reward {row['pi0_reward']:.3f} -> {row['reward']:.3f} in "
                           f"{row['episodes']} ({row['seconds']:.0f} s) {row['labels']} {row['costs']}", flush=True)
                     rows.append(row)
+                    out = write(args, tasks, variants, rows, time.perf_counter() - t0)  # after every case
+    print(markdown(out))
+
+
+def write(args, tasks, variants, rows, seconds) -> dict:
+    """Write the results so far (``<name>.json`` and ``<name>.md``): a run cut short keeps its finished cases."""
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     out = {"benchmark": "mujoco", "date": datetime.date.today().isoformat(), "commit": commit,
            "jax": jax.__version__, "python": platform.python_version(), "budget": BUDGET, "tasks": tasks,
            "window": WINDOW, "every": EVERY, "mpc_iterations": MPC_ITERS,
            "models": {k: {m: repr(v) for m, v in TASKS[k].models.items()} for k in tasks},
-           "variants": {v: VARIANTS[v] for v in variants}, "seconds": time.perf_counter() - t0,
+           "variants": {v: VARIANTS[v] for v in variants}, "seconds": seconds,
            "summary": summary(rows), "rows": rows}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.name}.json").write_text(json.dumps(out, indent=2) + "\n")
     (args.out / f"{args.name}.md").write_text(markdown(out))
-    print(markdown(out))
+    return out
 
 
 if __name__ == "__main__":

@@ -4,20 +4,22 @@ r"""Receding-horizon re-planning in a fitted model, flown on the real system fro
 ([`AbstractEpisodeController`][jaxrl_approx.systems.AbstractEpisodeController]) that a sequential system flies step by
 step: every ``every`` steps it solves a ``window``-step iLQR problem in its model from the MEASURED state
 (``iterations`` iterations, the problem's box, warm-started from the last window's plan shifted by the
-steps flown since, the first window from ``warm_us``), and between re-plans it flies that plan with its
-time-varying LQR gains, clipped to the box. Every window has the same length and ends with the
-problem's terminal cost, also near the end of the horizon (the plan then reaches past ``H``; one
-window shape, one compile). The costs and the model see the window's own step index (0 to
+steps flown since and rolled out with that plan's gains, the first window from ``warm_us``), and between
+re-plans it flies that plan with its time-varying LQR gains, clipped to the box. Every window has the
+same length and ends with the problem's terminal cost, also near the end of the horizon (the plan then
+reaches past ``H``; one window shape, one compile). The costs and the model see the window's own step index (0 to
 ``window - 1``): use time-invariant costs and dynamics. A window solve with a non-finite plan keeps
 flying the previous window's plan (its count is ``Outcome.info["controller"]["kept"]``).
 
-[`learn_receding`][jaxrl_approx.learning.learn_receding] is the learning loop around it with the one trial counter
-([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]): fly ``pi_0`` (the model plan), then repeatedly fit the model's
-learnable leaves to every trial so far ([`ParameterFit`][jaxrl_approx.learning.ParameterFit]) and fly one
-receding-horizon episode in the fitted model (trial label ``"receding"``), until the budget, ``patience``
+:func:`learn_receding` is the learning loop around it with the one trial counter
+(:class:`~jaxrl_approx.TrialRecorder`): fly ``pi_0`` (the model plan), then repeatedly fit the model's
+learnable leaves to every trial so far (:class:`~jaxrl_approx.learning.ParameterFit`) and fly one
+receding-horizon episode in the fitted model (trial label ``"receding"``; its first window warm-started from
+the whole-horizon plan in that fitted model, made as ``pi_0``'s plan is), until the budget, ``patience``
 episodes without a lower real cost, or a trial that passes ``success(trial)``. On dm_control's cartpole
 swing-up from a textbook model 20-30 % off this swings up on every seed measured where ``learn``'s
-defaults mostly do not (``benchmarks/README.md``, MuJoCo section).
+defaults mostly do not, and on most seeds of the torque-limited pendulum's (``benchmarks/README.md``,
+MuJoCo section).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, check_int
+from ..core import ControlProblem, Policy, check_int
 from ..core._files import fingerprint
 from ..systems import AbstractEpisodeController, BlackBoxSystem, RunDirectoryError, Trial, TrialRecorder
 from ._corrections import ParameterFit
@@ -118,17 +120,26 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
     def start(self, x0) -> EpisodeState:
         return EpisodeState()
 
-    def _initial(self, state: EpisodeState, t: int) -> jnp.ndarray:
-        """The window's initial controls: the plan in use shifted by the steps flown since it was made."""
+    def _initial(self, state: EpisodeState, t: int, n: int) -> Policy:
+        """The window's initial guess: the plan in use shifted by the steps flown since it was made, as a
+        :class:`~jaxrl_approx.Policy` (its controls, states and gains; the last step repeated past its end), whose
+        closed-loop rollout from the measured state starts the solve. Its open-loop controls alone would start from
+        a rollout that diverges from the plan where the plan is unstable (a pendulum held upright falls within the
+        window), and the solve would start outside the basin of the plan it came from. The first window starts from
+        ``warm_us`` open loop (zero gains: one guess type, one compile)."""
         if state.plan is None:
-            return self.warm_us
-        idx = np.minimum(np.arange(self.window) + (t - state.k0), self.window - 1)
-        return jnp.asarray(state.plan.us[idx])
+            return Policy.open_loop(self.warm_us, jnp.zeros((self.window + 1, n), self.warm_us.dtype))
+        shift = t - state.k0
+        iu = np.minimum(np.arange(self.window) + shift, self.window - 1)
+        ix = np.minimum(np.arange(self.window + 1) + shift, self.window)
+        p = state.plan
+        return Policy(us=jnp.asarray(p.us[iu]), xs=jnp.asarray(p.xs[ix]), K=jnp.asarray(p.K[iu]))
 
     def replan(self, state: EpisodeState, x, t: int) -> EpisodeState:
         """``state`` with the window solved from ``x`` at step ``t`` (a non-finite plan keeps the old one)."""
         lo, hi = (None if b is None else _rows(b, t, self.window, self.horizon) for b in (self.lower, self.upper))
-        sol = ddp.solve(self.dynamics, self.running_cost, self.terminal_cost, jnp.asarray(x), self._initial(state, t),
+        guess = self._initial(state, t, np.shape(x)[0])
+        sol = ddp.solve(self.dynamics, self.running_cost, self.terminal_cost, jnp.asarray(x), guess,
                         ddp.ILQR(max_iter=self.iterations), lower=lo, upper=hi, throw=False)
         plan = _Plan(np.asarray(sol.us), np.asarray(sol.xs), np.asarray(sol.K))
         solves = state.solves + 1
@@ -212,6 +223,17 @@ def _check_setup(recorder: TrialRecorder, setup: str, resume: bool) -> None:
     recorder.directory.save_state({"setup": setup})
 
 
+def _plan_in(problem: ControlProblem, model, fallback) -> np.ndarray:
+    """The controls of the whole-horizon plan in ``model`` (``pi_0``'s solver), the episode's first window's warm
+    start: a plan in the model the pilot flies, not in the crude one; ``fallback`` where it is not finite."""
+    try:
+        fitted = eqx.tree_at(lambda p: p.dynamics, problem, model)
+        us = np.asarray(plan_in_model(fitted, solver=ddp.DDP(max_iter=200)).us)
+    except LearningError:
+        return fallback
+    return us if np.all(np.isfinite(us)) else fallback
+
+
 def _episodes(problem, recorder, plan, fit, settings: dict, patience, success) -> str:
     """Fly ``pi_0``'s successors until a stop rule holds; the stop reason."""
     best, since, model = recorder.trials[0].cost, 0, problem.dynamics
@@ -222,9 +244,11 @@ def _episodes(problem, recorder, plan, fit, settings: dict, patience, success) -
             return "budget"
         if patience is not None and since >= patience:
             return "converged"
+        warm = plan.us
         if fit is not None:
             model = fit.fit(problem.dynamics, recorder.trials, learnable=problem.learnable)
-        controller = RecedingHorizon(problem, model, warm_us=plan.us, **settings)
+            warm = _plan_in(problem, model, plan.us)
+        controller = RecedingHorizon(problem, model, warm_us=warm, **settings)
         (trial,) = recorder.run([controller], iteration=len(recorder.trials), label="receding")
         since = 0 if trial.cost < best else since + 1
         best = min(best, trial.cost)

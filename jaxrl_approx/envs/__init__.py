@@ -1,17 +1,22 @@
 """Models, problems and real systems users start from (optional extras).
 
-- :class:`MjxModel`: an approximate model from the user's own MJCF XML, stepped by MuJoCo's JAX port
-  (MJX), its learnable fields fitted by the learning loop (``pip install 'jaxrl_approx[mujoco]'``);
-  :func:`mjx_oracle`: DDP in the true XML's MJX model, and :func:`time_solve`: a solve's compile time and
-  microseconds per knot and iteration (for benchmarks). MuJoCo is imported when a model is built.
-- :class:`Lander`: Gymnasium's ``LunarLanderContinuous-v3`` (Box2D), with its crash test :func:`hull_touches`,
-  :func:`lander_learnable`, the environment that names why an episode ended (:func:`make_lander_env`,
-  :class:`LanderEvents`) and :func:`lander_system`;
-- :class:`Pendulum`: Gymnasium's ``Pendulum-v1``, and :func:`pendulum_system`;
-- :data:`SWINGUPS`: dm_control's ``cartpole``, ``pendulum`` and ``acrobot`` swing-ups as :class:`SwingUp`
-  problems (crude textbook models :class:`TextbookCartPole`, :class:`TextbookPendulum`,
-  :class:`TextbookAcrobot`, 20-30 % off; the task's cost; its success test; its ``DmControlSystem``), and
-  :data:`MUJOCO_TASKS`: those and Gymnasium's ``InvertedPendulum-v5`` balance (:data:`INVERTED_PENDULUM`).
+- [`MjxModel`][jaxrl_approx.envs.MjxModel]: an approximate model from the user's own MJCF XML, stepped by MuJoCo's JAX
+  port (MJX), its learnable fields fitted by the learning loop (``pip install 'jaxrl_approx[mujoco]'``);
+  [`mjx_oracle`][jaxrl_approx.envs.mjx_oracle]: DDP in the true XML's MJX model, and
+  [`time_solve`][jaxrl_approx.envs.time_solve]: a solve's compile time and microseconds per knot and iteration (for
+  benchmarks). MuJoCo is imported when a model is built.
+- [`Lander`][jaxrl_approx.envs.Lander]: Gymnasium's ``LunarLanderContinuous-v3`` (Box2D), with its crash test
+  [`hull_touches`][jaxrl_approx.envs.hull_touches], [`lander_learnable`][jaxrl_approx.envs.lander_learnable], the
+  environment that names why an episode ended ([`make_lander_env`][jaxrl_approx.envs.make_lander_env], ``LanderEvents``)
+  and [`lander_system`][jaxrl_approx.envs.lander_system];
+- [`Pendulum`][jaxrl_approx.envs.Pendulum]: Gymnasium's ``Pendulum-v1``, and
+    [`pendulum_system`][jaxrl_approx.envs.pendulum_system];
+- ``SWINGUPS``: dm_control's ``cartpole``, ``pendulum`` and ``acrobot`` swing-ups as
+  [`SwingUp`][jaxrl_approx.envs.SwingUp] problems (crude textbook models
+  [`TextbookCartPole`][jaxrl_approx.envs.TextbookCartPole], [`TextbookPendulum`][jaxrl_approx.envs.TextbookPendulum],
+  [`TextbookAcrobot`][jaxrl_approx.envs.TextbookAcrobot], 20-30 % off; the task's cost; its success test; its
+  ``DmControlSystem``), and ``MUJOCO_TASKS``: those and Gymnasium's ``InvertedPendulum-v5`` balance
+  ([`INVERTED_PENDULUM`][jaxrl_approx.envs.INVERTED_PENDULUM]).
 
 Gymnasium and Box2D are optional (``pip install -e '.[box2d]'``) and imported only when an environment is made.
 """

@@ -1,7 +1,7 @@
 """dm_control's swing-ups as problems: crude textbook models, the task's cost and its success test.
 
 The real systems are dm_control suite tasks (MuJoCo), flown through
-:class:`~jaxrl_approx.systems.DmControlSystem`: ``cartpole``/``swingup`` (RK4 at 0.01 s, force ``10 u``, the
+[`DmControlSystem`][jaxrl_approx.systems.DmControlSystem]: ``cartpole``/``swingup`` (RK4 at 0.01 s, force ``10 u``, the
 pole a 0.1 kg capsule of length 1 on a 1 kg cart, hanging at the start), ``pendulum``/``swingup`` (MuJoCo's
 semi-implicit Euler at 0.02 s, torque ``u`` against a gravity moment of up to 4.9 N m, a 1 kg ball at 0.5 m, a
 random start angle) and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of
@@ -9,7 +9,7 @@ length 1, random start angles); ``|u| <= 1`` everywhere, angle 0 upright, the st
 
 The crude models are what a user writes from a textbook (cart-pole: Barto, Sutton & Anderson 1983; pendulum: a
 point mass; acrobot: two uniform rods, the manipulator equations), explicit Euler at the control step, no
-damping, their masses and lengths 20-30 % off (:data:`SWINGUPS`), every parameter a leaf marked ``learnable``.
+damping, their masses and lengths 20-30 % off (``SWINGUPS``), every parameter a leaf marked ``learnable``.
 The cost is ``1 - cos`` of the angles with small speed and effort terms (cart-pole: also the cart's position),
 100 times at the end; a flight succeeds when the task's upright test holds at every step of its last second.
 
@@ -196,8 +196,8 @@ class SwingUp(NamedTuple):
 
     def system(self, seed: int, horizon: int | None = None, **kwargs):
         """The task's real system, every trial reset with ``seed``: a
-        :class:`~jaxrl_approx.systems.DmControlSystem`, or for a Gymnasium task a
-        :class:`~jaxrl_approx.GymnasiumSystem` whose state is the simulator's ``(qpos, qvel)``."""
+        [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem], or for a Gymnasium task a
+        [`GymnasiumSystem`][jaxrl_approx.systems.GymnasiumSystem] whose state is the simulator's ``(qpos, qvel)``."""
         horizon = self.horizon if horizon is None else horizon
         if self.engine == "gymnasium":
             from ..systems import GymnasiumSystem
@@ -221,8 +221,8 @@ class SwingUp(NamedTuple):
         return self.system(seed).start_state()
 
     def problem(self, seed: int, model: str = "textbook_off") -> ControlProblem:
-        """The :class:`~jaxrl_approx.ControlProblem` in the crude model ``model`` from seed ``seed``'s start, zero
-        initial controls, the box ``|u| <= bound`` and every parameter learnable."""
+        """The [`ControlProblem`][jaxrl_approx.core.ControlProblem] in the crude model ``model`` from seed ``seed``'s
+        start, zero initial controls, the box ``|u| <= bound`` and every parameter learnable."""
         if model not in self.models:
             raise ValueError(f"model={model!r} is not one of {self.name}'s crude models; pick one of "
                              f"{sorted(self.models)}.")

@@ -11,9 +11,9 @@ reaches past ``H``; one window shape, one compile). The costs and the model see 
 ``window - 1``): use time-invariant costs and dynamics. A window solve with a non-finite plan keeps
 flying the previous window's plan (its count is ``Outcome.info["controller"]["kept"]``).
 
-:func:`learn_receding` is the learning loop around it with the one trial counter
-(:class:`~jaxrl_approx.TrialRecorder`): fly ``pi_0`` (the model plan), then repeatedly fit the model's
-learnable leaves to every trial so far (:class:`~jaxrl_approx.learning.ParameterFit`) and fly one
+[`learn_receding`][jaxrl_approx.learning.learn_receding] is the learning loop around it with the one trial counter
+([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]): fly ``pi_0`` (the model plan), then repeatedly fit the model's
+learnable leaves to every trial so far ([`ParameterFit`][jaxrl_approx.learning.ParameterFit]) and fly one
 receding-horizon episode in the fitted model (trial label ``"receding"``; its first window warm-started from
 the whole-horizon plan in that fitted model, made as ``pi_0``'s plan is), until the budget, ``patience``
 episodes without a lower real cost, or a trial that passes ``success(trial)``. On dm_control's cartpole
@@ -122,9 +122,9 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
 
     def _initial(self, state: EpisodeState, t: int, n: int) -> Policy:
         """The window's initial guess: the plan in use shifted by the steps flown since it was made, as a
-        :class:`~jaxrl_approx.Policy` (its controls, states and gains; the last step repeated past its end), whose
-        closed-loop rollout from the measured state starts the solve. Its open-loop controls alone would start from
-        a rollout that diverges from the plan where the plan is unstable (a pendulum held upright falls within the
+        [`Policy`][jaxrl_approx.core.Policy] (its controls, states and gains; the last step repeated past its end),
+        whose closed-loop rollout from the measured state starts the solve. Its open-loop controls alone would start
+        from a rollout that diverges from the plan where the plan is unstable (a pendulum held upright falls within the
         window), and the solve would start outside the basin of the plan it came from. The first window starts from
         ``warm_us`` open loop (zero gains: one guess type, one compile)."""
         if state.plan is None:

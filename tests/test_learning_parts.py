@@ -32,6 +32,11 @@ from jaxrl_approx.learning import (
 )
 from jaxrl_approx.systems import JaxSystem, RunDirectory, RunDirectoryError, TrialRecorder
 
+# These tests call the older forms on purpose and check their warnings with pytest.warns; a call that gives
+# several old keywords warns once for each, and the ones a test does not match must not become the suite's
+# errors (pyproject.toml) here.
+pytestmark = pytest.mark.filterwarnings(r"ignore:.* is deprecated; use .*:DeprecationWarning")
+
 H = 20
 A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
 B = jnp.array([[0.005], [0.1]])

@@ -56,8 +56,9 @@ def system(say=None, pause=0.0):
     return ja.BlackBoxSystem(reset, step, H)
 
 def run(run_dir, resume, real=None):
-    return ja.learn(model, real or system(), running, terminal, jnp.zeros(1), jnp.zeros((H, 1)), budget=10,
-                    min_improvement=0.0, patience=1000, alphas=(1.0, 0.5), progress=False, run_dir=run_dir,
+    problem = ja.ControlProblem(model, running, terminal, jnp.zeros(1), jnp.zeros((H, 1)))
+    solver = ja.learning.BiasCorrectedDDP.from_options(min_improvement=0.0, patience=1000, alphas=(1.0, 0.5))
+    return ja.learn(problem, real or system(), solver=solver, budget=10, progress=False, run_dir=run_dir,
                     resume=resume)
 """
 

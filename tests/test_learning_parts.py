@@ -217,3 +217,30 @@ def test_a_state_of_an_earlier_version_is_refused_naming_the_fix(tmp_path):
     with pytest.raises(RunDirectoryError, match="earlier version.*format 1.*finish that run with the version that "
                                                 "started it, or start a new run in another folder"):
         ja.learn(PROBLEM, JaxSystem(real, jnp.zeros(2), H), budget=3, progress=False, run_dir=tmp_path, resume=True)
+
+
+def test_a_candidate_flown_before_the_evaluation_grew_is_flown_again_on_more_trials():
+    """On a system that cannot be seeded one trial per candidate decides nothing (the Welch test needs two of
+    each): the first search fails, the incumbent's evaluation grows to two trials, and the next search must fly
+    its candidates again on two trials each rather than skip them as already flown (which left the run at
+    pi_0's cost until the budget ran out)."""
+    H = 20
+    state = {}
+
+    def reset():
+        state["x"] = np.zeros(1)
+        return state["x"]
+
+    def step(u):
+        state["x"] = state["x"] + 0.1 * np.asarray(u) + 0.05
+        return state["x"]
+
+    problem = ja.ControlProblem(lambda x, u, t: x + 0.1 * u, lambda x, u, t: (x[0] - 1) ** 2 + 0.1 * u @ u,
+                                lambda x: 10 * (x[0] - 1) ** 2, jnp.zeros(1), jnp.zeros((H, 1)))
+    solver = NoiseAware(repeats=4, start=1).apply(BiasCorrectedDDP())
+    res = ja.learn(problem, ja.BlackBoxSystem(reset, step, H), solver=solver, budget=16, progress=False)
+    searched = [t for t in res.trials if t.label == "line_search"]
+    first = {t.alpha for t in searched if t.iteration == 1}
+    again = [t for t in searched if t.iteration == 2]
+    assert first and {t.alpha for t in again} & first, "the candidates of the failed search were not flown again"
+    assert res.cost < 0.9 * res.pi0_cost  # measured: 0.84 of pi_0's cost

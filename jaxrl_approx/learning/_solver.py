@@ -321,7 +321,7 @@ class BiasCorrectedDDP(eqx.Module):
             return state._replace(result="converged")  # the corrected model predicts less than epsilon to gain
         iteration = state.iteration + 1
         safeguard = self.search.safeguard
-        flown = [t.policy for t in recorder.trials[incumbent.index + 1:]]
+        flown = self._flown_around(recorder, incumbent, count)
         candidates, policies = safeguard.unflown(
             found.candidates, [found.direction.policy(traj, a) for a in found.candidates], flown)
         room = max(0, (recorder.remaining - reserve) // count)
@@ -353,6 +353,15 @@ class BiasCorrectedDDP(eqx.Module):
         result = "converged" if self.stop.stalled(new.stalled) else None
         result = "line_search_failed" if result is None and safeguard.gave_up(new.search.failures) else result
         return new._replace(iteration=iteration, history=state.history + (row,), trials=recorder.used, result=result)
+
+    def _flown_around(self, recorder: TrialRecorder, incumbent: Trial, count: int) -> list:
+        """The policies flown since ``incumbent``, each on at least ``count`` trials (as many as the incumbent's
+        evaluation): they are not flown again. One flown on fewer trials (before the evaluation grew) is flown
+        again, on more."""
+        later = recorder.trials[incumbent.index + 1:]
+        if count <= 1:
+            return [t.policy for t in later]
+        return [t.policy for t in later if len(self.evaluation.group(recorder.trials, t.index)) >= count]
 
     def _update(self, recorder: TrialRecorder, state: LearnState, cost: float, accepted: list, flown: list,
                 sequential: bool) -> LearnState:
@@ -410,7 +419,7 @@ class BiasCorrectedDDP(eqx.Module):
                 sol = other
         if sol is None:
             return state, False
-        flown = [t.policy for t in recorder.trials[incumbent.index + 1:]]
+        flown = self._flown_around(recorder, incumbent, len(group))
         _, policies = self.search.safeguard.unflown([1.0], [sol.policy], flown)
         if not policies:
             return state, False
@@ -458,7 +467,7 @@ class BiasCorrectedDDP(eqx.Module):
         group = ev.group(recorder.trials, state.incumbent)
         incumbent = group[0]
         policy = self.hooks.probe.policy(problem, incumbent)
-        flown = [t.policy for t in recorder.trials[incumbent.index + 1:]] + [incumbent.policy]
+        flown = self._flown_around(recorder, incumbent, len(group)) + [incumbent.policy]
         _, policies = self.search.safeguard.unflown([1.0], [] if policy is None else [policy], flown)
         if not policies:
             return state

@@ -227,8 +227,7 @@ def _plan_in(problem: ControlProblem, model, fallback) -> np.ndarray:
     """The controls of the whole-horizon plan in ``model`` (``pi_0``'s solver), the episode's first window's warm
     start: a plan in the model the pilot flies, not in the crude one; ``fallback`` where it is not finite."""
     try:
-        fitted = eqx.tree_at(lambda p: p.dynamics, problem, model)
-        us = np.asarray(plan_in_model(fitted, solver=ddp.DDP(max_iter=200)).us)
+        us = np.asarray(plan_in_model(problem.with_dynamics(model), solver=ddp.DDP(max_iter=200)).us)
     except LearningError:
         return fallback
     return us if np.all(np.isfinite(us)) else fallback

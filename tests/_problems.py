@@ -21,3 +21,22 @@ def planar_craft(horizon):
         return 10.0 * (jnp.sum((x[:2] - ref[horizon]) ** 2) + jnp.sum(x[3:5] ** 2))
 
     return f, running, terminal
+
+
+# A double integrator driven to GOAL: the crude model of the learning-solver tests (each test file has its own
+# real system around it).
+DI_A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
+DI_B = jnp.array([[0.005], [0.1]])
+DI_GOAL = jnp.array([1.0, 0.0])
+
+
+def di_model(x, u, t):
+    return DI_A @ x + DI_B @ u
+
+
+def di_running(x, u, t):
+    return (x - DI_GOAL) @ (x - DI_GOAL) + 0.1 * u @ u
+
+
+def di_terminal(x):
+    return 10.0 * (x - DI_GOAL) @ (x - DI_GOAL)

@@ -4,6 +4,11 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _problems import DI_A as A
+from _problems import DI_B as B
+from _problems import di_model as model
+from _problems import di_running as running
+from _problems import di_terminal as terminal
 
 import jaxrl_approx as ja
 from jaxrl_approx import ddp
@@ -24,25 +29,10 @@ from jaxrl_approx.learning import (
 from jaxrl_approx.systems import JaxSystem, RunDirectoryError, TextProgressMeter, TrialRecorder
 
 H = 30
-A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
-B = jnp.array([[0.005], [0.1]])
-GOAL = jnp.array([1.0, 0.0])
-
-
-def model(x, u, t):
-    return A @ x + B @ u
 
 
 def real(x, u, t):
     return A @ x + B @ u + jnp.array([0.05, -0.3])
-
-
-def running(x, u, t):
-    return (x - GOAL) @ (x - GOAL) + 0.1 * u @ u
-
-
-def terminal(x):
-    return 10.0 * (x - GOAL) @ (x - GOAL)
 
 
 PROBLEM = ja.ControlProblem(model, running, terminal, jnp.zeros(2), jnp.zeros((H, 1)))

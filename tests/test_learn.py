@@ -169,13 +169,15 @@ def test_black_box_and_jax_system_reach_the_same_policy():
 
     box = BlackBoxSystem(reset, step, H)
     assert not box.parallel
-    res_box = learn(LQ, box, budget=6, progress=False)
+    # the black box flies pi_0 twice (NoiseCheck: it finds the box deterministic), then as the JaxSystem does
+    res_box = learn(LQ, box, budget=7, progress=False)
     res_jax = learn(LQ, JaxSystem(real, X0, H), budget=6, progress=False,
                     solver=BiasCorrectedDDP.from_options(line_search="sequential"))
     np.testing.assert_allclose(res_box.cost, res_jax.cost, rtol=1e-9)
-    np.testing.assert_array_equal([t.alpha for t in res_box.trials], [t.alpha for t in res_jax.trials])
+    assert [t.label for t in res_box.trials[:2]] == ["pi0", "pi0"] and res_box.trials[1].cost == res_box.trials[0].cost
+    np.testing.assert_array_equal([t.alpha for t in res_box.trials[1:]], [t.alpha for t in res_jax.trials])
     # sequential search spends one trial per accepted step here
-    assert res_box.trials_used < 6
+    assert res_box.trials_used < 7
 
 
 def test_bad_arguments_are_named():

@@ -27,13 +27,13 @@ from jaxrl_approx.learning import (
     LineSearch,
     Model,
     NoiseAware,
+    NoiseCheck,
     PairedComparison,
     Plan,
     RepeatedTrials,
     Replan,
     Safeguard,
     SequentialSearch,
-    SingleTrial,
 )
 from jaxrl_approx.systems import JaxSystem, RunDirectory, RunDirectoryError, TrialRecorder
 
@@ -105,7 +105,8 @@ def test_a_part_is_switched_off_with_none_only():
 
 def test_the_defaults_are_the_parts_defaults_and_the_flat_options_map_onto_them():
     solver = BiasCorrectedDDP()
-    assert isinstance(solver.evaluation, SingleTrial) and solver.acceptance == Improvement()
+    assert solver.evaluation == NoiseCheck() and solver.acceptance == Improvement()
+    assert solver.evaluation.noisy == RepeatedTrials() and solver.evaluation.acceptance == PairedComparison()
     assert solver.descent.method == solver.plan.solver == ddp.DDP(max_iter=200)
     flat = BiasCorrectedDDP.from_options(method="ilqr", alphas=(1.0, 0.25), screen_in_model=False, patience=5)
     assert flat.plan.solver == flat.descent.method and not flat.plan.solver.second_order
@@ -227,7 +228,9 @@ def test_a_candidate_flown_before_the_evaluation_grew_is_flown_again_on_more_tri
 
     problem = ja.ControlProblem(lambda x, u, t: x + 0.1 * u, lambda x, u, t: (x[0] - 1) ** 2 + 0.1 * u @ u,
                                 lambda x: 10 * (x[0] - 1) ** 2, jnp.zeros(1), jnp.zeros((H, 1)))
-    solver = NoiseAware(repeats=4, start=1).apply(BiasCorrectedDDP())
+    # without the replay's pairing (which would decide on one trial each here: the push is the same every step)
+    solver = BiasCorrectedDDP(evaluation=RepeatedTrials(repeats=4, start=1, replay=False),
+                              acceptance=PairedComparison())
     res = ja.learn(problem, ja.BlackBoxSystem(reset, step, H), solver=solver, budget=16, progress=False)
     searched = [t for t in res.trials if t.label == "line_search"]
     first = {t.alpha for t in searched if t.iteration == 1}

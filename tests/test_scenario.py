@@ -6,8 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrl_approx import trajectory_cost
-from jaxrl_approx import rollout
+from jaxrl_approx import rollout, trajectory_cost
 from jaxrl_approx.craft import Scenario, ScenarioError, default_config
 
 

@@ -16,6 +16,7 @@ from ._learn import real_cost_function as real_cost_function
 from ._learn import restore_state as restore_state
 from ._learn import save_state as save_state
 from ._noise import NoiseAware as NoiseAware
+from ._noise import NoiseCheck as NoiseCheck
 from ._noise import PairedComparison as PairedComparison
 from ._noise import RepeatedTrials as RepeatedTrials
 from ._noise import TrialAverage as TrialAverage
@@ -37,6 +38,7 @@ from ._parts import ParallelSearch as ParallelSearch
 from ._parts import Plan as Plan
 from ._parts import RelativeImprovement as RelativeImprovement
 from ._parts import Replan as Replan
+from ._parts import Replay as Replay
 from ._parts import Safeguard as Safeguard
 from ._parts import SequentialSearch as SequentialSearch
 from ._parts import SingleTrial as SingleTrial

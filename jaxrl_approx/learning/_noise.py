@@ -40,7 +40,17 @@ from scipy.special import stdtrit
 
 from ..core import ControlProblem, Trajectory, check_int, check_real
 from ..systems import Trial, TrialRecorder
-from ._parts import AbstractAcceptance, AbstractEvaluation, AbstractRealSearch, AutoSearch, Model, group_cost
+from ._parts import (
+    AbstractAcceptance,
+    AbstractEvaluation,
+    AbstractRealSearch,
+    AutoSearch,
+    Model,
+    Replay,
+    SingleTrial,
+    group_cost,
+    trial_costs,
+)
 
 ESTIMATES = ("mean", "median")
 
@@ -133,9 +143,18 @@ class RepeatedTrials(AbstractEvaluation):
             ``repeats``) after an accepted step that gains less than ``grow_below`` (relative) and after a failed
             line search, the incumbent then flown on the further common keys (those trials join its group).
         grow_below: the relative gain below which the count doubles.
+        replay: on a system that cannot be seeded, pair each flight with the other policy replayed in that
+            flight's disturbance ([`Replay`][jaxrl_approx.learning.Replay]; module docstring); ``False``: the two
+            sets of costs are compared as independent samples.
+        replay_tolerance: the pairing is used only where the replayed costs of each policy agree in mean with its
+            real costs within this fraction and three standard errors (else the policies are too far apart for the model to carry one's
+            noise to the other, and the costs are compared as independent samples).
 
-    The problem's ``learnable`` leaves are not identified under repeated trials; a
-    [`ParameterFit`][jaxrl_approx.learning.ParameterFit] that names its own ``where`` is.
+        identify: fit the problem's ``learnable`` leaves to every flight (least squares over all their transitions
+            averages the noise), which also starts the re-plans of the fitted model. Off by default: on the craft in
+            moderate wind the certainty-equivalent re-plans took most of the budget and ended further from the
+            oracle (``benchmarks/README.md``); a [`ParameterFit`][jaxrl_approx.learning.ParameterFit] that names its
+            own ``where`` is fitted either way.
     """
 
     repeats: int = eqx.field(default=8, static=True)
@@ -143,14 +162,22 @@ class RepeatedTrials(AbstractEvaluation):
     seed: int = eqx.field(default=0, static=True)
     start: int | None = eqx.field(default=1, static=True)
     grow_below: float = 0.05
+    replay: bool = eqx.field(default=True, static=True)
+    replay_tolerance: float = 0.25
+    identify: bool = eqx.field(default=False, static=True)
 
     def __check_init__(self):
+        if not isinstance(self.identify, bool):
+            raise TypeError(f"identify must be True or False, got {self.identify!r}.")
+        check_real(self.replay_tolerance, "replay_tolerance", low=0.0)
+        if not isinstance(self.replay, bool):
+            raise TypeError(f"replay must be True or False, got {self.replay!r}.")
         check_int(self.repeats, "repeats")
         if self.start is not None:
             check_int(self.start, "start", maximum=self.repeats)
         check_real(self.grow_below, "grow_below", low=0.0)
 
-    def first(self) -> int:
+    def first(self, system=None) -> int:
         return self.repeats if self.start is None else self.start
 
     def repeated(self) -> bool:
@@ -164,8 +191,28 @@ class RepeatedTrials(AbstractEvaluation):
     def group(self, trials: Sequence[Trial], index: int) -> list[Trial]:
         return group(trials, index)
 
+    def compared(self, candidate: Sequence[Trial], incumbent: Sequence[Trial], recorder: TrialRecorder,
+                 replay: Replay | None = None) -> tuple:
+        """Paired costs: on common keys where the system is seeded; else, with ``replay``, each flight paired
+        with the other policy replayed in that flight's disturbance (module docstring)."""
+        a, b = trial_costs(candidate), trial_costs(incumbent)
+        if self.keys(recorder) is not None:
+            return a, b, True
+        if not self.replay or replay is None or not (a.size and b.size):
+            return a, b, False
+        mine, theirs = candidate[0].policy, incumbent[0].policy
+        bc, bi = replay.biases(candidate), replay.biases(incumbent)
+        # the candidate's flights: its real cost (a crash it flew counts) against the incumbent in that flight
+        theirs_there = np.array([replay.cost(theirs, b) for b in bc])
+        # the incumbent's flights: its real cost, and the candidate's the difference of the two replays added
+        mine_here = np.array([replay.cost(mine, b) for b in bi])
+        own_here = np.array([replay.cost(theirs, b) for b in bi])
+        if not (_agrees(theirs_there, b, self.replay_tolerance) and _agrees(mine_here, a, self.replay_tolerance)):
+            return a, b, False  # the replay does not reproduce what each policy costs: no pairing from it
+        return np.concatenate([a, b + mine_here - own_here]), np.concatenate([theirs_there, b]), True
+
     def learnable(self, problem: ControlProblem):
-        return None
+        return problem.learnable if self.identify else None
 
     def linearise(self, model_part: Model, problem: ControlProblem, model, group: Sequence[Trial]) -> Trajectory:
         return self.average.trajectory([model_part.nominal(problem, model, t) for t in group])
@@ -197,6 +244,72 @@ class RepeatedTrials(AbstractEvaluation):
 
     def full(self, group: Sequence[Trial]) -> bool:
         return len(group) >= self.repeats
+
+
+def _agrees(replayed: np.ndarray, real: np.ndarray, tolerance: float) -> bool:
+    """Whether replayed costs of a policy (in other flights' noise) agree in mean with its real costs: within
+    ``tolerance`` of the real mean (relative) plus three standard errors of the difference of the two means."""
+    if not np.all(np.isfinite(replayed)):
+        return False
+    mean = float(np.mean(real))
+    spread = sum(float(np.var(v, ddof=1)) / v.size for v in (replayed, real) if v.size > 1)
+    return abs(float(np.mean(replayed)) - mean) <= tolerance * abs(mean) + 3.0 * np.sqrt(spread)
+
+
+class NoiseCheck(AbstractEvaluation):
+    """Find out from ``pi_0``'s flights whether the system is noisy, and learn as it is (the default evaluation).
+
+    ``pi_0`` is flown twice, on the first two common keys of ``noisy`` where the system can be seeded (once on a
+    system known to be deterministic, ``system.deterministic``, such as a
+    [`JaxSystem`][jaxrl_approx.systems.JaxSystem] whose dynamics draw no noise). When the two flights differ (a state
+    or the cost by more than ``tolerance``, relative, or a different length), the loop goes on with the noise-aware
+    parts ``noisy`` and ``acceptance``, ``pi_0``'s two flights its first evaluation; else with one trial per policy
+    and the solver's own acceptance rule. The decision is read from the recorded trials, so a resumed run makes the
+    same one.
+
+    Attributes:
+        noisy: the evaluation on a noisy system ([`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials]; its
+            ``start`` is the check's two flights).
+        acceptance: the acceptance rule on a noisy system
+            ([`PairedComparison`][jaxrl_approx.learning.PairedComparison]).
+        tolerance: the relative difference of two flights of the same policy below which the system is taken as
+            deterministic.
+    """
+
+    noisy: RepeatedTrials = eqx.field(default_factory=RepeatedTrials)
+    acceptance: AbstractAcceptance = eqx.field(default_factory=lambda: PairedComparison())
+    tolerance: float = 1e-9
+
+    def __check_init__(self):
+        if not isinstance(self.noisy, RepeatedTrials):
+            raise TypeError(f"NoiseCheck.noisy must be a RepeatedTrials, got {self.noisy!r}.")
+        if not isinstance(self.acceptance, AbstractAcceptance):
+            raise TypeError(f"NoiseCheck.acceptance must be an acceptance rule (PairedComparison(), WelchTest(), "
+                            f"...), got {self.acceptance!r}.")
+        check_real(self.tolerance, "tolerance", low=0.0)
+
+    def first(self, system=None) -> int:
+        return 1 if getattr(system, "deterministic", False) else 2
+
+    def keys(self, recorder: TrialRecorder):
+        return self.noisy.keys(recorder)
+
+    def noisy_in(self, trials: Sequence[Trial]) -> bool:
+        """Whether ``pi_0``'s first two flights in ``trials`` differ (``False`` with fewer than two)."""
+        pi0 = [t for t in trials if t.iteration == 0 and t.label == "pi0"][:2]
+        if len(pi0) < 2:
+            return False
+        a, b = pi0
+        if a.done_at != b.done_at or np.shape(a.xs) != np.shape(b.xs):
+            return True
+        xa, xb = np.asarray(a.xs, float), np.asarray(b.xs, float)
+        scale = self.tolerance * (1.0 + np.max(np.abs(xa), axis=0))
+        states = np.all(np.abs(xa - xb) <= scale)
+        cost = abs(a.cost - b.cost) <= self.tolerance * (1.0 + abs(a.cost)) or a.cost == b.cost
+        return not (bool(states) and bool(cost))
+
+    def resolve(self, trials: Sequence[Trial], acceptance: AbstractAcceptance) -> tuple:
+        return (self.noisy, self.acceptance) if self.noisy_in(trials) else (SingleTrial(), acceptance)
 
 
 class NoiseAware(eqx.Module):

@@ -12,7 +12,7 @@ import os
 import sys
 import warnings
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -490,6 +490,47 @@ def group_cost(trials: Sequence[Trial]) -> float:
     return float(np.mean([t.cost for t in trials]))
 
 
+def trial_costs(trials: Sequence[Trial]) -> np.ndarray:
+    """The real costs of ``trials``, ``(k,)``."""
+    return np.array([t.cost for t in trials], float)
+
+
+class Replay(NamedTuple):
+    """Flights' disturbances replayed under another policy, in the iteration's model.
+
+    A flight ``(s, a)`` (continued in the model after it ended early) gives its bias
+    ``b[t] = s[t+1] - f_hat(s[t], a[t], t)``: the model's error along the flight and the flight's noise. The flight's
+    own policy rolled out in ``f_hat + b`` flies the flight again; another policy rolled out there is what it would
+    have cost in that flight, to the extent that the model's error and the noise do not change between the two
+    policies' paths (policies a line-search step apart).
+    """
+
+    model_part: Any
+    problem: ControlProblem
+    model: Any
+    events: Any = None
+
+    def biases(self, flights: Sequence[Trial]) -> list:
+        """Each flight's bias ``b (H, n)`` in the model."""
+        out = []
+        for flight in flights:
+            traj = self.model_part.nominal(self.problem, self.model, flight)
+            out.append(_flight_bias(self.model, traj.xs, traj.us).b)
+        return out
+
+    def cost(self, policy, b) -> float:
+        """The predicted real cost of ``policy`` flown in ``f_hat + b``."""
+        p = self.problem
+        corrected = CorrectedDynamics(self.model, TimeVaryingBias(jnp.asarray(b)))
+        return float(_policy_cost(corrected, p.running_cost, p.terminal_cost, p.x0, policy, p.lower, p.upper,
+                                  self.events))
+
+
+@eqx.filter_jit
+def _flight_bias(model, xs, us) -> TimeVaryingBias:
+    return TimeVaryingBias.from_trajectory(model, Trajectory(xs=xs, us=us))
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # plan: the model plan behind pi_0
 class Restart(eqx.Module):
@@ -834,11 +875,22 @@ class AbstractEvaluation(eqx.Module):
     """How each policy the loop evaluates is flown, and what the iteration linearises around."""
 
     @abc.abstractmethod
-    def first(self) -> int:
-        """Trials per policy at the start."""
+    def first(self, system=None) -> int:
+        """Trials per policy at the start (``pi_0``'s on ``system``)."""
 
     def repeated(self) -> bool:
         return False
+
+    def resolve(self, trials: Sequence[Trial], acceptance: AbstractAcceptance) -> tuple:
+        """``(evaluation, acceptance)`` the loop uses once ``trials`` are recorded: these parts themselves (an
+        evaluation that decides from the trials which to use returns another)."""
+        return self, acceptance
+
+    def compared(self, candidate: Sequence[Trial], incumbent: Sequence[Trial], recorder: TrialRecorder,
+                 replay: Replay | None = None) -> tuple:
+        """``(candidate (k,), incumbent (k,), paired)``: the costs an acceptance rule compares (paired: the two are
+        flown in the same noise, entry by entry). Here the real costs, paired where the system was seeded."""
+        return trial_costs(candidate), trial_costs(incumbent), self.keys(recorder) is not None
 
     def keys(self, recorder: TrialRecorder):
         """The common keys ``(R, 2)`` of repeated trials on a seedable system, else ``None``."""
@@ -884,7 +936,7 @@ class AbstractEvaluation(eqx.Module):
 class SingleTrial(AbstractEvaluation):
     """One real trial per policy; the bias of the incumbent's flight (the deterministic loop)."""
 
-    def first(self) -> int:
+    def first(self, system=None) -> int:
         return 1
 
 

@@ -48,13 +48,13 @@ from typing import NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
-import numpy as np
 
 from .. import ddp
 from ..core import ControlProblem, Policy, check_real
 from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
 from ._events import ModelEvents, check_model_events
+from ._noise import NoiseCheck
 from ._parts import (  # noqa: F401 - Restart, PLAN_FALLBACKS, plan_in_model, plan_policy and _objective live here too
     MAX_PASSES,
     PLAN_FALLBACKS,
@@ -72,6 +72,7 @@ from ._parts import (  # noqa: F401 - Restart, PLAN_FALLBACKS, plan_in_model, pl
     ProbeState,
     RelativeImprovement,
     ReplanState,
+    Replay,
     Restart,
     Safeguard,
     SearchState,
@@ -161,10 +162,6 @@ LEGACY_KEYWORDS = {
 }
 
 
-def _costs(trials) -> np.ndarray:
-    return np.array([t.cost for t in trials], float)
-
-
 def _replace(part, **changes):
     return dataclasses.replace(part, **changes)
 
@@ -180,9 +177,12 @@ class BiasCorrectedDDP(eqx.Module):
             ([`Descent`][jaxrl_approx.learning.Descent]).
         search: the step sizes, how they are flown and what follows a search
             ([`LineSearch`][jaxrl_approx.learning.LineSearch]).
-        evaluation: how often each policy is flown and what the bias is fitted to
-            ([`SingleTrial`][jaxrl_approx.learning.SingleTrial]; on a noisy system
-            [`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials]).
+        evaluation: how often each policy is flown and what the bias is fitted to: by default
+            [`NoiseCheck`][jaxrl_approx.learning.NoiseCheck], which flies ``pi_0`` twice (once on a system known to be
+            deterministic) and goes on with one trial per policy
+            ([`SingleTrial`][jaxrl_approx.learning.SingleTrial]) or, when the two flights differ, with the
+            noise-aware [`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials] and
+            [`PairedComparison`][jaxrl_approx.learning.PairedComparison].
         acceptance: whether a candidate replaces the incumbent ([`Improvement`][jaxrl_approx.learning.Improvement]; on a
             noisy system [`PairedComparison`][jaxrl_approx.learning.PairedComparison] or
             [`WelchTest`][jaxrl_approx.learning.WelchTest]).
@@ -243,10 +243,11 @@ class BiasCorrectedDDP(eqx.Module):
         after a crash, ``Plan.crash_feedback``)."""
         check_model_events(problem, recorder.system)
         plan = self.plan.solve(problem)
-        ev = self.evaluation
-        count = ev.first()
-        (group,) = ev.fly(recorder, [plan_policy(problem, plan, self.plan.pi0_feedback)], [float("nan")], 0, "pi0",
-                          count)
+        (group,) = self.evaluation.fly(recorder, [plan_policy(problem, plan, self.plan.pi0_feedback)], [float("nan")],
+                                       0, "pi0", self.evaluation.first(recorder.system))
+        ev, rule = self._parts(recorder)
+        group = ev.group(recorder.trials, group[0].index)
+        count = len(group)
         for t in group:
             recorder.mark_accepted(t)
         crash = self.plan.crash_feedback
@@ -255,7 +256,8 @@ class BiasCorrectedDDP(eqx.Module):
             _, again = self.search.safeguard.unflown([1.0], [plan_policy(problem, plan, crash)], [group[0].policy])
             if again:
                 (other,) = ev.fly(recorder, again, [float("nan")], 0, "pi0_gains", count)
-                if self.acceptance.improves(_costs(other), _costs(group), ev.keys(recorder) is not None):
+                if rule.improves(*ev.compared(other, group, recorder, self._replay(problem, problem.dynamics,
+                                                                                    recorder))):
                     for t in other:
                         recorder.mark_accepted(t)
                     group = other
@@ -267,6 +269,13 @@ class BiasCorrectedDDP(eqx.Module):
                           trials=recorder.used, plan=plan, mu=mu, search=self.search.init_state(), stalled=0,
                           hooks=self.hooks.init_state(self.model, problem, ev))
 
+    def _parts(self, recorder: TrialRecorder) -> tuple:
+        """``(evaluation, acceptance)`` in use, as the recorded trials decide (``NoiseCheck``)."""
+        return self.evaluation.resolve(recorder.trials, self.acceptance)
+
+    def _replay(self, problem: ControlProblem, model, recorder: TrialRecorder) -> Replay:
+        return Replay(self.model, problem, model, ModelEvents.of(problem, recorder.event_costs))
+
     def step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
         """One iteration: bias, direction (screened in the model), real line search, safeguards.
 
@@ -275,7 +284,8 @@ class BiasCorrectedDDP(eqx.Module):
         return self._step(problem, recorder, state)._replace(trials=recorder.used)
 
     def _step(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearnState:
-        group = self.evaluation.group(recorder.trials, state.incumbent)
+        ev, _ = self._parts(recorder)
+        group = ev.group(recorder.trials, state.incumbent)
         count = len(group)
         if recorder.remaining < count:
             return state._replace(result="budget")
@@ -287,7 +297,7 @@ class BiasCorrectedDDP(eqx.Module):
         new = self._iterate(problem, recorder, state, group, reserve)
         if self._probe_due(recorder, new) and (
                 new.result in PROBED_STOPS
-                or recorder.remaining < 2 * len(self.evaluation.group(recorder.trials, new.incumbent))):
+                or recorder.remaining < 2 * len(ev.group(recorder.trials, new.incumbent))):
             return self._probe(problem, recorder, new, result=new.result)  # about to stop without the event
         return new
 
@@ -295,7 +305,7 @@ class BiasCorrectedDDP(eqx.Module):
                  reserve: int = 0) -> LearnState:
         """Steps 4-7 once: re-plan or bias-corrected direction, line search, safeguards, stop rule; the line
         search leaves ``reserve`` trials of the budget unflown."""
-        ev, incumbent, count = self.evaluation, group[0], len(group)
+        (ev, rule), incumbent, count = self._parts(recorder), group[0], len(group)
         cost = group_cost(group)
         model, values = self.model.identified(problem, recorder.trials, ev.learnable(problem))
 
@@ -304,7 +314,8 @@ class BiasCorrectedDDP(eqx.Module):
 
         traj = linearise(model)
         zero_order = CorrectedDynamics(model, TimeVaryingBias.from_trajectory(model, traj))
-        events = ModelEvents.of(problem, recorder.event_costs)
+        replay = self._replay(problem, model, recorder)
+        events = replay.events
         replan = self.hooks.replan
         if replan is not None and replan.due(values, state.hooks.replan.fitted_at, state.hooks.replan.failed):
             state, accepted = self._replan(problem, recorder, state, group, model, values, zero_order, traj, events)
@@ -327,23 +338,23 @@ class BiasCorrectedDDP(eqx.Module):
         room = max(0, (recorder.remaining - reserve) // count)
         candidates, policies = candidates[:room], policies[:room]
         sequential = ev.sequential(self.search.flying, recorder.system)
-        paired, costs = ev.keys(recorder) is not None, _costs(group)
         groups: list[list[Trial]] = []
         if candidates and sequential:
             for alpha, policy in zip(candidates, policies):
                 groups += ev.fly(recorder, [policy], [alpha], iteration, "line_search", count)
-                if self.acceptance.improves(_costs(groups[-1]), costs, paired):
+                if rule.improves(*ev.compared(groups[-1], group, recorder, replay)):
                     break
         elif candidates:
             groups = ev.fly(recorder, policies, candidates, iteration, "line_search", count)
-        ok = [g for g in groups if self.acceptance.accepts(_costs(g), costs, paired)]
+        compared = [ev.compared(g, group, recorder, replay) for g in groups]
+        ok = [g for g, c in zip(groups, compared) if rule.accepts(*c)]
         accepted = min(ok, key=group_cost) if ok else []
-        improved = any(self.acceptance.improves(_costs(g), costs, paired) for g in groups)
+        improved = any(rule.improves(*c) for c in compared)
         taken = accepted[0].alpha if accepted else float("nan")
         accepted, retry = ev.regroup(recorder, cost, group, accepted)
         new = state._replace(mu=found.mu)
         if not retry:
-            new = self._update(recorder, new, cost, accepted, [g[0].alpha for g in groups], sequential)
+            new = self._update(recorder, new, cost, accepted, [g[0].alpha for g in groups], sequential, ev)
         pred = found.predicted_of
         row = history_row(iteration, group_cost(ev.group(recorder.trials, new.incumbent)),
                           predicted_cost=pred.get(taken, pred[max(pred)]),
@@ -361,17 +372,18 @@ class BiasCorrectedDDP(eqx.Module):
         later = recorder.trials[incumbent.index + 1:]
         if count <= 1:
             return [t.policy for t in later]
-        return [t.policy for t in later if len(self.evaluation.group(recorder.trials, t.index)) >= count]
+        ev, _ = self._parts(recorder)
+        return [t.policy for t in later if len(ev.group(recorder.trials, t.index)) >= count]
 
     def _update(self, recorder: TrialRecorder, state: LearnState, cost: float, accepted: list, flown: list,
-                sequential: bool) -> LearnState:
+                sequential: bool, ev: AbstractEvaluation) -> LearnState:
         """Acceptance and the safeguards after a line search (``accepted``: the trials of the accepted
         candidate, or ``[]``)."""
         if accepted:
             for t in accepted:
                 recorder.mark_accepted(t)
             best = group_cost(accepted)
-            full = self.evaluation.full(accepted)  # a small gain on fewer trials than the most says little yet
+            full = ev.full(accepted)  # a small gain on fewer trials than the most says little yet
             stalled = state.stalled + 1 if cost - best < self.stop.threshold(best) and full else 0
             steps = self.search.safeguard.resumed(self.search.alphas, accepted[0].alpha, flown, sequential)
             return state._replace(incumbent=accepted[0].index, mu=self.descent.accepted(state.mu),
@@ -387,7 +399,7 @@ class BiasCorrectedDDP(eqx.Module):
     def postprocess(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearningResult:
         """The [`LearningResult`][jaxrl_approx.learning.LearningResult] of a stopped (or interrupted) run."""
         best = recorder.trials[state.incumbent]
-        learnable = self.evaluation.learnable(problem)
+        learnable = self._parts(recorder)[0].learnable(problem)
         model, _ = self.model.identified(problem, recorder.trials, learnable)
         return LearningResult(policy=best.policy, cost=best.cost, trajectory=best.trajectory, trials=recorder.trials,
                               history=list(state.history), result=status(state.result or "budget"),
@@ -400,7 +412,7 @@ class BiasCorrectedDDP(eqx.Module):
         """The re-plan in the identified model, flown once (one evaluation; [`Replan`][jaxrl_approx.learning.Replan]);
         ``(state, accepted)``. ``corrected`` is ``model`` with the bias of the incumbent's flight ``traj`` (its
         screen)."""
-        replan, incumbent, ev = self.hooks.replan, group[0], self.evaluation
+        replan, incumbent, (ev, rule) = self.hooks.replan, group[0], self._parts(recorder)
         failed = state.hooks.replan.failed + 1
         state = state._replace(hooks=state.hooks._replace(replan=ReplanState(fitted_at=values, failed=failed)))
 
@@ -436,7 +448,7 @@ class BiasCorrectedDDP(eqx.Module):
                 return state, False
         iteration = state.iteration + 1
         (flight,) = ev.fly(recorder, policies, [float("nan")], iteration, "replan", len(group))
-        if not self.acceptance.improves(_costs(flight), _costs(group), ev.keys(recorder) is not None):
+        if not rule.improves(*ev.compared(flight, group, recorder, self._replay(problem, model, recorder))):
             return state, False  # a re-plan replaces the incumbent only if it is better
         for t in flight:
             recorder.mark_accepted(t)
@@ -455,14 +467,14 @@ class BiasCorrectedDDP(eqx.Module):
         probe = self.hooks.probe
         if probe is None or state.hooks.probe.probed:
             return False
-        group = self.evaluation.group(recorder.trials, state.incumbent)
+        group = self._parts(recorder)[0].group(recorder.trials, state.incumbent)
         return recorder.remaining >= len(group) and probe.due(recorder, group[0])
 
     def _probe(self, problem, recorder: TrialRecorder, state: LearnState, result: str | None) -> LearnState:
         """The [`EventProbe`][jaxrl_approx.learning.EventProbe]'s evaluation; it becomes the incumbent if better, and
         the run goes on (else it ends with ``result``, the status it was stopping with, or ``None`` to go on to the
         budget)."""
-        ev = self.evaluation
+        ev, rule = self._parts(recorder)
         state = state._replace(hooks=state.hooks._replace(probe=ProbeState(probed=True)), result=result)
         group = ev.group(recorder.trials, state.incumbent)
         incumbent = group[0]
@@ -473,7 +485,8 @@ class BiasCorrectedDDP(eqx.Module):
             return state
         iteration = state.iteration + 1
         (flight,) = ev.fly(recorder, policies, [float("nan")], iteration, "probe", len(group))
-        better = self.acceptance.improves(_costs(flight), _costs(group), ev.keys(recorder) is not None)
+        better = rule.improves(*ev.compared(flight, group, recorder, self._replay(problem, problem.dynamics,
+                                                                                   recorder)))
         row = history_row(iteration, group_cost(flight if better else group), trials=recorder.used,
                           bias_norm=state.history[-1].bias_norm if state.history else 0.0,  # no new correction
                           mu=state.mu, improved=better, replanned=False)
@@ -560,7 +573,7 @@ def _parts_of(parts: dict, legacy: dict) -> dict:
         legacy, parts["search"] = {"search": search, **legacy}, None
     plan = Plan() if parts["plan"] is None else parts["plan"]
     defaults = dict(plan=lambda: plan, model=Model, descent=lambda: Descent(method=plan.solver), search=LineSearch,
-                    evaluation=SingleTrial, acceptance=Improvement, stop=RelativeImprovement, hooks=Hooks)
+                    evaluation=NoiseCheck, acceptance=Improvement, stop=RelativeImprovement, hooks=Hooks)
     parts = {k: defaults[k]() if v is None else v for k, v in parts.items()}
     if method is not None:
         parts["descent"] = _replace(parts["descent"], method=method)

@@ -279,6 +279,7 @@ class MujocoSystem(BlackBoxSystem):
     """
 
     seedable = False
+    deterministic = True
 
     def __init__(self, model, horizon: int, x0=None, *, frame_skip: int = 1, lower=None, upper=None,
                  crashed: Callable | None = None, start_tolerance: float = 1e-6, strict: bool = False):

@@ -142,6 +142,9 @@ class AbstractRealSystem(abc.ABC):
     #: Whether [`run`][jaxrl_approx.systems.AbstractRealSystem.run] takes ``keys`` (one ``jax.random`` key per trial)
     #: that fix the trial's noise.
     seedable: bool = False
+    #: Whether the same policy is known to fly the same way every trial (no noise; a learner then needs no trial
+    #: to find out, [`NoiseCheck`][jaxrl_approx.learning.NoiseCheck]).
+    deterministic: bool = False
     #: The events this system can report (a cost that penalises another event is refused).
     events: tuple[str, ...] = ()
     #: How far a trial's first state may lie from the problem's ``x0`` before the trial is flagged
@@ -273,6 +276,7 @@ class JaxSystem(AbstractRealSystem):
         self.lower, self.upper = _box_of(lower, upper)
         self.crashed = crashed
         self.seedable = isinstance(dynamics, AbstractRandomDynamics)
+        self.deterministic = not self.seedable
         self.seed = int(seed)
         self._stream = jax.random.PRNGKey(self.seed) if self.seedable else None  # no PRNG work when deterministic
         self._checked_counts = set()

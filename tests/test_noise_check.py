@@ -1,0 +1,241 @@
+"""Noise found out, not declared: ``NoiseCheck`` (the default evaluation) flies ``pi_0`` twice and learns as the
+system is; on a system that cannot be seeded, each flight's disturbance is replayed under the other policy
+(``Replay``) so that comparisons are paired; the model's leaves are identified from noisy flights."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxrl_approx as ja
+from jaxrl_approx.learning import (
+    BiasCorrectedDDP,
+    Model,
+    NoiseCheck,
+    PairedComparison,
+    RepeatedTrials,
+    Replay,
+    SingleTrial,
+    WelchTest,
+    real_cost_function,
+)
+from jaxrl_approx.pilots import held_out
+from jaxrl_approx.systems import AbstractRandomDynamics, BlackBoxSystem, JaxSystem, TrialRecorder
+
+H, DT = 25, 0.1
+BOX = (-jnp.full(1, 5.0), jnp.full(1, 5.0))
+
+
+class Cart(eqx.Module):
+    """A cart pushed to x = 1 against a constant pull and drag, under a per-step force ``force (H,)``."""
+
+    mass: jax.Array
+    force: jax.Array
+
+    def __call__(self, x, u, t):
+        return x + DT * jnp.stack([x[1], (u[0] - 2.0 + self.force[t]) / self.mass - 0.5 * x[1]])
+
+
+class NoisyCart(AbstractRandomDynamics):
+    spread: float = 0.6
+
+    def realise(self, key):
+        return Cart(jnp.asarray(1.2), self.spread * jax.random.normal(key, (H,)))
+
+
+def running(x, u, t):
+    return (x[0] - 1.0) ** 2 + 0.01 * u[0] ** 2
+
+
+def terminal(x):
+    return 100.0 * ((x[0] - 1.0) ** 2 + x[1] ** 2)
+
+
+X0 = jnp.zeros(2)
+
+
+def problem(mass=1.2, learnable=None):
+    """The cart problem in a model of the right form (no noise) with ``mass``."""
+    return ja.ControlProblem(Cart(jnp.asarray(mass), jnp.zeros(H)), running, terminal, X0, jnp.zeros((H, 1)), *BOX,
+                             learnable=learnable)
+
+
+def black_box(spread, seed=0):
+    """The noisy cart as a black box: its own generator draws every trial's force."""
+    rng, state = np.random.default_rng(seed), {}
+
+    def reset():
+        state.update(t=0, x=np.zeros(2), f=Cart(jnp.asarray(1.2), jnp.asarray(spread * rng.normal(size=H))))
+        return state["x"]
+
+    def step(u):
+        state["x"] = np.asarray(state["f"](jnp.asarray(state["x"]), jnp.asarray(u), state["t"]))
+        state["t"] += 1
+        return state["x"]
+
+    return BlackBoxSystem(reset, step, H, *BOX)
+
+
+def test_a_replayed_flight_is_what_the_other_policy_flies_in_the_same_noise():
+    # The force is additive and the model exact: replaying policy A's flight under policy B is B's real
+    # flight in the same draw, to rounding (1e-9 relative).
+    p = problem()
+    real = JaxSystem(NoisyCart(), X0, H, *BOX)
+    plan = ja.plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
+    a = plan.policy
+    b = ja.Policy.open_loop(0.8 * plan.us, plan.xs)
+    recorder = TrialRecorder(real, real_cost_function(running, terminal), budget=8, progress=False)
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    flown_a = recorder.run([a] * 3, keys=list(keys))
+    flown_b = recorder.run([b] * 3, keys=list(keys))
+    replay = Replay(Model(), p, p.dynamics)
+    for ta, tb, xa, xb in zip(flown_a, flown_b, replay.biases(flown_a), replay.biases(flown_b)):
+        assert replay.cost(b, xa) == pytest.approx(tb.cost, rel=1e-9)
+        assert replay.cost(a, xb) == pytest.approx(ta.cost, rel=1e-9)
+        assert replay.cost(a, xa) == pytest.approx(ta.cost, rel=1e-9)  # a flight's own policy flies it again
+    assert len({round(t.cost, 6) for t in flown_a}) == 3  # three different draws
+
+
+
+def test_replayed_pairs_detect_a_small_gain_that_independent_samples_cannot():
+    # Four flights of each policy on a black box: the model's plan with its LQR gains against the same plan with
+    # half the gains, which costs more in the noise. The replay pairs each flight with the other policy in its
+    # draw; the raw costs have no such pairing.
+    p = problem()
+    box = black_box(spread=1.5, seed=1)
+    plan = ja.plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
+    worse = ja.Policy(us=plan.us, xs=plan.xs, K=0.5 * plan.K)  # the same plan, half its feedback
+    better = ja.Policy(us=plan.us, xs=plan.xs, K=plan.K)
+    recorder = TrialRecorder(box, real_cost_function(running, terminal), budget=400, progress=False)
+    ev, replay, reps = RepeatedTrials(), Replay(Model(), p, p.dynamics), 50
+    paired_count = replayed = welch = 0
+    plain = raw = 0
+    for _ in range(reps):
+        inc, cand = recorder.run([worse] * 4), recorder.run([better] * 4)
+        c, i, paired = ev.compared(cand, inc, recorder, replay)
+        paired_count += paired
+        replayed += PairedComparison(error_rate=0.05).accepts(c, i, paired)
+        welch += WelchTest(0.05).accepts(np.array([t.cost for t in cand]), np.array([t.cost for t in inc]), False)
+        plain += PairedComparison().accepts(c, i, paired)
+        raw += np.mean([t.cost for t in cand]) < np.mean([t.cost for t in inc])
+    assert paired_count / reps > 0.9  # the replayed costs agree with the real ones: the pairing is used
+    # the mean rule on the pairs picks the better policy more often than on the raw means (measured 0.94 and
+    # 0.78 on these seeds), and the paired t-test has more than twice Welch's power (0.30 and 0.12)
+    assert plain / reps > raw / reps + 0.08 and plain / reps > 0.9
+    assert replayed / reps > 2 * welch / reps
+
+
+def test_replay_false_accept_rate_on_equal_policies_is_within_the_rule_bound():
+    # Two different policies of the same expected cost (mirror images about the plan): every acceptance is a
+    # false accept. The replay is exact here, so the paired test keeps its level: at most error_rate plus
+    # three binomial standard errors.
+    p = problem()
+    box = black_box(spread=1.0, seed=2)
+    plan = ja.plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
+    one = ja.Policy(us=plan.us, xs=plan.xs, K=plan.K)
+    other = ja.Policy(us=plan.us, xs=plan.xs, K=plan.K)  # the same law under another name: the same costs
+    recorder = TrialRecorder(box, real_cost_function(running, terminal), budget=600, progress=False)
+    ev, replay, rule, reps = RepeatedTrials(), Replay(Model(), p, p.dynamics), PairedComparison(0.05), 100
+    accepted = 0
+    pairs = 0
+    for _ in range(reps):
+        inc, cand = recorder.run([one] * 3), recorder.run([other] * 3)
+        c, i, paired = ev.compared(cand, inc, recorder, replay)
+        if paired:  # the same law: the pairs find no difference
+            pairs += 1
+            assert np.allclose(c, i, rtol=1e-9)
+        accepted += rule.accepts(c, i, paired)
+    assert pairs > reps / 2
+    assert accepted / reps <= 0.05 + 3 * np.sqrt(0.05 * 0.95 / reps)
+
+
+def _pi0_trials(result):
+    return [t for t in result.trials if t.label == "pi0"]
+
+
+def test_the_check_says_deterministic_on_a_deterministic_black_box_at_the_cost_of_one_trial():
+    p = problem(mass=1.0)
+    quiet = black_box(spread=0.0)
+    checked = ja.learn(p, quiet, budget=30, progress=False)
+    plain = ja.learn(p, black_box(spread=0.0), budget=30, progress=False,
+                     solver=BiasCorrectedDDP(evaluation=SingleTrial()))
+    assert len(_pi0_trials(checked)) == 2 and len(_pi0_trials(plain)) == 1
+    assert not NoiseCheck().noisy_in(checked.trials)
+    assert checked.trials_used == plain.trials_used + 1
+    assert checked.cost == pytest.approx(plain.cost, rel=1e-9)  # the same run after the check
+    assert all(len([u for u in checked.trials if u.iteration == t.iteration and u.label == t.label
+                    and u.alpha == t.alpha]) == 1 for t in checked.trials if t.label == "line_search")
+
+
+def test_the_check_costs_nothing_on_a_system_known_to_be_deterministic():
+    p = problem(mass=1.0)
+    real = JaxSystem(Cart(jnp.asarray(1.2), jnp.zeros(H)), X0, H, *BOX)
+    assert real.deterministic and not JaxSystem(NoisyCart(), X0, H, *BOX).deterministic
+    checked = ja.learn(p, real, budget=20, progress=False)
+    plain = ja.learn(p, real, budget=20, progress=False, solver=BiasCorrectedDDP(evaluation=SingleTrial()))
+    assert len(_pi0_trials(checked)) == 1
+    assert checked.trials_used == plain.trials_used and checked.cost == plain.cost
+    assert [h.real_cost for h in checked.history] == [h.real_cost for h in plain.history]
+
+
+@pytest.mark.parametrize("seeded", [True, False])
+def test_the_check_says_noisy_on_a_noisy_system_and_learns_noise_aware(seeded):
+    # a crude model: no pull, no drag, unit mass
+    p = ja.ControlProblem(lambda x, u, t: x + DT * jnp.stack([x[1], u[0]]), running, terminal, X0,
+                          jnp.zeros((H, 1)), *BOX)
+    real = JaxSystem(NoisyCart(), X0, H, *BOX) if seeded else black_box(spread=0.6)
+    res = ja.learn(p, real, budget=30, progress=False)
+    pi0 = _pi0_trials(res)
+    assert len(pi0) == 2 and pi0[0].cost != pi0[1].cost
+    assert NoiseCheck().noisy_in(res.trials)
+    evaluation, rule = NoiseCheck().resolve(res.trials, ja.learning.Improvement())
+    assert isinstance(evaluation, RepeatedTrials) and isinstance(rule, PairedComparison)
+    # every later policy is flown at least twice (pi_0's two flights were its first evaluation)
+    groups = {}
+    for t in res.trials[2:]:
+        groups.setdefault((t.iteration, t.label, None if np.isnan(t.alpha) else t.alpha), []).append(t)
+    assert groups and all(len(g) >= 2 for g in groups.values())
+    if seeded:  # pi_0 flew on the first two common keys, and so does every evaluation after it
+        common = [tuple(int(v) for v in k) for k in RepeatedTrials().keys(type("R", (), {"system": real})())]
+        assert [t.key for t in pi0] == common[:2]
+        assert all([t.key for t in g] == common[:len(g)] for g in groups.values())
+    else:
+        assert all(t.key is None for t in res.trials)
+    test = jax.random.split(jax.random.PRNGKey(99), 64)  # held-out draws
+    seeded = JaxSystem(NoisyCart(), X0, H, *BOX)
+    learned, first = held_out(res.policy, p, seeded, test), held_out(pi0[0].policy, p, seeded, test)
+    assert learned.expected_cost < 0.9 * first.expected_cost
+
+
+def test_the_check_reads_its_decision_from_the_two_flights():
+    check = NoiseCheck(tolerance=1e-9)
+
+    def trial(xs, cost, label="pi0", done_at=None):
+        xs = np.asarray(xs, float)
+        return ja.systems.Trial(index=0, iteration=0, alpha=float("nan"), cost=cost, xs=xs, us=np.zeros((2, 1)),
+                                done_at=done_at, policy=None, label=label)
+
+    base = [[0.0, 1.0], [1.0, 2.0], [2.0, 3.0]]
+    assert not check.noisy_in([trial(base, 5.0), trial(base, 5.0)])
+    assert not check.noisy_in([trial(base, 5.0), trial(np.asarray(base) * (1 + 1e-12), 5.0)])  # rounding
+    assert check.noisy_in([trial(base, 5.0), trial(np.asarray(base) + 1e-6, 5.0)])
+    assert check.noisy_in([trial(base, 5.0), trial(base, 5.0, done_at=2)])  # one ended early
+    assert not check.noisy_in([trial(base, 5.0)])  # one flight: taken as deterministic
+    assert not check.noisy_in([trial(base, 5.0), trial(np.asarray(base) + 1.0, 5.0, label="line_search")])
+    with pytest.raises(TypeError, match="NoiseCheck.noisy must be a RepeatedTrials"):
+        NoiseCheck(noisy=SingleTrial())
+    with pytest.raises(ValueError, match="tolerance"):
+        NoiseCheck(tolerance=-1.0)
+
+
+def test_the_mass_is_identified_from_noisy_flights():
+    # The model has the right form and a mass 25 % low; the real cart flies in a random force. Least squares
+    # over every noisy transition recovers the mass to 3 %.
+    p = problem(mass=0.9, learnable=lambda m: m.mass)
+    solver = BiasCorrectedDDP(evaluation=NoiseCheck(noisy=RepeatedTrials(identify=True)))
+    res = ja.learn(p, JaxSystem(NoisyCart(), X0, H, *BOX), budget=16, progress=False, solver=solver)
+    (fitted,) = [v["fitted"] for v in res.learned.values()]
+    assert float(fitted) == pytest.approx(1.2, rel=0.03)
+    assert NoiseCheck().noisy_in(res.trials)
+    assert ja.learn(p, JaxSystem(NoisyCart(), X0, H, *BOX), budget=16, progress=False).learned == {}  # default: off

@@ -115,6 +115,26 @@ def test_bad_input_names_the_argument():
         learn_batch([PROBLEM], s[:1], solver=ja.learning.BiasCorrectedDDP(), alphas=(1.0,))
 
 
+def test_the_flat_options_of_learn_batch_warn_and_learn_what_solver_learns():
+    flat_options = dict(alphas=(1.0, 0.3), patience=1000)
+    with pytest.warns(DeprecationWarning, match=r"^learn_batch\(\.\.\., alphas=, patience=\.\.\.\) is deprecated; "
+                                                r"use solver=BiasCorrectedDDP\.from_options\(alphas=\.\.\., "
+                                                r"patience=\.\.\.\), or the parts .* \(see docs/jobs\.md\)\.$") as w:
+        flat = learn_batch([PROBLEM] * 2, systems()[1:3], budget=6, **flat_options)
+    assert len(w) == 1 and w[0].filename == __file__  # once, at the caller's line (not once per problem)
+    assert any(t.alpha == 0.3 for r in flat for t in r.trials)  # the flat alphas flew
+    solver = ja.learning.BiasCorrectedDDP.from_options(**flat_options)
+    assert solver.search.alphas == (1.0, 0.3) and solver.stop.patience == 1000  # not the defaults
+    parts = learn_batch([PROBLEM] * 2, systems()[1:3], budget=6, solver=solver)
+    for a, b in zip(flat, parts):
+        _same(a, b, rtol=1e-12)
+        assert [t.alpha for t in a.trials[1:]] == [t.alpha for t in b.trials[1:]]  # pi_0 flies with alpha NaN
+        np.testing.assert_allclose(a.cost, b.cost, rtol=1e-12)
+    with pytest.warns(DeprecationWarning, match=r"^sweep\(\.\.\., line_serch=\.\.\.\) is deprecated; use solver="), \
+            pytest.raises(TypeError, match="unknown learning option.*line_serch"):  # checked before anything flies
+        ja.sweep([ja.Scenario.default()], budget=2, line_serch="parallel")
+
+
 # -- the rendezvous ------------------------------------------------------------------------------------
 @_lockstep.batchable
 @jax.jit

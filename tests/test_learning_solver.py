@@ -215,6 +215,31 @@ def test_an_unconverged_plan_is_continued_until_it_converges():
     assert bool(res.model_solution.success)
 
 
+def test_the_older_forms_of_plan_in_model_warn_and_plan_what_the_problem_form_plans():
+    plan = ja.learning.plan_in_model(PEND, solver=ddp.ILQR(max_iter=100))
+    spelled = (PEND.dynamics, PEND.running_cost, PEND.terminal_cost, PEND.x0, PEND.us0)
+    with pytest.warns(DeprecationWarning, match=r"^plan_in_model\(dynamics, running_cost, terminal_cost, x0, us0, "
+                                                r"lower=, upper=\) is deprecated; use plan_in_model\(ControlProblem\("
+                                                r".*\), solver=\.\.\.\) \(see docs/jobs\.md\)\.$"):
+        old = ja.learning.plan_in_model(*spelled, lower=PEND.lower, upper=PEND.upper, solver=ddp.ILQR(max_iter=100))
+    with pytest.warns(DeprecationWarning, match=r"^plan_in_model\(problem, max_iter=, method=\.\.\.\) is deprecated; "
+                                                r"use plan_in_model\(problem, solver=ddp\.options\(max_iter=\.\.\., "
+                                                r"method=\.\.\.\)\)"):
+        flat = ja.learning.plan_in_model(PEND, method="ilqr", max_iter=100)
+    for other in (old, flat):
+        assert bool(other.success) and bool(plan.success) and int(other.iterations) == int(plan.iterations)
+        np.testing.assert_allclose(other.cost, plan.cost, rtol=1e-12)
+        np.testing.assert_allclose(other.us, plan.us, rtol=0, atol=1e-12)
+    with pytest.raises(TypeError, match="takes a ControlProblem.*got 3 positional"):
+        ja.learning.plan_in_model(*spelled[:3])
+    with pytest.raises(TypeError, match="do not pass 1 more positional argument"):
+        ja.learning.plan_in_model(PEND, PEND.running_cost)
+    with pytest.raises(TypeError, match="do not pass lower, upper as well"):
+        ja.learning.plan_in_model(PEND, lower=PEND.lower, upper=PEND.upper)
+    with pytest.raises(TypeError, match="either solver= or the flat options"):
+        ja.learning.plan_in_model(PEND, solver=ddp.DDP(), max_iter=5)
+
+
 def test_a_restart_fallback_solves_again_from_the_initial_controls():
     short = ddp.DDP(max_iter=2)
     ilqr = ddp.ILQR(max_iter=500)

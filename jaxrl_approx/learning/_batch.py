@@ -33,7 +33,7 @@ import numpy as np
 from ..core import check_int
 from ..core._lockstep import run_workers
 from ..systems import AbstractRealSystem
-from ._learn import learn
+from ._learn import learn, solver_from_options
 from ._solver import BiasCorrectedDDP
 
 MODES = ("lockstep", "serial")
@@ -82,8 +82,8 @@ def learn_batch(
         problems: [`ControlProblem`][jaxrl_approx.core.ControlProblem] objects, one per learning problem.
         systems: their real systems (a distinct object per problem: each keeps its own episodes).
         budget: real trials per problem, one number or one per problem.
-        solver: the [`BiasCorrectedDDP`][jaxrl_approx.learning.BiasCorrectedDDP] shared by all (default built from
-            ``options``).
+        solver: the [`BiasCorrectedDDP`][jaxrl_approx.learning.BiasCorrectedDDP] shared by all (default
+            ``BiasCorrectedDDP()``).
         mode: ``"lockstep"`` or ``"serial"`` (module docstring).
         devices: for ``"lockstep"``, the devices the batch is sharded over: ``None`` (the default
             device) or ``"all"`` (every local device) or a sequence of ``jax.Device``.
@@ -96,7 +96,9 @@ def learn_batch(
             ``rounds``, ``batched_calls`` (calls that ran vmapped with others), ``single_calls`` and
             ``sharded_calls`` (batched calls sharded over several devices), ``lane_counts`` (the padded
             group sizes the vmapped programs ran with: one, the batch's bucket)).
-        **options: the flat options of ``learn`` (instead of ``solver``).
+        **options: deprecated (a ``DeprecationWarning``), as in ``learn``: the solver's options by their flat
+            names (``FLAT_OPTIONS``); pass ``solver=BiasCorrectedDDP.from_options(...)`` or the solver's parts
+            instead.
 
     Returns:
         One [`LearningResult`][jaxrl_approx.learning.LearningResult] per problem, in order (and the stats dict with
@@ -128,9 +130,7 @@ def learn_batch(
     run_dirs = [None] * count if run_dirs is None else list(run_dirs)
     if len(run_dirs) != count:
         raise ValueError(f"run_dirs must give one folder (or None) per problem ({count}), got {len(run_dirs)}.")
-    if solver is not None and options:
-        raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")
-    solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
+    solver = solver_from_options("learn_batch", solver, options)
     devices = resolve_devices(devices)
     mode = resolve_mode(mode, devices)
     if devices is not None and len(devices) > 1 and all(d.platform == "cpu" for d in devices):

@@ -160,6 +160,28 @@ def _as_problem(problem, running_cost, terminal_cost, x0, us0, lower, upper) -> 
     return ControlProblem(problem, running_cost, terminal_cost, x0, us0, lower, upper)
 
 
+def solver_from_options(caller: str, solver, options: dict, stacklevel: int = 4) -> BiasCorrectedDDP:
+    """The solver of a ``caller(..., solver=...)`` call, or of its deprecated flat options (``FLAT_OPTIONS``, a
+    ``DeprecationWarning`` naming them and their replacement, ``stacklevel`` 4: the caller of ``caller``);
+    ``BiasCorrectedDDP()`` when neither is given.
+
+    Raises:
+        TypeError: for both at once, or a ``solver`` that is not a ``BiasCorrectedDDP``.
+    """
+    if solver is not None and options:
+        raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")
+    if solver is not None and not isinstance(solver, BiasCorrectedDDP):
+        hint = (f" (a DDP solver is the plan's: BiasCorrectedDDP(plan=Plan(solver={type(solver).__name__}(...))))"
+                if isinstance(solver, ddp.AbstractDDPSolver) else "")
+        raise TypeError(f"solver must be a jaxrl_approx.learning.BiasCorrectedDDP, got {type(solver).__name__}"
+                        f"{hint}.")
+    if options:
+        deprecated(f"{caller}(..., {', '.join(f'{k}=' for k in sorted(options))}...)",
+                   f"solver=BiasCorrectedDDP.from_options({', '.join(f'{k}=...' for k in sorted(options))}), or the "
+                   "parts (solver=BiasCorrectedDDP(search=LineSearch(alphas=...), ...))", stacklevel=stacklevel)
+    return solver if solver is not None else BiasCorrectedDDP.from_options(**options)
+
+
 def learn(
     problem,
     real_system: AbstractRealSystem,
@@ -231,18 +253,7 @@ def learn(
     """
     warn_if_float32("learn")
     problem = _as_problem(problem, running_cost, terminal_cost, x0, us0, lower, upper)
-    if solver is not None and options:
-        raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")
-    if solver is not None and not isinstance(solver, BiasCorrectedDDP):
-        hint = (f" (a DDP solver is the plan's: BiasCorrectedDDP(plan=Plan(solver={type(solver).__name__}(...))))"
-                if isinstance(solver, ddp.AbstractDDPSolver) else "")
-        raise TypeError(f"solver must be a jaxrl_approx.learning.BiasCorrectedDDP, got {type(solver).__name__}"
-                        f"{hint}.")
-    if options:
-        deprecated(f"learn(..., {', '.join(f'{k}=' for k in sorted(options))}...)",
-                   f"solver=BiasCorrectedDDP.from_options({', '.join(f'{k}=...' for k in sorted(options))}), or the "
-                   "parts (solver=BiasCorrectedDDP(search=LineSearch(alphas=...), ...))", stacklevel=3)
-    solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
+    solver = solver_from_options("learn", solver, options)
     recorder = TrialRecorder(real_system, real_cost_function(problem.running_cost, problem.terminal_cost), budget,
                              run_dir=run_dir, resume=resume, name="learn", progress=progress, event_costs=event_costs,
                              x0=problem.x0)

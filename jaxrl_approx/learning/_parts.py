@@ -22,6 +22,7 @@ import numpy as np
 from .. import ddp
 from ..core import ControlProblem, Policy, Trajectory, check_int, check_real, rollout_policy, trajectory_cost
 from ..core._checks import as_bounds
+from ..core._deprecation import deprecated
 from ..core._lockstep import batchable
 from ..ddp._derivatives import grad_and_hessian
 from ..systems import Trial, TrialRecorder
@@ -511,24 +512,46 @@ def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver 
                   upper=None, fallbacks=PLAN_FALLBACKS, **solve_options) -> ddp.Solution:
     """Steps 1-2: DDP in the problem's model, the plan behind ``pi_0``.
 
-    ``plan_in_model(problem, solver=ddp.DDP(max_iter=200))``, or with flat
-    options (``method=``, ``max_iter=``..., ``max_iter`` 200 by default), or with
-    the problem spelled out: ``plan_in_model(dynamics, running_cost,
-    terminal_cost, x0, us0, lower=..., upper=...)``. A solve that does not end
-    with ``RESULTS.successful`` is continued with each of ``fallbacks`` in
-    turn until one converges (a solver continues from where the last one
-    stopped, a [`Restart`][jaxrl_approx.learning.Restart] starts again from ``problem.us0``); the
-    returned solution's ``result`` says how the last one ended.
+    Called as ``plan_in_model(problem, solver=ddp.DDP(max_iter=200))`` (the
+    default solver). A solve that does not end with ``RESULTS.successful`` is
+    continued with each of ``fallbacks`` in turn until one converges (a solver
+    continues from where the last one stopped, a
+    [`Restart`][jaxrl_approx.learning.Restart] starts again from ``problem.us0``);
+    the returned solution's ``result`` says how the last one ended. The older
+    forms, the problem spelled out (``plan_in_model(dynamics, running_cost,
+    terminal_cost, x0, us0, lower=..., upper=...)``) and the flat options of
+    ``ddp.options`` (``method=``, ``max_iter=``...), still run, with a
+    ``DeprecationWarning``.
 
     Raises:
         LearningError: if the solve produced non-finite controls (no trial is spent on them).
+        TypeError: for a ``ControlProblem`` with more positional arguments or ``lower=`` / ``upper=`` (the
+            problem holds them), or ``solver=`` with flat options.
     """
-    if not isinstance(problem, ControlProblem):
+    if isinstance(problem, ControlProblem):
+        given = [f"{len(args)} more positional argument(s)"] * bool(args) + [
+            n for n, v in (("lower", lower), ("upper", upper)) if v is not None]
+        if given:
+            raise TypeError(f"plan_in_model(problem, solver=...) takes the costs, start and control box from the "
+                            f"problem; do not pass {', '.join(given)} as well.")
+    else:
+        if len(args) != 4:
+            raise TypeError("plan_in_model takes a ControlProblem: plan_in_model(ControlProblem(dynamics, "
+                            "running_cost, terminal_cost, x0, us0, lower, upper), solver=...) (got "
+                            f"{1 + len(args)} positional arguments).")
+        deprecated("plan_in_model(dynamics, running_cost, terminal_cost, x0, us0, lower=, upper=)",
+                   "plan_in_model(ControlProblem(dynamics, running_cost, terminal_cost, x0, us0, lower, upper), "
+                   "solver=...)")
         problem = ControlProblem(problem, *args, lower=lower, upper=upper)
-    if solver is None:
-        solver = ddp.options(**{"max_iter": 200, **solve_options})
-    elif solve_options:
+    if solver is not None and solve_options:
         raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(solve_options))}), not both.")
+    if solver is None:
+        if solve_options:
+            keys = sorted(solve_options)
+            deprecated(f"plan_in_model(problem, {', '.join(f'{k}=' for k in keys)}...)",
+                       f"plan_in_model(problem, solver=ddp.options({', '.join(f'{k}=...' for k in keys)})), or "
+                       "solver=ddp.DDP(max_iter=...)")
+        solver = ddp.options(**{"max_iter": 200, **solve_options})
     f, l, lf = problem.dynamics, problem.running_cost, problem.terminal_cost
     sol = ddp.solve(f, l, lf, problem.x0, problem.us0, solver, lower=problem.lower, upper=problem.upper, throw=False)
     for fallback in fallbacks:

@@ -108,7 +108,7 @@ def approximate_model(problem, real_system: AbstractRealSystem, *legacy, method=
         problem = _legacy_problem("approximate_model", problem, legacy, lower, upper, new)
     else:
         _problem_only("approximate_model", lower, upper)
-    sol = plan_in_model(problem, method=method, max_iter=max_iter)
+    sol = plan_in_model(problem, solver=ddp.options(method=method, max_iter=max_iter))
     return fly_once("approx_model", plan_policy(problem, sol, feedback), problem, real_system, run_dir=run_dir,
                     resume=resume, solution=sol)
 

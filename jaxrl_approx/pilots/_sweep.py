@@ -42,6 +42,7 @@ from ..core._files import atomic_write_json, fingerprint, json_checksum, json_va
 from ..craft import Scenario, evaluate
 from ..learning import LearningError, learn, learn_batch
 from ..learning._batch import resolve_devices
+from ..learning._learn import solver_from_options
 from ..learning._solver import BiasCorrectedDDP
 from ..systems import progress_meter
 from ..systems._progress import TextProgressMeter, TqdmProgressMeter
@@ -234,7 +235,8 @@ def sweep(scenarios: Sequence[Scenario], *, budget: int = 30, solver=None, mode:
         progress: a progress meter over scenarios, ``True`` / ``False`` / ``None`` (a bar
             when interactive, else a plain line per scenario).
         event_costs: the event penalties of [`learn`][jaxrl_approx.learning.learn], for every scenario.
-        **options: the flat options of [`learn`][jaxrl_approx.learning.learn] (instead of ``solver``).
+        **options: deprecated (a ``DeprecationWarning``), as in [`learn`][jaxrl_approx.learning.learn]: the
+            solver's options by their flat names; pass ``solver=BiasCorrectedDDP.from_options(...)`` instead.
 
     Returns:
         ``{column: [value per scenario]}`` with the columns ``SWEEP_COLUMNS``: ``name``;
@@ -259,9 +261,7 @@ def sweep(scenarios: Sequence[Scenario], *, budget: int = 30, solver=None, mode:
         (['name', 'learned_cost', 'pi0_cost'], 2)
     """
     scenarios = _check(scenarios, mode, executor)
-    if solver is not None and options:
-        raise TypeError(f"give either solver= or the flat options ({', '.join(sorted(options))}), not both.")
-    solver = solver if solver is not None else BiasCorrectedDDP.from_options(**options)
+    solver = solver_from_options("sweep", solver, options)
     mode = default_sweep_mode(executor) if mode == "auto" else mode
     devices = resolve_devices(devices)
     rows, tasks = {}, {}

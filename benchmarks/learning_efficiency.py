@@ -332,12 +332,13 @@ def sweep_points(cfg, grid: bool = True) -> list[tuple]:
 def learn_all(scenarios, budget, log) -> tuple[list[dict], float]:
     """The three learning methods on every scenario with the library's sweep (``jaxrl_approx.sweep``, serial:
     each run exactly a single ``learn``); ``([{pilot name: LearningResult} per scenario], seconds)``."""
-    methods = {"learned_sequential": {"line_search": "sequential"}, "learned_parallel": {"line_search": "parallel"},
-               "thesis": {"solver": thesis_pilot(budget).options["solver"]}}
+    methods = {"learned_sequential": BiasCorrectedDDP.from_options(line_search="sequential"),
+               "learned_parallel": BiasCorrectedDDP.from_options(line_search="parallel"),
+               "thesis": thesis_pilot(budget).options["solver"]}
     out = [{} for _ in scenarios]
     t = time.perf_counter()
-    for name, options in methods.items():
-        table = batch_sweep(scenarios, budget=budget, mode="serial", **options)
+    for name, solver in methods.items():
+        table = batch_sweep(scenarios, budget=budget, mode="serial", solver=solver)
         for i, (r, err) in enumerate(zip(table["result"], table["error"])):
             if r is None:
                 raise RuntimeError(f"{name} could not learn {scenarios[i].name}: {err}")

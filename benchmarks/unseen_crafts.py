@@ -44,6 +44,7 @@ from _common import Stopwatch, dirty_library, fmt, git_commit, json_float, write
 
 from jaxrl_approx import PilotResult, Scenario, ScenarioError  # noqa: E402
 from jaxrl_approx import sweep as batch_sweep  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP  # noqa: E402
 from jaxrl_approx.pilots import ApproxModelPilot, AutopilotPilot  # noqa: E402
 
 #: The interval each true-craft parameter is drawn from (the model: 9.0 m/s², 1.0 kg, 0.1 kg m², no drag,
@@ -85,7 +86,8 @@ def run(cfg, log) -> dict:
     learned = [{} for _ in scenarios]
     t0 = time.perf_counter()
     for name, search in METHODS.items():
-        table = batch_sweep(scenarios, budget=cfg["budget"], mode="serial", line_search=search)
+        table = batch_sweep(scenarios, budget=cfg["budget"], mode="serial",
+                            solver=BiasCorrectedDDP.from_options(line_search=search))
         for i, (r, err) in enumerate(zip(table["result"], table["error"])):
             if r is None:
                 raise RuntimeError(f"{name} could not learn unseen craft {i}: {err}")

@@ -28,7 +28,6 @@ there is exactly one backward pass in the package.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 
 import equinox as eqx
@@ -104,17 +103,16 @@ def backward_pass(
 ) -> Direction:
     """One regularised backward pass (traced code; no argument checks).
 
-    The recursion runs on homogeneous quadratics: with ``z = (x, u)`` and the
-    value ``½ [1 δx]ᵀ V̂ [1 δx]``, ``V̂ = [[·, V_xᵀ], [V_x, V_xx]]``, one step is
-    ``Q̂ = L̂ + F̂ᵀ V̂ F̂`` (``F̂ = [[1, 0], [0, f_z]]``, ``L̂ = [[0, l_zᵀ], [l_z, l_zz]]``)
-    and, with ``T = [[I], [k K]]`` (``δu = k + K δx``), ``V̂ ← Tᵀ Q̂ T``: the
-    formulas of the module docstring in four small matrix products, which
-    keeps the scan body (and its compile time) small. ``V̂[0, 0]`` accumulates
-    ``Σ (2 kᵀQ_u + kᵀQ_uu k)`` and is not used.
+    One step is the formulas of the module docstring in blocks of ``z = (x, u)``: ``Q_z = l_z + f_zᵀ V_x``
+    and ``Q_zz = l_zz + f_zᵀ V_xx f_z`` (plus ``(V_x·f)_zz`` for DDP) in two small matrix products, the
+    gains from a Cholesky factor of ``Q̃_uu``, and the new ``V_x, V_xx`` from the ``m``-row products
+    with ``K``; with ``defects`` (multiple shooting, ``δx[t+1] = f̄[t] + f_z δz``) the gradient is taken
+    at the defect, ``Q_z = l_z + f_zᵀ (V_x + V_xx f̄)``. On the planar craft this is under half the
+    arithmetic of a homogeneous ``(1+n)``-square recursion (``benchmarks/ddp_throughput.py``).
 
     On CPU the scan runs as one XLA kernel where ``_kernel`` allows it (each
-    fusion of a step is otherwise its own launch); DDP's runs in chunks
-    that stop at the first failed step, so that a failed pass costs one chunk.
+    fusion of a step is otherwise its own launch); DDP's skips its steps after
+    the first failed one, so that a failed pass costs little more than those steps.
 
     Args:
         dynamics: ``f(x, u, t)``, used only by full DDP for ``(V_x·f)``'s Hessian.
@@ -134,26 +132,26 @@ def backward_pass(
     zs = jnp.concatenate([xs[:-1], us], axis=1)
     if not bounded:
         du_lower = du_upper = jnp.zeros((horizon, 0), dtype)
-    eye = jnp.eye(1 + n, dtype=dtype)
-    # In one kernel the homogeneous blocks are built inside the step (cheap there); on XLA's usual
-    # path, for all steps at once before the scan (per-step they would be more kernels per step).
+    # μ's term f_uᵀ [f_x f_u] (m, p): in one kernel built inside the step (cheap there); on XLA's usual
+    # path for all steps at once before the scan (per step it would be more kernels per step).
     per_step = _kernel.enabled()
-    blocks = (d.fz, d.lz, d.lzz, jnp.zeros((horizon, n), dtype) if defects is None else defects)
-    if not per_step:
-        blocks = jax.vmap(functools.partial(_homogeneous, n))(*blocks)
+    regs = None if per_step else jax.vmap(lambda fz: mm(fz[:, n:].T, fz))(d.fz)
 
-    def step(v_hat, inp):
-        block, z, t, lo, hi, kw = inp
-        f_t, l_t, reg_t = _homogeneous(n, *block) if per_step else block
-        q_hat = l_t + mm(f_t.T, mm(v_hat, f_t))
+    def step(carry, inp):
+        vx, vxx = carry
+        fz, lz, lzz, defect, reg_t, z, t, lo, hi, kw = inp
+        if per_step:
+            reg_t = mm(fz[:, n:].T, fz)
+        g = vx if defects is None else vx + mv(vxx, defect)  # δx' = f̄ + f_z δz (multiple shooting)
+        qz = lz + mv(fz.T, g)
+        qzz = lzz + mm(fz.T, mm(vxx, fz))
         if second_order:
-            hzz = dynamics_curvature_z(dynamics, v_hat[1:, 0], z, t)
-            q_hat = q_hat + jnp.pad(hzz, ((1, 0), (1, 0)))
-        q_hat = 0.5 * (q_hat + q_hat.T)
-        rows = q_hat[1 + n :]  # [Q_u | Q_ux | Q_uu], (m, 1+p)
-        rows_reg = rows + mu * reg_t
-        quu_reg, rhs = rows_reg[:, 1 + n :], rows_reg[:, : 1 + n]  # rhs = [Q_u | Q̃_ux]
-        qu, quu = rows[:, 0], rows[:, 1 + n :]
+            qzz = qzz + dynamics_curvature_z(dynamics, vx, z, t)
+        qzz = 0.5 * (qzz + qzz.T)
+        qx, qu = qz[:n], qz[n:]
+        qxx, qux, quu = qzz[:n, :n], qzz[n:, :n], qzz[n:, n:]
+        quu_reg = quu + mu * reg_t[:, n:]
+        rhs = jnp.concatenate([qu[:, None], qux + mu * reg_t[:, :n]], axis=1)  # [Q_u | Q̃_ux], (m, 1+n)
         factor, ok = cholesky(quu_reg)
         gains = -cho_solve(factor, rhs)  # [k | K], (m, 1+n)
         free = jnp.ones((m,), bool)
@@ -170,25 +168,25 @@ def backward_pass(
             k = gains[:, 0]
             inside = ok & jnp.all((k >= lo) & (k <= hi))
             gains, free, ok = jax.lax.cond(inside, lambda _: (gains, free, ok), constrained, None)
-        k = gains[:, 0]
-        t_mat = jnp.concatenate([eye, gains], axis=0)  # (1+p, 1+n)
-        v_hat = mm(t_mat.T, mm(q_hat, t_mat))
-        v_hat = 0.5 * (v_hat + v_hat.T)
-        ok = ok & jnp.all(jnp.isfinite(gains)) & jnp.all(jnp.isfinite(v_hat))
-        stats = jnp.stack([vv(k, qu), vv(k, mv(quu, k)), jnp.sqrt(vv(qu, qu))])
-        return v_hat, (gains, stats, free, ok)
+        k, K = gains[:, 0], gains[:, 1:]
+        quu_k = mv(quu, k)
+        vx = qx + mv(K.T, quu_k + qu) + mv(qux.T, k)
+        vxx = qxx + mm(K.T, mm(quu, K) + qux) + mm(qux.T, K)
+        vxx = 0.5 * (vxx + vxx.T)
+        ok = ok & jnp.all(jnp.isfinite(gains)) & jnp.all(jnp.isfinite(vx)) & jnp.all(jnp.isfinite(vxx))
+        stats = jnp.stack([vv(k, qu), vv(k, quu_k), jnp.sqrt(vv(qu, qu))])
+        return (vx, vxx), (gains, stats, free, ok)
 
-    v_hat0 = jnp.pad(d.vxx, ((1, 0), (1, 0)))
-    v_hat0 = v_hat0.at[1:, 0].set(d.vx).at[0, 1:].set(d.vx)
-    inputs = (blocks, zs, ts, du_lower, du_upper, k_warm)
+    blocks = (d.fz, d.lz, d.lzz, jnp.zeros((horizon, 0), dtype) if defects is None else defects,
+              jnp.zeros((horizon, 0), dtype) if per_step else regs)  # fmt: skip
+    inputs = (*blocks, zs, ts, du_lower, du_upper, k_warm)
+    v0 = (d.vx, d.vxx)
     if second_order:
-        # DDP's (V_x·f)_uu makes Q̃_uu indefinite near t = H until μ is large: its failed passes stop after
-        # one chunk. Gauss–Newton Q_uu is positive definite when l_uu is: iLQR runs one unchunked scan
-        # (chunks cost it ~20 % on the planar craft, ``benchmarks/ddp_throughput.py``).
-        chunk = max(32, -(-horizon // 12))
-        gains, stats, free, ok = _kernel.scan_until_failure(step, v_hat0, inputs, lambda y: y[3], chunk=chunk)
+        # DDP's (V_x·f)_uu makes Q̃_uu indefinite near t = H until μ is large: its failed passes stop at the
+        # failed step. Gauss–Newton Q_uu is positive definite when l_uu is: iLQR runs the plain scan.
+        gains, stats, free, ok = _kernel.scan_until_failure(step, v0, inputs, lambda y: y[3])
     else:
-        _, (gains, stats, free, ok) = _kernel.scan(step, v_hat0, inputs, reverse=True)
+        _, (gains, stats, free, ok) = _kernel.scan(step, v0, inputs, reverse=True)
     k, K = gains[:, :, 0], gains[:, :, 1:]
     grad_norm = jnp.mean(jnp.max(jnp.abs(k) / (jnp.abs(us) + 1), axis=1))
     return Direction(
@@ -202,18 +200,6 @@ def backward_pass(
         mu=mu,
         success=jnp.all(ok) & derivs.all_finite(),
     )
-
-
-def _homogeneous(n: int, fz: Array, lz: Array, lzz: Array, defect: Array) -> tuple:
-    """One step's ``F̂ (1+n, 1+p)``, ``L̂ (1+p, 1+p)`` and ``μ``'s ``f_uᵀ [0 f_x f_u] (m, 1+p)``.
-
-    ``defect`` is the affine column of ``F̂`` (multiple shooting: ``δx[t+1] = f̄[t] + f_z δz``; zeros
-    otherwise). Built from concatenations only (no scatter), so that it can run inside one kernel."""
-    one = jnp.ones((1, 1), fz.dtype)
-    f_hat = jnp.concatenate([jnp.pad(one, ((0, 0), (0, fz.shape[1]))), jnp.concatenate([defect[:, None], fz], 1)])
-    l_hat = jnp.concatenate([jnp.pad(lz, (1, 0))[None, :], jnp.concatenate([lz[:, None], lzz], axis=1)], axis=0)
-    reg = jnp.pad(mm(fz[:, n:].T, fz), ((0, 0), (1, 0)))
-    return f_hat, l_hat, reg
 
 
 @batchable

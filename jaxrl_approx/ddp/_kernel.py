@@ -100,37 +100,31 @@ def scan(step: Callable, init, xs, *, reverse: bool = False):
     return single_kernel(run)(init, xs)
 
 
-def scan_until_failure(step: Callable, init, xs, flag: Callable, *, chunk: int):
-    """A reverse scan that stops early once a step has failed: ``lax.scan(step, init, xs, reverse=True)``
-    run in chunks of ``chunk`` steps (each one ``scan``), last chunk first, until a chunk has a step
-    whose ``flag(y)`` is false.
+def scan_until_failure(step: Callable, init, xs, flag: Callable):
+    """A reverse scan that stops working once a step has failed: ``lax.scan(step, init, xs, reverse=True)``
+    (one ``scan``) whose steps after the first one with a false ``flag(y)`` skip ``step`` (a ``lax.cond``).
 
-    Returns the ``ys`` of the scan; those of the chunks not run are zeros (``False``). The DDP backward
+    Returns the ``ys`` of the scan; those of the steps skipped are zeros (``False``). The DDP backward
     pass fails at its first non-positive-definite ``Q̃_uu``, mostly within a few steps of ``t = H``;
-    a failed pass (which raises ``μ`` and repeats) then costs one chunk instead of ``H`` steps. The
-    final carry is not returned (padding steps, with zero inputs, run after ``t = 0``).
+    a failed pass (which raises ``μ`` and repeats) then costs those steps and ``H`` skips. The final
+    carry is not returned.
     """
-    length = jax.tree_util.tree_leaves(xs)[0].shape[0]
-    count = -(-length // chunk)
-    pad = count * chunk - length
-    chunks = jax.tree_util.tree_map(
-        lambda a: jnp.concatenate([jnp.zeros((pad, *a.shape[1:]), a.dtype), a]).reshape(count, chunk, *a.shape[1:]), xs
-    )
-    one = jax.tree_util.tree_map(lambda a: a[0], chunks)
-    y_shapes = jax.eval_shape(lambda c, x: jax.lax.scan(step, c, x, reverse=True)[1], init, one)
-    ys0 = jax.tree_util.tree_map(lambda s: jnp.zeros((count, *s.shape), s.dtype), y_shapes)
-    padded = jnp.arange(count * chunk).reshape(count, chunk) < pad
+    y_shapes = jax.eval_shape(lambda c, x: step(c, x)[1], init, jax.tree_util.tree_map(lambda a: a[0], xs))
 
-    def body(c):
-        j, carry, ys, _ = c
-        i = count - 1 - j
-        carry, y = scan(step, carry, jax.tree_util.tree_map(lambda a: a[i], chunks), reverse=True)
-        ys = jax.tree_util.tree_map(lambda a, b: jax.lax.dynamic_update_index_in_dim(a, b, i, 0), ys, y)
-        return j + 1, carry, ys, jnp.all(flag(y) | padded[i])
+    def guarded(c, x):
+        carry, alive = c
 
-    start = (jnp.array(0), init, ys0, jnp.array(True))
-    _, _, ys, _ = jax.lax.while_loop(lambda c: c[3] & (c[0] < count), body, start)
-    return jax.tree_util.tree_map(lambda a: a.reshape(count * chunk, *a.shape[2:])[pad:], ys)
+        def work(_):
+            carry_, y = step(carry, x)
+            return (carry_, flag(y)), y
+
+        def skip(_):
+            return (carry, jnp.array(False)), jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), y_shapes)
+
+        return jax.lax.cond(alive, work, skip, None)
+
+    _, ys = scan(guarded, (init, jnp.array(True)), xs, reverse=True)
+    return ys
 
 
 def _concrete_array(value) -> bool:

@@ -740,7 +740,7 @@ def planar_report(data) -> list[str]:
             by = {(c["method"], c["single_kernel"]): c for c in pc["cases"] if c["horizon"] == h}
             if ("ilqr", True) in by and ("ddp", True) in by:
                 il, dd = by[("ilqr", True)]["us_per_knot_iter"], by[("ddp", True)]["us_per_knot_iter"]
-                parts.append(f"- H={h}: iLQR {il:.2f} µs/knot/iter (goal ≤ 1.4; crocoddyl native 0.7), full DDP "
+                parts.append(f"- H={h}: iLQR {il:.2f} µs/knot/iter (goal ≤ 1.0; crocoddyl native 0.7), full DDP "
                              f"{dd:.2f} = {dd / il:.2f}× iLQR per iteration (goal ≤ 1.5×).")
         parts.append("- JAX port checked against the NumPy original: " + (
             f"cost of a perturbed hover rollout {chk['jax_cost']:.6f} vs {chk['numpy_cost']:.6f} "
@@ -771,7 +771,7 @@ def main(argv=None) -> int:
     parser.add_argument("--worker", choices=["float32"], help=argparse.SUPPRESS)
     parser.add_argument("--only", choices=["planar", "batched"],
                         help="only the planar-craft and per-kernel-floor sections, or only batched learning and the "
-                             "compilation cache (merged into the results already in --out)")
+                             "compilation cache (either merged into the results already in --out)")
     args = parser.parse_args(argv)
     quick = args.quick
     repeats = args.repeats or (2 if quick else 3)
@@ -799,12 +799,7 @@ def main(argv=None) -> int:
     log("per-kernel floor of XLA:CPU")
     floor = kernel_floor(600, repeats, log)
     if args.only == "planar":
-        data = dict(meta=dict(machine=f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)",
-                              jax=jax.__version__, commit=git_commit(), load_average=list(os.getloadavg()),
-                              quick=quick, repeats=repeats, notes=[], fast_path=fast_path_meta()),
-                    planar=planar, floor=floor)  # fmt: skip
-        log("\n".join(planar_report(data)))
-        return 0
+        return planar_main(args, quick, planar, floor, log)
     log("float64 single solves")
     cases = solve_cases("float64", horizons, problems, repeats, max_iter, log)
     log("float32 single solves (subprocess, jax_enable_x64 off)")
@@ -869,6 +864,26 @@ def main(argv=None) -> int:
     log("")
     log(text)
     log(f"wrote {out / (name + '.json')} and {out / (name + '.md')} in {data['meta']['wall_s']:.0f} s")
+    return 0
+
+
+def planar_main(args, quick: bool, planar: dict, floor: dict, log) -> int:
+    """``--only planar``: the planar-craft and per-kernel-floor sections, merged into the saved results."""
+    out = Path(args.out)
+    name = "ddp_throughput_quick" if quick else "ddp_throughput"
+    path = out / f"{name}.json"
+    data = json.loads(path.read_text()) if path.exists() else dict(meta=dict(notes=[]), cases=[])
+    data["planar"], data["floor"] = planar, floor
+    data["meta"]["planar_commit"] = git_commit()
+    data["meta"]["planar_load_average"] = list(os.getloadavg())
+    data["meta"]["fast_path"] = fast_path_meta()
+    data["meta"].setdefault("machine", f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(path, data)
+    text = report(data)
+    (out / f"{name}.md").write_text(text)
+    log("\n".join(planar_report(data)))
+    log(f"wrote {path} and {out / (name + '.md')}")
     return 0
 
 

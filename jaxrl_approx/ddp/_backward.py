@@ -108,7 +108,7 @@ def backward_pass(
     gains from a Cholesky factor of ``Q̃_uu``, and the new ``V_x, V_xx`` from the ``m``-row products
     with ``K``; with ``defects`` (multiple shooting, ``δx[t+1] = f̄[t] + f_z δz``) the gradient is taken
     at the defect, ``Q_z = l_z + f_zᵀ (V_x + V_xx f̄)``. On the planar craft this is under half the
-    arithmetic of a homogeneous ``(1+n)``-square recursion (``benchmarks/ddp_throughput.py``).
+    arithmetic of a homogeneous ``(1+n)``-square recursion (``benchmarks/README.md``, "Per knot").
 
     On CPU the scan runs as one XLA kernel where ``_kernel`` allows it (each
     fusion of a step is otherwise its own launch); DDP's skips its steps after

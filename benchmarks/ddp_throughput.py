@@ -107,6 +107,21 @@ def timed(fn, repeats: int) -> tuple[float, list[float], object]:
     return first, steady, out
 
 
+def timed_cpu(fn, repeats: int) -> tuple[float, list[float], object, list[float]]:
+    """``timed`` with the process CPU seconds of each steady call (all threads): on a shared machine a
+    call's CPU time counts what it computed, its wall time also the time other processes held the cores."""
+    t0 = time.perf_counter()
+    out = _block(fn())
+    first = time.perf_counter() - t0
+    steady, cpu = [], []
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        out = _block(fn())
+        steady.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return first, steady, out, cpu
+
+
 def solve_case(which, horizon, method, dtype, limits, repeats, max_iter) -> dict:
     import jax.numpy as jnp
 
@@ -440,10 +455,11 @@ def planar_cases(horizons, repeats, log) -> list[dict]:
                 def run(f=f, l=l, lf=lf, x0=x0, us0=us0, method=method):
                     return ddp.solve(f, l, lf, x0, us0, method=method, max_iter=300, throw=False)
 
-                first, steady, sol = timed(run, repeats)
+                first, steady, sol, cpu = timed_cpu(run, repeats)
                 it, best = int(sol.iterations), min(steady)
                 r = dict(horizon=horizon, method=method, single_kernel=single == "1", compile_s=first - best,
                          solve_s=best, iterations=it, us_per_knot_iter=1e6 * best / (it * horizon),
+                         cpu_us_per_knot_iter=1e6 * min(cpu) / (it * horizon),
                          cost=float(sol.cost), status=_status(sol.result), load_average=list(os.getloadavg()))
                 out.append(r)
                 log(f"  planar H={horizon} {method:4s} single_kernel={single}  {r['us_per_knot_iter']:.2f} us/knot/it  "
@@ -731,11 +747,12 @@ def planar_report(data) -> list[str]:
         pc = data["planar"]
         chk = pc["check"]
         rows = [[c["horizon"], c["method"], "on" if c["single_kernel"] else "off (thunks)",
-                 f"{c['us_per_knot_iter']:.2f}", c["iterations"], f"{c['compile_s']:.2f}", f"{c['cost']:.9f}",
-                 c["status"], f"{c['load_average'][0]:.1f}"] for c in pc["cases"]]  # fmt: skip
+                 f"{c['us_per_knot_iter']:.2f}", f"{c['cpu_us_per_knot_iter']:.2f}" if "cpu_us_per_knot_iter" in c
+                 else "", c["iterations"], f"{c['compile_s']:.2f}", f"{c['cost']:.9f}", c["status"],
+                 f"{c['load_average'][0]:.1f}"] for c in pc["cases"]]  # fmt: skip
         parts += ["## Planar craft (`../shared/bench/planar_craft.py`, float64, hover start, no box)", "",
-                  md_table(["H", "method", "single-kernel scans", "µs/knot/iter", "iters", "compile s", "cost",
-                            "status", "load (1 min)"], rows), ""]  # fmt: skip
+                  md_table(["H", "method", "single-kernel scans", "µs/knot/iter", "CPU µs/knot/iter", "iters",
+                            "compile s", "cost", "status", "load (1 min)"], rows), ""]  # fmt: skip
         for h in sorted({c["horizon"] for c in pc["cases"]}):
             by = {(c["method"], c["single_kernel"]): c for c in pc["cases"] if c["horizon"] == h}
             if ("ilqr", True) in by and ("ddp", True) in by:

@@ -8,6 +8,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from ..core._checks import as_bounds, check_controls, check_x0, float_dtype
@@ -50,10 +51,10 @@ def as_initial_guess(x0, us0) -> tuple[Array, Policy, Array | None]:
     if init is None:
         us = check_controls(us0)
         dtype = float_dtype(x0, us)
-        init = Policy(
+        init = Policy(  # NumPy zeros: no device operation before the solve's one call
             us=us.astype(dtype),
-            xs=jnp.zeros((us.shape[0] + 1, x0.shape[0]), dtype),
-            K=jnp.zeros(us.shape + x0.shape, dtype),
+            xs=np.zeros((us.shape[0] + 1, x0.shape[0]), dtype),
+            K=np.zeros(us.shape + x0.shape, dtype),
         )
     else:
         check_controls(init.us, "us0.us")
@@ -71,8 +72,12 @@ def traced_solver(solver: AbstractDDPSolver, dtype) -> AbstractDDPSolver:
     """``solver`` with its numbers as 0-d arrays of ``dtype`` (traced under ``jit``: changing them
     does not recompile), ``rtol`` and ``gtol`` floored at ``16 eps``."""
     floor = 16 * float(jnp.finfo(dtype).eps)
-    solver = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), solver)
-    floored = (jnp.maximum(solver.rtol, floor), jnp.maximum(solver.gtol, floor))  # works on tracers too
+    if any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves(solver)):  # under a caller's jit
+        xp = jnp
+    else:  # NumPy's 0-d arrays: a solve's fixed host work (jax.numpy dispatches one operation per number)
+        xp = np
+    solver = jax.tree_util.tree_map(lambda v: xp.asarray(v, dtype), solver)
+    floored = (xp.maximum(solver.rtol, xp.asarray(floor, dtype)), xp.maximum(solver.gtol, xp.asarray(floor, dtype)))
     return eqx.tree_at(lambda s: (s.rtol, s.gtol), solver, floored)
 
 

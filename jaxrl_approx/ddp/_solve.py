@@ -438,7 +438,7 @@ def solve(
         k0 = None if k0 is None else k0.astype(dtype)
     check_ddp_memory(horizon, x0.shape[0], m, _round_size(solver))
     problem = prepare(dynamics, running_cost, terminal_cost, solver, horizon, m, x0.dtype, lower, upper)
-    k0 = jnp.zeros((horizon, m), x0.dtype) if k0 is None else k0
+    k0 = np.zeros((horizon, m), x0.dtype) if k0 is None else k0
     sol = _solve(problem, x0, init, k0)
     if feasibility_phase and _stuck_at_start(sol):
         sol = _restart(problem, x0, init, sol)

@@ -107,6 +107,21 @@ def timed(fn, repeats: int) -> tuple[float, list[float], object]:
     return first, steady, out
 
 
+def timed_cpu(fn, repeats: int) -> tuple[float, list[float], object, list[float]]:
+    """``timed`` with the process CPU seconds of each steady call (all threads): on a shared machine a
+    call's CPU time counts what it computed, its wall time also the time other processes held the cores."""
+    t0 = time.perf_counter()
+    out = _block(fn())
+    first = time.perf_counter() - t0
+    steady, cpu = [], []
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        out = _block(fn())
+        steady.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return first, steady, out, cpu
+
+
 def solve_case(which, horizon, method, dtype, limits, repeats, max_iter) -> dict:
     import jax.numpy as jnp
 
@@ -440,10 +455,11 @@ def planar_cases(horizons, repeats, log) -> list[dict]:
                 def run(f=f, l=l, lf=lf, x0=x0, us0=us0, method=method):
                     return ddp.solve(f, l, lf, x0, us0, method=method, max_iter=300, throw=False)
 
-                first, steady, sol = timed(run, repeats)
+                first, steady, sol, cpu = timed_cpu(run, repeats)
                 it, best = int(sol.iterations), min(steady)
                 r = dict(horizon=horizon, method=method, single_kernel=single == "1", compile_s=first - best,
                          solve_s=best, iterations=it, us_per_knot_iter=1e6 * best / (it * horizon),
+                         cpu_us_per_knot_iter=1e6 * min(cpu) / (it * horizon),
                          cost=float(sol.cost), status=_status(sol.result), load_average=list(os.getloadavg()))
                 out.append(r)
                 log(f"  planar H={horizon} {method:4s} single_kernel={single}  {r['us_per_knot_iter']:.2f} us/knot/it  "
@@ -731,16 +747,17 @@ def planar_report(data) -> list[str]:
         pc = data["planar"]
         chk = pc["check"]
         rows = [[c["horizon"], c["method"], "on" if c["single_kernel"] else "off (thunks)",
-                 f"{c['us_per_knot_iter']:.2f}", c["iterations"], f"{c['compile_s']:.2f}", f"{c['cost']:.9f}",
-                 c["status"], f"{c['load_average'][0]:.1f}"] for c in pc["cases"]]  # fmt: skip
+                 f"{c['us_per_knot_iter']:.2f}", f"{c['cpu_us_per_knot_iter']:.2f}" if "cpu_us_per_knot_iter" in c
+                 else "", c["iterations"], f"{c['compile_s']:.2f}", f"{c['cost']:.9f}", c["status"],
+                 f"{c['load_average'][0]:.1f}"] for c in pc["cases"]]  # fmt: skip
         parts += ["## Planar craft (`../shared/bench/planar_craft.py`, float64, hover start, no box)", "",
-                  md_table(["H", "method", "single-kernel scans", "µs/knot/iter", "iters", "compile s", "cost",
-                            "status", "load (1 min)"], rows), ""]  # fmt: skip
+                  md_table(["H", "method", "single-kernel scans", "µs/knot/iter", "CPU µs/knot/iter", "iters",
+                            "compile s", "cost", "status", "load (1 min)"], rows), ""]  # fmt: skip
         for h in sorted({c["horizon"] for c in pc["cases"]}):
             by = {(c["method"], c["single_kernel"]): c for c in pc["cases"] if c["horizon"] == h}
             if ("ilqr", True) in by and ("ddp", True) in by:
                 il, dd = by[("ilqr", True)]["us_per_knot_iter"], by[("ddp", True)]["us_per_knot_iter"]
-                parts.append(f"- H={h}: iLQR {il:.2f} µs/knot/iter (goal ≤ 1.4; crocoddyl native 0.7), full DDP "
+                parts.append(f"- H={h}: iLQR {il:.2f} µs/knot/iter (goal ≤ 1.0; crocoddyl native 0.7), full DDP "
                              f"{dd:.2f} = {dd / il:.2f}× iLQR per iteration (goal ≤ 1.5×).")
         parts.append("- JAX port checked against the NumPy original: " + (
             f"cost of a perturbed hover rollout {chk['jax_cost']:.6f} vs {chk['numpy_cost']:.6f} "
@@ -771,7 +788,7 @@ def main(argv=None) -> int:
     parser.add_argument("--worker", choices=["float32"], help=argparse.SUPPRESS)
     parser.add_argument("--only", choices=["planar", "batched"],
                         help="only the planar-craft and per-kernel-floor sections, or only batched learning and the "
-                             "compilation cache (merged into the results already in --out)")
+                             "compilation cache (either merged into the results already in --out)")
     args = parser.parse_args(argv)
     quick = args.quick
     repeats = args.repeats or (2 if quick else 3)
@@ -799,12 +816,7 @@ def main(argv=None) -> int:
     log("per-kernel floor of XLA:CPU")
     floor = kernel_floor(600, repeats, log)
     if args.only == "planar":
-        data = dict(meta=dict(machine=f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)",
-                              jax=jax.__version__, commit=git_commit(), load_average=list(os.getloadavg()),
-                              quick=quick, repeats=repeats, notes=[], fast_path=fast_path_meta()),
-                    planar=planar, floor=floor)  # fmt: skip
-        log("\n".join(planar_report(data)))
-        return 0
+        return planar_main(args, quick, planar, floor, log)
     log("float64 single solves")
     cases = solve_cases("float64", horizons, problems, repeats, max_iter, log)
     log("float32 single solves (subprocess, jax_enable_x64 off)")
@@ -869,6 +881,26 @@ def main(argv=None) -> int:
     log("")
     log(text)
     log(f"wrote {out / (name + '.json')} and {out / (name + '.md')} in {data['meta']['wall_s']:.0f} s")
+    return 0
+
+
+def planar_main(args, quick: bool, planar: dict, floor: dict, log) -> int:
+    """``--only planar``: the planar-craft and per-kernel-floor sections, merged into the saved results."""
+    out = Path(args.out)
+    name = "ddp_throughput_quick" if quick else "ddp_throughput"
+    path = out / f"{name}.json"
+    data = json.loads(path.read_text()) if path.exists() else dict(meta=dict(notes=[]), cases=[])
+    data["planar"], data["floor"] = planar, floor
+    data["meta"]["planar_commit"] = git_commit()
+    data["meta"]["planar_load_average"] = list(os.getloadavg())
+    data["meta"]["fast_path"] = fast_path_meta()
+    data["meta"].setdefault("machine", f"{platform.machine()} CPU, {os.cpu_count()} cores (shared)")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(path, data)
+    text = report(data)
+    (out / f"{name}.md").write_text(text)
+    log("\n".join(planar_report(data)))
+    log(f"wrote {path} and {out / (name + '.md')}")
     return 0
 
 

@@ -3,6 +3,8 @@
 The toy: a pendulum near upright, ``theta'' = a sin(theta) + b u`` by explicit Euler; the real system has
 ``a = 10`` (NumPy, a BlackBoxSystem), the model ``a = 6``, only ``a`` learnable."""
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -67,22 +69,27 @@ def problem(a=MODEL_A, learnable=lambda m: (m.a,)):
                              jnp.asarray(HI), learnable=learnable)
 
 
-def hand_rolled(model, window, every, iterations, warm):
+def hand_rolled(model, window, every, iterations, warm, fresh=True):
     """The benchmark's pilot loop, written out: re-plan from the measured state, each window started from the
     last plan shifted by ``every`` steps (its controls, states and gains, the last step repeated) rolled out
-    closed loop, and fly the plan with its gains."""
+    closed loop and (``fresh``) also from zero controls (the problem's ``us0``), the cheaper plan kept, and fly
+    the plan with its gains."""
     x, sol, k0, xs = X0.copy(), None, 0, [X0.copy()]
 
     def shift(a):
         return jnp.concatenate([a[every:], jnp.repeat(a[-1:], every, 0)])
 
+    def solve(start):
+        return ddp.solve(model, running, terminal, jnp.asarray(x), start, ddp.ILQR(max_iter=iterations),
+                         lower=jnp.asarray(LO), upper=jnp.asarray(HI), throw=False)
+
     for t in range(H):
         if t % every == 0:
-            start = (ja.Policy.open_loop(np.concatenate([warm, np.zeros((window, 1))])[:window],
-                                         np.zeros((window + 1, 2))) if sol is None
-                     else ja.Policy(shift(sol.us), shift(sol.xs), shift(sol.K)))
-            sol, k0 = ddp.solve(model, running, terminal, jnp.asarray(x), start, ddp.ILQR(max_iter=iterations),
-                                lower=jnp.asarray(LO), upper=jnp.asarray(HI), throw=False), t
+            starts = ([ja.Policy.open_loop(np.concatenate([warm, np.zeros((window, 1))])[:window],
+                                           np.zeros((window + 1, 2)))] if sol is None
+                      else [ja.Policy(shift(sol.us), shift(sol.xs), shift(sol.K))]
+                      + ([ja.Policy.open_loop(np.zeros((window, 1)), np.zeros((window + 1, 2)))] if fresh else []))
+            sol, k0 = min((solve(s) for s in starts), key=lambda s: float(s.cost)), t
         i = t - k0
         u = np.clip(np.asarray(sol.us[i] + sol.K[i] @ (jnp.asarray(x) - sol.xs[i])), LO, HI)
         x = real_step(x, u)
@@ -98,11 +105,51 @@ def test_replans_every_steps_from_the_measured_state_and_equals_the_hand_rolled_
                                                                                                        **k))[1])
     (out,) = Real().system.run([controller])
     assert out.info["controller"] == {"solves": 7, "kept": 0}  # steps 0, 3, ..., 18 of 20
-    assert len(seen) == 7
-    np.testing.assert_array_equal(np.stack(seen), out.xs[0:H:3])  # each window from the state flown there
+    assert len(seen) == 1 + 2 * 6  # the first window from the warm start, every later one from two starts
+    np.testing.assert_array_equal(np.stack(seen), out.xs[[0] + [t for t in range(3, H, 3) for _ in (0, 1)]])
     monkeypatch.setattr(ddp, "solve", solve)
     np.testing.assert_allclose(out.xs, hand_rolled(Pend(MODEL_A), 8, 3, 4, warm), rtol=0, atol=1e-12)
     assert abs(out.xs[-1, 0]) < 0.25  # it holds the pendulum up on the real system (the model 40 % off)
+    (one,) = Real().system.run([RecedingHorizon(problem(), window=8, every=3, iterations=4, warm_us=warm,
+                                                fresh=False)])
+    np.testing.assert_allclose(one.xs, hand_rolled(Pend(MODEL_A), 8, 3, 4, warm, fresh=False), rtol=0, atol=1e-12)
+
+
+def swing_running(x, u, t):
+    return (1.0 - jnp.cos(x[0])) + 1e-3 * x[1] ** 2 + 1e-2 * u @ u
+
+
+def swing_terminal(x):
+    return 10.0 * (1.0 - jnp.cos(x[0]))
+
+
+def window_cost(plan):
+    return float(jnp.sum(jax.vmap(swing_running)(jnp.asarray(plan.xs[:-1]), jnp.asarray(plan.us), jnp.arange(H)))
+                 + swing_terminal(jnp.asarray(plan.xs[-1])))
+
+
+def test_a_window_also_solved_from_the_problem_s_us0_leaves_a_falling_plan_s_basin():
+    """The true pendulum (a = 10) near upright with a torque of at most 3 (gravity's moment reaches 10): a plan
+    that pushed it over at the box, shifted into the next window, keeps iLQR in its basin (the pendulum falls
+    round, ``1 - cos`` pays a fall like a turn); the window solved from ``us0`` as well catches and holds it."""
+    p = ja.ControlProblem(Pend(TRUE_A), swing_running, swing_terminal, jnp.asarray([0.1, 0.0]), jnp.zeros((H, 1)),
+                          jnp.asarray([-3.0]), jnp.asarray([3.0]))
+    both, plain = (RecedingHorizon(p, window=H, every=2, iterations=10, fresh=f) for f in (True, False))
+    pushed = ja.rollout_policy(p.dynamics, p.x0, ja.Policy.open_loop(jnp.full((H, 1), 3.0), jnp.zeros((H + 1, 2))),
+                               p.lower, p.upper)
+    state = dataclasses.replace(both.start(p.x0), plan=type(both.replan(both.start(p.x0), p.x0, 0).plan)(
+        np.asarray(pushed.us), np.asarray(pushed.xs), np.zeros((H, 1, 2))), solves=1)
+    x = np.asarray(pushed.xs[2])
+    stuck, caught = plain.replan(state, x, 2), both.replan(state, x, 2)
+    from_us0 = ddp.solve(p.dynamics, swing_running, swing_terminal, jnp.asarray(x),
+                         ja.Policy.open_loop(jnp.zeros((H, 1)), jnp.zeros((H + 1, 2))), ddp.ILQR(max_iter=10),
+                         lower=p.lower, upper=p.upper, throw=False)
+    assert caught.solves == stuck.solves == 2  # one re-plan each, however many starts
+    assert stuck.plan.xs[-1, 0] > np.pi / 2 and window_cost(stuck.plan) > 20.0  # it falls
+    assert abs(caught.plan.xs[-1, 0]) < 0.2 and window_cost(caught.plan) < 1.5  # it holds
+    assert window_cost(caught.plan) == pytest.approx(float(from_us0.cost), rel=1e-9)
+    with pytest.raises(TypeError, match="fresh"):
+        RecedingHorizon(problem(), window=8, fresh=1)
 
 
 def test_a_window_starts_from_the_shifted_plan_rolled_out_with_its_gains():
@@ -256,7 +303,7 @@ def test_a_time_varying_box_is_sliced_per_window_and_held_past_the_horizon(monke
     state = c.start(X0)
     for t in (0, 6, 12, 18):
         state = c.replan(state, X0, t)
-    expected = [lower[np.minimum(np.arange(t, t + 8), H - 1)] for t in (0, 6, 12, 18)]
+    expected = [lower[np.minimum(np.arange(t, t + 8), H - 1)] for t in (0, 6, 6, 12, 12, 18, 18)]  # 2 starts later
     np.testing.assert_array_equal(np.stack(boxes), np.stack(expected))
 
 

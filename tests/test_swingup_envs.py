@@ -19,7 +19,7 @@ def test_the_problem_starts_where_the_seeded_task_starts_in_the_crude_model():
     p = task.problem(3)
     system = task.system(3, horizon=5)
     np.testing.assert_array_equal(np.asarray(p.x0), system.start_state())
-    assert p.horizon == 400 and p.dynamics is task.models["textbook_off"]
+    assert p.horizon == 500 and p.dynamics is task.models["textbook_off"]
     np.testing.assert_array_equal(np.asarray(p.lower), [-1.0])
     np.testing.assert_array_equal(np.asarray(p.upper), [1.0])
     assert [float(v) for v in p.learnable(p.dynamics)] == [1.25, 0.4, 1.0, 0.0]

@@ -4,7 +4,9 @@ The real systems are dm_control suite tasks (MuJoCo), flown through
 [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem]: ``cartpole``/``swingup`` (RK4 at 0.01 s, force ``10 u``, the
 pole a 0.1 kg capsule of length 1 on a 1 kg cart, hanging at the start), ``pendulum``/``swingup`` (MuJoCo's
 semi-implicit Euler at 0.02 s, torque ``u`` against a gravity moment of up to 4.9 N m, a 1 kg ball at 0.5 m, a
-random start angle) and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of
+random start angle; 500 steps, 10 s: from rest at the bottom the torque limit allows a swing-up only after several
+pumping swings, and a swing that arrives with a little too much or too little energy is not caught and must come
+round again) and ``acrobot``/``swingup`` (RK4 at 0.01 s, torque ``2 u`` at the elbow, two 1 kg capsules of
 length 1, random start angles); ``|u| <= 1`` everywhere, angle 0 upright, the state ``(qpos, qvel)``.
 
 The crude models are what a user writes from a textbook (cart-pole: Barto, Sutton & Anderson 1983; pendulum: a
@@ -168,7 +170,7 @@ class SwingUp(NamedTuple):
         >>> from jaxrl_approx.envs import SWINGUPS
         >>> task = SWINGUPS["pendulum"]
         >>> task.horizon, task.last, task.test
-        (400, 50, 'cos theta > 0.95')
+        (500, 50, 'cos theta > 0.95')
     """
 
     domain: str
@@ -249,7 +251,7 @@ SWINGUPS = {
         lambda xs: (np.cos(xs[:, 1]) > 0.95) & (np.abs(xs[:, 0]) < 0.25),
         "cos theta > 0.95 and |x| < 0.25 m"),
     "pendulum": SwingUp(
-        "pendulum", "swingup", 0.02, 400,
+        "pendulum", "swingup", 0.02, 500,
         {"textbook_off": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02),
          "textbook_off_semi_implicit": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02, semi_implicit=True)},
         lambda m: (m.m, m.l, m.gain, m.damping), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",

@@ -5,10 +5,14 @@ r"""Receding-horizon re-planning in a fitted model, flown on the real system fro
 step: every ``every`` steps it solves a ``window``-step iLQR problem in its model from the MEASURED state
 (``iterations`` iterations, the problem's box, warm-started from the last window's plan shifted by the
 steps flown since and rolled out with that plan's gains, the first window from ``warm_us``), and between
-re-plans it flies that plan with its time-varying LQR gains, clipped to the box. Every window has the
-same length and ends with the problem's terminal cost, also near the end of the horizon (the plan then
-reaches past ``H``; one window shape, one compile). The costs and the model see the window's own step index (0 to
-``window - 1``): use time-invariant costs and dynamics. A window solve with a non-finite plan keeps
+re-plans it flies that plan with its time-varying LQR gains, clipped to the box. With ``fresh`` (the default)
+every later window is also solved from the problem's ``us0`` (open loop) and the plan of lower model cost is
+kept: a warm start keeps iLQR in its plan's basin, which is what holds an unstable balance, and also what keeps
+a swing-up in a plan that no longer fits the measured state (a torque-limited pendulum that the last plan meant to
+swing round once more, now near upright and slow; a plan leaning on the box that the measured swing has left).
+Every window has the same length and ends with the problem's terminal cost, also near the end of the horizon
+(the plan then reaches past ``H``; one window shape, one compile). The costs and the model see the window's own
+step index (0 to ``window - 1``): use time-invariant costs and dynamics. A window solve with a non-finite plan keeps
 flying the previous window's plan (its count is ``Outcome.info["controller"]["kept"]``).
 
 [`learn_receding`][jaxrl_approx.learning.learn_receding] is the learning loop around it with the one trial counter
@@ -18,7 +22,7 @@ receding-horizon episode in the fitted model (trial label ``"receding"``; its fi
 the whole-horizon plan in that fitted model, made as ``pi_0``'s plan is), until the budget, ``patience``
 episodes without a lower real cost, or a trial that passes ``success(trial)``. On dm_control's cartpole
 swing-up from a textbook model 20-30 % off this swings up on every seed measured where ``learn``'s
-defaults mostly do not, and on most seeds of the torque-limited pendulum's (``benchmarks/README.md``,
+defaults mostly do not, and on the torque-limited pendulum's (``benchmarks/README.md``,
 MuJoCo section).
 """
 
@@ -79,6 +83,8 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
         iterations: iLQR iterations per window (warm-started, so a few suffice).
         warm_us: the first window's initial controls ``(k, m)`` (padded with zeros or cut to ``window``);
             default the problem's ``us0`` (for a swing-up, the model plan ``pi_0``'s controls work well).
+        fresh: also solve every later window from the problem's ``us0`` at the window's steps (past the horizon:
+            its last row), open loop, and keep the cheaper of the two plans in the model (twice the solves).
     """
 
     dynamics: Any
@@ -91,9 +97,11 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
     window: int = eqx.field(static=True)
     every: int = eqx.field(static=True)
     iterations: int = eqx.field(static=True)
+    fresh: bool = eqx.field(static=True)
+    fresh_us: jnp.ndarray | None = None
 
     def __init__(self, problem: ControlProblem, dynamics=None, *, window: int = 150, every: int = 5,
-                 iterations: int = 10, warm_us=None):
+                 iterations: int = 10, warm_us=None, fresh: bool = True):
         if not isinstance(problem, ControlProblem):
             raise TypeError(f"RecedingHorizon takes a ControlProblem (its costs, box and horizon), got "
                             f"{type(problem).__name__}.")
@@ -116,6 +124,12 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
         if us.ndim != 2 or us.shape[1] != m:
             raise ValueError(f"warm_us must have shape (k, {m}), got {us.shape}.")
         self.warm_us = jnp.asarray(np.concatenate([us, np.zeros((self.window, m))])[:self.window])
+        if not isinstance(fresh, bool):
+            raise TypeError(f"fresh must be True or False (also solve each window from the problem's us0), got "
+                            f"{fresh!r}.")
+        self.fresh = fresh
+        us0 = np.asarray(getattr(problem.us0, "us", problem.us0), dtype=float)
+        self.fresh_us = jnp.asarray(us0.reshape(-1, m)) if fresh else None
 
     def start(self, x0) -> EpisodeState:
         return EpisodeState()
@@ -138,15 +152,21 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
     def replan(self, state: EpisodeState, x, t: int) -> EpisodeState:
         """``state`` with the window solved from ``x`` at step ``t`` (a non-finite plan keeps the old one)."""
         lo, hi = (None if b is None else _rows(b, t, self.window, self.horizon) for b in (self.lower, self.upper))
-        guess = self._initial(state, t, np.shape(x)[0])
-        sol = ddp.solve(self.dynamics, self.running_cost, self.terminal_cost, jnp.asarray(x), guess,
-                        ddp.ILQR(max_iter=self.iterations), lower=lo, upper=hi, throw=False)
-        plan = _Plan(np.asarray(sol.us), np.asarray(sol.xs), np.asarray(sol.K))
-        solves = state.solves + 1
-        if all(np.all(np.isfinite(a)) for a in plan) and np.isfinite(float(sol.cost)):
-            return EpisodeState(plan, t, solves, state.kept)
+        n = np.shape(x)[0]
+        guesses = [self._initial(state, t, n)]
+        if self.fresh and state.plan is not None:  # the first window's guess is already an open-loop start
+            us = jnp.asarray(_rows(np.asarray(self.fresh_us), t, self.window, self.fresh_us.shape[0]))
+            guesses.append(Policy.open_loop(us, jnp.zeros((self.window + 1, n), us.dtype)))
+        best, solves = None, state.solves + 1
+        for guess in guesses:
+            sol = ddp.solve(self.dynamics, self.running_cost, self.terminal_cost, jnp.asarray(x), guess,
+                            ddp.ILQR(max_iter=self.iterations), lower=lo, upper=hi, throw=False)
+            plan, cost = _Plan(np.asarray(sol.us), np.asarray(sol.xs), np.asarray(sol.K)), float(sol.cost)
+            if all(np.all(np.isfinite(a)) for a in plan) and np.isfinite(cost) and (best is None or cost < best[1]):
+                best = (plan, cost)
+        if best is not None:
+            return EpisodeState(best[0], t, solves, state.kept)
         if state.plan is None:  # the first window failed: fly the warm start open loop until a window succeeds
-            n = np.shape(x)[0]
             fallback = _Plan(np.asarray(self.warm_us), np.zeros((self.window + 1, n)),
                              np.zeros((self.window, self.warm_us.shape[1], n)))
             return EpisodeState(fallback, t, solves, state.kept + 1)
@@ -218,7 +238,7 @@ def _check_setup(recorder: TrialRecorder, setup: str, resume: bool) -> None:
     saved = recorder.directory.load_state() if resume else None
     if saved is not None and saved.get("setup") != setup:
         raise RunDirectoryError(f"{recorder.run_dir} holds a receding-horizon run of another problem or other "
-                                "settings (window, every, iterations, patience, fit); pick another folder, or "
+                                "settings (window, every, iterations, fresh, patience, fit); pick another folder, or "
                                 "resume with that run's settings.")
     recorder.directory.save_state({"setup": setup})
 
@@ -257,9 +277,9 @@ _FIT = ParameterFit()
 
 
 def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window: int = 150, every: int = 5,
-                   iterations: int = 10, patience: int | None = 3, success: Callable[[Trial], bool] | None = None,
-                   fit: ParameterFit | None = _FIT, run_dir=None, resume: bool = False, progress=None,
-                   event_costs: dict | None = None) -> RecedingResult:
+                   iterations: int = 10, fresh: bool = True, patience: int | None = 3,
+                   success: Callable[[Trial], bool] | None = None, fit: ParameterFit | None = _FIT, run_dir=None,
+                   resume: bool = False, progress=None, event_costs: dict | None = None) -> RecedingResult:
     """Fly ``pi_0``, then receding-horizon episodes in the model fitted to every trial so far (module docstring).
 
     Args:
@@ -268,7 +288,7 @@ def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window:
             [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem], ...); a
             [`JaxSystem`][jaxrl_approx.systems.JaxSystem] is refused.
         budget: real trials allowed, ``pi_0``'s included; never exceeded.
-        window, every, iterations: the [`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon] setting.
+        window, every, iterations, fresh: the [`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon] setting.
         patience: stop after this many receding episodes without a lower real cost than the best so far
             (``None``: never; then only the budget or ``success`` stop).
         success: ``success(trial) -> bool``; the loop stops after the first trial (``pi_0``'s included) it passes.
@@ -294,7 +314,7 @@ def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window:
                          "ControlProblem with learnable=lambda m: (m.a, m.b), give fit=ParameterFit(where=...), or "
                          "pass fit=None to fly the problem's own model.")
     patience = None if patience is None else check_int(patience, "patience", what="episodes without improvement")
-    settings = {"window": window, "every": every, "iterations": iterations}
+    settings = {"window": window, "every": every, "iterations": iterations, "fresh": fresh}
     RecedingHorizon(problem, **settings)  # the settings checked before any solve or trial
     plan = plan_in_model(problem, solver=ddp.DDP(max_iter=200))
     if not bool(jnp.all(jnp.isfinite(plan.us))):

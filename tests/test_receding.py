@@ -69,10 +69,10 @@ def problem(a=MODEL_A, learnable=lambda m: (m.a,)):
                              jnp.asarray(HI), learnable=learnable)
 
 
-def hand_rolled(model, window, every, iterations, warm, fresh=True):
+def hand_rolled(model, window, every, iterations, warm, restart=True):
     """The benchmark's pilot loop, written out: re-plan from the measured state, each window started from the
     last plan shifted by ``every`` steps (its controls, states and gains, the last step repeated) rolled out
-    closed loop and (``fresh``) also from zero controls (the problem's ``us0``), the cheaper plan kept, and fly
+    closed loop and (``restart``) also from zero controls (the problem's ``us0``), the cheaper plan kept, and fly
     the plan with its gains."""
     x, sol, k0, xs = X0.copy(), None, 0, [X0.copy()]
 
@@ -88,7 +88,7 @@ def hand_rolled(model, window, every, iterations, warm, fresh=True):
             starts = ([ja.Policy.open_loop(np.concatenate([warm, np.zeros((window, 1))])[:window],
                                            np.zeros((window + 1, 2)))] if sol is None
                       else [ja.Policy(shift(sol.us), shift(sol.xs), shift(sol.K))]
-                      + ([ja.Policy.open_loop(np.zeros((window, 1)), np.zeros((window + 1, 2)))] if fresh else []))
+                      + ([ja.Policy.open_loop(np.zeros((window, 1)), np.zeros((window + 1, 2)))] if restart else []))
             sol, k0 = min((solve(s) for s in starts), key=lambda s: float(s.cost)), t
         i = t - k0
         u = np.clip(np.asarray(sol.us[i] + sol.K[i] @ (jnp.asarray(x) - sol.xs[i])), LO, HI)
@@ -111,8 +111,8 @@ def test_replans_every_steps_from_the_measured_state_and_equals_the_hand_rolled_
     np.testing.assert_allclose(out.xs, hand_rolled(Pend(MODEL_A), 8, 3, 4, warm), rtol=0, atol=1e-12)
     assert abs(out.xs[-1, 0]) < 0.25  # it holds the pendulum up on the real system (the model 40 % off)
     (one,) = Real().system.run([RecedingHorizon(problem(), window=8, every=3, iterations=4, warm_us=warm,
-                                                fresh=False)])
-    np.testing.assert_allclose(one.xs, hand_rolled(Pend(MODEL_A), 8, 3, 4, warm, fresh=False), rtol=0, atol=1e-12)
+                                                restart=False)])
+    np.testing.assert_allclose(one.xs, hand_rolled(Pend(MODEL_A), 8, 3, 4, warm, restart=False), rtol=0, atol=1e-12)
 
 
 def swing_running(x, u, t):
@@ -134,7 +134,7 @@ def test_a_window_also_solved_from_the_problem_s_us0_leaves_a_falling_plan_s_bas
     round, ``1 - cos`` pays a fall like a turn); the window solved from ``us0`` as well catches and holds it."""
     p = ja.ControlProblem(Pend(TRUE_A), swing_running, swing_terminal, jnp.asarray([0.1, 0.0]), jnp.zeros((H, 1)),
                           jnp.asarray([-3.0]), jnp.asarray([3.0]))
-    both, plain = (RecedingHorizon(p, window=H, every=2, iterations=10, fresh=f) for f in (True, False))
+    both, plain = (RecedingHorizon(p, window=H, every=2, iterations=10, restart=f) for f in (True, False))
     pushed = ja.rollout_policy(p.dynamics, p.x0, ja.Policy.open_loop(jnp.full((H, 1), 3.0), jnp.zeros((H + 1, 2))),
                                p.lower, p.upper)
     state = dataclasses.replace(both.start(p.x0), plan=type(both.replan(both.start(p.x0), p.x0, 0).plan)(
@@ -148,8 +148,8 @@ def test_a_window_also_solved_from_the_problem_s_us0_leaves_a_falling_plan_s_bas
     assert stuck.plan.xs[-1, 0] > np.pi / 2 and window_cost(stuck.plan) > 20.0  # it falls
     assert abs(caught.plan.xs[-1, 0]) < 0.2 and window_cost(caught.plan) < 1.5  # it holds
     assert window_cost(caught.plan) == pytest.approx(float(from_us0.cost), rel=1e-9)
-    with pytest.raises(TypeError, match="fresh"):
-        RecedingHorizon(problem(), window=8, fresh=1)
+    with pytest.raises(TypeError, match="restart"):
+        RecedingHorizon(problem(), window=8, restart=1)
 
 
 def test_a_window_starts_from_the_shifted_plan_rolled_out_with_its_gains():

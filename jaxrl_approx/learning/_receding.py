@@ -5,7 +5,7 @@ r"""Receding-horizon re-planning in a fitted model, flown on the real system fro
 step: every ``every`` steps it solves a ``window``-step iLQR problem in its model from the MEASURED state
 (``iterations`` iterations, the problem's box, warm-started from the last window's plan shifted by the
 steps flown since and rolled out with that plan's gains, the first window from ``warm_us``), and between
-re-plans it flies that plan with its time-varying LQR gains, clipped to the box. With ``fresh`` (the default)
+re-plans it flies that plan with its time-varying LQR gains, clipped to the box. With ``restart`` (the default)
 every later window is also solved from the problem's ``us0`` (open loop) and the plan of lower model cost is
 kept: a warm start keeps iLQR in its plan's basin, which is what holds an unstable balance, and also what keeps
 a swing-up in a plan that no longer fits the measured state (a torque-limited pendulum that the last plan meant to
@@ -83,7 +83,7 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
         iterations: iLQR iterations per window (warm-started, so a few suffice).
         warm_us: the first window's initial controls ``(k, m)`` (padded with zeros or cut to ``window``);
             default the problem's ``us0`` (for a swing-up, the model plan ``pi_0``'s controls work well).
-        fresh: also solve every later window from the problem's ``us0`` at the window's steps (past the horizon:
+        restart: also solve every later window from the problem's ``us0`` at the window's steps (past the horizon:
             its last row), open loop, and keep the cheaper of the two plans in the model (twice the solves).
     """
 
@@ -97,11 +97,11 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
     window: int = eqx.field(static=True)
     every: int = eqx.field(static=True)
     iterations: int = eqx.field(static=True)
-    fresh: bool = eqx.field(static=True)
-    fresh_us: jnp.ndarray | None = None
+    restart: bool = eqx.field(static=True)
+    restart_us: jnp.ndarray | None = None
 
     def __init__(self, problem: ControlProblem, dynamics=None, *, window: int = 150, every: int = 5,
-                 iterations: int = 10, warm_us=None, fresh: bool = True):
+                 iterations: int = 10, warm_us=None, restart: bool = True):
         if not isinstance(problem, ControlProblem):
             raise TypeError(f"RecedingHorizon takes a ControlProblem (its costs, box and horizon), got "
                             f"{type(problem).__name__}.")
@@ -124,12 +124,12 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
         if us.ndim != 2 or us.shape[1] != m:
             raise ValueError(f"warm_us must have shape (k, {m}), got {us.shape}.")
         self.warm_us = jnp.asarray(np.concatenate([us, np.zeros((self.window, m))])[:self.window])
-        if not isinstance(fresh, bool):
-            raise TypeError(f"fresh must be True or False (also solve each window from the problem's us0), got "
-                            f"{fresh!r}.")
-        self.fresh = fresh
+        if not isinstance(restart, bool):
+            raise TypeError(f"restart must be True or False (also solve each window from the problem's us0), got "
+                            f"{restart!r}.")
+        self.restart = restart
         us0 = np.asarray(getattr(problem.us0, "us", problem.us0), dtype=float)
-        self.fresh_us = jnp.asarray(us0.reshape(-1, m)) if fresh else None
+        self.restart_us = jnp.asarray(us0.reshape(-1, m)) if restart else None
 
     def start(self, x0) -> EpisodeState:
         return EpisodeState()
@@ -154,8 +154,8 @@ class RecedingHorizon(eqx.Module, AbstractEpisodeController):
         lo, hi = (None if b is None else _rows(b, t, self.window, self.horizon) for b in (self.lower, self.upper))
         n = np.shape(x)[0]
         guesses = [self._initial(state, t, n)]
-        if self.fresh and state.plan is not None:  # the first window's guess is already an open-loop start
-            us = jnp.asarray(_rows(np.asarray(self.fresh_us), t, self.window, self.fresh_us.shape[0]))
+        if self.restart and state.plan is not None:  # the first window's guess is already an open-loop start
+            us = jnp.asarray(_rows(np.asarray(self.restart_us), t, self.window, self.restart_us.shape[0]))
             guesses.append(Policy.open_loop(us, jnp.zeros((self.window + 1, n), us.dtype)))
         best, solves = None, state.solves + 1
         for guess in guesses:
@@ -238,7 +238,7 @@ def _check_setup(recorder: TrialRecorder, setup: str, resume: bool) -> None:
     saved = recorder.directory.load_state() if resume else None
     if saved is not None and saved.get("setup") != setup:
         raise RunDirectoryError(f"{recorder.run_dir} holds a receding-horizon run of another problem or other "
-                                "settings (window, every, iterations, fresh, patience, fit); pick another folder, or "
+                                "settings (window, every, iterations, restart, patience, fit); pick another folder, or "
                                 "resume with that run's settings.")
     recorder.directory.save_state({"setup": setup})
 
@@ -277,7 +277,7 @@ _FIT = ParameterFit()
 
 
 def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window: int = 150, every: int = 5,
-                   iterations: int = 10, fresh: bool = True, patience: int | None = 3,
+                   iterations: int = 10, restart: bool = True, patience: int | None = 3,
                    success: Callable[[Trial], bool] | None = None, fit: ParameterFit | None = _FIT, run_dir=None,
                    resume: bool = False, progress=None, event_costs: dict | None = None) -> RecedingResult:
     """Fly ``pi_0``, then receding-horizon episodes in the model fitted to every trial so far (module docstring).
@@ -288,7 +288,7 @@ def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window:
             [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem], ...); a
             [`JaxSystem`][jaxrl_approx.systems.JaxSystem] is refused.
         budget: real trials allowed, ``pi_0``'s included; never exceeded.
-        window, every, iterations, fresh: the [`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon] setting.
+        window, every, iterations, restart: the [`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon] setting.
         patience: stop after this many receding episodes without a lower real cost than the best so far
             (``None``: never; then only the budget or ``success`` stop).
         success: ``success(trial) -> bool``; the loop stops after the first trial (``pi_0``'s included) it passes.
@@ -314,7 +314,7 @@ def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window:
                          "ControlProblem with learnable=lambda m: (m.a, m.b), give fit=ParameterFit(where=...), or "
                          "pass fit=None to fly the problem's own model.")
     patience = None if patience is None else check_int(patience, "patience", what="episodes without improvement")
-    settings = {"window": window, "every": every, "iterations": iterations, "fresh": fresh}
+    settings = {"window": window, "every": every, "iterations": iterations, "restart": restart}
     RecedingHorizon(problem, **settings)  # the settings checked before any solve or trial
     plan = plan_in_model(problem, solver=ddp.DDP(max_iter=200))
     if not bool(jnp.all(jnp.isfinite(plan.us))):

@@ -9,8 +9,8 @@ For each wind level (``none``, ``light``, ``moderate``, ``strong``; :data:`jaxrl
 default scenario, with the same ``--budget`` (60) real trials:
 
 - ``pi0``: DDP in the crude model, flown as it is;
-- ``noise_unaware``: today's learning (``BiasCorrectedDDP()``: one trial per policy, the bias from the last
-  trial, single trials compared), every trial on a fresh wind draw;
+- ``noise_unaware``: learning as on a deterministic system (``BiasCorrectedDDP(evaluation=SingleTrial())``: one
+  trial per policy, the bias from the last trial, single trials compared), every trial on a fresh wind draw;
 - ``noise_aware``: ``NoiseAware(repeats=R, start=1).apply(BiasCorrectedDDP())``: each policy flown on common wind
   keys, one at first and doubling up to ``R`` (8) once steps gain less than 5 % or a search fails; the bias from
   the mean of the incumbent's flights, paired acceptance;
@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 from _common import Stopwatch, git_commit, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP, NoiseAware, NoiseCheck, RepeatedTrials  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, NoiseAware, NoiseCheck, RepeatedTrials, SingleTrial  # noqa: E402
 from jaxrl_approx.pilots import approximate_model, held_out, model_free, sample_average_oracle  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -154,7 +154,7 @@ CURVES = ("noise_unaware", "noise_aware", "noise_aware_fixed", "model_free")
 
 
 def LEARNERS(args) -> dict:  # noqa: N802 - a table, spelled like one
-    return {"noise_unaware": BiasCorrectedDDP(),
+    return {"noise_unaware": BiasCorrectedDDP(evaluation=SingleTrial()),
             "noise_aware": NoiseAware(repeats=args.repeats, start=1).apply(BiasCorrectedDDP()),
             "noise_aware_fixed": NoiseAware(repeats=args.repeats, start=None).apply(BiasCorrectedDDP())}
 
@@ -247,7 +247,8 @@ def spread_markdown(result: dict) -> str:
              f"`{result['commit'][:10]}`, jax {result['jax']}, {result['cpu_count']} shared CPU cores, float64); "
              f"runtime {result['seconds']:.0f} s. Budget {result['budget']} real trials. Each run is "
              "`ja.learn(problem, system)` with nothing declared (the default `NoiseCheck` finds out that the "
-             "system is noisy; run r uses common-key seed r, run 0 the default's); `seedable`: the craft's `JaxSystem` (common keys), `unseedable`: the same wind "
+             "system is noisy; run r uses common-key seed r, run 0 the default's); "
+             "`seedable`: the craft's `JaxSystem` (common keys), `unseedable`: the same wind "
              "drawn from the system's own generator, no key accepted (`UnseedableCraft`). Every run's policy is "
              f"measured on the same {result['held_out']} held-out wind keys, against the sample-average oracle.", "",
              "| wind | system | runs | median / oracle | worst / oracle | best | median crash | worst crash | "
@@ -279,8 +280,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--runs", type=int, default=0,
                    help="instead of the method table: this many independent runs of learn's defaults per level and "
-                        "system kind (writes noisy_learning_spread.*)")
+                        "system kind (writes --name's files)")
     p.add_argument("--kinds", nargs="*", default=["seedable", "unseedable"], choices=["seedable", "unseedable"])
+    p.add_argument("--name", default="noisy_learning_spread", help="file stem of the --runs results")
     args = p.parse_args(argv)
     if args.runs:
         return _spread(args)
@@ -313,8 +315,8 @@ def _spread(args) -> int:
     for level in levels:
         result["levels"].append(spread_level(level, args, keys, lambda m: print(m, flush=True)))
         result["seconds"] = clock()
-        write_json(args.out / "noisy_learning_spread.json", result, default=float)
-        (args.out / "noisy_learning_spread.md").write_text(spread_markdown(result))
+        write_json(args.out / f"{args.name}.json", result, default=float)
+        (args.out / f"{args.name}.md").write_text(spread_markdown(result))
     return 0
 
 

@@ -196,10 +196,14 @@ def test_the_check_says_noisy_on_a_noisy_system_and_learns_noise_aware(seeded):
     for t in res.trials[2:]:
         groups.setdefault((t.iteration, t.label, None if np.isnan(t.alpha) else t.alpha), []).append(t)
     assert groups and all(len(g) >= 2 for g in groups.values())
-    if seeded:  # pi_0 flew on the first two common keys, and so does every evaluation after it
-        common = [tuple(int(v) for v in k) for k in RepeatedTrials().keys(type("R", (), {"system": real})())]
-        assert [t.key for t in pi0] == common[:2]
-        assert all([t.key for t in g] == common[:len(g)] for g in groups.values())
+    if seeded:  # by default every flight is a fresh draw, paired by the replay, also where keys could be given
+        assert len({t.key for t in res.trials}) == len(res.trials)
+        # with common keys pi_0 flies on the first two, and so does every evaluation after it
+        solver = BiasCorrectedDDP(evaluation=NoiseCheck(noisy=RepeatedTrials(seed=5)))
+        again = ja.learn(p, real, budget=12, progress=False, solver=solver)
+        common = [tuple(int(v) for v in k) for k in RepeatedTrials(seed=5).keys(type("R", (), {"system": real})())]
+        assert [t.key for t in _pi0_trials(again)] == common[:2]
+        assert {t.key for t in again.trials} <= set(common)
     else:
         assert all(t.key is None for t in res.trials)
     test = jax.random.split(jax.random.PRNGKey(99), 64)  # held-out draws

@@ -150,6 +150,8 @@ class RepeatedTrials(AbstractEvaluation):
             real costs within this fraction and three standard errors (else the policies are too far apart for the model to carry one's
             noise to the other, and the costs are compared as independent samples).
 
+        common_keys: on a seedable system, fly every policy on the same ``repeats`` keys (paired exactly);
+            ``False``: fresh draws, paired by the replay as on a system that cannot be seeded.
         identify: fit the problem's ``learnable`` leaves to every flight (least squares over all their transitions
             averages the noise), which also starts the re-plans of the fitted model. Off by default: on the craft in
             moderate wind the certainty-equivalent re-plans took most of the budget and ended further from the
@@ -165,6 +167,7 @@ class RepeatedTrials(AbstractEvaluation):
     replay: bool = eqx.field(default=True, static=True)
     replay_tolerance: float = 0.25
     identify: bool = eqx.field(default=False, static=True)
+    common_keys: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):
         if not isinstance(self.identify, bool):
@@ -184,7 +187,7 @@ class RepeatedTrials(AbstractEvaluation):
         return True
 
     def keys(self, recorder: TrialRecorder):
-        if not getattr(recorder.system, "seedable", False):
+        if not (self.common_keys and getattr(recorder.system, "seedable", False)):
             return None
         return jax.random.split(jax.random.PRNGKey(self.seed), self.repeats)
 
@@ -259,7 +262,7 @@ def _agrees(replayed: np.ndarray, real: np.ndarray, tolerance: float) -> bool:
 class NoiseCheck(AbstractEvaluation):
     """Find out from ``pi_0``'s flights whether the system is noisy, and learn as it is (the default evaluation).
 
-    ``pi_0`` is flown twice, on the first two common keys of ``noisy`` where the system can be seeded (once on a
+    ``pi_0`` is flown twice (on the first two common keys of ``noisy`` when it flies on common keys; once on a
     system known to be deterministic, ``system.deterministic``, such as a
     [`JaxSystem`][jaxrl_approx.systems.JaxSystem] whose dynamics draw no noise). When the two flights differ (a state
     or the cost by more than ``tolerance``, relative, or a different length), the loop goes on with the noise-aware
@@ -269,14 +272,17 @@ class NoiseCheck(AbstractEvaluation):
 
     Attributes:
         noisy: the evaluation on a noisy system ([`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials]; its
-            ``start`` is the check's two flights).
+            ``start`` is the check's two flights). By default every flight is a fresh draw, also where the system
+            can be seeded, and flights are paired by the replay: on the craft in wind this ended closer to the
+            oracle, over independent runs, than a few common keys that the loop fits itself to
+            (``benchmarks/README.md``).
         acceptance: the acceptance rule on a noisy system
             ([`PairedComparison`][jaxrl_approx.learning.PairedComparison]).
         tolerance: the relative difference of two flights of the same policy below which the system is taken as
             deterministic.
     """
 
-    noisy: RepeatedTrials = eqx.field(default_factory=RepeatedTrials)
+    noisy: RepeatedTrials = eqx.field(default_factory=lambda: RepeatedTrials(common_keys=False))
     acceptance: AbstractAcceptance = eqx.field(default_factory=lambda: PairedComparison())
     tolerance: float = 1e-9
 

@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 from _common import Stopwatch, git_commit, write_json  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP, NoiseAware, NoiseCheck, RepeatedTrials, SingleTrial  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, NoiseAware, NoiseCheck, SingleTrial  # noqa: E402
 from jaxrl_approx.pilots import approximate_model, held_out, model_free, sample_average_oracle  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -67,6 +67,8 @@ class UnseedableCraft(ja.systems.AbstractRealSystem):
     def run(self, policies, keys=None):
         if keys is not None:
             raise ValueError("UnseedableCraft cannot be seeded: pass keys=None.")
+        if not self._inner.seedable:  # no wind: the deterministic craft (the learner is not told)
+            return self._inner.run(policies)
         fresh = [jax.random.PRNGKey(int(k)) for k in self._rng.integers(2**31, size=len(policies))]
         return self._inner.run(policies, keys=fresh)
 
@@ -222,9 +224,7 @@ def spread_level(level: str, args, keys, log) -> dict:
         for r in range(args.runs):
             t = time.perf_counter()
             system = sc.real_system(seed=1000 + r) if kind == "seedable" else UnseedableCraft(sc, seed=1000 + r)
-            # learn's defaults; each run its own common keys (the default solver's seed 0 for run 0)
-            solver = BiasCorrectedDDP(evaluation=NoiseCheck(noisy=RepeatedTrials(seed=r)))
-            res = ja.learn(sc.problem(), system, budget=args.budget, progress=False, solver=solver)
+            res = ja.learn(sc.problem(), system, budget=args.budget, progress=False)  # learn's defaults
             m = _measure(res.policy, sc, seeded, keys)
             noisy = NoiseCheck().noisy_in(res.trials)
             runs.append({"run": r, "trials": res.trials_used, "stop": res.stop_reason, "noisy": noisy,
@@ -247,9 +247,9 @@ def spread_markdown(result: dict) -> str:
              f"`{result['commit'][:10]}`, jax {result['jax']}, {result['cpu_count']} shared CPU cores, float64); "
              f"runtime {result['seconds']:.0f} s. Budget {result['budget']} real trials. Each run is "
              "`ja.learn(problem, system)` with nothing declared (the default `NoiseCheck` finds out that the "
-             "system is noisy; run r uses common-key seed r, run 0 the default's); "
-             "`seedable`: the craft's `JaxSystem` (common keys), `unseedable`: the same wind "
-             "drawn from the system's own generator, no key accepted (`UnseedableCraft`). Every run's policy is "
+             "system is noisy, and then flies fresh draws paired by replay); `seedable`: the craft's `JaxSystem` "
+             "(keys could be given; run r's stream is seeded 1000 + r), `unseedable`: the same wind drawn from the "
+             "system's own generator, no key accepted (`UnseedableCraft`, seeded 1000 + r). Every run's policy is "
              f"measured on the same {result['held_out']} held-out wind keys, against the sample-average oracle.", "",
              "| wind | system | runs | median / oracle | worst / oracle | best | median crash | worst crash | "
              "oracle crash | median trials | noise detected |",
@@ -288,35 +288,28 @@ def main(argv=None) -> int:
         return _spread(args)
     levels = args.levels or (("moderate",) if args.quick else LEVELS)
     held = 50 if args.quick else args.held_out
-    keys = jax.random.split(jax.random.PRNGKey(HELD_OUT_SEED), held)
-    clock = Stopwatch()
-    result = {"date": datetime.date.today().isoformat(), "jax": jax.__version__, "python": platform.python_version(),
-              "cpu_count": __import__("os").cpu_count(), "budget": args.budget, "repeats": args.repeats,
-              "held_out": held, "oracle_keys": args.oracle_keys, "levels": []}
-    result["commit"] = git_commit() or "?"
-    args.out.mkdir(parents=True, exist_ok=True)
     stem = "noisy_learning_quick" if args.quick else "noisy_learning"
-    for level in levels:
-        result["levels"].append(run_level(level, args, keys, lambda m: print(m, flush=True)))
-        result["seconds"] = clock()
-        write_json(args.out / f"{stem}.json", result, default=float)
-        (args.out / f"{stem}.md").write_text(markdown(result))
-    return 0
+    return _write_levels(args, levels, held, stem, run_level, markdown, repeats=args.repeats)
 
 
 def _spread(args) -> int:
-    levels = args.levels or ("moderate", "strong")
-    keys = jax.random.split(jax.random.PRNGKey(HELD_OUT_SEED), args.held_out)
+    return _write_levels(args, args.levels or ("moderate", "strong"), args.held_out, args.name, spread_level,
+                         spread_markdown, runs=args.runs)
+
+
+def _write_levels(args, levels, held: int, stem: str, one_level, table, **settings) -> int:
+    """Each level measured by ``one_level``; the JSON and the table rewritten after each."""
+    keys = jax.random.split(jax.random.PRNGKey(HELD_OUT_SEED), held)
     clock = Stopwatch()
     result = {"date": datetime.date.today().isoformat(), "jax": jax.__version__, "python": platform.python_version(),
-              "cpu_count": __import__("os").cpu_count(), "budget": args.budget, "runs": args.runs,
-              "held_out": args.held_out, "oracle_keys": args.oracle_keys, "levels": [], "commit": git_commit() or "?"}
+              "cpu_count": __import__("os").cpu_count(), "budget": args.budget, **settings, "held_out": held,
+              "oracle_keys": args.oracle_keys, "levels": [], "commit": git_commit() or "?"}
     args.out.mkdir(parents=True, exist_ok=True)
     for level in levels:
-        result["levels"].append(spread_level(level, args, keys, lambda m: print(m, flush=True)))
+        result["levels"].append(one_level(level, args, keys, lambda m: print(m, flush=True)))
         result["seconds"] = clock()
-        write_json(args.out / f"{args.name}.json", result, default=float)
-        (args.out / f"{args.name}.md").write_text(spread_markdown(result))
+        write_json(args.out / f"{stem}.json", result, default=float)
+        (args.out / f"{stem}.md").write_text(table(result))
     return 0
 
 

@@ -87,8 +87,8 @@ def test_no_probe_without_a_reward_or_when_switched_off():
 
 
 def test_the_probe_keeps_the_last_trial_of_the_budget():
-    res, park = fly(budget=3)
-    assert [t.label for t in res.trials] == ["pi0", "line_search", "probe"] and park.episodes == 3
+    res, park = fly(budget=4)  # pi_0 twice: the default NoiseCheck finds the park deterministic
+    assert [t.label for t in res.trials] == ["pi0", "pi0", "line_search", "probe"] and park.episodes == 4
     assert res.trials[-1].event == "success" and res.stop_reason == "budget"
 
 

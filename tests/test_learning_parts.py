@@ -106,7 +106,8 @@ def test_a_part_is_switched_off_with_none_only():
 def test_the_defaults_are_the_parts_defaults_and_the_flat_options_map_onto_them():
     solver = BiasCorrectedDDP()
     assert solver.evaluation == NoiseCheck() and solver.acceptance == Improvement()
-    assert solver.evaluation.noisy == RepeatedTrials() and solver.evaluation.acceptance == PairedComparison()
+    assert solver.evaluation.noisy == RepeatedTrials(common_keys=False)
+    assert solver.evaluation.acceptance == PairedComparison()
     assert solver.descent.method == solver.plan.solver == ddp.DDP(max_iter=200)
     flat = BiasCorrectedDDP.from_options(method="ilqr", alphas=(1.0, 0.25), screen_in_model=False, patience=5)
     assert flat.plan.solver == flat.descent.method and not flat.plan.solver.second_order

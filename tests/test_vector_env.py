@@ -8,6 +8,7 @@ import pytest
 
 import jaxrl_approx as ja
 from jaxrl_approx import Policy
+from jaxrl_approx.learning import NoiseCheck
 from jaxrl_approx.systems import GymnasiumSystem, TrialRecorder
 
 H = 12
@@ -143,7 +144,9 @@ def test_learn_on_a_vector_env_flies_each_line_search_at_once_and_counts_every_t
     result = ja.learn(problem, vec, budget=10, progress=False)
     assert result.trials_used == len(result.trials) <= 10 and result.cost < result.pi0_cost
     per_iteration = np.bincount([t.iteration for t in result.trials])
-    assert per_iteration[0] == 1 and np.all(per_iteration[1:] >= 1) and per_iteration.max() > 1
+    # pi_0 twice (the default NoiseCheck; the seeded resets make the env deterministic), then each search at once
+    assert per_iteration[0] == 2 and not NoiseCheck().noisy_in(result.trials)
+    assert np.all(per_iteration[1:] >= 1) and per_iteration[1:].max() > 1
     seeded = sum(ep["seed"] == 7 for e in vec.vector_env.envs for ep in e.unwrapped.log)
     assert seeded == vec.vector * len(per_iteration)  # pi0's batch, then one batch per iteration (not per trial)
     (again,) = system().run([result.policy])  # the sequential system flies the learned policy alike

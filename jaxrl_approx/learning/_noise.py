@@ -147,8 +147,8 @@ class RepeatedTrials(AbstractEvaluation):
             flight's disturbance ([`Replay`][jaxrl_approx.learning.Replay]; module docstring); ``False``: the two
             sets of costs are compared as independent samples.
         replay_tolerance: the pairing is used only where the replayed costs of each policy agree in mean with its
-            real costs within this fraction and three standard errors (else the policies are too far apart for the model to carry one's
-            noise to the other, and the costs are compared as independent samples).
+            real costs within this fraction and three standard errors (else the policies are too far apart for the
+            model to carry one's noise to the other, and the costs are compared as independent samples).
 
         common_keys: on a seedable system, fly every policy on the same ``repeats`` keys (paired exactly);
             ``False``: fresh draws, paired by the replay as on a system that cannot be seeded.
@@ -204,12 +204,18 @@ class RepeatedTrials(AbstractEvaluation):
         if not self.replay or replay is None or not (a.size and b.size):
             return a, b, False
         mine, theirs = candidate[0].policy, incumbent[0].policy
-        bc, bi = replay.biases(candidate), replay.biases(incumbent)
-        # the candidate's flights: its real cost (a crash it flew counts) against the incumbent in that flight
-        theirs_there = np.array([replay.cost(theirs, b) for b in bc])
-        # the incumbent's flights: its real cost, and the candidate's the difference of the two replays added
-        mine_here = np.array([replay.cost(mine, b) for b in bi])
-        own_here = np.array([replay.cost(theirs, b) for b in bi])
+
+        def replayed(r: Replay) -> tuple:
+            bc, bi = r.biases(candidate), r.biases(incumbent)
+            # the candidate's flights: its real cost (a crash it flew counts) against the incumbent in that flight;
+            # the incumbent's flights: its real cost, and the candidate's the difference of the two replays added
+            return (np.array([r.cost(theirs, b) for b in bc]), np.array([r.cost(mine, b) for b in bi]),
+                    np.array([r.cost(theirs, b) for b in bi]))
+
+        theirs_there, mine_here, own_here = replayed(replay)
+        if not all(np.all(np.isfinite(v)) for v in (theirs_there, mine_here, own_here)):
+            # an identified model with no usable rollout: the problem's own, as the descent falls back to
+            theirs_there, mine_here, own_here = replayed(replay._replace(model=replay.problem.dynamics))
         if not (_agrees(theirs_there, b, self.replay_tolerance) and _agrees(mine_here, a, self.replay_tolerance)):
             return a, b, False  # the replay does not reproduce what each policy costs: no pairing from it
         return np.concatenate([a, b + mine_here - own_here]), np.concatenate([theirs_there, b]), True

@@ -154,8 +154,20 @@ def _pi0_trials(result):
     return [t for t in result.trials if t.label == "pi0"]
 
 
+class Dragless(eqx.Module):
+    """The cart without its drag: a model of the wrong form, whose fitted mass depends on what it is fitted to."""
+
+    mass: jax.Array
+
+    def __call__(self, x, u, t):
+        return x + DT * jnp.stack([x[1], (u[0] - 2.0) / self.mass])
+
+
 def test_the_check_says_deterministic_on_a_deterministic_black_box_at_the_cost_of_one_trial():
-    p = problem(mass=1.0)
+    # the mass is fitted to the trials: pi_0's repeated flight is left out of the fit, so after the check the run
+    # is the one that never checked, trial for trial
+    p = ja.ControlProblem(Dragless(jnp.asarray(1.0)), running, terminal, X0, jnp.zeros((H, 1)), *BOX,
+                          learnable=lambda m: m.mass)
     quiet = black_box(spread=0.0)
     checked = ja.learn(p, quiet, budget=30, progress=False)
     plain = ja.learn(p, black_box(spread=0.0), budget=30, progress=False,
@@ -164,6 +176,10 @@ def test_the_check_says_deterministic_on_a_deterministic_black_box_at_the_cost_o
     assert not NoiseCheck().noisy_in(checked.trials)
     assert checked.trials_used == plain.trials_used + 1
     assert checked.cost == pytest.approx(plain.cost, rel=1e-9)  # the same run after the check
+    np.testing.assert_allclose([t.cost for t in checked.trials[1:]], [t.cost for t in plain.trials], rtol=1e-9)
+    assert [t.label for t in checked.trials[1:]] == [t.label for t in plain.trials]
+    fitted = [v["fitted"] for v in checked.learned.values()] + [v["fitted"] for v in plain.learned.values()]
+    assert fitted[0] == pytest.approx(fitted[1], rel=1e-9) and abs(float(fitted[0]) - 1.0) > 1e-3  # it was fitted
     assert all(len([u for u in checked.trials if u.iteration == t.iteration and u.label == t.label
                     and u.alpha == t.alpha]) == 1 for t in checked.trials if t.label == "line_search")
 
@@ -227,6 +243,10 @@ def test_the_check_reads_its_decision_from_the_two_flights():
     assert check.noisy_in([trial(base, 5.0), trial(base, 5.0, done_at=2)])  # one ended early
     assert not check.noisy_in([trial(base, 5.0)])  # one flight: taken as deterministic
     assert not check.noisy_in([trial(base, 5.0), trial(np.asarray(base) + 1.0, 5.0, label="line_search")])
+    checked, plain = SingleTrial(checked=True), SingleTrial()
+    flights = [trial(base, 5.0), trial(base, 5.0), trial(base, 4.0, label="line_search")]
+    assert checked.data(flights) == [flights[0], flights[2]] and plain.data(flights) == flights
+    assert checked.data(flights[::2]) == flights[::2]  # no second pi_0 flight: nothing left out
     with pytest.raises(TypeError, match="NoiseCheck.noisy must be a RepeatedTrials"):
         NoiseCheck(noisy=SingleTrial())
     with pytest.raises(ValueError, match="tolerance"):

@@ -321,7 +321,9 @@ class NoiseCheck(AbstractEvaluation):
         return not (bool(states) and bool(cost))
 
     def resolve(self, trials: Sequence[Trial], acceptance: AbstractAcceptance) -> tuple:
-        return (self.noisy, self.acceptance) if self.noisy_in(trials) else (SingleTrial(), acceptance)
+        if self.noisy_in(trials):
+            return self.noisy, self.acceptance
+        return SingleTrial(checked=len([t for t in trials[:2] if t.label == "pi0"]) == 2), acceptance
 
 
 class NoiseAware(eqx.Module):

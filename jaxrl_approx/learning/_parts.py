@@ -955,12 +955,29 @@ class AbstractEvaluation(eqx.Module):
         """Whether ``group`` has as many trials as an evaluation ever gets (only those count to the stop)."""
         return True
 
+    def data(self, trials: Sequence[Trial]) -> Sequence[Trial]:
+        """The trials the model is fitted and corrected to."""
+        return trials
+
 
 class SingleTrial(AbstractEvaluation):
-    """One real trial per policy; the bias of the incumbent's flight (the deterministic loop)."""
+    """One real trial per policy; the bias of the incumbent's flight (the deterministic loop).
+
+    Attributes:
+        checked: ``pi_0`` was flown twice to find out that the system is deterministic
+            ([`NoiseCheck`][jaxrl_approx.learning.NoiseCheck]); the second flight, which repeats the first, is left
+            out of the model's data (it would weigh ``pi_0``'s transitions twice in the fit).
+    """
+
+    checked: bool = eqx.field(default=False, static=True)
 
     def first(self, system=None) -> int:
         return 1
+
+    def data(self, trials: Sequence[Trial]) -> Sequence[Trial]:
+        if self.checked and len(trials) > 1 and trials[1].label == "pi0" and trials[1].iteration == 0:
+            return [trials[0], *trials[2:]]
+        return trials
 
 
 # ----------------------------------------------------------------------------------------------------------------

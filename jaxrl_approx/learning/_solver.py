@@ -307,7 +307,7 @@ class BiasCorrectedDDP(eqx.Module):
         search leaves ``reserve`` trials of the budget unflown."""
         (ev, rule), incumbent, count = self._parts(recorder), group[0], len(group)
         cost = group_cost(group)
-        model, values = self.model.identified(problem, recorder.trials, ev.learnable(problem))
+        model, values = self.model.identified(problem, ev.data(recorder.trials), ev.learnable(problem))
 
         def linearise(m):
             return ev.linearise(self.model, problem, m, group)
@@ -324,8 +324,8 @@ class BiasCorrectedDDP(eqx.Module):
             if recorder.remaining < count + reserve:  # none left for the line search (the probe's, when reserved)
                 return state if recorder.remaining >= count else state._replace(result="budget")
         threshold = self.stop.threshold(cost)
-        found, traj, bias = self.descent.find(self.model, problem, recorder.trials, incumbent, linearise, values,
-                                              traj, zero_order, state.mu, state.search.steps, threshold, events)
+        found, traj, bias = self.descent.find(self.model, problem, ev.data(recorder.trials), incumbent, linearise,
+                                              values, traj, zero_order, state.mu, state.search.steps, threshold, events)
         if found is None:
             return state._replace(result="regularisation_exhausted")
         if float(found.direction.expected_reduction(1.0)) <= threshold:
@@ -399,8 +399,9 @@ class BiasCorrectedDDP(eqx.Module):
     def postprocess(self, problem: ControlProblem, recorder: TrialRecorder, state: LearnState) -> LearningResult:
         """The [`LearningResult`][jaxrl_approx.learning.LearningResult] of a stopped (or interrupted) run."""
         best = recorder.trials[state.incumbent]
-        learnable = self._parts(recorder)[0].learnable(problem)
-        model, _ = self.model.identified(problem, recorder.trials, learnable)
+        ev = self._parts(recorder)[0]
+        learnable = ev.learnable(problem)
+        model, _ = self.model.identified(problem, ev.data(recorder.trials), learnable)
         return LearningResult(policy=best.policy, cost=best.cost, trajectory=best.trajectory, trials=recorder.trials,
                               history=list(state.history), result=status(state.result or "budget"),
                               model_solution=state.plan, budget=recorder.budget, model=model,

@@ -149,7 +149,6 @@ class RepeatedTrials(AbstractEvaluation):
         replay_tolerance: the pairing is used only where the replayed costs of each policy agree in mean with its
             real costs within this fraction and three standard errors (else the policies are too far apart for the
             model to carry one's noise to the other, and the costs are compared as independent samples).
-
         common_keys: on a seedable system, fly every policy on the same ``repeats`` keys (paired exactly);
             ``False``: fresh draws, paired by the replay as on a system that cannot be seeded.
         identify: fit the problem's ``learnable`` leaves to every flight (least squares over all their transitions
@@ -306,12 +305,16 @@ class NoiseCheck(AbstractEvaluation):
     def keys(self, recorder: TrialRecorder):
         return self.noisy.keys(recorder)
 
+    @staticmethod
+    def _checked(trials: Sequence[Trial]) -> bool:
+        """Whether the run began with ``pi_0`` flown twice (its first two trials)."""
+        return len(trials) > 1 and all(t.iteration == 0 and t.label == "pi0" for t in trials[:2])
+
     def noisy_in(self, trials: Sequence[Trial]) -> bool:
-        """Whether ``pi_0``'s first two flights in ``trials`` differ (``False`` with fewer than two)."""
-        pi0 = [t for t in trials if t.iteration == 0 and t.label == "pi0"][:2]
-        if len(pi0) < 2:
+        """Whether ``pi_0``'s two flights, the run's first two trials, differ (``False`` without two)."""
+        if not self._checked(trials):
             return False
-        a, b = pi0
+        a, b = trials[0], trials[1]
         if a.done_at != b.done_at or np.shape(a.xs) != np.shape(b.xs):
             return True
         xa, xb = np.asarray(a.xs, float), np.asarray(b.xs, float)
@@ -323,7 +326,7 @@ class NoiseCheck(AbstractEvaluation):
     def resolve(self, trials: Sequence[Trial], acceptance: AbstractAcceptance) -> tuple:
         if self.noisy_in(trials):
             return self.noisy, self.acceptance
-        return SingleTrial(checked=len([t for t in trials[:2] if t.label == "pi0"]) == 2), acceptance
+        return SingleTrial(checked=self._checked(trials)), acceptance
 
 
 class NoiseAware(eqx.Module):

@@ -99,31 +99,32 @@ def test_a_replayed_flight_is_what_the_other_policy_flies_in_the_same_noise():
 
 
 def test_replayed_pairs_detect_a_small_gain_that_independent_samples_cannot():
-    # Four flights of each policy on a black box: the model's plan with its LQR gains against the same plan with
-    # half the gains, which costs more in the noise. The replay pairs each flight with the other policy in its
-    # draw; the raw costs have no such pairing.
+    # Eight flights of each policy on a black box: the model's plan with its LQR gains against the same plan with
+    # half the gains, which costs more in the noise. The replay pairs each of the candidate's flights with the
+    # incumbent in its draw; the raw costs have no such pairing.
     p = problem()
     box = black_box(spread=1.5, seed=1)
     plan = ja.plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
     worse = ja.Policy(us=plan.us, xs=plan.xs, K=0.5 * plan.K)  # the same plan, half its feedback
     better = ja.Policy(us=plan.us, xs=plan.xs, K=plan.K)
-    recorder = TrialRecorder(box, real_cost_function(running, terminal), budget=400, progress=False)
+    recorder = TrialRecorder(box, real_cost_function(running, terminal), budget=800, progress=False)
     ev, replay, reps = RepeatedTrials(), Replay(Model(), p, p.dynamics), 50
-    paired_count = replayed = welch = 0
-    plain = raw = 0
+    paired_count = plain = raw = 0
+    paired_gaps, raw_gaps = [], []
     for _ in range(reps):
-        inc, cand = recorder.run([worse] * 4), recorder.run([better] * 4)
+        inc, cand = recorder.run([worse] * 8), recorder.run([better] * 8)
         c, i, paired = ev.compared(cand, inc, recorder, replay)
         paired_count += paired
-        replayed += PairedComparison(error_rate=0.05).accepts(c, i, paired)
-        welch += WelchTest(0.05).accepts(np.array([t.cost for t in cand]), np.array([t.cost for t in inc]), False)
         plain += PairedComparison().accepts(c, i, paired)
-        raw += np.mean([t.cost for t in cand]) < np.mean([t.cost for t in inc])
+        a, b = np.array([t.cost for t in cand]), np.array([t.cost for t in inc])
+        raw += np.mean(a) < np.mean(b)
+        paired_gaps.append(np.mean(c - i))
+        raw_gaps.append(np.mean(a) - np.mean(b))
     assert paired_count / reps > 0.9  # the replayed costs agree with the real ones: the pairing is used
-    # the mean rule on the pairs picks the better policy more often than on the raw means (measured 0.94 and
-    # 0.78 on these seeds), and the paired t-test has more than twice Welch's power (0.30 and 0.12)
-    assert plain / reps > raw / reps + 0.08 and plain / reps > 0.9
-    assert replayed / reps > 2 * welch / reps
+    # the pairs estimate the gain with about half the spread of the raw means (measured 0.51), and the mean rule on
+    # them picks the better policy more often (measured 0.98 against 0.90 on these seeds)
+    assert np.std(paired_gaps) < 0.7 * np.std(raw_gaps)
+    assert plain / reps > raw / reps and plain / reps > 0.9
 
 
 def test_replay_false_accept_rate_on_equal_policies_is_within_the_rule_bound():
@@ -148,6 +149,37 @@ def test_replay_false_accept_rate_on_equal_policies_is_within_the_rule_bound():
         accepted += rule.accepts(c, i, paired)
     assert pairs > reps / 2
     assert accepted / reps <= 0.05 + 3 * np.sqrt(0.05 * 0.95 / reps)
+
+
+def test_replay_does_not_credit_a_candidate_fitted_to_the_incumbents_own_flights():
+    # The candidate cancels the average force of the incumbent's flights (open loop, as a direction computed from
+    # their average bias would): in fresh draws it is no better, and worse by the extra variance. Replayed in the
+    # incumbent's own flights it would look better, in sample; the candidate's own (fresh) flights are the pairs,
+    # so the paired test's false-accept rate stays at most error_rate plus three binomial standard errors.
+    p = problem()
+    box = black_box(spread=1.0, seed=3)
+    plan = ja.plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
+    incumbent = ja.Policy(us=plan.us, xs=plan.xs, K=jnp.zeros_like(plan.K))
+    recorder = TrialRecorder(box, real_cost_function(running, terminal), budget=800, progress=False)
+    ev, replay, rule, reps = RepeatedTrials(), Replay(Model(), p, p.dynamics), PairedComparison(0.05), 100
+    accepted = in_sample = mean_rule = 0
+    for _ in range(reps):
+        inc = recorder.run([incumbent] * 4)
+        force = np.mean([np.asarray(b)[:, 1] / DT * 1.2 for b in replay.biases(inc)], axis=0)  # their mean force
+        fitted = ja.Policy(us=plan.us - jnp.asarray(force)[:, None], xs=plan.xs, K=jnp.zeros_like(plan.K))
+        cand = recorder.run([fitted] * 4)
+        c, i, paired = ev.compared(cand, inc, recorder, replay)
+        assert paired
+        accepted += rule.accepts(c, i, paired)
+        mean_rule += PairedComparison().accepts(c, i, paired)
+        own = np.array([t.cost for t in inc])  # the incumbent's flights, the candidate replayed in them
+        in_sample += PairedComparison().accepts(np.array([replay.cost(fitted, b) for b in replay.biases(inc)]),
+                                                own, True)
+    assert accepted / reps <= 0.05 + 3 * np.sqrt(0.05 * 0.95 / reps)
+    # on the candidate's own flights even the mean rule prefers the incumbent (measured 0.28 accepts); the
+    # incumbent's own flights, in sample, would credit the candidate twice as often (measured 0.58)
+    assert mean_rule / reps < 0.5
+    assert in_sample / reps > mean_rule / reps + 0.15
 
 
 def _pi0_trials(result):

@@ -195,29 +195,31 @@ class RepeatedTrials(AbstractEvaluation):
 
     def compared(self, candidate: Sequence[Trial], incumbent: Sequence[Trial], recorder: TrialRecorder,
                  replay: Replay | None = None) -> tuple:
-        """Paired costs: on common keys where the system is seeded; else, with ``replay``, each flight paired
-        with the other policy replayed in that flight's disturbance (module docstring)."""
+        """Paired costs: on common keys where the system is seeded; else, with ``replay``, each of the candidate's
+        flights paired with the incumbent replayed in that flight's disturbance (module docstring).
+
+        Only the candidate's flights are paired. They are fresh draws, so the incumbent replayed there is an
+        out-of-sample estimate. The incumbent's own flights are the data the candidate was optimised on (its
+        direction comes from their average bias): the candidate replayed in them is an in-sample estimate, biased
+        low the way a training error is, and pairing those flights too accepted worse candidates once the true
+        gains were small (``benchmarks/README.md``, "replayed pairs")."""
         a, b = trial_costs(candidate), trial_costs(incumbent)
         if self.keys(recorder) is not None:
             return a, b, True
         if not self.replay or replay is None or not (a.size and b.size):
             return a, b, False
-        mine, theirs = candidate[0].policy, incumbent[0].policy
+        theirs = incumbent[0].policy
 
-        def replayed(r: Replay) -> tuple:
-            bc, bi = r.biases(candidate), r.biases(incumbent)
-            # the candidate's flights: its real cost (a crash it flew counts) against the incumbent in that flight;
-            # the incumbent's flights: its real cost, and the candidate's the difference of the two replays added
-            return (np.array([r.cost(theirs, b) for b in bc]), np.array([r.cost(mine, b) for b in bi]),
-                    np.array([r.cost(theirs, b) for b in bi]))
+        def replayed(r: Replay) -> np.ndarray:  # the candidate's real cost (a crash it flew counts) against this
+            return np.array([r.cost(theirs, bias) for bias in r.biases(candidate)])
 
-        theirs_there, mine_here, own_here = replayed(replay)
-        if not all(np.all(np.isfinite(v)) for v in (theirs_there, mine_here, own_here)):
+        there = replayed(replay)
+        if not np.all(np.isfinite(there)):
             # an identified model with no usable rollout: the problem's own, as the descent falls back to
-            theirs_there, mine_here, own_here = replayed(replay._replace(model=replay.problem.dynamics))
-        if not (_agrees(theirs_there, b, self.replay_tolerance) and _agrees(mine_here, a, self.replay_tolerance)):
-            return a, b, False  # the replay does not reproduce what each policy costs: no pairing from it
-        return np.concatenate([a, b + mine_here - own_here]), np.concatenate([theirs_there, b]), True
+            there = replayed(replay._replace(model=replay.problem.dynamics))
+        if not _agrees(there, b, self.replay_tolerance):
+            return a, b, False  # the replay does not reproduce what the incumbent costs: no pairing from it
+        return a, there, True
 
     def learnable(self, problem: ControlProblem):
         return problem.learnable if self.identify else None

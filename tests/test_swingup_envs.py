@@ -111,3 +111,59 @@ def test_the_gymnasium_inverted_pendulum_problem_and_its_system():
     np.testing.assert_array_equal(pushed.xs[0], np.asarray(p.x0))
     assert pushed.done_at is not None and pushed.done_at < 30 and abs(pushed.xs[-1][1]) > 0.2  # the pole fell
     assert not task.success(pushed)
+
+
+def _acrobot_step_by_hand(x, u, m1, m2, l1, l2, gain, damping):
+    """``(q1', q2')`` of two uniform rods, written from the mass matrix: ``M q'' = tau - C - dV/dq``."""
+    q1, q2, w1, w2 = x
+    c2 = l2 / 2
+    m12 = m2 * (l2 ** 2 / 3 + l1 * c2 * np.cos(q2))
+    mass = np.array([[m1 * l1 ** 2 / 3 + m2 * (l1 ** 2 + l2 ** 2 / 3 + l1 * l2 * np.cos(q2)), m12],
+                     [m12, m2 * l2 ** 2 / 3]])
+    h = m2 * l1 * c2 * np.sin(q2)
+    coriolis = np.array([-h * (2 * w1 * w2 + w2 ** 2), h * w1 ** 2])
+    dv = -9.81 * np.array([(m1 / 2 + m2) * l1 * np.sin(q1) + m2 * c2 * np.sin(q1 + q2), m2 * c2 * np.sin(q1 + q2)])
+    return np.linalg.solve(mass, np.array([-damping * w1, gain * u - damping * w2]) - coriolis - dv)
+
+
+_ACRO = (1.25, 0.75, 1.2, 0.8, 2.0, 0.05)
+_X, _U = np.array([2.5, -1.0, 3.0, -4.0]), 0.7
+
+
+def test_the_textbook_acrobot_steps_by_explicit_or_semi_implicit_euler_and_by_sub_steps():
+    from jaxrl_approx.envs import TextbookAcrobot
+
+    x, u = jnp.asarray(_X), jnp.array([_U])
+    a = _acrobot_step_by_hand(_X, _U, *_ACRO)
+    explicit = np.concatenate([_X[:2] + 0.01 * _X[2:], _X[2:] + 0.01 * a])
+    np.testing.assert_allclose(np.asarray(TextbookAcrobot(*_ACRO)(x, u, 0)), explicit, rtol=0, atol=1e-12)
+    semi = np.concatenate([_X[:2] + 0.01 * (_X[2:] + 0.01 * a), _X[2:] + 0.01 * a])  # the angles step with the new speeds
+    np.testing.assert_allclose(np.asarray(TextbookAcrobot(*_ACRO, semi_implicit=True)(x, u, 0)), semi, rtol=0,
+                               atol=1e-12)
+    by_hand = _X.copy()
+    for _ in range(3):  # three explicit steps of dt / 3, the control held
+        by_hand = np.concatenate([by_hand[:2] + 0.01 / 3 * by_hand[2:],
+                                  by_hand[2:] + 0.01 / 3 * _acrobot_step_by_hand(by_hand, _U, *_ACRO)])
+    np.testing.assert_allclose(np.asarray(TextbookAcrobot(*_ACRO, substeps=3)(x, u, 0)), by_hand, rtol=0, atol=1e-12)
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="substeps"):
+            TextbookAcrobot(*_ACRO, substeps=bad)
+
+
+@pytest.mark.parametrize("semi_implicit", [False, True])
+def test_the_sub_stepped_acrobot_converges_to_rk4_of_the_same_equations_at_first_order(semi_implicit):
+    from jaxrl_approx.envs import TextbookAcrobot
+
+    def f(x):
+        return np.concatenate([x[2:], _acrobot_step_by_hand(x, _U, *_ACRO)])
+
+    k1 = f(_X)
+    k2 = f(_X + 0.005 * k1)
+    k3 = f(_X + 0.005 * k2)
+    rk4 = _X + 0.01 / 6 * (k1 + 2 * k2 + 2 * k3 + f(_X + 0.01 * k3))
+    errors = {n: np.max(np.abs(np.asarray(TextbookAcrobot(*_ACRO, semi_implicit=semi_implicit, substeps=n)(
+        jnp.asarray(_X), jnp.array([_U]), 0)) - rk4)) for n in (1, 2, 4, 8, 16, 32)}
+    assert 1e-3 < errors[1] < 5e-3  # one Euler step of 0.01 s is off by a few milliradians here
+    for n, e in errors.items():  # first order: the error falls as 1 / n, to 2 %
+        np.testing.assert_allclose(e * n, errors[1], rtol=0.02)
+    assert errors[32] < 1e-4

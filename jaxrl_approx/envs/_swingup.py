@@ -95,17 +95,30 @@ class TextbookPendulum(eqx.Module):
 class TextbookAcrobot(eqx.Module):
     """The textbook acrobot: two uniform rods (masses ``m1, m2``, lengths ``l1, l2``), the shoulder free and the
     torque ``gain * u`` at the elbow, state ``(q1, q2, q1_dot, q2_dot)`` (q1 the upper link from upright, q2 the
-    elbow's relative angle), the manipulator equations ``M(q) q'' + C(q, q') + dV/dq = (0, gain u)``, explicit
-    Euler at ``dt``, no damping; the five parameters are leaves."""
+    elbow's relative angle), the manipulator equations ``M(q) q'' + C(q, q') + dV/dq = (0, gain u)``, Euler at
+    ``dt``, no damping; the five parameters are leaves.
+
+    ``damping`` (N m s/rad, on both joints) is 0 in the crude model, a term it leaves out. ``substeps`` Euler steps
+    of ``dt / substeps`` make one control step (the control held), each explicit, or with ``semi_implicit``
+    symplectic: the angles step with the new speeds, as MuJoCo's ``Euler`` integrator does.
+    """
 
     m1: jax.Array = _leaf()
     m2: jax.Array = _leaf()
     l1: jax.Array = _leaf()
     l2: jax.Array = _leaf()
     gain: jax.Array = _leaf()
+    damping: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
     dt: float = eqx.field(static=True, default=0.01)
+    semi_implicit: bool = eqx.field(static=True, default=False)
+    substeps: int = eqx.field(static=True, default=1)
 
-    def __call__(self, x, u, t):
+    def __check_init__(self):
+        if not isinstance(self.substeps, int) or isinstance(self.substeps, bool) or self.substeps < 1:
+            raise ValueError(f"substeps must be a positive int (Euler steps per control step), got {self.substeps!r}.")
+
+    def accelerations(self, x, u):
+        """``q''`` of the manipulator equations at state ``x`` under control ``u``."""
         q1, q2, w1, w2 = x
         c1, c2 = 0.5 * self.l1, 0.5 * self.l2
         i1, i2 = self.m1 * self.l1 ** 2 / 12, self.m2 * self.l2 ** 2 / 12
@@ -115,11 +128,17 @@ class TextbookAcrobot(eqx.Module):
         m22 = i2 + self.m2 * c2 ** 2
         g2 = -G * self.m2 * c2 * jnp.sin(q1 + q2)  # dV/dq (V the potential, z up)
         g1 = -G * (self.m1 * c1 + self.m2 * self.l1) * jnp.sin(q1) + g2
-        r1 = h * (2 * w1 * w2 + w2 ** 2) - g1
-        r2 = self.gain * u[0] - h * w1 ** 2 - g2
+        r1 = h * (2 * w1 * w2 + w2 ** 2) - g1 - self.damping * w1
+        r2 = self.gain * u[0] - h * w1 ** 2 - g2 - self.damping * w2
         det = m11 * m22 - m12 ** 2
-        qdd = jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
-        return x + self.dt * jnp.concatenate([x[2:], qdd])
+        return jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+
+    def __call__(self, x, u, t):
+        h = self.dt / self.substeps
+        for _ in range(self.substeps):
+            w = x[2:] + h * self.accelerations(x, u)
+            x = jnp.concatenate([x[:2] + h * (w if self.semi_implicit else x[2:]), w])
+        return x
 
 
 def _upright_cost(angles, speeds, u, extra=0.0):

@@ -145,6 +145,12 @@ def test_the_textbook_acrobot_steps_by_explicit_or_semi_implicit_euler_and_by_su
         by_hand = np.concatenate([by_hand[:2] + 0.01 / 3 * by_hand[2:],
                                   by_hand[2:] + 0.01 / 3 * _acrobot_step_by_hand(by_hand, _U, *_ACRO)])
     np.testing.assert_allclose(np.asarray(TextbookAcrobot(*_ACRO, substeps=3)(x, u, 0)), by_hand, rtol=0, atol=1e-12)
+    undamped = TextbookAcrobot(*_ACRO[:5])  # no damping term: the textbook's, and the task's five leaves
+    np.testing.assert_allclose(np.asarray(undamped(x, u, 0))[2:], _X[2:] + 0.01 * _acrobot_step_by_hand(
+        _X, _U, *_ACRO[:5], 0.0), rtol=0, atol=1e-12)
+    learnable = SWINGUPS["acrobot"].learnable
+    assert [float(v) for v in learnable(undamped)] == [1.25, 0.75, 1.2, 0.8, 2.0]
+    assert [float(v) for v in learnable(TextbookAcrobot(*_ACRO[:5], 0.0))] == [1.25, 0.75, 1.2, 0.8, 2.0, 0.0]
     for bad in (0, 2.0, True):
         with pytest.raises(ValueError, match="substeps"):
             TextbookAcrobot(*_ACRO, substeps=bad)

@@ -98,9 +98,10 @@ class TextbookAcrobot(eqx.Module):
     elbow's relative angle), the manipulator equations ``M(q) q'' + C(q, q') + dV/dq = (0, gain u)``, Euler at
     ``dt``, no damping; the five parameters are leaves.
 
-    ``damping`` (N m s/rad, on both joints) is 0 in the crude model, a term it leaves out. ``substeps`` Euler steps
-    of ``dt / substeps`` make one control step (the control held), each explicit, or with ``semi_implicit``
-    symplectic: the angles step with the new speeds, as MuJoCo's ``Euler`` integrator does.
+    ``damping`` (N m s/rad, on both joints): ``None`` (default), no damping term; a number, a damping term and a
+    leaf (``0.0``: the term the crude model leaves out, for a fit to find from zero, as the pendulum's).
+    ``substeps`` Euler steps of ``dt / substeps`` make one control step (the control held), each explicit, or with
+    ``semi_implicit`` symplectic: the angles step with the new speeds, as MuJoCo's ``Euler`` integrator does.
     """
 
     m1: jax.Array = _leaf()
@@ -108,7 +109,7 @@ class TextbookAcrobot(eqx.Module):
     l1: jax.Array = _leaf()
     l2: jax.Array = _leaf()
     gain: jax.Array = _leaf()
-    damping: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    damping: jax.Array | None = eqx.field(converter=lambda v: None if v is None else jnp.asarray(v), default=None)
     dt: float = eqx.field(static=True, default=0.01)
     semi_implicit: bool = eqx.field(static=True, default=False)
     substeps: int = eqx.field(static=True, default=1)
@@ -128,8 +129,10 @@ class TextbookAcrobot(eqx.Module):
         m22 = i2 + self.m2 * c2 ** 2
         g2 = -G * self.m2 * c2 * jnp.sin(q1 + q2)  # dV/dq (V the potential, z up)
         g1 = -G * (self.m1 * c1 + self.m2 * self.l1) * jnp.sin(q1) + g2
-        r1 = h * (2 * w1 * w2 + w2 ** 2) - g1 - self.damping * w1
-        r2 = self.gain * u[0] - h * w1 ** 2 - g2 - self.damping * w2
+        r1 = h * (2 * w1 * w2 + w2 ** 2) - g1
+        r2 = self.gain * u[0] - h * w1 ** 2 - g2
+        if self.damping is not None:
+            r1, r2 = r1 - self.damping * w1, r2 - self.damping * w2
         det = m11 * m22 - m12 ** 2
         return jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
 
@@ -171,6 +174,11 @@ def pendulum_running(x, u, t):
 
 def pendulum_terminal(x):
     return 100.0 * ((1.0 - jnp.cos(x[0])) + 0.01 * x[1] ** 2)
+
+
+def _acrobot_leaves(m):
+    """The acrobot's learnable leaves: ``m1, m2, l1, l2, gain``, and ``damping`` where the model has the term."""
+    return (m.m1, m.m2, m.l1, m.l2, m.gain) + (() if m.damping is None else (m.damping,))
 
 
 def acrobot_running(x, u, t):
@@ -277,7 +285,7 @@ SWINGUPS = {
         pendulum_running, pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
     "acrobot": SwingUp(
         "acrobot", "swingup", 0.01, 500, {"textbook_off": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0)},
-        lambda m: (m.m1, m.m2, m.l1, m.l2, m.gain),
+        _acrobot_leaves,
         "two 1 kg capsules 1 m long (radius 0.05), gain 2, joint damping 0.05",
         acrobot_running, acrobot_terminal,
         lambda xs: (np.cos(xs[:, 0]) > 0.95) & (np.cos(xs[:, 0] + xs[:, 1]) > 0.95),

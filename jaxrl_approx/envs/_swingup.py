@@ -138,10 +138,12 @@ class TextbookAcrobot(eqx.Module):
 
     def __call__(self, x, u, t):
         h = self.dt / self.substeps
-        for _ in range(self.substeps):
+
+        def step(_, x):
             w = x[2:] + h * self.accelerations(x, u)
-            x = jnp.concatenate([x[:2] + h * (w if self.semi_implicit else x[2:]), w])
-        return x
+            return jnp.concatenate([x[:2] + h * (w if self.semi_implicit else x[2:]), w])
+
+        return step(0, x) if self.substeps == 1 else jax.lax.fori_loop(0, self.substeps, step, x)
 
 
 def _upright_cost(angles, speeds, u, extra=0.0):
@@ -284,7 +286,10 @@ SWINGUPS = {
         lambda m: (m.m, m.l, m.gain, m.damping), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
         pendulum_running, pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
     "acrobot": SwingUp(
-        "acrobot", "swingup", 0.01, 500, {"textbook_off": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0)},
+        "acrobot", "swingup", 0.01, 500,
+        {"textbook_off": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0),
+         # the same equations and values by 5 explicit Euler steps of 2 ms, and a damping leaf from zero
+         "textbook_off_substeps": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0, 0.0, substeps=5)},
         _acrobot_leaves,
         "two 1 kg capsules 1 m long (radius 0.05), gain 2, joint damping 0.05",
         acrobot_running, acrobot_terminal,

@@ -248,7 +248,8 @@ def main(argv=None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)), help="reset seeds (default 0-9)")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--models", nargs="+", default=["textbook_off"],
-                        help="crude models by name (default textbook_off; cartpole also has textbook_off_other_way)")
+                        help="crude models by name (default textbook_off; cartpole also has textbook_off_other_way, "
+                             "pendulum textbook_off_semi_implicit, acrobot textbook_off_substeps)")
     parser.add_argument("--quick", action="store_true", help="seeds 0-1, cartpole, the default variant")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     parser.add_argument("--name", default="mujoco", help="file stem of the results (default mujoco)")

@@ -173,3 +173,18 @@ def test_the_sub_stepped_acrobot_converges_to_rk4_of_the_same_equations_at_first
     for n, e in errors.items():  # first order: the error falls as 1 / n, to 2 %
         np.testing.assert_allclose(e * n, errors[1], rtol=0.02)
     assert errors[32] < 1e-4
+
+
+def test_the_sub_stepped_crude_acrobot_is_the_textbook_off_model_20_to_30_percent_off_with_a_damping_leaf():
+    task = SWINGUPS["acrobot"]
+    old, new = task.models["textbook_off"], task.models["textbook_off_substeps"]
+    truth = {"m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0}  # two 1 kg capsules 1 m long
+    for name, value in truth.items():
+        off = abs(float(getattr(new, name)) / value - 1.0)
+        assert 0.2 - 1e-12 <= off <= 0.3 + 1e-12, (name, off)
+        assert float(getattr(new, name)) == float(getattr(old, name))
+    assert float(new.gain) == 2.0 and float(new.damping) == 0.0 and old.damping is None  # the XML's gear; no damping
+    assert (new.substeps, new.semi_implicit, new.dt, old.substeps) == (5, False, 0.01, 1)
+    assert len(task.learnable(new)) == 6 and len(task.learnable(old)) == 5
+    p = task.problem(0, "textbook_off_substeps")
+    assert p.dynamics is new and p.horizon == 500

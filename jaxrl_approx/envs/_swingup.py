@@ -11,7 +11,9 @@ length 1, random start angles); ``|u| <= 1`` everywhere, angle 0 upright, the st
 
 The crude models are what a user writes from a textbook (cart-pole: Barto, Sutton & Anderson 1983; pendulum: a
 point mass; acrobot: two uniform rods, the manipulator equations), explicit Euler at the control step, no
-damping, their masses and lengths 20-30 % off (``SWINGUPS``), every parameter a leaf marked ``learnable``.
+damping, their masses and lengths 20-30 % off (``SWINGUPS``), every parameter a leaf marked ``learnable`` (the
+acrobot's ``textbook_off_substeps``: the same equations and values by 5 Euler steps per control step, with a
+damping leaf from zero; the pendulum's ``textbook_off_semi_implicit``: semi-implicit Euler).
 The cost is ``1 - cos`` of the angles with small speed and effort terms (cart-pole: also the cart's position),
 100 times at the end; a flight succeeds when the task's upright test holds at every step of its last second.
 

@@ -137,7 +137,7 @@ def test_the_textbook_acrobot_steps_by_explicit_or_semi_implicit_euler_and_by_su
     a = _acrobot_step_by_hand(_X, _U, *_ACRO)
     explicit = np.concatenate([_X[:2] + 0.01 * _X[2:], _X[2:] + 0.01 * a])
     np.testing.assert_allclose(np.asarray(TextbookAcrobot(*_ACRO)(x, u, 0)), explicit, rtol=0, atol=1e-12)
-    semi = np.concatenate([_X[:2] + 0.01 * (_X[2:] + 0.01 * a), _X[2:] + 0.01 * a])  # the angles step with the new speeds
+    semi = np.concatenate([_X[:2] + 0.01 * (_X[2:] + 0.01 * a), _X[2:] + 0.01 * a])  # angles step with new speeds
     np.testing.assert_allclose(np.asarray(TextbookAcrobot(*_ACRO, semi_implicit=True)(x, u, 0)), semi, rtol=0,
                                atol=1e-12)
     by_hand = _X.copy()

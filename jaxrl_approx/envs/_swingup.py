@@ -11,7 +11,9 @@ length 1, random start angles); ``|u| <= 1`` everywhere, angle 0 upright, the st
 
 The crude models are what a user writes from a textbook (cart-pole: Barto, Sutton & Anderson 1983; pendulum: a
 point mass; acrobot: two uniform rods, the manipulator equations), explicit Euler at the control step, no
-damping, their masses and lengths 20-30 % off (``SWINGUPS``), every parameter a leaf marked ``learnable``.
+damping, their masses and lengths 20-30 % off (``SWINGUPS``), every parameter a leaf marked ``learnable`` (the
+acrobot's ``textbook_off_substeps``: the same equations and values by 5 Euler steps per control step, with a
+damping leaf from zero; the pendulum's ``textbook_off_semi_implicit``: semi-implicit Euler).
 The cost is ``1 - cos`` of the angles with small speed and effort terms (cart-pole: also the cart's position),
 100 times at the end; a flight succeeds when the task's upright test holds at every step of its last second.
 
@@ -95,17 +97,31 @@ class TextbookPendulum(eqx.Module):
 class TextbookAcrobot(eqx.Module):
     """The textbook acrobot: two uniform rods (masses ``m1, m2``, lengths ``l1, l2``), the shoulder free and the
     torque ``gain * u`` at the elbow, state ``(q1, q2, q1_dot, q2_dot)`` (q1 the upper link from upright, q2 the
-    elbow's relative angle), the manipulator equations ``M(q) q'' + C(q, q') + dV/dq = (0, gain u)``, explicit
-    Euler at ``dt``, no damping; the five parameters are leaves."""
+    elbow's relative angle), the manipulator equations ``M(q) q'' + C(q, q') + dV/dq = (0, gain u)``, Euler at
+    ``dt``, no damping; the five parameters are leaves.
+
+    ``damping`` (N m s/rad, on both joints): ``None`` (default), no damping term; a number, a damping term and a
+    leaf (``0.0``: the term the crude model leaves out, for a fit to find from zero, as the pendulum's).
+    ``substeps`` Euler steps of ``dt / substeps`` make one control step (the control held), each explicit, or with
+    ``semi_implicit`` symplectic: the angles step with the new speeds, as MuJoCo's ``Euler`` integrator does.
+    """
 
     m1: jax.Array = _leaf()
     m2: jax.Array = _leaf()
     l1: jax.Array = _leaf()
     l2: jax.Array = _leaf()
     gain: jax.Array = _leaf()
+    damping: jax.Array | None = eqx.field(converter=lambda v: None if v is None else jnp.asarray(v), default=None)
     dt: float = eqx.field(static=True, default=0.01)
+    semi_implicit: bool = eqx.field(static=True, default=False)
+    substeps: int = eqx.field(static=True, default=1)
 
-    def __call__(self, x, u, t):
+    def __check_init__(self):
+        if not isinstance(self.substeps, int) or isinstance(self.substeps, bool) or self.substeps < 1:
+            raise ValueError(f"substeps must be a positive int (Euler steps per control step), got {self.substeps!r}.")
+
+    def accelerations(self, x, u):
+        """``q''`` of the manipulator equations at state ``x`` under control ``u``."""
         q1, q2, w1, w2 = x
         c1, c2 = 0.5 * self.l1, 0.5 * self.l2
         i1, i2 = self.m1 * self.l1 ** 2 / 12, self.m2 * self.l2 ** 2 / 12
@@ -117,9 +133,19 @@ class TextbookAcrobot(eqx.Module):
         g1 = -G * (self.m1 * c1 + self.m2 * self.l1) * jnp.sin(q1) + g2
         r1 = h * (2 * w1 * w2 + w2 ** 2) - g1
         r2 = self.gain * u[0] - h * w1 ** 2 - g2
+        if self.damping is not None:
+            r1, r2 = r1 - self.damping * w1, r2 - self.damping * w2
         det = m11 * m22 - m12 ** 2
-        qdd = jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
-        return x + self.dt * jnp.concatenate([x[2:], qdd])
+        return jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+
+    def __call__(self, x, u, t):
+        h = self.dt / self.substeps
+
+        def step(_, x):
+            w = x[2:] + h * self.accelerations(x, u)
+            return jnp.concatenate([x[:2] + h * (w if self.semi_implicit else x[2:]), w])
+
+        return step(0, x) if self.substeps == 1 else jax.lax.fori_loop(0, self.substeps, step, x)
 
 
 def _upright_cost(angles, speeds, u, extra=0.0):
@@ -152,6 +178,11 @@ def pendulum_running(x, u, t):
 
 def pendulum_terminal(x):
     return 100.0 * ((1.0 - jnp.cos(x[0])) + 0.01 * x[1] ** 2)
+
+
+def _acrobot_leaves(m):
+    """The acrobot's learnable leaves: ``m1, m2, l1, l2, gain``, and ``damping`` where the model has the term."""
+    return (m.m1, m.m2, m.l1, m.l2, m.gain) + (() if m.damping is None else (m.damping,))
 
 
 def acrobot_running(x, u, t):
@@ -257,8 +288,11 @@ SWINGUPS = {
         lambda m: (m.m, m.l, m.gain, m.damping), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
         pendulum_running, pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
     "acrobot": SwingUp(
-        "acrobot", "swingup", 0.01, 500, {"textbook_off": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0)},
-        lambda m: (m.m1, m.m2, m.l1, m.l2, m.gain),
+        "acrobot", "swingup", 0.01, 500,
+        {"textbook_off": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0),
+         # the same equations and values by 5 explicit Euler steps of 2 ms, and a damping leaf from zero
+         "textbook_off_substeps": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0, 0.0, substeps=5)},
+        _acrobot_leaves,
         "two 1 kg capsules 1 m long (radius 0.05), gain 2, joint damping 0.05",
         acrobot_running, acrobot_terminal,
         lambda xs: (np.cos(xs[:, 0]) > 0.95) & (np.cos(xs[:, 0] + xs[:, 1]) > 0.95),

@@ -59,7 +59,8 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
-from jaxrl_approx.envs import MUJOCO_TASKS, SwingUp, TextbookAcrobot, TextbookCartPole, TextbookPendulum  # noqa: E402
+from jaxrl_approx.envs import (MUJOCO_TASKS, MjxModel, SwingUp, TextbookAcrobot, TextbookCartPole,  # noqa: E402
+                               TextbookPendulum)
 from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, learn_receding  # noqa: E402
 
 BUDGET = 20
@@ -148,10 +149,33 @@ class Flight:
         self.xs, self.us, self.rewards, self.done_at = xs, us, rewards, done_at
 
 
-def fit_model(task: Task, model, flights):
+def fit_model(task: Task, model, flights, learnable=None):
     """``model`` with its learnable leaves fitted (:class:`~jaxrl_approx.learning.ParameterFit`, its defaults) to
-    every flying transition of ``flights`` (trials, or :class:`Flight` s), as ``learn_receding`` fits them."""
-    return ParameterFit().fit(model, flights, learnable=task.learnable)
+    every flying transition of ``flights`` (trials, or :class:`Flight` s), as ``learn_receding`` fits them
+    (``learnable``: the model's picker, ``task.model(name)[1]``; default the task's)."""
+    return ParameterFit().fit(model, flights, learnable=task.learnable if learnable is None else learnable)
+
+
+class CompileClock:
+    """Seconds JAX spent tracing, lowering and compiling since the last ``lap()`` (JAX's own duration events)."""
+
+    EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
+              "/jax/core/compile/backend_compile_duration")
+
+    def __init__(self):
+        self.total = 0.0
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+
+    def _listen(self, event, duration, **_):
+        if event in self.EVENTS:
+            self.total += duration
+
+    def lap(self) -> float:
+        total, self.total = self.total, 0.0
+        return total
+
+
+COMPILE = CompileClock()
 
 
 def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
@@ -159,14 +183,18 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
     pi_0 (the model plan with its own gains), then receding-horizon episodes in the model fitted to every trial
     so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success or the budget."""
     t0 = time.perf_counter()
+    COMPILE.lap()
     p = problem(task, seed, model)
     system = task.system(seed)
     fitted = variant == "mpc_fitted"
-    # in the crude model every pilot episode of a seed is the same flight (deterministic physics): fly it once
+    if variant == "mpc_oracle" and model != "mjx_true":
+        raise ValueError(f"the oracle flies the task's own XML (model 'mjx_true'), not {model!r}.")
+    # in a fixed model every pilot episode of a seed is the same flight (deterministic physics): fly it once
     res = learn_receding(p, system, budget=BUDGET if fitted else 2, window=WINDOW, every=EVERY, iterations=MPC_ITERS,
                          patience=None, success=lambda t: success(task, t), fit=ParameterFit() if fitted else None,
                          progress=False)
     seconds = time.perf_counter() - t0
+    compile_s = COMPILE.lap()
     flights = res.trials
     costs = [float(t.cost) for t in flights]
     wins = [t.index for t in flights if success(task, t)]
@@ -177,9 +205,14 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
             "pi0_cost": costs[0], "cost": costs[best], "pi0_reward": mean_reward(flights[0]),
             "reward": mean_reward(flights[best]), "episodes": len(flights), "stop": res.stop_reason,
             "plan_cost": float(res.model_solution.cost), "seconds": seconds,
-            "seconds_per_episode": seconds / len(flights),
-            "fitted": [float(v) for leaf in ParameterFit().values(res.model, learnable=task.learnable)
+            "seconds_per_episode": seconds / len(flights), "compile_s": compile_s,
+            "fitted": [float(v) for leaf in ParameterFit().values(res.model, learnable=p.learnable)
                        for v in np.ravel(leaf)],
+            **({"leaves": {k: np.ravel(v).tolist() for k, v in res.model.parameters().items()},
+                "nominal": {k: np.ravel(v).tolist() for k, v in p.dynamics.parameters().items()}}
+               if isinstance(res.model, MjxModel) else {}),
+            "upright_last_second": [float(np.mean(task.upright(np.asarray(t.xs)[-task.last:]))) for t in flights],
+            "saturated": [float(np.mean(np.abs(np.asarray(t.us)) >= task.bound - 1e-6)) for t in flights],
             "drifted": [t.index for t in flights if t.drifted],
             "costs": [round(c, 3) for c in costs], "labels": [t.label for t in flights]}
 
@@ -195,7 +228,9 @@ def _saturation(plan, bound: float = 1.0) -> dict:
 VARIANTS = {"default": "learn with its defaults",
             "mpc_fitted": f"pi_0, then receding-horizon iLQR ({WINDOW}-step window, re-planned every {EVERY} steps, "
                           f"{MPC_ITERS} iterations) in the model fitted to every flight so far (ParameterFit)",
-            "mpc_crude": "the same receding-horizon pilot in the crude model (no fit), flown once"}
+            "mpc_crude": "the same receding-horizon pilot in the crude model (no fit), flown once",
+            "mpc_oracle": "the same receding-horizon pilot in the task's own XML through MJX (model mjx_true: the "
+                          "exact model, no fit), flown once"}
 
 
 def summary(rows) -> list[dict]:
@@ -248,7 +283,9 @@ def main(argv=None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)), help="reset seeds (default 0-9)")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--models", nargs="+", default=["textbook_off"],
-                        help="crude models by name (default textbook_off; cartpole also has textbook_off_other_way)")
+                        help="crude models by name (default textbook_off; cartpole also has textbook_off_other_way; "
+                             "cartpole and pendulum have mjx_off, the task's XML through MJX, 20-30 %% off; the "
+                             "mpc_oracle variant flies mjx_true, the XML as it is, whatever this says)")
     parser.add_argument("--quick", action="store_true", help="seeds 0-1, cartpole, the default variant")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     parser.add_argument("--name", default="mujoco", help="file stem of the results (default mujoco)")
@@ -261,7 +298,9 @@ def main(argv=None) -> None:
         task = TASKS[name]
         for variant in variants:
             for seed in seeds:
-                for model in [m for m in task.models if m in args.models]:
+                models = (["mjx_true"] if variant == "mpc_oracle" else
+                          [m for m in task.models if m in args.models and m != "mjx_true"])
+                for model in [m for m in models if m in task.models]:
                     row = (run_mpc_case if variant.startswith("mpc") else run_case)(task, seed, model, variant)
                     print(f"{name} {variant:12s} seed {seed} {model}: pi0 {row['pi0_success']} learned "
                           f"{row['success']} first {row['first_success_episode']} cost {row['pi0_cost']:.1f} -> "

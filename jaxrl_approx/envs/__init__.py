@@ -27,6 +27,7 @@ from ._lander import lander_learnable as lander_learnable
 from ._lander import lander_system as lander_system
 from ._lander import make_lander_env as make_lander_env
 from ._mjx import MjxModel as MjxModel
+from ._mjx import edited_mjmodel as edited_mjmodel
 from ._mjx import import_mujoco as import_mujoco
 from ._mjx import mjx_parameters as mjx_parameters
 from ._oracle import mjx_oracle as mjx_oracle
@@ -36,6 +37,7 @@ from ._pendulum import pendulum_system as pendulum_system
 from ._swingup import INVERTED_PENDULUM as INVERTED_PENDULUM
 from ._swingup import MUJOCO_TASKS as MUJOCO_TASKS
 from ._swingup import SWINGUPS as SWINGUPS
+from ._swingup import LazyModel as LazyModel
 from ._swingup import SwingUp as SwingUp
 from ._swingup import TextbookAcrobot as TextbookAcrobot
 from ._swingup import TextbookCartPole as TextbookCartPole

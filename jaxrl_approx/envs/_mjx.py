@@ -23,6 +23,13 @@ Notes (``benchmarks/README.md`` has the measurements):
   ``dof_invweight0``, the constraint softness they scale, and the masses and inertias it computes from
   geom sizes) keep the XML's values when a field is changed here: a changed ``geom_size`` changes the
   collision shape, not the body's mass. Learn ``body_mass`` and ``body_inertia`` for the inertia.
+  A model meant to *differ* in its lengths is edited in the XML and compiled again
+  ([`edited_mjmodel`][jaxrl_approx.envs.edited_mjmodel]), so that MuJoCo derives the inertia and the centre of mass
+  (``body_ipos``) of the new shape; a fit of ``body_mass`` and ``body_inertia`` then reaches every combination
+  of mass and length a rigid link's dynamics depend on (its mass times its centre's distance, its inertia about
+  the joint), with ``body_ipos`` a constant. The derived constants above do not move the dynamics of a
+  model without constraints: ``body_subtreemass`` only places the frame the spatial inertias are summed in
+  (any point gives the same accelerations), ``dof_invweight0`` only scales the softness of a joint limit.
 
 mujoco and mujoco-mjx are an optional extra: ``pip install 'jaxrl_approx[mujoco]'``; they are imported
 when a model is built, not when [`jaxrl_approx.envs`][jaxrl_approx.envs] is.
@@ -340,6 +347,50 @@ class MjxModel(eqx.Module):
                                  f"{side} of shape ({self.nu},), or leave it out for the XML's ctrlrange.")
         return ControlProblem(self, running_cost, terminal_cost, x0, us0, lower=lower, upper=upper,
                               learnable=mjx_parameters if self.values else None, events=events)
+
+
+def edited_mjmodel(xml, assets: dict | None = None, *, masses: dict | None = None, stretch: dict | None = None,
+                   damping: float | None = None):
+    """A ``mujoco.MjModel`` of an MJCF XML edited through ``mujoco.MjSpec`` and compiled again, so that MuJoCo
+    derives the masses' inertias and centres from the edited shapes (a changed ``geom_size`` in a compiled model
+    would not; module docstring).
+
+    Args:
+        xml, assets: the XML text (or ``bytes``) and its includes, as
+            ``dm_control.suite.cartpole.get_model_and_assets()`` returns them.
+        masses: ``{geom name: factor}``: each geom's ``mass`` attribute times ``factor``.
+        stretch: ``{geom name: (factor, moved)}``: the geom's ``fromto`` (a capsule from its body's origin)
+            times ``factor``, and the ``pos`` of each element of ``moved`` (names of geoms, sites or child bodies
+            of the same link, such as a ball at its end or the next link's joint) times the same factor.
+        damping: every joint's damping set to this value (``0.0``: removed); ``None`` leaves it.
+    """
+    mujoco, _ = import_mujoco()
+    if isinstance(xml, bytes):
+        xml = xml.decode()
+    spec = mujoco.MjSpec.from_string(xml, assets or {})
+
+    def find(name, kinds, what):
+        for kind in kinds:
+            element = getattr(spec, kind)(name)
+            if element is not None:
+                return element
+        raise ValueError(f"{what}: the XML has no {' or '.join(kinds)} named {name!r}.")
+
+    for name, factor in (masses or {}).items():
+        geom = find(name, ("geom",), "masses")
+        geom.mass = float(geom.mass) * float(factor)
+    for name, (factor, moved) in (stretch or {}).items():
+        geom = find(name, ("geom",), "stretch")
+        if not np.any(np.isfinite(geom.fromto)) or np.all(np.asarray(geom.fromto) == 0):
+            raise ValueError(f"stretch: geom {name!r} has no fromto to stretch; give a capsule set by fromto.")
+        geom.fromto = np.asarray(geom.fromto, float) * float(factor)
+        for other in moved:
+            element = find(other, ("geom", "site", "body"), f"stretch[{name!r}]")
+            element.pos = np.asarray(element.pos, float) * float(factor)
+    if damping is not None:
+        for joint in spec.joints:  # MuJoCo 4's joint damping is (linear, polynomial terms): all but the first 0
+            joint.damping = np.concatenate([[float(damping)], np.zeros(np.size(joint.damping) - 1)])
+    return spec.compile()
 
 
 def mjx_parameters(model: MjxModel) -> tuple:

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core import ControlProblem
+from ._mjx import mjx_parameters
 
 G = 9.81
 
@@ -163,6 +164,71 @@ def acrobot_terminal(x):
     return 100.0 * ((1.0 - jnp.cos(x[0])) + (1.0 - jnp.cos(x[0] + x[1])) + 0.01 * (x[2] ** 2 + x[3] ** 2))
 
 
+class LazyModel:
+    """A crude model built on first use and kept: its builder may import MuJoCo, which the package does not need
+    until a model of that kind is flown. ``learnable`` picks its leaves (``None``: the task's own ``learnable``).
+
+    Examples:
+        >>> from jaxrl_approx.envs import SWINGUPS
+        >>> SWINGUPS["pendulum"].models["mjx_off"]   # not built: no MuJoCo import yet
+        LazyModel('the task XML through MJX: ball mass +25 %, length -20 %, no damping')
+    """
+
+    def __init__(self, build: Callable[[], object], learnable: Callable | None = None, description: str = ""):
+        self.build, self.learnable, self.description = build, learnable, description
+        self._model = None
+
+    def __call__(self):
+        """The model, built at the first call."""
+        if self._model is None:
+            self._model = self.build()
+        return self._model
+
+    @property
+    def built(self) -> bool:
+        """Whether the model has been built."""
+        return self._model is not None
+
+    def __repr__(self) -> str:
+        return f"LazyModel({self.description!r})"
+
+
+def _task_xml(domain: str, stretch=None, masses=None, damping=None, learnable=()):
+    """A builder of the MJX model of dm_control's ``domain`` XML (its step: the task's control step, one physics
+    step here), edited (``edited_mjmodel``'s arguments) or as it is."""
+
+    def build():
+        from ._mjx import MjxModel, edited_mjmodel, import_mujoco
+
+        import_mujoco()  # the install hint, before dm_control's own import of MuJoCo fails
+        from dm_control import suite
+
+        task = SWINGUPS[domain]
+        xml, assets = getattr(suite, domain).get_model_and_assets()
+        mj_model = edited_mjmodel(xml, assets, masses=masses, stretch=stretch, damping=damping)
+        frame_skip = int(round(task.dt / mj_model.opt.timestep))
+        if abs(frame_skip * mj_model.opt.timestep - task.dt) > 1e-12:
+            raise ValueError(f"{domain}: the control step {task.dt} s is not a whole number of the XML's "
+                             f"{mj_model.opt.timestep} s physics steps.")
+        return MjxModel.from_mjmodel(mj_model, frame_skip=frame_skip, learnable=list(learnable))
+
+    return build
+
+
+def _mjx_off(domain: str, description: str, **edits) -> LazyModel:
+    """Kind (b) of crude model: the task's own XML, masses and lengths 20-30 % off (the XML edited and compiled
+    again, so MuJoCo derives the inertia and the centre of mass of the new shape), every joint's damping removed,
+    its learnable leaves the XML fields ``learnable`` names (``mjx_parameters``): the link's mass, its inertia
+    and its centre of mass (``body_ipos``, where a length error shows: the pendulum's inertia about the hinge is
+    mostly ``m l^2``), the damping and the actuator's gear."""
+    return LazyModel(_task_xml(domain, damping=0.0, **edits), mjx_parameters, description)
+
+
+def _mjx_true(domain: str) -> LazyModel:
+    """The task's own XML through MJX, unchanged: the exact model (an oracle's), no leaves to fit."""
+    return LazyModel(_task_xml(domain), mjx_parameters, "the task XML through MJX, unchanged (the exact model)")
+
+
 class SwingUp(NamedTuple):
     """One dm_control swing-up as a problem: its crude models, cost, success test, horizon and real system.
 
@@ -177,7 +243,7 @@ class SwingUp(NamedTuple):
     task: str
     dt: float  #: seconds per control step
     horizon: int  #: control steps flown
-    models: dict  #: name -> a crude model (``"textbook_off"``: parameters 20-30 % off)
+    models: dict  #: name -> a crude model (``"textbook_off"``: parameters 20-30 % off), or a ``LazyModel``
     learnable: Callable
     truth: str  #: the real system's values of the leaves, in words
     running: Callable
@@ -222,15 +288,25 @@ class SwingUp(NamedTuple):
             return np.concatenate([data.qpos, data.qvel]).astype(float)
         return self.system(seed).start_state()
 
+    def model(self, name: str = "textbook_off"):
+        """The crude model ``name`` (a ``LazyModel`` built here, once) and the picker of its learnable leaves:
+        ``(model, learnable)``."""
+        if name not in self.models:
+            raise ValueError(f"model={name!r} is not one of {self.name}'s crude models; pick one of "
+                             f"{sorted(self.models)}.")
+        entry = self.models[name]
+        if isinstance(entry, LazyModel):
+            return entry(), entry.learnable or self.learnable
+        return entry, self.learnable
+
     def problem(self, seed: int, model: str = "textbook_off") -> ControlProblem:
         """The [`ControlProblem`][jaxrl_approx.core.ControlProblem] in the crude model ``model`` from seed ``seed``'s
-        start, zero initial controls, the box ``|u| <= bound`` and every parameter learnable."""
-        if model not in self.models:
-            raise ValueError(f"model={model!r} is not one of {self.name}'s crude models; pick one of "
-                             f"{sorted(self.models)}.")
-        return ControlProblem(self.models[model], self.running, self.terminal, jnp.asarray(self.start_state(seed)),
+        start, zero initial controls, the box ``|u| <= bound`` and the model's parameters learnable (a textbook
+        model's: all of them; an MJX model's: the XML fields it names, ``mjx_parameters``)."""
+        dynamics, learnable = self.model(model)
+        return ControlProblem(dynamics, self.running, self.terminal, jnp.asarray(self.start_state(seed)),
                               jnp.zeros((self.horizon, 1)), jnp.array([-self.bound]), jnp.array([self.bound]),
-                              learnable=self.learnable)
+                              learnable=learnable)
 
     def success(self, trial) -> bool:
         """The upright test at every step of the last second of a flight that flew its whole horizon."""
@@ -244,7 +320,17 @@ class SwingUp(NamedTuple):
 SWINGUPS = {
     "cartpole": SwingUp(
         "cartpole", "swingup", 0.01, 400, {"textbook_off": TextbookCartPole(1.25, 0.07, 0.6, 10.0),
-                                           "textbook_off_other_way": TextbookCartPole(0.75, 0.13, 0.4, 10.0)},
+                                           "textbook_off_other_way": TextbookCartPole(0.75, 0.13, 0.4, 10.0),
+                                           "mjx_off": _mjx_off(
+                                               "cartpole", "the task XML through MJX: cart mass +25 %, pole mass "
+                                               "-30 %, pole length +20 %, no damping",
+                                               masses={"cart": 1.25, "pole_1": 0.7},
+                                               stretch={"pole_1": (1.2, ())},
+                                               learnable=[("body_mass", ["cart", "pole_1"]),
+                                                          ("body_inertia", "pole_1"), ("body_ipos", "pole_1"),
+                                                          ("dof_damping", ["slider", "hinge_1"]),
+                                                          ("actuator_gear", "slide")]),
+                                           "mjx_true": _mjx_true("cartpole")},
         lambda m: (m.mc, m.mp, m.l, m.gain),
         "cart 1 kg, pole 0.1 kg with its centre of mass at 0.5 m (a capsule 1.09 m long with its caps), gain 10",
         cartpole_running, cartpole_terminal,
@@ -253,7 +339,12 @@ SWINGUPS = {
     "pendulum": SwingUp(
         "pendulum", "swingup", 0.02, 500,
         {"textbook_off": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02),
-         "textbook_off_semi_implicit": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02, semi_implicit=True)},
+         "textbook_off_semi_implicit": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02, semi_implicit=True),
+         "mjx_off": _mjx_off("pendulum", "the task XML through MJX: ball mass +25 %, length -20 %, no damping",
+                             masses={"mass": 1.25}, stretch={"pole": (0.8, ("mass",))},
+                             learnable=[("body_mass", "pole"), ("body_inertia", "pole"), ("body_ipos", "pole"),
+                                        ("dof_damping", "hinge"), ("actuator_gear", "torque")]),
+         "mjx_true": _mjx_true("pendulum")},
         lambda m: (m.m, m.l, m.gain, m.damping), "a 1 kg ball at 0.5 m, gain 1, hinge damping 0.1",
         pendulum_running, pendulum_terminal, lambda xs: np.cos(xs[:, 0]) > 0.95, "cos theta > 0.95"),
     "acrobot": SwingUp(

@@ -59,8 +59,8 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
-from jaxrl_approx.envs import (MUJOCO_TASKS, MjxModel, SwingUp, TextbookAcrobot, TextbookCartPole,  # noqa: E402
-                               TextbookPendulum)
+from jaxrl_approx.envs import MUJOCO_TASKS, SwingUp, TextbookAcrobot, TextbookCartPole, TextbookPendulum  # noqa: E402
+from jaxrl_approx.envs import MjxModel  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, learn_receding  # noqa: E402
 
 BUDGET = 20
@@ -182,13 +182,13 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
     """:func:`~jaxrl_approx.learning.learn_receding` on the task's :class:`~jaxrl_approx.systems.DmControlSystem`:
     pi_0 (the model plan with its own gains), then receding-horizon episodes in the model fitted to every trial
     so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success or the budget."""
+    if variant == "mpc_oracle" and model != "mjx_true":
+        raise ValueError(f"the oracle flies the task's own XML (model 'mjx_true'), not {model!r}.")
     t0 = time.perf_counter()
     COMPILE.lap()
     p = problem(task, seed, model)
     system = task.system(seed)
     fitted = variant == "mpc_fitted"
-    if variant == "mpc_oracle" and model != "mjx_true":
-        raise ValueError(f"the oracle flies the task's own XML (model 'mjx_true'), not {model!r}.")
     # in a fixed model every pilot episode of a seed is the same flight (deterministic physics): fly it once
     res = learn_receding(p, system, budget=BUDGET if fitted else 2, window=WINDOW, every=EVERY, iterations=MPC_ITERS,
                          patience=None, success=lambda t: success(task, t), fit=ParameterFit() if fitted else None,
@@ -231,6 +231,14 @@ VARIANTS = {"default": "learn with its defaults",
             "mpc_crude": "the same receding-horizon pilot in the crude model (no fit), flown once",
             "mpc_oracle": "the same receding-horizon pilot in the task's own XML through MJX (model mjx_true: the "
                           "exact model, no fit), flown once"}
+
+
+def case_models(task: Task, variant: str, wanted) -> list[str]:
+    """The models a variant flies on a task: those of ``wanted`` the task has, or for ``mpc_oracle`` the task's
+    own XML (``mjx_true``) where it has one."""
+    if variant == "mpc_oracle":
+        return ["mjx_true"] if "mjx_true" in task.models else []
+    return [m for m in task.models if m in wanted and m != "mjx_true"]
 
 
 def summary(rows) -> list[dict]:
@@ -298,9 +306,7 @@ def main(argv=None) -> None:
         task = TASKS[name]
         for variant in variants:
             for seed in seeds:
-                models = (["mjx_true"] if variant == "mpc_oracle" else
-                          [m for m in task.models if m in args.models and m != "mjx_true"])
-                for model in [m for m in models if m in task.models]:
+                for model in case_models(task, variant, args.models):
                     row = (run_mpc_case if variant.startswith("mpc") else run_case)(task, seed, model, variant)
                     print(f"{name} {variant:12s} seed {seed} {model}: pi0 {row['pi0_success']} learned "
                           f"{row['success']} first {row['first_success_episode']} cost {row['pi0_cost']:.1f} -> "

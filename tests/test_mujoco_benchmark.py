@@ -94,3 +94,15 @@ def test_the_pilots_fit_recovers_the_cartpole_from_flights_of_the_textbook_truth
     np.testing.assert_allclose([gain / (mc + mp), mp / (mc + mp), half], [10.0 / 1.1, 0.1 / 1.1, 0.5], rtol=1e-2)
     crude = [float(v) for v in task.learnable(task.models["textbook_off"])]
     assert abs(crude[3] / (crude[0] + crude[1]) - 10.0 / 1.1) > 1.0  # the crude model's ratio was far off
+
+
+def test_the_oracle_flies_the_task_s_own_xml_and_the_other_variants_the_models_asked_for():
+    cartpole, acrobot = mb.TASKS["cartpole"], mb.TASKS["acrobot"]
+    assert mb.case_models(cartpole, "mpc_oracle", ["textbook_off"]) == ["mjx_true"]
+    assert mb.case_models(cartpole, "mpc_fitted", ["mjx_off", "mjx_true", "nope"]) == ["mjx_off"]
+    assert mb.case_models(cartpole, "mpc_fitted", ["textbook_off"]) == ["textbook_off"]
+    assert mb.case_models(acrobot, "mpc_oracle", ["textbook_off"]) == ([] if "mjx_true" not in acrobot.models
+                                                                       else ["mjx_true"])
+    with pytest.raises(ValueError, match="the oracle flies the task's own XML"):
+        mb.run_mpc_case(cartpole, 0, "mjx_off", "mpc_oracle")
+    assert "mpc_oracle" in mb.VARIANTS and "mjx_true" in mb.VARIANTS["mpc_oracle"]

@@ -139,3 +139,20 @@ def test_a_fit_on_true_transitions_recovers_what_the_pendulum_s_dynamics_depend_
                     float(fitted["dof_damping[hinge]"]) / inertia])
     np.testing.assert_allclose(got, [0.5 / 0.251, 1 / 0.251, 0.1 / 0.251], rtol=0.02)
     assert abs(ipos[0]) < 0.01  # the centre stays on the rod (x would tilt the hanging rest angle)
+
+
+def test_the_acrobot_model_moves_the_elbow_with_the_upper_link_s_length():
+    task = SWINGUPS["acrobot"]
+    off, _ = task.model("mjx_off")
+    true, _ = task.model("mjx_true")
+    m, t = off.mj_model, true.mj_model
+    upper, lower = (mujoco.mj_name2id(t, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("upper_arm", "lower_arm"))
+    np.testing.assert_allclose(m.body_mass[[upper, lower]] / t.body_mass[[upper, lower]], [1.25, 0.75])
+    np.testing.assert_allclose(m.body_pos[lower], [0, 0, 1.2], atol=1e-12)  # the elbow at the upper link's end
+    np.testing.assert_allclose(m.body_ipos[[upper, lower], 2], [0.6, 0.4], atol=1e-12)
+    for model, mass, length, body in ((m, 1.25, 1.2, upper), (m, 0.75, 0.8, lower), (t, 1.0, 1.0, upper)):
+        perp, axial = capsule_inertia(mass, 0.05 if body == upper else 0.049, length)
+        np.testing.assert_allclose(model.body_inertia[body], [perp, perp, axial], rtol=1e-9)
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tip")
+    np.testing.assert_allclose(m.site_pos[site], [0, 0, 0.8], atol=1e-12)
+    assert np.all(m.dof_damping == 0) and np.all(t.dof_damping == 0.05) and off.dt == task.dt == 0.01

@@ -360,8 +360,9 @@ def edited_mjmodel(xml, assets: dict | None = None, *, masses: dict | None = Non
             ``dm_control.suite.cartpole.get_model_and_assets()`` returns them.
         masses: ``{geom name: factor}``: each geom's ``mass`` attribute times ``factor``.
         stretch: ``{geom name: (factor, moved)}``: the geom's ``fromto`` (a capsule from its body's origin)
-            times ``factor``, and the ``pos`` of each element of ``moved`` (names of geoms, sites or child bodies
-            of the same link, such as a ball at its end or the next link's joint) times the same factor.
+            times ``factor``, and the ``pos`` of each element of ``moved`` times the same factor: the names of
+            child bodies (the next link, its joint at the end of this one), sites or geoms of the same link (a
+            ball at its end), a body of that name first, then a site, then a geom.
         damping: every joint's damping set to this value (``0.0``: removed); ``None`` leaves it.
     """
     mujoco, _ = import_mujoco()
@@ -385,7 +386,7 @@ def edited_mjmodel(xml, assets: dict | None = None, *, masses: dict | None = Non
             raise ValueError(f"stretch: geom {name!r} has no fromto to stretch; give a capsule set by fromto.")
         geom.fromto = np.asarray(geom.fromto, float) * float(factor)
         for other in moved:
-            element = find(other, ("geom", "site", "body"), f"stretch[{name!r}]")
+            element = find(other, ("body", "site", "geom"), f"stretch[{name!r}]")
             element.pos = np.asarray(element.pos, float) * float(factor)
     if damping is not None:
         for joint in spec.joints:  # MuJoCo 4's joint damping is (linear, polynomial terms): all but the first 0

@@ -356,6 +356,17 @@ SWINGUPS = {
         "cos q1 > 0.95 and cos(q1 + q2) > 0.95 (both links upright)"),
 }
 
+# the acrobot's MJX models, beside its textbook entry above: upper link +25 % in mass and +20 % in length, lower
+# link -25 % and -20 % (the textbook model's errors), no damping
+SWINGUPS["acrobot"].models.update(
+    mjx_off=_mjx_off("acrobot", "the task XML through MJX: upper link mass +25 %, length +20 %; lower link mass "
+                     "-25 %, length -20 %; no damping", masses={"upper_arm": 1.25, "lower_arm": 0.75},
+                     stretch={"upper_arm": (1.2, ("lower_arm",)), "lower_arm": (0.8, ("tip",))},
+                     learnable=[("body_mass", ["upper_arm", "lower_arm"]), ("body_inertia", ["upper_arm", "lower_arm"]),
+                                ("body_ipos", ["upper_arm", "lower_arm"]), ("dof_damping", ["shoulder", "elbow"]),
+                                ("actuator_gear", "elbow")]),
+    mjx_true=_mjx_true("acrobot"))
+
 
 def _gym_env(name: str):
     try:

@@ -60,7 +60,6 @@ import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.envs import MUJOCO_TASKS, SwingUp, TextbookAcrobot, TextbookCartPole, TextbookPendulum  # noqa: E402
-from jaxrl_approx.envs import MjxModel  # noqa: E402
 from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, learn_receding  # noqa: E402
 
 BUDGET = 20
@@ -210,7 +209,7 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
                        for v in np.ravel(leaf)],
             **({"leaves": {k: np.ravel(v).tolist() for k, v in res.model.parameters().items()},
                 "nominal": {k: np.ravel(v).tolist() for k, v in p.dynamics.parameters().items()}}
-               if isinstance(res.model, MjxModel) else {}),
+               if isinstance(res.model, ja.envs.MjxModel) else {}),
             "upright_last_second": [float(np.mean(task.upright(np.asarray(t.xs)[-task.last:]))) for t in flights],
             "saturated": [float(np.mean(np.abs(np.asarray(t.us)) >= task.bound - 1e-6)) for t in flights],
             "drifted": [t.index for t in flights if t.drifted],

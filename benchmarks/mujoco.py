@@ -177,6 +177,11 @@ class CompileClock:
 COMPILE = CompileClock()
 
 
+#: Where the pilot's cases write every trial as it is flown (``--run-dir``; ``None``: nowhere) and whether they
+#: print a line per trial (``--progress``): a case cut short by a timeout leaves its flights there.
+RUN_DIR, PROGRESS = None, False
+
+
 def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
     """:func:`~jaxrl_approx.learning.learn_receding` on the task's :class:`~jaxrl_approx.systems.DmControlSystem`:
     pi_0 (the model plan with its own gains), then receding-horizon episodes in the model fitted to every trial
@@ -191,7 +196,8 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
     # in a fixed model every pilot episode of a seed is the same flight (deterministic physics): fly it once
     res = learn_receding(p, system, budget=BUDGET if fitted else 2, window=WINDOW, every=EVERY, iterations=MPC_ITERS,
                          patience=None, success=lambda t: success(task, t), fit=ParameterFit() if fitted else None,
-                         progress=False)
+                         progress=PROGRESS,
+                         run_dir=None if RUN_DIR is None else Path(RUN_DIR) / f"{task.domain}_{model}_{variant}_{seed}")
     seconds = time.perf_counter() - t0
     compile_s = COMPILE.lap()
     flights = res.trials
@@ -296,7 +302,12 @@ def main(argv=None) -> None:
     parser.add_argument("--quick", action="store_true", help="seeds 0-1, cartpole, the default variant")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     parser.add_argument("--name", default="mujoco", help="file stem of the results (default mujoco)")
+    parser.add_argument("--run-dir", type=Path, default=None,
+                        help="write every trial of the pilot's cases under this folder as it is flown")
+    parser.add_argument("--progress", action="store_true", help="a line per trial of the pilot's cases")
     args = parser.parse_args(argv)
+    global RUN_DIR, PROGRESS
+    RUN_DIR, PROGRESS = args.run_dir, args.progress
     seeds, variants, tasks = (([0, 1], ["default"], ["cartpole"]) if args.quick
                               else (args.seeds, args.variants, args.tasks))
     t0 = time.perf_counter()

@@ -120,7 +120,7 @@ def _true_transitions(task, n, seed=0):
     return np.array(xs), np.array(us), np.array(nxt)
 
 
-@pytest.mark.slow  # about a minute on 2 shared cores, most of it compiling MJX's Jacobians
+@pytest.mark.slow  # 3 min on 2 cores under load (45 s of CPU), most of it compiling MJX's Jacobians
 def test_a_fit_on_true_transitions_recovers_what_the_pendulum_s_dynamics_depend_on():
     # only g m l / I, gear / I and damping / I (I about the hinge) shape the pendulum: the fit of the mjx_off
     # leaves to 30 transitions of the true XML must find those three (the truth's 1.95 g, 3.98 and 0.398, the

@@ -7,6 +7,8 @@ Run from the repository root (needs ``dm_control``; headless: ``MUJOCO_GL=disabl
     python benchmarks/mujoco.py --tasks pendulum acrobot --variants default mpc_fitted --seeds 0 1 2 3 4
     python benchmarks/mujoco.py --tasks pendulum --models textbook_off_semi_implicit --variants mpc_fitted
     python benchmarks/mujoco.py --tasks inverted_pendulum --variants default mpc_fitted --name mujoco_inverted_pendulum
+    python benchmarks/mujoco.py --tasks pendulum --models mjx_off --variants mpc_fitted --seeds 0 --progress
+    python benchmarks/mujoco.py --tasks pendulum --variants mpc_oracle --seeds 0 --name mujoco_mjx_oracle
 
 Writes ``<name>.json`` and ``<name>.md`` to ``--out`` (default ``benchmarks/results``, name ``mujoco``), after
 every case. The tasks, their crude models, costs and success tests are ``jaxrl_approx.envs.MUJOCO_TASKS``.
@@ -33,7 +35,10 @@ Variants: ``default`` is ``learn`` with its defaults; ``mpc_fitted`` is ``learn_
 receding-horizon pilot (:class:`~jaxrl_approx.learning.RecedingHorizon`, iLQR windows re-planned from the
 measured state, each window started from the last plan rolled out with its gains) in the model fitted to every
 trial so far, flown on the task's system through the trial recorder; ``mpc_crude`` is that pilot in the crude
-model, as a control.
+model, as a control; ``mpc_oracle`` is that pilot in the task's own XML through MJX (``mjx_true``), no fit.
+
+A second kind of crude model, ``--models mjx_off`` (cart-pole, pendulum, acrobot): the task's own XML through
+MJX with the masses and lengths 20-30 % off and no damping, its XML fields learnable (``benchmarks/README.md``).
 """
 
 from __future__ import annotations

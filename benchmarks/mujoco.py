@@ -7,6 +7,8 @@ Run from the repository root (needs ``dm_control``; headless: ``MUJOCO_GL=disabl
     python benchmarks/mujoco.py --tasks pendulum acrobot --variants default mpc_fitted --seeds 0 1 2 3 4
     python benchmarks/mujoco.py --tasks pendulum --models textbook_off_semi_implicit --variants mpc_fitted
     python benchmarks/mujoco.py --tasks inverted_pendulum --variants default mpc_fitted --name mujoco_inverted_pendulum
+    python benchmarks/mujoco.py --tasks pendulum --models mjx_off --variants mpc_fitted --seeds 0 --progress
+    python benchmarks/mujoco.py --tasks pendulum --variants mpc_oracle --seeds 0 --name mujoco_mjx_oracle
 
 Writes ``<name>.json`` and ``<name>.md`` to ``--out`` (default ``benchmarks/results``, name ``mujoco``), after
 every case. The tasks, their crude models, costs and success tests are ``jaxrl_approx.envs.MUJOCO_TASKS``.
@@ -33,7 +35,10 @@ Variants: ``default`` is ``learn`` with its defaults; ``mpc_fitted`` is ``learn_
 receding-horizon pilot (:class:`~jaxrl_approx.learning.RecedingHorizon`, iLQR windows re-planned from the
 measured state, each window started from the last plan rolled out with its gains) in the model fitted to every
 trial so far, flown on the task's system through the trial recorder; ``mpc_crude`` is that pilot in the crude
-model, as a control.
+model, as a control; ``mpc_oracle`` is that pilot in the task's own XML through MJX (``mjx_true``), no fit.
+
+A second kind of crude model, ``--models mjx_off`` (cart-pole, pendulum, acrobot): the task's own XML through
+MJX with the masses and lengths 20-30 % off and no damping, its XML fields learnable (``benchmarks/README.md``).
 """
 
 from __future__ import annotations
@@ -148,25 +153,58 @@ class Flight:
         self.xs, self.us, self.rewards, self.done_at = xs, us, rewards, done_at
 
 
-def fit_model(task: Task, model, flights):
+def fit_model(task: Task, model, flights, learnable=None):
     """``model`` with its learnable leaves fitted (:class:`~jaxrl_approx.learning.ParameterFit`, its defaults) to
-    every flying transition of ``flights`` (trials, or :class:`Flight` s), as ``learn_receding`` fits them."""
-    return ParameterFit().fit(model, flights, learnable=task.learnable)
+    every flying transition of ``flights`` (trials, or :class:`Flight` s), as ``learn_receding`` fits them
+    (``learnable``: the model's picker, ``task.model(name)[1]``; default the task's)."""
+    return ParameterFit().fit(model, flights, learnable=task.learnable if learnable is None else learnable)
+
+
+class CompileClock:
+    """Seconds JAX spent tracing, lowering and compiling since the last ``lap()`` (JAX's own duration events)."""
+
+    EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
+              "/jax/core/compile/backend_compile_duration")
+
+    def __init__(self):
+        self.total = 0.0
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+
+    def _listen(self, event, duration, **_):
+        if event in self.EVENTS:
+            self.total += duration
+
+    def lap(self) -> float:
+        total, self.total = self.total, 0.0
+        return total
+
+
+COMPILE = CompileClock()
+
+
+#: Where the pilot's cases write every trial as it is flown (``--run-dir``; ``None``: nowhere) and whether they
+#: print a line per trial (``--progress``): a case cut short by a timeout leaves its flights there.
+RUN_DIR, PROGRESS = None, False
 
 
 def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
     """:func:`~jaxrl_approx.learning.learn_receding` on the task's :class:`~jaxrl_approx.systems.DmControlSystem`:
     pi_0 (the model plan with its own gains), then receding-horizon episodes in the model fitted to every trial
     so far (``mpc_fitted``) or in the crude model (``mpc_crude``), until a success or the budget."""
+    if variant == "mpc_oracle" and model != "mjx_true":
+        raise ValueError(f"the oracle flies the task's own XML (model 'mjx_true'), not {model!r}.")
     t0 = time.perf_counter()
+    COMPILE.lap()
     p = problem(task, seed, model)
     system = task.system(seed)
     fitted = variant == "mpc_fitted"
-    # in the crude model every pilot episode of a seed is the same flight (deterministic physics): fly it once
+    # in a fixed model every pilot episode of a seed is the same flight (deterministic physics): fly it once
     res = learn_receding(p, system, budget=BUDGET if fitted else 2, window=WINDOW, every=EVERY, iterations=MPC_ITERS,
                          patience=None, success=lambda t: success(task, t), fit=ParameterFit() if fitted else None,
-                         progress=False)
+                         progress=PROGRESS,
+                         run_dir=None if RUN_DIR is None else Path(RUN_DIR) / f"{task.domain}_{model}_{variant}_{seed}")
     seconds = time.perf_counter() - t0
+    compile_s = COMPILE.lap()
     flights = res.trials
     costs = [float(t.cost) for t in flights]
     wins = [t.index for t in flights if success(task, t)]
@@ -177,9 +215,14 @@ def run_mpc_case(task: Task, seed: int, model: str, variant: str) -> dict:
             "pi0_cost": costs[0], "cost": costs[best], "pi0_reward": mean_reward(flights[0]),
             "reward": mean_reward(flights[best]), "episodes": len(flights), "stop": res.stop_reason,
             "plan_cost": float(res.model_solution.cost), "seconds": seconds,
-            "seconds_per_episode": seconds / len(flights),
-            "fitted": [float(v) for leaf in ParameterFit().values(res.model, learnable=task.learnable)
+            "seconds_per_episode": seconds / len(flights), "compile_s": compile_s,
+            "fitted": [float(v) for leaf in ParameterFit().values(res.model, learnable=p.learnable)
                        for v in np.ravel(leaf)],
+            **({"leaves": {k: np.ravel(v).tolist() for k, v in res.model.parameters().items()},
+                "nominal": {k: np.ravel(v).tolist() for k, v in p.dynamics.parameters().items()}}
+               if isinstance(res.model, ja.envs.MjxModel) else {}),
+            "upright_last_second": [float(np.mean(task.upright(np.asarray(t.xs)[-task.last:]))) for t in flights],
+            "saturated": [float(np.mean(np.abs(np.asarray(t.us)) >= task.bound - 1e-6)) for t in flights],
             "drifted": [t.index for t in flights if t.drifted],
             "costs": [round(c, 3) for c in costs], "labels": [t.label for t in flights]}
 
@@ -195,7 +238,17 @@ def _saturation(plan, bound: float = 1.0) -> dict:
 VARIANTS = {"default": "learn with its defaults",
             "mpc_fitted": f"pi_0, then receding-horizon iLQR ({WINDOW}-step window, re-planned every {EVERY} steps, "
                           f"{MPC_ITERS} iterations) in the model fitted to every flight so far (ParameterFit)",
-            "mpc_crude": "the same receding-horizon pilot in the crude model (no fit), flown once"}
+            "mpc_crude": "the same receding-horizon pilot in the crude model (no fit), flown once",
+            "mpc_oracle": "the same receding-horizon pilot in the task's own XML through MJX (model mjx_true: the "
+                          "exact model, no fit), flown once"}
+
+
+def case_models(task: Task, variant: str, wanted) -> list[str]:
+    """The models a variant flies on a task: those of ``wanted`` the task has, or for ``mpc_oracle`` the task's
+    own XML (``mjx_true``) where it has one."""
+    if variant == "mpc_oracle":
+        return ["mjx_true"] if "mjx_true" in task.models else []
+    return [m for m in task.models if m in wanted and m != "mjx_true"]
 
 
 def summary(rows) -> list[dict]:
@@ -249,11 +302,18 @@ def main(argv=None) -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--models", nargs="+", default=["textbook_off"],
                         help="crude models by name (default textbook_off; cartpole also has textbook_off_other_way, "
-                             "pendulum textbook_off_semi_implicit, acrobot textbook_off_substeps)")
+                             "pendulum textbook_off_semi_implicit, acrobot textbook_off_substeps; every swing-up has "
+                             "mjx_off, the task's XML through MJX, 20-30 %% off; the mpc_oracle variant flies "
+                             "mjx_true, the XML as it is, whatever this says)")
     parser.add_argument("--quick", action="store_true", help="seeds 0-1, cartpole, the default variant")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     parser.add_argument("--name", default="mujoco", help="file stem of the results (default mujoco)")
+    parser.add_argument("--run-dir", type=Path, default=None,
+                        help="write every trial of the pilot's cases under this folder as it is flown")
+    parser.add_argument("--progress", action="store_true", help="a line per trial of the pilot's cases")
     args = parser.parse_args(argv)
+    global RUN_DIR, PROGRESS
+    RUN_DIR, PROGRESS = args.run_dir, args.progress
     seeds, variants, tasks = (([0, 1], ["default"], ["cartpole"]) if args.quick
                               else (args.seeds, args.variants, args.tasks))
     t0 = time.perf_counter()
@@ -262,7 +322,7 @@ def main(argv=None) -> None:
         task = TASKS[name]
         for variant in variants:
             for seed in seeds:
-                for model in [m for m in task.models if m in args.models]:
+                for model in case_models(task, variant, args.models):
                     row = (run_mpc_case if variant.startswith("mpc") else run_case)(task, seed, model, variant)
                     print(f"{name} {variant:12s} seed {seed} {model}: pi0 {row['pi0_success']} learned "
                           f"{row['success']} first {row['first_success_episode']} cost {row['pi0_cost']:.1f} -> "

@@ -85,6 +85,7 @@ def test_per_problem_budgets_and_trial_accounting(singles):
         assert [t.index for t in r.trials] == list(range(r.trials_used))
 
 
+@pytest.mark.slow  # heavy (30-150 s on 2 shared cores): run with -m slow
 def test_a_failing_problem_is_returned_or_raised_after_the_others():
     bad = ja.ControlProblem(lambda x, u, t: x * jnp.inf + u, running, terminal, jnp.ones(1), jnp.zeros((H, 1)))
     problems = [PROBLEM, bad, PROBLEM]
@@ -283,6 +284,7 @@ def test_small_linear_algebra_is_one_matrix_per_lapack_call_under_vmap(name):
         np.testing.assert_array_equal(np.abs(x) if name == "eigh" else x, np.abs(y) if name == "eigh" else y)
 
 
+@pytest.mark.slow  # heavy (30-150 s on 2 shared cores): run with -m slow
 def test_sharded_lockstep_equals_unsharded_on_two_cpu_devices():
     code = SHARDED.format(path=os.path.dirname(__file__))
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}

@@ -530,6 +530,7 @@ def test_the_compilation_cache_folder_follows_the_environment(monkeypatch, tmp_p
     assert cli.compilation_cache_dir() == tmp_path / "jaxrl_approx" / "xla"
 
 
+@pytest.mark.slow  # heavy (30-150 s on 2 shared cores): run with -m slow
 def test_a_second_run_loads_compiled_programs_from_the_cache(tmp_path):
     import os
     import subprocess

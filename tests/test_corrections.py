@@ -376,6 +376,7 @@ def _upright_at_end(x):
     return 10.0 * ((1 - x[0]) ** 2 + x[1] ** 2 + 0.1 * x[2] ** 2)
 
 
+@pytest.mark.slow  # heavy (30-150 s on 2 shared cores): run with -m slow
 def test_the_replan_is_solved_from_us0_too_and_the_cheaper_in_the_model_is_flown():
     # The swing-up from Pendulum-v1's reset(seed=3), planned in a model 30 % too heavy with 2 % low gravity.
     # After pi_0 the fit is close (g 9.78, m 1.05), but the fitted model solved from pi_0's flown controls

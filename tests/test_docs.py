@@ -95,8 +95,8 @@ def test_an_unresolved_cross_reference_fails_the_strict_build(tmp_path):
 DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SKIP = re.compile(r"^<!-- docs-test: skip \((?P<reason>[^)]*\S[^)]*)\) -->$")
 FENCE = re.compile(r"^```(?P<lang>\S*)\s*$")
-# These pages learn on the craft (budgets 30 and 60): minutes, so they run with -m slow.
-SLOW = {"README.md", "learning.md", "noise.md"}
+# These pages learn on the craft (budgets 30 and 60) or many problems at once: minutes, so they run with -m slow.
+SLOW = {"README.md", "learning.md", "noise.md", "many.md"}
 
 
 class Block(NamedTuple):

@@ -202,6 +202,7 @@ PEND_REAL = JaxSystem(lambda x, u, t: jnp.stack([x[0] + 0.1 * x[1], x[1] + 0.1 *
                       jnp.zeros(2), 40, lower=[-6.0], upper=[6.0])
 
 
+@pytest.mark.slow  # heavy (30-150 s on 2 shared cores): run with -m slow
 def test_an_unconverged_plan_is_continued_until_it_converges():
     short = ddp.DDP(max_iter=2)
     alone = ja.learning.plan_in_model(PEND, solver=short, fallbacks=())

@@ -418,6 +418,7 @@ def test_the_mujoco_extra_pins_a_tested_range_and_ci_installs_it():
 
 # -- the docs page ----------------------------------------------------------------------------------------------
 
+@pytest.mark.slow  # heavy (30-150 s on 2 shared cores): run with -m slow
 def test_the_docs_real_system_snippets_run():
     text = (ROOT / "docs" / "mujoco.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.DOTALL)

@@ -895,6 +895,7 @@ def test_a_released_lock_removes_its_file_and_the_next_holder_locks_a_live_one(t
     third.release()
 
 
+@pytest.mark.slow  # heavy (30-150 s on 2 shared cores): run with -m slow
 def test_the_docs_stepping_example_prints_each_iteration_once(capsys):
     """Issue 36, item 14: the hand-stepped loop of the docs (docs/learning.md; it was the README's) printed its
     last iteration twice (the step that stops the run flies nothing and returns the same iteration). Its

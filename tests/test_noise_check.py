@@ -17,7 +17,6 @@ from jaxrl_approx.learning import (
     RepeatedTrials,
     Replay,
     SingleTrial,
-    WelchTest,
     real_cost_function,
 )
 from jaxrl_approx.pilots import held_out

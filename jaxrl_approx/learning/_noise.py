@@ -143,10 +143,10 @@ class RepeatedTrials(AbstractEvaluation):
             ``repeats``) after an accepted step that gains less than ``grow_below`` (relative) and after a failed
             line search, the incumbent then flown on the further common keys (those trials join its group).
         grow_below: the relative gain below which the count doubles.
-        replay: on a system that cannot be seeded, pair each flight with the other policy replayed in that
-            flight's disturbance ([`Replay`][jaxrl_approx.learning.Replay]; module docstring); ``False``: the two
-            sets of costs are compared as independent samples.
-        replay_tolerance: the pairing is used only where the replayed costs of each policy agree in mean with its
+        replay: on a system that cannot be seeded, pair each of the candidate's flights with the incumbent replayed
+            in that flight's disturbance ([`Replay`][jaxrl_approx.learning.Replay]; module docstring); ``False``:
+            the two sets of costs are compared as independent samples.
+        replay_tolerance: the pairing is used only where the incumbent's replayed costs agree in mean with its
             real costs within this fraction and three standard errors (else the policies are too far apart for the
             model to carry one's noise to the other, and the costs are compared as independent samples).
         common_keys: on a seedable system, fly every policy on the same ``repeats`` keys (paired exactly);

@@ -382,24 +382,22 @@ SWINGUPS = {
         "acrobot", "swingup", 0.01, 500,
         {"textbook_off": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0),
          # the same equations and values by 5 explicit Euler steps of 2 ms, and a damping leaf from zero
-         "textbook_off_substeps": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0, 0.0, substeps=5)},
+         "textbook_off_substeps": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0, 0.0, substeps=5),
+         # the textbook model's errors: upper link +25 % in mass and +20 % in length, lower link -25 % and -20 %
+         "mjx_off": _mjx_off("acrobot", "the task XML through MJX: upper link mass +25 %, length +20 %; lower link "
+                             "mass -25 %, length -20 %; no damping", masses={"upper_arm": 1.25, "lower_arm": 0.75},
+                             stretch={"upper_arm": (1.2, ("lower_arm",)), "lower_arm": (0.8, ("tip",))},
+                             learnable=[("body_mass", ["upper_arm", "lower_arm"]),
+                                        ("body_inertia", ["upper_arm", "lower_arm"]),
+                                        ("body_ipos", ["upper_arm", "lower_arm"]),
+                                        ("dof_damping", ["shoulder", "elbow"]), ("actuator_gear", "elbow")]),
+         "mjx_true": _mjx_true("acrobot")},
         _acrobot_leaves,
         "two 1 kg capsules 1 m long (radius 0.05), gain 2, joint damping 0.05",
         acrobot_running, acrobot_terminal,
         lambda xs: (np.cos(xs[:, 0]) > 0.95) & (np.cos(xs[:, 0] + xs[:, 1]) > 0.95),
         "cos q1 > 0.95 and cos(q1 + q2) > 0.95 (both links upright)"),
 }
-
-# the acrobot's MJX models, beside its textbook entry above: upper link +25 % in mass and +20 % in length, lower
-# link -25 % and -20 % (the textbook model's errors), no damping
-SWINGUPS["acrobot"].models.update(
-    mjx_off=_mjx_off("acrobot", "the task XML through MJX: upper link mass +25 %, length +20 %; lower link mass "
-                     "-25 %, length -20 %; no damping", masses={"upper_arm": 1.25, "lower_arm": 0.75},
-                     stretch={"upper_arm": (1.2, ("lower_arm",)), "lower_arm": (0.8, ("tip",))},
-                     learnable=[("body_mass", ["upper_arm", "lower_arm"]), ("body_inertia", ["upper_arm", "lower_arm"]),
-                                ("body_ipos", ["upper_arm", "lower_arm"]), ("dof_damping", ["shoulder", "elbow"]),
-                                ("actuator_gear", "elbow")]),
-    mjx_true=_mjx_true("acrobot"))
 
 
 def _gym_env(name: str):

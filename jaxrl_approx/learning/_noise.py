@@ -48,6 +48,7 @@ from ._parts import (
     Model,
     Replay,
     SingleTrial,
+    _pi0_flown_twice,
     group_cost,
     trial_costs,
 )
@@ -307,14 +308,9 @@ class NoiseCheck(AbstractEvaluation):
     def keys(self, recorder: TrialRecorder):
         return self.noisy.keys(recorder)
 
-    @staticmethod
-    def _checked(trials: Sequence[Trial]) -> bool:
-        """Whether the run began with ``pi_0`` flown twice (its first two trials)."""
-        return len(trials) > 1 and all(t.iteration == 0 and t.label == "pi0" for t in trials[:2])
-
     def noisy_in(self, trials: Sequence[Trial]) -> bool:
         """Whether ``pi_0``'s two flights, the run's first two trials, differ (``False`` without two)."""
-        if not self._checked(trials):
+        if not _pi0_flown_twice(trials):
             return False
         a, b = trials[0], trials[1]
         if a.done_at != b.done_at or np.shape(a.xs) != np.shape(b.xs):
@@ -328,7 +324,7 @@ class NoiseCheck(AbstractEvaluation):
     def resolve(self, trials: Sequence[Trial], acceptance: AbstractAcceptance) -> tuple:
         if self.noisy_in(trials):
             return self.noisy, self.acceptance
-        return SingleTrial(checked=self._checked(trials)), acceptance
+        return SingleTrial(checked=_pi0_flown_twice(trials)), acceptance
 
 
 class NoiseAware(eqx.Module):

@@ -975,9 +975,12 @@ class SingleTrial(AbstractEvaluation):
         return 1
 
     def data(self, trials: Sequence[Trial]) -> Sequence[Trial]:
-        if self.checked and len(trials) > 1 and trials[1].label == "pi0" and trials[1].iteration == 0:
-            return [trials[0], *trials[2:]]
-        return trials
+        return [trials[0], *trials[2:]] if self.checked and _pi0_flown_twice(trials) else trials
+
+
+def _pi0_flown_twice(trials: Sequence[Trial]) -> bool:
+    """Whether a run began with ``pi_0`` flown twice (its first two trials: the noise check's)."""
+    return len(trials) > 1 and all(t.iteration == 0 and t.label == "pi0" for t in trials[:2])
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -65,11 +65,12 @@ def black_box(spread, seed=0):
     rng, state = np.random.default_rng(seed), {}
 
     def reset():
-        state.update(t=0, x=np.zeros(2), f=Cart(jnp.asarray(1.2), jnp.asarray(spread * rng.normal(size=H))))
+        state.update(t=0, x=np.zeros(2), force=spread * rng.normal(size=H))
         return state["x"]
 
-    def step(u):
-        state["x"] = np.asarray(state["f"](jnp.asarray(state["x"]), jnp.asarray(u), state["t"]))
+    def step(u):  # Cart's step with mass 1.2, in NumPy (a black box need not be JAX; this keeps the tests fast)
+        x, t = state["x"], state["t"]
+        state["x"] = x + DT * np.array([x[1], (float(np.asarray(u)[0]) - 2.0 + state["force"][t]) / 1.2 - 0.5 * x[1]])
         state["t"] += 1
         return state["x"]
 

@@ -20,7 +20,7 @@ from jaxrl_approx.learning import (
     real_cost_function,
 )
 from jaxrl_approx.pilots import held_out
-from jaxrl_approx.systems import AbstractRandomDynamics, BlackBoxSystem, JaxSystem, TrialRecorder
+from jaxrl_approx.systems import AbstractRandomDynamics, BlackBoxSystem, JaxSystem, Trial, TrialRecorder
 
 H, DT = 25, 0.1
 BOX = (-jnp.full(1, 5.0), jnp.full(1, 5.0))
@@ -180,6 +180,100 @@ def test_replay_does_not_credit_a_candidate_fitted_to_the_incumbents_own_flights
     # incumbent's own flights, in sample, would credit the candidate twice as often (measured 0.58)
     assert mean_rule / reps < 0.5
     assert in_sample / reps > mean_rule / reps + 0.15
+
+
+class _ScriptedReplay:
+    """A replay whose costs are given: the incumbent replayed in each of the candidate's flights costs ``costs[i]``."""
+
+    def __init__(self, costs):
+        self.costs = list(costs)
+
+    def biases(self, flights):
+        return list(range(len(flights)))
+
+    def cost(self, policy, b):
+        return self.costs[b]
+
+    def _replace(self, **kw):
+        return self
+
+
+def _flights(costs, policy="p"):
+    return [Trial(index=i, iteration=1, alpha=1.0, cost=float(c), xs=None, us=None, done_at=None, policy=policy,
+                  label="line_search") for i, c in enumerate(costs)]
+
+
+def test_a_replay_wild_in_every_flight_is_not_used_as_pairs():
+    # Measured on the lunar lander with fresh draws: the incumbent's real costs 16.1 and 9.8, replayed in the
+    # candidate's two flights 66 086 and 23 214 (the model crashed where the lander flew home). The mean check alone
+    # passed, its band widened by the replay's own spread; the spread check refuses the pairs, and the costs are
+    # compared as independent samples.
+    recorder = TrialRecorder(black_box(spread=1.0), real_cost_function(running, terminal), budget=4, progress=False)
+    ev = RepeatedTrials()
+    cand, inc = _flights([302.2, 17.5]), _flights([16.1, 9.8], policy="q")
+    a, b, paired = ev.compared(cand, inc, recorder, _ScriptedReplay([66086.4, 23214.1]))
+    assert not paired and np.allclose(b, [16.1, 9.8])
+    # a replay that agrees (in mean and spread) is used
+    a, b, paired = ev.compared(cand, inc, recorder, _ScriptedReplay([15.2, 12.0]))
+    assert paired and np.allclose(b, [15.2, 12.0])
+    # a valid replay is a draw from the real costs' distribution: skewed (squared normal) costs, four flights
+    # each, agree in at least 99 % of 2000 repetitions (measured 99.75 %)
+    rng = np.random.default_rng(0)
+    agree = 0
+    for _ in range(2000):
+        real, replayed = (10.0 + 5.0 * rng.normal(size=(2, 4)) ** 2)
+        agree += ev.compared(_flights(real + 1.0), _flights(real, "q"), recorder, _ScriptedReplay(replayed))[2]
+    assert agree / 2000 >= 0.99
+
+
+class _ReplayByTrial(_ScriptedReplay):
+    """The incumbent replayed in the flight of trial ``i`` costs ``script(trial)``."""
+
+    def __init__(self, script):
+        self.script = script
+
+    def biases(self, flights):
+        return list(flights)
+
+    def cost(self, policy, b):
+        return self.script(b)
+
+
+@pytest.mark.parametrize("wild", [True, False])
+def test_a_candidate_whose_further_flights_void_its_pairs_is_not_kept(wild):
+    # A step accepted on two flights with a small gain is flown twice more (the evidence was thin). Measured on the
+    # lunar lander with fresh draws: kept on all four flights although their mean (112) was far above the
+    # incumbent's (13), because the model's replay, which had paired the first two, was wild in the other two.
+    # On all its flights the pairs are checked again: where the replay no longer agrees, the candidate is compared
+    # as independent samples, and here (the same law as the incumbent) it is not kept; the incumbent gets the
+    # further flights instead, and the candidate's further trials are not marked accepted. Where the replay still
+    # agrees (``wild=False``), the candidate is kept on its four flights.
+    p = problem()
+    plan = ja.plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
+    law = ja.Policy(us=plan.us, xs=plan.xs, K=plan.K)
+    recorder = TrialRecorder(black_box(spread=1.0, seed=4), real_cost_function(running, terminal), budget=12,
+                             progress=False)
+    ev = RepeatedTrials(common_keys=False, grow_below=1.0)  # any gain under 100 % is small: the step is flown more
+    (incumbent,) = ev.fly(recorder, [law], [float("nan")], 0, "pi0", 2)
+    for t in incumbent:
+        recorder.mark_accepted(t)
+    (candidate,) = ev.fly(recorder, [law], [1.0], 1, "line_search", 2)
+    first = {t.index for t in candidate}
+
+    def script(trial):  # the first two flights: the incumbent would have cost 1 % more there
+        return trial.cost * 1.01 if trial.index in first or not wild else 1e5
+
+    cost = float(np.mean([t.cost for t in incumbent]))
+    accepted, retry, improved = BiasCorrectedDDP._accept(recorder, ev, PairedComparison(), cost, incumbent, [candidate],
+                                               _ReplayByTrial(script))
+    assert improved  # on its first two flights the rule accepted it
+    if wild:
+        assert accepted == [] and retry
+        pi0 = [t for t in recorder.trials if t.label == "pi0"]
+        assert len(pi0) == 4 and all(t.accepted for t in pi0)
+        assert not any(t.accepted for t in recorder.trials if t.label == "line_search")
+    else:
+        assert len(accepted) == 4 and not retry and len(recorder.trials) == 6
 
 
 def _pi0_trials(result):

@@ -147,9 +147,11 @@ class RepeatedTrials(AbstractEvaluation):
         replay: on a system that cannot be seeded, pair each of the candidate's flights with the incumbent replayed
             in that flight's disturbance ([`Replay`][jaxrl_approx.learning.Replay]; module docstring); ``False``:
             the two sets of costs are compared as independent samples.
-        replay_tolerance: the pairing is used only where the incumbent's replayed costs agree in mean with its
-            real costs within this fraction and three standard errors (else the policies are too far apart for the
-            model to carry one's noise to the other, and the costs are compared as independent samples).
+        replay_tolerance: the pairing is used only where the incumbent's replayed costs agree with its real costs:
+            in mean within this fraction and three standard errors, in spread within ``SPREAD_RATIO`` times theirs
+            plus this fraction of their mean (else the policies are too far apart for the model to carry one's
+            noise to the other, and the costs are compared as independent samples). A step kept after further
+            flights (``grow_below``) is checked again on all of them.
         common_keys: on a seedable system, fly every policy on the same ``repeats`` keys (paired exactly);
             ``False``: fresh draws, paired by the replay as on a system that cannot be seeded.
         identify: fit the problem's ``learnable`` leaves to every flight (least squares over all their transitions
@@ -232,16 +234,18 @@ class RepeatedTrials(AbstractEvaluation):
         # each candidate costs several trials: `auto` flies them largest first, stopping at an acceptance
         return isinstance(search, AutoSearch) or search.sequential(system)
 
-    def grow(self, recorder: TrialRecorder, trials: list[Trial]) -> list[Trial]:
-        """``trials``' policy flown on the next common keys, doubling its trials (up to ``repeats``, within budget)."""
+    def grow(self, recorder: TrialRecorder, trials: list[Trial], mark: bool = True) -> list[Trial]:
+        """``trials``' policy flown on the next common keys, doubling its trials (up to ``repeats``, within budget);
+        the new trials marked accepted with ``mark`` (an incumbent's; a candidate's are marked if it is kept)."""
         have = len(trials)
         more = min(have, self.repeats - have, recorder.remaining)
         if more <= 0:
             return trials
         ref = trials[0]
         (extra,) = self.fly(recorder, [ref.policy], [ref.alpha], ref.iteration, ref.label, more, have)
-        for t in extra:
-            recorder.mark_accepted(t)
+        if mark:
+            for t in extra:
+                recorder.mark_accepted(t)
         return trials + extra
 
     def regroup(self, recorder: TrialRecorder, cost: float, incumbent: list, accepted: list) -> tuple[list, bool]:
@@ -250,20 +254,33 @@ class RepeatedTrials(AbstractEvaluation):
         if (small or not accepted) and len(incumbent) < self.repeats:
             if not accepted:
                 return accepted, len(self.grow(recorder, incumbent)) > len(incumbent)
-            accepted = self.grow(recorder, accepted)
+            accepted = self.grow(recorder, accepted, mark=False)  # the caller checks it again on all its trials
         return accepted, False
 
     def full(self, group: Sequence[Trial]) -> bool:
         return len(group) >= self.repeats
 
 
+#: How much wider than the real costs' (their spread plus the tolerance on their mean) replayed costs may spread
+SPREAD_RATIO = 10.0
+
+
 def _agrees(replayed: np.ndarray, real: np.ndarray, tolerance: float) -> bool:
-    """Whether replayed costs of a policy (in other flights' noise) agree in mean with its real costs: within
-    ``tolerance`` of the real mean (relative) plus three standard errors of the difference of the two means."""
+    """Whether replayed costs of a policy (in other flights' noise) agree with its real costs: in mean, within
+    ``tolerance`` of the real mean (relative) plus three standard errors of the difference of the two means; in
+    spread, a standard deviation at most ``SPREAD_RATIO`` times the real costs' plus ``tolerance`` of their mean.
+
+    A valid replay draws from the distribution of the real costs. The spread check catches a replay that is wild in
+    every flight (a model that crashes where the real system flew home, measured on the lunar lander with fresh
+    draws: replayed costs of 23 000 and 66 000 against real ones of 10 and 16), whose own spread would otherwise
+    widen the band of the mean check until any mean agreed."""
     if not np.all(np.isfinite(replayed)):
         return False
     mean = float(np.mean(real))
-    spread = sum(float(np.var(v, ddof=1)) / v.size for v in (replayed, real) if v.size > 1)
+    std = {k: float(np.std(v, ddof=1)) if v.size > 1 else 0.0 for k, v in (("replayed", replayed), ("real", real))}
+    if std["replayed"] > SPREAD_RATIO * (std["real"] + tolerance * abs(mean)):
+        return False
+    spread = std["replayed"] ** 2 / replayed.size + std["real"] ** 2 / real.size
     return abs(float(np.mean(replayed)) - mean) <= tolerance * abs(mean) + 3.0 * np.sqrt(spread)
 
 

@@ -346,12 +346,8 @@ class BiasCorrectedDDP(eqx.Module):
                     break
         elif candidates:
             groups = ev.fly(recorder, policies, candidates, iteration, "line_search", count)
-        compared = [ev.compared(g, group, recorder, replay) for g in groups]
-        ok = [g for g, c in zip(groups, compared) if rule.accepts(*c)]
-        accepted = min(ok, key=group_cost) if ok else []
-        improved = any(rule.improves(*c) for c in compared)
+        accepted, retry, improved = self._accept(recorder, ev, rule, cost, group, groups, replay)
         taken = accepted[0].alpha if accepted else float("nan")
-        accepted, retry = ev.regroup(recorder, cost, group, accepted)
         new = state._replace(mu=found.mu)
         if not retry:
             new = self._update(recorder, new, cost, accepted, [g[0].alpha for g in groups], sequential, ev)
@@ -364,6 +360,24 @@ class BiasCorrectedDDP(eqx.Module):
         result = "converged" if self.stop.stalled(new.stalled) else None
         result = "line_search_failed" if result is None and safeguard.gave_up(new.search.failures) else result
         return new._replace(iteration=iteration, history=state.history + (row,), trials=recorder.used, result=result)
+
+    @staticmethod
+    def _accept(recorder: TrialRecorder, ev: AbstractEvaluation, rule, cost: float, group: list, groups: list,
+                replay: Replay) -> tuple[list, bool, bool]:
+        """``(accepted, retry, improved)`` after a line search flew ``groups``: the best candidate the rule accepts
+        (``[]``: none), after the evaluation's regroup (``retry``: the incumbent gained trials instead)."""
+        compared = [ev.compared(g, group, recorder, replay) for g in groups]
+        ok = [g for g, c in zip(groups, compared) if rule.accepts(*c)]
+        accepted = min(ok, key=group_cost) if ok else []
+        first = len(accepted)
+        accepted, retry = ev.regroup(recorder, cost, group, accepted)
+        again = ev.compared(accepted, group, recorder, replay) if len(accepted) > first else None
+        if again is not None and ev.keys(recorder) is None and not again[2] and not rule.accepts(*again):
+            # on all its flights the replay no longer reproduces the incumbent's costs: the pairs it was accepted on
+            # are void, and as independent samples it is not better. Not kept: a failed search on few trials (the
+            # incumbent grows). On common keys the further flights have no pairs yet.
+            accepted, retry = ev.regroup(recorder, cost, group, [])
+        return accepted, retry, any(rule.improves(*c) for c in compared)
 
     def _flown_around(self, recorder: TrialRecorder, incumbent: Trial, count: int) -> list:
         """The policies flown since ``incumbent``, each on at least ``count`` trials (as many as the incumbent's

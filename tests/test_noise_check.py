@@ -98,6 +98,34 @@ def test_a_replayed_flight_is_what_the_other_policy_flies_in_the_same_noise():
 
 
 
+def test_a_flight_that_started_elsewhere_is_replayed_from_where_it_started():
+    # A black box that draws its start (as Gymnasium's lander draws its initial push at every reset): each flight's
+    # own policy replayed in its bias flies it again only from its own first state, to rounding; from the problem's
+    # x0 it would not (the first bias is about the state the flight started in).
+    p = problem()
+    rng, state = np.random.default_rng(5), {}
+
+    def reset():
+        state.update(t=0, x=np.array([0.0, rng.normal(0.0, 0.5)]), force=0.6 * rng.normal(size=H))
+        return state["x"]
+
+    def step(u):
+        x, t = state["x"], state["t"]
+        state["x"] = x + DT * np.array([x[1], (float(np.asarray(u)[0]) - 2.0 + state["force"][t]) / 1.2 - 0.5 * x[1]])
+        state["t"] += 1
+        return state["x"]
+
+    box = BlackBoxSystem(reset, step, H, *BOX)
+    plan = ja.plan_in_model(p, solver=ja.ddp.DDP(max_iter=200))
+    recorder = TrialRecorder(box, real_cost_function(running, terminal), budget=3, progress=False)
+    flown = recorder.run([plan.policy] * 3)
+    assert len({round(float(t.xs[0][1]), 6) for t in flown}) == 3  # three different starts
+    replay = Replay(Model(), p, p.dynamics)
+    for t, b in zip(flown, replay.biases(flown)):
+        assert replay.cost(plan.policy, b, np.asarray(t.xs)[0]) == pytest.approx(t.cost, rel=1e-9)
+        assert replay.cost(plan.policy, b) != pytest.approx(t.cost, rel=1e-2)
+
+
 def test_replayed_pairs_detect_a_small_gain_that_independent_samples_cannot():
     # Eight flights of each policy on a black box: the model's plan with its LQR gains against the same plan with
     # half the gains, which costs more in the noise. The replay pairs each of the candidate's flights with the
@@ -191,7 +219,7 @@ class _ScriptedReplay:
     def biases(self, flights):
         return list(range(len(flights)))
 
-    def cost(self, policy, b):
+    def cost(self, policy, b, start=None):
         return self.costs[b]
 
     def _replace(self, **kw):
@@ -199,8 +227,8 @@ class _ScriptedReplay:
 
 
 def _flights(costs, policy="p"):
-    return [Trial(index=i, iteration=1, alpha=1.0, cost=float(c), xs=None, us=None, done_at=None, policy=policy,
-                  label="line_search") for i, c in enumerate(costs)]
+    return [Trial(index=i, iteration=1, alpha=1.0, cost=float(c), xs=np.zeros((H + 1, 2)), us=None, done_at=None,
+                  policy=policy, label="line_search") for i, c in enumerate(costs)]
 
 
 def test_a_replay_wild_in_every_flight_is_not_used_as_pairs():
@@ -235,7 +263,7 @@ class _ReplayByTrial(_ScriptedReplay):
     def biases(self, flights):
         return list(flights)
 
-    def cost(self, policy, b):
+    def cost(self, policy, b, start=None):
         return self.script(b)
 
 

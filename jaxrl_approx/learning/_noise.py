@@ -214,7 +214,8 @@ class RepeatedTrials(AbstractEvaluation):
         theirs = incumbent[0].policy
 
         def replayed(r: Replay) -> np.ndarray:  # the candidate's real cost (a crash it flew counts) against this
-            return np.array([r.cost(theirs, bias) for bias in r.biases(candidate)])
+            return np.array([r.cost(theirs, bias, np.asarray(t.xs)[0])  # from where the flight started
+                             for bias, t in zip(r.biases(candidate), candidate)])
 
         there = replayed(replay)
         if not np.all(np.isfinite(there)):

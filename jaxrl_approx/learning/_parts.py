@@ -501,9 +501,9 @@ class Replay(NamedTuple):
 
     A flight ``(s, a)`` (continued in the model after it ended early) gives its bias
     ``b[t] = s[t+1] - f_hat(s[t], a[t], t)``: the model's error along the flight and the flight's noise. The flight's
-    own policy rolled out in ``f_hat + b`` flies the flight again; another policy rolled out there is what it would
-    have cost in that flight, to the extent that the model's error and the noise do not change between the two
-    policies' paths (policies a line-search step apart).
+    own policy rolled out in ``f_hat + b`` from the flight's first state flies the flight again; another policy
+    rolled out there is what it would have cost in that flight, to the extent that the model's error and the noise
+    do not change between the two policies' paths (policies a line-search step apart).
     """
 
     model_part: Any
@@ -519,11 +519,14 @@ class Replay(NamedTuple):
             out.append(_flight_bias(self.model, traj.xs, traj.us).b)
         return out
 
-    def cost(self, policy, b) -> float:
-        """The predicted real cost of ``policy`` flown in ``f_hat + b``."""
+    def cost(self, policy, b, start=None) -> float:
+        """The predicted real cost of ``policy`` flown in ``f_hat + b`` from ``start``, the flight's first state
+        (``None``: the problem's ``x0``). A flight that started elsewhere than ``x0`` (a system that draws its start)
+        is flown again only from where it started: its bias ``b[0]`` is about that state."""
         p = self.problem
         corrected = CorrectedDynamics(self.model, TimeVaryingBias(jnp.asarray(b)))
-        return float(_policy_cost(corrected, p.running_cost, p.terminal_cost, p.x0, policy, p.lower, p.upper,
+        x0 = p.x0 if start is None else jnp.asarray(start, jnp.result_type(p.x0))
+        return float(_policy_cost(corrected, p.running_cost, p.terminal_cost, x0, policy, p.lower, p.upper,
                                   self.events))
 
 

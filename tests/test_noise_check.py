@@ -292,8 +292,10 @@ def test_a_candidate_whose_further_flights_void_its_pairs_is_not_kept(wild):
         return trial.cost * 1.01 if trial.index in first or not wild else 1e5
 
     cost = float(np.mean([t.cost for t in incumbent]))
-    accepted, retry, improved = BiasCorrectedDDP._accept(recorder, ev, PairedComparison(), cost, incumbent, [candidate],
-                                               _ReplayByTrial(script))
+    replay = _ReplayByTrial(script)
+    first_look = [ev.compared(candidate, incumbent, recorder, replay)]  # what the line search computed
+    accepted, retry, improved = BiasCorrectedDDP._accept(recorder, ev, PairedComparison(), cost, incumbent,
+                                                         [candidate], first_look, replay)
     assert improved  # on its first two flights the rule accepted it
     if wild:
         assert accepted == [] and retry

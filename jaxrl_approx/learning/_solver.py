@@ -338,15 +338,17 @@ class BiasCorrectedDDP(eqx.Module):
         room = max(0, (recorder.remaining - reserve) // count)
         candidates, policies = candidates[:room], policies[:room]
         sequential = ev.sequential(self.search.flying, recorder.system)
-        groups: list[list[Trial]] = []
+        groups, compared = [], []  # each flown candidate's trials, and its costs against the incumbent's
         if candidates and sequential:
             for alpha, policy in zip(candidates, policies):
                 groups += ev.fly(recorder, [policy], [alpha], iteration, "line_search", count)
-                if rule.improves(*ev.compared(groups[-1], group, recorder, replay)):
+                compared.append(ev.compared(groups[-1], group, recorder, replay))
+                if rule.improves(*compared[-1]):
                     break
         elif candidates:
             groups = ev.fly(recorder, policies, candidates, iteration, "line_search", count)
-        accepted, retry, improved = self._accept(recorder, ev, rule, cost, group, groups, replay)
+            compared = [ev.compared(g, group, recorder, replay) for g in groups]
+        accepted, retry, improved = self._accept(recorder, ev, rule, cost, group, groups, compared, replay)
         taken = accepted[0].alpha if accepted else float("nan")
         new = state._replace(mu=found.mu)
         if not retry:
@@ -363,10 +365,10 @@ class BiasCorrectedDDP(eqx.Module):
 
     @staticmethod
     def _accept(recorder: TrialRecorder, ev: AbstractEvaluation, rule, cost: float, group: list, groups: list,
-                replay: Replay) -> tuple[list, bool, bool]:
-        """``(accepted, retry, improved)`` after a line search flew ``groups``: the best candidate the rule accepts
-        (``[]``: none), after the evaluation's regroup (``retry``: the incumbent gained trials instead)."""
-        compared = [ev.compared(g, group, recorder, replay) for g in groups]
+                compared: list, replay: Replay) -> tuple[list, bool, bool]:
+        """``(accepted, retry, improved)`` after a line search flew ``groups`` (``compared``: each one's costs against
+        the incumbent's, ``ev.compared``): the best candidate the rule accepts (``[]``: none), after the evaluation's
+        regroup (``retry``: the incumbent gained trials instead)."""
         ok = [g for g, c in zip(groups, compared) if rule.accepts(*c)]
         accepted = min(ok, key=group_cost) if ok else []
         first = len(accepted)

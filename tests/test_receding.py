@@ -317,3 +317,34 @@ def test_a_vector_gymnasium_system_refuses_the_pilot():
             system.run([RecedingHorizon(p, window=3, every=1, iterations=1)])
     finally:
         system.close()
+
+
+def test_learn_flies_its_replan_closed_loop_in_the_fitted_model_on_a_sequential_system():
+    """On a black box, ``learn``'s re-plan is flown as receding-horizon iLQR in the identified model, its first
+    window the re-plan itself; ``Replan(closed_loop=None)`` and a JaxSystem fly the plan open loop with its gains."""
+    from jaxrl_approx.learning import BiasCorrectedDDP, ClosedLoop, Hooks, Replan
+
+    res = ja.learn(problem(), Real().system, budget=6, progress=False)
+    replans = [t for t in res.trials if t.label == "replan"]
+    assert replans and all(isinstance(t.policy, RecedingHorizon) for t in replans)
+    c = replans[0].policy
+    assert (c.window, c.every, c.iterations, c.restart) == (H, 5, 10, True)  # the window cut to the horizon
+    np.testing.assert_allclose(float(c.dynamics.a), TRUE_A, rtol=1e-3)  # the model fitted to pi_0's flights
+    row = next(r for r in res.history if r.replanned)
+    plan = ja.rollout(c.dynamics, jnp.asarray(X0), c.warm_us)  # its first window: the re-plan's controls
+    predicted = sum(float(running(x, u, 0)) for x, u in zip(plan.xs[:-1], plan.us)) + float(terminal(plan.xs[-1]))
+    np.testing.assert_allclose(predicted, row.predicted_cost, rtol=1e-9)
+    (again,) = Real().system.run([c])
+    np.testing.assert_allclose(again.xs, replans[0].xs, rtol=0, atol=1e-12)  # what was flown is that controller
+
+    open_loop = BiasCorrectedDDP(hooks=Hooks(replan=Replan(closed_loop=None)))
+    off = ja.learn(problem(), Real().system, budget=6, solver=open_loop, progress=False)
+    assert [type(t.policy) for t in off.trials if t.label == "replan"] == [ja.Policy]
+    p = problem()
+    jax_system = ja.JaxSystem(Pend(TRUE_A), p.x0, H, lower=p.lower, upper=p.upper)
+    on_jax = ja.learn(p, jax_system, budget=6, progress=False)
+    assert {type(t.policy) for t in on_jax.trials if t.label == "replan"} == {ja.Policy}
+    with pytest.raises(TypeError, match=r"Replan.closed_loop must be a ClosedLoop\(...\) or None"):
+        Replan(closed_loop=True)
+    with pytest.raises((TypeError, ValueError), match="window"):
+        ClosedLoop(window=0)

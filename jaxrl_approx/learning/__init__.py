@@ -11,6 +11,8 @@ from ._corrections import ParameterFit as ParameterFit
 from ._corrections import stacked_trials as stacked_trials
 from ._corrections import transitions as transitions
 from ._events import ModelEvents as ModelEvents
+from ._horizon import EpisodeState as EpisodeState
+from ._horizon import RecedingHorizon as RecedingHorizon
 from ._learn import learn as learn
 from ._learn import real_cost_function as real_cost_function
 from ._learn import restore_state as restore_state
@@ -27,6 +29,7 @@ from ._parts import AbstractAcceptance as AbstractAcceptance
 from ._parts import AbstractEvaluation as AbstractEvaluation
 from ._parts import AbstractRealSearch as AbstractRealSearch
 from ._parts import AutoSearch as AutoSearch
+from ._parts import ClosedLoop as ClosedLoop
 from ._parts import Descent as Descent
 from ._parts import EventProbe as EventProbe
 from ._parts import Hooks as Hooks
@@ -42,8 +45,6 @@ from ._parts import Replay as Replay
 from ._parts import Safeguard as Safeguard
 from ._parts import SequentialSearch as SequentialSearch
 from ._parts import SingleTrial as SingleTrial
-from ._receding import EpisodeState as EpisodeState
-from ._receding import RecedingHorizon as RecedingHorizon
 from ._receding import RecedingResult as RecedingResult
 from ._receding import learn_receding as learn_receding
 from ._results import RESULTS as RESULTS

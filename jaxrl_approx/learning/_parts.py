@@ -29,6 +29,7 @@ from ..systems import Trial, TrialRecorder
 from ._bias import CorrectedDynamics, TimeVaryingBias
 from ._corrections import FirstOrderCorrection, ParameterFit
 from ._events import ModelEvents
+from ._horizon import RecedingHorizon
 from ._nominal import nominal_trajectory
 from ._results import RESULTS, LearningError
 
@@ -215,7 +216,7 @@ class Safeguard(eqx.Module):
         """The candidates ``(alphas, policies)`` whose policy is not (within ``repeat_tol``) one of ``flown``."""
 
         def close(p, q) -> bool:
-            if not (hasattr(q, "us") and hasattr(q, "K")) or np.shape(p.us) != np.shape(q.us):
+            if not all(hasattr(r, "us") and hasattr(r, "K") for r in (p, q)) or np.shape(p.us) != np.shape(q.us):
                 return False
             du = np.max(np.abs(np.asarray(p.us) - np.asarray(q.us))) / (1.0 + np.max(np.abs(np.asarray(q.us))))
             dk = np.max(np.abs(np.asarray(p.K) - np.asarray(q.K)), initial=0.0) / (
@@ -247,6 +248,41 @@ class RelativeImprovement(eqx.Module):
         return count >= self.patience
 
 
+class ClosedLoop(eqx.Module):
+    """Fly a re-plan closed loop: receding-horizon iLQR in the identified model from the measured state
+    ([`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon], its first window warm-started from the re-plan).
+
+    Used by [`Replan`][jaxrl_approx.learning.Replan] where the real system flies controllers step by step
+    ([`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem], [`GymnasiumSystem`][jaxrl_approx.systems.GymnasiumSystem]
+    without ``vector=``, [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem],
+    [`MujocoSystem`][jaxrl_approx.systems.MujocoSystem]); elsewhere the re-plan flies open loop with its gains.
+
+    Attributes:
+        window: steps per window (cut to the horizon).
+        every: steps flown between re-plans.
+        iterations: iLQR iterations per window.
+        restart: also solve every later window from the problem's ``us0`` and keep the cheaper plan.
+    """
+
+    window: int = eqx.field(default=150, static=True)
+    every: int = eqx.field(default=5, static=True)
+    iterations: int = eqx.field(default=10, static=True)
+    restart: bool = eqx.field(default=True, static=True)
+
+    def __check_init__(self):
+        check_int(self.window, "window", what="steps per window")
+        check_int(self.every, "every", what="steps between re-plans")
+        check_int(self.iterations, "iterations", what="iLQR iterations per window")
+        if not isinstance(self.restart, bool):
+            raise TypeError(f"ClosedLoop.restart must be True or False, got {self.restart!r}.")
+
+    def controller(self, problem: ControlProblem, model, us):
+        """The receding-horizon controller in ``model`` whose first window starts from ``us``."""
+        window = min(self.window, problem.horizon)
+        return RecedingHorizon(problem, model, window=window, every=min(self.every, window),
+                               iterations=self.iterations, warm_us=us, restart=self.restart)
+
+
 class Replan(eqx.Module):
     """Certainty-equivalent re-planning after identification (the free model-side work).
 
@@ -273,6 +309,14 @@ class Replan(eqx.Module):
     the one flown if the fitted model rates it cheaper by more than the stop
     rule's threshold. Still one trial; the second solve is model-side work only.
 
+    On a system that flies controllers step by step (``AbstractRealSystem.flies_controllers``: a
+    [`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem] and the adapters built on it) the re-plan is flown
+    closed loop (``closed_loop``): receding-horizon iLQR in the fitted model from each measured state, its first
+    window the re-plan. A plan that rides the actuator limits corrects nothing with its clipped gains, and a
+    swing-up flown open loop in a model a few per cent off misses the top; re-planned from the measured state it
+    is caught. On systems that fly a whole policy at once (a [`JaxSystem`][jaxrl_approx.systems.JaxSystem], a
+    vector Gymnasium environment) the plan is flown with its gains.
+
     Attributes:
         solver: the DDP solver of the re-plan (default full DDP, 100 iterations).
         min_change: the relative change of a learnable leaf that makes a new re-plan worth a trial.
@@ -287,6 +331,8 @@ class Replan(eqx.Module):
             predicts nothing of a flight that leaves it).
         restart: solve the fitted model from ``us0`` too and fly the cheaper
             in the model (default on).
+        closed_loop: how a re-plan is flown on a system that flies controllers
+            ([`ClosedLoop`][jaxrl_approx.learning.ClosedLoop]); ``None`` flies it open loop with its gains there too.
         enabled: deprecated: ``Hooks(replan=None)`` turns re-planning off.
 
     The measurements behind ``screen`` and ``restart`` are in ``benchmarks/README.md``, "Measurements
@@ -299,10 +345,14 @@ class Replan(eqx.Module):
     screen: bool = eqx.field(default=False, static=True)
     restart: bool = eqx.field(default=True, static=True)
     enabled: bool = eqx.field(default=True, static=True)
+    closed_loop: ClosedLoop | None = eqx.field(default_factory=ClosedLoop)
 
     def __check_init__(self):
         if not self.enabled:
             _off("Replan", "Hooks(replan=None)")
+        if self.closed_loop is not None and not isinstance(self.closed_loop, ClosedLoop):
+            raise TypeError(f"Replan.closed_loop must be a ClosedLoop(...) or None (open loop), got "
+                            f"{self.closed_loop!r}.")
         check_real(self.min_change, "min_change", low=0.0)
         check_real(self.backoff, "backoff", low=1.0)
         if not isinstance(self.solver, ddp.AbstractDDPSolver):

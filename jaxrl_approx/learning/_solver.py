@@ -452,6 +452,8 @@ class BiasCorrectedDDP(eqx.Module):
         _, policies = self.search.safeguard.unflown([1.0], [sol.policy], flown)
         if not policies:
             return state, False
+        if replan.closed_loop is not None and recorder.system.flies_controllers:
+            policies = [replan.closed_loop.controller(problem, model, sol.us)]
         tested = events is not None and incumbent.event in {e for e, _ in events.tests}
         if replan.screen and (incumbent.done_at is None or tested):  # free: the incumbent's bias
             if events is None:

@@ -147,6 +147,10 @@ class AbstractRealSystem(abc.ABC):
     deterministic: bool = False
     #: The events this system can report (a cost that penalises another event is refused).
     events: tuple[str, ...] = ()
+    #: Whether the system flies an [`AbstractEpisodeController`][jaxrl_approx.systems.AbstractEpisodeController]
+    #: step by step in Python (a sequential black box); a re-plan is then flown closed loop
+    #: ([`ClosedLoop`][jaxrl_approx.learning.ClosedLoop]).
+    flies_controllers: bool = False
     #: How far a trial's first state may lie from the problem's ``x0`` before the trial is flagged
     #: ([`Trial.drifted`][jaxrl_approx.systems.Trial]): ``|x - x0| <= start_tolerance * (1 + |x0|)`` in every
     #: component. Set it on the system (``system.start_tolerance = 1e-3``) or pass it to an adapter that takes it.
@@ -507,6 +511,7 @@ class BlackBoxSystem(AbstractRealSystem):
 
     parallel = False
     events = EVENTS
+    flies_controllers = True
 
     def __init__(self, reset: Callable[[], Any], step: Callable[[np.ndarray], Any], horizon: int,
                  lower=None, upper=None, catch: tuple = (), step_timeout: float | None = None):
@@ -749,6 +754,7 @@ class GymnasiumSystem(BlackBoxSystem):
         self.observation_to_state, self.control_to_action = observation_to_state, control_to_action
         self.vector_env = None if self.vector is None else make_vector_env(env, self.vector, asynchronous, context)
         self.parallel = self.vector is not None
+        self.flies_controllers = self.vector is None
         self._x0 = None
         spec = getattr(env, "spec", None) if self.vector is None else self.vector_env.get_attr("spec")[0]
         horizon = _check_time_limit(spec, horizon, allow_truncation)

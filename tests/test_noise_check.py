@@ -340,6 +340,12 @@ def test_the_check_says_deterministic_on_a_deterministic_black_box_at_the_cost_o
                     and u.alpha == t.alpha]) == 1 for t in checked.trials if t.label == "line_search")
 
 
+def test_a_budget_of_one_flies_pi0_once_unchecked():
+    res = ja.learn(problem(mass=1.0), black_box(spread=0.6), budget=1, progress=False)
+    assert [t.label for t in res.trials] == ["pi0"] and res.trials_used == 1
+    assert res.cost == res.trials[0].cost and np.isfinite(res.cost)
+
+
 def test_the_check_costs_nothing_on_a_system_known_to_be_deterministic():
     p = problem(mass=1.0)
     real = JaxSystem(Cart(jnp.asarray(1.2), jnp.zeros(H)), X0, H, *BOX)

@@ -348,3 +348,50 @@ def test_learn_flies_its_replan_closed_loop_in_the_fitted_model_on_a_sequential_
         Replan(closed_loop=True)
     with pytest.raises((TypeError, ValueError), match="window"):
         ClosedLoop(window=0)
+
+
+def _controller_trials(n=1, done_after=None):
+    """``n`` trials of a RecedingHorizon on the toy, the pendulum stopped after ``done_after`` steps."""
+    real, steps = Real(), [0]
+
+    def step(u):
+        steps[0] += 1
+        return real.step(u), done_after is not None and steps[0] == done_after
+
+    def reset():
+        steps[0] = 0
+        return real.reset()
+
+    system = ja.BlackBoxSystem(reset, step, H, lower=LO, upper=HI)
+    recorder = ja.TrialRecorder(system, ja.learning.real_cost_function(running, terminal), budget=n, progress=False)
+    return recorder.run([RecedingHorizon(problem(), window=8, every=2, iterations=3)] * n)
+
+
+def test_a_controller_flight_that_ended_early_goes_on_in_the_model_with_the_controls_it_gave():
+    """The nominal of a trial flown by a controller (no Policy to roll out): the record up to ``done_at``, then
+    the model flown from the frozen state with the controls recorded there, open loop."""
+    from jaxrl_approx.learning import nominal_trajectory
+
+    (trial,) = _controller_trials(done_after=7)
+    assert trial.done_at == 7
+    model = Pend(MODEL_A)
+    traj = nominal_trajectory(model, trial, jnp.asarray(X0), jnp.asarray(LO), jnp.asarray(HI))
+    np.testing.assert_array_equal(np.asarray(traj.xs[:8]), trial.xs[:8])
+    x = trial.xs[7]
+    for t in range(7, H):  # the model's own steps from the last recorded state
+        x = np.asarray(model(jnp.asarray(x), jnp.clip(jnp.asarray(trial.us[t]), LO, HI), t))
+        np.testing.assert_allclose(np.asarray(traj.xs[t + 1]), x, rtol=0, atol=1e-12)
+    assert np.abs(np.asarray(traj.xs[-1]) - trial.xs[-1]).max() > 1e-3  # not the frozen record
+
+
+def test_an_incumbent_flown_by_a_controller_is_compared_unpaired_on_an_unseedable_system():
+    """The replay pairs a candidate with the incumbent's policy rolled out in the candidate's disturbance; a
+    controller that re-plans in Python has no such rollout, so the costs are compared as independent samples."""
+    from jaxrl_approx.learning import RepeatedTrials
+
+    flights = _controller_trials(n=2)
+    recorder = ja.TrialRecorder(Real().system, lambda xs, us: 0.0, budget=1, progress=False)
+    a, b, paired = RepeatedTrials().compared(flights[:1], flights[1:], recorder, replay=object())  # never used
+    assert paired is False
+    np.testing.assert_array_equal(a, [flights[0].cost])
+    np.testing.assert_array_equal(b, [flights[1].cost])

@@ -39,7 +39,7 @@ import numpy as np
 from scipy.special import stdtrit
 
 from ..core import ControlProblem, Trajectory, check_int, check_real
-from ..systems import Trial, TrialRecorder
+from ..systems import AbstractEpisodeController, Trial, TrialRecorder
 from ._parts import (
     AbstractAcceptance,
     AbstractEvaluation,
@@ -212,6 +212,8 @@ class RepeatedTrials(AbstractEvaluation):
         if not self.replay or replay is None or not (a.size and b.size):
             return a, b, False
         theirs = incumbent[0].policy
+        if isinstance(theirs, AbstractEpisodeController):
+            return a, b, False  # a controller that re-plans in Python has no rollout in the model to replay
 
         def replayed(r: Replay) -> np.ndarray:  # the candidate's real cost (a crash it flew counts) against this
             return np.array([r.cost(theirs, bias, np.asarray(t.xs)[0])  # from where the flight started
@@ -294,7 +296,7 @@ class NoiseCheck(AbstractEvaluation):
     or the cost by more than ``tolerance``, relative, or a different length), the loop goes on with the noise-aware
     parts ``noisy`` and ``acceptance``, ``pi_0``'s two flights its first evaluation; else with one trial per policy
     and the solver's own acceptance rule. The decision is read from the recorded trials, so a resumed run makes the
-    same one.
+    same one. With a budget of one trial ``pi_0`` is flown once, unchecked.
 
     Attributes:
         noisy: the evaluation on a noisy system ([`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials]; its

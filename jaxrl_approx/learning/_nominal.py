@@ -6,7 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jax import Array
 
-from ..core import Trajectory, rollout_policy
+from ..core import Policy, Trajectory, rollout_policy
 from ..core._lockstep import batchable
 from ..systems import Trial
 
@@ -36,8 +36,13 @@ def _nominal(model, x0, trial_xs, done_at, policy, lower, upper):
 
 
 def nominal_trajectory(model, trial: Trial, x0, lower=None, upper=None) -> Trajectory:
-    """The trajectory the loop linearises around: the trial, filled in by ``model`` after a crash."""
+    """The trajectory the loop linearises around: the trial, filled in by ``model`` after a crash.
+
+    After the crash the trial's policy flies on in the model; a trial flown by a controller that is not a
+    ``Policy`` (a [`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon], which re-plans in Python) continues
+    with the controls it gave at the frozen state, open loop."""
     xs, us = jnp.asarray(trial.xs), jnp.asarray(trial.us)
     if trial.done_at is None:
         return Trajectory(xs=xs, us=us)
-    return _nominal(model, xs[0], xs, jnp.asarray(trial.done_at), trial.policy, lower, upper)
+    policy = trial.policy if isinstance(trial.policy, Policy) else Policy.open_loop(us, xs)
+    return _nominal(model, xs[0], xs, jnp.asarray(trial.done_at), policy, lower, upper)

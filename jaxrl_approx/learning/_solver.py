@@ -243,8 +243,11 @@ class BiasCorrectedDDP(eqx.Module):
         after a crash, ``Plan.crash_feedback``)."""
         check_model_events(problem, recorder.system)
         plan = self.plan.solve(problem)
+        first = self.evaluation.first(recorder.system)
+        if isinstance(self.evaluation, NoiseCheck):  # its second flight is a check: a budget of one flies pi_0 once
+            first = min(first, recorder.remaining)
         (group,) = self.evaluation.fly(recorder, [plan_policy(problem, plan, self.plan.pi0_feedback)], [float("nan")],
-                                       0, "pi0", self.evaluation.first(recorder.system))
+                                       0, "pi0", first)
         ev, rule = self._parts(recorder)
         group = ev.group(recorder.trials, group[0].index)
         count = len(group)

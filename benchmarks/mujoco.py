@@ -65,7 +65,7 @@ import numpy as np  # noqa: E402
 
 import jaxrl_approx as ja  # noqa: E402
 from jaxrl_approx.envs import MUJOCO_TASKS, SwingUp, TextbookAcrobot, TextbookCartPole, TextbookPendulum  # noqa: E402
-from jaxrl_approx.learning import BiasCorrectedDDP, ParameterFit, learn_receding  # noqa: E402
+from jaxrl_approx.learning import BiasCorrectedDDP, LearningError, ParameterFit, learn_receding  # noqa: E402
 
 BUDGET = 20
 #: The receding-horizon pilot, one setting for every task: a window of WINDOW steps re-planned every EVERY
@@ -131,8 +131,15 @@ def mean_reward(trial) -> float:
 
 def run_case(task: Task, seed: int, model: str, variant: str) -> dict:
     t0 = time.perf_counter()
-    res = ja.learn(problem(task, seed, model), task.system(seed), budget=BUDGET, progress=False,
-                   solver=BiasCorrectedDDP())
+    try:
+        res = ja.learn(problem(task, seed, model), task.system(seed), budget=BUDGET, progress=False,
+                       solver=BiasCorrectedDDP())
+    except LearningError as e:  # no trial was spent (a model plan that is not finite): a failed case, recorded
+        nan = float("nan")
+        return {"task": task.domain, "seed": seed, "model": model, "variant": variant, "pi0_success": False,
+                "success": False, "first_success_episode": None, "pi0_cost": nan, "cost": nan, "pi0_reward": nan,
+                "reward": nan, "episodes": 0, "stop": "refused", "error": str(e),
+                "seconds": time.perf_counter() - t0, "costs": [], "labels": []}
     seconds = time.perf_counter() - t0
     best = next(t for t in res.trials if t.policy is res.policy)
     wins = [t.index for t in res.trials if success(task, t)]
@@ -260,9 +267,10 @@ def summary(rows) -> list[dict]:
                     "pi0_success": sum(r["pi0_success"] for r in rs), "success": sum(r["success"] for r in rs),
                     "median_first_success": float(np.median(firsts)) if firsts else None,
                     "worst_first_success": max(firsts) if len(firsts) == len(rs) else None,
-                    "pi0_reward": float(np.mean([r["pi0_reward"] for r in rs])),
-                    "reward": float(np.mean([r["reward"] for r in rs])),
-                    "seconds_per_episode": float(sum(r["seconds"] for r in rs) / sum(r["episodes"] for r in rs))})
+                    "pi0_reward": float(np.nanmean([r["pi0_reward"] for r in rs])),
+                    "reward": float(np.nanmean([r["reward"] for r in rs])),
+                    "seconds_per_episode": float(sum(r["seconds"] for r in rs)
+                                                 / max(1, sum(r["episodes"] for r in rs)))})
     return out
 
 
@@ -299,7 +307,9 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["cartpole"], choices=list(TASKS))
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)), help="reset seeds (default 0-9)")
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--variants", nargs="+", default=[v for v in VARIANTS if v != "mpc_oracle"],
+                        choices=list(VARIANTS),
+                        help="default: all but mpc_oracle, whose MJX model compiles for tens of minutes on a CPU")
     parser.add_argument("--models", nargs="+", default=["textbook_off"],
                         help="crude models by name (default textbook_off; cartpole also has textbook_off_other_way, "
                              "pendulum textbook_off_semi_implicit, acrobot textbook_off_substeps; every swing-up has "

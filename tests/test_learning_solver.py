@@ -262,18 +262,22 @@ def test_the_default_plan_fallbacks_continue_first_and_restart_last():
     assert BiasCorrectedDDP().plan.fallbacks is chain
 
 
-def test_an_unconverged_plan_spends_no_trial_unless_allowed():
+def test_an_unconverged_plan_is_flown_with_a_warning_unless_refused():
     class NoFlights(JaxSystem):
         def run(self, policies):
             raise AssertionError("flew an unconverged plan")
 
-    stuck = BiasCorrectedDDP(plan=Plan(solver=ddp.DDP(max_iter=2), fallbacks=()))
-    with pytest.raises(LearningError, match=r"did not converge.*Plan\(allow_unconverged=True\)"):
-        ja.learn(PEND, NoFlights(PEND_REAL.dynamics, jnp.zeros(2), 40), budget=3, progress=False, solver=stuck)
-    allowed = BiasCorrectedDDP(plan=Plan(solver=ddp.DDP(max_iter=2), fallbacks=(), allow_unconverged=True))
-    res = ja.learn(PEND, PEND_REAL, budget=3, progress=False, solver=allowed)
+    refused = BiasCorrectedDDP(plan=Plan(solver=ddp.DDP(max_iter=2), fallbacks=(), allow_unconverged=False))
+    with pytest.raises(LearningError, match=r"did not converge.*Plan\(allow_unconverged=True\), the default"):
+        ja.learn(PEND, NoFlights(PEND_REAL.dynamics, jnp.zeros(2), 40), budget=3, progress=False, solver=refused)
+    stuck = BiasCorrectedDDP(plan=Plan(solver=ddp.DDP(max_iter=2), fallbacks=()))  # the default: flown
+    with pytest.warns(UserWarning, match=r"did not converge.*pi_0 flies it as it is"):
+        res = ja.learn(PEND, PEND_REAL, budget=3, progress=False, solver=stuck)
     assert bool(res.model_solution.result == ddp.RESULTS.max_iterations)  # recorded in the result
-    assert res.trials_used >= 1
+    assert res.trials_used >= 1 and np.isfinite(res.pi0_cost)
+    plan = ddp.solve(PEND.dynamics, PEND.running_cost, PEND.terminal_cost, PEND.x0, PEND.us0, ddp.DDP(max_iter=2),
+                     lower=PEND.lower, upper=PEND.upper, throw=False)
+    np.testing.assert_allclose(np.asarray(res.model_solution.us), np.asarray(plan.us), rtol=0, atol=1e-12)
 
 
 def test_no_policy_is_flown_twice_around_one_incumbent():

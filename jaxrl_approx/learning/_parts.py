@@ -695,8 +695,12 @@ class Plan(eqx.Module):
         fallbacks: solvers that continue a plan that did not converge, in turn, or a
             [`Restart`][jaxrl_approx.learning.Restart] that solves again from the initial controls (default
             ``PLAN_FALLBACKS``).
-        allow_unconverged: fly ``pi_0`` even when the plan did not converge after the fallbacks (by default
-            that is a [`LearningError`][jaxrl_approx.learning.LearningError] before any trial).
+        allow_unconverged: fly ``pi_0`` from a finite plan that did not converge after the fallbacks (the
+            default; a ``UserWarning`` says so and ``model_solution.result`` keeps the status); ``False``: that is a
+            [`LearningError`][jaxrl_approx.learning.LearningError] before any trial. A plan that is not finite is
+            always refused. On dm_control's pendulum swing-up from the crude model, seed 12's plan stops at its
+            iteration limits (DDP cycling against the box) and the run flown from it swings up at episode 3
+            (``benchmarks/README.md``, MuJoCo section).
         pi0_feedback: whose feedback gains fly the plan as ``pi_0``
             ([`plan_policy`][jaxrl_approx.learning.plan_policy]): ``None``, the plan's own; ``ddp.ILQR()``,
             Gauss–Newton's gains of one backward pass around it.
@@ -706,7 +710,7 @@ class Plan(eqx.Module):
 
     solver: ddp.AbstractDDPSolver = eqx.field(default_factory=lambda: ddp.DDP(max_iter=200))
     fallbacks: tuple = eqx.field(default=PLAN_FALLBACKS, static=True)
-    allow_unconverged: bool = eqx.field(default=False, static=True)
+    allow_unconverged: bool = eqx.field(default=True, static=True)
     pi0_feedback: ddp.AbstractDDPSolver | None = None
     crash_feedback: ddp.AbstractDDPSolver | None = eqx.field(default_factory=ddp.ILQR)
 
@@ -716,15 +720,20 @@ class Plan(eqx.Module):
         _check_solver(self.crash_feedback, "crash_feedback", optional=True)
 
     def solve(self, problem: ControlProblem) -> ddp.Solution:
-        """The model plan (with the fallbacks); a [`LearningError`][jaxrl_approx.learning.LearningError] when it did not
-        converge and ``allow_unconverged`` is off."""
+        """The model plan (with the fallbacks); a [`LearningError`][jaxrl_approx.learning.LearningError] when it is not
+        finite, or did not converge and ``allow_unconverged`` is off (a warning when it is on)."""
         plan = plan_in_model(problem, solver=self.solver, fallbacks=self.fallbacks)
+        if not bool(plan.success) and self.allow_unconverged:
+            warnings.warn(f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}), even after the "
+                          f"{len(self.fallbacks)} plan fallbacks; pi_0 flies it as it is (its status is kept in "
+                          f"model_solution.result; Plan(allow_unconverged=False) refuses it instead).", UserWarning,
+                          stacklevel=4)
         if not bool(plan.success) and not self.allow_unconverged:
             raise LearningError(
                 f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}), even after the "
                 f"{len(self.fallbacks)} plan fallbacks; no real trial was spent. Check the model, the costs and "
-                f"the initial controls, or pass Plan(allow_unconverged=True) to fly it anyway (its status is kept "
-                f"in model_solution.result).")
+                f"the initial controls, or leave Plan(allow_unconverged=True), the default, to fly it anyway (its "
+                f"status is kept in model_solution.result).")
         return plan
 
 

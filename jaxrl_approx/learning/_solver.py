@@ -616,4 +616,4 @@ def _deprecated(name: str, replacement: str) -> None:
 FLAT_OPTIONS = dict(method="ddp", alphas=(1.0, 0.5, 0.25), line_search="auto", min_improvement=1e-4, patience=2,
                     accept_only_improvements=True, screen_in_model=True, shrink=0.5, max_failures=3, mu0=0.0,
                     mu_factor=4.0, mu_max=1e8, min_ratio=0.1, solve_options=None,
-                    allow_unconverged_plan=False)
+                    allow_unconverged_plan=True)

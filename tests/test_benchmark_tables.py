@@ -18,7 +18,7 @@ RESULTS = BENCH / "results"
 
 def _script(name: str):
     if str(BENCH) not in sys.path:
-        sys.path.insert(0, str(BENCH))  # as `python benchmarks/<name>.py` has it: the scripts import _common
+        sys.path.append(str(BENCH))  # the scripts import _common; appended, so benchmarks/mujoco.py never shadows mujoco
     spec = importlib.util.spec_from_file_location(f"benchmark_{name}", BENCH / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module

@@ -13,7 +13,7 @@ import jaxrl_approx as ja
 from jaxrl_approx.envs import Pendulum, pendulum_system
 
 _BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-sys.path.insert(0, str(_BENCH))  # as `python benchmarks/pendulum.py` has it: the script imports _common
+sys.path.append(str(_BENCH))  # the script imports _common; appended, so benchmarks/mujoco.py never shadows mujoco
 _SPEC = importlib.util.spec_from_file_location("pendulum_benchmark", _BENCH / "pendulum.py")
 pb = importlib.util.module_from_spec(_SPEC)
 sys.modules[_SPEC.name] = pb  # its equinox modules are dataclasses, which look their module up

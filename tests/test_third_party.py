@@ -17,7 +17,7 @@ from jaxrl_approx import Policy
 from jaxrl_approx.envs import Lander, hull_touches, make_lander_env
 
 _BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-sys.path.insert(0, str(_BENCH))  # as `python benchmarks/third_party.py` has it: the script imports _common
+sys.path.append(str(_BENCH))  # the script imports _common; appended, so benchmarks/mujoco.py never shadows mujoco
 _SPEC = importlib.util.spec_from_file_location("third_party", _BENCH / "third_party.py")
 tp = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(tp)

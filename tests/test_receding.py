@@ -336,6 +336,9 @@ def test_learn_flies_its_replan_closed_loop_in_the_fitted_model_on_a_sequential_
     np.testing.assert_allclose(predicted, row.predicted_cost, rtol=1e-9)
     (again,) = Real().system.run([c])
     np.testing.assert_allclose(again.xs, replans[0].xs, rtol=0, atol=1e-12)  # what was flown is that controller
+    best = res.best_trial  # the kept flight's record, whatever flew it
+    assert best.policy is res.policy and best.cost == res.cost == min(t.cost for t in res.trials)
+    np.testing.assert_array_equal(best.xs, np.asarray(res.trajectory.xs))
 
     open_loop = BiasCorrectedDDP(hooks=Hooks(replan=Replan(closed_loop=None)))
     off = ja.learn(problem(), Real().system, budget=6, solver=open_loop, progress=False)

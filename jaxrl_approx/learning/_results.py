@@ -10,7 +10,7 @@ import numpy as np
 
 from .. import ddp
 from ..core import Policy, Trajectory
-from ..systems import Trial, trial_curve
+from ..systems import AbstractEpisodeController, Trial, trial_curve
 
 
 class RESULTS(eqx.Enumeration):
@@ -109,8 +109,11 @@ class LearningResult:
     """What a learning run produced.
 
     Attributes:
-        policy: the best policy found (real cost ``cost``); a
-            [`Policy`][jaxrl_approx.core.Policy] with fields ``us``, ``xs``, ``K``.
+        policy: the best policy found (real cost ``cost``): a [`Policy`][jaxrl_approx.core.Policy] with fields
+            ``us``, ``xs``, ``K``, or, where that flight was a re-plan flown closed loop on a system that flies
+            controllers ([`ClosedLoop`][jaxrl_approx.learning.ClosedLoop]), the
+            [`RecedingHorizon`][jaxrl_approx.learning.RecedingHorizon] controller that flew it (fly it again with
+            ``system.run([result.policy])``).
         cost: its real cost.
         trajectory: its recorded real trajectory.
         trials: every real trial, in order (``pi_0`` is trial 0).
@@ -126,7 +129,7 @@ class LearningResult:
             nothing is learnable.
     """
 
-    policy: Policy
+    policy: Policy | AbstractEpisodeController
     cost: float
     trajectory: Trajectory
     trials: list[Trial]
@@ -141,6 +144,11 @@ class LearningResult:
     def stop_reason(self) -> str:
         """The name of ``result`` (a key of ``STOP_REASONS``)."""
         return status_name(self.result)
+
+    @property
+    def best_trial(self) -> Trial:
+        """The recorded trial of ``policy`` (its first flight): what a success test of the kept flight reads."""
+        return next(t for t in self.trials if t.policy is self.policy and t.cost == self.cost)
 
     @property
     def trials_used(self) -> int:

@@ -586,8 +586,10 @@ def main(argv=None) -> int:
     if args.runs is None and k is not None:
         first, seed0 = results["settle"][k], runs["settle"]["rows"][k]["seed"]
         cost = real_cost_function(*costs(AIMS["settle"]))
-        timing = [vector_timing(seed0, [t.policy for t in first.trials[1:4]], cost, 3 if args.quick else 10, lat,
-                                log) for lat in (0.0, 0.002)] if len(first.trials) >= 4 else []
+        # three policies after pi_0 that a vector environment flies (a re-plan flown closed loop is a controller)
+        flyable = [t.policy for t in first.trials[1:] if isinstance(t.policy, ja.Policy)][:3]
+        timing = [vector_timing(seed0, flyable, cost, 3 if args.quick else 10, lat, log)
+                  for lat in (0.0, 0.002)] if len(flyable) == 3 else []
     result = {"benchmark": "third_party", "env": ENV_ID, "date": datetime.date.today().isoformat(),
               "commit": commit, "jax": jax.__version__, "gymnasium": gym.__version__,
               "python": platform.python_version(), "cpu_count": os.cpu_count(),

@@ -72,6 +72,10 @@ BUDGET = 20
 #: steps from the measured state with MPC_ITERS iLQR iterations, each window started from the last window's plan
 #: shifted and rolled out with its gains (the first window from pi_0's plan), its time-varying LQR gains in between.
 WINDOW, EVERY, MPC_ITERS = 150, 5, 10
+#: The model-free baseline: the cross-entropy method over open-loop controls held piecewise constant on
+#: CEM_KNOTS knots, CEM_POPULATION flights per generation, the CEM_ELITE best refit (mean and spread, smoothed by
+#: CEM_SMOOTH), CEM_GENERATIONS generations: 10 times the learners' budget, on the same real cost.
+CEM_KNOTS, CEM_POPULATION, CEM_ELITE, CEM_GENERATIONS, CEM_SMOOTH = 20, 20, 4, 10, 0.7
 
 #: The tasks, their crude models, costs and success tests: the library's (jaxrl_approx.envs).
 Task = SwingUp
@@ -247,14 +251,54 @@ VARIANTS = {"default": "learn with its defaults",
                           f"{MPC_ITERS} iterations) in the model fitted to every flight so far (ParameterFit)",
             "mpc_crude": "the same receding-horizon pilot in the crude model (no fit), flown once",
             "mpc_oracle": "the same receding-horizon pilot in the task's own XML through MJX (model mjx_true: the "
-                          "exact model, no fit), flown once"}
+                          "exact model, no fit), flown once",
+            "model_free": f"no model: the cross-entropy method over open-loop controls on {CEM_KNOTS} knots, "
+                          f"{CEM_POPULATION} flights per generation, {CEM_GENERATIONS} generations (10x the budget)"}
+
+
+
+
+def run_model_free_case(task: Task, seed: int, model: str, variant: str) -> dict:
+    """The cross-entropy method on the task's real system with no model: ``CEM_GENERATIONS * CEM_POPULATION``
+    episodes (10x ``BUDGET``), every one a trial of the one recorder, the sampler seeded by ``seed``."""
+    t0 = time.perf_counter()
+    H, n = task.horizon, len(task.start_state(seed))
+    system = task.system(seed)
+    budget = CEM_GENERATIONS * CEM_POPULATION
+    recorder = ja.TrialRecorder(system, ja.learning.real_cost_function(task.running, task.terminal), budget,
+                                progress=False)
+    rng = np.random.default_rng(seed)
+    mean, std = np.zeros(CEM_KNOTS), np.full(CEM_KNOTS, task.bound)
+    hold = np.minimum(np.arange(H) * CEM_KNOTS // H, CEM_KNOTS - 1)  # the knot of every step
+    try:
+        for _ in range(CEM_GENERATIONS):
+            knots = np.clip(mean + std * rng.standard_normal((CEM_POPULATION, CEM_KNOTS)), -task.bound, task.bound)
+            flights = recorder.run([ja.Policy.open_loop(k[hold][:, None], np.zeros((H + 1, n))) for k in knots],
+                                   label="cem")
+            elite = knots[np.argsort([t.cost for t in flights])[:CEM_ELITE]]
+            mean = CEM_SMOOTH * elite.mean(axis=0) + (1 - CEM_SMOOTH) * mean
+            std = CEM_SMOOTH * elite.std(axis=0) + (1 - CEM_SMOOTH) * std
+    finally:
+        recorder.close()
+    seconds = time.perf_counter() - t0
+    flights = recorder.trials
+    best = min(flights, key=lambda t: t.cost)
+    wins = [t.index for t in flights if success(task, t)]
+    return {"task": task.domain, "seed": seed, "model": model, "variant": variant, "pi0_success": False,
+            "success": success(task, best), "first_success_episode": (wins[0] + 1) if wins else None,
+            "pi0_cost": float(flights[0].cost), "cost": float(best.cost), "pi0_reward": mean_reward(flights[0]),
+            "reward": mean_reward(best), "episodes": len(flights), "stop": "budget", "seconds": seconds,
+            "seconds_per_episode": seconds / len(flights), "costs": [round(float(t.cost), 3) for t in flights],
+            "labels": [t.label for t in flights]}
 
 
 def case_models(task: Task, variant: str, wanted) -> list[str]:
     """The models a variant flies on a task: those of ``wanted`` the task has, or for ``mpc_oracle`` the task's
-    own XML (``mjx_true``) where it has one."""
+    own XML (``mjx_true``) where it has one; the model-free baseline flies none (``"none"``)."""
     if variant == "mpc_oracle":
         return ["mjx_true"] if "mjx_true" in task.models else []
+    if variant == "model_free":
+        return ["none"]
     return [m for m in task.models if m in wanted and m != "mjx_true"]
 
 
@@ -307,9 +351,10 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["cartpole"], choices=list(TASKS))
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)), help="reset seeds (default 0-9)")
-    parser.add_argument("--variants", nargs="+", default=[v for v in VARIANTS if v != "mpc_oracle"],
+    parser.add_argument("--variants", nargs="+", default=[v for v in VARIANTS if v not in ("mpc_oracle", "model_free")],
                         choices=list(VARIANTS),
-                        help="default: all but mpc_oracle, whose MJX model compiles for tens of minutes on a CPU")
+                        help="default: default, mpc_fitted, mpc_crude (mpc_oracle's MJX model compiles for tens of "
+                             "minutes on a CPU; model_free flies 10x the budget)")
     parser.add_argument("--models", nargs="+", default=["textbook_off"],
                         help="crude models by name (default textbook_off; cartpole also has textbook_off_other_way, "
                              "pendulum textbook_off_semi_implicit, acrobot textbook_off_substeps; every swing-up has "
@@ -333,7 +378,9 @@ def main(argv=None) -> None:
         for variant in variants:
             for seed in seeds:
                 for model in case_models(task, variant, args.models):
-                    row = (run_mpc_case if variant.startswith("mpc") else run_case)(task, seed, model, variant)
+                    run = (run_mpc_case if variant.startswith("mpc") else
+                           run_model_free_case if variant == "model_free" else run_case)
+                    row = run(task, seed, model, variant)
                     print(f"{name} {variant:12s} seed {seed} {model}: pi0 {row['pi0_success']} learned "
                           f"{row['success']} first {row['first_success_episode']} cost {row['pi0_cost']:.1f} -> "
                           f"{row['cost']:.1f} reward {row['pi0_reward']:.3f} -> {row['reward']:.3f} in "

@@ -106,3 +106,22 @@ def test_the_oracle_flies_the_task_s_own_xml_and_the_other_variants_the_models_a
     with pytest.raises(ValueError, match="the oracle flies the task's own XML"):
         mb.run_mpc_case(cartpole, 0, "mjx_off", "mpc_oracle")
     assert "mpc_oracle" in mb.VARIANTS and "mjx_true" in mb.VARIANTS["mpc_oracle"]
+
+
+def test_the_model_free_baseline_spends_its_budget_on_knotted_open_loop_flights_and_keeps_the_cheapest(monkeypatch):
+    """The cross-entropy baseline, cut to 2 generations of 4 on a 60-step pendulum: every flight a trial of the
+    recorder (label ``cem``), piecewise-constant controls in the box, the row's cost the cheapest flight's; its
+    sampler is seeded, so a case is repeatable."""
+    monkeypatch.setattr(mb, "CEM_GENERATIONS", 2)
+    monkeypatch.setattr(mb, "CEM_POPULATION", 4)
+    monkeypatch.setattr(mb, "CEM_ELITE", 2)
+    task = mb.TASKS["pendulum"]._replace(horizon=60)
+    assert mb.case_models(task, "model_free", ["textbook_off"]) == ["none"]
+    row = mb.run_model_free_case(task, 3, "none", "model_free")
+    assert row["episodes"] == 8 and row["labels"] == ["cem"] * 8 and row["stop"] == "budget"
+    assert row["cost"] == pytest.approx(min(row["costs"]), abs=1e-3) and row["pi0_cost"] == pytest.approx(
+        row["costs"][0], abs=1e-3)
+    again = mb.run_model_free_case(task, 3, "none", "model_free")
+    assert again["costs"] == row["costs"]
+    assert mb.run_model_free_case(task, 4, "none", "model_free")["costs"] != row["costs"]
+    assert "10x the budget" in mb.VARIANTS["model_free"] and "model_free" in mb.VARIANTS

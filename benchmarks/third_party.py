@@ -149,6 +149,7 @@ VARIANTS = {"default": BiasCorrectedDDP,
                 model=Model(first_order=FirstOrderCorrection(iterations=3))),
             "replan_backoff16": lambda: BiasCorrectedDDP(hooks=Hooks(replan=Replan(backoff=16.0))),
             "no_replan": lambda: BiasCorrectedDDP(hooks=Hooks(replan=None)),
+            "open_loop_replan": lambda: BiasCorrectedDDP(hooks=Hooks(replan=Replan(closed_loop=None))),
             "no_probe": lambda: BiasCorrectedDDP(hooks=Hooks(probe=None))}
 
 

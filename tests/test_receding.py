@@ -321,10 +321,12 @@ def test_a_vector_gymnasium_system_refuses_the_pilot():
 
 def test_learn_flies_its_replan_closed_loop_in_the_fitted_model_on_a_sequential_system():
     """On a black box, ``learn``'s re-plan is flown as receding-horizon iLQR in the identified model, its first
-    window the re-plan itself; ``Replan(closed_loop=None)`` and a JaxSystem fly the plan open loop with its gains."""
+    window the re-plan itself (here asked for whatever the box; the default rule is the next test's);
+    ``Replan(closed_loop=None)`` and a JaxSystem fly the plan open loop with its gains."""
     from jaxrl_approx.learning import BiasCorrectedDDP, ClosedLoop, Hooks, Replan
 
-    res = ja.learn(problem(), Real().system, budget=6, progress=False)
+    always = BiasCorrectedDDP(hooks=Hooks(replan=Replan(closed_loop=ClosedLoop(min_clamped=0.0))))
+    res = ja.learn(problem(), Real().system, budget=6, solver=always, progress=False)
     replans = [t for t in res.trials if t.label == "replan"]
     assert replans and all(isinstance(t.policy, RecedingHorizon) for t in replans)
     c = replans[0].policy
@@ -345,12 +347,39 @@ def test_learn_flies_its_replan_closed_loop_in_the_fitted_model_on_a_sequential_
     assert [type(t.policy) for t in off.trials if t.label == "replan"] == [ja.Policy]
     p = problem()
     jax_system = ja.JaxSystem(Pend(TRUE_A), p.x0, H, lower=p.lower, upper=p.upper)
-    on_jax = ja.learn(p, jax_system, budget=6, progress=False)
+    on_jax = ja.learn(p, jax_system, budget=6, solver=always, progress=False)
     assert {type(t.policy) for t in on_jax.trials if t.label == "replan"} == {ja.Policy}
     with pytest.raises(TypeError, match=r"Replan.closed_loop must be a ClosedLoop\(...\) or None"):
         Replan(closed_loop=True)
     with pytest.raises((TypeError, ValueError), match="window"):
         ClosedLoop(window=0)
+    with pytest.raises(ValueError, match="min_clamped"):
+        ClosedLoop(min_clamped=1.5)
+
+
+def test_by_default_only_a_replan_that_leans_on_the_box_flies_closed_loop():
+    """The box QP zeroes the gains of clamped controls: a re-plan clamped on at least a quarter of its control
+    rows is flown closed loop (the toy in a box of 4, where the fitted model leans on it), one with its gains
+    intact (the toy's box of 8) open loop with them."""
+    from jaxrl_approx.learning import ClosedLoop
+
+    rule = ClosedLoop()
+    K = np.ones((8, 2, 3))
+    assert not rule.wanted(K)
+    K[:3, 0] = 0.0  # 3 of 16 rows clamped: under a quarter
+    assert not rule.wanted(K) and ClosedLoop(min_clamped=0.15).wanted(K)
+    K[3, 1] = 0.0  # 4 of 16
+    assert rule.wanted(K) and ClosedLoop(min_clamped=0.0).wanted(np.ones((8, 2, 3)))
+
+    wide = ja.learn(problem(), Real().system, budget=6, progress=False)
+    assert {type(t.policy) for t in wide.trials if t.label == "replan"} == {ja.Policy}
+    real = Real()
+    system = ja.BlackBoxSystem(real.reset, real.step, H, lower=[-4.0], upper=[4.0])
+    tight = ja.ControlProblem(Pend(MODEL_A), running, terminal, jnp.asarray(X0), jnp.zeros((H, 1)),
+                              jnp.asarray([-4.0]), jnp.asarray([4.0]), learnable=lambda m: (m.a,))
+    clamped = ja.learn(tight, system, budget=6, progress=False)
+    replans = [t for t in clamped.trials if t.label == "replan"]
+    assert replans and all(isinstance(t.policy, RecedingHorizon) for t in replans)
 
 
 def _controller_trials(n=1, done_after=None):

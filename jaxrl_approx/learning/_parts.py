@@ -257,17 +257,29 @@ class ClosedLoop(eqx.Module):
     without ``vector=``, [`DmControlSystem`][jaxrl_approx.systems.DmControlSystem],
     [`MujocoSystem`][jaxrl_approx.systems.MujocoSystem]); elsewhere the re-plan flies open loop with its gains.
 
+    Only a re-plan that leans on the box is flown so (``min_clamped``): where a control sits on its limit the
+    box QP zeroes that control's feedback gains, so a plan clamped on much of its horizon flies nearly open loop
+    and a model error goes uncorrected; a plan whose gains are intact corrects it with its own feedback and is
+    flown with them, as the thesis flies it. Measured on ``pi_0``'s plans: dm_control's cart-pole, pendulum and
+    acrobot swing-ups have 40-96 % of their control rows clamped, the lunar lander's pad landings 2-8 % and the
+    inverted pendulum's none; flown closed loop the swing-ups went from 0 of 10 to 10 of 10 seeds, and the
+    lander's pad landings took longer to the first landing (median episode 14 against 11.5)
+    (``benchmarks/README.md``, MuJoCo section).
+
     Attributes:
         window: steps per window (cut to the horizon).
         every: steps flown between re-plans.
         iterations: iLQR iterations per window.
         restart: also solve every later window from the problem's ``us0`` and keep the cheaper plan.
+        min_clamped: the share of the re-plan's control rows (step and input) whose feedback the box zeroed
+            from which it is flown closed loop (``0.0``: always).
     """
 
     window: int = eqx.field(default=150, static=True)
     every: int = eqx.field(default=5, static=True)
     iterations: int = eqx.field(default=10, static=True)
     restart: bool = eqx.field(default=True, static=True)
+    min_clamped: float = eqx.field(default=0.25, static=True)
 
     def __check_init__(self):
         check_int(self.window, "window", what="steps per window")
@@ -275,6 +287,13 @@ class ClosedLoop(eqx.Module):
         check_int(self.iterations, "iterations", what="iLQR iterations per window")
         if not isinstance(self.restart, bool):
             raise TypeError(f"ClosedLoop.restart must be True or False, got {self.restart!r}.")
+        check_real(self.min_clamped, "min_clamped", low=0.0, high=1.0)
+
+    def wanted(self, K) -> bool:
+        """Whether a plan with feedback gains ``K (H, m, n)`` is flown closed loop: the share of its rows
+        ``K[t, i]`` that are all zero (the box QP's clamped controls) is at least ``min_clamped``."""
+        K = np.asarray(K)
+        return float(np.mean(np.all(np.abs(K) < 1e-12, axis=-1))) >= self.min_clamped
 
     def controller(self, problem: ControlProblem, model, us):
         """The receding-horizon controller in ``model`` whose first window starts from ``us``."""
@@ -310,12 +329,13 @@ class Replan(eqx.Module):
     rule's threshold. Still one trial; the second solve is model-side work only.
 
     On a system that flies controllers step by step (``AbstractRealSystem.flies_controllers``: a
-    [`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem] and the adapters built on it) the re-plan is flown
-    closed loop (``closed_loop``): receding-horizon iLQR in the fitted model from each measured state, its first
-    window the re-plan. A plan that rides the actuator limits corrects nothing with its clipped gains, and a
-    swing-up flown open loop in a model a few per cent off misses the top; re-planned from the measured state it
-    is caught. On systems that fly a whole policy at once (a [`JaxSystem`][jaxrl_approx.systems.JaxSystem], a
-    vector Gymnasium environment) the plan is flown with its gains.
+    [`BlackBoxSystem`][jaxrl_approx.systems.BlackBoxSystem] and the adapters built on it) a re-plan that leans on
+    the box is flown closed loop (``closed_loop``; its ``min_clamped`` says when): receding-horizon iLQR in the
+    fitted model from each measured state, its first window the re-plan. A plan that rides the actuator limits
+    corrects nothing with its clipped gains, and a swing-up flown open loop in a model a few per cent off misses
+    the top; re-planned from the measured state it is caught. On systems that fly a whole policy at once (a
+    [`JaxSystem`][jaxrl_approx.systems.JaxSystem], a vector Gymnasium environment) the plan is flown with its
+    gains.
 
     Attributes:
         solver: the DDP solver of the re-plan (default full DDP, 100 iterations).

@@ -455,7 +455,7 @@ class BiasCorrectedDDP(eqx.Module):
         _, policies = self.search.safeguard.unflown([1.0], [sol.policy], flown)
         if not policies:
             return state, False
-        if replan.closed_loop is not None and recorder.system.flies_controllers:
+        if replan.closed_loop is not None and recorder.system.flies_controllers and replan.closed_loop.wanted(sol.K):
             policies = [replan.closed_loop.controller(problem, model, sol.us)]
         tested = events is not None and incumbent.event in {e for e, _ in events.tests}
         if replan.screen and (incumbent.done_at is None or tested):  # free: the incumbent's bias

@@ -152,7 +152,8 @@ def test_a_solver_variant_needs_runs_and_each_changes_one_part_of_the_defaults(c
     assert eqx.tree_equal(default, BiasCorrectedDDP.from_options())  # what learn flies without solver=
     changed = {"ridge1": ("model", "first_order", "ridge", 1.0),
                "first_order_iterations3": ("model", "first_order", "iterations", 3),
-               "replan_backoff16": ("hooks", "replan", "backoff", 16.0)}
+               "replan_backoff16": ("hooks", "replan", "backoff", 16.0),
+               "open_loop_replan": ("hooks", "replan", "closed_loop", None)}
     off = {"no_replan": ("hooks", "replan"), "no_probe": ("hooks", "probe")}
     assert set(changed) | set(off) == set(tp.VARIANTS) - {"default"}
     for name, (part, sub, field, value) in changed.items():

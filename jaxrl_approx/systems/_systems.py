@@ -148,7 +148,7 @@ class AbstractRealSystem(abc.ABC):
     #: The events this system can report (a cost that penalises another event is refused).
     events: tuple[str, ...] = ()
     #: Whether the system flies an [`AbstractEpisodeController`][jaxrl_approx.systems.AbstractEpisodeController]
-    #: step by step in Python (a sequential black box); a re-plan is then flown closed loop
+    #: step by step in Python (a sequential black box); a re-plan that leans on the box is then flown closed loop
     #: ([`ClosedLoop`][jaxrl_approx.learning.ClosedLoop]).
     flies_controllers: bool = False
     #: How far a trial's first state may lie from the problem's ``x0`` before the trial is flagged

@@ -145,7 +145,7 @@ def run_case(task: Task, seed: int, model: str, variant: str) -> dict:
                 "reward": nan, "episodes": 0, "stop": "refused", "error": str(e),
                 "seconds": time.perf_counter() - t0, "costs": [], "labels": []}
     seconds = time.perf_counter() - t0
-    best = next(t for t in res.trials if t.policy is res.policy)
+    best = res.best_trial
     wins = [t.index for t in res.trials if success(task, t)]
     return {"task": task.domain, "seed": seed, "model": model, "variant": variant,
             "pi0_success": success(task, res.trials[0]), "success": success(task, best),

@@ -271,8 +271,9 @@ def test_an_unconverged_plan_is_flown_with_a_warning_unless_refused():
     with pytest.raises(LearningError, match=r"did not converge.*Plan\(allow_unconverged=True\), the default"):
         ja.learn(PEND, NoFlights(PEND_REAL.dynamics, jnp.zeros(2), 40), budget=3, progress=False, solver=refused)
     stuck = BiasCorrectedDDP(plan=Plan(solver=ddp.DDP(max_iter=2), fallbacks=()))  # the default: flown
-    with pytest.warns(UserWarning, match=r"did not converge.*pi_0 flies it as it is"):
+    with pytest.warns(UserWarning, match=r"did not converge.*pi_0 flies it as it is") as caught:
         res = ja.learn(PEND, PEND_REAL, budget=3, progress=False, solver=stuck)
+    assert [w.filename for w in caught if "did not converge" in str(w.message)] == [__file__]  # the user's line
     assert bool(res.model_solution.result == ddp.RESULTS.max_iterations)  # recorded in the result
     assert res.trials_used >= 1 and np.isfinite(res.pi0_cost)
     plan = ddp.solve(PEND.dynamics, PEND.running_cost, PEND.terminal_cost, PEND.x0, PEND.us0, ddp.DDP(max_iter=2),

@@ -747,7 +747,7 @@ class Plan(eqx.Module):
             warnings.warn(f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}), even after the "
                           f"{len(self.fallbacks)} plan fallbacks; pi_0 flies it as it is (its status is kept in "
                           f"model_solution.result; Plan(allow_unconverged=False) refuses it instead).", UserWarning,
-                          stacklevel=4)
+                          stacklevel=caller_level())
         if not bool(plan.success) and not self.allow_unconverged:
             raise LearningError(
                 f"the model plan behind pi_0 did not converge ({ddp.RESULTS[plan.result]}), even after the "

@@ -52,6 +52,10 @@ from ._results import STOP_REASONS as STOP_REASONS
 from ._results import HistoryRow as HistoryRow
 from ._results import LearningError as LearningError
 from ._results import LearningResult as LearningResult
+from ._sample_average import SampleAverage as SampleAverage
+from ._sample_average import replayed_draws as replayed_draws
+from ._sample_average import sample_average_controls as sample_average_controls
+from ._sample_average import sample_average_cost as sample_average_cost
 from ._solver import FLAT_OPTIONS as FLAT_OPTIONS
 from ._solver import PLAN_FALLBACKS as PLAN_FALLBACKS
 from ._solver import BiasCorrectedDDP as BiasCorrectedDDP

@@ -52,6 +52,7 @@ from ._parts import (
     group_cost,
     trial_costs,
 )
+from ._sample_average import SampleAverage
 
 ESTIMATES = ("mean", "median")
 
@@ -154,6 +155,11 @@ class RepeatedTrials(AbstractEvaluation):
             flights (``grow_below``) is checked again on all of them.
         common_keys: on a seedable system, fly every policy on the same ``repeats`` keys (paired exactly);
             ``False``: fresh draws, paired by the replay as on a system that cannot be seeded.
+        sample_average: the candidate each step flies first once the incumbent has at least two flights: planned for
+            the noise of those flights rather than for their mean
+            ([`SampleAverage`][jaxrl_approx.learning.SampleAverage]); ``None``: the bias-corrected line search
+            alone. On the craft in strong wind the mean-flight step descends toward certainty equivalence, which
+            costs there 2.9 times the sample-average oracle (``benchmarks/README.md``, "sample average").
         identify: fit the problem's ``learnable`` leaves to every flight (least squares over all their transitions
             averages the noise), which also starts the re-plans of the fitted model. Off by default: on the craft in
             moderate wind the certainty-equivalent re-plans took most of the budget and ended further from the
@@ -170,8 +176,12 @@ class RepeatedTrials(AbstractEvaluation):
     replay_tolerance: float = 0.25
     identify: bool = eqx.field(default=False, static=True)
     common_keys: bool = eqx.field(default=True, static=True)
+    sample_average: SampleAverage | None = eqx.field(default_factory=SampleAverage)
 
     def __check_init__(self):
+        if self.sample_average is not None and not isinstance(self.sample_average, SampleAverage):
+            raise TypeError(f"sample_average must be a SampleAverage(...) or None (off), got "
+                            f"{self.sample_average!r}.")
         if not isinstance(self.identify, bool):
             raise TypeError(f"identify must be True or False, got {self.identify!r}.")
         check_real(self.replay_tolerance, "replay_tolerance", low=0.0)
@@ -262,6 +272,9 @@ class RepeatedTrials(AbstractEvaluation):
 
     def full(self, group: Sequence[Trial]) -> bool:
         return len(group) >= self.repeats
+
+    def averaged_candidate(self):
+        return self.sample_average
 
 
 #: How much wider than the real costs' (their spread plus the tolerance on their mean) replayed costs may spread

@@ -1037,6 +1037,11 @@ class AbstractEvaluation(eqx.Module):
         """Whether ``group`` has as many trials as an evaluation ever gets (only those count to the stop)."""
         return True
 
+    def averaged_candidate(self):
+        """The candidate planned for the incumbent's several flights
+        ([`SampleAverage`][jaxrl_approx.learning.SampleAverage]) the step flies first, or ``None``."""
+        return None
+
     def data(self, trials: Sequence[Trial]) -> Sequence[Trial]:
         """The trials the model is fitted and corrected to."""
         return trials

@@ -48,6 +48,7 @@ from typing import NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .. import ddp
 from ..core import ControlProblem, Policy, check_real
@@ -319,13 +320,10 @@ class BiasCorrectedDDP(eqx.Module):
         zero_order = CorrectedDynamics(model, TimeVaryingBias.from_trajectory(model, traj))
         replay = self._replay(problem, model, recorder)
         events = replay.events
-        replan = self.hooks.replan
-        if replan is not None and replan.due(values, state.hooks.replan.fitted_at, state.hooks.replan.failed):
-            state, accepted = self._replan(problem, recorder, state, group, model, values, zero_order, traj, events)
-            if accepted:
-                return state
-            if recorder.remaining < count + reserve:  # none left for the line search (the probe's, when reserved)
-                return state if recorder.remaining >= count else state._replace(result="budget")
+        state, done = self._before_step(problem, recorder, state, group, model, values, zero_order, traj, replay,
+                                        reserve)
+        if done:
+            return state
         threshold = self.stop.threshold(cost)
         found, traj, bias = self.descent.find(self.model, problem, ev.data(recorder.trials), incumbent, linearise,
                                               values, traj, zero_order, state.mu, state.search.steps, threshold, events)
@@ -483,6 +481,67 @@ class BiasCorrectedDDP(eqx.Module):
         hooks = state.hooks._replace(replan=ReplanState(fitted_at=values, failed=failed if small else 0))
         return state._replace(iteration=iteration, incumbent=flight[0].index,
                               search=SearchState(steps=self.search.alphas, failures=0), hooks=hooks,
+                              history=state.history + (row,), trials=recorder.used), True
+
+    def _before_step(self, problem, recorder: TrialRecorder, state: LearnState, group: list, model, values,
+                     zero_order, traj, replay: Replay, reserve: int) -> tuple:
+        """The candidates flown before the bias-corrected step, each while due: the re-plan of the identified model,
+        then the sample average of the incumbent's flights. ``(state, done)``: done when one was kept, or when no
+        trials are left for the line search (the probe's kept back, ``reserve``)."""
+        replan, count, ev = self.hooks.replan, len(group), self._parts(recorder)[0]
+        tries = (lambda s: replan is not None and replan.due(values, s.hooks.replan.fitted_at, s.hooks.replan.failed),
+                 lambda s: self._replan(problem, recorder, s, group, model, values, zero_order, traj, replay.events)), (
+                lambda s: self._averaged_due(recorder, ev, group),
+                lambda s: self._sample_average(problem, recorder, s, group, model, zero_order, traj, replay))
+        for due, fly in tries:
+            if not due(state):
+                continue
+            state, accepted = fly(state)
+            if accepted:
+                return state, True
+            if recorder.remaining < count + reserve:
+                return (state if recorder.remaining >= count else state._replace(result="budget")), True
+        return state, False
+
+    @staticmethod
+    def _averaged_due(recorder: TrialRecorder, ev: AbstractEvaluation, group: list) -> bool:
+        """Whether the evaluation has a sample-average candidate for the incumbent's ``group`` not flown yet: once
+        per incumbent and size of its evaluation (read from the trials, so a resumed run decides the same)."""
+        averaged, count = ev.averaged_candidate(), len(group)
+        if averaged is None or count < averaged.min_flights:
+            return False
+        own = {t.index for t in group}  # an incumbent that was itself one, grown
+        return not any(t.label == "sample_average" and t.index not in own
+                       and len(ev.group(recorder.trials, t.index)) >= count
+                       for t in recorder.trials[group[0].index + 1:])
+
+    def _sample_average(self, problem, recorder, state: LearnState, group: list, model, corrected, traj,
+                        replay: Replay) -> tuple:
+        """The candidate planned for the incumbent's flights ([`SampleAverage`][jaxrl_approx.learning.SampleAverage]),
+        flown as one evaluation; ``(state, accepted)``. ``corrected`` is ``model`` with the bias of their mean
+        flight ``traj``."""
+        (ev, rule), count = self._parts(recorder), len(group)
+        averaged = ev.averaged_candidate()
+        own = {t.index for t in group}
+        others = [t for t in reversed(recorder.trials) if t.index not in own and finite(t)]
+        flights = list(group) + others[:max(0, averaged.count(count + len(others)) - count)]
+        starts = np.stack([np.asarray(t.xs)[0] for t in flights])
+        policy, predicted = averaged.candidate(problem, model, corrected, traj, replay.biases(flights), starts)
+        if policy is None:
+            return state, False
+        _, policies = self.search.safeguard.unflown([1.0], [policy], self._flown_around(recorder, group[0], count))
+        if not policies:
+            return state, False
+        iteration = state.iteration + 1
+        (flight,) = ev.fly(recorder, policies, [float("nan")], iteration, "sample_average", count)
+        if not rule.improves(*ev.compared(flight, group, recorder, replay)):
+            return state, False
+        for t in flight:
+            recorder.mark_accepted(t)
+        row = history_row(iteration, group_cost(flight), predicted_cost=predicted, trials=recorder.used,
+                          bias_norm=float(corrected.bias.norm()), mu=state.mu, improved=True, replanned=False)
+        return state._replace(iteration=iteration, incumbent=flight[0].index,
+                              search=SearchState(steps=self.search.alphas, failures=0),
                               history=state.history + (row,), trials=recorder.used), True
 
     def _probe_due(self, recorder: TrialRecorder, state: LearnState) -> bool:

@@ -21,70 +21,20 @@ policy ``pi: u[t] = u_bar[t] + K[t] (x[t] - x_bar[t])``.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 import equinox as eqx
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
-from ..core import ControlProblem, Policy, clip_control, rollout, trajectory_cost
+from ..core import ControlProblem, Policy
 from ..core._checks import check_keys
+from ..learning._sample_average import sample_average_controls, sample_average_cost
 from ..systems import AbstractRealSystem, TrialRecorder
 from ._baselines import trial_cost, warm_start
 
 
-class _ClosedLoop(eqx.Module):
-    """The ``N`` realisations under ``u_bar + K (x_k - x_bar)`` in one stacked state ``(N n,)``."""
-
-    realisations: Any  # the dynamics of each key, stacked along a leading axis
-    K: jax.Array
-    xs: jax.Array
-    lower: Any
-    upper: Any
-    count: int = eqx.field(static=True)
-
-    def controls(self, X, u, t):
-        xs = X.reshape(self.count, -1)
-        return jax.vmap(lambda x: clip_control(u + self.K[t] @ (x - self.xs[t]), t, self.lower, self.upper))(xs)
-
-    def __call__(self, X, u, t):
-        xs, us = X.reshape(self.count, -1), self.controls(X, u, t)
-        step = eqx.filter_vmap(lambda f, x, v: f(x, v, t))
-        return step(self.realisations, xs, us).reshape(-1)
-
-
-class _MeanRunning(eqx.Module):
-    loop: _ClosedLoop
-    running_cost: Any
-
-    def __call__(self, X, u, t):
-        us = self.loop.controls(X, u, t)
-        xs = X.reshape(self.loop.count, -1)
-        return jnp.mean(jax.vmap(lambda x, v: self.running_cost(x, v, t))(xs, us))
-
-
-class _MeanTerminal(eqx.Module):
-    count: int = eqx.field(static=True)
-    terminal_cost: Any
-
-    def __call__(self, X):
-        return jnp.mean(jax.vmap(self.terminal_cost)(X.reshape(self.count, -1)))
-
-
 def _realisations(random_dynamics, keys):
     return eqx.filter_vmap(random_dynamics.realise)(keys)
-
-
-def _average_cost(problem, random_dynamics, policy: Policy, keys) -> float:
-    """The mean cost of ``policy`` over the draws of ``keys`` (no ground), in the stacked state."""
-    lo = None if problem.lower is None else jnp.asarray(problem.lower)
-    hi = None if problem.upper is None else jnp.asarray(problem.upper)
-    loop = _ClosedLoop(_realisations(random_dynamics, keys), policy.K, policy.xs, lo, hi, keys.shape[0])
-    running, terminal = _MeanRunning(loop, problem.running_cost), _MeanTerminal(keys.shape[0], problem.terminal_cost)
-    traj = rollout(loop, jnp.tile(problem.x0, keys.shape[0]), policy.us)
-    return float(trajectory_cost(running, terminal, traj.xs, traj.us))
 
 
 def sample_average_oracle(problem: ControlProblem, random_dynamics, keys, *, warm_starts=None,
@@ -116,22 +66,14 @@ def sample_average_oracle(problem: ControlProblem, random_dynamics, keys, *, war
     if best is None:
         raise RuntimeError("every oracle solve in the mean dynamics returned a non-finite cost.")
     mean_policy = best.policy
-    lo = None if problem.lower is None else jnp.asarray(problem.lower)
-    hi = None if problem.upper is None else jnp.asarray(problem.upper)
-    loop = _ClosedLoop(_realisations(random_dynamics, keys), mean_policy.K, mean_policy.xs, lo, hi, keys.shape[0])
-    X0 = jnp.tile(problem.x0, keys.shape[0])
-    running, terminal = _MeanRunning(loop, problem.running_cost), _MeanTerminal(keys.shape[0], problem.terminal_cost)
-    saa = ddp.solve(loop, running, terminal, X0, mean_policy.us, method="ilqr", lower=problem.lower,
-                    upper=problem.upper, max_iter=saa_iter, throw=False, feasibility_phase=False)
-    start = rollout(loop, X0, mean_policy.us)
-    first = float(trajectory_cost(running, terminal, start.xs, start.us))
-    candidate = Policy(us=saa.us, xs=mean_policy.xs, K=mean_policy.K)
-    use = bool(np.isfinite(float(saa.cost)) and float(saa.cost) < first)
-    info = {"mean_solution": best, "saa_solution": saa, "train_cost": (first, float(saa.cost))}
+    candidate, first, last, saa = sample_average_controls(problem, _realisations(random_dynamics, keys), mean_policy,
+                                                    saa_iter)
+    use = bool(np.isfinite(last) and last < first)
+    info = {"mean_solution": best, "saa_solution": saa, "train_cost": (first, last)}
     if use and validation_keys is not None:
         validation_keys = check_keys(validation_keys, int(np.shape(validation_keys)[0]), "validation_keys")
-        info["validation_cost"] = tuple(_average_cost(problem, random_dynamics, p, validation_keys)
-                                        for p in (mean_policy, candidate))
+        draws = _realisations(random_dynamics, validation_keys)
+        info["validation_cost"] = tuple(sample_average_cost(problem, draws, p) for p in (mean_policy, candidate))
         use = info["validation_cost"][1] < info["validation_cost"][0]
     info["sample_average_kept"] = use
     return (candidate if use else mean_policy), info

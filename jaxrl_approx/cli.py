@@ -113,8 +113,8 @@ def _run_parser(sub) -> None:
     run.add_argument("--held-out-keys", type=_positive_int, default=100, metavar="N",
                      help="in wind, the held-out wind draws each pilot is flown on (default: 100)")
     run.add_argument("--repeats", type=_positive_int, default=8, metavar="R",
-                     help="in wind, the most real trials per policy the learned pilot evaluates, on common wind "
-                     "draws: one at first, doubling as its steps gain less (default: 8)")
+                     help="in wind, the most real trials per policy the learned pilot evaluates, each on a fresh "
+                     "wind draw: two at first, doubling as its steps gain less (default: 8)")
     run.add_argument("--demonstration", metavar="FILE",
                      help="a control file (time_s thrust_N torque_N_m per line; `jaxrl-approx fly` records one) "
                      "to compare as a pilot")
@@ -386,7 +386,8 @@ def _check_sizes(args, scenario) -> None:
 def _noise(args, scenario):
     from .learning import NoiseAware
 
-    return NoiseAware(repeats=args.repeats) if scenario.windy else None
+    # learn's defaults on a noisy system (NoiseCheck's): two fresh flights per policy at first, paired by replay
+    return NoiseAware(repeats=args.repeats, start=min(2, args.repeats), common_keys=False) if scenario.windy else None
 
 
 def _summary(comparison, written, out: Path, report) -> None:

@@ -229,3 +229,11 @@ def test_run_with_wind_none_reports_exactly_the_deterministic_costs(tmp_path):
     plain, calm = reports
     assert plain == calm  # every cost and criterion: 0.0 relative difference, and no wind fields
     assert "wind" not in plain["scenario"] and "expected_cost" not in plain["methods"]["learned"]
+
+
+def test_noise_aware_hands_its_schedule_to_the_evaluation():
+    # the command's wind runs use NoiseAware(start=2, common_keys=False): the schedule learn's NoiseCheck goes on with
+    ev = NoiseAware(repeats=6, start=2, common_keys=False).evaluation()
+    assert (ev.repeats, ev.start, ev.common_keys, ev.replay) == (6, 2, False, True)
+    assert ev.sample_average == ja.learning.NoiseCheck().noisy.sample_average
+    assert NoiseAware().evaluation().common_keys  # the explicit solver's default: common keys

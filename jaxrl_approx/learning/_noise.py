@@ -369,7 +369,10 @@ class NoiseAware(eqx.Module):
     and ``acceptance=`` the rule; every other part of the solver works as without noise.
 
     Attributes:
-        repeats, average, seed, start, grow_below: those of [`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials].
+        repeats, average, seed, start, grow_below, common_keys: those of
+            [`RepeatedTrials`][jaxrl_approx.learning.RepeatedTrials] (``NoiseAware(start=2, common_keys=False)`` is
+            what ``learn``'s default [`NoiseCheck`][jaxrl_approx.learning.NoiseCheck] goes on with once it finds the
+            system noisy).
         acceptance: the rule that decides whether a candidate replaces the incumbent; ``None``:
             [`PairedComparison`][jaxrl_approx.learning.PairedComparison] (on a system that cannot be seeded it applies
             [`WelchTest`][jaxrl_approx.learning.WelchTest]).
@@ -381,13 +384,14 @@ class NoiseAware(eqx.Module):
     seed: int = eqx.field(default=0, static=True)
     start: int | None = eqx.field(default=1, static=True)
     grow_below: float = 0.05
+    common_keys: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):
         self.evaluation()  # validates
 
     def evaluation(self) -> RepeatedTrials:
         return RepeatedTrials(repeats=self.repeats, average=self.average, seed=self.seed, start=self.start,
-                              grow_below=self.grow_below)
+                              grow_below=self.grow_below, common_keys=self.common_keys)
 
     def rule(self) -> AbstractAcceptance:
         return PairedComparison() if self.acceptance is None else self.acceptance

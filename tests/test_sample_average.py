@@ -181,7 +181,7 @@ def test_noise_aware_learning_flies_the_sample_average_once_the_incumbent_has_it
     keys = jax.random.split(jax.random.PRNGKey(1), 48)
     oracle, _ = sample_average_oracle(mean, GustyCart(), keys[:16], validation_keys=keys[16:])
     learned = held_out(res.policy, problem, real, test).expected_cost
-    # measured: pi_0 10.40, the oracle 8.09, the learned policy 8.13 (seeds 0-3: 8.13-8.20)
+    # measured on seeds 0-3 of the system: pi_0 10.40, the oracle 8.09, the learned policy 8.13-8.20
     assert learned < 0.85 * held_out(res.trials[0].policy, problem, real, test).expected_cost
     assert learned < 1.03 * held_out(oracle, problem, real, test).expected_cost
     off = ja.learn(problem, JaxSystem(GustyCart(), X0, H, *BOX, seed=7), budget=40, progress=False,

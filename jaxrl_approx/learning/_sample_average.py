@@ -94,10 +94,9 @@ def sample_average_controls(problem: ControlProblem, realisations, policy: Polic
     after, ``solution`` the iLQR's (``last`` NaN when it returned non-finite controls; the policy is then
     ``policy``). ``starts``: each draw's first state (``stacked``)."""
     draws, running, terminal, X0 = stacked(problem, realisations, policy, starts)
-    start = rollout(draws, X0, policy.us)
-    first = float(trajectory_cost(running, terminal, start.xs, start.us))
     sol = ddp.solve(draws, running, terminal, X0, policy.us, method="ilqr", lower=problem.lower,
                     upper=problem.upper, max_iter=iterations, throw=False, feasibility_phase=False)
+    first = float(sol.history.initial_cost)  # the solve's own first rollout, not a second one
     if not (np.all(np.isfinite(np.asarray(sol.us))) and np.isfinite(float(sol.cost))):
         return policy, first, float("nan"), sol
     return Policy(us=sol.us, xs=policy.xs, K=policy.K), first, float(sol.cost), sol

@@ -191,10 +191,12 @@ def test_the_state_round_trips_through_its_flattened_pytree(tmp_path):
     back, treedef_back = jax.tree_util.tree_flatten(restored, is_leaf=lambda x: x is None)
     assert treedef == treedef_back and type(restored.history[0]) is HistoryRow
     for a, b in zip(leaves, back):
-        assert type(a) is type(b) or isinstance(a, jax.Array), (a, b)
+        assert type(a) is type(b) or isinstance(a, (jax.Array, np.ndarray)), (a, b)  # arrays come back as jax's
         np.testing.assert_array_equal(np.asarray(a, dtype=object if a is None else None), np.asarray(b, dtype=object
                                       if b is None else None))
-    assert isinstance(restored.mu, float) and restored.steps == state.steps and restored.hooks == state.hooks
+    assert isinstance(restored.mu, float) and restored.steps == state.steps
+    assert restored.fitted_at == state.fitted_at and restored.replans_failed == state.replans_failed
+    assert restored.hooks.probe == state.hooks.probe
 
 
 def test_a_state_of_an_earlier_version_is_refused_naming_the_fix(tmp_path):

@@ -27,7 +27,14 @@ from jaxrl_approx.core import ResourceError
 from jaxrl_approx.core._files import atomic_write_bytes, json_checksum, sha256_hex
 from jaxrl_approx.core._resources import ddp_bytes
 from jaxrl_approx.craft.io import DataFileError, read_controls
-from jaxrl_approx.systems import BlackBoxSystem, JaxSystem, RunDirectory, RunDirectoryError, TrialRecorder
+from jaxrl_approx.systems import (
+    AbstractRandomDynamics,
+    BlackBoxSystem,
+    JaxSystem,
+    RunDirectory,
+    RunDirectoryError,
+    TrialRecorder,
+)
 
 H = 20
 X0 = jnp.zeros(1)
@@ -638,6 +645,75 @@ def test_a_resumed_run_reports_every_trial_it_recorded(tmp_path, budget, monkeyp
         monkeypatch.setattr(RunDirectory, "write_trial", write)
         resumed = ja.learn(problem, system, budget=budget, progress=False, run_dir=run_dir, resume=True)
         assert _counts(resumed) == _counts(whole), f"killed after trial {killed_at}"
+
+
+class _PushedByGusts(AbstractRandomDynamics):
+    """``_lq``'s real system with a gust on the velocity at every step, drawn from the trial's key."""
+
+    def realise(self, key):
+        a, b = jnp.array([[1.0, 0.1], [0.0, 1.0]]), jnp.array([[0.008], [0.16]])
+        gusts = 0.02 * jax.random.normal(key, (30,))
+        return lambda x, u, t: a @ x + b @ u + jnp.array([0.0, 0.05 * jnp.sin(0.3 * t) + gusts[t]])
+
+
+def _keys(res) -> list:
+    return [(t.label, t.key) for t in res.trials]
+
+
+def test_a_resumed_noisy_run_flies_the_draws_the_uninterrupted_run_flew(tmp_path, monkeypatch):
+    # the system drew its keys from a stream that a resume restarted at its seed: a run killed after trial k and
+    # resumed flew its later trials in other gusts than the run it continued (and so learned something else)
+    problem, _ = _lq()
+    system = JaxSystem(_PushedByGusts(), jnp.zeros(2), 30, seed=5)
+    whole = ja.learn(problem, system, budget=10, progress=False, run_dir=tmp_path / "whole")
+    assert len({t.key for t in whole.trials}) == whole.trials_used == 10  # every trial a fresh draw
+    assert all(t.stream is not None for t in whole.trials)
+    write = RunDirectory.write_trial
+    for killed_at in (0, 2, 4, 5):  # after pi0, within the repeated flights of a policy, later
+        run_dir = tmp_path / f"killed{killed_at}"
+
+        def dying(self, index, arrays, summary, at=killed_at):
+            write(self, index, arrays, summary)
+            if index == at:
+                raise KeyboardInterrupt
+
+        monkeypatch.setattr(RunDirectory, "write_trial", dying)
+        with pytest.raises(KeyboardInterrupt):
+            ja.learn(problem, JaxSystem(_PushedByGusts(), jnp.zeros(2), 30, seed=5), budget=10, progress=False,
+                     run_dir=run_dir)
+        monkeypatch.setattr(RunDirectory, "write_trial", write)
+        resumed = ja.learn(problem, JaxSystem(_PushedByGusts(), jnp.zeros(2), 30, seed=5), budget=10,
+                           progress=False, run_dir=run_dir, resume=True)
+        assert _keys(resumed) == _keys(whole), f"killed after trial {killed_at}"
+        assert _counts(resumed) == _counts(whole), f"killed after trial {killed_at}"
+
+
+def test_the_recorder_sets_the_stream_back_when_it_replays_or_restores(tmp_path):
+    def gusty():
+        return JaxSystem(_PushedByGusts(), jnp.zeros(2), 30, seed=1)
+
+    two = lambda *levels: [ja.Policy.open_loop(jnp.full((30, 1), a), jnp.zeros((31, 2))) for a in levels]  # noqa: E731
+    trace = lambda x, u: float(np.sum(np.asarray(x) ** 2))  # noqa: E731
+    rec = TrialRecorder(gusty(), trace, 6, run_dir=tmp_path, progress=False)
+    flown = rec.run(two(0.1, 0.2)) + rec.run(two(0.3)) + rec.run(two(0.4, 0.5))
+    rec.close()
+    assert flown[0].stream == flown[1].stream == (0, 1)  # PRNGKey(1): where the stream stood before the batch
+    assert flown[2].stream != flown[0].stream and flown[2].key not in (flown[0].key, flown[1].key)
+    replayed = TrialRecorder(gusty(), trace, 6, run_dir=tmp_path, resume=True, progress=False)
+    again = replayed.run(two(0.1, 0.2)) + replayed.run(two(0.3))  # replayed from the folder
+    assert replayed.system.stream == flown[3].stream  # where the uninterrupted run's stream stood next
+    assert [t.key for t in again] == [t.key for t in flown[:3]]
+    replayed.close()
+    for first in (2, 3):  # restored without replaying (as the learning loop restores finished iterations)
+        rec = TrialRecorder(gusty(), trace, 6, run_dir=tmp_path, resume=True, progress=False)
+        rec.restore(first)
+        later = rec.run(two(0.3)) if first == 2 else []
+        later += rec.run(two(0.4, 0.5))
+        assert [t.key for t in later] == [t.key for t in flown[first:]]
+        assert [t.stream for t in later] == [t.stream for t in flown[first:]]
+        rec.close()
+    with pytest.raises(ValueError, match="stream: this JaxSystem's dynamics are deterministic"):
+        JaxSystem(real, X0, H).stream = (0, 1)
 
 
 # ------------------------------------------- a resume checks what it resumes against (issue 36, item 4)

@@ -32,8 +32,9 @@ def real_cost_function(running_cost, terminal_cost) -> Callable[[np.ndarray, np.
     return lambda xs, us: float(_objective(running_cost, terminal_cost, jnp.asarray(xs), jnp.asarray(us)))
 
 
-#: The layout of ``state/state.json``'s learning state (2: the state's pytree flattened; 1, before: field by field).
-STATE_FORMAT = 2
+#: The layout of ``state/state.json``'s learning state (3: the state's pytree flattened, the re-plan's fitted
+#: leaves one array; 2: those leaves a tuple of floats, which a noisy run could not resume; 1: field by field).
+STATE_FORMAT = 3
 
 
 def _plan_template() -> ddp.Solution:

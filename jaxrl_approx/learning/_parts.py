@@ -494,11 +494,18 @@ class SearchState(NamedTuple):
 
 
 class ReplanState(NamedTuple):
-    """The re-plan's state: the learnable leaves (flattened floats) the last re-plan was solved with (the
-    model's own values before any; ``()`` when nothing is learnable), and the re-plans in a row that failed."""
+    """The re-plan's state: the learnable leaves the last re-plan was solved with (the model's own values before
+    any), flattened into one float array (empty when nothing is learnable), and the re-plans in a row that failed.
 
-    fitted_at: tuple
+    One array, not a tuple of floats: the state's structure (what a resume unflattens a saved state into) is then
+    the same whatever the evaluation fits (``NoiseCheck`` fits nothing once it finds noise)."""
+
+    fitted_at: np.ndarray
     failed: int
+
+    @classmethod
+    def at(cls, values, failed: int) -> "ReplanState":
+        return cls(fitted_at=np.asarray(values, dtype=float).reshape(-1), failed=int(failed))
 
 
 class ProbeState(NamedTuple):
@@ -1094,6 +1101,5 @@ class Hooks(eqx.Module):
     def init_state(self, model_part: Model, problem: ControlProblem, evaluation: AbstractEvaluation) -> HooksState:
         replan = None
         if self.replan is not None:
-            replan = ReplanState(fitted_at=model_part.identified(problem, None, evaluation.learnable(problem))[1],
-                                 failed=0)
+            replan = ReplanState.at(model_part.identified(problem, None, evaluation.learnable(problem))[1], 0)
         return HooksState(replan=replan, probe=None if self.probe is None else ProbeState(probed=False))

@@ -129,7 +129,7 @@ class LearnState(NamedTuple):
 
     @property
     def fitted_at(self) -> tuple:
-        return () if self.hooks.replan is None else self.hooks.replan.fitted_at
+        return () if self.hooks.replan is None else tuple(float(v) for v in np.ravel(self.hooks.replan.fitted_at))
 
     @property
     def replans_failed(self) -> int:
@@ -432,7 +432,7 @@ class BiasCorrectedDDP(eqx.Module):
         screen)."""
         replan, incumbent, (ev, rule) = self.hooks.replan, group[0], self._parts(recorder)
         failed = state.hooks.replan.failed + 1
-        state = state._replace(hooks=state.hooks._replace(replan=ReplanState(fitted_at=values, failed=failed)))
+        state = state._replace(hooks=state.hooks._replace(replan=ReplanState.at(values, failed)))
 
         def solve(us0):
             sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, us0, replan.solver,
@@ -478,7 +478,7 @@ class BiasCorrectedDDP(eqx.Module):
         small = group_cost(group) - now < self.stop.threshold(now)
         row = history_row(iteration, now, predicted_cost=float(sol.cost), trials=recorder.used,
                           bias_norm=float(corrected.bias.norm()), mu=state.mu, improved=True, replanned=True)
-        hooks = state.hooks._replace(replan=ReplanState(fitted_at=values, failed=failed if small else 0))
+        hooks = state.hooks._replace(replan=ReplanState.at(values, failed if small else 0))
         return state._replace(iteration=iteration, incumbent=flight[0].index,
                               search=SearchState(steps=self.search.alphas, failures=0), hooks=hooks,
                               history=state.history + (row,), trials=recorder.used), True

@@ -79,6 +79,10 @@ class Trial:
         rewards: the environment's reward per step ``(H,)`` where it gives them, else ``None``.
         key: the ``jax.random`` key data ``(k0, k1)`` of the trial's noise on a system that takes keys
             (``jax.numpy.asarray(key, "uint32")`` flies it again), else ``None``.
+        stream: on a system that draws the trial's key from its own stream (a
+            [`JaxSystem`][jaxrl_approx.systems.JaxSystem] given no keys), where that stream stood before the
+            batch the key was drawn in (``JaxSystem.stream``), else ``None``; a resumed run sets the stream back
+            from it.
         start_drift: the largest difference ``max |xs[0] - x0|`` between the trial's first state and the
             problem's start state, when the recorder was given ``x0`` (else ``None``).
         drifted: whether that difference is beyond the system's ``start_tolerance``: the trial did not start
@@ -98,6 +102,7 @@ class Trial:
     event: str | None = None
     rewards: np.ndarray | None = None
     key: tuple[int, int] | None = None
+    stream: tuple[int, int] | None = None
     start_drift: float | None = None
     drifted: bool = False
 
@@ -118,11 +123,23 @@ class Trial:
             out["total_reward"] = json_float(self.total_reward)
         if self.key is not None:
             out["key"] = [int(k) for k in self.key]
+        if self.stream is not None:
+            out["stream"] = [int(k) for k in self.stream]
         if self.start_drift is not None:
             out["start_drift"], out["drifted"] = json_float(self.start_drift), bool(self.drifted)
         if not isinstance(self.policy, Policy):
             out["controller"] = controller_digest(self.policy)
         return out
+
+
+def _key_data(value) -> tuple[int, int] | None:
+    return None if value is None else tuple(int(k) for k in value)
+
+
+def _draws_own_keys(system) -> bool:
+    """Whether ``system`` draws a trial's key from a stream of its own when given none (``JaxSystem``)."""
+    return bool(getattr(system, "seedable", False)) and hasattr(system, "draw_keys") and \
+        getattr(system, "stream", None) is not None
 
 
 def controller_digest(controller) -> str:
@@ -361,7 +378,16 @@ class TrialRecorder:
             trial = self._make_trial(("recorded", info, arrays), policy, int(info.get("iteration", 0)), alpha, "")
             trial.accepted = bool(info.get("accepted", False))
         self._check_starts(self.trials)
+        self._resume_stream()
         return list(self.trials)
+
+    def _resume_stream(self) -> None:
+        """After restoring trials without replaying them: the system's own stream of keys set to where the last
+        batch that drew from it left it (one split past where that batch found it), as flying them had."""
+        drawn = [t.stream for t in self.trials if t.stream is not None]
+        if drawn and _draws_own_keys(self.system):
+            self.system.stream = drawn[-1]
+            self.system.draw_keys(1)
 
     def _checked(self, index: int, controller) -> tuple[dict, dict]:
         info, arrays = self._recorded[index]
@@ -398,23 +424,41 @@ class TrialRecorder:
         chunks = [list(range(len(policies)))] if stop_when is None else [[i] for i in range(len(policies))]
         out: list[Trial] = []
         for chunk in chunks if policies else []:
-            outcomes = self._outcomes([policies[i] for i in chunk], None if keys is None else [keys[i] for i in chunk])
-            out += [self._make_trial(oc, policies[i], iteration, alphas[i], label) for i, oc in zip(chunk, outcomes)]
+            outcomes, stream = self._outcomes([policies[i] for i in chunk],
+                                              None if keys is None else [keys[i] for i in chunk])
+            out += [self._make_trial(oc, policies[i], iteration, alphas[i], label, stream)
+                    for i, oc in zip(chunk, outcomes)]
             self._check_starts(out[-len(chunk):])
             if stop_when is not None and stop_when(out[-1]):
                 break
         return out
 
-    def _outcomes(self, policies: list, keys=None) -> list:
+    def _outcomes(self, policies: list, keys=None) -> tuple[list, tuple[int, int] | None]:
+        """The batch's outcomes, recorded ones replayed and the rest flown, and where the system's own stream of
+        keys stood before the batch drew from it (``None`` when it did not)."""
         start = len(self.trials)
         n_rec = max(0, min(len(policies), len(self._recorded) - start))
         replayed = [("recorded", *self._checked(start + j, policies[j])) for j in range(n_rec)]
+        stream = None
+        if keys is None and _draws_own_keys(self.system):
+            stream, keys = self._stream_keys(replayed, len(policies))
         if n_rec == len(policies):
-            return replayed
+            return replayed, stream
         rest = policies[n_rec:]
         if keys is None:  # a system of the protocol before keys need not take them
-            return replayed + self.system.run(rest)
-        return replayed + self.system.run(rest, keys=jnp.stack([jnp.asarray(k, jnp.uint32) for k in keys[n_rec:]]))
+            return replayed + self.system.run(rest), stream
+        return replayed + self.system.run(rest, keys=jnp.stack([jnp.asarray(k, jnp.uint32) for k in keys[n_rec:]])), \
+            stream
+
+    def _stream_keys(self, replayed: list, count: int):
+        """Fresh keys for a batch of ``count`` from the system's own stream, drawn here so that every trial records
+        where the stream stood: a batch replayed from the run folder first sets the stream back to where its
+        recorded trials found it, so the trials flown after a resume draw what the uninterrupted run drew."""
+        recorded = replayed[0][1].get("stream") if replayed else None
+        if recorded is not None:
+            self.system.stream = recorded
+        stream = self.system.stream
+        return stream, self.system.draw_keys(count)
 
     def _check_starts(self, trials: list[Trial]) -> None:
         """Warn once (or, on a ``strict`` system, raise) when recorded trials started away from ``x0``."""
@@ -434,7 +478,7 @@ class TrialRecorder:
     def _tolerance(self) -> float:
         return float(getattr(self.system, "start_tolerance", 1e-6))
 
-    def _make_trial(self, oc, policy, iteration: int, alpha: float, label: str) -> Trial:
+    def _make_trial(self, oc, policy, iteration: int, alpha: float, label: str, stream=None) -> Trial:
         index = len(self.trials)
         if isinstance(oc, tuple):  # replayed from disk
             _, info, arrays = oc
@@ -444,12 +488,13 @@ class TrialRecorder:
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost, xs=arrays.get("xs"),
                           us=arrays.get("us"), done_at=info["done_at"], policy=policy, label=info.get("label", label),
                           event=info.get("event"), rewards=arrays.get("rewards"),
-                          key=None if info.get("key") is None else tuple(int(k) for k in info["key"]))
+                          key=None if info.get("key") is None else tuple(int(k) for k in info["key"]),
+                          stream=_key_data(info.get("stream")))
         else:
             cost = self._real_cost(oc.xs, oc.us, oc.event)
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost,
                           xs=oc.xs, us=oc.us, done_at=oc.done_at, policy=policy, label=label, event=oc.event,
-                          rewards=oc.rewards, key=oc.key)
+                          rewards=oc.rewards, key=oc.key, stream=stream)
         if self.x0 is not None and trial.xs is not None:  # a replayed trial's too, from its stored first state
             trial.start_drift, trial.drifted = _start_drift(trial.xs[0], self.x0, self._tolerance)
         elif isinstance(oc, tuple) and oc[1].get("start_drift") is not None:  # summarised: as recorded

@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core import check_int, check_real
-from ..core._checks import check_keys, check_model
+from ..core._checks import check_key, check_keys, check_model
 from ..core._events import EVENTS, check_event
 from ..core._lockstep import batchable
 from ..core._rollout import Policy, clip_control, rollout_policy, simulate
@@ -327,9 +327,26 @@ class JaxSystem(AbstractRealSystem):
             self._check_step(int(u.shape[0]))
 
     def draw_keys(self, count: int):
-        """``count`` fresh keys ``(count, 2)`` from the system's own stream (random dynamics only)."""
+        """``count`` fresh keys ``(count, 2)`` from the system's own stream (random dynamics only). Each call
+        advances the stream by one split, whatever ``count``."""
         self._stream, sub = jax.random.split(self._stream)
         return jax.random.split(sub, count)
+
+    @property
+    def stream(self) -> tuple[int, int] | None:
+        """Where the system's own stream of keys stands: its key data ``(k0, k1)`` (``None`` on deterministic
+        dynamics). The [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder] records it with every trial whose key
+        was drawn from the stream and sets it back on resume, so a resumed run flies the draws the uninterrupted
+        run would have flown."""
+        return None if self._stream is None else _key_tuple(self._stream)
+
+    @stream.setter
+    def stream(self, value) -> None:
+        if not self.seedable:
+            raise ValueError("stream: this JaxSystem's dynamics are deterministic (not an AbstractRandomDynamics); "
+                             "it has no stream of keys to set.")
+        self._stream = check_key(jnp.asarray(value, jnp.uint32) if isinstance(value, (list, tuple)) else value,
+                                 "stream")
 
     def _keys(self, keys, count: int):
         if keys is None:

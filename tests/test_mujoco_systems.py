@@ -346,6 +346,22 @@ def test_learn_flags_drifted_trials_in_the_result_the_run_folder_and_on_resume(t
     assert fine.drifted_trials == [] and all(t.start_drift == 0.0 for t in fine.trials)
 
 
+def test_a_seeded_dm_control_system_is_deterministic_so_learn_flies_pi0_once():
+    seeded = DmControlSystem("pendulum/swingup", 10, seed=5)
+    assert seeded.deterministic and not DmControlSystem("pendulum/swingup", 10, fresh=True).deterministic
+    a, b = seeded.run([hold(0.3, 10)] * 2)
+    np.testing.assert_array_equal(a.xs, b.xs)  # what the flag promises: the same policy, the same trial
+    res = ja.learn(_problem(seeded.start_state()), seeded, budget=3, progress=False, **KEEP_GOING)
+    assert [t.label for t in res.trials][:2] == ["pi0", "line_search"]  # no second pi_0 to look for noise
+    told = DmControlSystem("pendulum/swingup", 10, seed=5, deterministic=False)  # randomness the adapter cannot see
+    res = ja.learn(_problem(told.start_state()), told, budget=3, progress=False, **KEEP_GOING)
+    assert [t.label for t in res.trials][:2] == ["pi0", "pi0"]  # flown twice: the noise check finds none
+    with pytest.raises(ValueError, match="deterministic=True with fresh=True"):
+        DmControlSystem("pendulum/swingup", 10, fresh=True, deterministic=True)
+    with pytest.raises(TypeError, match="deterministic must be True, False or None"):
+        DmControlSystem("pendulum/swingup", 10, deterministic="yes")
+
+
 def test_a_run_folder_written_without_the_flag_still_resumes_and_is_checked(tmp_path):
     system = DmControlSystem("pendulum/swingup", 5, seed=0)
     old = TrialRecorder(system, cost, 3, run_dir=tmp_path, progress=False)  # no x0: records without the field

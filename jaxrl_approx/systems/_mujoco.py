@@ -122,14 +122,19 @@ class DmControlSystem(BlackBoxSystem):
         allow_truncation: accept a horizon beyond the time limit (trials then end with ``"truncated"``).
         start_tolerance, strict: how far a trial's first state may lie from the problem's ``x0`` before the
             trial is flagged, and whether that is an error ([`TrialRecorder`][jaxrl_approx.systems.TrialRecorder]).
+        deterministic: whether the same policy flies the same way every trial, so that a learner needs no trial to
+            find out (``NoiseCheck`` flies ``pi_0`` once). Default: true unless ``fresh``. MuJoCo's physics is
+            deterministic, and the task's ``RandomState``, re-seeded before every reset, is what the suite's tasks
+            draw their starts and any per-step noise from (dm_control's own action-noise wrapper too). Pass
+            ``False`` for an environment that draws randomness elsewhere (its own generator, ``np.random``).
         task_kwargs, environment_kwargs: with a task's name, what ``suite.load`` passes to the task (for
             example ``{"time_limit": 5}``) and to the environment.
     """
 
     def __init__(self, env, horizon: int, *, seed: int | None = None, fresh: bool = False,
                  state: Callable | None = None, lower=None, upper=None, allow_truncation: bool = False,
-                 start_tolerance: float = 1e-6, strict: bool = False, task_kwargs: dict | None = None,
-                 environment_kwargs: dict | None = None):
+                 start_tolerance: float = 1e-6, strict: bool = False, deterministic: bool | None = None,
+                 task_kwargs: dict | None = None, environment_kwargs: dict | None = None):
         control = _import_control()
         if isinstance(env, str):
             env = _load_suite(env, task_kwargs, environment_kwargs)
@@ -152,6 +157,12 @@ class DmControlSystem(BlackBoxSystem):
                                     "the task's time_limit over env.control_timestep()")
         self._episode_seed = None
         self.seedable = not self.fresh
+        if deterministic is not None and not isinstance(deterministic, (bool, np.bool_)):
+            raise TypeError(f"deterministic must be True, False or None (true unless fresh), got {deterministic!r}.")
+        if deterministic and self.fresh:
+            raise ValueError("deterministic=True with fresh=True: a fresh system draws every trial's start afresh, so "
+                             "the same policy does not fly the same way twice; pass one of them.")
+        self.deterministic = not self.fresh if deterministic is None else bool(deterministic)
         self.events = ("terminated", "truncated")
         self.start_tolerance = check_real(start_tolerance, "start_tolerance", low=0.0)
         self.strict = bool(strict)

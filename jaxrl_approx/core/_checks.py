@@ -273,7 +273,7 @@ def learnable_leaves(where, model, check: bool = True) -> tuple:
         if not (eqx.is_array(leaf) and jnp.issubdtype(jnp.result_type(leaf), jnp.floating)):
             raise TypeError(f"learnable leaf {i} picked by `where` must be a floating-point JAX array, got "
                             f"{type(leaf).__name__} {leaf!r}; store the parameter as jnp.asarray(value, float).")
-        if is_concrete(leaf) and not bool(jnp.all(jnp.isfinite(jnp.asarray(leaf)))):
+        if is_concrete(leaf) and not bool(np.all(np.isfinite(np.asarray(leaf)))):
             raise ValueError(f"learnable leaf {i} must be finite (it is the fit's starting value and prior), got "
                              f"{leaf}.")
     return leaves

@@ -135,6 +135,12 @@ class Deck(eqx.Module):
         """Hull signed distance (m): the smallest over the hull points."""
         return jnp.min(jax.vmap(self.point_signed_distance)(self.hull_points(state)))
 
+    @eqx.filter_jit
+    def clearances(self, states: Array) -> Array:
+        """``clearance`` of each state of ``states`` ``(N, n)``: ``(N,)``, one compiled program (evaluated op by op,
+        ``clearance`` under ``vmap`` is some thirty small programs, each compiled on a first run)."""
+        return jax.vmap(self.clearance)(states)
+
     def collides(self, state: Array) -> Array:
         """True when any hull point is below the terrain surface."""
         return self.clearance(state) < 0.0

@@ -216,13 +216,21 @@ def _check_thrust(nominal: CraftParams, true: TrueCraft) -> None:
                             "'true_craft.saturation'.")
 
 
-def _check_waypoints(deck: Deck, wp: Waypoints) -> None:
-    """Every waypoint clear of the deck (the upright hull at it)."""
-    states = jnp.concatenate([jnp.asarray(wp.xy_m), jnp.zeros((wp.xy_m.shape[0], 4))], axis=1)
-    clearance = np.asarray(jax.vmap(deck.clearance)(states))
-    for i in np.flatnonzero(clearance < -1e-6):
+def _check_clear(deck: Deck, x0: Array, reference: Reference, wp: Waypoints) -> None:
+    """The start state, the reference's first point and every waypoint (the upright hull at each) clear of the
+    deck; their clearances in one compiled call."""
+    xy = np.concatenate([np.asarray(reference.xy)[:1], np.asarray(wp.xy_m)])
+    states = np.concatenate([np.asarray(x0)[None], np.concatenate([xy, np.zeros((xy.shape[0], 4))], axis=1)])
+    start, first, *points = np.asarray(deck.clearances(jnp.asarray(states, jnp.asarray(x0).dtype)))
+    if start < -1e-6:
+        raise ScenarioError(f"the start state {np.asarray(x0[:2]).tolist()} puts the hull inside the deck "
+                            f"(clearance {start:.3f} m); raise it above the terrain.")
+    if first < -1e-6:
+        raise ScenarioError(f"the reference starts inside the deck at {np.asarray(reference.xy[0]).tolist()} m "
+                            f"(hull clearance {first:.3f} m); move the first waypoint above the terrain.")
+    for i in np.flatnonzero(np.asarray(points) < -1e-6):
         raise ScenarioError(f"scenario key 'waypoints.xy_m[{i}]' = {wp.xy_m[i].tolist()} puts the hull inside the "
-                            f"deck (clearance {clearance[i]:.3f} m); move the waypoint above the terrain.")
+                            f"deck (clearance {points[i]:.3f} m); move the waypoint above the terrain.")
 
 
 def _check_size(horizon: int) -> None:
@@ -377,20 +385,9 @@ class Scenario:
             if x0.shape != (6,):
                 raise ScenarioError(f"start must be a state [x, y, theta, vx, vy, omega] of 6 numbers, got shape "
                                     f"{x0.shape}.")
-        if not bool(jnp.all(jnp.isfinite(x0))):
+        if not bool(np.all(np.isfinite(x0))):
             raise ScenarioError(f"start state must be finite, got {np.asarray(x0).tolist()}.")
-        if float(deck.clearance(x0)) < -1e-6:
-            raise ScenarioError(
-                f"the start state {np.asarray(x0[:2]).tolist()} puts the hull inside the deck "
-                f"(clearance {float(deck.clearance(x0)):.3f} m); raise it above the terrain."
-            )
-        ref0 = jnp.concatenate([reference.xy[0], jnp.zeros(4)])
-        if float(deck.clearance(ref0)) < -1e-6:
-            raise ScenarioError(
-                f"the reference starts inside the deck at {np.asarray(reference.xy[0]).tolist()} m "
-                f"(hull clearance {float(deck.clearance(ref0)):.3f} m); move the first waypoint above the terrain."
-            )
-        _check_waypoints(deck, wp)
+        _check_clear(deck, x0, reference, wp)
         c = cfg["costs"]
         running = RunningCost(
             TrackingCost(reference, **c["tracking"]),

@@ -28,6 +28,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from ..core import check_int
@@ -89,7 +90,7 @@ class WindParams(eqx.Module):
     def __init__(self, mean_m_s=(0.0, 0.0), gust_std_m_s=0.0, correlation_time_s=2.0, shear_exponent=0.0,
                  reference_height_m=10.0, thrust_noise_N=0.0, torque_noise_N_m=0.0):
         mean = jnp.asarray(mean_m_s, dtype=jnp.result_type(float))
-        if mean.shape != (2,) or not bool(jnp.all(jnp.isfinite(mean))):
+        if mean.shape != (2,) or not bool(np.all(np.isfinite(mean))):
             raise ValueError(f"mean_m_s must be a finite wind [x, y] in m/s (2 numbers), got {mean_m_s!r}.")
         for name, v in (("gust_std_m_s", gust_std_m_s), ("shear_exponent", shear_exponent),
                         ("thrust_noise_N", thrust_noise_N), ("torque_noise_N_m", torque_noise_N_m)):
@@ -117,7 +118,7 @@ class WindParams(eqx.Module):
     def is_calm(self) -> bool:
         """No wind and no noise at all (concrete values only): the real craft is deterministic."""
         leaves = (self.mean_m_s, self.gust_std_m_s, self.thrust_noise_N, self.torque_noise_N_m)
-        return all(bool(jnp.all(v == 0)) for v in leaves)
+        return all(bool(np.all(np.asarray(v) == 0)) for v in leaves)
 
     def sample(self, key, horizon: int, dt_s) -> WindSample:
         """One draw of the wind and the actuator noise over ``horizon`` steps of ``dt_s`` from ``key``."""

@@ -68,7 +68,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -230,11 +229,6 @@ def _states_and_controls(trajectory) -> tuple[np.ndarray, np.ndarray | None]:
     return xs, us
 
 
-@jax.jit
-def _clearances(deck, states):
-    return jax.vmap(deck.clearance)(states)
-
-
 def _first(mask: np.ndarray, start: int = 0) -> int | None:
     idx = np.flatnonzero(mask[start:])
     return None if idx.size == 0 else int(idx[0]) + start
@@ -264,7 +258,7 @@ def _analyse(trajectory, scenario, th: Thresholds):
     # Padded to a power of two so that flights of similar length share one compilation.
     n_pad = max(256, 1 << (dense.shape[0] - 1).bit_length())
     padded = np.concatenate([dense, np.repeat(dense[-1:], n_pad - dense.shape[0], axis=0)], axis=0)
-    dense_clear = np.asarray(_clearances(deck, jnp.asarray(padded)), dtype=np.float64)[: dense.shape[0]]
+    dense_clear = np.asarray(deck.clearances(jnp.asarray(padded)), dtype=np.float64)[: dense.shape[0]]
     clear = dense_clear[::n_sub]
 
     lift = _first(~on_start)

@@ -479,7 +479,7 @@ class EventProbe(eqx.Module):
         lo, hi = (jnp.full(m, -jnp.inf), jnp.full(m, jnp.inf)) if lo is None else (lo[k], hi[k])
         u, ok = _cheapest_control(problem.running_cost, jnp.asarray(incumbent.xs[k]), jnp.asarray(incumbent.us[k]),
                                   jnp.asarray(k), lo, hi)
-        if not (bool(ok) and bool(jnp.all(jnp.isfinite(u)))):
+        if not (bool(ok) and bool(np.all(np.isfinite(u)))):
             return None
         return Policy(us=pol.us.at[k:].set(u), xs=pol.xs, K=pol.K.at[k:].set(0.0))
 
@@ -679,10 +679,10 @@ def plan_in_model(problem: ControlProblem, *args, solver: ddp.AbstractDDPSolver 
         if bool(sol.success):
             break
         restart = isinstance(fallback, Restart)
-        start = sol if bool(jnp.all(jnp.isfinite(sol.us))) and not restart else problem.us0
+        start = sol if bool(np.all(np.isfinite(sol.us))) and not restart else problem.us0
         fallback = fallback.solver if restart else fallback
         sol = ddp.solve(f, l, lf, problem.x0, start, fallback, lower=problem.lower, upper=problem.upper, throw=False)
-    if not all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.cost)):
+    if not all(bool(np.all(np.isfinite(a))) for a in (sol.us, sol.xs, sol.cost)):
         raise LearningError(f"{RESULTS[RESULTS.plan_failed]} (the DDP status: {sol.result}).")
     return sol
 
@@ -701,7 +701,7 @@ def plan_policy(problem: ControlProblem, plan: ddp.Solution, feedback: ddp.Abstr
         raise TypeError(f"feedback must be ddp.ILQR(), ddp.DDP() or None, got {feedback!r}.")
     d = ddp.improvement(problem.dynamics, problem.running_cost, problem.terminal_cost, (plan.xs, plan.us),
                         solver=feedback, lower=problem.lower, upper=problem.upper, mu=0.0)
-    if not (bool(d.success) and bool(jnp.all(jnp.isfinite(d.K)))):
+    if not (bool(d.success) and bool(np.all(np.isfinite(d.K)))):
         return plan.policy
     return eqx.tree_at(lambda pol: pol.K, plan.policy, d.K)
 

@@ -19,7 +19,6 @@ import dataclasses
 from collections.abc import Callable
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
 from .. import ddp
@@ -167,7 +166,7 @@ def learn_receding(problem: ControlProblem, system, *, budget: int = 20, window:
     settings = {"window": window, "every": every, "iterations": iterations, "restart": restart}
     RecedingHorizon(problem, **settings)  # the settings checked before any solve or trial
     plan = plan_in_model(problem, solver=ddp.DDP(max_iter=200))
-    if not bool(jnp.all(jnp.isfinite(plan.us))):
+    if not bool(np.all(np.isfinite(plan.us))):
         raise LearningError("the model plan behind pi_0 is not finite; no trial was spent. Check the model, the costs "
                             "and us0.")
     recorder = TrialRecorder(system, real_cost_function(problem.running_cost, problem.terminal_cost), budget,

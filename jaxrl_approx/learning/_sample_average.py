@@ -170,7 +170,7 @@ class SampleAverage(eqx.Module):
         plan = ddp.solve(corrected, problem.running_cost, problem.terminal_cost, problem.x0, traj.us,
                          ddp.DDP(max_iter=self.replan_iterations), lower=problem.lower, upper=problem.upper,
                          throw=False)
-        if not all(bool(jnp.all(jnp.isfinite(a))) for a in (plan.us, plan.xs, plan.K)):
+        if not all(bool(np.all(np.isfinite(a))) for a in (plan.us, plan.xs, plan.K)):
             return None, float("nan")
         policy, first, last, _ = sample_average_controls(problem, replayed_draws(model, biases), plan.policy,
                                                    self.iterations, starts)

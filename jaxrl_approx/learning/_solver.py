@@ -437,7 +437,7 @@ class BiasCorrectedDDP(eqx.Module):
         def solve(us0):
             sol = ddp.solve(model, problem.running_cost, problem.terminal_cost, problem.x0, us0, replan.solver,
                             lower=problem.lower, upper=problem.upper, throw=False)
-            return sol if all(bool(jnp.all(jnp.isfinite(a))) for a in (sol.us, sol.xs, sol.K, sol.cost)) else None
+            return sol if all(bool(np.all(np.isfinite(a))) for a in (sol.us, sol.xs, sol.K, sol.cost)) else None
 
         sol = solve(jnp.asarray(incumbent.us))
         if replan.restart:

@@ -24,7 +24,7 @@ from jaxrl_approx.learning import (
     sample_average_cost,
 )
 from jaxrl_approx.pilots import held_out, sample_average_oracle
-from jaxrl_approx.systems import AbstractRandomDynamics, JaxSystem
+from jaxrl_approx.systems import AbstractRandomDynamics, JaxSystem, RunDirectory
 
 H, DT, WALL = 30, 0.1, 1.2
 
@@ -110,15 +110,32 @@ def test_the_number_of_draws_is_a_power_of_two_up_to_draws():
     assert SampleAverage(draws=12).count(60) == 12
 
 
-def test_a_resumed_run_makes_the_same_sample_average_decisions(tmp_path):
+def test_a_resumed_run_makes_the_same_sample_average_decisions(tmp_path, monkeypatch):
     problem = _problem(walled)
     first = ja.learn(problem, JaxSystem(GustyCart(), X0, H, *BOX, seed=3), budget=24, progress=False,
-                     solver=_learner(), run_dir=tmp_path)
+                     solver=_learner(), run_dir=tmp_path / "whole")
     again = ja.learn(problem, JaxSystem(GustyCart(), X0, H, *BOX, seed=3), budget=24, progress=False,
-                     solver=_learner(), run_dir=tmp_path, resume=True)
-    assert [(t.label, t.iteration, t.cost) for t in again.trials] == [(t.label, t.iteration, t.cost)
-                                                                     for t in first.trials]
+                     solver=_learner(), run_dir=tmp_path / "whole", resume=True)
+    flights = [(t.label, t.iteration, t.cost, t.key) for t in first.trials]
+    assert [(t.label, t.iteration, t.cost, t.key) for t in again.trials] == flights
     assert again.cost == first.cost and any(t.label == "sample_average" for t in first.trials)
+    # killed within the sample-average candidate's flights and resumed: the same fresh draws, the same run
+    killed_at = next(t.index for t in first.trials if t.label == "sample_average") + 1
+    write = RunDirectory.write_trial
+
+    def dying(self, index, arrays, summary):
+        write(self, index, arrays, summary)
+        if index == killed_at:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(RunDirectory, "write_trial", dying)
+    with pytest.raises(KeyboardInterrupt):
+        ja.learn(problem, JaxSystem(GustyCart(), X0, H, *BOX, seed=3), budget=24, progress=False, solver=_learner(),
+                 run_dir=tmp_path / "killed")
+    monkeypatch.setattr(RunDirectory, "write_trial", write)
+    resumed = ja.learn(problem, JaxSystem(GustyCart(), X0, H, *BOX, seed=3), budget=24, progress=False,
+                       solver=_learner(), run_dir=tmp_path / "killed", resume=True)
+    assert [(t.label, t.iteration, t.cost, t.key) for t in resumed.trials] == flights
 
 
 def test_bad_sample_average_options_are_named():

@@ -2,6 +2,10 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
+
+import jaxrl_approx as ja
+from jaxrl_approx.systems import RunDirectory
 
 
 def planar_craft(horizon):
@@ -40,3 +44,20 @@ def di_running(x, u, t):
 
 def di_terminal(x):
     return 10.0 * (x - DI_GOAL) @ (x - DI_GOAL)
+
+
+def killed_then_resumed(monkeypatch, system, run_dir, killed_at: int, **learn):
+    """``learn`` on ``system()`` into ``run_dir``, killed (``KeyboardInterrupt``) just after trial ``killed_at`` is
+    written, then resumed on a fresh ``system()``: the resumed result."""
+    write = RunDirectory.write_trial
+
+    def dying(self, index, arrays, summary):
+        write(self, index, arrays, summary)
+        if index == killed_at:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(RunDirectory, "write_trial", dying)
+    with pytest.raises(KeyboardInterrupt):
+        ja.learn(real_system=system(), progress=False, run_dir=run_dir, **learn)
+    monkeypatch.setattr(RunDirectory, "write_trial", write)
+    return ja.learn(real_system=system(), progress=False, run_dir=run_dir, resume=True, **learn)

@@ -62,7 +62,8 @@ def test_json_files_end_with_a_newline_and_compact_ones_have_no_spaces(tmp_path)
 REPORTS = [("ddp_throughput", "report", "ddp_throughput"), ("unseen_crafts", "report", "unseen_crafts"),
            ("unseen_crafts", "report", "unseen_crafts_wide"), ("third_party", "markdown", "third_party"),
            ("third_party", "markdown", "third_party_settle_wind_crash_test_seeds0-259"),
-           ("learning_efficiency", "markdown", "learning_efficiency"), ("run_folder", "report", "run_folder")]
+           ("learning_efficiency", "markdown", "learning_efficiency"), ("run_folder", "report", "run_folder"),
+           ("first_run", "report", "first_run")]
 
 
 @pytest.mark.parametrize("script, writer, stem", REPORTS, ids=[r[2] for r in REPORTS])
@@ -72,6 +73,19 @@ def test_a_committed_report_is_what_its_writer_makes_of_its_json(script, writer,
     module = _script(script)
     data = json.loads((RESULTS / f"{stem}.json").read_text())
     assert _cells(getattr(module, writer)(data)) == _cells((RESULTS / f"{stem}.md").read_text())
+
+
+def test_the_first_run_charges_a_program_to_the_package_function_that_asked_for_it():
+    from types import SimpleNamespace as Frame
+
+    site = _script("first_run")._site
+    stack = [Frame(filename="/x/jaxrl_approx/learning/_learn.py", name="learn"),
+             Frame(filename="/x/jaxrl_approx/ddp/_solve.py", name="solve"),
+             Frame(filename="/x/jaxrl_approx/core/_lockstep.py", name="call"),  # jit wrappers: their caller's
+             Frame(filename="/x/jaxrl_approx/ddp/_jit.py", name="call"),
+             Frame(filename="/venv/jax/_src/pjit.py", name="cache_miss")]
+    assert site(stack) == "ddp/_solve.py:solve"
+    assert site(stack[-1:]) == "(outside the package)"
 
 
 def test_no_script_uses_another_scripts_private_names():

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _problems import killed_then_resumed
 
 import jaxrl_approx as ja
 from jaxrl_approx import ddp
@@ -630,20 +631,9 @@ def test_a_resumed_run_reports_every_trial_it_recorded(tmp_path, budget, monkeyp
     assert _counts(again) == _counts(whole)
     saved = json.loads((tmp_path / "whole" / "state" / "state.json").read_text())["state"]["learn_state"]
     assert saved["trials"] == whole.trials_used == len(list((tmp_path / "whole" / "trials").glob("*.json")))
-    write = RunDirectory.write_trial
     for killed_at in range(whole.trials_used):  # killed just after each recorded trial, then resumed
-        run_dir = tmp_path / f"killed{killed_at}"
-
-        def dying(self, index, arrays, summary, at=killed_at):
-            write(self, index, arrays, summary)
-            if index == at:
-                raise KeyboardInterrupt
-
-        monkeypatch.setattr(RunDirectory, "write_trial", dying)
-        with pytest.raises(KeyboardInterrupt):
-            ja.learn(problem, system, budget=budget, progress=False, run_dir=run_dir)
-        monkeypatch.setattr(RunDirectory, "write_trial", write)
-        resumed = ja.learn(problem, system, budget=budget, progress=False, run_dir=run_dir, resume=True)
+        resumed = killed_then_resumed(monkeypatch, lambda: system, tmp_path / f"killed{killed_at}", killed_at,
+                                       problem=problem, budget=budget)
         assert _counts(resumed) == _counts(whole), f"killed after trial {killed_at}"
 
 
@@ -668,22 +658,9 @@ def test_a_resumed_noisy_run_flies_the_draws_the_uninterrupted_run_flew(tmp_path
     whole = ja.learn(problem, system, budget=10, progress=False, run_dir=tmp_path / "whole")
     assert len({t.key for t in whole.trials}) == whole.trials_used == 10  # every trial a fresh draw
     assert all(t.stream is not None for t in whole.trials)
-    write = RunDirectory.write_trial
     for killed_at in (0, 2, 4, 5):  # after pi0, within the repeated flights of a policy, later
-        run_dir = tmp_path / f"killed{killed_at}"
-
-        def dying(self, index, arrays, summary, at=killed_at):
-            write(self, index, arrays, summary)
-            if index == at:
-                raise KeyboardInterrupt
-
-        monkeypatch.setattr(RunDirectory, "write_trial", dying)
-        with pytest.raises(KeyboardInterrupt):
-            ja.learn(problem, JaxSystem(_PushedByGusts(), jnp.zeros(2), 30, seed=5), budget=10, progress=False,
-                     run_dir=run_dir)
-        monkeypatch.setattr(RunDirectory, "write_trial", write)
-        resumed = ja.learn(problem, JaxSystem(_PushedByGusts(), jnp.zeros(2), 30, seed=5), budget=10,
-                           progress=False, run_dir=run_dir, resume=True)
+        resumed = killed_then_resumed(monkeypatch, lambda: JaxSystem(_PushedByGusts(), jnp.zeros(2), 30, seed=5),
+                                       tmp_path / f"killed{killed_at}", killed_at, problem=problem, budget=10)
         assert _keys(resumed) == _keys(whole), f"killed after trial {killed_at}"
         assert _counts(resumed) == _counts(whole), f"killed after trial {killed_at}"
 

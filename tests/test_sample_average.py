@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _problems import killed_then_resumed
 
 import jaxrl_approx as ja
 from jaxrl_approx import ddp
@@ -24,7 +25,7 @@ from jaxrl_approx.learning import (
     sample_average_cost,
 )
 from jaxrl_approx.pilots import held_out, sample_average_oracle
-from jaxrl_approx.systems import AbstractRandomDynamics, JaxSystem, RunDirectory
+from jaxrl_approx.systems import AbstractRandomDynamics, JaxSystem
 
 H, DT, WALL = 30, 0.1, 1.2
 
@@ -121,20 +122,8 @@ def test_a_resumed_run_makes_the_same_sample_average_decisions(tmp_path, monkeyp
     assert again.cost == first.cost and any(t.label == "sample_average" for t in first.trials)
     # killed within the sample-average candidate's flights and resumed: the same fresh draws, the same run
     killed_at = next(t.index for t in first.trials if t.label == "sample_average") + 1
-    write = RunDirectory.write_trial
-
-    def dying(self, index, arrays, summary):
-        write(self, index, arrays, summary)
-        if index == killed_at:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(RunDirectory, "write_trial", dying)
-    with pytest.raises(KeyboardInterrupt):
-        ja.learn(problem, JaxSystem(GustyCart(), X0, H, *BOX, seed=3), budget=24, progress=False, solver=_learner(),
-                 run_dir=tmp_path / "killed")
-    monkeypatch.setattr(RunDirectory, "write_trial", write)
-    resumed = ja.learn(problem, JaxSystem(GustyCart(), X0, H, *BOX, seed=3), budget=24, progress=False,
-                       solver=_learner(), run_dir=tmp_path / "killed", resume=True)
+    resumed = killed_then_resumed(monkeypatch, lambda: JaxSystem(GustyCart(), X0, H, *BOX, seed=3),
+                                  tmp_path / "killed", killed_at, problem=problem, budget=24, solver=_learner())
     assert [(t.label, t.iteration, t.cost, t.key) for t in resumed.trials] == flights
 
 

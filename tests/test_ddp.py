@@ -709,3 +709,33 @@ def test_dynamics_curvature_falls_back_to_forward_over_forward_where_reverse_mod
     ref = ddp.solve(lambda x, u, t: x + 0.1 * (jnp.sin(x) + u), lambda x, u, t: x @ x + u @ u,
                     lambda x: 10 * x @ x, x, jnp.zeros((10, 2)), ddp.DDP(max_iter=50))
     np.testing.assert_allclose(sol.us, ref.us, rtol=1e-10, atol=1e-12)
+
+
+def test_solves_that_differ_only_in_max_iter_share_one_compiled_program():
+    # the plan (200 iterations) and the re-plan (100) were two programs of the same solve, each compiled on a first
+    # run (about 10 s each on the craft): max_iter is now traced, the history compiled with history_rows rows
+    lowered = []
+
+    def listen(event, duration, **kwargs):
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+            lowered.append(str(kwargs.get("fun_name")))
+
+    def pushed(x, u, t):  # a model no other test solves: its program is compiled here
+        return x + 0.1 * jnp.tanh(u) + 0.01
+
+    x0, us0 = jnp.array([1.0]), jnp.zeros((12, 1))
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        few = ddp.solve(pushed, di_cost_1d, small_terminal, x0, us0, ddp.DDP(max_iter=1), throw=False)
+        first = lowered.count("jit(combined)")
+        many = ddp.solve(pushed, di_cost_1d, small_terminal, x0, us0, ddp.DDP(max_iter=200), throw=False)
+        again = lowered.count("jit(combined)")
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert first >= 1 and again == first  # the second cap ran the first one's program
+    assert few.history.cost.shape == (1,) and many.history.cost.shape == (200,)  # cut back to max_iter rows
+    assert int(few.iterations) == 1 and few.result == ddp.RESULTS.max_iterations  # the cap still stops the loop
+    assert int(many.iterations) < 200 and bool(many.success)
+    np.testing.assert_array_equal(many.history.as_dict()["cost"][:1], few.history.as_dict()["cost"])
+    sols = ddp.solve_batch(pushed, di_cost_1d, small_terminal, jnp.ones((3, 1)), us0, ddp.ILQR(max_iter=30))
+    assert sols.history.cost.shape == (3, 30)

@@ -28,7 +28,7 @@ from ._jit import filter_jit
 from ._options import AbstractDDPSolver, as_solver
 from ._problem import Problem, prepare
 from ._solution import Solution
-from ._solve import State, final, init_state, step
+from ._solve import State, cut_history, final, init_state, step
 
 
 @filter_jit
@@ -176,4 +176,4 @@ def solve_batch(
     dtype = compute_dtype(dynamics, running_cost, terminal_cost, x0s.shape[1], m, x0s.dtype)  # as in solve
     x0s, us0 = x0s.astype(dtype), us0.astype(dtype)
     problem = prepare(dynamics, running_cost, terminal_cost, solver, horizon, m, dtype, lower, upper)
-    return _refilled(problem, x0s, us0, min(lanes, batch), chunk)
+    return cut_history(_refilled(problem, x0s, us0, min(lanes, batch), chunk), solver.max_iter)

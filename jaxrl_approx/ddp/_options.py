@@ -49,7 +49,8 @@ class AbstractDDPSolver(eqx.Module):
     are final.
 
     Fields (each subclass has them all):
-        max_iter: iteration cap (static: the history has this length).
+        max_iter: iteration cap (the history has this length; traced in the solve, so a solve of another cap
+            up to 256 runs the same compiled program).
         rtol: relative cost-change tolerance (floored at ``16 eps`` of the dtype).
         gtol: tolerance on the gradient measure ``mean_t max_i |k|/(|u|+1)``
             (floored likewise).

@@ -3,6 +3,7 @@ feasibility phase ([`feasible_start`][jaxrl_approx.ddp.feasible_start]) both sta
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 
 import equinox as eqx
@@ -32,6 +33,15 @@ class Problem(eqx.Module):
     lower: Array | None
     upper: Array | None
     solver: AbstractDDPSolver
+    max_iter: Array
+
+
+def history_rows(max_iter: int) -> int:
+    """Rows of a solve's history in its compiled program: ``max_iter`` rounded up to a power of two, at least
+    256. The cap itself is traced (``Problem.max_iter``), so solves that differ only in ``max_iter`` (the plan's
+    200 iterations and the re-plan's 100) share one compiled program; ``solve`` cuts the history back to
+    ``max_iter`` rows."""
+    return max(256, 1 << (int(max_iter) - 1).bit_length())
 
 
 def as_initial_guess(x0, us0) -> tuple[Array, Policy, Array | None]:
@@ -83,7 +93,10 @@ def traced_solver(solver: AbstractDDPSolver, dtype) -> AbstractDDPSolver:
 
 def prepare(dynamics, running_cost, terminal_cost, solver: AbstractDDPSolver, horizon: int, m: int, dtype,
             lower, upper) -> Problem:  # fmt: skip
-    """The ``Problem`` of a checked solver object, with the control box checked and broadcast."""
+    """The ``Problem`` of a checked solver object, with the control box checked and broadcast; the solver's
+    static ``max_iter`` is its ``history_rows``, the cap itself ``Problem.max_iter`` (traced)."""
     lower, upper = as_bounds(lower, upper, horizon, m, dtype)
+    rows = copy.copy(solver)  # not dataclasses.replace: its checks would refuse a caller's traced numbers
+    object.__setattr__(rows, "max_iter", history_rows(solver.max_iter))
     return Problem(dynamics=dynamics, running_cost=running_cost, terminal_cost=terminal_cost, lower=lower,
-                   upper=upper, solver=traced_solver(solver, dtype))  # fmt: skip
+                   upper=upper, solver=traced_solver(rows, dtype), max_iter=np.asarray(solver.max_iter))  # fmt: skip

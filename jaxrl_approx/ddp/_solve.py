@@ -45,6 +45,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -254,7 +255,7 @@ def step(problem: Problem, c: State) -> State:
         cost, c.grad_norm, s.alpha, c.mu,
         jnp.where(s.found, s.expected, s.shown_expected), jnp.where(s.found, s.actual, s.shown_actual),
     ]).astype(dtype)  # fmt: skip
-    row = jnp.where(searched, record, c.history[jnp.minimum(c.it, p.max_iter - 1)])
+    row = jnp.where(searched, record, c.history[jnp.minimum(c.it, problem.max_iter - 1)])
     history = c.history.at[c.it].set(row, mode="drop")
     it = c.it + searched.astype(c.it.dtype)
     live = ~(search_failed | start_bad)
@@ -274,7 +275,7 @@ def step(problem: Problem, c: State) -> State:
     # or when it also promises nothing (e.g. every control clamped: k = 0).
     small_mu = mu <= 10 * reg.mu_min
     converged = ok & (small_change | ((small_grad | small_gain) & small_mu) | (small_grad & small_gain))
-    cap = it >= p.max_iter
+    cap = it >= problem.max_iter
     failed_pass = live & finite & ~d.success
     mu_up2, delta_up2 = reg.increase(mu, delta)
     fails = jnp.where(failed_pass, c.fails + 1, jnp.where(ok, 0, c.fails))
@@ -325,6 +326,18 @@ def final(c: State) -> Solution:
         grad_norm=c.grad_norm,
         history=history,
     )
+
+
+@eqx.filter_jit
+def _cut(history: History, rows: int) -> History:
+    return eqx.tree_at(lambda h: [getattr(h, f) for f in _FIELDS], history,
+                       [getattr(history, f)[..., :rows] for f in _FIELDS])
+
+
+def cut_history(sol: Solution, max_iter: int) -> Solution:
+    """``sol`` with its history cut from the compiled program's ``history_rows`` to ``max_iter`` rows (one small
+    program per pair of sizes; also under a caller's ``jit`` or ``vmap``)."""
+    return eqx.tree_at(lambda s: s.history, sol, _cut(sol.history, int(max_iter)))
 
 
 @batchable
@@ -383,9 +396,10 @@ def solve(
         solver: the method and its options, [`DDP`][jaxrl_approx.ddp.DDP]
             (full second order) or [`ILQR`][jaxrl_approx.ddp.ILQR]
             (Gauss–Newton); default ``DDP()``. Its numbers are traced:
-            changing ``rtol``, ``gtol``, ``min_ratio`` or the regularisation
-            does not recompile; ``max_iter``, ``alphas`` and ``alpha_batch``
-            are static.
+            changing ``rtol``, ``gtol``, ``min_ratio``, the regularisation or
+            ``max_iter`` does not recompile (up to 256 iterations share one
+            program; beyond, one per power of two); ``alphas`` and
+            ``alpha_batch`` are static.
         lower, upper: control box, ``(m,)`` or ``(H, m)``; ``None`` / ``±inf``
             for unbounded.
         throw: raise on any status other than ``RESULTS.successful`` (works
@@ -442,6 +456,7 @@ def solve(
     sol = _solve(problem, x0, init, k0)
     if feasibility_phase and _stuck_at_start(sol):
         sol = _restart(problem, x0, init, sol)
+    sol = cut_history(sol, solver.max_iter)
     if throw:
         sol = sol.result.error_if(sol, sol.result != RESULTS.successful)
     return sol

@@ -133,6 +133,7 @@ class Trial:
 
 
 def _key_data(value) -> tuple[int, int] | None:
+    """A recorded key (or stream state) ``[k0, k1]`` as a tuple of ints, ``None`` as ``None``."""
     return None if value is None else tuple(int(k) for k in value)
 
 
@@ -488,8 +489,7 @@ class TrialRecorder:
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost, xs=arrays.get("xs"),
                           us=arrays.get("us"), done_at=info["done_at"], policy=policy, label=info.get("label", label),
                           event=info.get("event"), rewards=arrays.get("rewards"),
-                          key=None if info.get("key") is None else tuple(int(k) for k in info["key"]),
-                          stream=_key_data(info.get("stream")))
+                          key=_key_data(info.get("key")), stream=_key_data(info.get("stream")))
         else:
             cost = self._real_cost(oc.xs, oc.us, oc.event)
             trial = Trial(index=index, iteration=iteration, alpha=alpha, cost=cost,

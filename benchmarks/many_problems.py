@@ -7,13 +7,15 @@ empty persistent compilation cache of its own (cold), then again with the cache 
 - ``pool2``: ``executor=ProcessPoolExecutor(2)`` with spawned workers (they share the cache);
 - ``dask2``: ``executor=client.get_executor()`` of a ``dask.distributed.LocalCluster`` of 2 worker processes
   with 1 thread each (started inside the timed process; its start is in the time);
+- ``ray2``: ``executor=jaxrl_approx.pilots.RayExecutor()`` on a local Ray instance of 2 CPUs (started inside the
+  timed process, as Dask's cluster);
 - ``lockstep``: ``mode="lockstep"``, one ``jax.vmap`` per rendezvous.
 
 Every way is checked against the loop: learned costs (largest relative difference) and trial counts.
 The full run is the 22-point sweep with budget 30 (the learned pilot's defaults, sequential line search,
 as ``ddp_throughput.py``'s batched section); ``--quick`` is 3 points with budget 6.
 
-    python benchmarks/many_problems.py [--quick] [--ways loop,pool2,dask2,lockstep] [--out benchmarks/results]
+    python benchmarks/many_problems.py [--quick] [--ways loop,pool2,dask2,ray2,lockstep] [--out benchmarks/results]
 
 Writes ``many_problems[_quick].json`` and ``.md``; timings are wall seconds on this machine as it was loaded
 (the load average before each run is recorded).
@@ -31,7 +33,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-WAYS = ("loop", "pool2", "dask2", "lockstep")
+WAYS = ("loop", "pool2", "dask2", "ray2", "lockstep")
 WORKER_TIMEOUT_S = 7200
 
 
@@ -67,6 +69,9 @@ def _timed_sweep(way: str, quick: bool, out: Path) -> dict:
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
                 Client(cluster) as client:
             table = ja.sweep(scenarios, executor=client.get_executor(), **kwargs)
+    elif way == "ray2":
+        with ja.pilots.RayExecutor(init={"num_cpus": 2, "log_to_driver": False}) as executor:
+            table = ja.sweep(scenarios, executor=executor, **kwargs)
     else:
         table = ja.sweep(scenarios, mode="serial" if way == "loop" else "lockstep", **kwargs)
     seconds = time.perf_counter() - t

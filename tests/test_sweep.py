@@ -1,6 +1,6 @@
-"""Sweeps on a task engine (issue 35): ``ja.sweep(..., executor=...)`` on a process pool and on a real Dask
-``LocalCluster`` equals the single runs; a sweep killed part-way and run again loses no finished scenario
-and flies no recorded trial again; the default mode on a CPU is the loop."""
+"""Sweeps on a task engine (issue 35): ``ja.sweep(..., executor=...)`` on a process pool, on a real Dask
+``LocalCluster`` and on a real local Ray instance equals the single runs; a sweep killed part-way and run again
+loses no finished scenario and flies no recorded trial again; the default mode on a CPU is the loop."""
 
 import collections
 import concurrent.futures
@@ -69,6 +69,56 @@ def test_dask_local_cluster_of_two_worker_processes_equals_single_runs(singles, 
         pids = client.run(lambda: __import__("os").getpid())
     assert len(set(pids.values())) == 2  # two worker processes, none of them this one
     assert_equals_singles(table, singles[:2])
+
+
+#: A small local Ray instance for the tests: two CPUs, a small object store, no dashboard, quiet workers.
+RAY = {"num_cpus": 2, "object_store_memory": 100 * 2**20, "log_to_driver": False}
+
+
+def test_ray_local_instance_runs_each_scenario_as_a_task_and_equals_single_runs(singles, tmp_path):
+    import os
+
+    import ray
+
+    with ja.pilots.RayExecutor(init=RAY) as executor:
+        assert ray.is_initialized()
+        table = ja.sweep(scenarios(), budget=BUDGET, executor=executor, out=tmp_path / "sweep", progress=False)
+        worker = executor.submit(os.getpid).result()
+    assert worker != os.getpid()  # the tasks ran in Ray's worker processes
+    assert not ray.is_initialized()  # the executor started Ray, and stopped it at shutdown
+    assert_equals_singles(table, singles[:2])
+    assert all((tmp_path / "sweep" / f"00{i}-mass_{MASSES[i]}" / "row.json").is_file() for i in range(2))
+
+
+def test_ray_tasks_raise_their_errors_a_dead_worker_and_a_cancelled_task_are_errors_not_hangs():
+    import os
+    import time
+
+    import ray
+
+    with ja.pilots.RayExecutor(init=RAY) as executor:
+        with pytest.raises(ValueError, match="bad value"):
+            executor.submit(int, "bad value").result(timeout=120)
+        with pytest.raises(ray.exceptions.WorkerCrashedError):  # max_retries=0: not run again
+            executor.submit(os._exit, 3).result(timeout=120)
+        assert executor.submit(sum, [1, 2], start=3).result(timeout=120) == 6  # keyword arguments pass
+        slow = executor.submit(time.sleep, 600)
+        executor.shutdown(cancel_futures=True)
+        with pytest.raises(ray.exceptions.TaskCancelledError):
+            slow.result(timeout=120)
+        with pytest.raises(RuntimeError, match="after shutdown"):
+            executor.submit(os.getpid)
+    assert not ray.is_initialized()
+
+
+@pytest.mark.parametrize("kwargs, match", [({"num_cpus": 0}, "num_cpus must be a positive"),
+                                           ({"num_cpus": True}, "num_cpus must be a positive"),
+                                           ({"max_retries": 1.5}, "max_retries must be a count"),
+                                           ({"max_retries": -2}, "max_retries must be a count"),
+                                           ({"init": "local"}, "init must be a dict")])
+def test_ray_executor_refuses_bad_settings_by_name(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ja.pilots.RayExecutor(**kwargs)
 
 
 class Flights:

@@ -28,6 +28,7 @@ from ._pilots import ModelFreePilot as ModelFreePilot
 from ._pilots import OraclePilot as OraclePilot
 from ._pilots import Pilot as Pilot
 from ._pilots import default_pilots as default_pilots
+from ._ray import RayExecutor as RayExecutor
 from ._result import PilotResult as PilotResult
 from ._stochastic import HeldOut as HeldOut
 from ._stochastic import held_out as held_out

@@ -67,6 +67,11 @@ def test_the_dask_extra_is_in_the_test_extra():  # tests/test_sweep.py starts a 
     assert "jaxrl_approx[dask]" in extras["test"] and extras["dask"][0].startswith("dask[distributed]>=")
 
 
+def test_the_ray_extra_is_in_the_test_extra():  # tests/test_sweep.py starts a real local Ray instance
+    extras = PYPROJECT["project"]["optional-dependencies"]
+    assert "jaxrl_approx[ray]" in extras["test"] and extras["ray"][0].startswith("ray>=")
+
+
 def test_the_package_is_ruff_clean():
     import subprocess
     import sys

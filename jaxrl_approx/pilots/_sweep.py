@@ -8,10 +8,11 @@ runs share the machine is the ``mode``:
 - ``"serial"``: a loop of single runs in this process.
 - ``"executor"``: every scenario is a task of a ``concurrent.futures.Executor``
   (a ``ProcessPoolExecutor`` with spawned workers, a ``dask.distributed.Client``'s
-  ``get_executor()``, any other): the task is [`learn_scenario`][jaxrl_approx.pilots.learn_scenario], a module-level
-  function of plain data (the scenario's configuration, its run folder, the solver),
-  so it pickles; each worker takes this process's float64 setting and persistent
-  compilation cache, so a program compiled once is loaded by every worker.
+  ``get_executor()``, Ray's tasks through [`RayExecutor`][jaxrl_approx.pilots.RayExecutor], any other): the
+  task is [`learn_scenario`][jaxrl_approx.pilots.learn_scenario], a module-level function of plain data
+  (the scenario's configuration, its run folder, the solver), so it pickles; each worker takes this
+  process's float64 setting and persistent compilation cache, so a program compiled once is loaded by every
+  worker.
 - ``"lockstep"``: all at once, one ``jax.vmap`` per rendezvous
   ([`learn_batch`][jaxrl_approx.learning.learn_batch]): for an accelerator.
 - ``"auto"`` (default): ``"executor"`` when an executor is given, else
@@ -160,7 +161,7 @@ def _check(scenarios, mode, executor) -> list[Scenario]:
         raise ValueError(f"mode must be one of {', '.join(map(repr, SWEEP_MODES))}, got {mode!r}.")
     if executor is not None and not isinstance(executor, concurrent.futures.Executor):
         raise TypeError(f"executor must be a concurrent.futures.Executor (a ProcessPoolExecutor, a Dask client's "
-                        f"client.get_executor()), got {type(executor).__name__}.")
+                        f"client.get_executor(), jaxrl_approx.pilots.RayExecutor()), got {type(executor).__name__}.")
     if mode == "executor" and executor is None:
         raise ValueError("mode='executor' needs executor=, e.g. concurrent.futures.ProcessPoolExecutor(2, "
                          "mp_context=multiprocessing.get_context('spawn')).")
@@ -228,7 +229,8 @@ def sweep(scenarios: Sequence[Scenario], *, budget: int = 30, solver=None, mode:
         mode: ``"auto"`` (default), ``"serial"``, ``"executor"`` or ``"lockstep"`` (module docstring).
         executor: a ``concurrent.futures.Executor`` that runs one task per scenario: for processes
             ``ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"))`` (spawn, not fork, in
-            a process that has run JAX), for Dask ``client.get_executor()``.
+            a process that has run JAX), for Dask ``client.get_executor()``, for Ray
+            [`RayExecutor`][jaxrl_approx.pilots.RayExecutor].
         out: the sweep's folder: each scenario learns in ``out/<NNN>-<name>/`` and a rerun resumes
             (module docstring); ``None``: nothing written.
         devices: for ``"lockstep"``, the devices the batch is sharded over (``None`` or ``"all"``).

@@ -19,6 +19,7 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 mujoco = pytest.importorskip("mujoco")
 pytest.importorskip("dm_control")
 
+from _problems import killed_then_resumed  # noqa: E402
 from dm_control import suite  # noqa: E402
 from dm_control.rl import control  # noqa: E402
 from dm_control.suite import pendulum as dm_pendulum  # noqa: E402
@@ -174,15 +175,40 @@ def test_dm_control_state_seed_and_rewards_match_the_environment_flown_by_hand()
     assert k0.key == tuple(int(v) for v in np.asarray(keys[0], np.uint32))
 
 
-def test_dm_control_fresh_draws_differ_and_cannot_be_seeded():
+def test_dm_control_fresh_draws_differ_repeat_with_the_seed_and_keep_their_keys():
     system = DmControlSystem("pendulum/swingup", 5, fresh=True)
-    assert not system.seedable
-    starts = [o.xs[0] for o in system.run([hold(0.0, 5)] * 3)]
+    assert system.seedable and system.stream is not None
+    flown = system.run([hold(0.0, 5)] * 3)
+    starts = [o.xs[0] for o in flown]
     assert min(np.abs(starts[i] - starts[j]).max() for i, j in ((0, 1), (0, 2), (1, 2))) > 1e-6
-    with pytest.raises(ValueError, match="fresh.*cannot be seeded"):
-        system.run([hold(0.0, 5)], keys=jax.random.split(jax.random.PRNGKey(0), 1))
+    again = DmControlSystem("pendulum/swingup", 5, fresh=True).run([hold(0.0, 5)] * 3)  # the same seed (0)
+    for a, b in zip(flown, again):
+        np.testing.assert_array_equal(a.xs, b.xs)
+        assert a.key == b.key and a.key is not None
+    other = DmControlSystem("pendulum/swingup", 5, fresh=True, seed=3).run([hold(0.0, 5)])[0]
+    assert np.abs(other.xs[0] - starts[0]).max() > 1e-6  # another seed, another stream
+    (replayed,) = system.run([hold(0.0, 5)], keys=jnp.asarray([flown[1].key], jnp.uint32))
+    np.testing.assert_array_equal(replayed.xs, flown[1].xs)  # a trial's key repeats it
+    system.stream, later = flown[0].key, system.stream  # the stream set back draws the same keys again
+    assert system.draw_keys(1).shape == (1, 2)
+    system.stream = later
     with pytest.raises(ValueError, match="no one start state"):
         system.start_state()
+    with pytest.raises(ValueError, match="stream: this system has no stream"):
+        DmControlSystem("pendulum/swingup", 5, seed=1).stream = (0, 1)
+
+
+def test_a_resumed_fresh_dm_control_run_draws_the_starts_the_run_it_continues_would_have(tmp_path, monkeypatch):
+    x0 = DmControlSystem("pendulum/swingup", 10, seed=0).start_state()
+    learn = dict(problem=_problem(x0), budget=5, **KEEP_GOING)
+    system = lambda: DmControlSystem("pendulum/swingup", 10, fresh=True, seed=4)  # noqa: E731
+    with pytest.warns(UserWarning, match="started away"):
+        whole = ja.learn(real_system=system(), progress=False, **learn)
+        resumed = killed_then_resumed(monkeypatch, system, tmp_path / "run", 2, **learn)
+    assert len(whole.trials) == len(resumed.trials) == 5
+    for a, b in zip(whole.trials, resumed.trials):
+        assert (a.label, a.key) == (b.label, b.key) and a.cost == pytest.approx(b.cost, rel=1e-12)
+        np.testing.assert_allclose(a.xs, b.xs, rtol=0, atol=1e-12)
 
 
 def test_cartpole_last_step_is_a_truncated_event_and_rewards_are_recorded():
@@ -237,8 +263,6 @@ def test_dm_control_bad_input_is_a_clear_error():
         DmControlSystem(env, 5, lower=[-2.0])
     with pytest.raises(ValueError, match=r"upper has shape \(2,\), but the action spec has 1 control"):
         DmControlSystem(env, 5, upper=[1.0, 1.0])
-    with pytest.raises(ValueError, match="seed=3 with fresh=True"):
-        DmControlSystem(env, 5, seed=3, fresh=True)
     with pytest.raises(TypeError, match="task_kwargs"):
         DmControlSystem(env, 5, task_kwargs={"time_limit": 1})
 

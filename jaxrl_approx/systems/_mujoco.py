@@ -8,8 +8,9 @@ counts and stores their trials like any other.
   ``suite.load("cartpole", "swingup")``, or ``"cartpole/swingup"``). The state is
   read from ``env.physics`` (``qpos`` then ``qvel``, or a ``state(physics)``
   function); every trial re-seeds the task's ``RandomState`` (``env.task.random``)
-  before ``env.reset()``, so every trial starts alike (``fresh=True``: each draws
-  its own start, and the system cannot be seeded); the action is clipped to the
+  before ``env.reset()``, so every trial starts alike (``fresh=True``: each trial
+  is re-seeded from a key of the system's own stream, so each draws another start,
+  reproducibly); the action is clipped to the
   action spec; each step's reward is recorded and ``TimeStep.last()`` ends the
   trial (``"truncated"`` at the time limit, ``"terminated"`` when the task ends it).
 - [`MujocoSystem`][jaxrl_approx.systems.MujocoSystem]: a ``mujoco.MjModel`` (or an MJCF file or string): every
@@ -35,7 +36,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..core import check_int, check_real
-from ._systems import BlackBoxSystem, Outcome, _check_time_limit, _run_seeded
+from ._systems import BlackBoxSystem, Outcome, _check_time_limit, _KeyStream, _run_seeded
 
 _EXTRA = "pip install 'jaxrl_approx[mujoco]'"
 
@@ -102,7 +103,7 @@ def _inside(bounds, name: str, limit, lowest: bool, what: str):
     return b
 
 
-class DmControlSystem(BlackBoxSystem):
+class DmControlSystem(_KeyStream, BlackBoxSystem):
     """A dm_control environment as the real system (see the module docstring).
 
     Args:
@@ -112,9 +113,12 @@ class DmControlSystem(BlackBoxSystem):
             refused unless ``allow_truncation``).
         seed: the seed the task's ``RandomState`` (``env.task.random``) is re-seeded with before every trial's
             reset, so every trial starts alike (default 0); ``run(policies, keys=...)`` seeds each trial from its
-            key instead (``seedable``).
-        fresh: let every trial draw its own start from the task's random stream (no re-seeding); the system then
-            cannot be seeded, and trials that start away from the problem's ``x0`` are flagged.
+            key instead (``seedable``). With ``fresh``, the seed of the system's stream of keys.
+        fresh: let every trial start afresh: each reset re-seeds the task's ``RandomState`` from a key drawn from
+            the system's own stream (seeded by ``seed``), so every trial draws another start (and any per-step
+            noise the task draws), a run repeats with the same ``seed``, and a resumed run draws what the run it
+            continues would have drawn (the trial records its key). Trials that start away from the problem's
+            ``x0`` are flagged.
         state: ``state(physics) -> x`` ``(n,)``, the model's state read from ``env.physics`` (default: ``qpos``
             then ``qvel``, [`qpos_qvel`][jaxrl_approx.systems.qpos_qvel]).
         lower, upper: the actuator box in actions, ``(m,)`` or ``(H, m)``, inside the action spec (default: the
@@ -156,7 +160,9 @@ class DmControlSystem(BlackBoxSystem):
         horizon = _check_time_limit(SimpleNamespace(max_episode_steps=self.time_limit), horizon, allow_truncation,
                                     "the task's time_limit over env.control_timestep()")
         self._episode_seed = None
-        self.seedable = not self.fresh
+        self.seedable = True  # keys seed the trials; a fresh system draws them from its own stream
+        if self.fresh:
+            self._start_stream(self.seed)
         if deterministic is not None and not isinstance(deterministic, (bool, np.bool_)):
             raise TypeError(f"deterministic must be True, False or None (true unless fresh), got {deterministic!r}.")
         if deterministic and self.fresh:
@@ -169,21 +175,15 @@ class DmControlSystem(BlackBoxSystem):
         super().__init__(self._reset_env, self._step_env, horizon, lower, upper)
 
     @staticmethod
-    def _check_seed(env, seed, fresh: bool) -> int | None:
-        if fresh:
-            if seed is not None:
-                raise ValueError(f"seed={seed!r} with fresh=True: a fresh system draws every start afresh and is "
-                                 "never re-seeded; pass one of them.")
-            return None
+    def _check_seed(env, seed, fresh: bool) -> int:
         if not isinstance(getattr(env.task, "random", None), np.random.RandomState):
             raise TypeError(f"the task {type(env.task).__name__} has no numpy RandomState at env.task.random to "
-                            "re-seed before each trial; pass fresh=True to let every trial draw its own start (the "
-                            "system then cannot be seeded).")
+                            f"re-seed before each trial{' from its key' if fresh else ''}; wrap the environment in "
+                            "a BlackBoxSystem (its reset and step) to fly it unseeded.")
         return 0 if seed is None else check_int(seed, "seed", minimum=0, maximum=2**32 - 1)
 
     def _reset_env(self) -> np.ndarray:
-        if not self.fresh:
-            self.env.task.random.seed(self.seed if self._episode_seed is None else self._episode_seed)
+        self.env.task.random.seed(self.seed if self._episode_seed is None else self._episode_seed)
         self.env.reset()
         return np.array(self.state(self.env.physics), dtype=float)
 
@@ -210,13 +210,14 @@ class DmControlSystem(BlackBoxSystem):
             self._episode_seed = None
 
     def run(self, policies: Sequence, keys=None) -> list[Outcome]:
-        """Fly each policy once, every trial re-seeded with ``seed``; with ``keys`` (one ``jax.random``
-        key per policy) trial ``i`` with the seed ``keys[i]`` gives (its last 31 bits), so a key repeats it."""
+        """Fly each policy once, every trial re-seeded with ``seed`` (a ``fresh`` system: with a key of its own
+        stream); with ``keys`` (one ``jax.random`` key per policy) trial ``i`` with the seed ``keys[i]`` gives
+        (its last 31 bits), so a key repeats it. Each outcome keeps the key it was seeded from (``None`` when
+        none was: a trial re-seeded with ``seed``)."""
+        if keys is None and self.fresh:
+            keys = self.draw_keys(len(policies))
         if keys is None:
             return super().run(policies)
-        if self.fresh:
-            raise ValueError("keys were given, but this DmControlSystem is fresh (fresh=True): every trial draws its "
-                             "own start, so it cannot be seeded; pass keys=None, or build it with seed= instead.")
         return _run_seeded(self, policies, keys)
 
 

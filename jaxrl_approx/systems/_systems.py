@@ -249,7 +249,43 @@ def _outcome(xs, us, done, key=None) -> Outcome:
                    key=None if key is None else _key_tuple(key))
 
 
-class JaxSystem(AbstractRealSystem):
+class _KeyStream:
+    """A system's own stream of ``jax.random`` keys, which the keys of the trials it is given none for come from
+    (a [`JaxSystem`][jaxrl_approx.systems.JaxSystem] on random dynamics, a ``DmControlSystem(fresh=True)``).
+    ``None`` until ``_start_stream(seed)``: a system without one draws nothing."""
+
+    _stream = None
+    #: Why a system of this kind has no stream (the message of setting one).
+    _no_stream = "this system has no stream of keys of its own"
+
+    def _start_stream(self, seed: int) -> None:
+        self._stream = jax.random.PRNGKey(seed)
+
+    def draw_keys(self, count: int):
+        """``count`` fresh keys ``(count, 2)`` from the system's own stream. Each call advances the stream by one
+        split, whatever ``count``."""
+        if self._stream is None:
+            raise ValueError(f"draw_keys: {self._no_stream}.")
+        self._stream, sub = jax.random.split(self._stream)
+        return jax.random.split(sub, count)
+
+    @property
+    def stream(self) -> tuple[int, int] | None:
+        """Where the system's own stream of keys stands: its key data ``(k0, k1)`` (``None`` without a stream).
+        The [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder] records it with every trial whose key was drawn
+        from the stream and sets it back on resume, so a resumed run flies the draws the uninterrupted run would
+        have flown."""
+        return None if self._stream is None else _key_tuple(self._stream)
+
+    @stream.setter
+    def stream(self, value) -> None:
+        if self._stream is None:
+            raise ValueError(f"stream: {self._no_stream}; there is no stream of keys to set.")
+        self._stream = check_key(jnp.asarray(value, jnp.uint32) if isinstance(value, (list, tuple)) else value,
+                                 "stream")
+
+
+class JaxSystem(_KeyStream, AbstractRealSystem):
     """A JAX dynamics as the real system; batches run at once with ``vmap``.
 
     Args:
@@ -264,6 +300,7 @@ class JaxSystem(AbstractRealSystem):
     """
 
     parallel = True
+    _no_stream = "this JaxSystem's dynamics are deterministic (not an AbstractRandomDynamics)"
 
     def __init__(self, dynamics, x0, horizon: int, lower=None, upper=None, crashed: Callable | None = None,
                  seed: int = 0):
@@ -282,7 +319,8 @@ class JaxSystem(AbstractRealSystem):
         self.seedable = isinstance(dynamics, AbstractRandomDynamics)
         self.deterministic = not self.seedable
         self.seed = int(seed)
-        self._stream = jax.random.PRNGKey(self.seed) if self.seedable else None  # no PRNG work when deterministic
+        if self.seedable:  # no PRNG work when deterministic
+            self._start_stream(self.seed)
         self._checked_counts = set()
         m = _control_count(self.lower, self.upper)
         if m is not None:  # the box says how many controls: check the dynamics once, abstractly
@@ -325,28 +363,6 @@ class JaxSystem(AbstractRealSystem):
             return
         if len(getattr(u, "shape", ())) == 1:
             self._check_step(int(u.shape[0]))
-
-    def draw_keys(self, count: int):
-        """``count`` fresh keys ``(count, 2)`` from the system's own stream (random dynamics only). Each call
-        advances the stream by one split, whatever ``count``."""
-        self._stream, sub = jax.random.split(self._stream)
-        return jax.random.split(sub, count)
-
-    @property
-    def stream(self) -> tuple[int, int] | None:
-        """Where the system's own stream of keys stands: its key data ``(k0, k1)`` (``None`` on deterministic
-        dynamics). The [`TrialRecorder`][jaxrl_approx.systems.TrialRecorder] records it with every trial whose key
-        was drawn from the stream and sets it back on resume, so a resumed run flies the draws the uninterrupted
-        run would have flown."""
-        return None if self._stream is None else _key_tuple(self._stream)
-
-    @stream.setter
-    def stream(self, value) -> None:
-        if not self.seedable:
-            raise ValueError("stream: this JaxSystem's dynamics are deterministic (not an AbstractRandomDynamics); "
-                             "it has no stream of keys to set.")
-        self._stream = check_key(jnp.asarray(value, jnp.uint32) if isinstance(value, (list, tuple)) else value,
-                                 "stream")
 
     def _keys(self, keys, count: int):
         if keys is None:

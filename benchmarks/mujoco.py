@@ -358,7 +358,9 @@ def main(argv=None) -> None:
     parser.add_argument("--models", nargs="+", default=["textbook_off"],
                         help="crude models by name (default textbook_off; cartpole also has textbook_off_other_way, "
                              "pendulum textbook_off_semi_implicit, acrobot textbook_off_substeps; every swing-up has "
-                             "mjx_off, the task's XML through MJX, 20-30 %% off; the mpc_oracle variant flies "
+                             "mjx_off, the task's XML through MJX, 20-30 %% off, and cartpole and acrobot "
+                             "mjx_off_euler, that XML stepped by MuJoCo's Euler (cartpole's without constraints); "
+                             "the mpc_oracle variant flies "
                              "mjx_true, the XML as it is, whatever this says)")
     parser.add_argument("--quick", action="store_true", help="seeds 0-1, cartpole, the default variant")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")

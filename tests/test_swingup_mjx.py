@@ -156,3 +156,31 @@ def test_the_acrobot_model_moves_the_elbow_with_the_upper_link_s_length():
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tip")
     np.testing.assert_allclose(m.site_pos[site], [0, 0, 0.8], atol=1e-12)
     assert np.all(m.dof_damping == 0) and np.all(t.dof_damping == 0.05) and off.dt == task.dt == 0.01
+
+
+def test_the_euler_variants_are_mjx_off_stepped_by_mujoco_s_euler_and_the_cartpole_s_without_constraints():
+    from jaxrl_approx.envs import edited_mjmodel
+
+    for domain in ("cartpole", "acrobot"):
+        task = SWINGUPS[domain]
+        off, euler = task.model("mjx_off")[0], task.model("mjx_off_euler")[0]
+        m, e = off.mj_model, euler.mj_model
+        assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+        assert e.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+        assert bool(e.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)  # the acrobot's XML: already off
+        for field in ("body_mass", "body_inertia", "body_ipos", "dof_damping", "actuator_gear", "jnt_range"):
+            np.testing.assert_array_equal(getattr(e, field), getattr(m, field))
+        assert euler.labels == off.labels and euler.dt == off.dt
+    cart = SWINGUPS["cartpole"]
+    assert not cart.model("mjx_off")[0].mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    # one MJX step of the edited model is one native MuJoCo step of it (MuJoCo's Euler: semi-implicit)
+    model = cart.model("mjx_off_euler")[0]
+    x, u = jnp.asarray([0.1, 2.0, 0.3, -0.5]), jnp.asarray([0.4])
+    data = mujoco.MjData(model.mj_model)
+    data.qpos[:], data.qvel[:], data.ctrl[:] = np.asarray(x[:2]), np.asarray(x[2:]), np.asarray(u)
+    mujoco.mj_step(model.mj_model, data)
+    np.testing.assert_allclose(np.asarray(model(x, u)), np.concatenate([data.qpos, data.qvel]), rtol=0, atol=1e-10)
+    from dm_control.suite import cartpole
+
+    with pytest.raises(ValueError, match="integrator must be one of 'Euler', 'RK4'"):
+        edited_mjmodel(*cartpole.get_model_and_assets(), integrator="rk4")

@@ -349,8 +349,12 @@ class MjxModel(eqx.Module):
                               learnable=mjx_parameters if self.values else None, events=events)
 
 
+#: The integrators ``edited_mjmodel(..., integrator=...)`` takes, by their MJCF names.
+INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")
+
+
 def edited_mjmodel(xml, assets: dict | None = None, *, masses: dict | None = None, stretch: dict | None = None,
-                   damping: float | None = None):
+                   damping: float | None = None, integrator: str | None = None, constraints: bool = True):
     """A ``mujoco.MjModel`` of an MJCF XML edited through ``mujoco.MjSpec`` and compiled again, so that MuJoCo
     derives the masses' inertias and centres from the edited shapes (a changed ``geom_size`` in a compiled model
     would not; module docstring).
@@ -364,7 +368,19 @@ def edited_mjmodel(xml, assets: dict | None = None, *, masses: dict | None = Non
             child bodies (the next link, its joint at the end of this one), sites or geoms of the same link (a
             ball at its end), a body of that name first, then a site, then a geom.
         damping: every joint's damping set to this value (``0.0``: removed); ``None`` leaves it.
+        integrator: the XML's ``<option integrator=...>`` replaced (``"Euler"``, ``"RK4"``, ``"implicit"``,
+            ``"implicitfast"``); ``None`` leaves it. Through MJX an ``"Euler"`` step (MuJoCo's, semi-implicit)
+            compiles in about a third of the time of an ``"RK4"`` one (one evaluation of the dynamics, not four).
+        constraints: ``False`` turns MuJoCo's constraint solver off (``<flag constraint="disable"/>``: joint
+            limits, contacts, equality constraints no longer act), which MJX otherwise runs at every step (a
+            loop that reverse mode cannot differentiate, and that takes most of an MJX step's compile).
+
+    Raises:
+        ValueError: for a name the XML lacks, a geom without ``fromto`` to stretch, or an unknown integrator.
     """
+    if integrator is not None and integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {', '.join(map(repr, INTEGRATORS))} or None, got "
+                         f"{integrator!r}.")
     mujoco, _ = import_mujoco()
     if isinstance(xml, bytes):
         xml = xml.decode()
@@ -391,6 +407,12 @@ def edited_mjmodel(xml, assets: dict | None = None, *, masses: dict | None = Non
     if damping is not None:
         for joint in spec.joints:  # MuJoCo 4's joint damping is (linear, polynomial terms): all but the first 0
             joint.damping = np.concatenate([[float(damping)], np.zeros(np.size(joint.damping) - 1)])
+    if integrator is not None:
+        spec.option.integrator = {"Euler": mujoco.mjtIntegrator.mjINT_EULER, "RK4": mujoco.mjtIntegrator.mjINT_RK4,
+                                  "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+                                  "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}[integrator]
+    if not constraints:
+        spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
     return spec.compile()
 
 

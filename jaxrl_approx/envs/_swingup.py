@@ -13,7 +13,10 @@ The crude models are what a user writes from a textbook (cart-pole: Barto, Sutto
 point mass; acrobot: two uniform rods, the manipulator equations), explicit Euler at the control step, no
 damping, their masses and lengths 20-30 % off (``SWINGUPS``), every parameter a leaf marked ``learnable`` (the
 acrobot's ``textbook_off_substeps``: the same equations and values by 5 Euler steps per control step, with a
-damping leaf from zero; the pendulum's ``textbook_off_semi_implicit``: semi-implicit Euler).
+damping leaf from zero; the pendulum's ``textbook_off_semi_implicit``: semi-implicit Euler). The second kind,
+``mjx_off``, is the task's own XML through MJX with the same kind of errors and no damping; the cart-pole's and
+the acrobot's ``mjx_off_euler`` is that XML stepped by MuJoCo's (semi-implicit) Euler instead of RK4 and, for the
+cart-pole, without the constraint solver (its slider's end stops), which compiles in a fraction of the time.
 The cost is ``1 - cos`` of the angles with small speed and effort terms (cart-pole: also the cart's position),
 100 times at the end; a flight succeeds when the task's upright test holds at every step of its last second.
 
@@ -224,7 +227,8 @@ class LazyModel:
         return f"LazyModel({self.description!r})"
 
 
-def _task_xml(domain: str, stretch=None, masses=None, damping=None, learnable=()):
+def _task_xml(domain: str, stretch=None, masses=None, damping=None, learnable=(), integrator=None,
+              constraints=True):
     """A builder of the MJX model of dm_control's ``domain`` XML (its step: the task's control step, one physics
     step here), edited (``edited_mjmodel``'s arguments) or as it is."""
 
@@ -236,7 +240,8 @@ def _task_xml(domain: str, stretch=None, masses=None, damping=None, learnable=()
 
         task = SWINGUPS[domain]
         xml, assets = getattr(suite, domain).get_model_and_assets()
-        mj_model = edited_mjmodel(xml, assets, masses=masses, stretch=stretch, damping=damping)
+        mj_model = edited_mjmodel(xml, assets, masses=masses, stretch=stretch, damping=damping,
+                                  integrator=integrator, constraints=constraints)
         frame_skip = int(round(task.dt / mj_model.opt.timestep))
         if abs(frame_skip * mj_model.opt.timestep - task.dt) > 1e-12:
             raise ValueError(f"{domain}: the control step {task.dt} s is not a whole number of the XML's "
@@ -347,6 +352,17 @@ class SwingUp(NamedTuple):
         return len(xs) > self.horizon and bool(np.all(self.upright(xs[-self.last:])))
 
 
+#: The edits of the cart-pole's and the acrobot's XML in their ``mjx_off`` models (``edited_mjmodel``'s
+#: arguments), and the XML fields their fits learn.
+_CARTPOLE_OFF = dict(masses={"cart": 1.25, "pole_1": 0.7}, stretch={"pole_1": (1.2, ())},
+                     learnable=[("body_mass", ["cart", "pole_1"]), ("body_inertia", "pole_1"), ("body_ipos", "pole_1"),
+                                ("dof_damping", ["slider", "hinge_1"]), ("actuator_gear", "slide")])
+_ACROBOT_OFF = dict(masses={"upper_arm": 1.25, "lower_arm": 0.75},
+                    stretch={"upper_arm": (1.2, ("lower_arm",)), "lower_arm": (0.8, ("tip",))},
+                    learnable=[("body_mass", ["upper_arm", "lower_arm"]), ("body_inertia", ["upper_arm", "lower_arm"]),
+                               ("body_ipos", ["upper_arm", "lower_arm"]), ("dof_damping", ["shoulder", "elbow"]),
+                               ("actuator_gear", "elbow")])
+
 #: The three swing-ups by domain name.
 SWINGUPS = {
     "cartpole": SwingUp(
@@ -354,13 +370,11 @@ SWINGUPS = {
                                            "textbook_off_other_way": TextbookCartPole(0.75, 0.13, 0.4, 10.0),
                                            "mjx_off": _mjx_off(
                                                "cartpole", "the task XML through MJX: cart mass +25 %, pole mass "
-                                               "-30 %, pole length +20 %, no damping",
-                                               masses={"cart": 1.25, "pole_1": 0.7},
-                                               stretch={"pole_1": (1.2, ())},
-                                               learnable=[("body_mass", ["cart", "pole_1"]),
-                                                          ("body_inertia", "pole_1"), ("body_ipos", "pole_1"),
-                                                          ("dof_damping", ["slider", "hinge_1"]),
-                                                          ("actuator_gear", "slide")]),
+                                               "-30 %, pole length +20 %, no damping", **_CARTPOLE_OFF),
+                                           "mjx_off_euler": _mjx_off(
+                                               "cartpole", "as mjx_off, stepped by MuJoCo's Euler and "
+                                               "without the constraint solver (no slider end stops)",
+                                               integrator="Euler", constraints=False, **_CARTPOLE_OFF),
                                            "mjx_true": _mjx_true("cartpole")},
         lambda m: (m.mc, m.mp, m.l, m.gain),
         "cart 1 kg, pole 0.1 kg with its centre of mass at 0.5 m (a capsule 1.09 m long with its caps), gain 10",
@@ -385,12 +399,9 @@ SWINGUPS = {
          "textbook_off_substeps": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0, 0.0, substeps=5),
          # the textbook model's errors: upper link +25 % in mass and +20 % in length, lower link -25 % and -20 %
          "mjx_off": _mjx_off("acrobot", "the task XML through MJX: upper link mass +25 %, length +20 %; lower link "
-                             "mass -25 %, length -20 %; no damping", masses={"upper_arm": 1.25, "lower_arm": 0.75},
-                             stretch={"upper_arm": (1.2, ("lower_arm",)), "lower_arm": (0.8, ("tip",))},
-                             learnable=[("body_mass", ["upper_arm", "lower_arm"]),
-                                        ("body_inertia", ["upper_arm", "lower_arm"]),
-                                        ("body_ipos", ["upper_arm", "lower_arm"]),
-                                        ("dof_damping", ["shoulder", "elbow"]), ("actuator_gear", "elbow")]),
+                             "mass -25 %, length -20 %; no damping", **_ACROBOT_OFF),
+         "mjx_off_euler": _mjx_off("acrobot", "as mjx_off, stepped by MuJoCo's Euler", integrator="Euler",
+                                   **_ACROBOT_OFF),
          "mjx_true": _mjx_true("acrobot")},
         _acrobot_leaves,
         "two 1 kg capsules 1 m long (radius 0.05), gain 2, joint damping 0.05",

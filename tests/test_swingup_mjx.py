@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -184,3 +185,25 @@ def test_the_euler_variants_are_mjx_off_stepped_by_mujoco_s_euler_and_the_cartpo
 
     with pytest.raises(ValueError, match="integrator must be one of 'Euler', 'RK4'"):
         edited_mjmodel(*cartpole.get_model_and_assets(), integrator="rk4")
+
+
+def test_a_vmapped_mjx_step_calls_no_lapack_and_still_equals_native_mujoco():
+    # jaxlib 0.10 splits a batched LAPACK call over XLA:CPU's thread pool and waits for the parts: with every
+    # thread of the pool in such a wait the process hangs (the cart-pole's fit did, on 2 cores). MjxModel's MJX
+    # copy factorises the mass matrix sparsely, in plain JAX; MJX's own dense default calls LAPACK.
+    from mujoco import mjx
+
+    model = SWINGUPS["acrobot"].model("mjx_true")[0]  # two links (nv = 2), no constraints
+    rng = np.random.default_rng(1)
+    x, u = jnp.asarray(rng.normal(size=(16, 4))), jnp.asarray(rng.uniform(-1, 1, size=(16, 1)))
+    assert "lapack" not in jax.jit(jax.vmap(model)).lower(x, u).as_text()
+    dense = mjx.put_model(model.mj_model)
+    step = jax.vmap(lambda q, v: mjx.step(dense, mjx.make_data(dense).replace(qpos=q, qvel=v)).qvel)
+    with jax.numpy_rank_promotion("allow"):  # MJX broadcasts across ranks
+        assert "lapack" in jax.jit(step).lower(x[:, :2], x[:, 2:]).as_text()  # what the sparse factorisation avoids
+    out = np.asarray(jax.vmap(model)(x, u))
+    for i in range(len(x)):
+        data = mujoco.MjData(model.mj_model)
+        data.qpos[:], data.qvel[:], data.ctrl[:] = np.asarray(x[i, :2]), np.asarray(x[i, 2:]), np.asarray(u[i])
+        mujoco.mj_step(model.mj_model, data)
+        np.testing.assert_allclose(out[i], np.concatenate([data.qpos, data.qvel]), rtol=1e-12, atol=1e-12)

@@ -230,6 +230,11 @@ class MjxModel(eqx.Module):
         # MJX copy has no ctrl limits; __call__ clamps with a derivative of 1 on the bound (the same values).
         free = copy.copy(mj_model)
         free.actuator_ctrllimited[:] = 0
+        # MJX factorises a dense mass matrix with LAPACK (jax.scipy.linalg.cho_factor / cho_solve). Under vmap (the
+        # fit's transitions, the derivatives' knots) that is a batched LAPACK call, which jaxlib 0.10 splits over
+        # XLA:CPU's thread pool and waits for; with every thread of the pool in such a wait the process hangs (seen
+        # on 2 cores: the cart-pole's parameter fit, benchmarks/README.md). MJX's sparse factorisation is plain JAX.
+        free.opt.jacobian = int(mujoco.mjtJacobian.mjJAC_SPARSE)
         mjx_model = mjx.put_model(free)
         if isinstance(learnable, (str, bytes)) or not isinstance(learnable, (list, tuple)):
             raise TypeError(f"learnable must be a list of field names or (field, index) pairs, got {learnable!r}.")

@@ -265,6 +265,11 @@ def test_dm_control_bad_input_is_a_clear_error():
         DmControlSystem(env, 5, upper=[1.0, 1.0])
     with pytest.raises(TypeError, match="task_kwargs"):
         DmControlSystem(env, 5, task_kwargs={"time_limit": 1})
+    unseeded = suite.load("pendulum", "swingup", task_kwargs={"random": 0})
+    unseeded.task._random = None  # a task without a RandomState to re-seed
+    for fresh in (False, True):
+        with pytest.raises(TypeError, match=r"no numpy RandomState at env.task.random.*random=<seed>"):
+            DmControlSystem(unseeded, 5, fresh=fresh)
 
 
 # -- BlackBoxSystem's advice ------------------------------------------------------------------------------------

@@ -178,8 +178,8 @@ class DmControlSystem(_KeyStream, BlackBoxSystem):
     def _check_seed(env, seed, fresh: bool) -> int:
         if not isinstance(getattr(env.task, "random", None), np.random.RandomState):
             raise TypeError(f"the task {type(env.task).__name__} has no numpy RandomState at env.task.random to "
-                            f"re-seed before each trial{' from its key' if fresh else ''}; wrap the environment in "
-                            "a BlackBoxSystem (its reset and step) to fly it unseeded.")
+                            f"re-seed before each trial{' from its key' if fresh else ''}; build the task with "
+                            "random=<seed> (dm_control's Task(random=...)) so that it draws from one.")
         return 0 if seed is None else check_int(seed, "seed", minimum=0, maximum=2**32 - 1)
 
     def _reset_env(self) -> np.ndarray:

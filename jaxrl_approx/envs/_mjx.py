@@ -412,10 +412,8 @@ def edited_mjmodel(xml, assets: dict | None = None, *, masses: dict | None = Non
     if damping is not None:
         for joint in spec.joints:  # MuJoCo 4's joint damping is (linear, polynomial terms): all but the first 0
             joint.damping = np.concatenate([[float(damping)], np.zeros(np.size(joint.damping) - 1)])
-    if integrator is not None:
-        spec.option.integrator = {"Euler": mujoco.mjtIntegrator.mjINT_EULER, "RK4": mujoco.mjtIntegrator.mjINT_RK4,
-                                  "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
-                                  "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}[integrator]
+    if integrator is not None:  # the MJCF name's enum: mjINT_EULER, mjINT_RK4, mjINT_IMPLICIT, mjINT_IMPLICITFAST
+        spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
     if not constraints:
         spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
     return spec.compile()

@@ -188,3 +188,22 @@ def test_the_sub_stepped_crude_acrobot_is_the_textbook_off_model_20_to_30_percen
     assert len(task.learnable(new)) == 6 and len(task.learnable(old)) == 5
     p = task.problem(0, "textbook_off_substeps")
     assert p.dynamics is new and p.horizon == 500
+
+
+@pytest.mark.parametrize("name", ["cartpole", "pendulum", "acrobot"])
+def test_the_second_order_crude_model_is_textbook_off_as_written_until_a_fit_moves_its_weights(name):
+    from jaxrl_approx.learning import SecondOrderCorrection
+
+    task = SWINGUPS[name]
+    p, old = task.problem(0, "textbook_off_2nd"), task.problem(0, "textbook_off")
+    corrected = p.dynamics
+    assert isinstance(corrected, SecondOrderCorrection) and corrected.c.dtype == jnp.float64
+    np.testing.assert_array_equal(corrected.c, np.zeros(p.state_size))
+    x, u = p.x0 + 0.3, jnp.array([0.7])
+    np.testing.assert_array_equal(corrected(x, u, 0), old.dynamics(x, u, 0))  # c = 0: the crude model itself
+    leaves = p.learnable(corrected)
+    assert leaves[-1] is corrected.c
+    extra = 1 if name == "acrobot" else 0  # the acrobot's damping leaf from zero (the pendulum has one already)
+    assert len(leaves) == len(old.learnable(old.dynamics)) + 1 + extra
+    for a, b in zip(leaves[:-1], old.learnable(old.dynamics)):
+        assert float(a) == float(b)

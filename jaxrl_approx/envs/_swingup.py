@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core import ControlProblem
+from ..learning import SecondOrderCorrection
 from ._mjx import mjx_parameters
 
 G = 9.81
@@ -260,6 +261,19 @@ def _mjx_off(domain: str, description: str, **edits) -> LazyModel:
     return LazyModel(_task_xml(domain, damping=0.0, **edits), mjx_parameters, description)
 
 
+def _second_order(build: Callable[[], object], n: int, learnable: Callable, what: str) -> LazyModel:
+    """``build()``'s textbook model with a learnable second-order correction of its Euler step
+    ([`SecondOrderCorrection`][jaxrl_approx.learning.SecondOrderCorrection] of its ``n`` state components, from
+    zero: the model as written until a fit moves it); its leaves the model's own (``learnable``) and the
+    correction's. Built at first use, so the correction's dtype is the one in force then (float64 under x64)."""
+
+    def corrected():
+        return SecondOrderCorrection(build(), jnp.zeros(n, jnp.result_type(float)))
+
+    return LazyModel(corrected, SecondOrderCorrection.leaves(learnable),
+                     f"{what}, with a learnable second-order correction of its Euler step (from zero)")
+
+
 def _mjx_true(domain: str) -> LazyModel:
     """The task's own XML through MJX, unchanged: the exact model (an oracle's), no leaves to fit."""
     return LazyModel(_task_xml(domain), mjx_parameters, "the task XML through MJX, unchanged (the exact model)")
@@ -368,6 +382,9 @@ SWINGUPS = {
     "cartpole": SwingUp(
         "cartpole", "swingup", 0.01, 400, {"textbook_off": TextbookCartPole(1.25, 0.07, 0.6, 10.0),
                                            "textbook_off_other_way": TextbookCartPole(0.75, 0.13, 0.4, 10.0),
+                                           "textbook_off_2nd": _second_order(
+                                               lambda: TextbookCartPole(1.25, 0.07, 0.6, 10.0), 4,
+                                               lambda m: (m.mc, m.mp, m.l, m.gain), "textbook_off"),
                                            "mjx_off": _mjx_off(
                                                "cartpole", "the task XML through MJX: cart mass +25 %, pole mass "
                                                "-30 %, pole length +20 %, no damping", **_CARTPOLE_OFF),
@@ -385,6 +402,8 @@ SWINGUPS = {
         "pendulum", "swingup", 0.02, 500,
         {"textbook_off": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02),
          "textbook_off_semi_implicit": TextbookPendulum(1.25, 0.4, 1.0, dt=0.02, semi_implicit=True),
+         "textbook_off_2nd": _second_order(lambda: TextbookPendulum(1.25, 0.4, 1.0, dt=0.02), 2,
+                                           lambda m: (m.m, m.l, m.gain, m.damping), "textbook_off"),
          "mjx_off": _mjx_off("pendulum", "the task XML through MJX: ball mass +25 %, length -20 %, no damping",
                              masses={"mass": 1.25}, stretch={"pole": (0.8, ("mass",))},
                              learnable=[("body_mass", "pole"), ("body_inertia", "pole"), ("body_ipos", "pole"),
@@ -397,6 +416,9 @@ SWINGUPS = {
         {"textbook_off": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0),
          # the same equations and values by 5 explicit Euler steps of 2 ms, and a damping leaf from zero
          "textbook_off_substeps": TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0, 0.0, substeps=5),
+         # textbook_off with a damping leaf from zero (as the pendulum's) and the second-order correction
+         "textbook_off_2nd": _second_order(lambda: TextbookAcrobot(1.25, 0.75, 1.2, 0.8, 2.0, 0.0), 4,
+                                           _acrobot_leaves, "textbook_off with a damping leaf from zero"),
          # the textbook model's errors: upper link +25 % in mass and +20 % in length, lower link -25 % and -20 %
          "mjx_off": _mjx_off("acrobot", "the task XML through MJX: upper link mass +25 %, length +20 %; lower link "
                              "mass -25 %, length -20 %; no damping", **_ACROBOT_OFF),

@@ -56,6 +56,7 @@ from ._sample_average import SampleAverage as SampleAverage
 from ._sample_average import replayed_draws as replayed_draws
 from ._sample_average import sample_average_controls as sample_average_controls
 from ._sample_average import sample_average_cost as sample_average_cost
+from ._second_order import SecondOrderCorrection as SecondOrderCorrection
 from ._solver import FLAT_OPTIONS as FLAT_OPTIONS
 from ._solver import PLAN_FALLBACKS as PLAN_FALLBACKS
 from ._solver import BiasCorrectedDDP as BiasCorrectedDDP

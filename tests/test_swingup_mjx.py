@@ -187,6 +187,19 @@ def test_the_euler_variants_are_mjx_off_stepped_by_mujoco_s_euler_and_the_cartpo
         edited_mjmodel(*cartpole.get_model_and_assets(), integrator="rk4")
 
 
+
+def test_the_corrected_mjx_cartpole_is_mjx_off_euler_until_a_fit_moves_its_weights():
+    from jaxrl_approx.learning import SecondOrderCorrection
+
+    cart = SWINGUPS["cartpole"]
+    corrected, leaves = cart.model("mjx_off_euler_2nd")
+    plain, plain_leaves = cart.model("mjx_off_euler")
+    assert isinstance(corrected, SecondOrderCorrection) and corrected.c.shape == (4,)
+    np.testing.assert_array_equal(corrected.model.mj_model.body_mass, plain.mj_model.body_mass)
+    x, u = jnp.asarray([0.1, 2.0, 0.3, -0.5]), jnp.asarray([0.4])
+    np.testing.assert_allclose(np.asarray(corrected(x, u, 0)), np.asarray(plain(x, u)), rtol=0, atol=1e-12)
+    assert len(leaves(corrected)) == len(plain_leaves(plain)) + 1 and leaves(corrected)[-1] is corrected.c
+
 def test_a_vmapped_mjx_step_calls_no_lapack_and_still_equals_native_mujoco():
     # jaxlib 0.10 splits a batched LAPACK call over XLA:CPU's thread pool and waits for the parts: with every
     # thread of the pool in such a wait the process hangs (the cart-pole's fit did, on 2 cores). MjxModel's MJX

@@ -392,6 +392,10 @@ SWINGUPS = {
                                                "cartpole", "as mjx_off, stepped by MuJoCo's Euler and "
                                                "without the constraint solver (no slider end stops)",
                                                integrator="Euler", constraints=False, **_CARTPOLE_OFF),
+                                           "mjx_off_euler_2nd": _second_order(
+                                               _task_xml("cartpole", damping=0.0, integrator="Euler",
+                                                         constraints=False, **_CARTPOLE_OFF), 4, mjx_parameters,
+                                               "mjx_off_euler"),
                                            "mjx_true": _mjx_true("cartpole")},
         lambda m: (m.mc, m.mp, m.l, m.gain),
         "cart 1 kg, pole 0.1 kg with its centre of mass at 0.5 m (a capsule 1.09 m long with its caps), gain 10",

@@ -111,8 +111,10 @@ def test_of_keeps_the_problem_and_adds_the_weights_to_its_leaves():
 
 
 def test_learn_identifies_the_weights_on_a_system_that_integrates_finely():
-    """``learn`` on a real system that is the exact flow, from the explicit model corrected from zero: the fitted
-    weights move towards 1 (second order) and the learned cost is at most the crude model's."""
+    """``learn`` on a real system that is the exact flow (a swing from 2.5 rad, 4 s at 0.1 s per control), from
+    the explicit model with ``g / l`` 20 % off, corrected from zero: the fitted weights come out at 1 (second order;
+    measured 1.013, 1.001), ``g / l`` closer to the truth than the uncorrected fit's (8.77 and 8.53 against 9), and
+    the learned real cost under half the uncorrected run's (measured 23.7 against 63.7)."""
     dt, horizon = 0.1, 40
     real = JaxSystem(lambda x, u, t: flow(x, u, dt, steps=8), jnp.array([2.5, 0.0]), horizon, jnp.array([-2.0]),
                      jnp.array([2.0]))
@@ -121,12 +123,12 @@ def test_learn_identifies_the_weights_on_a_system_that_integrates_finely():
                                 lambda x: 10 * ((1 - jnp.cos(x[0])) + 0.01 * x[1] ** 2), jnp.array([2.5, 0.0]),
                                 jnp.zeros((horizon, 1)), jnp.array([-2.0]), jnp.array([2.0]),
                                 learnable=lambda m: m.g_over_l)
-    crude = ja.learn(problem, real, budget=6, progress=False)
-    corrected = ja.learn(SecondOrderCorrection.of(problem), real, budget=6, progress=False)
-    c = corrected.learned["c"]["fitted"]
-    assert np.all(c > 0.5) and np.all(c < 1.5), c
-    np.testing.assert_allclose(corrected.learned["model.g_over_l"]["fitted"], 9.0, rtol=0.05)
-    assert corrected.cost <= crude.cost * (1 + 1e-9)
+    crude = ja.learn(problem, real, budget=4, progress=False)
+    corrected = ja.learn(SecondOrderCorrection.of(problem), real, budget=4, progress=False)
+    np.testing.assert_allclose(corrected.learned["c"]["fitted"], [1.0, 1.0], atol=0.05)
+    fitted, uncorrected = corrected.learned["model.g_over_l"]["fitted"], crude.learned["g_over_l"]["fitted"]
+    assert abs(fitted - 9.0) < abs(uncorrected - 9.0) and abs(fitted / 9.0 - 1) < 0.04
+    assert corrected.cost < 0.5 * crude.cost
 
 
 def test_bad_input_is_named():

@@ -13,10 +13,13 @@ The crude models are what a user writes from a textbook (cart-pole: Barto, Sutto
 point mass; acrobot: two uniform rods, the manipulator equations), explicit Euler at the control step, no
 damping, their masses and lengths 20-30 % off (``SWINGUPS``), every parameter a leaf marked ``learnable`` (the
 acrobot's ``textbook_off_substeps``: the same equations and values by 5 Euler steps per control step, with a
-damping leaf from zero; the pendulum's ``textbook_off_semi_implicit``: semi-implicit Euler). The second kind,
+damping leaf from zero; the pendulum's ``textbook_off_semi_implicit``: semi-implicit Euler; every task's
+``textbook_off_2nd``: ``textbook_off`` with a learnable second-order correction of its Euler step,
+``SecondOrderCorrection``, the acrobot's with a damping leaf from zero). The second kind,
 ``mjx_off``, is the task's own XML through MJX with the same kind of errors and no damping; the cart-pole's and
 the acrobot's ``mjx_off_euler`` is that XML stepped by MuJoCo's (semi-implicit) Euler instead of RK4 and, for the
-cart-pole, without the constraint solver (its slider's end stops), which compiles in a fraction of the time.
+cart-pole, without the constraint solver (its slider's end stops), which compiles in a fraction of the time (the
+cart-pole's ``mjx_off_euler_2nd``: that model with the second-order correction).
 The cost is ``1 - cos`` of the angles with small speed and effort terms (cart-pole: also the cart's position),
 100 times at the end; a flight succeeds when the task's upright test holds at every step of its last second.
 

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _problems import killed_then_resumed
 
 import jaxrl_approx as ja
 from jaxrl_approx.learning import ParameterFit, SecondOrderCorrection
@@ -110,14 +111,17 @@ def test_of_keeps_the_problem_and_adds_the_weights_to_its_leaves():
     assert bare.learnable(bare.dynamics) == (bare.dynamics.c,)
 
 
-def test_learn_identifies_the_weights_on_a_system_that_integrates_finely():
+def test_learn_identifies_the_weights_on_a_system_that_integrates_finely(monkeypatch, tmp_path):
     """``learn`` on a real system that is the exact flow (a swing from 2.5 rad, 4 s at 0.1 s per control), from
     the explicit model with ``g / l`` 20 % off, corrected from zero: the fitted weights come out at 1 (second order;
     measured 1.013, 1.001), ``g / l`` closer to the truth than the uncorrected fit's (8.77 and 8.53 against 9), and
     the learned real cost under half the uncorrected run's (measured 23.7 against 63.7)."""
     dt, horizon = 0.1, 40
-    real = JaxSystem(lambda x, u, t: flow(x, u, dt, steps=8), jnp.array([2.5, 0.0]), horizon, jnp.array([-2.0]),
-                     jnp.array([2.0]))
+    def system():
+        return JaxSystem(lambda x, u, t: flow(x, u, dt, steps=8), jnp.array([2.5, 0.0]), horizon, jnp.array([-2.0]),
+                         jnp.array([2.0]))
+
+    real = system()
     problem = ja.ControlProblem(Pendulum(jnp.asarray(9.0 * 1.2), dt=dt),
                                 lambda x, u, t: (1 - jnp.cos(x[0])) + 0.01 * x[1] ** 2 + 0.01 * u @ u,
                                 lambda x: 10 * ((1 - jnp.cos(x[0])) + 0.01 * x[1] ** 2), jnp.array([2.5, 0.0]),
@@ -129,6 +133,11 @@ def test_learn_identifies_the_weights_on_a_system_that_integrates_finely():
     fitted, uncorrected = corrected.learned["model.g_over_l"]["fitted"], crude.learned["g_over_l"]["fitted"]
     assert abs(fitted - 9.0) < abs(uncorrected - 9.0) and abs(fitted / 9.0 - 1) < 0.04
     assert corrected.cost < 0.5 * crude.cost
+    # a corrected run killed after its third trial and resumed is the run not killed (the correction's c included)
+    resumed = killed_then_resumed(monkeypatch, system, tmp_path / "run", 2,
+                                  problem=SecondOrderCorrection.of(problem), budget=4)
+    assert [t.cost for t in resumed.trials] == [t.cost for t in corrected.trials]
+    np.testing.assert_array_equal(resumed.learned["c"]["fitted"], corrected.learned["c"]["fitted"])
 
 
 def test_bad_input_is_named():

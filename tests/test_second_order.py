@@ -152,5 +152,9 @@ def test_bad_input_is_named():
         SecondOrderCorrection(model, jnp.zeros(3))(jnp.zeros(2), jnp.zeros(1), 0)
     with pytest.raises(TypeError, match="takes a ControlProblem"):
         SecondOrderCorrection.of(model)
+    problem = ja.ControlProblem(model, lambda x, u, t: x @ x, lambda x: x @ x, jnp.zeros(2), jnp.zeros((5, 1)))
+    with pytest.raises(ValueError, match=r"pass c of shape \(2,\)"):
+        SecondOrderCorrection.of(problem, c=jnp.ones(3))
+    np.testing.assert_array_equal(SecondOrderCorrection.of(problem, c=jnp.ones(2)).dynamics.c, [1.0, 1.0])
     with pytest.raises(TypeError, match="learnable must be a function"):
         SecondOrderCorrection.leaves(3)

@@ -83,6 +83,9 @@ class SecondOrderCorrection(eqx.Module):
         if not isinstance(problem, ControlProblem):
             raise TypeError(f"SecondOrderCorrection.of takes a ControlProblem, got {type(problem).__name__}.")
         model = cls(problem.dynamics, jnp.zeros(problem.state_size, problem.x0.dtype) if c is None else c)
+        if model.c.shape != (problem.state_size,):
+            raise ValueError(f"c has shape {model.c.shape} but the problem's state has {problem.state_size} "
+                             f"components: pass c of shape ({problem.state_size},), or none (zeros).")
         return problem.with_dynamics(model, learnable=cls.leaves(problem.learnable))
 
     @staticmethod

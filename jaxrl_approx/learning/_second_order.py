@@ -79,7 +79,8 @@ class SecondOrderCorrection(eqx.Module):
     @classmethod
     def of(cls, problem: ControlProblem, c=None) -> ControlProblem:
         """``problem`` in its model with the correction (``c``: default zeros, the model unchanged); its learnable
-        leaves are the problem's own (under ``.model``) and ``c``."""
+        leaves are the problem's own (under ``.model``) and ``c``, so a result's ``learned`` names them
+        ``"model.<leaf>"`` and ``"c"``."""
         if not isinstance(problem, ControlProblem):
             raise TypeError(f"SecondOrderCorrection.of takes a ControlProblem, got {type(problem).__name__}.")
         model = cls(problem.dynamics, jnp.zeros(problem.state_size, problem.x0.dtype) if c is None else c)

@@ -399,7 +399,7 @@ def _summary(comparison, written, out: Path, report) -> None:
               "pilot's best noisy flight.")
     else:
         print("real cost: the objective J minimised (tracking, effort, smoothness, clearance, landing) on the real "
-              "flight;\n/ oracle: over the oracle's (DDP on the true simulator, a bound).")
+              "flight;\n/ oracle: over the oracle's (iLQR on the true simulator, a bound).")
     for name, h in comparison.held_out.items():
         low, high = h.ci95
         print(f"{name:<14} expected cost {h.expected_cost:.5g} [{low:.5g}, {high:.5g}], crash rate "

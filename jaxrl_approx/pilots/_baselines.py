@@ -121,9 +121,10 @@ def warm_start(start, problem: ControlProblem):
     return simulate(problem.dynamics, problem.x0, start, problem.horizon, problem.lower, problem.upper).us
 
 
-def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Sequence | None = None, method="ddp",
+def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Sequence | None = None, method="ilqr",
            max_iter=300, run_dir=None, resume=False, extra_inits=(), lower=None, upper=None) -> PilotResult:
-    """DDP in the problem's dynamics (the true simulator) from each warm start; the best solve is flown once.
+    """iLQR (by default) in the problem's dynamics (the true simulator) from each warm start; the best solve is
+    flown once.
 
     A warm start from a flight that crashed can leave DDP in a poor local
     minimum, so several can be given (for example the learned policy and the
@@ -136,7 +137,10 @@ def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Seque
         real_system: where the trial runs.
         warm_starts: policies, solutions, controls ``(H, m)`` or feedback
             controllers (see [`warm_start`][jaxrl_approx.pilots.warm_start]); default ``(problem.us0,)``.
-        method, max_iter: of each solve.
+        method, max_iter: of each solve. ``"ilqr"`` by default: it converges to the same optimum as full DDP
+            (the default scenario's oracle cost agrees to 2e-10 relative, the unseen crafts' to ``benchmarks/README``'s
+            figure) and compiles in a fraction of its time through a high-fidelity simulator, whose second
+            derivatives DDP's backward pass would need; ``"ddp"`` for full DDP.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
         *legacy, extra_inits, lower, upper: the deprecated form ``oracle(true_dynamics,
             real_system, running_cost, terminal_cost, x0, init, extra_inits=(...),

@@ -37,6 +37,20 @@ def test_oracle_is_a_lower_bound_for_learning(system):
     np.testing.assert_allclose(orc.cost, float(orc.solution.cost), rtol=1e-9)
 
 
+def test_oracle_is_ilqr_by_default_and_reaches_full_ddps_optimum(system):
+    """The default oracle is iLQR's solve (bit for bit); full DDP (``method="ddp"``) finds the same optimum."""
+    start = jnp.zeros((H, 1))
+    default = oracle(TRUE, system, warm_starts=[start])
+    ilqr = ddp.solve(PEND_REAL, pend_running, pend_terminal, X0, start, method="ilqr", lower=LO, upper=HI,
+                     max_iter=300, throw=False)
+    assert float(default.solution.cost) == float(ilqr.cost)
+    np.testing.assert_array_equal(np.asarray(default.solution.us), np.asarray(ilqr.us))
+    full = oracle(TRUE, system, warm_starts=[start], method="ddp")
+    assert bool(default.solution.success) and bool(full.solution.success)
+    np.testing.assert_allclose(default.cost, full.cost, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(default.solution.us), np.asarray(full.solution.us), atol=1e-3)
+
+
 def test_model_free_with_the_same_budget_ends_worse(system):
     res = learn(MODEL, system, budget=15, progress=False)
     mf = model_free(MODEL, system, res.trials[0].policy, budget=15, n_knots=6, perturbation=0.3, learning_rate=0.1)
@@ -143,7 +157,9 @@ def test_model_free_keeps_the_arrays_of_improving_trials_only_and_resumes_from_r
     accepted = [f"{t.index:06d}" for t in kept.trials if t.accepted]
     assert len(records) == 11 and arrays == accepted and 1 <= len(accepted) < 11
     assert _trial_files(tmp_path / "all")[1] == records
-    size = lambda d: sum(p.stat().st_size for p in (tmp_path / d).rglob("*") if p.is_file())
+    def size(d):
+        return sum(p.stat().st_size for p in (tmp_path / d).rglob("*") if p.is_file())
+
     assert size("kept") < 0.6 * size("all")
 
     def no_flying(*a, **k):

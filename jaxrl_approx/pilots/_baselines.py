@@ -138,8 +138,8 @@ def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Seque
         warm_starts: policies, solutions, controls ``(H, m)`` or feedback
             controllers (see [`warm_start`][jaxrl_approx.pilots.warm_start]); default ``(problem.us0,)``.
         method, max_iter: of each solve. ``"ilqr"`` by default: it converges to the same optimum as full DDP
-            (the default scenario's oracle cost agrees to 2e-10 relative, the unseen crafts' to ``benchmarks/README``'s
-            figure) and compiles in a fraction of its time through a high-fidelity simulator, whose second
+            (the default scenario's oracle cost agrees to 1.4e-11 relative, the 24 unseen crafts' to 3.3e-9) and
+            compiles in a fraction of its time through a high-fidelity simulator, whose second
             derivatives DDP's backward pass would need; ``"ddp"`` for full DDP.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
         *legacy, extra_inits, lower, upper: the deprecated form ``oracle(true_dynamics,

@@ -17,7 +17,7 @@ but was not looked at before the defaults were fixed): gravity (the model keeps 
 0-22 %), mass, inertia, linear and rotational drag (the model has none), a thrust-line misalignment and
 actuator saturation. A draw the scenario refuses (a craft that cannot hover) is drawn again and counted.
 Every craft is learned with ``learn``'s defaults (budget 30), with the sequential and the parallel
-line search; the oracle is DDP on the true simulator from three warm starts (both learned policies and
+line search; the oracle is iLQR on the true simulator from three warm starts (both learned policies and
 the autopilot), the lowest.
 
 ``--draw wide`` draws 24 other crafts (seed 2027) from :data:`WIDE`: each interval about twice as wide,

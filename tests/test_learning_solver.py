@@ -357,9 +357,11 @@ def test_a_non_finite_real_trial_stops_the_run_with_its_status():
             out = super().run(policies)
             return [type(o)(xs=np.full_like(o.xs, np.nan), us=o.us, done_at=o.done_at) for o in out]
 
-    res = ja.learn(PROBLEM, Broken(real, jnp.zeros(2), H), budget=10, progress=False)
+    # its NaN start is flagged as drift, and the warning says what it is (not advice to re-seed)
+    with pytest.warns(UserWarning, match=r"started at a non-finite state \[nan, nan\] .* reset or its state reading"):
+        res = ja.learn(PROBLEM, Broken(real, jnp.zeros(2), H), budget=10, progress=False)
     assert res.stop_reason == "nonfinite_trial" and res.trials_used == 1  # no bias fitted to NaN, no more trials
-    with pytest.raises(LearningError, match="non-finite states or cost"):
+    with pytest.raises(LearningError, match="non-finite states or cost"), pytest.warns(UserWarning, match="non-finite"):
         ja.learn(PROBLEM, Broken(real, jnp.zeros(2), H), budget=10, progress=False, throw=True)
 
 

@@ -198,6 +198,11 @@ def _caller_level() -> int:
 
 def _drift_message(trials: Sequence[Trial], x0: np.ndarray, tolerance: float) -> str:
     first = trials[0]
+    if not np.all(np.isfinite(np.asarray(first.xs[0], dtype=float))):
+        return (f"{len(trials)} trial(s) started away from the problem's x0, first trial {first.index}: it started at "
+                f"a non-finite state {np.round(first.xs[0], 6).tolist()} (x0 is {np.round(x0, 6).tolist()}). The "
+                "real system's reset or its state reading gave NaN or inf: check them (a state= function, the "
+                "system's x0), since no model can plan from that start.")
     gap = np.abs(np.asarray(first.xs[0], dtype=float) - x0) if first.xs[0].shape == x0.shape else None
     where = "" if gap is None else f" (largest difference {first.start_drift:.3g}, in state {int(np.argmax(gap))})"
     return (f"{len(trials)} trial(s) started away from the problem's x0, first trial {first.index}: it started at "

@@ -140,7 +140,9 @@ def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Seque
         method, max_iter: of each solve. ``"ilqr"`` by default: it converges to the same optimum as full DDP
             (the default scenario's oracle cost agrees to 1.4e-11 relative, the 24 unseen crafts' to 3.3e-9) and
             compiles in a fraction of its time through a high-fidelity simulator, whose second
-            derivatives DDP's backward pass would need; ``"ddp"`` for full DDP.
+            derivatives DDP's backward pass would need; ``"ddp"`` for full DDP. The gains flown are the solve's:
+            on a deterministic system they do not act (the flight is the plan), on a noisy one they do, and
+            iLQR's differ from DDP's.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
         *legacy, extra_inits, lower, upper: the deprecated form ``oracle(true_dynamics,
             real_system, running_cost, terminal_cost, x0, init, extra_inits=(...),

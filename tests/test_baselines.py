@@ -38,17 +38,33 @@ def test_oracle_is_a_lower_bound_for_learning(system):
 
 
 def test_oracle_is_ilqr_by_default_and_reaches_full_ddps_optimum(system):
-    """The default oracle is iLQR's solve (bit for bit); full DDP (``method="ddp"``) finds the same optimum."""
+    """A default oracle whose iLQR solve converges is that solve (bit for bit); full DDP (``method="ddp"``) finds
+    the same optimum."""
     start = jnp.zeros((H, 1))
     default = oracle(TRUE, system, warm_starts=[start])
     ilqr = ddp.solve(PEND_REAL, pend_running, pend_terminal, X0, start, method="ilqr", lower=LO, upper=HI,
                      max_iter=300, throw=False)
-    assert float(default.solution.cost) == float(ilqr.cost)
+    assert bool(ilqr.success) and float(default.solution.cost) == float(ilqr.cost)
     np.testing.assert_array_equal(np.asarray(default.solution.us), np.asarray(ilqr.us))
     full = oracle(TRUE, system, warm_starts=[start], method="ddp")
     assert bool(default.solution.success) and bool(full.solution.success)
     np.testing.assert_allclose(default.cost, full.cost, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(default.solution.us), np.asarray(full.solution.us), atol=1e-3)
+
+
+def test_oracle_falls_back_to_full_ddp_where_ilqr_did_not_converge(system):
+    """Two iterations do not converge: the default flies the cheaper of iLQR's and full DDP's solves, each as
+    ``method=`` gives it alone; a method it does not know is refused, naming the argument."""
+    start, kw = jnp.zeros((H, 1)), dict(max_iter=2)
+    ilqr = oracle(TRUE, system, warm_starts=[start], method="ilqr", **kw)
+    full = oracle(TRUE, system, warm_starts=[start], method="ddp", **kw)
+    # measured: iLQR 4.3002, full DDP 4.2920 after two iterations
+    assert not bool(ilqr.solution.success) and float(full.solution.cost) < float(ilqr.solution.cost)
+    auto = oracle(TRUE, system, warm_starts=[start], **kw)
+    assert float(auto.solution.cost) == float(full.solution.cost)
+    np.testing.assert_array_equal(np.asarray(auto.solution.us), np.asarray(full.solution.us))
+    with pytest.raises(ValueError, match="method must be one of .*'auto', 'ilqr', 'ddp'.*got 'gn'"):
+        oracle(TRUE, system, method="gn")
 
 
 def test_model_free_with_the_same_budget_ends_worse(system):

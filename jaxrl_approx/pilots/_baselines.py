@@ -121,10 +121,30 @@ def warm_start(start, problem: ControlProblem):
     return simulate(problem.dynamics, problem.x0, start, problem.horizon, problem.lower, problem.upper).us
 
 
-def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Sequence | None = None, method="ilqr",
+#: The oracle's methods: ``"auto"`` is iLQR, then full DDP where no iLQR solve converged.
+ORACLE_METHODS = ("auto", "ilqr", "ddp")
+
+
+def _best_solve(problem: ControlProblem, starts, method: str, max_iter: int):
+    """The cheapest finite solve of ``problem`` from ``starts`` (``None`` if none is finite); with ``"auto"``,
+    iLQR's, or the cheaper of iLQR's and full DDP's where iLQR's best did not converge."""
+    best = None
+    for m in ("ilqr", "ddp") if method == "auto" else (method,):
+        for start in starts:
+            sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0,
+                            warm_start(start, problem), method=m, lower=problem.lower, upper=problem.upper,
+                            max_iter=max_iter, throw=False)
+            if np.isfinite(float(sol.cost)) and (best is None or float(sol.cost) < float(best.cost)):
+                best = sol
+        if best is not None and bool(best.success):
+            break
+    return best
+
+
+def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Sequence | None = None, method="auto",
            max_iter=300, run_dir=None, resume=False, extra_inits=(), lower=None, upper=None) -> PilotResult:
-    """iLQR (by default) in the problem's dynamics (the true simulator) from each warm start; the best solve is
-    flown once.
+    """iLQR in the problem's dynamics (the true simulator) from each warm start, then full DDP where no iLQR
+    solve converged (by default); the best solve is flown once.
 
     A warm start from a flight that crashed can leave DDP in a poor local
     minimum, so several can be given (for example the learned policy and the
@@ -137,12 +157,15 @@ def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Seque
         real_system: where the trial runs.
         warm_starts: policies, solutions, controls ``(H, m)`` or feedback
             controllers (see [`warm_start`][jaxrl_approx.pilots.warm_start]); default ``(problem.us0,)``.
-        method, max_iter: of each solve. ``"ilqr"`` by default: it converges to the same optimum as full DDP
-            (the default scenario's oracle cost agrees to 1.4e-11 relative, the 24 unseen crafts' to 3.3e-9) and
-            compiles in a fraction of its time through a high-fidelity simulator, whose second
-            derivatives DDP's backward pass would need; ``"ddp"`` for full DDP. The gains flown are the solve's:
-            on a deterministic system they do not act (the flight is the plan), on a noisy one they do, and
-            iLQR's differ from DDP's.
+        method, max_iter: of each solve. ``"auto"`` (default): iLQR from every warm start and, where the
+            cheapest of those did not converge, full DDP from every warm start too, the cheapest of all flown.
+            From a good warm start iLQR reaches full DDP's optimum (the default scenario's oracle cost agrees to
+            1.4e-11 relative, the 24 unseen crafts' to 3.3e-9) and compiles in a fraction of its time through a
+            high-fidelity simulator, whose second derivatives DDP's backward pass needs; from a poor one (the
+            default scenario's ``us0``, which tumbles the true craft) iLQR can stall where DDP converges
+            (1.6e11 after 300 iterations against 261.76 in 7). ``"ilqr"`` or ``"ddp"``: that method only. The
+            gains flown are the solve's: on a deterministic system they do not act (the flight is the plan), on
+            a noisy one they do, and iLQR's differ from DDP's.
         run_dir, resume: where the trial is recorded, and whether to reuse it.
         *legacy, extra_inits, lower, upper: the deprecated form ``oracle(true_dynamics,
             real_system, running_cost, terminal_cost, x0, init, extra_inits=(...),
@@ -161,13 +184,10 @@ def oracle(problem, real_system: AbstractRealSystem, *legacy, warm_starts: Seque
         if extra_inits:
             raise TypeError("oracle(problem, real_system, ...) takes its warm starts as warm_starts=[...]; "
                             "extra_inits belongs to the deprecated positional form.")
-    best = None
-    for start in warm_starts if warm_starts is not None else (problem.us0,):
-        sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0,
-                        warm_start(start, problem), method=method, lower=problem.lower, upper=problem.upper,
-                        max_iter=max_iter, throw=False)
-        if np.isfinite(float(sol.cost)) and (best is None or float(sol.cost) < float(best.cost)):
-            best = sol
+    if method not in ORACLE_METHODS:
+        raise ValueError(f"method must be one of {ORACLE_METHODS} (\"auto\": iLQR, then full DDP where iLQR did "
+                         f"not converge), got {method!r}.")
+    best = _best_solve(problem, warm_starts if warm_starts is not None else (problem.us0,), method, max_iter)
     if best is None:
         raise RuntimeError("every oracle solve on the true simulator returned a non-finite cost.")
     return fly_once("oracle", best.policy, problem, real_system, run_dir=run_dir, resume=resume, solution=best)

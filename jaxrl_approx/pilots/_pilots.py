@@ -12,7 +12,8 @@ to that list.
 - [`ApproxModelPilot`][jaxrl_approx.pilots.ApproxModelPilot]: ``pi_0``, DDP in the crude model, flown once (the
   learned pilot's first trial when that was flown).
 - [`LearnedPilot`][jaxrl_approx.pilots.LearnedPilot]: the learning loop ([`learn`][jaxrl_approx.learning.learn]).
-- [`OraclePilot`][jaxrl_approx.pilots.OraclePilot]: iLQR on the true simulator, warm-started from earlier
+- [`OraclePilot`][jaxrl_approx.pilots.OraclePilot]: iLQR on the true simulator (full DDP where it does not
+  converge), warm-started from earlier
   pilots (the learned policy, the autopilot), one trial; in wind the
   sample-average oracle ([`sample_average_oracle`][jaxrl_approx.pilots.sample_average_oracle]).
 - [`ModelFreePilot`][jaxrl_approx.pilots.ModelFreePilot]: SPSA policy search from ``pi_0``.
@@ -139,7 +140,8 @@ class LearnedPilot(Pilot):
 
 @dataclasses.dataclass
 class OraclePilot(Pilot):
-    """iLQR (by default) on the true simulator ([`oracle`][jaxrl_approx.pilots.oracle]), one trial.
+    """iLQR, or full DDP where iLQR does not converge, on the true simulator ([`oracle`][jaxrl_approx.pilots.oracle]),
+    one trial.
 
     Attributes:
         warm_from: pilots whose best flight warm-starts a solve (a policy as

@@ -128,12 +128,11 @@ ORACLE_METHODS = ("auto", "ilqr", "ddp")
 def _best_solve(problem: ControlProblem, starts, method: str, max_iter: int):
     """The cheapest finite solve of ``problem`` from ``starts`` (``None`` if none is finite); with ``"auto"``,
     iLQR's, or the cheaper of iLQR's and full DDP's where iLQR's best did not converge."""
-    best = None
+    best, inits = None, [warm_start(start, problem) for start in starts]  # a controller flown once, not per method
     for m in ("ilqr", "ddp") if method == "auto" else (method,):
-        for start in starts:
-            sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0,
-                            warm_start(start, problem), method=m, lower=problem.lower, upper=problem.upper,
-                            max_iter=max_iter, throw=False)
+        for init in inits:
+            sol = ddp.solve(problem.dynamics, problem.running_cost, problem.terminal_cost, problem.x0, init,
+                            method=m, lower=problem.lower, upper=problem.upper, max_iter=max_iter, throw=False)
             if np.isfinite(float(sol.cost)) and (best is None or float(sol.cost) < float(best.cost)):
                 best = sol
         if best is not None and bool(best.success):

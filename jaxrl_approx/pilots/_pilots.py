@@ -13,8 +13,7 @@ to that list.
   learned pilot's first trial when that was flown).
 - [`LearnedPilot`][jaxrl_approx.pilots.LearnedPilot]: the learning loop ([`learn`][jaxrl_approx.learning.learn]).
 - [`OraclePilot`][jaxrl_approx.pilots.OraclePilot]: iLQR on the true simulator (full DDP where it does not
-  converge), warm-started from earlier
-  pilots (the learned policy, the autopilot), one trial; in wind the
+  converge), warm-started from earlier pilots (the learned policy, the autopilot), one trial; in wind the
   sample-average oracle ([`sample_average_oracle`][jaxrl_approx.pilots.sample_average_oracle]).
 - [`ModelFreePilot`][jaxrl_approx.pilots.ModelFreePilot]: SPSA policy search from ``pi_0``.
 - [`AutopilotPilot`][jaxrl_approx.pilots.AutopilotPilot]: the hand-tuned cascaded PD tracker, one flight.
